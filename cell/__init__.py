@@ -1,0 +1,1 @@
+"""cell package of leader_follower_cell."""

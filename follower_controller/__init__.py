@@ -1,0 +1,1 @@
+"""follower_controller package of leader_follower_cell."""

@@ -1,0 +1,1 @@
+"""Pure core of follower_controller: numpy, pinocchio, coal, yaml only (no rclpy, no messages)."""

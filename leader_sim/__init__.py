@@ -1,0 +1,1 @@
+"""leader_sim package of leader_follower_cell."""
