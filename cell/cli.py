@@ -1,0 +1,68 @@
+"""`cell`: the cell's command line (launch-free runner, offline simulator, report, bench).
+
+Subcommands are added as the capabilities land; `cell main` is the README's main job
+and always runs the most complete job available.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+
+import numpy as np
+
+
+def _cmd_model(_args: argparse.Namespace) -> int:
+    """Print the robot summary and one IK/FK round trip."""
+    from cell.core.cell_config import load_cell_config
+    from cell.core.robot import load_robot
+
+    cell = load_cell_config()
+    robot = load_robot(cell.follower)
+    lim = robot.limits
+    print(f'follower: {robot.model.name}, {robot.nq} joints, ee frame {robot.ee_frame!r}')
+    print(f'{"joint":10s} {"lower deg":>10s} {"upper deg":>10s} {"vel deg/s":>10s} '
+          f'{"effort N m":>10s}')
+    for i, name in enumerate(robot.JOINT_NAMES):
+        print(f'{name:10s} {math.degrees(lim.lower[i]):10.1f} {math.degrees(lim.upper[i]):10.1f}'
+              f' {math.degrees(lim.velocity[i]):10.1f} {lim.effort[i]:10.1f}')
+    print(f'capsules: {", ".join(f"{c.name} r={c.radius_m:.2f} m" for c in robot.capsules)}')
+    q = np.radians([10.0, -80.0, 70.0, 20.0, 40.0, -30.0])
+    T = robot.frame_pose(q, 'tool0')
+    base_inv = np.linalg.inv(robot.base_pose)
+    res = robot.inverse_kinematics(base_inv @ T)
+    print(f'FK(q = {np.degrees(q).round(1).tolist()} deg): tool0 at '
+          f'{T[:3, 3].round(4).tolist()} m (world)')
+    print(f'IK: {len(res.solutions)} solutions (Delta = {res.deltas[0]:.3f}, '
+          f'{res.deltas[1]:.3f})')
+    for s in res.solutions:
+        err = np.abs(robot.frame_pose(s, 'tool0') - T).max()
+        tag = 'elbow-up  ' if robot.elbow_up(s) else 'elbow-down'
+        lim_ok = 'in limits' if np.all((s >= lim.lower) & (s <= lim.upper)) else 'OUT of limits'
+        print(f'  {np.degrees(s).round(2).tolist()} deg  {tag}  {lim_ok:13s} '
+              f'|FK - T| = {err:.1e}')
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of `cell`."""
+    ap = argparse.ArgumentParser(prog='cell', description=__doc__)
+    sub = ap.add_subparsers(dest='cmd', required=True)
+    p = sub.add_parser('model', help='robot summary and an IK/FK round trip')
+    p.set_defaults(func=_cmd_model)
+    p = sub.add_parser('main', help="the README's main job")
+    p.add_argument('--scenario', default=None)
+    p.add_argument('--duration', type=float, default=None)
+    p.set_defaults(func=_cmd_model)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the `cell` console script."""
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

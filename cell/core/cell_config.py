@@ -1,0 +1,121 @@
+"""Cell layout (config/cell.yaml): robot descriptions, base poses, synchronization offset."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+import os
+from pathlib import Path
+import sys
+from typing import Any
+
+import numpy as np
+import yaml
+
+from cell.core.transforms import pose_from_xyz_rpy
+
+
+class CellConfigError(ValueError):
+    """A cell configuration file is missing or has a bad field (named in the message)."""
+
+
+def config_dir() -> Path:
+    """Directory of the package's config/ data.
+
+    The source tree's config/ (editable install) wins; else the ament share directory
+    `<prefix>/share/leader_follower_cell/config`. `LFC_CONFIG_DIR` overrides both.
+    """
+    env = os.environ.get('LFC_CONFIG_DIR')
+    if env:
+        return Path(env)
+    src = Path(__file__).resolve().parents[2] / 'config'
+    if src.is_dir():
+        return src
+    return Path(sys.prefix) / 'share' / 'leader_follower_cell' / 'config'
+
+
+def resolve(path: str | Path) -> Path:
+    """Resolve a path relative to config_dir() unless it is absolute or exists as given."""
+    p = Path(path)
+    if p.is_absolute() or p.exists():
+        return p
+    return config_dir() / p
+
+
+def load_yaml(path: str | Path) -> Any:
+    """Load a YAML file, raising CellConfigError with the path on any failure."""
+    p = resolve(path)
+    try:
+        with open(p, encoding='utf-8') as f:
+            return yaml.safe_load(f)
+    except (OSError, yaml.YAMLError) as exc:
+        raise CellConfigError(f'cannot read {p}: {exc}') from exc
+
+
+def _vec(d: dict, key: str, where: str, n: int = 3) -> np.ndarray:
+    if key not in d:
+        raise CellConfigError(f'{where}.{key} is missing')
+    v = np.asarray(d[key], dtype=float)
+    if v.shape != (n,) or not np.all(np.isfinite(v)):
+        raise CellConfigError(f'{where}.{key} must be {n} finite numbers, got {d[key]!r}')
+    return v
+
+
+@dataclass(frozen=True)
+class RobotPlacement:
+    """One robot of the cell: description files, base pose in the world, tool frame."""
+
+    name: str
+    urdf: Path
+    capsules: Path
+    base_pose: np.ndarray
+    ee_frame: str
+
+
+@dataclass(frozen=True)
+class CellConfig:
+    """The cell: leader and follower placements and the synchronization offset (4x4)."""
+
+    leader: RobotPlacement
+    follower: RobotPlacement
+    sync_offset: np.ndarray
+
+    def __post_init__(self) -> None:
+        """Validate that the offset is a rigid transform."""
+        R = self.sync_offset[:3, :3]
+        if not np.allclose(R.T @ R, np.eye(3), atol=1e-9):
+            raise CellConfigError('sync_offset rotation is not orthonormal')
+
+
+def _placement(d: Any, name: str) -> RobotPlacement:
+    if not isinstance(d, dict):
+        raise CellConfigError(f'{name} must be a mapping')
+    for key in ('urdf', 'capsules', 'ee_frame'):
+        if not isinstance(d.get(key), str):
+            raise CellConfigError(f'{name}.{key} must be a string')
+    return RobotPlacement(
+        name=name,
+        urdf=resolve(d['urdf']),
+        capsules=resolve(d['capsules']),
+        base_pose=pose_from_xyz_rpy(_vec(d, 'base_xyz_m', name), _vec(d, 'base_rpy_rad', name)),
+        ee_frame=d['ee_frame'],
+    )
+
+
+def load_cell_config(path: str | Path = 'cell.yaml') -> CellConfig:
+    """Load and validate config/cell.yaml (or another file of that shape)."""
+    d = load_yaml(path)
+    if not isinstance(d, dict):
+        raise CellConfigError(f'{path}: top level must be a mapping')
+    off = d.get('sync_offset')
+    if not isinstance(off, dict):
+        raise CellConfigError('sync_offset must be a mapping with xyz_m and rpy_rad')
+    return CellConfig(
+        leader=_placement(d.get('leader'), 'leader'),
+        follower=_placement(d.get('follower'), 'follower'),
+        sync_offset=pose_from_xyz_rpy(_vec(off, 'xyz_m', 'sync_offset'),
+                                      _vec(off, 'rpy_rad', 'sync_offset')),
+    )
+
+
+DEG = math.pi / 180.0

@@ -1,0 +1,123 @@
+"""Rigid transforms: rotations, quaternions, roll-pitch-yaw (thesis 3.44-3.46), poses.
+
+Conventions: quaternions are (x, y, z, w) as in geometry_msgs; homogeneous transforms are
+4x4 numpy arrays; rpy follows URDF (fixed axes x, y, z = R_z(yaw) R_y(pitch) R_x(roll)).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+class TransformError(ValueError):
+    """A rotation or quaternion input is not valid (NaN, zero norm, not orthonormal)."""
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """Return the 3x3 cross-product matrix [v]x such that [v]x w = v x w."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def rot_x(a: float) -> np.ndarray:
+    """Rotation about x by `a` [rad]."""
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def rot_y(a: float) -> np.ndarray:
+    """Rotation about y by `a` [rad]."""
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def rot_z(a: float) -> np.ndarray:
+    """Rotation about z by `a` [rad]."""
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def rpy_to_matrix(rpy: np.ndarray) -> np.ndarray:
+    """URDF rpy [rad] (roll about x, pitch about y, yaw about z, fixed axes) to R."""
+    return rot_z(rpy[2]) @ rot_y(rpy[1]) @ rot_x(rpy[0])
+
+
+def pose(xyz: np.ndarray, rotation: np.ndarray | None = None) -> np.ndarray:
+    """Build a 4x4 homogeneous transform from a translation [m] and a 3x3 rotation."""
+    T = np.eye(4)
+    T[:3, 3] = xyz
+    if rotation is not None:
+        T[:3, :3] = rotation
+    return T
+
+
+def pose_from_xyz_rpy(xyz: np.ndarray, rpy: np.ndarray) -> np.ndarray:
+    """4x4 transform from xyz [m] and URDF rpy [rad]."""
+    return pose(np.asarray(xyz, dtype=float), rpy_to_matrix(np.asarray(rpy, dtype=float)))
+
+
+def invert(T: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid 4x4 transform."""
+    Ti = np.eye(4)
+    R = T[:3, :3]
+    Ti[:3, :3] = R.T
+    Ti[:3, 3] = -R.T @ T[:3, 3]
+    return Ti
+
+
+def quat_to_matrix(q_xyzw: np.ndarray, *, tol: float = 1e-3) -> np.ndarray:
+    """Unit quaternion (x, y, z, w) to a rotation matrix.
+
+    Raises:
+        TransformError: the quaternion has NaN/inf or its norm is off 1 by more than `tol`
+            (an unnormalised quaternion is a bug upstream; it is not silently fixed).
+    """
+    q = np.asarray(q_xyzw, dtype=float)
+    if q.shape != (4,) or not np.all(np.isfinite(q)):
+        raise TransformError(f'quaternion must be 4 finite numbers, got {q_xyzw!r}')
+    n = float(np.linalg.norm(q))
+    if abs(n - 1.0) > tol:
+        raise TransformError(f'quaternion is not normalised: |q| = {n:.6f}')
+    x, y, z, w = q / n
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def matrix_to_quat(R: np.ndarray) -> np.ndarray:
+    """Rotation matrix to a unit quaternion (x, y, z, w) with w >= 0 (Shepperd's method)."""
+    m = R
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0.0:
+        s = math.sqrt(tr + 1.0) * 2.0
+        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2.0
+        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2.0
+        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+    else:
+        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2.0
+        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
+    qa = np.array(q)
+    qa /= np.linalg.norm(qa)
+    return -qa if qa[3] < 0.0 else qa
+
+
+def matrix_to_rpy_thesis(R: np.ndarray) -> np.ndarray:
+    """Roll-pitch-yaw Phi = (phi, theta, psi) of R = Rz(phi) Ry(theta) Rx(psi) (3.44-3.45)."""
+    psi = math.atan2(R[2, 1], R[2, 2])
+    phi = math.atan2(R[1, 0], R[0, 0])
+    theta = math.atan2(-R[2, 0], math.cos(phi) * R[0, 0] + math.sin(phi) * R[1, 0])
+    return np.array([phi, theta, psi])
+
+
+def rotation_angle(R: np.ndarray) -> float:
+    """Angle [rad] of the rotation R (geodesic distance to identity), robust near 0 and pi."""
+    c = (np.trace(R) - 1.0) * 0.5
+    s = 0.5 * np.linalg.norm([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    return math.atan2(s, min(1.0, max(-1.0, c)))
