@@ -21,6 +21,8 @@ def _tree(src: str, dst_root: str) -> list[tuple[str, list[str]]]:
 # Console scripts are added by the issue that builds each executable.
 CONSOLE_SCRIPTS: list[str] = [
     'cell = cell.cli:main',
+    'cell_record = cell.record_node:main',
+    'leader_replay = leader_sim.replay_node:main',
 ]
 
 setup(

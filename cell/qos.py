@@ -1,0 +1,43 @@
+"""QoS profiles of the topic contract (keys used in cell.topics.CONTRACT).
+
+| key | reliability | history | durability | why |
+|---|---|---|---|---|
+| stream | reliable | keep last 100 | volatile | 1 kHz state/command streams: depth 100 survives a 100 ms stall of a reader without loss (depth 10 loses on > 10 ms stalls, NOTES.md) |
+| latest | reliable | keep last 10 | volatile | camera frames, markers, teleop, diagnostics: only recent samples matter |
+| clock | reliable | keep last 100 | volatile | /clock; a reliable writer also matches rclpy's best-effort TimeSource reader |
+"""  # noqa: E501
+
+from __future__ import annotations
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from cell.topics import BY_NAME
+
+PROFILES: dict[str, QoSProfile] = {
+    'stream': QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE),
+    'latest': QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE),
+    'clock': QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE),
+}
+
+
+def qos_for(topic: str) -> QoSProfile:
+    """The QoS profile of a contract topic (relative name)."""
+    return PROFILES[BY_NAME[topic].qos]
+
+
+def offered_qos_yaml(key: str) -> str:
+    """The rosbag2 `offered_qos_profiles` YAML of a profile key (for bags we write)."""
+    from cell.bag import QosProfile, qos_profiles_to_yaml
+
+    p = PROFILES[key]
+    return qos_profiles_to_yaml([QosProfile(
+        history='keep_last', depth=int(p.depth),
+        reliability='reliable' if p.reliability == ReliabilityPolicy.RELIABLE else 'best_effort',
+        durability='volatile' if p.durability == DurabilityPolicy.VOLATILE
+        else 'transient_local')])
