@@ -1,0 +1,387 @@
+"""Rigid-body integrator of a KR16: Pinocchio ABA, friction, torque saturation, limit stops.
+
+Shared by the follower plant (plant_sim) and the simulated leader arm (leader_sim): node
+packages never import each other, so the one integrator lives here.
+
+Equation of motion (joint space, world gravity):
+
+    M(q) q̈ + h(q, q̇) = τ_m + τ_f(q̇) + τ_s(q, q̇)
+
+with τ_m = clip(τ_cmd, -τ_max, τ_max) the motor torque saturated at the URDF effort limits,
+τ_f = -b q̇ - τ_c tanh(q̇ / v_s) viscous plus (optional) smoothed Coulomb friction, and
+τ_s the joint-limit stops: beyond a position limit a stiff spring-damper pushes back,
+never pulls (τ_s = -max(0, k e + c q̇) past the upper limit, e = q - q_max, mirrored at
+the lower one). q̈ comes from Pinocchio's ABA (`pin.aba`) on a private `Data`, so the
+integrator never disturbs the RobotModel's own cached kinematics.
+
+Integrator: classical RK4 on x = (q, q̇) with the torque held over the step (zero-order
+hold of the command). Chosen by measurement (KR16 follower model with the 3 kg camera,
+no friction, zero torque, gravity only; reference RK4 at 0.1 ms; 2 shared cores,
+Python 3.11):
+
+    ==========================  ===============  ==================  ===============
+    integrator, dt              |ΔE| over 2 s    |ΔE| over 20 s      |q - q_ref| 2 s
+    ==========================  ===============  ==================  ===============
+    semi-implicit Euler, 1 ms   2.8 J            1.7e3 J (drifts)    3.9 rad
+    semi-implicit Euler, 0.5 ms 1.4 J            3.8e3 J (drifts)    1.8 rad
+    RK4, 1 ms                   3.9e-7 J         1.5e-4 J            5.8e-8 rad
+    ==========================  ===============  ==================  ===============
+
+(free swing from rest at q = (0.2, -0.3, 0.5, 0.3, 0.5, 0) rad, total energy 1381 J, no
+joint limits; the arm falls through, so the motion is chaotic and the Euler errors grow).
+On the 0.6 s swing inside the limits of test_dynamics.py: RK4 3e-9 J, Euler 9e-3 J.
+Semi-implicit Euler is *not* symplectic for q-dependent M(q) in (q, q̇) coordinates and
+drifts; RK4 is six to seven orders of magnitude more accurate at 1 ms. Cost per step
+(bench/bench_plant.py; 4 ABA + numpy glue): ≈ 80 µs median against ≈ 30 µs for Euler on
+the 2 shared, loaded cores, i.e. < 10 % of the 1 ms plant period and small against one
+DDS round trip (≈ 0.5 ms, NOTES.md). RK4 is the default; `integrator=
+'semi_implicit_euler'` stays available for comparisons and benchmarks.
+
+Stiff terms and stability: the limit-stop spring and damper are set per joint from a
+natural frequency ω_s and damping ratio ζ_s scaled by the *smallest effective inertia*
+of that joint over the workspace, I_i = 1 / max_q (M⁻¹(q))_ii (sampled once at
+construction): k_i = I_i ω_s², c_i = 2 ζ_s I_i ω_s. So a stop never rings faster than
+ω_s anywhere, and `max_stable_dt_s()` gives the step below which RK4 (real-axis bound
+2.78, imaginary-axis bound 2.83) stays stable with the chosen friction and stops. The
+defaults (ω_s = 1000 rad/s, ζ_s = 1) allow dt ≤ 1.4 ms.
+
+Everything is deterministic: no randomness, no threads, a fixed sequence of floating
+point operations.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import math
+from typing import NamedTuple
+
+import numpy as np
+import pinocchio as pin
+
+from cell.core.robot import RobotModel
+
+INTEGRATORS = ('rk4', 'semi_implicit_euler')
+# RK4 stability bounds |λ dt| on the negative real axis and on the imaginary axis.
+_RK4_REAL_BOUND = 2.78
+_RK4_IMAG_BOUND = 2.82
+
+
+class DynamicsError(ValueError):
+    """A dynamics setting or input is invalid (named in the message)."""
+
+
+def _six(name: str, value: object, *, nonneg: bool = True) -> tuple[float, ...]:
+    try:
+        arr = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise DynamicsError(f'{name} must be 6 numbers, got {value!r}') from exc
+    if arr.size == 1:
+        arr = np.full(6, float(arr[0]))
+    if arr.shape != (6,) or not np.all(np.isfinite(arr)):
+        raise DynamicsError(f'{name} must be 6 finite numbers, got {value!r}')
+    if nonneg and np.any(arr < 0.0):
+        raise DynamicsError(f'{name} must be >= 0, got {value!r}')
+    return tuple(float(x) for x in arr)
+
+
+@dataclass(frozen=True)
+class DynamicsConfig:
+    """Friction, saturation, limit stops and integrator of `RigidBodyDynamics`.
+
+    Attributes:
+        integrator: 'rk4' (default, see the module docstring) or 'semi_implicit_euler'.
+        viscous_nm_s_per_rad: viscous friction b per joint [N m s/rad] (a scalar is
+            broadcast to all six joints).
+        coulomb_nm: Coulomb friction τ_c per joint [N m] (0 = off).
+        coulomb_smoothing_rad_s: velocity scale v_s of the tanh smoothing [rad/s].
+        limit_stop_omega_rad_s: natural frequency ω_s of the joint-limit stops [rad/s].
+        limit_stop_damping_ratio: damping ratio ζ_s of the stops [-].
+        saturate: clip commanded torques at the URDF effort limits.
+        effort_scale: fraction of the URDF effort limits used as the saturation level.
+    """
+
+    integrator: str = 'rk4'
+    viscous_nm_s_per_rad: tuple[float, ...] = (4.0, 4.0, 2.0, 0.2, 0.2, 0.02)
+    coulomb_nm: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    coulomb_smoothing_rad_s: float = 0.5
+    limit_stop_omega_rad_s: float = 1000.0
+    limit_stop_damping_ratio: float = 1.0
+    saturate: bool = True
+    effort_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        """Validate every field, naming the bad one."""
+        if self.integrator not in INTEGRATORS:
+            raise DynamicsError(f'integrator must be one of {INTEGRATORS}, '
+                                f'got {self.integrator!r}')
+        object.__setattr__(self, 'viscous_nm_s_per_rad',
+                           _six('viscous_nm_s_per_rad', self.viscous_nm_s_per_rad))
+        object.__setattr__(self, 'coulomb_nm', _six('coulomb_nm', self.coulomb_nm))
+        for name in ('coulomb_smoothing_rad_s', 'limit_stop_omega_rad_s', 'effort_scale'):
+            val = getattr(self, name)
+            if not (isinstance(val, (int, float)) and math.isfinite(val) and val > 0.0):
+                raise DynamicsError(f'{name} must be a finite number > 0, got {val!r}')
+        z = self.limit_stop_damping_ratio
+        if not (isinstance(z, (int, float)) and math.isfinite(z) and z >= 0.0):
+            raise DynamicsError(f'limit_stop_damping_ratio must be >= 0, got {z!r}')
+        if not isinstance(self.saturate, bool):
+            raise DynamicsError(f'saturate must be a bool, got {self.saturate!r}')
+
+    @classmethod
+    def from_dict(cls, d: dict | None, where: str = 'dynamics') -> DynamicsConfig:
+        """Build from a mapping of field names (unknown keys are an error naming them)."""
+        d = dict(d or {})
+        names = set(cls.__dataclass_fields__)
+        bad = sorted(set(d) - names)
+        if bad:
+            raise DynamicsError(f'{where}: unknown field(s) {bad}; known: {sorted(names)}')
+        for key in ('viscous_nm_s_per_rad', 'coulomb_nm'):
+            if key in d and isinstance(d[key], list):
+                d[key] = tuple(d[key])
+        try:
+            return cls(**d)
+        except DynamicsError as exc:
+            raise DynamicsError(f'{where}.{exc}') from exc
+
+
+class DynamicsStep(NamedTuple):
+    """One integration step from (q_k, q̇_k) at t_k to (q_k+1, q̇_k+1) at t_k + dt.
+
+    Attributes:
+        q: joint positions after the step [rad].
+        v: joint velocities after the step [rad/s].
+        qdd: joint accelerations at the *start* of the step (t_k) [rad/s^2], so that
+            M(q_k) qdd + h(q_k, q̇_k) = tau_motor + tau_friction + tau_stop.
+        tau_motor: applied (saturated) motor torque, held over the step [N m].
+        tau_friction: friction torque at the start of the step [N m].
+        tau_stop: joint-limit stop torque at the start of the step [N m].
+        saturated: (6,) bool, which joints were clipped at their effort limit.
+    """
+
+    q: np.ndarray
+    v: np.ndarray
+    qdd: np.ndarray
+    tau_motor: np.ndarray
+    tau_friction: np.ndarray
+    tau_stop: np.ndarray
+    saturated: np.ndarray
+
+
+@dataclass
+class _Gains:
+    b: np.ndarray
+    tc: np.ndarray
+    inv_vs: float
+    k: np.ndarray
+    c: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    effort: np.ndarray
+    coulomb: bool = field(default=False)
+
+
+def min_effective_inertia(robot: RobotModel, *, samples: int = 256,
+                          seed: int = 0) -> np.ndarray:
+    """Smallest effective inertia 1 / max_q (M⁻¹(q))_ii per joint [kg m^2].
+
+    Sampled deterministically (seeded) over the joint position limits; A1 does not change
+    M, so it is kept at 0. Used to scale the limit-stop stiffness and the stability bound.
+    """
+    model = robot.model
+    data = model.createData()
+    rng = np.random.default_rng(seed)
+    lo, hi = robot.limits.lower, robot.limits.upper
+    worst = np.zeros(robot.nq)
+    qs = rng.uniform(lo, hi, (samples, robot.nq))
+    qs[:, 0] = 0.0
+    for q in qs:
+        pin.computeMinverse(model, data, q)
+        Minv = np.triu(data.Minv)
+        worst = np.maximum(worst, np.diag(Minv))
+    return 1.0 / worst
+
+
+class RigidBodyDynamics:
+    """State (q, q̇) of one KR16 and its integration under held torques.
+
+    Args:
+        robot: the robot model (payloads must be added *before* construction).
+        config: friction, saturation, stops and integrator.
+        q0: initial joint positions [rad].
+        v0: initial joint velocities [rad/s] (default zero).
+    """
+
+    def __init__(self, robot: RobotModel, config: DynamicsConfig | None = None, *,
+                 q0: np.ndarray, v0: np.ndarray | None = None) -> None:
+        self.robot = robot
+        self.config = config if config is not None else DynamicsConfig()
+        self._model = robot.model
+        self._data = robot.model.createData()
+        self.inertia_min = min_effective_inertia(robot)
+        cfg = self.config
+        w, z = cfg.limit_stop_omega_rad_s, cfg.limit_stop_damping_ratio
+        self._g = _Gains(
+            b=np.array(cfg.viscous_nm_s_per_rad), tc=np.array(cfg.coulomb_nm),
+            inv_vs=1.0 / cfg.coulomb_smoothing_rad_s,
+            k=self.inertia_min * w * w, c=2.0 * z * self.inertia_min * w,
+            lower=robot.limits.lower.copy(), upper=robot.limits.upper.copy(),
+            effort=robot.limits.effort * cfg.effort_scale,
+            coulomb=bool(np.any(np.array(cfg.coulomb_nm) > 0.0)))
+        self._rk4 = cfg.integrator == 'rk4'
+        self._neg_b = -self._g.b
+        self._neg_effort = -self._g.effort
+        self._lower_l = self._g.lower.tolist()
+        self._upper_l = self._g.upper.tolist()
+        self._k_l = self._g.k.tolist()
+        self._c_l = self._g.c.tolist()
+        self.reset(q0, v0)
+
+    # -- state ------------------------------------------------------------------------------
+
+    @property
+    def q(self) -> np.ndarray:
+        """Joint positions [rad] (a copy)."""
+        return self._q.copy()
+
+    @property
+    def v(self) -> np.ndarray:
+        """Joint velocities [rad/s] (a copy)."""
+        return self._v.copy()
+
+    @property
+    def stop_stiffness_nm_per_rad(self) -> np.ndarray:
+        """Limit-stop spring k per joint [N m/rad]."""
+        return self._g.k.copy()
+
+    @property
+    def stop_damping_nm_s_per_rad(self) -> np.ndarray:
+        """Limit-stop damper c per joint [N m s/rad]."""
+        return self._g.c.copy()
+
+    @property
+    def effort_limit_nm(self) -> np.ndarray:
+        """Saturation level per joint [N m]."""
+        return self._g.effort.copy()
+
+    def reset(self, q: np.ndarray, v: np.ndarray | None = None) -> None:
+        """Set the state; raise DynamicsError unless q, v are finite 6-vectors."""
+        q = np.array(q, dtype=float)
+        v = np.zeros(self.robot.nq) if v is None else np.array(v, dtype=float)
+        for name, x in (('q', q), ('v', v)):
+            if x.shape != (self.robot.nq,) or not np.all(np.isfinite(x)):
+                raise DynamicsError(f'{name} must be {self.robot.nq} finite numbers, '
+                                    f'got {x!r}')
+        self._q, self._v = q, v
+
+    def max_stable_dt_s(self) -> float:
+        """Largest step [s] for which the chosen integrator is stable on the stiff terms.
+
+        The stiffest joint-local terms are the stop spring (oscillatory, ω_s) and the
+        damping slope b + c + τ_c / v_s over the smallest effective inertia (real axis).
+        """
+        g = self._g
+        slope = (g.b + g.c + g.tc * g.inv_vs) / self.inertia_min
+        omega = np.sqrt(g.k / self.inertia_min)
+        if self._rk4:
+            return float(min(_RK4_REAL_BOUND / slope.max(), _RK4_IMAG_BOUND / omega.max()))
+        # Semi-implicit Euler: real-axis bound 2 / λ, oscillator bound 2 / ω (undamped).
+        return float(min(2.0 / slope.max(), 2.0 / omega.max()))
+
+    # -- torques -----------------------------------------------------------------------------
+
+    def saturate(self, tau_nm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Clip a torque command at the effort limits: (tau_motor, saturated mask)."""
+        tau = np.asarray(tau_nm, dtype=float)
+        if tau.shape != (self.robot.nq,) or not math.isfinite(float(tau @ tau)):
+            raise DynamicsError(f'tau must be {self.robot.nq} finite numbers, got {tau_nm!r}')
+        if not self.config.saturate:
+            return tau.copy(), np.zeros(self.robot.nq, dtype=bool)
+        e = self._g.effort
+        tau_m = np.minimum(np.maximum(tau, self._neg_effort), e)
+        return tau_m, tau_m != tau
+
+    def friction_torque(self, v: np.ndarray) -> np.ndarray:
+        """τ_f = -b q̇ - τ_c tanh(q̇ / v_s) [N m]."""
+        tau = self._neg_b * v
+        if self._g.coulomb:
+            tau -= self._g.tc * np.tanh(v * self._g.inv_vs)
+        return tau
+
+    def stop_torque(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Joint-limit stop torque [N m]: a push-only spring-damper beyond each limit."""
+        tau = np.zeros(self.robot.nq)
+        self._add_stop(q, v, tau)
+        return tau
+
+    def _add_stop(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> None:
+        """Add the stop torque to tau in place (a Python-level scan: cheaper than numpy)."""
+        ql = q.tolist()
+        lo, hi = self._lower_l, self._upper_l
+        for i in range(len(ql)):
+            x = ql[i]
+            if x > hi[i]:
+                f = self._k_l[i] * (x - hi[i]) + self._c_l[i] * float(v[i])
+                if f > 0.0:
+                    tau[i] -= f
+            elif x < lo[i]:
+                f = self._k_l[i] * (lo[i] - x) - self._c_l[i] * float(v[i])
+                if f > 0.0:
+                    tau[i] += f
+
+    def acceleration(self, q: np.ndarray, v: np.ndarray, tau_motor: np.ndarray) -> np.ndarray:
+        """Joint acceleration [rad/s^2] (ABA) under motor torque + friction + stops."""
+        return self._acc(q, v, tau_motor).copy()
+
+    def _acc(self, q: np.ndarray, v: np.ndarray, tau_motor: np.ndarray) -> np.ndarray:
+        tau = tau_motor + self.friction_torque(v)
+        self._add_stop(q, v, tau)
+        return pin.aba(self._model, self._data, q, v, tau)
+
+    def _deriv(self, x: np.ndarray, tau_motor: np.ndarray) -> np.ndarray:
+        """ẋ = (q̇, q̈) of the stacked state x = (q, q̇)."""
+        n = self.robot.nq
+        q, v = x[:n], x[n:]
+        return np.concatenate((v, self._acc(q, v, tau_motor)))
+
+    # -- integration -------------------------------------------------------------------------
+
+    def step(self, tau_nm: np.ndarray, dt_s: float) -> DynamicsStep:
+        """Advance the state by dt_s [s] under the torque command tau_nm [N m], held.
+
+        Raises:
+            DynamicsError: tau is not 6 finite numbers, dt_s is not > 0, or the state
+                became non-finite (a diverged integration is never returned silently).
+        """
+        if not (dt_s > 0.0 and math.isfinite(dt_s)):
+            raise DynamicsError(f'dt_s must be > 0, got {dt_s!r}')
+        tau_m, sat = self.saturate(tau_nm)
+        n = self.robot.nq
+        q, v = self._q, self._v
+        tf = self.friction_torque(v)
+        ts = np.zeros(n)
+        self._add_stop(q, v, ts)
+        a1 = pin.aba(self._model, self._data, q, v, tau_m + tf + ts).copy()
+        if self._rk4:
+            x = np.concatenate((q, v))
+            k1 = np.concatenate((v, a1))
+            h = 0.5 * dt_s
+            k2 = self._deriv(x + h * k1, tau_m)
+            k3 = self._deriv(x + h * k2, tau_m)
+            k4 = self._deriv(x + dt_s * k3, tau_m)
+            x_new = x + (dt_s / 6.0) * (k1 + k4 + 2.0 * (k2 + k3))
+            q_new, v_new = x_new[:n], x_new[n:]
+        else:
+            v_new = v + dt_s * a1
+            q_new = q + dt_s * v_new
+        if not (math.isfinite(float(q_new @ q_new)) and math.isfinite(float(v_new @ v_new))):
+            raise DynamicsError(f'integration diverged at q={q!r}, v={v!r}, tau={tau_m!r}, '
+                                f'dt_s={dt_s} (max stable dt {self.max_stable_dt_s():.2e} s)')
+        self._q, self._v = q_new, v_new
+        return DynamicsStep(q_new.copy(), v_new.copy(), a1, tau_m, tf, ts, sat)
+
+    def energy_j(self, q: np.ndarray | None = None, v: np.ndarray | None = None) -> float:
+        """Kinetic + potential energy [J] (potential zero at the world origin height)."""
+        q = self._q if q is None else q
+        v = self._v if v is None else v
+        return float(pin.computeKineticEnergy(self._model, self._data, q, v)
+                     + pin.computePotentialEnergy(self._model, self._data, q))

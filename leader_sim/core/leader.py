@@ -1,0 +1,173 @@
+"""The simulated leader arm: a KR16 with a deliberately soft PD following an operator path.
+
+Thesis ch. 7: "the leader is fitted with a badly tuned PD controller such that we can see
+that the follower is actually tracking the leader". The leader is a KR16 (the RobotModel
+of the cell's leader placement) integrated by `cell.core.dynamics` (ABA, friction,
+saturation, limit stops), driven by a task-space resolved-acceleration PD:
+
+    U_p = f ẍ_d + k_p e_p + k_d (ẋ_d − ẋ),       e_p = p_d − p
+    U_o = f α_d + k_po e_o + k_do (ω_d − ω),     e_o = log(R_d Rᵀ) (world rotation vector)
+    τ   = M (J⁺ (U − J̇q̇) − k_j q̇) + h − τ_f(q̇),   J⁺ = Jᵀ (J Jᵀ + λ I)⁻¹
+
+(−τ_f: the arm's own viscous/Coulomb friction compensated, LeaderConfig.
+friction_compensation; the PD is soft, not the model.)
+
+Task space rather than joint PD via IK: no IK branch switching along the path and no blow
+up of the IK joint velocities near the singular poses the thesis paths pass through (7.1);
+the damped least-squares inverse (λ = 1e-3, ch. 7) keeps τ finite there. With f = 0 (the
+default) the error obeys ë + k_d ė + k_p e = ẍ_d, so the leader lags its path by about
+|ẍ_d| / |k_p − ω² + i k_d ω| at path frequency ω: a few cm for the default figure eight with
+k_p = 16 /s², k_d = 5 /s — visible, bounded, and it converges when the path holds still.
+
+The leader starts at rest at the thesis IK solution (elbow choice of LeaderConfig) of the
+path's initial pose, so the initial error is zero.
+
+`step(t, dt)` returns the state *at t* — joint positions, velocities and the motor torque
+applied over [t, t + dt] — and the actual tool ToolState at t: pose, twist J q̇ and
+acceleration J q̈ + J̇q̇ with q̈ the ABA acceleration under that torque; then it integrates
+to t + dt. This is what the leader publishes on leader/joint_states and leader/ee_*.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple, Protocol
+
+import numpy as np
+import pinocchio as pin
+
+from cell.core.dynamics import RigidBodyDynamics
+from cell.core.initial_pose import initial_configuration
+from cell.core.robot import RobotModel
+from cell.core.sync_reference import ToolState
+from cell.core.transforms import pose as make_pose
+from leader_sim.core.config import LeaderConfig
+from leader_sim.core.errors import LeaderSimError
+
+
+class PathLike(Protocol):
+    """Anything with a ToolState at time t (ToolPath, TwistTeleop)."""
+
+    def state(self, t_s: float) -> ToolState:
+        """Ideal tool state at t_s [s]."""
+        ...
+
+
+class LeaderStep(NamedTuple):
+    """Leader state at t_s (before integrating to t_s + dt).
+
+    Attributes:
+        t_s: time [s].
+        q: joint positions [rad].
+        v: joint velocities [rad/s].
+        effort_nm: motor torque applied over [t, t + dt] (saturated) [N m].
+        tool: actual tool state (world): pose, J q̇, J q̈ + J̇q̇.
+        reference: the path's ideal tool state at t_s.
+        saturated: (6,) bool, joints at their effort limit.
+        position_error_m: |p_d − p| [m].
+        rotation_error_rad: |log(R_d Rᵀ)| [rad].
+    """
+
+    t_s: float
+    q: np.ndarray
+    v: np.ndarray
+    effort_nm: np.ndarray
+    tool: ToolState
+    reference: ToolState
+    saturated: np.ndarray
+    position_error_m: float
+    rotation_error_rad: float
+
+
+def _clip_norm(x: np.ndarray, limit: float) -> np.ndarray:
+    n = math.sqrt(float(x @ x))
+    return x * (limit / n) if n > limit else x
+
+
+class LeaderArm:
+    """A KR16 following an operator path with a soft task-space PD (module docstring).
+
+    Args:
+        robot: the leader's RobotModel (cell leader placement; ee frame = the path's frame,
+            tool0 in config/cell.yaml). A payload of config.payload_kg is added to it.
+        path: the operator path (ToolPath or TwistTeleop).
+        config: gains, dynamics, initial elbow.
+        t0_s: start time [s].
+        q0: initial joint positions [rad] (default: thesis IK of the path pose at t0_s).
+    """
+
+    def __init__(self, robot: RobotModel, path: PathLike, config: LeaderConfig | None = None,
+                 *, t0_s: float = 0.0, q0: np.ndarray | None = None) -> None:
+        self.config = config if config is not None else LeaderConfig()
+        self.robot = robot
+        self.path = path
+        cfg = self.config
+        if cfg.payload_kg > 0.0:
+            robot.add_payload(cfg.payload_kg, np.array([0.258, 0.0, 0.0]))
+        if q0 is None:
+            s0 = path.state(t0_s)
+            q0 = initial_configuration(robot, make_pose(s0.position, s0.rotation),
+                                       elbow=cfg.elbow, name='leader initial pose').q
+        self.dynamics = RigidBodyDynamics(robot, cfg.dynamics_config(), q0=q0)
+        self.t_s = float(t0_s)
+        self.steps = 0
+        self.saturated_steps = 0
+        n = robot.nq
+        self._lam = cfg.dls_damping * np.eye(6)
+        self._kp = np.array([cfg.kp_pos_1_s2] * 3 + [cfg.kp_rot_1_s2] * 3)
+        self._kd = np.array([cfg.kd_pos_1_s] * 3 + [cfg.kd_rot_1_s] * 3)
+        self._zeros = np.zeros(n)
+
+    def control(self, t_s: float, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, ToolState,
+                                                                         tuple]:
+        """Torque of the soft PD at (t, q, v): (τ [N m], reference, (kin, e_p, e_o))."""
+        cfg = self.config
+        kin = self.robot.kinematics(q, v)
+        ref = self.path.state(t_s)
+        e_p = ref.position - kin.position
+        e_o = pin.log3(ref.rotation @ kin.rotation.T)
+        de = np.concatenate((ref.linear_velocity, ref.angular_velocity)) - kin.twist
+        e = np.concatenate((e_p, e_o))
+        U = self._kp * e + self._kd * de
+        if cfg.accel_feedforward > 0.0:
+            U += cfg.accel_feedforward * np.concatenate((ref.linear_acceleration,
+                                                         ref.angular_acceleration))
+        U[:3] = _clip_norm(U[:3], cfg.max_accel_m_s2)
+        U[3:] = _clip_norm(U[3:], cfg.max_angular_accel_rad_s2)
+        J = kin.J
+        y = np.linalg.solve(J @ J.T + self._lam, U - kin.dJdq)
+        qdd = J.T @ y - cfg.joint_damping_1_s * v
+        tau = kin.M @ qdd + kin.h
+        if cfg.friction_compensation:
+            tau -= self.dynamics.friction_torque(v)
+        return tau, ref, (kin, e_p, e_o)
+
+    def step(self, t_s: float, dt_s: float | None = None) -> LeaderStep:
+        """Control at t_s, return the state at t_s, integrate to t_s + dt_s (module doc).
+
+        Raises:
+            LeaderSimError: non-finite time or step.
+        """
+        dt = self.config.dt_s if dt_s is None else float(dt_s)
+        if not (np.isfinite(t_s) and dt > 0.0):
+            raise LeaderSimError(f'step needs a finite t_s and dt_s > 0, got {t_s!r}, {dt!r}')
+        q, v = self.dynamics.q, self.dynamics.v
+        tau, ref, (kin, e_p, e_o) = self.control(t_s, q, v)
+        res = self.dynamics.step(tau, dt)
+        acc = kin.J @ res.qdd + kin.dJdq
+        tw = kin.twist
+        tool = ToolState(kin.position.copy(), kin.rotation.copy(), tw[:3].copy(),
+                         tw[3:].copy(), acc[:3], acc[3:])
+        self.t_s = float(t_s) + dt
+        self.steps += 1
+        if res.saturated.any():
+            self.saturated_steps += 1
+        return LeaderStep(float(t_s), q, v, res.tau_motor, tool, ref, res.saturated,
+                          float(np.linalg.norm(e_p)), float(np.linalg.norm(e_o)))
+
+    def tool_state(self, q: np.ndarray, v: np.ndarray, qdd: np.ndarray) -> ToolState:
+        """Tool state of the arm at (q, q̇, q̈): pose, J q̇, J q̈ + J̇q̇ (world frame)."""
+        kin = self.robot.kinematics(q, v)
+        acc = kin.J @ qdd + kin.dJdq
+        return ToolState(kin.position.copy(), kin.rotation.copy(), kin.twist[:3].copy(),
+                         kin.twist[3:].copy(), acc[:3], acc[3:])

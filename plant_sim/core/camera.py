@@ -1,0 +1,124 @@
+"""The simulated obstacle camera: capture rate, latency, noise and dropouts.
+
+Frames are captured at t_k = t0 + k / rate_hz from the ground-truth World *at t_k exactly*
+(the motions are analytic), so the observations do not depend on how often `tick` is
+called. Each frame is released (published) at t_k + latency_s (+ a uniform jitter; frames
+never overtake one another) and every observation is stamped with its capture time t_k,
+so a consumer can estimate obstacle velocities and compensate the latency.
+
+Per frame, in a fixed order from one seeded numpy Generator: the frame-loss draw, the
+jitter draw, then per obstacle (scenario order) a dropout draw, 3 position noise and 3
+rotation noise draws. The noise is Gaussian: p + N(0, σ_p² I) and Exp([N(0, σ_r² I)]×) R
+(a random rotation vector in the world frame). Same seed, same stream of observations.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from cell.core.observation import ObstacleObservation
+from plant_sim.core.config import CameraConfig
+from plant_sim.core.errors import PlantSimError
+from plant_sim.core.world import World
+
+
+class _Frame(NamedTuple):
+    release_s: float
+    stamp_s: float
+    observations: list[ObstacleObservation]
+
+
+def _rotvec_to_matrix(w: np.ndarray) -> np.ndarray:
+    """Exp of a rotation vector [rad] (Rodrigues)."""
+    th = float(np.linalg.norm(w))
+    if th < 1e-12:
+        return np.eye(3)
+    x, y, z = (w / th).tolist()
+    s, c = math.sin(th), math.cos(th)
+    t = 1.0 - c
+    return np.array([[c + t * x * x, t * x * y - s * z, t * x * z + s * y],
+                     [t * x * y + s * z, c + t * y * y, t * y * z - s * x],
+                     [t * x * z - s * y, t * y * z + s * x, c + t * z * z]])
+
+
+class CameraModel:
+    """Camera over a World (module docstring).
+
+    Args:
+        world: the ground truth.
+        config: rate, latency, noise, dropouts, seed.
+    """
+
+    def __init__(self, world: World, config: CameraConfig | None = None) -> None:
+        self.world = world
+        self.config = config if config is not None else CameraConfig()
+        self._rng = np.random.default_rng(self.config.seed)
+        self._k = 0
+        self._pending: deque[_Frame] = deque()
+        self._last_release = -math.inf
+        self._last_tick = -math.inf
+        self.frames_captured = 0
+        self.frames_lost = 0
+        self.frames_released = 0
+        self.observations_dropped = 0
+
+    def capture_time(self, k: int) -> float:
+        """Capture time of frame k [s] (t0 + k / rate, no accumulated rounding)."""
+        return self.config.t0_s + k / self.config.rate_hz
+
+    def _capture(self, t_c: float) -> None:
+        cfg = self.config
+        rng = self._rng
+        lost = rng.random() < cfg.frame_dropout_prob
+        jitter = rng.random() * cfg.latency_jitter_s
+        obs = []
+        for w in self.world.states(t_c):
+            drop = rng.random() < cfg.dropout_prob
+            dp = rng.standard_normal(3) * cfg.position_noise_m
+            dr = rng.standard_normal(3) * cfg.rotation_noise_rad
+            if drop:
+                self.observations_dropped += 1
+                continue
+            T = w.pose.copy()
+            T[:3, 3] += dp
+            if cfg.rotation_noise_rad > 0.0:
+                T[:3, :3] = _rotvec_to_matrix(dr) @ T[:3, :3]
+            obs.append(ObstacleObservation(w.obstacle.id, w.obstacle.shape, T, t_c))
+        self.frames_captured += 1
+        if lost:
+            self.frames_lost += 1
+            return
+        release = max(t_c + cfg.latency_s + jitter, self._last_release)
+        self._last_release = release
+        self._pending.append(_Frame(release, t_c, obs))
+
+    def tick(self, t_s: float) -> list[ObstacleObservation] | None:
+        """Observations released by t_s [s] since the last tick, or None if none were.
+
+        Captures every frame with capture time <= t_s first; returns the observations of all
+        frames whose release time has arrived, in capture order (each stamped with its own
+        capture time). A released frame whose obstacles all dropped out gives []: the camera
+        published an empty frame. A lost frame is never released.
+
+        Raises:
+            PlantSimError: non-finite or decreasing t_s.
+        """
+        if not math.isfinite(t_s):
+            raise PlantSimError(f'camera tick time must be finite, got {t_s!r}')
+        if t_s < self._last_tick:
+            raise PlantSimError(f'camera tick time went back: {t_s} < {self._last_tick}')
+        self._last_tick = t_s
+        eps = 1e-9 / self.config.rate_hz
+        while self.capture_time(self._k) <= t_s + eps:
+            self._capture(self.capture_time(self._k))
+            self._k += 1
+        out: list[ObstacleObservation] | None = None
+        while self._pending and self._pending[0].release_s <= t_s + 1e-12:
+            frame = self._pending.popleft()
+            self.frames_released += 1
+            out = (out or []) + frame.observations
+        return out

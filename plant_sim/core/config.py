@@ -1,0 +1,261 @@
+"""Settings of the follower plant and the simulated camera (config/plant_sim.yaml).
+
+Frozen dataclasses validated in __post_init__; errors name the bad field. Every field has
+a default so the nodes can declare one ROS parameter per field (cell.params). Sections of
+the params file: `plant_sim:` (PlantConfig) and `obstacle_camera:` (CameraConfig); a
+scenario's `camera:` mapping overrides CameraConfig fields by name.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+import math
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from cell.core.dynamics import DynamicsConfig, DynamicsError, INTEGRATORS
+from plant_sim.core.errors import PlantConfigError
+
+MODES = ('lockstep', 'realtime')
+
+
+def _num(obj: object, name: str, *, positive: bool = False, nonneg: bool = False,
+         upper: float | None = None, upper_open: bool = False) -> None:
+    v = getattr(obj, name)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise PlantConfigError(f'{name} must be a finite number, got {v!r}')
+    if positive and not v > 0.0:
+        raise PlantConfigError(f'{name} must be > 0, got {v!r}')
+    if nonneg and not v >= 0.0:
+        raise PlantConfigError(f'{name} must be >= 0, got {v!r}')
+    if upper is not None and (v >= upper if upper_open else v > upper):
+        raise PlantConfigError(f'{name} must be {"<" if upper_open else "<="} {upper}, '
+                               f'got {v!r}')
+    object.__setattr__(obj, name, float(v))
+
+
+def _tuple(obj: object, name: str, n: int | None, *, allow_empty: bool = False,
+           nonneg: bool = False) -> None:
+    v = getattr(obj, name)
+    try:
+        t = tuple(float(x) for x in v)
+    except (TypeError, ValueError):
+        raise PlantConfigError(f'{name} must be a list of numbers, got {v!r}') from None
+    if allow_empty and not t:
+        object.__setattr__(obj, name, ())
+        return
+    if (n is not None and len(t) != n) or not all(math.isfinite(x) for x in t):
+        raise PlantConfigError(f'{name} must be {n} finite numbers, got {v!r}')
+    if nonneg and any(x < 0.0 for x in t):
+        raise PlantConfigError(f'{name} must be >= 0, got {v!r}')
+    object.__setattr__(obj, name, t)
+
+
+def _fields_of(obj: object) -> dict[str, Any]:
+    return {f.name: getattr(obj, f.name) for f in fields(obj)}  # type: ignore[arg-type]
+
+
+def _from_dict(cls: type, d: dict | None, where: str) -> Any:
+    d = dict(d or {})
+    names = {f.name for f in fields(cls)}
+    bad = sorted(set(d) - names)
+    if bad:
+        raise PlantConfigError(f'{where}.{bad[0]} is not a {cls.__name__} field (known: '
+                               f'{", ".join(sorted(names))})')
+    for k, v in list(d.items()):
+        if isinstance(v, list):
+            d[k] = tuple(v)
+    try:
+        return cls(**d)
+    except PlantConfigError as exc:
+        raise PlantConfigError(f'{where}.{exc}') from exc
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """The follower plant: integration, faults, dynamics, monitor.
+
+    Attributes:
+        dt_s: plant step [s] (1 kHz).
+        mode: 'lockstep' (wait for the command answering state k) or 'realtime' (wall
+            clock timer, zero-order hold of the latest command).
+        command_timeout_s: a command older than this is stale [s] (realtime: hold; lockstep:
+            a missing command past this is a fault, DESIGN.md 6).
+        brake_after_s: after this long without a fresh command the brakes close [s].
+        brake_latch: once braked, stay braked until `release_brake()` (else a fresh
+            command releases the brakes, so a restarted controller rejoins).
+        hold_damping_1_s: damping of the stale-command hold, τ = g(q) − k M(q) q̇ [1/s].
+        payload_kg: extra point mass on the flange (the camera tool is in the URDF) [kg].
+        initial_q_rad: initial joint positions [rad] (empty: the caller computes them with
+            cell.core.initial_pose from the scenario's follower.initial).
+        integrator, viscous_nm_s_per_rad, coulomb_nm, coulomb_smoothing_rad_s,
+            limit_stop_omega_rad_s, limit_stop_damping_ratio, effort_scale: the
+            cell.core.dynamics.DynamicsConfig of the follower.
+        monitor_self: the clearance monitor checks the non-adjacent self pairs.
+        monitor_leader: the clearance monitor checks the leader arm's capsules.
+        clearance_decimation: per-pair distances every n-th step (the minimum and the
+            collision flag are computed every step) [-].
+    """
+
+    dt_s: float = 0.001
+    mode: str = 'lockstep'
+    command_timeout_s: float = 0.05
+    brake_after_s: float = 0.5
+    brake_latch: bool = False
+    hold_damping_1_s: float = 20.0
+    payload_kg: float = 0.0
+    initial_q_rad: tuple[float, ...] = ()
+    integrator: str = 'rk4'
+    viscous_nm_s_per_rad: tuple[float, ...] = DynamicsConfig.viscous_nm_s_per_rad
+    coulomb_nm: tuple[float, ...] = DynamicsConfig.coulomb_nm
+    coulomb_smoothing_rad_s: float = DynamicsConfig.coulomb_smoothing_rad_s
+    limit_stop_omega_rad_s: float = DynamicsConfig.limit_stop_omega_rad_s
+    limit_stop_damping_ratio: float = DynamicsConfig.limit_stop_damping_ratio
+    effort_scale: float = DynamicsConfig.effort_scale
+    monitor_self: bool = True
+    monitor_leader: bool = True
+    clearance_decimation: int = 1
+
+    def __post_init__(self) -> None:
+        """Validate every field, naming the bad one."""
+        _num(self, 'dt_s', positive=True, upper=0.01)
+        if self.mode not in MODES:
+            raise PlantConfigError(f'mode must be one of {MODES}, got {self.mode!r}')
+        _num(self, 'command_timeout_s', positive=True)
+        _num(self, 'brake_after_s', nonneg=True)
+        _num(self, 'hold_damping_1_s', nonneg=True)
+        _num(self, 'payload_kg', nonneg=True)
+        _tuple(self, 'initial_q_rad', 6, allow_empty=True)
+        for name in ('brake_latch', 'monitor_self', 'monitor_leader'):
+            if not isinstance(getattr(self, name), bool):
+                raise PlantConfigError(f'{name} must be a bool, got {getattr(self, name)!r}')
+        if self.integrator not in INTEGRATORS:
+            raise PlantConfigError(f'integrator must be one of {INTEGRATORS}, got '
+                                   f'{self.integrator!r}')
+        _tuple(self, 'viscous_nm_s_per_rad', 6, nonneg=True)
+        _tuple(self, 'coulomb_nm', 6, nonneg=True)
+        d = self.clearance_decimation
+        if isinstance(d, bool) or not isinstance(d, int) or d < 1:
+            raise PlantConfigError(f'clearance_decimation must be an integer >= 1, got {d!r}')
+        try:
+            self.dynamics_config()
+        except DynamicsError as exc:
+            raise PlantConfigError(str(exc)) from exc
+
+    def dynamics_config(self) -> DynamicsConfig:
+        """The follower's DynamicsConfig."""
+        return DynamicsConfig(
+            integrator=self.integrator, viscous_nm_s_per_rad=self.viscous_nm_s_per_rad,
+            coulomb_nm=self.coulomb_nm, coulomb_smoothing_rad_s=self.coulomb_smoothing_rad_s,
+            limit_stop_omega_rad_s=self.limit_stop_omega_rad_s,
+            limit_stop_damping_ratio=self.limit_stop_damping_ratio,
+            effort_scale=self.effort_scale)
+
+    @classmethod
+    def from_dict(cls, d: dict | None, where: str = 'plant') -> PlantConfig:
+        """Build from a mapping of field names (an unknown key is an error naming it)."""
+        return _from_dict(cls, d, where)
+
+    def with_overrides(self, d: dict | None, where: str = 'plant') -> PlantConfig:
+        """This config with fields overridden by name (validated; errors name the field)."""
+        return _from_dict(PlantConfig, {**_fields_of(self), **dict(d or {})}, where)
+
+    @classmethod
+    def from_params_file(cls, path: str | Path, node: str = 'plant_sim') -> PlantConfig:
+        """Read `<node>: ros__parameters:` (merged over `/**:`) of a ROS params file."""
+        known = {f.name for f in fields(cls)}
+        return cls.from_dict(read_params_file(path, node, known), where=f'{path}:{node}')
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """The simulated obstacle camera.
+
+    Attributes:
+        rate_hz: capture rate [Hz].
+        latency_s: delay from capture to publication [s].
+        latency_jitter_s: extra delay, uniform in [0, jitter] per frame [s] (frames never
+            overtake each other).
+        position_noise_m: standard deviation of the position noise per axis [m].
+        rotation_noise_rad: standard deviation of the rotation noise per axis (a random
+            rotation vector applied in the world frame) [rad].
+        dropout_prob: probability that one obstacle is missing from a frame [-].
+        frame_dropout_prob: probability that a whole frame is lost (nothing published) [-].
+        seed: seed of the camera's numpy Generator (deterministic noise and dropouts).
+        t0_s: time of the first capture [s].
+    """
+
+    rate_hz: float = 30.0
+    latency_s: float = 0.02
+    latency_jitter_s: float = 0.0
+    position_noise_m: float = 0.0005
+    rotation_noise_rad: float = 0.002
+    dropout_prob: float = 0.02
+    frame_dropout_prob: float = 0.0
+    seed: int = 1
+    t0_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        """Validate every field, naming the bad one."""
+        _num(self, 'rate_hz', positive=True, upper=10000.0)
+        for name in ('latency_s', 'latency_jitter_s', 'position_noise_m',
+                     'rotation_noise_rad'):
+            _num(self, name, nonneg=True)
+        _num(self, 'dropout_prob', nonneg=True, upper=1.0)
+        _num(self, 'frame_dropout_prob', nonneg=True, upper=1.0, upper_open=True)
+        _num(self, 't0_s')
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise PlantConfigError(f'seed must be an integer >= 0, got {self.seed!r}')
+
+    @property
+    def period_s(self) -> float:
+        """Capture period 1 / rate_hz [s]."""
+        return 1.0 / self.rate_hz
+
+    @classmethod
+    def from_dict(cls, d: dict | None, where: str = 'camera') -> CameraConfig:
+        """Build from a mapping of field names, e.g. a scenario's `camera:` section."""
+        return _from_dict(cls, d, where)
+
+    def with_overrides(self, d: dict | None, where: str = 'camera') -> CameraConfig:
+        """This config with a scenario's `camera:` fields applied (errors name the field)."""
+        return _from_dict(CameraConfig, {**_fields_of(self), **dict(d or {})}, where)
+
+    @classmethod
+    def from_params_file(cls, path: str | Path, node: str = 'obstacle_camera') -> CameraConfig:
+        """Read `<node>: ros__parameters:` (merged over `/**:`) of a ROS params file."""
+        known = {f.name for f in fields(cls)}
+        return cls.from_dict(read_params_file(path, node, known), where=f'{path}:{node}')
+
+
+def read_params_file(path: str | Path, node: str,
+                     known: set[str] | None = None) -> dict[str, Any]:
+    """The ros__parameters of `node` in a ROS params file, merged over the `/**` section.
+
+    Keys of the shared `/**` section not in `known` (e.g. use_sim_time) are dropped; the
+    node's own section is taken whole.
+
+    Raises:
+        PlantConfigError: unreadable file or a malformed section (the message names it).
+    """
+    try:
+        with open(path, encoding='utf-8') as f:
+            doc = yaml.safe_load(f) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise PlantConfigError(f'cannot read params file {path}: {exc}') from exc
+    if not isinstance(doc, dict):
+        raise PlantConfigError(f'{path}: top level must be a mapping')
+    out: dict[str, Any] = {}
+    for key in ('/**', node, f'/{node}'):
+        sec = doc.get(key)
+        if sec is None:
+            continue
+        if not isinstance(sec, dict) or not isinstance(sec.get('ros__parameters', {}), dict):
+            raise PlantConfigError(f'{path}: {key} must hold a ros__parameters mapping')
+        params = dict(sec.get('ros__parameters') or {})
+        if key == '/**' and known is not None:
+            params = {k: v for k, v in params.items() if k in known}
+        out.update(params)
+    return out
