@@ -1,16 +1,17 @@
-# Cell layout, world frame: z up, floor at z = 0 [m, rad].
+# Cell layout, world frame: z up, floor at z = 0 [m, rad]. Both robots stand on 0.4 m
+# pedestals, so their tools reach down to the floor while the columns stay clear of it.
 # The leader stands at the origin facing +x; the follower faces it across a shared
 # workspace 2.5 m away. Base poses: xyz [m] and rpy [rad] (fixed-axis roll, pitch, yaw).
 leader:
   urdf: robots/kr16.urdf
   capsules: robots/kr16_capsules.yaml
-  base_xyz_m: [0.0, 0.0, 0.0]
+  base_xyz_m: [0.0, 0.0, 0.4]
   base_rpy_rad: [0.0, 0.0, 0.0]
   ee_frame: tool0
 follower:
   urdf: robots/kr16.urdf
   capsules: robots/kr16_capsules.yaml
-  base_xyz_m: [2.5, 0.0, 0.0]
+  base_xyz_m: [2.5, 0.0, 0.4]
   base_rpy_rad: [0.0, 0.0, 3.141592653589793]
   ee_frame: camera
 # Synchronization offset: the desired follower tool pose is T_leader_tool * T_offset.

@@ -19,7 +19,7 @@ import numpy as np
 import pinocchio as pin
 import yaml
 
-from cell.core.transforms import rot_z
+from cell.core.transforms import rot_z, skew
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -276,9 +276,7 @@ class RobotModel:
         jid = int(self._cap_joint[capsule])
         Jj = pin.getJointJacobian(self.model, self.data, jid, LWA)
         r = point_world - self.data.oMi[jid].translation
-        Jv, Jw = Jj[:3], Jj[3:]
-        # [r]x Jw, column-wise cross products r x Jw_k
-        return Jv - np.cross(r, Jw.T).T
+        return Jj[:3] - skew(r) @ Jj[3:]
 
     # -- thesis inverse kinematics (3.2) -------------------------------------------------------
 

@@ -12,6 +12,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from cell.core.transforms import cross3
+
 
 class ToolState(NamedTuple):
     """Pose, twist and acceleration of a tool frame in the world frame.
@@ -43,13 +45,13 @@ def compose_offset(leader: ToolState, offset: np.ndarray) -> ToolState:
     r_w = leader.rotation @ offset[:3, 3]
     w = leader.angular_velocity
     alpha = leader.angular_acceleration
-    w_x_r = np.cross(w, r_w)
+    w_x_r = cross3(w, r_w)
     return ToolState(
         position=leader.position + r_w,
         rotation=leader.rotation @ offset[:3, :3],
         linear_velocity=leader.linear_velocity + w_x_r,
         angular_velocity=w.copy(),
-        linear_acceleration=leader.linear_acceleration + np.cross(alpha, r_w)
-        + np.cross(w, w_x_r),
+        linear_acceleration=leader.linear_acceleration + cross3(alpha, r_w)
+        + cross3(w, w_x_r),
         angular_acceleration=alpha.copy(),
     )

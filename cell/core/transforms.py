@@ -15,6 +15,17 @@ class TransformError(ValueError):
     """A rotation or quaternion input is not valid (NaN, zero norm, not orthonormal)."""
 
 
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product of two 3-vectors.
+
+    numpy 2.4's np.cross costs about 50 us per call on 3-vectors here (it moves axes and
+    broadcasts); this scalar form costs about 4 us. Use it on every hot path.
+    """
+    a0, a1, a2 = a
+    b0, b1, b2 = b
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def skew(v: np.ndarray) -> np.ndarray:
     """Return the 3x3 cross-product matrix [v]x such that [v]x w = v x w."""
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
