@@ -1,0 +1,201 @@
+"""Benchmark: FollowerController.step time (median, p99) at 1 kHz, side by side.
+
+Run: .venv/bin/python bench/bench_controller.py [--ticks 3000]
+
+Cases (one run, interleaved tick by tick so machine load hits all alike):
+
+- free space (avoidance off);
+- full body, 10 obstacles (floor, 4 walls, 5 moving spheres; camera frame every 33 ticks
+  with 20 ms latency, tracked) plus the leader arm (moving, its 5 capsules), self pairs,
+  joint limits, once per distance backend of `follower_controller.core.distance`
+  ('steepest_descent', 'coal') when that module is importable, else with a closed-form
+  capsule/half-space/sphere stand-in (reported as such).
+
+Two reference rows calibrate the machine: the bare task-space computed-torque step of
+NOTES.md (22 µs median on an idle machine; scale the table by measured/22 when the host is
+loaded), and `compose_offset` alone (called once per step by the controller).
+
+The follower follows a scripted joint trajectory through the room (open loop: the timing
+does not depend on the closed-loop outcome) so that several obstacles are inside ρ₀ at
+any time. A pink QP differential-IK step with barriers takes 0.3-1 ms (NOTES.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from typing import NamedTuple
+
+import numpy as np
+import pinocchio as pin
+
+from cell.core.cell_config import load_cell_config
+from cell.core.observation import ObstacleObservation
+from cell.core.obstacles import HalfSpace, Sphere
+from cell.core.robot import load_robot
+from cell.core.sync_reference import compose_offset, ToolState
+from follower_controller.core.config import ControllerConfig
+from follower_controller.core.controller import ControllerInput, FollowerController
+
+Q0 = np.array([0.0, -1.3, 1.6, 0.3, 0.8, 0.2])
+
+
+class _Pairs(NamedTuple):
+    distance: np.ndarray
+    point_robot: np.ndarray
+    point_obstacle: np.ndarray
+    normal: np.ndarray
+    seg_index: np.ndarray
+    obs_index: np.ndarray
+    converged: np.ndarray
+
+
+def closed_form_distance(seg_a, seg_b, radius, obstacles, influence_m=math.inf):
+    """Vectorized capsule vs half-space/sphere distances (stand-in backend)."""
+    S = len(seg_a)
+    out = []
+    for j, ob in enumerate(obstacles):
+        shape, T = ob.shape, ob.pose
+        if isinstance(shape, HalfSpace):
+            n, o = T[:3, 2], T[:3, 3]
+            sa, sb = (seg_a - o) @ n, (seg_b - o) @ n
+            use_a = sa <= sb
+            p = np.where(use_a[:, None], seg_a, seg_b)
+            s = np.minimum(sa, sb)
+            d = s - radius
+            po = p - s[:, None] * n
+            nn = np.broadcast_to(n, (S, 3))
+        else:
+            c, R = T[:3, 3], shape.radius_m
+            ab = seg_b - seg_a
+            u = np.clip(((c - seg_a) * ab).sum(1) / (ab * ab).sum(1), 0.0, 1.0)
+            p = seg_a + u[:, None] * ab
+            diff = p - c
+            L = np.sqrt((diff * diff).sum(1))
+            nn = diff / np.maximum(L, 1e-12)[:, None]
+            d = L - radius - R
+            po = c + R * nn
+        keep = np.flatnonzero(d <= influence_m)
+        if keep.size:
+            out.append((d[keep], p[keep], po[keep], nn[keep], keep, np.full(keep.size, j)))
+    if not out:
+        z = np.zeros((0, 3))
+        return _Pairs(np.zeros(0), z, z, z, np.zeros(0, int), np.zeros(0, int),
+                      np.zeros(0, bool))
+    cols = [np.concatenate(c) for c in zip(*out)]
+    return _Pairs(*cols, np.ones(len(cols[0]), bool))
+
+
+def _pose(p, z=(0.0, 0.0, 1.0)):
+    z = np.asarray(z, float) / np.linalg.norm(z)
+    x = np.cross([0.0, 1.0, 0.0], z)
+    if np.linalg.norm(x) < 1e-6:
+        x = np.array([1.0, 0.0, 0.0])
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack((x, np.cross(z, x), z))
+    T[:3, 3] = p
+    return T
+
+
+def _world(t):
+    """Floor, 4 walls (a room around the follower's workspace), 5 moving spheres."""
+    obs = [(0, HalfSpace(), _pose([0.0, 0.0, 0.0], [0, 0, 1])),
+           (1, HalfSpace(), _pose([1.05, 0.0, 0.0], [1, 0, 0])),
+           (2, HalfSpace(), _pose([3.4, 0.0, 0.0], [-1, 0, 0])),
+           (3, HalfSpace(), _pose([0.0, -0.9, 0.0], [0, 1, 0])),
+           (4, HalfSpace(), _pose([0.0, 0.9, 0.0], [0, -1, 0]))]
+    for i in range(5):
+        c = np.array([1.5 + 0.15 * i, -0.4 + 0.2 * i + 0.1 * math.sin(2 * t + i),
+                      0.9 + 0.25 * math.cos(1.5 * t + i)])
+        obs.append((10 + i, Sphere(0.08 + 0.01 * i), _pose(c)))
+    return obs
+
+
+def _time_cases(cases, ticks):
+    cc = load_cell_config()
+    ctrls, robots = {}, {}
+    for name, cfg, fn in cases:
+        fol, lea = load_robot(cc.follower), load_robot(cc.leader)
+        robots[name] = fol
+        ctrls[name] = FollowerController(cfg, fol, lea, np.eye(4), distance_fn=fn)
+    T0 = next(iter(robots.values())).frame_pose(Q0)
+    times = {name: np.empty(ticks) for name, _, _ in cases}
+    fol = next(iter(robots.values()))
+    extra = {'reference: bare computed-torque step (NOTES.md: 22 us)': np.empty(ticks),
+             'of which compose_offset (cell.core.sync_reference)': np.empty(ticks)}
+    m, d = fol.model, fol.model.createData()
+    lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    lam2 = 1e-6 * np.eye(6)
+    offset = load_cell_config().sync_offset
+    contacts = {name: 0 for name, _, _ in cases}
+    q_l0 = np.array([0.4, -1.2, 1.3, 0.0, 0.6, 0.0])
+    for k in range(ticks):
+        t = k * 1e-3
+        q = Q0 + np.array([0.25 * math.sin(0.7 * t), 0.15 * math.sin(1.1 * t),
+                           0.2 * math.sin(0.9 * t), 0.3 * math.sin(t), 0.3 * math.sin(1.3 * t),
+                           0.2 * math.sin(0.5 * t)])
+        v = np.array([0.175 * math.cos(0.7 * t), 0.165 * math.cos(1.1 * t),
+                      0.18 * math.cos(0.9 * t), 0.3 * math.cos(t), 0.39 * math.cos(1.3 * t),
+                      0.1 * math.cos(0.5 * t)])
+        q_l = q_l0 + np.array([0.2 * math.sin(t), 0.1 * math.sin(0.8 * t), 0.1, 0, 0, 0])
+        v_l = np.array([0.2 * math.cos(t), 0.08 * math.cos(0.8 * t), 0, 0, 0, 0])
+        ref = ToolState(T0[:3, 3] + [-0.1 * math.sin(t), 0.1 * math.sin(0.5 * t), 0.0],
+                        T0[:3, :3], np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
+        frame = None
+        if k % 33 == 0:
+            frame = [ObstacleObservation(i, s, T, t - 0.02) for i, s, T in _world(t - 0.02)]
+        t0 = time.perf_counter()
+        pin.computeAllTerms(m, d, q, v)
+        pin.updateFramePlacement(m, d, fol.ee_id)
+        J = pin.getFrameJacobian(m, d, fol.ee_id, lwa)
+        a = pin.getFrameJacobianTimeVariation(m, d, fol.ee_id, lwa) @ v
+        y = np.linalg.solve(J @ J.T + lam2, np.ones(6) - a)
+        d.M @ (J.T @ y) + d.nle
+        extra['reference: bare computed-torque step (NOTES.md: 22 us)'][k] = (
+            time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        compose_offset(ref, offset)
+        extra['of which compose_offset (cell.core.sync_reference)'][k] = time.perf_counter() - t0
+        for name, _, _ in cases:
+            inp = ControllerInput(t, q, v, ref, leader_q=q_l, leader_v=v_l, obstacles=frame,
+                                  obstacle_fields={12: 'ttc', 13: 'ttc'})
+            t0 = time.perf_counter()
+            out = ctrls[name].step(inp)
+            times[name][k] = time.perf_counter() - t0
+            contacts[name] += out.status.active_contacts > 0
+    times.update(extra)
+    return times, contacts
+
+
+def main() -> None:
+    """Print the benchmark table."""
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument('--ticks', type=int, default=3000)
+    ticks = ap.parse_args().ticks
+    base = dict(joint_limit_avoidance=True)
+    cases = [('free space (avoidance off)', ControllerConfig(avoidance='off', **base), None)]
+    try:
+        from follower_controller.core import distance  # noqa: PLC0415
+        backends = [(b, None) for b in distance.BACKENDS]
+        note = ''
+    except ImportError as exc:
+        backends = [('closed-form stand-in', closed_form_distance)]
+        note = f'follower_controller.core.distance not usable ({exc}); closed-form stand-in'
+    for bname, fn in backends:
+        backend = dict(distance_backend=bname) if fn is None else {}
+        cases.append((f'full body, 10 obstacles + leader, {bname}',
+                      ControllerConfig(avoidance='full_body', **backend, **base), fn))
+    times, contacts = _time_cases(cases, ticks)
+    print(f'{ticks} ticks; {note}' if note else f'{ticks} ticks')
+    print(f'{"case":58s} {"median us":>10s} {"p99 us":>10s} {"contact ticks":>14s}')
+    for name, t in times.items():
+        t = t * 1e6
+        c = contacts.get(name)
+        print(f'{name:58s} {np.median(t):10.1f} {np.percentile(t, 99):10.1f} '
+              f'{"" if c is None else c:>14}')
+
+
+if __name__ == '__main__':
+    main()

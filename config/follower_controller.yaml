@@ -1,0 +1,69 @@
+# follower_controller: synchronization with obstacle avoidance (thesis ch. 6, DESIGN.md 3).
+# Load with: ros2 run leader_follower_cell follower_controller --ros-args --params-file <this>
+# Every field of follower_controller.core.config.ControllerConfig; floats written as 200.0
+# (rclpy types parameters strictly). Units are in the names.
+follower_controller:
+  ros__parameters:
+    # -- task-space gains (scalar: 6.17). ω_n = sqrt(k_p) = 20 rad/s, ζ = k_d / (2 ω_n) = 1:
+    #    critically damped, 5 ms ≪ 1/ω_n = 50 ms, i.e. well below the 1 kHz loop (ω_n dt = 0.02).
+    kp_per_s2: 400.0
+    kd_per_s: 40.0
+    # Orientation (5.18): Φ̈_e = -k_do Φ̇_e - k_po Φ_e (5.17/6.21 print the gains swapped).
+    kpo_per_s2: 400.0
+    kdo_per_s: 40.0
+    # Damped least-squares J⁺ = Jᵀ(JJᵀ + λ²I)⁻¹, λ = 1e-3 as in thesis ch. 7.
+    jacobian_damping: 0.001
+    # B(Φ_e)⁻¹ near θ_e = ±90°: 1/cos θ -> cos θ / max(cos² θ, λ²): exact for |θ_e| < 88.3°.
+    rpy_singularity_damping: 0.03
+    # -- dyssynchrony (2.1): saturated feedback, bounded task accelerations, ramp-in.
+    position_error_max_m: 0.25
+    velocity_error_max_mps: 2.0
+    orientation_error_max_rad: 0.6
+    angular_velocity_error_max_radps: 4.0
+    linear_accel_max_mps2: 100.0
+    angular_accel_max_radps2: 200.0
+    ramp_time_s: 0.5
+    ramp_accel_max_mps2: 2.0
+    ramp_angular_accel_max_radps2: 4.0
+    # Torques are clipped at this fraction of the URDF effort limits (saturated flag).
+    torque_limit_scale: 1.0
+    # -- avoidance: full_body (5.33) | end_effector (thesis 7.2/7.3) | off
+    avoidance: full_body
+    ee_capsule: tool
+    distance_backend: steepest_descent   # steepest_descent (4.15/4.32) | coal
+    field_default: distance              # distance (5.1) | ttc (5.3-5.4), per obstacle id
+    leader_field: distance
+    # Distance field F = η (1/d - 1/ρ₀)/d²: ρ₀ = 0.18 m; η = 0.2 m⁴/s² stops a 1 m/s approach
+    # ~0.13 m from the surface, 2 m/s at ~0.10 m; against a reference far behind a wall
+    # (saturated pull k_p e_max = 100 m/s²) the tool rests ~0.10 m off it.
+    rho0_m: 0.18
+    eta_distance_m4ps2: 0.2
+    # TTC field F = η (1/T_c - 1/T₀)/T_c², T₀ = 0.5 s; guard: a distance field with ρ₀ = 4 cm.
+    ttc0_s: 0.5
+    eta_ttc_m_s: 0.5
+    ttc_guard_rho0_m: 0.04
+    ttc_influence_m: 1.0
+    repulsion_max_mps2: 200.0
+    repulsion_angular_max_radps2: 200.0
+    # Self collision (6.11): non-adjacent capsule pairs and joint-limit repulsion (6.98).
+    self_collision: true
+    self_rho0_m: 0.08
+    self_eta_m4ps2: 0.02
+    leader_avoidance: true
+    joint_limit_avoidance: true
+    joint_limit_rho0_rad: 0.15
+    joint_limit_eta_rad3ps2: 0.01
+    joint_limit_accel_max_radps2: 100.0
+    # -- γ / β (6.47/6.54/6.93): off | velocity (no Ë term, as the thesis runs 7.3) | full
+    gamma_mode: velocity
+    normal_filter_tau_s: 0.005
+    gamma_max_mps2: 50.0
+    contact_force_min_mps2: 0.001
+    contact_merge_angle_rad: 0.2
+    # -- obstacle tracker (velocity from the stamped camera poses, latency compensation)
+    tracker_velocity_tau_s: 0.05
+    tracker_timeout_s: 0.5
+    tracker_max_extrapolation_s: 0.15
+    tracker_max_speed_mps: 10.0
+    # The node declares the leader reference stale after this (then the controller holds).
+    leader_timeout_s: 0.05

@@ -1,0 +1,265 @@
+"""Settings of the follower controller: one frozen dataclass, validated once, here.
+
+The node declares one ROS parameter per field (same name, same type) and builds the config
+with `ControllerConfig.from_dict`; offline tools read `config/follower_controller.yaml`
+with `ControllerConfig.from_params_file`. Units are in the field names (STYLE.md).
+
+Gains are scalars (thesis 6.17: the projection proof needs k_p I, k_d I), and the
+orientation gains follow (5.18): Φ̈_e = -k_do Φ̇_e - k_po Φ_e.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+import math
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+from follower_controller.core.errors import ControllerConfigError
+
+NODE_NAME = 'follower_controller'
+AVOIDANCE_MODES = ('full_body', 'end_effector', 'off')
+DISTANCE_BACKENDS = ('steepest_descent', 'coal')
+FIELDS = ('distance', 'ttc')
+GAMMA_MODES = ('off', 'velocity', 'full')
+# Parameters every ROS node may carry; they are not controller settings.
+_ROS_KEYS = frozenset({'use_sim_time', 'qos_overrides', 'start_type_description_service'})
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """All controller settings (thesis ch. 5-6, DESIGN.md section 3).
+
+    Attributes:
+        kp_per_s2: position stiffness k_p [1/s^2] (5.11, scalar by 6.17).
+        kd_per_s: position damping k_d [1/s].
+        kpo_per_s2: orientation stiffness k_po [1/s^2] (5.18).
+        kdo_per_s: orientation damping k_do [1/s].
+        jacobian_damping: λ of the damped least-squares inverse J⁺ = Jᵀ(JJᵀ + λ²I)⁻¹
+            (thesis ch. 7: 1e-3).
+        rpy_singularity_damping: λ_B of the damped B⁻¹(Φ_e) near θ_e = ±π/2: 1/cos θ is
+            replaced by cos θ / max(cos² θ, λ_B²) (6.28), exact for |cos θ_e| ≥ λ_B.
+        position_error_max_m: the PD feedback sees e saturated to this norm [m].
+        velocity_error_max_mps: the PD feedback sees ė saturated to this norm [m/s].
+        orientation_error_max_rad: the PD feedback sees Φ_e saturated to this norm [rad].
+        angular_velocity_error_max_radps: the PD feedback sees Φ̇_e saturated [rad/s].
+        linear_accel_max_mps2: norm limit of the tracking part of U_p (without W_p) [m/s^2].
+        angular_accel_max_radps2: norm limit of the tracking part of U_o [rad/s^2].
+        ramp_time_s: minimum duration of the ramp-in from the current pose to the
+            reference at start and after a stale reference resumes; 0 disables it [s].
+        ramp_accel_max_mps2: the ramp lasts long enough that its offset acceleration stays
+            below this [m/s^2].
+        ramp_angular_accel_max_radps2: same for the orientation offset [rad/s^2].
+        torque_limit_scale: torques are clipped at this fraction of the URDF effort limits.
+        avoidance: 'full_body' (every capsule, forces mapped by 5.33), 'end_effector' (only
+            the tool capsule's pairs act on the position, thesis 7.2/7.3) or 'off'.
+        ee_capsule: name of the tool/camera capsule used in 'end_effector' mode.
+        distance_backend: obstacle distance backend: 'steepest_descent' (thesis 4.15/4.32)
+            or 'coal' (GJK/EPA).
+        field_default: repulsion field of obstacles without an explicit choice: 'distance'
+            (5.1) or 'ttc' (5.3-5.4).
+        leader_field: repulsion field used for the leader arm's capsules.
+        rho0_m: influence distance ρ₀ of the distance field (5.1) [m].
+        eta_distance_m4ps2: gain η of the distance field; F = η(1/d - 1/ρ₀)/d² [m^4/s^2].
+        ttc0_s: threshold T₀ of the time-to-collision field (5.4) [s].
+        eta_ttc_m_s: gain η of the TTC field; F = η(1/T_c - 1/T₀)/T_c² [m s].
+        ttc_guard_rho0_m: a distance field with this ρ₀ (and eta_distance_m4ps2) backs up the
+            TTC field close to the surface (noise in ḋ); 0 disables it [m].
+        ttc_influence_m: broad-phase range of TTC obstacles (T₀ times the largest closing
+            speed expected) [m].
+        repulsion_max_mps2: norm limit of one pair's repulsion and of W_p [m/s^2].
+        repulsion_angular_max_radps2: norm limit of the mapped torque W_o [rad/s^2].
+        self_collision: avoid non-adjacent capsule pairs (6.11, full-body mode).
+        self_rho0_m: ρ₀ of the self-collision distance field [m].
+        self_eta_m4ps2: η of the self-collision distance field [m^4/s^2].
+        leader_avoidance: treat the leader arm's capsules as obstacles.
+        joint_limit_avoidance: joint-limit repulsion (6.98) added to q̈.
+        joint_limit_rho0_rad: ρ₀ of the joint-limit repulsion [rad].
+        joint_limit_eta_rad3ps2: η of the joint-limit repulsion [rad^3/s^2].
+        joint_limit_accel_max_radps2: per-joint limit of that repulsion [rad/s^2].
+        gamma_mode: feed-forward γ/β of (6.47/6.54, 6.93): 'off', 'velocity' (no Ë term,
+            as the thesis runs 7.3) or 'full'.
+        normal_filter_tau_s: time constant of the low-pass on the finite-difference
+            derivatives of the contact projector [s].
+        gamma_max_mps2: norm limit of γ [m/s^2] (and of β in [rad/s^2]).
+        contact_force_min_mps2: a contact (obstacle, leader or self group) is active when
+            its mapped force exceeds this [m/s^2].
+        contact_merge_angle_rad: contact normals closer than this angle count as one
+            constraint direction (6.10: parallel forces remove one DOF) [rad].
+        tracker_velocity_tau_s: time constant of the obstacle velocity filter [s].
+        tracker_timeout_s: an obstacle unseen for this long is forgotten [s].
+        tracker_max_extrapolation_s: latency compensation extrapolates at most this [s].
+        tracker_max_speed_mps: estimated obstacle speeds are clipped to this [m/s].
+        leader_timeout_s: the node declares the leader reference stale after this [s].
+    """
+
+    kp_per_s2: float = 400.0
+    kd_per_s: float = 40.0
+    kpo_per_s2: float = 400.0
+    kdo_per_s: float = 40.0
+    jacobian_damping: float = 1.0e-3
+    rpy_singularity_damping: float = 0.03
+    position_error_max_m: float = 0.25
+    velocity_error_max_mps: float = 2.0
+    orientation_error_max_rad: float = 0.6
+    angular_velocity_error_max_radps: float = 4.0
+    linear_accel_max_mps2: float = 100.0
+    angular_accel_max_radps2: float = 200.0
+    ramp_time_s: float = 0.5
+    ramp_accel_max_mps2: float = 2.0
+    ramp_angular_accel_max_radps2: float = 4.0
+    torque_limit_scale: float = 1.0
+    avoidance: str = 'full_body'
+    ee_capsule: str = 'tool'
+    distance_backend: str = 'steepest_descent'
+    field_default: str = 'distance'
+    leader_field: str = 'distance'
+    rho0_m: float = 0.18
+    eta_distance_m4ps2: float = 0.2
+    ttc0_s: float = 0.5
+    eta_ttc_m_s: float = 0.5
+    ttc_guard_rho0_m: float = 0.04
+    ttc_influence_m: float = 1.0
+    repulsion_max_mps2: float = 200.0
+    repulsion_angular_max_radps2: float = 200.0
+    self_collision: bool = True
+    self_rho0_m: float = 0.08
+    self_eta_m4ps2: float = 0.02
+    leader_avoidance: bool = True
+    joint_limit_avoidance: bool = True
+    joint_limit_rho0_rad: float = 0.15
+    joint_limit_eta_rad3ps2: float = 0.01
+    joint_limit_accel_max_radps2: float = 100.0
+    gamma_mode: str = 'velocity'
+    normal_filter_tau_s: float = 0.005
+    gamma_max_mps2: float = 50.0
+    contact_force_min_mps2: float = 1.0e-3
+    contact_merge_angle_rad: float = 0.2
+    tracker_velocity_tau_s: float = 0.05
+    tracker_timeout_s: float = 0.5
+    tracker_max_extrapolation_s: float = 0.15
+    tracker_max_speed_mps: float = 10.0
+    leader_timeout_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        """Check every field; the error names the first bad one."""
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.type in ('float', float):
+                if isinstance(value, bool) or not isinstance(value, (int, float)):
+                    raise ControllerConfigError(f.name, value, 'must be a number')
+                if not math.isfinite(value):
+                    raise ControllerConfigError(f.name, value, 'must be finite')
+                object.__setattr__(self, f.name, float(value))
+            elif f.type in ('bool', bool):
+                if not isinstance(value, bool):
+                    raise ControllerConfigError(f.name, value, 'must be true or false')
+            elif f.type in ('str', str) and not isinstance(value, str):
+                raise ControllerConfigError(f.name, value, 'must be a string')
+        positive = ('kp_per_s2', 'kd_per_s', 'kpo_per_s2', 'kdo_per_s', 'jacobian_damping',
+                    'rpy_singularity_damping', 'position_error_max_m',
+                    'velocity_error_max_mps', 'orientation_error_max_rad',
+                    'angular_velocity_error_max_radps', 'linear_accel_max_mps2',
+                    'angular_accel_max_radps2', 'ramp_accel_max_mps2',
+                    'ramp_angular_accel_max_radps2', 'torque_limit_scale', 'rho0_m',
+                    'eta_distance_m4ps2', 'ttc0_s', 'eta_ttc_m_s', 'ttc_influence_m',
+                    'repulsion_max_mps2', 'repulsion_angular_max_radps2', 'self_rho0_m',
+                    'self_eta_m4ps2', 'joint_limit_rho0_rad', 'joint_limit_eta_rad3ps2',
+                    'joint_limit_accel_max_radps2', 'normal_filter_tau_s', 'gamma_max_mps2',
+                    'contact_force_min_mps2', 'tracker_velocity_tau_s', 'tracker_timeout_s',
+                    'leader_timeout_s', 'tracker_max_speed_mps')
+        for name in positive:
+            if not getattr(self, name) > 0.0:
+                raise ControllerConfigError(name, getattr(self, name), 'must be > 0')
+        for name in ('ramp_time_s', 'ttc_guard_rho0_m', 'tracker_max_extrapolation_s'):
+            if getattr(self, name) < 0.0:
+                raise ControllerConfigError(name, getattr(self, name), 'must be >= 0')
+        if self.torque_limit_scale > 1.0:
+            raise ControllerConfigError('torque_limit_scale', self.torque_limit_scale,
+                                        'must be in (0, 1] (fraction of the URDF limits)')
+        if not 0.0 < self.contact_merge_angle_rad < math.pi / 2:
+            raise ControllerConfigError('contact_merge_angle_rad', self.contact_merge_angle_rad,
+                                        'must be in (0, pi/2)')
+        if self.ttc_guard_rho0_m >= self.rho0_m:
+            raise ControllerConfigError('ttc_guard_rho0_m', self.ttc_guard_rho0_m,
+                                        f'must be below rho0_m = {self.rho0_m}')
+        choices = {'avoidance': AVOIDANCE_MODES, 'distance_backend': DISTANCE_BACKENDS,
+                   'field_default': FIELDS, 'leader_field': FIELDS, 'gamma_mode': GAMMA_MODES}
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise ControllerConfigError(name, getattr(self, name),
+                                            f'must be one of {", ".join(allowed)}')
+        if not self.ee_capsule:
+            raise ControllerConfigError('ee_capsule', self.ee_capsule, 'must not be empty')
+
+    # -- construction -----------------------------------------------------------------------
+
+    @classmethod
+    def field_names(cls) -> tuple[str, ...]:
+        """Names of all settings, in declaration order (one ROS parameter each)."""
+        return tuple(f.name for f in fields(cls))
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any] | None = None,
+                  **overrides: Any) -> ControllerConfig:
+        """Build a config from a mapping of field values, then keyword overrides.
+
+        Raises:
+            ControllerConfigError: an unknown key (typo) or a bad value, named.
+        """
+        merged = dict(values or {})
+        merged.update(overrides)
+        known = set(cls.field_names())
+        for key in merged:
+            if key not in known and key not in _ROS_KEYS:
+                raise ControllerConfigError(key, merged[key], 'is not a controller setting')
+        return cls(**{k: v for k, v in merged.items() if k in known})
+
+    @classmethod
+    def from_params_file(cls, path: str | Path, *, node_name: str = NODE_NAME,
+                         **overrides: Any) -> ControllerConfig:
+        """Read a ROS 2 params file (``<node>: ros__parameters: ...``; ``/**`` merged first).
+
+        Args:
+            path: the YAML params file.
+            node_name: the node section to read (with or without a leading namespace).
+            **overrides: field values that win over the file.
+
+        Raises:
+            ControllerConfigError: unreadable file, missing section or a bad field.
+        """
+        try:
+            with open(path, encoding='utf-8') as f:
+                doc = yaml.safe_load(f)
+        except (OSError, yaml.YAMLError) as exc:
+            raise ControllerConfigError('<file>', str(path), f'cannot read: {exc}') from exc
+        if not isinstance(doc, dict):
+            raise ControllerConfigError('<file>', str(path), 'top level must be a mapping')
+        values: dict[str, Any] = {}
+        found = False
+        for key in ('/**', '**'):
+            values.update(_section(doc, key, path))
+        for key, section in doc.items():
+            if str(key).strip('/').split('/')[-1] == node_name:
+                values.update(_section(doc, key, path))
+                found = True
+        if not found:
+            raise ControllerConfigError('<file>', str(path),
+                                        f'has no "{node_name}: ros__parameters:" section')
+        return cls.from_dict(values, **overrides)
+
+    def to_dict(self) -> dict[str, Any]:
+        """All fields as a plain dict (e.g. to declare the node's parameters)."""
+        return {name: getattr(self, name) for name in self.field_names()}
+
+
+def _section(doc: dict, key: Any, path: str | Path) -> dict[str, Any]:
+    if key not in doc:
+        return {}
+    sec = doc[key]
+    if not isinstance(sec, dict) or not isinstance(sec.get('ros__parameters', {}), dict):
+        raise ControllerConfigError('<file>', str(path),
+                                    f'section {key!r} must hold a ros__parameters mapping')
+    return dict(sec.get('ros__parameters') or {})

@@ -1,0 +1,161 @@
+"""Obstacle tracker: velocity from stamped camera poses, latency compensation, forgetting.
+
+The controller never sees ground-truth obstacle motion (DESIGN section 3): per obstacle id
+it keeps the last observed pose and estimates linear and angular velocity by filtered
+finite differences of successive observations (first-order low-pass with time constant
+τ on (p_k - p_{k-1}) / Δt and on R_{k-1} Log(R_{k-1}ᵀ R_k) / Δt; the first difference is
+taken as is). `predict(now)` extrapolates with constant velocity from the capture stamp to
+`now` (at most `max_extrapolation_s`), which compensates the camera latency. An obstacle
+unseen for `timeout_s` is forgotten. A new shape for a known id restarts its track.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+from typing import Any, Iterable, NamedTuple
+
+import numpy as np
+import pinocchio as pin
+
+from cell.core.observation import ObstacleObservation
+from follower_controller.core.repulsion import cross3
+
+
+class TrackedObstacle(NamedTuple):
+    """An obstacle as the controller believes it is now.
+
+    Attributes:
+        id: obstacle id.
+        shape: its shape (`cell.core.obstacles`).
+        pose: 4x4 world pose extrapolated to the query time.
+        linear_velocity: velocity of the pose origin, world [m/s].
+        angular_velocity: world [rad/s].
+        stamp_s: capture time of the last observation [s].
+        age_s: query time minus stamp_s [s].
+    """
+
+    id: int
+    shape: Any
+    pose: np.ndarray
+    linear_velocity: np.ndarray
+    angular_velocity: np.ndarray
+    stamp_s: float
+    age_s: float
+
+    def point_velocity(self, p: np.ndarray) -> np.ndarray:
+        """Velocity of the obstacle's material point at world p [m/s] (rigid body)."""
+        return self.linear_velocity + cross3(self.angular_velocity, p - self.pose[:3, 3])
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Tracker settings (a slice of ControllerConfig).
+
+    Attributes:
+        velocity_tau_s: low-pass time constant of the velocity estimate [s].
+        timeout_s: forget an obstacle unseen this long [s].
+        max_extrapolation_s: longest latency compensation [s].
+        max_speed_mps: estimated linear speed clip [m/s] (angular: 10x this in rad/s).
+    """
+
+    velocity_tau_s: float = 0.05
+    timeout_s: float = 0.5
+    max_extrapolation_s: float = 0.15
+    max_speed_mps: float = 10.0
+
+
+class _Track:
+    __slots__ = ('shape', 'T', 'p', 'R', 'stamp', 'v', 'w', 'n', 'moving', 'turning')
+
+    def __init__(self, shape: Any, T: np.ndarray, stamp: float) -> None:
+        self.shape = shape
+        self.T = np.array(T, dtype=float)
+        self.p = self.T[:3, 3]
+        self.R = self.T[:3, :3]
+        self.stamp = stamp
+        self.v = np.zeros(3)
+        self.w = np.zeros(3)
+        self.n = 1
+        self.moving = self.turning = False
+
+
+def _clip(x: np.ndarray, limit: float) -> np.ndarray:
+    n = float(np.linalg.norm(x))
+    return x * (limit / n) if n > limit else x
+
+
+class ObstacleTracker:
+    """Per-id pose/velocity estimate from the camera stream (see module docstring)."""
+
+    def __init__(self, config: TrackerConfig | None = None) -> None:
+        self.config = config or TrackerConfig()
+        self._tracks: dict[int, _Track] = {}
+        self._cache_t: float | None = None
+        self._cache: list[TrackedObstacle] = []
+
+    def reset(self) -> None:
+        """Forget every obstacle."""
+        self._tracks.clear()
+        self._cache_t = None
+
+    def __len__(self) -> int:
+        return len(self._tracks)
+
+    def update(self, observations: Iterable[ObstacleObservation]) -> None:
+        """Ingest one camera frame. Older-or-equal stamps of a known id are ignored."""
+        cfg = self.config
+        for obs in observations:
+            T = np.asarray(obs.pose, dtype=float)
+            if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+                continue
+            stamp = float(obs.stamp_s)
+            if not math.isfinite(stamp):
+                continue
+            tr = self._tracks.get(obs.id)
+            if tr is None or tr.shape != obs.shape:
+                self._tracks[obs.id] = _Track(obs.shape, T, stamp)
+                continue
+            dt = stamp - tr.stamp
+            if dt <= 0.0:
+                continue
+            p = T[:3, 3]
+            R = T[:3, :3]
+            v_raw = (p - tr.p) / dt
+            w_raw = tr.R @ pin.log3(tr.R.T @ R) / dt
+            a = 1.0 if tr.n == 1 else dt / (cfg.velocity_tau_s + dt)
+            tr.v = _clip(tr.v + a * (v_raw - tr.v), cfg.max_speed_mps)
+            tr.w = _clip(tr.w + a * (w_raw - tr.w), 10.0 * cfg.max_speed_mps)
+            tr.T = T.copy()
+            tr.p = tr.T[:3, 3]
+            tr.R = tr.T[:3, :3]
+            tr.stamp = stamp
+            tr.n += 1
+            tr.moving = bool(np.any(tr.v != 0.0)) or bool(np.any(tr.w != 0.0))
+            tr.turning = bool(np.any(tr.w != 0.0))
+        self._cache_t = None
+
+    def predict(self, now_s: float) -> list[TrackedObstacle]:
+        """Obstacles extrapolated to now_s; forgets those unseen for timeout_s."""
+        if self._cache_t == now_s:
+            return self._cache
+        cfg = self.config
+        out = []
+        for oid in list(self._tracks):
+            tr = self._tracks[oid]
+            age = now_s - tr.stamp
+            if age > cfg.timeout_s:
+                del self._tracks[oid]
+                continue
+            h = min(max(age, 0.0), cfg.max_extrapolation_s)
+            if h > 0.0 and tr.moving:
+                T = tr.T.copy()
+                T[:3, 3] += h * tr.v
+                if tr.turning:
+                    T[:3, :3] = pin.exp3(h * tr.w) @ tr.R
+            else:
+                T = tr.T     # shared, read-only: static obstacles cost nothing per tick
+            out.append(TrackedObstacle(oid, tr.shape, T, tr.v, tr.w, tr.stamp, age))
+        self._cache_t = now_s
+        self._cache = out
+        return out
