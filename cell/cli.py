@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import argparse
 import math
+from pathlib import Path
 import sys
+import time
 
 import numpy as np
 
@@ -45,12 +47,68 @@ def _cmd_model(_args: argparse.Namespace) -> int:
     return 0
 
 
+def _default_out(scenario: str, kind: str) -> Path:
+    stamp = time.strftime('%Y%m%d-%H%M%S')
+    name = Path(scenario).stem
+    return Path('bags') / 'runs' / f'{stamp}-{kind}-{name}'
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    """Run a scenario offline (no DDS) into a bag, print metrics, write plots."""
+    from cell.simulate import simulate
+
+    out = Path(args.out) if args.out else _default_out(args.scenario, 'sim')
+    overrides = dict(kv.split('=', 1) for kv in args.set or [])
+    overrides = {k: _yaml_value(v) for k, v in overrides.items()}
+    simulate(args.scenario, out=out, duration_s=args.duration, overrides=overrides or None,
+             plots=not args.no_plots)
+    return 0
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    """Metrics table and plots of a recorded bag."""
+    from cell.report import report
+
+    report(Path(args.bag), plots=not args.no_plots)
+    return 0
+
+
+def _cmd_scenarios(_args: argparse.Namespace) -> int:
+    """List the shipped scenarios."""
+    from cell.core.scenario import list_scenarios, load_scenario
+
+    for name in list_scenarios():
+        sc = load_scenario(name)
+        print(f'{name:30s} {sc.duration_s:5.1f} s  {sc.description[:70]}')
+    return 0
+
+
+def _yaml_value(text: str) -> object:
+    import yaml
+
+    return yaml.safe_load(text)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of `cell`."""
     ap = argparse.ArgumentParser(prog='cell', description=__doc__)
     sub = ap.add_subparsers(dest='cmd', required=True)
     p = sub.add_parser('model', help='robot summary and an IK/FK round trip')
     p.set_defaults(func=_cmd_model)
+    p = sub.add_parser('simulate', help='run a scenario offline (no DDS) into an MCAP bag')
+    p.add_argument('--scenario', required=True, help='scenario name or YAML file')
+    p.add_argument('--duration', type=float, default=None, help='override duration [s]')
+    p.add_argument('--out', default=None, help='bag directory (default bags/runs/...)')
+    p.add_argument('--set', action='append', metavar='FIELD=VALUE',
+                   help='controller override, e.g. --set gamma_mode=off')
+    p.add_argument('--no-plots', action='store_true')
+    p.set_defaults(func=_cmd_simulate)
+    p = sub.add_parser('report', help='metrics table and plots of a bag')
+    p.add_argument('bag')
+    p.add_argument('--no-plots', action='store_true')
+    p.set_defaults(func=_cmd_report)
+    p = sub.add_parser('scenarios', help='list the scenarios')
+    p.set_defaults(func=_cmd_scenarios)
     p = sub.add_parser('main', help="the README's main job")
     p.add_argument('--scenario', default=None)
     p.add_argument('--duration', type=float, default=None)

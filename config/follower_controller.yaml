@@ -27,9 +27,11 @@ follower_controller:
     ramp_angular_accel_max_radps2: 4.0
     # Torques are clipped at this fraction of the URDF effort limits (saturated flag).
     torque_limit_scale: 1.0
+    # identified viscous joint friction, fed forward (tau += b qdot) [N m s/rad]
+    friction_viscous_nm_s_per_rad: [4.0, 4.0, 2.0, 0.2, 0.2, 0.02]
     # -- avoidance: full_body (5.33) | end_effector (thesis 7.2/7.3) | off
     avoidance: full_body
-    ee_capsule: tool
+    ee_capsules: [wrist, tool]
     distance_backend: steepest_descent   # steepest_descent (4.15/4.32) | coal
     field_default: distance              # distance (5.1) | ttc (5.3-5.4), per obstacle id
     leader_field: distance

@@ -136,7 +136,9 @@ def tool_state(p, R, v=None, w=None, a=None, al=None):
 
 
 def make(follower, leader=None, **over):
-    base = dict(ramp_time_s=0.0, joint_limit_avoidance=False)
+    # The test plants integrate the frictionless model: no friction to feed forward.
+    base = dict(ramp_time_s=0.0, joint_limit_avoidance=False,
+                friction_viscous_nm_s_per_rad=(0.0,) * 6)
     base.update(over)
     return FollowerController(ControllerConfig(**base), follower, leader, np.eye(4),
                               distance_fn=closed_form_distance)
@@ -197,7 +199,8 @@ def _independent_torque(follower, cfg, q, v, ref):
     U = np.concatenate((U_p, U_o))
     lam = cfg.jacobian_damping
     Jp = J.T @ np.linalg.solve(J @ J.T + lam * lam * np.eye(6), np.eye(6))
-    return M @ Jp @ (U - dJdq) + h
+    # identified viscous friction fed forward: tau = M J+ (U - J̇q̇) + h + b q̇
+    return M @ Jp @ (U - dJdq) + h + np.asarray(cfg.friction_viscous_nm_s_per_rad) * v
 
 
 def test_torque_equals_the_independent_computed_torque(follower):
@@ -706,7 +709,12 @@ def test_params_file_holds_every_field_with_ros_types():
     assert set(params) == set(ControllerConfig.field_names())
     defaults = ControllerConfig()
     for name, value in params.items():
-        assert type(value) is type(getattr(defaults, name)), name   # 200.0, not 200
+        default = getattr(defaults, name)
+        if isinstance(default, tuple):   # YAML lists for tuple fields, float elements
+            assert isinstance(value, list) and all(type(x) is type(y) for x, y in
+                                                   zip(value, default)), name
+            continue
+        assert type(value) is type(default), name   # 200.0, not 200
     cfg = ControllerConfig.from_params_file(path)
     assert cfg == defaults
 

@@ -1,11 +1,11 @@
 name: corner
 description: >
-  Thesis 6.10: the reference goes into the corner of the glass partition and the floor;
-  both contacts active, the follower keeps synchronizing on the free axis (y).
+  Thesis 6.10: the reference goes into the corner of the glass partition and the right
+  wall; both contacts active, the follower keeps synchronizing on the free axis (z).
 duration_s: 16.0
 leader:
-  path: {type: corner, start_xyz_m: [0.88, 0.0, 1.0], corner_xyz_m: [0.6, 0.0, 0.0],
-         approach_s: 4.0, overshoot_m: 0.1, free_axis: [0.0, 1.0, 0.0],
+  path: {type: corner, start_xyz_m: [0.88, 0.0, 1.05], corner_xyz_m: [0.6, 0.85, 1.05],
+         approach_s: 4.0, overshoot_m: 0.1, free_axis: [0.0, 0.0, 1.0],
          free_amplitude_m: 0.2, free_period_s: 4.0}
 follower:
   initial: elbow_up

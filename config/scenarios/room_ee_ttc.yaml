@@ -4,7 +4,7 @@ description: >
   moves down through the floor and back up.
 duration_s: 16.0
 leader:
-  path: {type: line, start_xyz_m: [0.88, 0.1, 1.2], end_xyz_m: [0.88, 0.1, -0.25],
+  path: {type: line, start_xyz_m: [0.9, 0.1, 1.2], end_xyz_m: [0.9, 0.1, -0.1],
          travel_s: 4.0, mode: back_and_forth}
 follower:
   initial: elbow_up

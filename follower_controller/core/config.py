@@ -53,9 +53,16 @@ class ControllerConfig:
             below this [m/s^2].
         ramp_angular_accel_max_radps2: same for the orientation offset [rad/s^2].
         torque_limit_scale: torques are clipped at this fraction of the URDF effort limits.
+        friction_viscous_nm_s_per_rad: identified viscous joint friction b, fed forward as
+            tau += b q̇ (a computed-torque controller carries its friction model; without it
+            the plant's wrist friction alone costs ~7 mrad of orientation error) [N m s/rad].
         avoidance: 'full_body' (every capsule, forces mapped by 5.33), 'end_effector' (only
-            the tool capsule's pairs act on the position, thesis 7.2/7.3) or 'off'.
-        ee_capsule: name of the tool/camera capsule used in 'end_effector' mode.
+            the tool body's pairs act on the position only, thesis 7.2/7.3; the other links
+            keep the full-body mapping) or 'off'.
+        ee_capsules: the capsules of the tool body (rigid with the end-effector frame:
+            wrist and camera tool). In 'end_effector' mode their repulsion acts on the
+            position only, W = [F; 0] (thesis 6.2: orientation unaffected); the other
+            links are still protected through the full-body mapping (5.33).
         distance_backend: obstacle distance backend: 'steepest_descent' (thesis 4.15/4.32)
             or 'coal' (GJK/EPA).
         field_default: repulsion field of obstacles without an explicit choice: 'distance'
@@ -111,8 +118,9 @@ class ControllerConfig:
     ramp_accel_max_mps2: float = 2.0
     ramp_angular_accel_max_radps2: float = 4.0
     torque_limit_scale: float = 1.0
+    friction_viscous_nm_s_per_rad: tuple[float, ...] = (4.0, 4.0, 2.0, 0.2, 0.2, 0.02)
     avoidance: str = 'full_body'
-    ee_capsule: str = 'tool'
+    ee_capsules: tuple[str, ...] = ('wrist', 'tool')
     distance_backend: str = 'steepest_descent'
     field_default: str = 'distance'
     leader_field: str = 'distance'
@@ -176,6 +184,15 @@ class ControllerConfig:
         for name in ('ramp_time_s', 'ttc_guard_rho0_m', 'tracker_max_extrapolation_s'):
             if getattr(self, name) < 0.0:
                 raise ControllerConfigError(name, getattr(self, name), 'must be >= 0')
+        try:
+            fr = tuple(float(x) for x in self.friction_viscous_nm_s_per_rad)
+        except (TypeError, ValueError):
+            fr = ()
+        if len(fr) != 6 or not all(math.isfinite(x) and x >= 0.0 for x in fr):
+            raise ControllerConfigError('friction_viscous_nm_s_per_rad',
+                                        self.friction_viscous_nm_s_per_rad,
+                                        'must be 6 finite numbers >= 0')
+        object.__setattr__(self, 'friction_viscous_nm_s_per_rad', fr)
         if self.torque_limit_scale > 1.0:
             raise ControllerConfigError('torque_limit_scale', self.torque_limit_scale,
                                         'must be in (0, 1] (fraction of the URDF limits)')
@@ -191,8 +208,13 @@ class ControllerConfig:
             if getattr(self, name) not in allowed:
                 raise ControllerConfigError(name, getattr(self, name),
                                             f'must be one of {", ".join(allowed)}')
-        if not self.ee_capsule:
-            raise ControllerConfigError('ee_capsule', self.ee_capsule, 'must not be empty')
+        caps = self.ee_capsules
+        if isinstance(caps, str):
+            caps = (caps,)
+        if not caps or not all(isinstance(c, str) and c for c in caps):
+            raise ControllerConfigError('ee_capsules', self.ee_capsules,
+                                        'must be a non-empty list of capsule names')
+        object.__setattr__(self, 'ee_capsules', tuple(caps))
 
     # -- construction -----------------------------------------------------------------------
 

@@ -250,15 +250,17 @@ class FollowerController:
         self._data = follower.data
         self._ee = follower.ee_id
         self._caps = _Capsules(follower)
-        if config.ee_capsule not in self._caps.names:
-            raise ControllerConfigError('ee_capsule', config.ee_capsule,
+        unknown = [c for c in config.ee_capsules if c not in self._caps.names]
+        if unknown:
+            raise ControllerConfigError('ee_capsules', config.ee_capsules,
                                         f'is not a capsule of the follower {self._caps.names}')
-        self._ee_cap = self._caps.names.index(config.ee_capsule)
+        self._tool_body = np.array([n in config.ee_capsules for n in self._caps.names])
         self._lcaps = _Capsules(leader) if leader is not None else None
         self._self_pairs = np.asarray(follower.self_pairs, dtype=int).reshape(-1, 2)
         self._self_pairs_l = self._self_pairs.tolist()
         self._cap_radius_l = self._caps.radius.tolist()
         self._tau_max = follower.limits.effort * config.torque_limit_scale
+        self._friction = np.asarray(config.friction_viscous_nm_s_per_rad, dtype=float)
         self._tau_max_l = self._tau_max.tolist()
         self._q_lo = follower.limits.lower
         self._q_hi = follower.limits.upper
@@ -347,7 +349,6 @@ class FollowerController:
         """All pairs with a nonzero repulsion, and the smallest clearance evaluated."""
         cfg = self.config
         caps = self._caps
-        ee_only = cfg.avoidance == 'end_effector'
         bodies, points, forces, groups = [], [], [], []
         min_clear = math.inf
         t = inp.t_s
@@ -369,11 +370,7 @@ class FollowerController:
             ttc_obs = [fields.get(o.id) == 'ttc' or (default_ttc and o.id not in fields)
                        for o in tracked]
             wide = any(ttc_obs)
-            if ee_only:
-                k = slice(self._ee_cap, self._ee_cap + 1)
-                sa, sb, sr = seg_a[k], seg_b[k], caps.radius[k]
-            else:
-                sa, sb, sr = seg_a, seg_b, caps.radius
+            sa, sb, sr = seg_a, seg_b, caps.radius
             posed = [PosedObstacle(o.id, o.shape, o.pose, o.linear_velocity,
                                    o.angular_velocity) for o in tracked]
             # One call per tick; its broad phase reaches ttc_influence_m only when a TTC
@@ -393,8 +390,7 @@ class FollowerController:
                     # Few pairs survive the broad phase: the fields on Python floats.
                     dl = d[near].tolist()
                     obl = obs[near].tolist()
-                    segl = ([self._ee_cap] * near.size if ee_only
-                            else np.asarray(res.seg_index)[near].tolist())
+                    segl = np.asarray(res.seg_index)[near].tolist()
                     nl = np.asarray(res.normal, float)[near].tolist()
                     pl = np.asarray(res.point_robot, float)[near].tolist()
                     v_obs = getattr(res, 'point_obstacle_velocity', None) if wide else None
@@ -443,11 +439,7 @@ class FollowerController:
                     pin.forwardKinematics(lm, ld, lq)
                 la, lb = self._lcaps.axes(ld)
                 lc, lr = _bounding(la, lb, self._lcaps.radius)
-                if ee_only:
-                    fcs, frs, fidx = fc[self._ee_cap:self._ee_cap + 1], \
-                        fr[self._ee_cap:self._ee_cap + 1], [self._ee_cap]
-                else:
-                    fcs, frs, fidx = fc, fr, list(range(caps.count))
+                fcs, frs, fidx = fc, fr, list(range(caps.count))
                 diff = fcs[:, None, :] - lc[None, :, :]
                 gap = np.sqrt((diff * diff).sum(axis=2)) - frs[:, None] - lr[None, :]
                 influence = cfg.ttc_influence_m if ttc else cfg.rho0_m
@@ -483,7 +475,7 @@ class FollowerController:
                             points.append(pa)
                             forces.append([mag * n[0], mag * n[1], mag * n[2]])
                             groups.append(_LEADER)
-        if cfg.self_collision and cfg.avoidance == 'full_body' and len(self._self_pairs):
+        if cfg.self_collision and len(self._self_pairs):
             sp = self._self_pairs
             diff = fc[sp[:, 0]] - fc[sp[:, 1]]
             gap = np.sqrt((diff * diff).sum(axis=1)) - fr[sp[:, 0]] - fr[sp[:, 1]]
@@ -592,7 +584,7 @@ class FollowerController:
                 qdd = qdd + joint_limit_repulsion(
                     q, self._q_lo, self._q_hi, rho0_rad=rho, eta=cfg.joint_limit_eta_rad3ps2,
                     max_radps2=cfg.joint_limit_accel_max_radps2)
-        tau = data.M @ qdd + data.nle
+        tau = data.M @ qdd + data.nle + self._friction * v
         fallback = False
         if not math.isfinite(float(tau @ tau)):
             tau = np.where(np.isfinite(data.nle), data.nle, 0.0)
@@ -639,13 +631,16 @@ class FollowerController:
         onehot = np.zeros((len(keys), K))
         onehot[[index[g] for g in pairs.group], range(K)] = 1.0
         full = cfg.avoidance == 'full_body'
-        if full:
-            wr = np.concatenate((pairs.force, cross_rows(pairs.point, pairs.force)), axis=1)
-            G = (wr @ self._data.J) * self._caps.support[pairs.body]   # (K, nv): J_pᵀ F
-            Wg = (onehot @ G) @ (A_inv @ J).T                          # (groups, 6): J⁺ᵀ τ_g
-            Wgl = Wg.tolist()
-        else:
-            Wgl = [f + [0.0, 0.0, 0.0] for f in (onehot @ pairs.force).tolist()]
+        tool = self._tool_body[pairs.body] if not full else np.zeros(K, dtype=bool)
+        rows = np.zeros((K, 6))
+        rows[tool, :3] = pairs.force[tool]                 # tool body: W = [F; 0] (6.2)
+        arm = ~tool
+        if arm.any():
+            f, pnt, b = pairs.force[arm], pairs.point[arm], pairs.body[arm]
+            wr = np.concatenate((f, cross_rows(pnt, f)), axis=1)
+            G = (wr @ self._data.J) * self._caps.support[b]   # (k, nv): J_pᵀ F
+            rows[arm] = G @ (A_inv @ J).T                      # J⁺ᵀ J_pᵀ F (5.33)
+        Wgl = (onehot @ rows).tolist()
         W = [sum(col) for col in zip(*Wgl)]
         wp, s1 = sat3(W[:3], cfg.repulsion_max_mps2)
         wo, s2 = sat3(W[3:], cfg.repulsion_angular_max_radps2)

@@ -1,0 +1,173 @@
+"""`cell simulate`: the four cores stepped in one process, no DDS, recorded like the graph.
+
+The loop at tick k (t_k = k dt), in the order the lockstep graph uses:
+  1. the camera releases the frames whose capture time + latency has come (t_k);
+  2. the leader publishes its state at t_k (then integrates to t_{k+1});
+  3. the controller answers the follower state k with a torque stamped t_k, seeing the leader
+     and the camera only through their messages (pose quaternions, marker encodings);
+  4. the ground-truth monitor checks state k; the plant integrates to t_{k+1}.
+The bag has the topics and types of the ROS graph (DESIGN.md section 1), so one report
+reads both; log times are sim times (a command is logged at t_k + its solve time).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+import sys
+import time
+from typing import Any, NamedTuple
+
+import numpy as np
+from rclpy.serialization import serialize_message
+from visualization_msgs.msg import MarkerArray
+
+from cell import _conv_lead as conv, topics
+from cell.assembly import assemble, CellParts
+from cell.bag import BagWriter
+from cell.core.metrics import Metrics
+from cell.core.records import CLEARANCE_PREFIX, CONTROLLER_STATE_FIELDS
+from cell.qos import offered_qos_yaml
+
+JOINTS = ('joint_a1', 'joint_a2', 'joint_a3', 'joint_a4', 'joint_a5', 'joint_a6')
+LEADER_REFERENCE = 'leader/reference_pose'
+
+
+class SimResult(NamedTuple):
+    """What a simulation produced: the bag directory, steps, wall time, metrics."""
+
+    bag: Path
+    steps: int
+    wall_s: float
+    metrics: Metrics | None
+
+
+def _progress(k: int, n: int, t0: float, stream: Any) -> None:
+    frac = k / max(n, 1)
+    el = time.monotonic() - t0
+    eta = el / frac - el if frac > 0 else 0.0
+    bar = '#' * int(30 * frac)
+    stream.write(f'\r  [{bar:30s}] {100 * frac:5.1f} %  {el:6.1f} s elapsed, eta {eta:5.1f} s')
+    stream.flush()
+
+
+_Z3 = np.zeros(3)
+
+
+def _observed_state(o: Any) -> Any:
+    """The ObstacleState of a camera observation (its measured pose, no twist)."""
+    from cell.core.obstacles import ObstacleState
+
+    return ObstacleState(o.pose[:3, 3], o.pose[:3, :3], _Z3, _Z3, _Z3, _Z3)
+
+
+def controller_state_values(t_s: float, st: Any) -> np.ndarray:
+    """The follower/controller/state array of one controller status."""
+    e = st.position_error
+    d = st.desired_position
+    return np.array([t_s, st.position_error_norm_m, e[0], e[1], e[2], st.orientation_error_rad,
+                     st.projected_error_norm_m, st.min_clearance_m, float(st.active_contacts),
+                     st.solve_time_s, st.det_j, float(st.saturated), float(st.holding),
+                     0.0 if st.ramping else 1.0, d[0], d[1], d[2]])
+
+
+def simulate(scenario: str | Path, *, out: Path, duration_s: float | None = None,
+             overrides: dict[str, Any] | None = None, progress: bool | None = None,
+             report: bool = True, plots: bool = True, quiet: bool = False) -> SimResult:
+    """Run a scenario offline and write its bag (and metrics/plots) into `out`."""
+    from cell.conversions import markers_to_obstacles, obstacle_to_marker
+
+    parts: CellParts = assemble(scenario, overrides=overrides)
+    sc = parts.scenario
+    dt = parts.plant_config.dt_s
+    dt_ns = int(round(dt * 1e9))
+    duration = sc.duration_s if duration_s is None else float(duration_s)
+    n_steps = int(round(duration / dt))
+    progress = (duration > 3.0 and sys.stderr.isatty()) if progress is None else progress
+    out = Path(out)
+    if out.exists() and any(out.iterdir()):
+        raise FileExistsError(f'{out} exists and is not empty')
+    out.mkdir(parents=True, exist_ok=True)
+    names = parts.monitor.pair_names
+    clearance_fields = CLEARANCE_PREFIX + tuple(names)
+    fields = sc.obstacle_fields()
+    obstacles_by_id = {o.id: o for o in sc.obstacles}
+
+    bag = BagWriter(out)
+    for spec in topics.CONTRACT:
+        if spec.name in (topics.LEADER_CMD_TWIST, topics.FOLLOWER_EFFORT_FORWARD):
+            continue
+        bag.add_topic('/' + spec.name, spec.type_name, qos_yaml=offered_qos_yaml(spec.qos))
+    bag.add_topic('/' + LEADER_REFERENCE, 'geometry_msgs/msg/PoseStamped',
+                  qos_yaml=offered_qos_yaml('stream'))
+
+    def w(topic: str, msg: Any, t_ns: int) -> None:
+        bag.write('/' + topic, serialize_message(msg), t_ns)
+
+    plant, leader, camera, ctrl, monitor = (parts.plant, parts.leader, parts.camera,
+                                            parts.controller, parts.monitor)
+    from follower_controller.core.controller import ControllerInput
+
+    wall0 = time.monotonic()
+    for k in range(n_steps + 1):
+        t_ns = k * dt_ns
+        t = t_ns * 1e-9
+        w(topics.CLOCK, conv.clock_msg(t_ns), t_ns)
+        st = plant.state
+        js = conv.joint_state_msg(t_ns, JOINTS, st.q, st.v, st.effort_nm)
+        w(topics.FOLLOWER_JOINT_STATES, js, t_ns)
+        # camera
+        released = camera.tick(t)
+        obs = None
+        if released is not None:
+            arr = MarkerArray()
+            arr.markers = [obstacle_to_marker(obstacles_by_id[o.id], _observed_state(o),
+                                              o.stamp_s) for o in released]
+            w(topics.CAMERA_OBSTACLES, arr, t_ns)
+            obs = markers_to_obstacles(arr)
+        # leader
+        ls = leader.step(t, dt)
+        lj = conv.joint_state_msg(t_ns, JOINTS, ls.q, ls.v, ls.effort_nm)
+        tool = ls.tool
+        pm = conv.pose_msg(t_ns, tool.position, tool.rotation)
+        tm = conv.twist_msg(t_ns, tool.linear_velocity, tool.angular_velocity)
+        am = conv.accel_msg(t_ns, tool.linear_acceleration, tool.angular_acceleration)
+        for topic, msg in ((topics.LEADER_JOINT_STATES, lj), (topics.LEADER_EE_POSE, pm),
+                           (topics.LEADER_EE_TWIST, tm), (topics.LEADER_EE_ACCEL, am)):
+            w(topic, msg, t_ns)
+        if k % 10 == 0:
+            w(LEADER_REFERENCE, conv.pose_msg(t_ns, ls.reference.position,
+                                              ls.reference.rotation), t_ns)
+        # controller (inputs through their message encodings, as over DDS)
+        fstate = conv.joint_state_arrays(js, JOINTS)
+        lstate = conv.joint_state_arrays(lj, JOINTS)
+        out_c = ctrl.step(ControllerInput(
+            t, fstate.position, fstate.velocity, conv.tool_state_from_msgs(pm, tm, am),
+            lstate.position, lstate.velocity, obs, fields))
+        cmd = conv.joint_state_msg(t_ns, JOINTS, fstate.position, fstate.velocity, out_c.tau)
+        solve_ns = int(out_c.status.solve_time_s * 1e9)
+        w(topics.FOLLOWER_EFFORT_COMMAND, cmd, t_ns + solve_ns)
+        w(topics.CONTROLLER_STATE, conv.array_msg(
+            CONTROLLER_STATE_FIELDS, controller_state_values(t, out_c.status)), t_ns + solve_ns)
+        # ground truth at state k, then integrate to k + 1
+        rep = monitor.check(t, st.q, ls.q)
+        w(topics.PLANT_CLEARANCE, conv.array_msg(
+            clearance_fields, np.concatenate(([t, rep.min_distance_m, float(rep.collision)],
+                                              rep.distances_m))), t_ns + solve_ns)
+        if k < n_steps:
+            plant.step(np.asarray(conv.joint_state_arrays(cmd, JOINTS, require=('effort',))
+                                  .effort))
+        if progress and k % 200 == 0:
+            _progress(k, n_steps, wall0, sys.stderr)
+    wall = time.monotonic() - wall0
+    bag.close()
+    if progress:
+        _progress(n_steps, n_steps, wall0, sys.stderr)
+        sys.stderr.write('\n')
+    metrics = None
+    if report:
+        from cell.report import report as do_report
+        metrics = do_report(out, plots=plots, quiet=quiet)
+    if not quiet:
+        print(f'simulated {duration:.2f} s in {wall:.2f} s wall '
+              f'({duration / wall:.1f}x real time), bag: {out}')
+    return SimResult(out, n_steps + 1, wall, metrics)
