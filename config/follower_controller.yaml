@@ -31,7 +31,6 @@ follower_controller:
     friction_viscous_nm_s_per_rad: [4.0, 4.0, 2.0, 0.2, 0.2, 0.02]
     # -- avoidance: full_body (5.33) | end_effector (thesis 7.2/7.3) | off
     avoidance: full_body
-    ee_capsules: [wrist, tool]
     distance_backend: steepest_descent   # steepest_descent (4.15/4.32) | coal
     field_default: distance              # distance (5.1) | ttc (5.3-5.4), per obstacle id
     leader_field: distance

@@ -56,13 +56,9 @@ class ControllerConfig:
         friction_viscous_nm_s_per_rad: identified viscous joint friction b, fed forward as
             tau += b q̇ (a computed-torque controller carries its friction model; without it
             the plant's wrist friction alone costs ~7 mrad of orientation error) [N m s/rad].
-        avoidance: 'full_body' (every capsule, forces mapped by 5.33), 'end_effector' (only
-            the tool body's pairs act on the position only, thesis 7.2/7.3; the other links
-            keep the full-body mapping) or 'off'.
-        ee_capsules: the capsules of the tool body (rigid with the end-effector frame:
-            wrist and camera tool). In 'end_effector' mode their repulsion acts on the
-            position only, W = [F; 0] (thesis 6.2: orientation unaffected); the other
-            links are still protected through the full-body mapping (5.33).
+        avoidance: 'full_body' (every capsule, forces mapped by 5.33), 'end_effector'
+            (every capsule, but the mapped force acts on the position only, W = [W_p; 0]:
+            thesis 6.2/7.2/7.3, orientation unaffected) or 'off'.
         distance_backend: obstacle distance backend: 'steepest_descent' (thesis 4.15/4.32)
             or 'coal' (GJK/EPA).
         field_default: repulsion field of obstacles without an explicit choice: 'distance'
@@ -120,7 +116,6 @@ class ControllerConfig:
     torque_limit_scale: float = 1.0
     friction_viscous_nm_s_per_rad: tuple[float, ...] = (4.0, 4.0, 2.0, 0.2, 0.2, 0.02)
     avoidance: str = 'full_body'
-    ee_capsules: tuple[str, ...] = ('wrist', 'tool')
     distance_backend: str = 'steepest_descent'
     field_default: str = 'distance'
     leader_field: str = 'distance'
@@ -208,13 +203,6 @@ class ControllerConfig:
             if getattr(self, name) not in allowed:
                 raise ControllerConfigError(name, getattr(self, name),
                                             f'must be one of {", ".join(allowed)}')
-        caps = self.ee_capsules
-        if isinstance(caps, str):
-            caps = (caps,)
-        if not caps or not all(isinstance(c, str) and c for c in caps):
-            raise ControllerConfigError('ee_capsules', self.ee_capsules,
-                                        'must be a non-empty list of capsule names')
-        object.__setattr__(self, 'ee_capsules', tuple(caps))
 
     # -- construction -----------------------------------------------------------------------
 

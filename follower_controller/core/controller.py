@@ -250,11 +250,6 @@ class FollowerController:
         self._data = follower.data
         self._ee = follower.ee_id
         self._caps = _Capsules(follower)
-        unknown = [c for c in config.ee_capsules if c not in self._caps.names]
-        if unknown:
-            raise ControllerConfigError('ee_capsules', config.ee_capsules,
-                                        f'is not a capsule of the follower {self._caps.names}')
-        self._tool_body = np.array([n in config.ee_capsules for n in self._caps.names])
         self._lcaps = _Capsules(leader) if leader is not None else None
         self._self_pairs = np.asarray(follower.self_pairs, dtype=int).reshape(-1, 2)
         self._self_pairs_l = self._self_pairs.tolist()
@@ -631,16 +626,15 @@ class FollowerController:
         onehot = np.zeros((len(keys), K))
         onehot[[index[g] for g in pairs.group], range(K)] = 1.0
         full = cfg.avoidance == 'full_body'
-        tool = self._tool_body[pairs.body] if not full else np.zeros(K, dtype=bool)
-        rows = np.zeros((K, 6))
-        rows[tool, :3] = pairs.force[tool]                 # tool body: W = [F; 0] (6.2)
-        arm = ~tool
-        if arm.any():
-            f, pnt, b = pairs.force[arm], pairs.point[arm], pairs.body[arm]
-            wr = np.concatenate((f, cross_rows(pnt, f)), axis=1)
-            G = (wr @ self._data.J) * self._caps.support[b]   # (k, nv): J_pᵀ F
-            rows[arm] = G @ (A_inv @ J).T                      # J⁺ᵀ J_pᵀ F (5.33)
-        Wgl = (onehot @ rows).tolist()
+        wr = np.concatenate((pairs.force, cross_rows(pairs.point, pairs.force)), axis=1)
+        G = (wr @ self._data.J) * self._caps.support[pairs.body]   # (K, nv): J_pᵀ F
+        Wg = (onehot @ G) @ (A_inv @ J).T                          # (groups, 6): J⁺ᵀ τ_g
+        if not full:
+            # End-effector mode: obstacles act on the position only (6.2). Dropping W_o
+            # keeps the repulsion's work non-negative: F·(J_p J⁻¹ [W_p; 0]) = |W_p|^2.
+            # For points rigid with the tool (wrist, camera) this is exactly W = [F; 0].
+            Wg[:, 3:] = 0.0
+        Wgl = Wg.tolist()
         W = [sum(col) for col in zip(*Wgl)]
         wp, s1 = sat3(W[:3], cfg.repulsion_max_mps2)
         wo, s2 = sat3(W[3:], cfg.repulsion_angular_max_radps2)
