@@ -84,9 +84,13 @@ def _cmd_scenarios(_args: argparse.Namespace) -> int:
 
 
 def _yaml_value(text: str) -> object:
+    """A --set value: YAML scalars, but only true/false are booleans (not on/off/yes/no)."""
     import yaml
 
-    return yaml.safe_load(text)
+    value = yaml.safe_load(text)
+    if isinstance(value, bool) and text.strip().lower() not in ('true', 'false'):
+        return text
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -21,7 +21,7 @@ import numpy as np
 from rclpy.serialization import serialize_message
 from visualization_msgs.msg import MarkerArray
 
-from cell import _conv_lead as conv, topics
+from cell import conversions as conv, topics
 from cell.assembly import assemble, CellParts
 from cell.bag import BagWriter
 from cell.core.metrics import Metrics
@@ -50,16 +50,6 @@ def _progress(k: int, n: int, t0: float, stream: Any) -> None:
     stream.flush()
 
 
-_Z3 = np.zeros(3)
-
-
-def _observed_state(o: Any) -> Any:
-    """The ObstacleState of a camera observation (its measured pose, no twist)."""
-    from cell.core.obstacles import ObstacleState
-
-    return ObstacleState(o.pose[:3, 3], o.pose[:3, :3], _Z3, _Z3, _Z3, _Z3)
-
-
 def controller_state_values(t_s: float, st: Any) -> np.ndarray:
     """The follower/controller/state array of one controller status."""
     e = st.position_error
@@ -74,7 +64,7 @@ def simulate(scenario: str | Path, *, out: Path, duration_s: float | None = None
              overrides: dict[str, Any] | None = None, progress: bool | None = None,
              report: bool = True, plots: bool = True, quiet: bool = False) -> SimResult:
     """Run a scenario offline and write its bag (and metrics/plots) into `out`."""
-    from cell.conversions import markers_to_obstacles, obstacle_to_marker
+    from cell.conversions import markers_to_obstacles, observation_to_marker
 
     parts: CellParts = assemble(scenario, overrides=overrides)
     sc = parts.scenario
@@ -120,8 +110,7 @@ def simulate(scenario: str | Path, *, out: Path, duration_s: float | None = None
         obs = None
         if released is not None:
             arr = MarkerArray()
-            arr.markers = [obstacle_to_marker(obstacles_by_id[o.id], _observed_state(o),
-                                              o.stamp_s) for o in released]
+            arr.markers = [observation_to_marker(obstacles_by_id[o.id], o) for o in released]
             w(topics.CAMERA_OBSTACLES, arr, t_ns)
             obs = markers_to_obstacles(arr)
         # leader

@@ -1,6 +1,6 @@
 """Every scenario offline (DESIGN.md section 4): safe, finite, within limits, and the
-thesis chapter 7 behaviour where the issue names one. Shortened runs; the full-length
-numbers come from bench/bench_scenarios.py.
+thesis chapter 7 behaviour the issue names. Shortened runs (one simulation per scenario,
+shared by the tests); the full-length numbers come from bench/bench_scenarios.py.
 
 Ground truth only: clearances from the plant's coal monitor, sync errors recomputed from
 the recorded follower joint states by FK against the recorded leader tool pose.
@@ -13,27 +13,46 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cell.core.metrics import compute_metrics
+from cell.core.metrics import compute_metrics, episodes
 from cell.core.scenario import list_scenarios
 from cell.report import extract
 from cell.simulate import simulate
 
-SHORT_S = 5.0
+# Long enough to include each scenario's contact events (seconds of simulated time).
+DURATION_S = {'room_ee': 8.0, 'corner': 8.0, 'room_ball_ee': 7.0, 'swinging_box': 8.0}
+DEFAULT_S = 5.0
 
 
 @pytest.fixture(scope='module')
 def runs(tmp_path_factory):
     cache: dict[tuple, object] = {}
 
-    def run(name: str, duration_s: float = SHORT_S, **overrides):
-        key = (name, duration_s, tuple(sorted(overrides.items())))
+    def run(name: str, **overrides):
+        key = (name, tuple(sorted(overrides.items())))
         if key not in cache:
-            out = tmp_path_factory.mktemp(name)
-            simulate(name, out=Path(out) / 'bag', duration_s=duration_s,
+            out = Path(tmp_path_factory.mktemp(name)) / 'bag'
+            simulate(name, out=out, duration_s=DURATION_S.get(name, DEFAULT_S),
                      overrides=overrides or None, report=False, progress=False, quiet=True)
-            cache[key] = extract(Path(out) / 'bag')
+            cache[key] = extract(out)
         return cache[key]
     return run
+
+
+def _on_state_times(ex, values: np.ndarray) -> np.ndarray:
+    """Controller-state values on the follower-state time base (same stamps, same order)."""
+    n = min(len(values), len(ex.series.t_s))
+    return np.asarray(values[:n])
+
+
+def _settled_contact(ex, *, min_contacts: int = 1, settle_s: float = 0.5) -> np.ndarray:
+    """Mask of the samples in contact (>= min_contacts) for at least settle_s."""
+    s = ex.series
+    c = _on_state_times(ex, s.active_contacts) >= min_contacts
+    mask = np.zeros(len(c), dtype=bool)
+    for a, b in episodes(c):
+        t_start = s.t_s[a]
+        mask[a:b] = s.t_s[a:b] >= t_start + settle_s
+    return mask
 
 
 @pytest.mark.parametrize('name', list_scenarios())
@@ -47,3 +66,71 @@ def test_scenario_is_safe_finite_and_within_limits(runs, name):
     assert m.min_clearance_m > 0.0
     assert np.all(np.abs(s.torque_nm) <= s.effort_limit_nm + 1e-9)
     assert m.missed_cycles == 0
+
+
+def test_free_space_tracks_to_a_millimetre(runs):
+    """7.1: after 1 s, < 1 mm and < 1 mrad RMS away from singular neighbourhoods."""
+    ex = runs('free_space')
+    s = ex.series
+    e = np.linalg.norm(s.sync_error_m, axis=1)
+    det = _on_state_times(ex, np.abs(s.det_j))
+    late = s.t_s[:len(det)] >= 1.0
+    regular = late & (det > 0.02)
+    assert regular.sum() > 0.5 * late.sum()
+    assert np.sqrt(np.mean(e[:len(det)][regular] ** 2)) < 1e-3
+    assert np.sqrt(np.mean(s.orientation_error_rad[:len(det)][regular] ** 2)) < 1e-3
+    assert e.max() < 5e-3    # bounded through the singular poses too
+
+
+def test_room_ee_slides_along_walls(runs):
+    """7.2: in contact, the error projected on the tangent planes < 2 mm RMS after 0.5 s
+    of contact, and the orientation is unaffected (< 1 mrad RMS)."""
+    ex = runs('room_ee')
+    s = ex.series
+    mask = _settled_contact(ex)
+    assert mask.sum() > 500, 'the scenario must press against a wall for > 0.5 s'
+    proj = _on_state_times(ex, s.projected_error_m)[mask]
+    full = np.linalg.norm(s.sync_error_m[:len(mask)][mask], axis=1)
+    assert np.sqrt(np.mean(proj ** 2)) < 2e-3
+    assert full.max() > 0.05     # the reference really was beyond the wall
+    assert np.sqrt(np.mean(s.orientation_error_rad ** 2)) < 1e-3
+
+
+def test_corner_keeps_synchronizing_on_the_free_axis(runs):
+    """6.10: with both walls active the error along the remaining free axis (z) < 2 mm."""
+    ex = runs('corner')
+    s = ex.series
+    mask = _settled_contact(ex, min_contacts=2)
+    assert mask.sum() > 500, 'the reference must sit in the corner for > 0.5 s'
+    ez = s.sync_error_m[:len(mask)][mask, 2]
+    exy = np.linalg.norm(s.sync_error_m[:len(mask)][mask, :2], axis=1)
+    assert np.sqrt(np.mean(ez ** 2)) < 2e-3
+    assert exy.max() > 0.05      # blocked in x and y
+
+
+def test_ball_passes_and_the_follower_recovers(runs):
+    """7.3: the ball never touches; after it has passed the error is < 5 mm within 2 s."""
+    ex = runs('room_ball_ee')
+    s = ex.series
+    ball = [d for n, d in ex.clearance_pairs.items() if n.endswith('~ball')]
+    assert ball and min(float(np.min(d)) for d in ball) > 0.0
+    ball_near = np.min(np.vstack(ball), axis=0) < 0.18
+    assert ball_near.any(), 'the ball must come within the influence distance'
+    e = np.linalg.norm(s.sync_error_m, axis=1)
+    last = np.flatnonzero(ball_near)[-1]
+    t_pass = s.clearance_t_s[last]
+    assert t_pass < s.t_s[-1] - 2.0
+    after = (s.t_s > t_pass) & (s.t_s <= t_pass + 2.0)
+    assert e[after].min() < 5e-3 and e[s.t_s > t_pass + 2.0].max() < 5e-3
+
+
+def test_gamma_reduces_the_projected_error_on_the_swinging_box(runs):
+    """6.6-6.7: gamma (velocity mode) reduces the projected error on a moving, rotating box."""
+    on = runs('swinging_box', gamma_mode='velocity')
+    off = runs('swinging_box', gamma_mode='off')
+    rms = []
+    for ex in (on, off):
+        mask = _settled_contact(ex, settle_s=0.2)
+        assert mask.sum() > 300
+        rms.append(np.sqrt(np.mean(_on_state_times(ex, ex.series.projected_error_m)[mask] ** 2)))
+    assert rms[0] < 0.8 * rms[1], rms

@@ -1,6 +1,6 @@
 name: corner
 description: >
-  Thesis 6.10: the reference goes into the corner of the glass partition and the right
+  Thesis 6.10: the reference goes into the corner of the front limit and the right
   wall; both contacts active, the follower keeps synchronizing on the free axis (z).
 duration_s: 16.0
 leader:
@@ -12,14 +12,16 @@ follower:
 controller: {avoidance: end_effector}
 camera: {rate_hz: 30.0, latency_s: 0.02, position_noise_m: 0.0005, dropout_prob: 0.02, seed: 1}
 obstacles:
-  # The follower's room (thesis 7.2): floor, glass partition towards the leader, back and
-  # side walls. Half-spaces: the free side is +z of the pose (outward normal).
-  - {id: 1, name: floor, shape: {type: halfspace}, motion: {type: static, position_m: [0.0, 0.0, 0.0]}}
-  - {id: 2, name: glass, shape: {type: halfspace},
-     motion: {type: static, position_m: [1.2, 0.0, 0.0], rpy_rad: [0.0, 1.5707963267948966, 0.0]}}
+  # The follower's room (thesis 7.2): floor, back and side walls, and towards the leader
+  # a virtual wall (front_limit: the follower's configured workspace limit; the leader may
+  # reach across it). Half-spaces: the free side is +z of the pose (outward normal); each
+  # origin sits where the camera sees the plane (its pose noise acts about that point).
+  - {id: 1, name: floor, shape: {type: halfspace}, motion: {type: static, position_m: [1.6, 0.0, 0.0]}}
+  - {id: 2, name: front_limit, shape: {type: halfspace},
+     motion: {type: static, position_m: [1.2, 0.0, 0.8], rpy_rad: [0.0, 1.5707963267948966, 0.0]}}
   - {id: 3, name: back_wall, shape: {type: halfspace},
-     motion: {type: static, position_m: [3.4, 0.0, 0.0], rpy_rad: [0.0, -1.5707963267948966, 0.0]}}
+     motion: {type: static, position_m: [3.4, 0.0, 0.8], rpy_rad: [0.0, -1.5707963267948966, 0.0]}}
   - {id: 4, name: left_wall, shape: {type: halfspace},
-     motion: {type: static, position_m: [0.0, -0.85, 0.0], rpy_rad: [-1.5707963267948966, 0.0, 0.0]}}
+     motion: {type: static, position_m: [1.6, -0.85, 0.8], rpy_rad: [-1.5707963267948966, 0.0, 0.0]}}
   - {id: 5, name: right_wall, shape: {type: halfspace},
-     motion: {type: static, position_m: [0.0, 0.85, 0.0], rpy_rad: [1.5707963267948966, 0.0, 0.0]}}
+     motion: {type: static, position_m: [1.6, 0.85, 0.8], rpy_rad: [1.5707963267948966, 0.0, 0.0]}}

@@ -12,4 +12,4 @@ follower:
 controller: {avoidance: full_body, leader_avoidance: true}
 camera: {rate_hz: 30.0, latency_s: 0.02, position_noise_m: 0.0005, dropout_prob: 0.02, seed: 1}
 obstacles:
-  - {id: 1, name: floor, shape: {type: halfspace}, motion: {type: static, position_m: [0.0, 0.0, 0.0]}}
+  - {id: 1, name: floor, shape: {type: halfspace}, motion: {type: static, position_m: [1.6, 0.0, 0.0]}}
