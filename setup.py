@@ -18,11 +18,15 @@ def _tree(src: str, dst_root: str) -> list[tuple[str, list[str]]]:
     return out
 
 
-# Console scripts are added by the issue that builds each executable.
 CONSOLE_SCRIPTS: list[str] = [
     'cell = cell.cli:main',
     'cell_record = cell.record_node:main',
     'leader_replay = leader_sim.replay_node:main',
+    'leader_teleop = leader_sim.teleop_node:main',
+    'keyboard_teleop = leader_sim.keyboard_teleop:main',
+    'obstacle_camera = plant_sim.camera_node:main',
+    'plant_sim = plant_sim.plant_node:main',
+    'follower_controller = follower_controller.controller_node:main',
 ]
 
 setup(

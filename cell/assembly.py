@@ -90,8 +90,11 @@ def camera_config_for(scenario: Scenario, params: Path | None = None) -> CameraC
 
 def initial_configurations(scenario: Scenario, cell: CellConfig,
                            leader_cfg: LeaderConfig) -> tuple[np.ndarray, np.ndarray]:
-    """(leader q0, follower q0): the leader on its path at t = 0, the follower on the
-    synchronization reference of that leader pose with the scenario's elbow choice."""
+    """Initial configurations (leader q0, follower q0) of a scenario.
+
+    The leader starts on its path at t = 0; the follower on the synchronization reference
+    of that leader pose, with the scenario's elbow choice.
+    """
     path = paths_from_config(scenario.leader['path'], where=f'{scenario.path}: leader.path')
     leader_robot = load_robot(cell.leader)
     probe = LeaderArm(leader_robot, path, leader_cfg)
@@ -127,4 +130,3 @@ def assemble(scenario_name: str | Path, *, overrides: dict[str, Any] | None = No
     monitor = ClearanceMonitor(load_robot(cell.follower), world, load_robot(cell.leader))
     return CellParts(scenario, cell, leader, camera, world, controller, plant, monitor,
                      q_l0, q_f0, ccfg, lcfg, pcfg, camcfg)
-

@@ -93,6 +93,16 @@ def _yaml_value(text: str) -> object:
     return value
 
 
+def _cmd_main(args: argparse.Namespace) -> int:
+    """The README's main job: the scenario through the full ROS graph, recorded."""
+    from cell.runner import run_cmd
+
+    run_args = build_parser().parse_args(
+        ['run', '--scenario', args.scenario, '--mode', 'lockstep']
+        + (['--duration', str(args.duration)] if args.duration else []))
+    return run_cmd(run_args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of `cell`."""
     ap = argparse.ArgumentParser(prog='cell', description=__doc__)
@@ -113,10 +123,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_report)
     p = sub.add_parser('scenarios', help='list the scenarios')
     p.set_defaults(func=_cmd_scenarios)
-    p = sub.add_parser('main', help="the README's main job")
-    p.add_argument('--scenario', default=None)
+    from cell.runner import add_run_parser
+    add_run_parser(sub)
+    p = sub.add_parser('main', help="the README's main job: `cell run` of a scenario")
+    p.add_argument('--scenario', default='spheres_full_body_elbow_up')
     p.add_argument('--duration', type=float, default=None)
-    p.set_defaults(func=_cmd_model)
+    p.set_defaults(func=_cmd_main)
     return ap
 
 

@@ -103,7 +103,11 @@ def extract(path: Path, cell: CellConfig | None = None,
         e_rot[k] = rotation_angle(T[:3, :3].T @ R_d[k])
     t_s = (f_stamp - f_stamp[0]) * 1e-9
 
-    cmd = msgs.get(topics.FOLLOWER_EFFORT_COMMAND, [])
+    # Log times are receive times: sort the per-step records by the stamp they answer.
+    def by_stamp(items: list, stamp_of) -> list:
+        return sorted(items, key=lambda it: stamp_of(it[1]))
+
+    cmd = by_stamp(msgs.get(topics.FOLLOWER_EFFORT_COMMAND, []), lambda m: _ns(m.header.stamp))
     cmd_stamp = np.array([_ns(m.header.stamp) for _, m in cmd], dtype=np.int64)
     cmd_log = np.array([t for t, _ in cmd], dtype=np.int64)
     tau = np.array([np.asarray(m.effort)[order] for _, m in cmd]) if cmd else np.zeros((0, 6))
@@ -113,7 +117,7 @@ def extract(path: Path, cell: CellConfig | None = None,
     answered = set(cmd_stamp.tolist())
     missed = int(sum(1 for s in f_stamp[:-1] if int(s) not in answered))
 
-    cs = msgs.get(topics.CONTROLLER_STATE, [])
+    cs = by_stamp(msgs.get(topics.CONTROLLER_STATE, []), lambda m: m.data[0])
     if cs:
         fields = parse_label(cs[0][1].layout.dim[0].label)
         arr = np.array([np.asarray(m.data) for _, m in cs])
@@ -122,7 +126,7 @@ def extract(path: Path, cell: CellConfig | None = None,
     else:
         col, ctrl_t = defaultdict(lambda: np.zeros(0)), np.zeros(0)
 
-    cl = msgs.get(topics.PLANT_CLEARANCE, [])
+    cl = by_stamp(msgs.get(topics.PLANT_CLEARANCE, []), lambda m: m.data[0])
     pairs: dict[str, np.ndarray] = {}
     if cl:
         fields = parse_label(cl[0][1].layout.dim[0].label)

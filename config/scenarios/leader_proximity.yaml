@@ -6,7 +6,7 @@ duration_s: 16.0
 leader:
   path: {type: sweep, pivot_xyz_m: [0.0, 0.0, 1.075], start_xyz_m: [0.95, 0.0, 1.1],
          amplitude_rad: 0.5, period_s: 8.0, axis: [0.0, 0.0, 1.0],
-         radial_amplitude_m: 0.25, radial_period_s: 4.0}
+         radial_amplitude_m: 0.15, radial_period_s: 4.0}
 follower:
   initial: elbow_up
 controller: {avoidance: full_body, leader_avoidance: true}

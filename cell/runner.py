@@ -1,0 +1,744 @@
+"""`cell run`: the launch-free runner of the graph, and the node side of its protocol.
+
+Runner (``cell run --scenario NAME|FILE [--mode lockstep|realtime] [--duration S]
+[--record DIR] [--domain-id N] [--rate-hz HZ] [--timeout S] [--no-plots]
+[--summary-json FILE]``; also ``python -m cell.runner ...`` with the same flags):
+
+1. resolves the scenario exactly as ``cell simulate`` does (:mod:`cell.assembly`: configs from
+   ``config/*.yaml`` + scenario overrides, initial configurations of both arms) and writes one
+   ROS params file per node with every resolved setting (``<bag>/logs/params/<node>.yaml``,
+   passed after ``config/<x>.yaml``, so it wins: rcl lets a params file beat ``-p``);
+2. reserves a free DDS domain (``domain_coordinator``) unless one is given; every child gets
+   ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` (:func:`cell.procs.ros_env`);
+3. starts ``cell_record`` (``python -m cell.record_node``) into the bag directory, then
+   ``leader_teleop``, ``obstacle_camera``, ``follower_controller`` and ``plant_sim``
+   (``python -m <module> --ros-args --params-file ...``), each in its own session with its log
+   in ``<bag>/logs/<node>.log``;
+4. waits (an rclpy node of its own, always with timeouts) until every node is on the graph,
+   every node has its input subscriptions, and the recorder has subscribed to every contract
+   topic that has a publisher, and every node reports (diagnostics, :func:`endpoint_counts`)
+   each of its publishers and subscriptions matched with every peer the runner's graph view
+   shows; then sets the plant's ``start`` parameter through the parameter service
+   (``AsyncParameterClient``);
+5. waits for the plant to exit (it stops itself after ``duration_s``) while watching the others:
+   if a node dies, everything is stopped (SIGINT, SIGKILL after a grace period, by PID) and the
+   dead node's log tail is printed (exit code 1);
+6. stops the leader, camera and controller, waits until the recorder's message count stops
+   growing (its diagnostics), stops the recorder last, prints the run summary (wall time,
+   real-time factor, the plant's late commands and latency, the recorder's losses), then the
+   metrics table, and writes the plots into the bag directory (``cell.report.report``).
+
+Node side (used by every node of the graph):
+
+- :class:`StopFlag`: SIGINT/SIGTERM set a flag (a second signal interrupts for real), so the
+  spin loop ends where it is safe and the node closes cleanly;
+- :func:`run_node`: ``rclpy.init`` without rclpy's signal handlers, build the node (a bad
+  parameter prints a message naming it and returns exit code 2), spin an
+  ``rclpy.experimental.EventsExecutor`` with ``spin_once(timeout_sec=...)`` calling the node's
+  ``poll()`` between events, and return the node's exit code;
+- :class:`StartGate`: a node's first message waits (event-driven) until each of its publishers
+  is matched with every subscription the graph shows on its topic, so nothing of tick 0 is lost
+  to a subscriber that is still being matched (DDS volatile readers miss what was written
+  before the match);
+- :func:`declare_scenario`, :func:`declare_mode`: the common parameters.
+
+Exit codes of the nodes: 0 done or interrupted, 1 unexpected error, 2 bad parameter (cannot
+start), 3 persistent fault (the plant: no command for ``max_consecutive_timeouts`` states).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+from pathlib import Path
+import re
+import shutil
+import signal
+import sys
+import tempfile
+import time
+from typing import Any, Callable, Iterable, Sequence
+
+EXIT_OK = 0
+EXIT_ERROR = 1
+EXIT_BAD_PARAMETER = 2
+EXIT_FAULT = 3
+MODES = ('lockstep', 'realtime')
+NODES = ('leader_teleop', 'obstacle_camera', 'follower_controller', 'plant_sim')
+RECORDER = 'cell_record'
+LEADER_REFERENCE = 'leader/reference_pose'
+MODULES = {
+    'leader_teleop': 'leader_sim.teleop_node',
+    'obstacle_camera': 'plant_sim.camera_node',
+    'follower_controller': 'follower_controller.controller_node',
+    'plant_sim': 'plant_sim.plant_node',
+    RECORDER: 'cell.record_node',
+}
+# The config/*.yaml each node reads (before the generated params file of the run).
+CONFIG_FILES = {
+    'leader_teleop': 'leader_sim.yaml',
+    'obstacle_camera': 'plant_sim.yaml',
+    'follower_controller': 'follower_controller.yaml',
+    'plant_sim': 'plant_sim.yaml',
+}
+
+
+# -- node side ----------------------------------------------------------------------------------
+
+class NodeStartError(ValueError):
+    """A node cannot start: a bad parameter or scenario (the message names it)."""
+
+
+class StopFlag:
+    """SIGINT/SIGTERM handler that only sets a flag (a second signal interrupts for real)."""
+
+    def __init__(self) -> None:
+        """Install the handlers for SIGINT and SIGTERM."""
+        self.signal: int | None = None
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._handle)
+
+    def _handle(self, signum: int, _frame: Any) -> None:
+        if self.signal is not None:
+            raise KeyboardInterrupt
+        self.signal = signum
+
+
+def declare_mode(node: Any) -> str:
+    """Declare ``mode`` ('lockstep' | 'realtime') and return it.
+
+    Raises:
+        NodeStartError: another value.
+    """
+    mode = node.declare_parameter('mode', 'lockstep').value
+    if mode not in MODES:
+        raise NodeStartError(f'{node.get_name()}: bad parameter mode: must be one of '
+                             f'{", ".join(MODES)}, got {mode!r}')
+    return str(mode)
+
+
+def declare_scenario(node: Any, default: str = 'free_space') -> Any:
+    """Declare ``scenario`` (a name in config/scenarios or a YAML file) and load it.
+
+    Raises:
+        NodeStartError: no such scenario, or a malformed one (the message names it).
+    """
+    from cell.core.scenario import load_scenario
+
+    name = node.declare_parameter('scenario', default).value
+    try:
+        return load_scenario(name)
+    except ValueError as exc:
+        raise NodeStartError(f'{node.get_name()}: bad parameter scenario: {exc}') from exc
+
+
+def declare_diagnostics_period(node: Any) -> float:
+    """Declare ``diagnostics_period_s`` (default 1.0; the runner uses 0.25) and return it.
+
+    Raises:
+        NodeStartError: not in (0, 60] s.
+    """
+    period = float(node.declare_parameter('diagnostics_period_s', 1.0).value)
+    if not (math.isfinite(period) and 0.0 < period <= 60.0):
+        raise NodeStartError(f'{node.get_name()}: bad parameter diagnostics_period_s: must be '
+                             f'in (0, 60] s, got {period}')
+    return period
+
+
+def latest_only_qos(topic: str) -> Any:
+    """The contract QoS of ``topic`` with keep-last depth 1 (a realtime reader of a stream).
+
+    A realtime consumer that falls behind must answer the newest sample, not work through a
+    backlog (depth 100 would queue up to 100 ms of stale states at 1 kHz). Reliable and
+    volatile as the contract, so it matches the same writers.
+    """
+    from rclpy.qos import QoSProfile
+
+    from cell.qos import qos_for
+
+    base = qos_for(topic)
+    return QoSProfile(depth=1, history=base.history, reliability=base.reliability,
+                      durability=base.durability)
+
+
+def steady_timer(node: Any, period_s: float, callback: Callable[[], None]) -> Any:
+    """A timer on the steady (wall) clock, also in a node that uses sim time."""
+    from rclpy.clock import Clock, ClockType
+
+    return node.create_timer(period_s, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+
+def publishers_matched(node: Any, publishers: Iterable[Any]) -> bool:
+    """True when every publisher is matched with every subscription the graph shows."""
+    return all(p.get_subscription_count() >= node.count_subscribers(p.topic_name)
+               for p in publishers)
+
+
+class StartGate:
+    """Hold a node's first message until its publishers are matched (module docstring).
+
+    Args:
+        node: the node.
+        publishers: the publishers whose subscribers must be matched.
+        timeout_s: open anyway after this long (with a warning naming the topics) [s].
+    """
+
+    def __init__(self, node: Any, publishers: Sequence[Any], timeout_s: float = 10.0) -> None:
+        self._node = node
+        self._publishers = list(publishers)
+        self._timeout_s = timeout_s
+        self._since: float | None = None
+        self.open = False
+
+    def ready(self) -> bool:
+        """Check (cheap once open); True when the node may publish."""
+        if self.open:
+            return True
+        now = time.monotonic()
+        if self._since is None:
+            self._since = now
+        if publishers_matched(self._node, self._publishers):
+            self.open = True
+            self._node.get_logger().info(
+                f'start gate open after {now - self._since:.3f} s: '
+                + ', '.join(f'{p.topic_name} {p.get_subscription_count()}'
+                            for p in self._publishers))
+        elif now - self._since > self._timeout_s:
+            short = [f'{p.topic_name} ({p.get_subscription_count()}/'
+                     f'{self._node.count_subscribers(p.topic_name)})' for p in self._publishers
+                     if p.get_subscription_count() < self._node.count_subscribers(p.topic_name)]
+            self._node.get_logger().warning(
+                f'start gate: publishing although {short} are not matched after '
+                f'{self._timeout_s} s')
+            self.open = True
+        return self.open
+
+
+def endpoint_counts(publishers: Iterable[Any], subscriptions: Iterable[Any]) -> dict[str, int]:
+    """Matched counts for diagnostics: ``'pub /t'``: subscribers, ``'sub /t'``: publishers.
+
+    The runner compares them with its own (complete) view of the graph before it starts the
+    plant: both ends of every contract connection are then matched, so no message of tick 0
+    is lost to DDS discovery (a volatile reader drops what arrives before it matched).
+    """
+    out = {f'pub {p.topic_name}': p.get_subscription_count() for p in publishers}
+    out.update({f'sub {s.topic_name}': s.get_publisher_count() for s in subscriptions})
+    return out
+
+
+class Throttle:
+    """At most one log line per key and period."""
+
+    def __init__(self, period_s: float = 1.0) -> None:
+        """Remember the period [s]."""
+        self.period_s = period_s
+        self._last: dict[str, float] = {}
+
+    def __call__(self, key: str) -> bool:
+        """True if a line for ``key`` may be logged now."""
+        now = time.monotonic()
+        if now - self._last.get(key, -math.inf) >= self.period_s:
+            self._last[key] = now
+            return True
+        return False
+
+
+def percentiles_ms(samples_s: Sequence[float]) -> dict[str, float]:
+    """{'p50': .., 'p99': .., 'max': ..} of samples [s] in [ms] (NaN when empty)."""
+    import numpy as np
+
+    if len(samples_s) == 0:
+        return {'p50': math.nan, 'p99': math.nan, 'max': math.nan}
+    a = np.asarray(samples_s, dtype=float) * 1e3
+    return {'p50': float(np.percentile(a, 50)), 'p99': float(np.percentile(a, 99)),
+            'max': float(a.max())}
+
+
+def run_node(factory: Callable[[], Any], name: str, args: list[str] | None = None) -> int:
+    """Init rclpy, build the node, spin an EventsExecutor until stopped; the exit code.
+
+    The node provides ``poll()`` (called after every ``spin_once``), ``spin_timeout_s``,
+    ``exit_code`` (None while running) and ``close()`` (called before ``destroy_node``).
+    """
+    import rclpy
+    from rclpy.exceptions import ParameterException
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.experimental import EventsExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = StopFlag()
+    node = None
+    code = EXIT_OK
+    try:
+        try:
+            node = factory()
+        except (ValueError, ParameterException) as exc:
+            print(f'{name}: cannot start: {exc}', file=sys.stderr, flush=True)
+            return EXIT_BAD_PARAMETER
+        executor = EventsExecutor()
+        executor.add_node(node)
+        timeout = node.spin_timeout_s
+        while stop.signal is None and node.exit_code is None and rclpy.ok():
+            executor.spin_once(timeout_sec=timeout)
+            node.poll()
+        code = node.exit_code or EXIT_OK
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = node.exit_code or EXIT_OK if node is not None else EXIT_OK
+    finally:
+        if node is not None:
+            try:
+                node.close()
+            finally:
+                node.destroy_node()
+        rclpy.try_shutdown()
+    return int(code)
+
+
+# -- runner ------------------------------------------------------------------------------------
+
+def default_record_dir(scenario: str) -> Path:
+    """``bags/runs/<stamp>-run-<scenario>``."""
+    return Path('bags') / 'runs' / f'{time.strftime("%Y%m%d-%H%M%S")}-run-{Path(scenario).stem}'
+
+
+def _plain(value: Any) -> Any:
+    """A config value as params-file YAML (tuples -> lists, floats stay floats)."""
+    if isinstance(value, tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, float):
+        return float(value)
+    return value
+
+
+def _fields(cfg: Any) -> dict[str, Any]:
+    import dataclasses
+
+    return {f.name: _plain(getattr(cfg, f.name)) for f in dataclasses.fields(cfg)}
+
+
+def node_parameters(scenario_name: str, *, mode: str, duration_s: float | None = None,
+                    rate_hz: float | None = None,
+                    summary_path: Path | None = None) -> dict[str, dict[str, Any]]:
+    """Every node's parameters of a run: the configs ``cell simulate`` uses, resolved.
+
+    Args:
+        scenario_name: scenario name or file.
+        mode: 'lockstep' or 'realtime'.
+        duration_s: run length [s] (default the scenario's).
+        rate_hz: realtime tick rate of plant, controller, leader and camera [Hz] (a divisor
+            of the plant rate 1 / dt_s; default the plant rate).
+        summary_path: where the plant writes its end-of-run summary (JSON).
+
+    Returns:
+        node name -> {parameter: value}.
+    """
+    import numpy as np
+
+    from cell.assembly import (camera_config_for, controller_config_for,
+                               initial_configurations, leader_config_for, plant_config_for)
+    from cell.core.cell_config import load_cell_config
+    from cell.core.scenario import load_scenario
+
+    if mode not in MODES:
+        raise ValueError(f'mode must be one of {MODES}, got {mode!r}')
+    sc = load_scenario(scenario_name)
+    cell = load_cell_config()
+    lcfg = leader_config_for(sc)
+    pcfg = plant_config_for(sc)
+    ccfg = controller_config_for(sc)
+    camcfg = camera_config_for(sc)
+    q_l0, q_f0 = initial_configurations(sc, cell, lcfg)
+    duration = sc.duration_s if duration_s is None else float(duration_s)
+    lockstep = mode == 'lockstep'
+    # The plant integrates at its dt_s (stability) and ticks every `substeps` steps; the
+    # leader integrates at the plant's dt_s and publishes every `decimation` steps.
+    dt = pcfg.dt_s
+    substeps = 1
+    if rate_hz is not None:
+        substeps = int(round(1.0 / (float(rate_hz) * dt)))
+        if substeps < 1 or abs(substeps * dt * float(rate_hz) - 1.0) > 1e-9:
+            raise ValueError(f'rate_hz {rate_hz} must divide the plant rate {1.0 / dt:g} Hz')
+        if lockstep and substeps != 1:
+            raise ValueError('lockstep runs at the plant rate (it must equal cell simulate); '
+                             '--rate-hz is for realtime runs')
+    common = {'scenario': str(Path(sc.path).resolve()), 'mode': mode}
+    sim = {'use_sim_time': lockstep, 'diagnostics_period_s': 0.25}
+    plant = {**_fields(pcfg), **common, 'substeps': substeps, 'diagnostics_period_s': 0.25,
+             'initial_q_rad': [float(x) for x in np.asarray(q_f0)],
+             'duration_s': float(duration)}
+    if summary_path is not None:
+        plant['summary_path'] = str(summary_path)
+    leader = {**_fields(lcfg), **common, **sim, 'dt_s': float(dt),
+              'publish_decimation': int(lcfg.publish_decimation) * substeps,
+              'initial_q_rad': [float(x) for x in np.asarray(q_l0)]}
+    camera = {**_fields(camcfg), **common, **sim, 'dt_s': float(dt * substeps)}
+    controller = {**_fields(ccfg), **common, **sim, 'publish_forward_command': True}
+    return {'plant_sim': plant, 'leader_teleop': leader, 'obstacle_camera': camera,
+            'follower_controller': controller}
+
+
+def write_params_file(path: Path, node: str, params: dict[str, Any]) -> Path:
+    """Write ``{node: {ros__parameters: params}}`` (same section key as config/*.yaml)."""
+    import yaml
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump({node: {'ros__parameters': params}}, sort_keys=False))
+    return path
+
+
+def expected_subscriptions(mode: str) -> dict[str, tuple[str, ...]]:
+    """The topics each node must have subscribed before the plant starts."""
+    from cell import topics as tp
+
+    ticks = tp.CLOCK if mode == 'lockstep' else tp.FOLLOWER_JOINT_STATES
+    return {
+        'follower_controller': (tp.FOLLOWER_JOINT_STATES, tp.LEADER_JOINT_STATES,
+                                tp.LEADER_EE_POSE, tp.LEADER_EE_TWIST, tp.LEADER_EE_ACCEL,
+                                tp.CAMERA_OBSTACLES),
+        'plant_sim': (tp.FOLLOWER_EFFORT_COMMAND, tp.LEADER_JOINT_STATES),
+        'leader_teleop': (ticks,),
+        'obstacle_camera': (ticks,),
+    }
+
+
+def recorded_topics() -> tuple[str, ...]:
+    """Topics the recorder must have subscribed (when they have a publisher)."""
+    from cell import topics as tp
+
+    return tuple(t.name for t in tp.CONTRACT) + (LEADER_REFERENCE,)
+
+
+class _Watcher:
+    """The runner's own rclpy node: graph checks, the start call, recorder diagnostics."""
+
+    def __init__(self, domain_id: int) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.experimental import EventsExecutor
+        from rclpy.node import Node
+
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id,
+                   signal_handler_options=_no_signals())
+        self.node = Node('cell_run', context=self.context)
+        self.executor = EventsExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.diagnostics: dict[str, dict[str, str]] = {}
+        self.recorder_counts: list[int] = []
+        from cell import topics
+        from cell.qos import qos_for
+
+        self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag,
+                                      qos_for(topics.DIAGNOSTICS))
+
+    def _on_diag(self, msg: Any) -> None:
+        for st in msg.status:
+            values = {kv.key: kv.value for kv in st.values}
+            node = st.name.split(':')[0].strip()
+            self.diagnostics[node] = values
+            if node == RECORDER and 'messages' in values:
+                self.recorder_counts.append(int(values['messages']))
+
+    def spin(self, duration_s: float) -> None:
+        end = time.monotonic() + duration_s
+        while True:
+            left = end - time.monotonic()
+            if left <= 0:
+                return
+            self.executor.spin_once(timeout_sec=min(0.05, left))
+
+    def missing(self, mode: str) -> list[str]:
+        """What the graph still lacks before the plant may start (empty: ready)."""
+        node = self.node
+        names = set(node.get_node_names())
+        out = [f'node {n}' for n in (*NODES, RECORDER) if n not in names]
+        if out:
+            return out
+        for name in NODES:
+            counts = self.diagnostics.get(name)
+            if counts is None:
+                out.append(f'diagnostics of {name}')
+                continue
+            for key, value in counts.items():
+                kind, _, topic = key.partition(' ')
+                if kind == 'pub':
+                    need = len(node.get_subscriptions_info_by_topic(topic))
+                elif kind == 'sub':
+                    need = len(node.get_publishers_info_by_topic(topic))
+                else:
+                    continue
+                if int(value) < need:
+                    out.append(f'{name} {key} matched {value} of {need}')
+        for who, tops in expected_subscriptions(mode).items():
+            for t in tops:
+                subs = node.get_subscriptions_info_by_topic('/' + t)
+                if not any(s.node_name == who for s in subs):
+                    out.append(f'{who} subscription {t}')
+        for t in recorded_topics():
+            if not node.get_publishers_info_by_topic('/' + t):
+                continue
+            subs = node.get_subscriptions_info_by_topic('/' + t)
+            if not any(s.node_name == RECORDER for s in subs):
+                out.append(f'{RECORDER} subscription {t}')
+        return out
+
+    def start_plant(self, timeout_s: float = 10.0) -> None:
+        """Set plant_sim's ``start`` parameter to true (parameter service, with timeouts)."""
+        from rclpy.parameter import Parameter
+        from rclpy.parameter_client import AsyncParameterClient
+
+        client = AsyncParameterClient(self.node, 'plant_sim')
+        deadline = time.monotonic() + timeout_s
+        while not client.services_are_ready():
+            if time.monotonic() > deadline:
+                raise RuntimeError('plant_sim parameter service not available')
+            self.spin(0.05)
+        fut = client.set_parameters([Parameter('start', value=True)])
+        while not fut.done():
+            if time.monotonic() > deadline:
+                raise RuntimeError('plant_sim did not answer the start request')
+            self.executor.spin_once(timeout_sec=0.05)
+        res = fut.result()
+        if res is None or not all(r.successful for r in res.results):
+            raise RuntimeError(f'plant_sim refused start: {res}')
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.context.try_shutdown()
+
+
+def _no_signals() -> Any:
+    from rclpy.signals import SignalHandlerOptions
+
+    return SignalHandlerOptions.NO
+
+
+def _tail(proc: Any, n: int = 40) -> str:
+    return f'--- {proc.name} (exit {proc.popen.poll()}), last lines of {proc.log_path}:\n' \
+        f'{proc.tail(n)}'
+
+
+def _recorder_lost(log_text: str) -> int | None:
+    m = re.search(r'closed .*?: (\d+) messages on (\d+) topics, (\d+) lost', log_text)
+    return int(m.group(3)) if m else None
+
+
+def run(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = None,
+        record: Path | None = None, domain_id: int | None = None, rate_hz: float | None = None,
+        plots: bool = True, report: bool = True, timeout_s: float | None = None,
+        quiet: bool = False) -> tuple[int, dict[str, Any]]:
+    """Run the graph for a scenario (module docstring); (exit code, run summary)."""
+    import contextlib
+
+    from cell import procs
+    from cell.core.cell_config import config_dir
+    from cell.core.scenario import load_scenario
+
+    sc = load_scenario(scenario)
+    duration = sc.duration_s if duration_s is None else float(duration_s)
+    out = Path(record) if record is not None else default_record_dir(scenario)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise FileExistsError(f'{out} exists and is not empty')
+    scratch = Path(tempfile.mkdtemp(prefix='cell-run-'))
+    summary_file = scratch / 'plant_summary.json'
+    params = node_parameters(scenario, mode=mode, duration_s=duration, rate_hz=rate_hz,
+                             summary_path=summary_file)
+    say = (lambda *a: None) if quiet else (lambda *a: print(*a, flush=True))
+    if timeout_s is None:
+        timeout_s = 120.0 + 20.0 * duration
+    reservation = contextlib.nullcontext(domain_id) if domain_id is not None else None
+    if reservation is None:
+        import domain_coordinator
+        reservation = domain_coordinator.domain_id()
+    summary: dict[str, Any] = {'bag': str(out), 'mode': mode, 'scenario': sc.name,
+                               'duration_s': duration}
+    did = reservation.__enter__()
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env = procs.ros_env(int(did))
+    started: list[Any] = []
+    watcher: _Watcher | None = None
+    code = EXIT_OK
+    try:
+        say(f'cell run: {sc.name}, {mode}, {duration:g} s, domain {did}, bag {out}')
+        rec = procs.start(RECORDER, MODULES[RECORDER], [
+            '--ros-args', '-p', f'output:={out.resolve()}', '-p', 'discovery_period_s:=0.1',
+            '-p', 'diagnostics_period_s:=0.5'], env=env, log_dir=scratch)
+        started.append(rec)
+        deadline = time.monotonic() + 30.0
+        while not out.exists():
+            if not rec.alive() or time.monotonic() > deadline:
+                raise RuntimeError(f'the recorder did not create {out}\n{_tail(rec)}')
+            time.sleep(0.05)
+        logs = out / 'logs'
+        for name in NODES:
+            pfile = write_params_file(logs / 'params' / f'{name}.yaml', name, params[name])
+            args = ['--ros-args', '--params-file', str(config_dir() / CONFIG_FILES[name]),
+                    '--params-file', str(pfile)]
+            started.append(procs.start(name, MODULES[name], args, env=env, log_dir=logs))
+        say('started ' + ', '.join(f'{p.name} (pid {p.pid})' for p in started))
+        by_name = {p.name: p for p in started}
+        watcher = _Watcher(int(did))
+        t_ready = time.monotonic()
+        while True:
+            dead = [p for p in started if not p.alive()]
+            if dead:
+                raise _Dead(dead)
+            missing = watcher.missing(mode)
+            if not missing:
+                break
+            if time.monotonic() - t_ready > 90.0:
+                raise RuntimeError(f'graph not ready after 90 s, missing: {missing}')
+            watcher.spin(0.1)
+        say(f'graph ready in {time.monotonic() - t_ready:.1f} s; starting the plant')
+        watcher.start_plant()
+        t0 = time.monotonic()
+        plant = by_name['plant_sim']
+        while plant.alive():
+            dead = [p for p in started if p is not plant and not p.alive()]
+            if dead:
+                raise _Dead(dead)
+            if time.monotonic() - t0 > timeout_s:
+                raise RuntimeError(f'the run did not end within {timeout_s:.0f} s')
+            watcher.spin(0.1)
+        wall = time.monotonic() - t0
+        summary['wall_s'] = wall
+        summary['real_time_factor'] = duration / wall if wall > 0 else math.nan
+        plant_code = plant.popen.returncode
+        summary['plant_exit'] = plant_code
+        if plant_code != 0:
+            say(_tail(plant))
+            code = EXIT_ERROR
+        others = [by_name[n] for n in NODES if n != 'plant_sim']
+        codes = procs.stop(others, grace_s=5.0)
+        for p in others:
+            if codes[p.name] not in (0, -signal.SIGINT):
+                say(_tail(p))
+                code = EXIT_ERROR
+        # let the recorder drain: its message count stops growing
+        n0 = len(watcher.recorder_counts)
+        end = time.monotonic() + 10.0
+        while time.monotonic() < end:
+            watcher.spin(0.1)
+            c = watcher.recorder_counts[n0:]
+            if len(c) >= 2 and c[-1] == c[-2]:
+                break
+        procs.stop([rec], grace_s=15.0)
+        lost = _recorder_lost(rec.tail(20))
+        summary['recorder_lost'] = lost
+    except _Dead as dead:
+        for p in dead.procs:
+            print(_tail(p), file=sys.stderr)
+        print(f'cell run: {", ".join(p.name for p in dead.procs)} died; stopping the graph',
+              file=sys.stderr)
+        code = EXIT_ERROR
+    except (RuntimeError, OSError) as exc:
+        print(f'cell run: {exc}', file=sys.stderr)
+        code = EXIT_ERROR
+    except KeyboardInterrupt:
+        print('cell run: interrupted; stopping the graph', file=sys.stderr)
+        code = 130
+    finally:
+        if watcher is not None:
+            watcher.close()
+        live = [p for p in started if p.alive()]
+        procs.stop([p for p in live if p.name != RECORDER], grace_s=5.0)
+        procs.stop([p for p in live if p.name == RECORDER], grace_s=15.0)  # the recorder last
+        reservation.__exit__(None, None, None)
+        if out.exists():
+            (out / 'logs').mkdir(exist_ok=True)
+            for f in scratch.iterdir():
+                shutil.copy(f, out / 'logs' / f.name)
+        shutil.rmtree(scratch, ignore_errors=True)
+    plant_summary = {}
+    if (out / 'logs' / summary_file.name).exists():
+        plant_summary = json.loads((out / 'logs' / summary_file.name).read_text())
+    summary['plant'] = plant_summary
+    summary['exit'] = code
+    if 'plant_exit' in summary:  # the run happened (maybe with a fault): summary and metrics
+        say(format_summary(summary))
+        if report:
+            from cell.report import report as do_report, ReportError
+            try:
+                summary['metrics'] = do_report(out, plots=plots, quiet=quiet)._asdict()
+            except ReportError as exc:
+                print(f'cell run: no report: {exc}', file=sys.stderr)
+                code = code or EXIT_ERROR
+    return code, summary
+
+
+class _Dead(Exception):
+    def __init__(self, procs: list[Any]) -> None:
+        super().__init__(', '.join(p.name for p in procs))
+        self.procs = procs
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    """The run summary as a few lines of text."""
+    p = s.get('plant', {})
+    lat = p.get('latency_ms', {})
+    lines = [f'run of {s.get("scenario")} ({s.get("mode")}): {s.get("duration_s", 0):g} s '
+             f'simulated in {s.get("wall_s", math.nan):.2f} s wall '
+             f'({s.get("real_time_factor", math.nan):.2f}x real time)',
+             f'  plant: {p.get("steps", "?")} steps, {p.get("late_commands", "?")} late '
+             f'commands, {p.get("timeouts", "?")} timeouts, {p.get("rejected_commands", "?")} '
+             f'rejected, hold {p.get("hold_steps", "?")} / brake {p.get("brake_steps", "?")} '
+             f'steps',
+             f'  state->command latency: p50 {lat.get("p50", math.nan):.3f} ms, p99 '
+             f'{lat.get("p99", math.nan):.3f} ms, max {lat.get("max", math.nan):.3f} ms',
+             f'  recorder: {s.get("recorder_lost", "?")} messages lost',
+             f'  bag: {s.get("bag")}']
+    return '\n'.join(lines)
+
+
+def add_run_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``run`` subcommand to the ``cell`` CLI's subparsers."""
+    p = subparsers.add_parser('run', help='start the ROS graph of a scenario (launch-free), '
+                              'record it, print the metrics')
+    p.add_argument('--scenario', required=True, help='scenario name or YAML file')
+    p.add_argument('--mode', choices=MODES, default='lockstep')
+    p.add_argument('--duration', type=float, default=None, help='run length [s] (sim time)')
+    p.add_argument('--record', default=None, metavar='DIR',
+                   help='bag directory (default bags/runs/<stamp>-run-<scenario>)')
+    p.add_argument('--domain-id', type=int, default=None,
+                   help='DDS domain (default: a free one, domain_coordinator)')
+    p.add_argument('--rate-hz', type=float, default=None,
+                   help='realtime tick rate [Hz], a divisor of the plant rate (default: the '
+                   'plant rate, 1 kHz)')
+    p.add_argument('--timeout', type=float, default=None, help='wall-clock limit [s]')
+    p.add_argument('--no-plots', action='store_true')
+    p.add_argument('--summary-json', default=None, metavar='FILE',
+                   help='also write the run summary (and metrics) as JSON')
+    p.set_defaults(func=run_cmd)
+    return p
+
+
+def run_cmd(args: argparse.Namespace) -> int:
+    """``cell run``: the exit code (0 ok, 1 a node failed, 2 bad arguments)."""
+    try:
+        code, summary = run(args.scenario, mode=args.mode, duration_s=args.duration,
+                            record=Path(args.record) if args.record else None,
+                            domain_id=args.domain_id, rate_hz=args.rate_hz,
+                            plots=not args.no_plots, timeout_s=args.timeout)
+    except (ValueError, FileExistsError) as exc:
+        print(f'cell run: {exc}', file=sys.stderr)
+        return EXIT_BAD_PARAMETER
+    if getattr(args, 'summary_json', None):
+        Path(args.summary_json).write_text(json.dumps(summary, indent=1, default=str) + '\n')
+    return code
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m cell.runner ...`` (the same flags as ``cell run``)."""
+    ap = argparse.ArgumentParser(prog='cell')
+    add_run_parser(ap.add_subparsers(dest='cmd', required=True))
+    args = ap.parse_args(['run', *(sys.argv[1:] if argv is None else argv)])
+    return int(args.func(args))
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,525 @@
+"""``follower_controller``: synchronization with full-body obstacle avoidance, as a node.
+
+Usage::
+
+    python -m follower_controller.controller_node --ros-args
+        --params-file config/follower_controller.yaml -p scenario:=room_ee -p use_sim_time:=true
+
+A :class:`~follower_controller.core.controller.FollowerController` (one parameter per
+``ControllerConfig`` field, the scenario's ``controller:`` section as defaults; its obstacle
+``field`` choices are read from the scenario) answers every ``follower/joint_states`` message
+with a torque on ``follower/effort_command`` (``sensor_msgs/JointState``: names, position and
+velocity echo the state, effort = τ; stamp = the state it answers). Also published:
+``follower/controller/state`` (``cell.core.records`` layout, ``cell.simulate.
+controller_state_values``), optionally ``follower/effort_controller/commands``
+(``publish_forward_command``; Float64MultiArray of τ for a ros2_control forward command
+controller), ``follower/controller/markers`` (link capsules, closest-point lines of the
+obstacle pairs within ρ₀, the desired tool pose; at most ``markers_rate_hz``, 0 = off) and
+``diagnostics`` (1 Hz).
+
+- lockstep: state k is computed once the node holds the leader state stamped t_k (all of
+  ``leader/joint_states``, ``ee_pose``, ``ee_twist``, ``ee_accel``) and the camera MarkerArray
+  of tick k (the camera publishes one per clock tick, tagged with the tick stamp by a DELETE
+  marker in namespace ``camera_tick``; ``wait_for_camera:=false`` for a graph without camera).
+  Waiting is event-driven: every callback stores its message and computes whatever became
+  complete, so the inputs of each tick are exactly those of ``cell simulate`` however the
+  processes are scheduled. Everything is keyed by stamp, so a repeated message is harmless: a
+  repeated state that was already answered gets the same command again (the plant resends a
+  state whose command it did not receive).
+- realtime: each state is computed at once (its subscription keeps only the newest sample, so
+  a controller that falls behind skips states instead of answering a backlog of stale ones),
+  with the latest complete leader state (when it was received more than ``leader_timeout_s``
+  ago the reference is stale: leader tool None, the controller holds its last desired pose,
+  and the arm's last known configuration stays an obstacle) and the observations of the
+  camera frames received since the previous state. Times given to the core are relative to
+  the first state's stamp.
+
+Parameter precedence is ``cell.params``': ROS parameters (params files, ``-p``) win over the
+scenario's ``controller:`` values, which win over the defaults. ``cell run`` passes every
+value resolved the way ``cell simulate`` resolves it (scenario over config/*.yaml).
+
+Rejected with counters (and a log line at most once per second): follower states and leader
+joint states with wrong names or sizes or non-finite values, leader poses with NaN or
+unnormalised quaternions, non-finite twists/accelerations, camera markers that fail to decode.
+A rejected leader part makes that tick's leader tool (or joint state) None.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+import math
+import sys
+import time
+from typing import Any, NamedTuple, Sequence
+
+from cell import topics
+from cell.conversions import (array_msg, ConversionError, diagnostic_msg, joint_state_arrays,
+                              joint_state_msg, markers_to_obstacles, stamp_ns, time_msg,
+                              tool_state_from_msgs)
+from cell.core.records import CONTROLLER_STATE_FIELDS
+from cell.params import declare_config
+from cell.qos import qos_for
+from cell.runner import (declare_diagnostics_period, declare_mode, declare_scenario,
+                         endpoint_counts, latest_only_qos, NodeStartError, percentiles_ms,
+                         run_node, StartGate, steady_timer, Throttle)
+from cell.simulate import controller_state_values
+from diagnostic_msgs.msg import DiagnosticArray
+from follower_controller.core.controller import ControllerInput
+from follower_controller.core.errors import ControllerError
+from geometry_msgs.msg import AccelStamped, Point, PoseStamped, TwistStamped
+import numpy as np
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from visualization_msgs.msg import Marker, MarkerArray
+
+NODE_NAME = 'follower_controller'
+JOINTS = ('joint_a1', 'joint_a2', 'joint_a3', 'joint_a4', 'joint_a5', 'joint_a6')
+TICK_NS = 'camera_tick'  # the camera's tick tag (plant_sim.camera_node.tick_marker)
+_BAD = object()
+_PARTS = ('js', 'pose', 'twist', 'accel')
+
+
+class LeaderInput(NamedTuple):
+    """The leader at one stamp, as the controller core takes it (None: missing or rejected)."""
+
+    tool: Any
+    q: np.ndarray | None
+    v: np.ndarray | None
+
+
+class _LeaderParts:
+    __slots__ = _PARTS
+
+    def __init__(self) -> None:
+        self.js = self.pose = self.twist = self.accel = None
+
+    def complete(self) -> bool:
+        return (self.js is not None and self.pose is not None and self.twist is not None
+                and self.accel is not None)
+
+
+def _point(p: Sequence[float]) -> Point:
+    return Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+
+
+def controller_markers(t_ns: int, robot: Any, q: np.ndarray, status: Any,
+                       lines: Sequence[tuple[np.ndarray, np.ndarray]] = (),
+                       frame_id: str = 'world') -> MarkerArray:
+    """Markers of one controller tick: capsules, closest-point lines, desired tool pose.
+
+    Args:
+        t_ns: stamp [ns].
+        robot: a follower RobotModel (its own instance: the FK runs on its data).
+        q: follower joint positions [rad].
+        status: the ControllerStatus of the tick.
+        lines: (robot point, obstacle point) pairs [m] (fig. 4.8).
+        frame_id: the fixed frame.
+    """
+    from cell.core.transforms import matrix_to_quat
+
+    stamp = time_msg(t_ns)
+    seg = robot.segments(q)
+    out = MarkerArray()
+
+    def marker(ns: str, mid: int, mtype: int) -> Marker:
+        m = Marker()
+        m.header.stamp = stamp
+        m.header.frame_id = frame_id
+        m.ns, m.id, m.type, m.action = ns, mid, mtype, Marker.ADD
+        m.pose.orientation.w = 1.0
+        return m
+
+    for i in range(len(seg.radius)):
+        m = marker('capsules', i, Marker.LINE_LIST)
+        m.scale.x = 2.0 * float(seg.radius[i])
+        m.points = [_point(seg.a[i]), _point(seg.b[i])]
+        m.color.r, m.color.g, m.color.b, m.color.a = 0.2, 0.5, 0.9, 0.5
+        out.markers.append(m)
+    m = marker('closest_points', 0, Marker.LINE_LIST)
+    m.scale.x = 0.005
+    m.color.r, m.color.g, m.color.b, m.color.a = 1.0, 0.1, 0.1, 1.0
+    m.points = [p for a, b in lines for p in (_point(a), _point(b))]
+    out.markers.append(m)
+    m = marker('reference', 0, Marker.ARROW)
+    m.pose.position = _point(status.desired_position)
+    # the arrow points along the marker's x axis: turn it onto the tool's z (approach) axis
+    rz = np.asarray(status.desired_rotation) @ np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0],
+                                                         [1.0, 0.0, 0.0]])
+    qx, qy, qz, qw = (float(x) for x in matrix_to_quat(rz))
+    m.pose.orientation.x, m.pose.orientation.y = qx, qy
+    m.pose.orientation.z, m.pose.orientation.w = qz, qw
+    m.scale.x, m.scale.y, m.scale.z = 0.15, 0.015, 0.015
+    m.color.r, m.color.g, m.color.b, m.color.a = 0.1, 0.9, 0.2, 1.0
+    out.markers.append(m)
+    return out
+
+
+class FollowerControllerNode(Node):
+    """The follower controller in the graph (module docstring)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        """Declare the parameters, build the controller, create the endpoints.
+
+        Args:
+            **kwargs: passed to ``Node`` (``context``, ``parameter_overrides``, ...).
+
+        Raises:
+            NodeStartError, ParameterError, ControllerError: a bad parameter (named).
+        """
+        super().__init__(NODE_NAME, **kwargs)
+        from cell.core.cell_config import load_cell_config
+        from cell.core.robot import load_robot
+        from follower_controller.core.config import ControllerConfig
+        from follower_controller.core.controller import FollowerController
+
+        self.exit_code: int | None = None
+        self.spin_timeout_s = 0.05
+        scenario = declare_scenario(self)
+        self.mode = declare_mode(self)
+        self.lockstep = self.mode == 'lockstep'
+        ControllerConfig.from_dict(scenario.controller)  # unknown keys / bad values: named
+        self.config = cfg = declare_config(self, ControllerConfig,
+                                           overrides=dict(scenario.controller))
+        p = self.declare_parameter
+        self._forward = bool(p('publish_forward_command', False).value)
+        self._marker_rate = float(p('markers_rate_hz', 30.0).value)
+        self._wait_camera = bool(p('wait_for_camera', True).value)
+        if not (math.isfinite(self._marker_rate) and 0.0 <= self._marker_rate <= 1000.0):
+            raise NodeStartError(f'{NODE_NAME}: bad parameter markers_rate_hz: must be in '
+                                 f'[0, 1000], got {self._marker_rate}')
+        self.fields = scenario.obstacle_fields()
+        cell = load_cell_config()
+        self.controller = FollowerController(cfg, load_robot(cell.follower),
+                                             load_robot(cell.leader), cell.sync_offset)
+        self._viz_robot = load_robot(cell.follower)
+        self._viz_distance: Any = None
+
+        def pub(cls: Any, topic: str) -> Any:
+            return self.create_publisher(cls, topic, qos_for(topic))
+
+        self._cmd_pub = pub(JointState, topics.FOLLOWER_EFFORT_COMMAND)
+        self._fwd_pub = pub(Float64MultiArray, topics.FOLLOWER_EFFORT_FORWARD) \
+            if self._forward else None
+        self._state_pub = pub(Float64MultiArray, topics.CONTROLLER_STATE)
+        self._marker_pub = pub(MarkerArray, topics.CONTROLLER_MARKERS)
+        self._diag_pub = pub(DiagnosticArray, topics.DIAGNOSTICS)
+        gated = [self._cmd_pub, self._state_pub]
+        if self._fwd_pub is not None:
+            gated.append(self._fwd_pub)
+        self._gate = StartGate(self, gated)
+        self._pubs = gated + [self._marker_pub]
+        self._subs: list[Any] = []
+
+        def sub(cls: Any, topic: str, cb: Any, qos: Any = None) -> None:
+            self._subs.append(self.create_subscription(cls, topic, cb, qos or qos_for(topic)))
+
+        # realtime: answer the newest state, never a backlog
+        sub(JointState, topics.FOLLOWER_JOINT_STATES, self._on_state,
+            None if self.lockstep else latest_only_qos(topics.FOLLOWER_JOINT_STATES))
+        sub(JointState, topics.LEADER_JOINT_STATES, self._on_leader_js)
+        sub(PoseStamped, topics.LEADER_EE_POSE, lambda m: self._on_leader(m, 'pose'))
+        sub(TwistStamped, topics.LEADER_EE_TWIST, lambda m: self._on_leader(m, 'twist'))
+        sub(AccelStamped, topics.LEADER_EE_ACCEL, lambda m: self._on_leader(m, 'accel'))
+        sub(MarkerArray, topics.CAMERA_OBSTACLES, self._on_camera)
+
+        # lockstep barrier
+        self._states: deque[tuple[int, Any, float]] = deque()  # (stamp, arrays | None, recv)
+        self._camera: dict[int, list | None] = {}              # tick stamp -> observations
+        self._last_done_ns = -1                                 # last state computed
+        self._last_cmd: JointState | None = None
+        self._leader: dict[int, _LeaderParts] = {}
+        # realtime
+        self._latest_leader: tuple[_LeaderParts, float] | None = None
+        self._rt_obs: list = []
+        self._epoch_ns: int | None = 0 if self.lockstep else None
+        self._last_marker_t = -math.inf
+        # counters
+        self.states = 0
+        self.commands = 0
+        self.rejected_states = 0
+        self.rejected_leader = {'js': 0, 'tool': 0}
+        self.rejected_camera = 0
+        self.controller_errors = 0
+        self.stale_leader_ticks = 0
+        self.holding_ticks = 0
+        self.camera_frames = 0
+        self.pairing_errors = 0
+        self.untagged_camera = 0
+        self.republished = 0
+        self._solve_s: deque[float] = deque(maxlen=2000)
+        self._wait_s: deque[float] = deque(maxlen=2000)
+        self._throttle = Throttle(1.0)
+        steady_timer(self, declare_diagnostics_period(self), self._publish_diagnostics)
+        self.get_logger().info(
+            f'{scenario.name}: avoidance {cfg.avoidance}, {cfg.distance_backend}, gamma '
+            f'{cfg.gamma_mode}, {len(self.fields)} obstacles, {self.mode}')
+
+    # -- inputs ---------------------------------------------------------------------------
+
+    def _on_state(self, msg: JointState) -> None:
+        recv = time.monotonic()
+        s = stamp_ns(msg.header.stamp)
+        self.states += 1
+        try:
+            fs = joint_state_arrays(msg, JOINTS)
+        except ConversionError as exc:
+            fs = None
+            self.rejected_states += 1
+            if self._throttle('state'):
+                self.get_logger().warning(f'rejected follower state stamped {s} ns: {exc}')
+        if self._epoch_ns is None:
+            self._epoch_ns = s
+        if self.lockstep:
+            if s <= self._last_done_ns:
+                if s == self._last_done_ns and self._last_cmd is not None:
+                    self._cmd_pub.publish(self._last_cmd)  # the plant resent the state
+                    self.republished += 1
+                return
+            if any(q[0] == s for q in self._states):
+                return
+            self._states.append((s, fs, recv))
+            self._drain()
+            return
+        if fs is None:
+            return
+        leader = LeaderInput(None, None, None)
+        if self._latest_leader is not None:
+            parts, t_recv = self._latest_leader
+            leader = self._leader_input(parts)
+            if recv - t_recv > self.config.leader_timeout_s:
+                # stale reference: hold the last desired pose; the arm's last known
+                # configuration stays an obstacle (at rest)
+                self.stale_leader_ticks += 1
+                leader = LeaderInput(None, leader.q, None)
+        else:
+            self.stale_leader_ticks += 1
+        obs = self._rt_obs or None
+        self._rt_obs = []
+        if self._gate.ready():
+            self._compute(s, fs, leader, obs, recv)
+
+    def _parts(self, s: int) -> _LeaderParts:
+        parts = self._leader.get(s)
+        if parts is None:
+            parts = self._leader[s] = _LeaderParts()
+            if len(self._leader) > 200:
+                for key in sorted(self._leader)[:100]:
+                    del self._leader[key]
+        return parts
+
+    def _on_leader_js(self, msg: JointState) -> None:
+        s = stamp_ns(msg.header.stamp)
+        try:
+            value: Any = joint_state_arrays(msg, JOINTS)
+        except ConversionError as exc:
+            value = _BAD
+            self.rejected_leader['js'] += 1
+            if self._throttle('leader_js'):
+                self.get_logger().warning(f'rejected leader joint state stamped {s} ns: {exc}')
+        self._parts(s).js = value
+        self._leader_part_done(s)
+
+    def _on_leader(self, msg: Any, part: str) -> None:
+        s = stamp_ns(msg.header.stamp)
+        setattr(self._parts(s), part, msg)
+        self._leader_part_done(s)
+
+    def _leader_part_done(self, s: int) -> None:
+        parts = self._leader[s]
+        if not parts.complete():
+            return
+        if self.lockstep:
+            self._drain()
+            return
+        self._latest_leader = (parts, time.monotonic())  # converted when a state uses it
+        for key in [key for key in self._leader if key <= s]:
+            del self._leader[key]
+
+    def _leader_input(self, parts: _LeaderParts) -> LeaderInput:
+        tool = None
+        if _BAD not in (parts.pose, parts.twist, parts.accel):
+            try:
+                tool = tool_state_from_msgs(parts.pose, parts.twist, parts.accel)
+            except ConversionError as exc:
+                self.rejected_leader['tool'] += 1
+                if self._throttle('leader_tool'):
+                    self.get_logger().warning(f'rejected leader tool state: {exc}')
+        js = parts.js
+        if js is _BAD:
+            return LeaderInput(tool, None, None)
+        return LeaderInput(tool, js.position, js.velocity)
+
+    def _on_camera(self, msg: MarkerArray) -> None:
+        obs: list | None = None
+        tick: int | None = None
+        if msg.markers and msg.markers[0].ns == TICK_NS:
+            tick = stamp_ns(msg.markers[0].header.stamp)
+        if any(m.action == Marker.ADD for m in msg.markers):
+            self.camera_frames += 1
+            try:
+                obs = markers_to_obstacles(msg) or None
+            except ValueError as exc:
+                self.rejected_camera += 1
+                if self._throttle('camera'):
+                    self.get_logger().warning(f'rejected camera frame: {exc}')
+                obs = None
+        if self.lockstep:
+            if tick is None:
+                # not from our camera: no tick to pair with; used at the next state computed
+                self.untagged_camera += 1
+                if obs:
+                    self._rt_obs.extend(obs)
+                return
+            if tick > self._last_done_ns:
+                self._camera[tick] = obs
+                self._drain()
+            return
+        if obs and self._epoch_ns is not None:
+            stamps = {m.id: stamp_ns(m.header.stamp) for m in msg.markers}
+            epoch = self._epoch_ns
+            self._rt_obs.extend(o._replace(stamp_s=(stamps[o.id] - epoch) * 1e-9) for o in obs)
+
+    # -- lockstep barrier -----------------------------------------------------------------
+
+    def _drain(self) -> None:
+        """Compute every state whose leader state and camera message are in (in order)."""
+        if not self._gate.ready():
+            return
+        while self._states:
+            s, fs, recv = self._states[0]
+            if self._wait_camera and s not in self._camera:
+                return
+            parts = self._leader.get(s)
+            if parts is None or not parts.complete():
+                return
+            self._states.popleft()
+            self._last_done_ns = s
+            obs = self._camera.pop(s, None)
+            for key in [key for key in self._camera if key < s]:
+                del self._camera[key]
+            for key in [key for key in self._leader if key <= s]:
+                del self._leader[key]
+            if self._rt_obs:
+                obs = (obs or []) + self._rt_obs
+                self._rt_obs = []
+            if obs:
+                late = [o.stamp_s for o in obs if o.stamp_s * 1e9 > s + 1]
+                if late:
+                    self.pairing_errors += 1
+                    if self._throttle('pairing'):
+                        self.get_logger().error(
+                            f'camera frame captured at {late[0]:.3f} s paired with the state '
+                            f'at {s * 1e-9:.3f} s: the camera and state streams are out of '
+                            'step (a lost message?)')
+            self._last_cmd = None
+            if fs is None:
+                continue
+            self._wait_s.append(time.monotonic() - recv)
+            self._compute(s, fs, self._leader_input(parts), obs, recv)
+
+    # -- the tick -------------------------------------------------------------------------
+
+    def _compute(self, s: int, fs: Any, leader: LeaderInput, obs: list | None,
+                 recv: float) -> None:
+        t = (s - self._epoch_ns) * 1e-9
+        try:
+            out = self.controller.step(ControllerInput(
+                t, fs.position, fs.velocity, leader.tool, leader.q, leader.v, obs,
+                self.fields))
+        except ControllerError as exc:
+            self.controller_errors += 1
+            if self._throttle('controller'):
+                self.get_logger().error(f'controller step at {t:.3f} s failed: {exc}')
+            return
+        tau = out.tau
+        cmd = joint_state_msg(s, JOINTS, fs.position, fs.velocity, tau)
+        self._cmd_pub.publish(cmd)
+        self._last_cmd = cmd
+        if self._fwd_pub is not None:
+            self._fwd_pub.publish(Float64MultiArray(data=np.asarray(tau, float).tolist()))
+        st = out.status
+        self._state_pub.publish(array_msg(CONTROLLER_STATE_FIELDS,
+                                          controller_state_values(s * 1e-9, st)))
+        self.commands += 1
+        self._solve_s.append(st.solve_time_s)
+        if st.holding:
+            self.holding_ticks += 1
+        if self._marker_rate > 0.0 and t - self._last_marker_t >= 1.0 / self._marker_rate:
+            self._last_marker_t = t
+            self._publish_markers(s, t, fs.position, st)
+
+    def _closest_lines(self, t: float, q: np.ndarray) -> list:
+        """(robot point, obstacle point) of the tracked obstacles' pairs within ρ₀."""
+        if self.config.avoidance == 'off':
+            return []
+        from follower_controller.core.distance import (DistanceConfig, make_distance_backend,
+                                                       PosedObstacle)
+
+        tracked = self.controller.tracker.predict(t)  # the controller's cached prediction
+        if not tracked:
+            return []
+        if self._viz_distance is None:
+            self._viz_distance = make_distance_backend(DistanceConfig(
+                distance_backend='coal', rho_max_m=self.config.rho0_m)).update
+        seg = self._viz_robot.segments(q)
+        posed = [PosedObstacle(o.id, o.shape, o.pose) for o in tracked]
+        res = self._viz_distance(seg.a, seg.b, seg.radius, posed)
+        d = np.asarray(res.distance, float)
+        near = np.flatnonzero(d <= self.config.rho0_m)
+        pr = np.asarray(res.point_robot, float)
+        po = np.asarray(res.point_obstacle, float)
+        return [(pr[i], po[i]) for i in near]
+
+    def _publish_markers(self, s: int, t: float, q: np.ndarray, status: Any) -> None:
+        try:
+            lines = self._closest_lines(t, q)
+        except (ValueError, RuntimeError) as exc:
+            lines = []
+            if self._throttle('markers'):
+                self.get_logger().warning(f'closest-point markers skipped: {exc}')
+        self._marker_pub.publish(controller_markers(s, self._viz_robot, q, status, lines))
+
+    # -- misc -----------------------------------------------------------------------------
+
+    def poll(self) -> None:
+        """Lockstep: compute what waited for the start gate."""
+        if self.lockstep and self._states:
+            self._drain()
+
+    def _publish_diagnostics(self) -> None:
+        solve = percentiles_ms(list(self._solve_s))
+        wait = percentiles_ms(list(self._wait_s))
+        values: dict[str, object] = {
+            'states': self.states, 'commands': self.commands,
+            'rejected_states': self.rejected_states,
+            'rejected_leader_joint_states': self.rejected_leader['js'],
+            'rejected_leader_tool': self.rejected_leader['tool'],
+            'rejected_camera': self.rejected_camera, 'camera_frames': self.camera_frames,
+            'controller_errors': self.controller_errors,
+            'stale_leader_ticks': self.stale_leader_ticks, 'holding_ticks': self.holding_ticks,
+            'pairing_errors': self.pairing_errors, 'untagged_camera': self.untagged_camera,
+            'republished_commands': self.republished,
+            'solve_p50_ms': f'{solve["p50"]:.4f}', 'solve_p99_ms': f'{solve["p99"]:.4f}',
+            'barrier_wait_p50_ms': f'{wait["p50"]:.4f}',
+            'barrier_wait_p99_ms': f'{wait["p99"]:.4f}',
+            'queued_states': len(self._states), 'queued_camera': len(self._camera),
+            **endpoint_counts(self._pubs, self._subs)}
+        bad = (self.rejected_states + sum(self.rejected_leader.values()) + self.rejected_camera
+               + self.controller_errors + self.pairing_errors)
+        level = 2 if self.controller_errors or self.pairing_errors else 1 if bad else 0
+        self._diag_pub.publish(diagnostic_msg(
+            self.get_clock().now().nanoseconds, f'{NODE_NAME}: controller', self.get_name(),
+            level, f'{self.commands} commands', values))
+
+    def close(self) -> None:
+        """Nothing to flush."""
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the controller until stopped."""
+    return run_node(FollowerControllerNode, NODE_NAME, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

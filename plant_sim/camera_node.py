@@ -1,0 +1,261 @@
+"""``obstacle_camera``: the simulated obstacle camera node.
+
+Usage::
+
+    python -m plant_sim.camera_node --ros-args --params-file config/plant_sim.yaml
+        -p scenario:=spheres_full_body_elbow_up -p use_sim_time:=true
+
+A :class:`~plant_sim.core.camera.CameraModel` over the scenario's
+:class:`~plant_sim.core.world.World` (rate, latency, noise, dropouts, seed: one parameter per
+``CameraConfig`` field, the scenario's ``camera:`` section as defaults). Released frames go out
+on ``camera/obstacles`` as a ``visualization_msgs/MarkerArray``, one marker per observed
+obstacle in the encoding of docs/obstacle_encoding.md (``cell.conversions``), each stamped
+with its capture time.
+
+Every MarkerArray starts with a *tick tag*: a ``DELETE`` marker in namespace ``camera_tick``
+(id 0) stamped with the tick time t_k (:func:`tick_marker`). Viewers ignore the deletion of a
+marker that does not exist, the obstacle decoder skips DELETE markers, and the controller pairs
+the message with its tick by that stamp -- exact, and immune to a lost or repeated message,
+which pairing by count is not.
+
+- lockstep (``mode:=lockstep``): one ``camera.tick(t_k)`` per ``clock`` message and exactly one
+  MarkerArray per tick (only the tag when no frame is released: "no frame"; a released frame
+  whose obstacles all dropped out carries no observation either, and the controller core
+  treats both alike). A repeated clock (the plant resends a tick nobody answered) republishes
+  the same array.
+- realtime: starts at the first ``follower/joint_states`` message (its stamp is the run's
+  epoch), then ticks on a steady timer every ``dt_s`` (the plant rate) at t = now - epoch and
+  publishes only released frames; capture stamps are epoch + capture time (wall clock).
+
+Diagnostics at 1 Hz: ticks, frames captured/released/lost, dropped observations.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from typing import Any, Sequence
+
+from cell import topics
+from cell.conversions import diagnostic_msg, stamp_ns, time_msg
+from cell.params import declare_config
+from cell.qos import qos_for
+from cell.runner import (declare_diagnostics_period, declare_mode, declare_scenario,
+                         endpoint_counts, NodeStartError, run_node, StartGate, steady_timer,
+                         Throttle)
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from visualization_msgs.msg import Marker, MarkerArray
+
+NODE_NAME = 'obstacle_camera'
+TICK_NS = 'camera_tick'
+
+
+def _marker_encoder() -> Any:
+    """The observation encoder ``cell simulate`` uses (``cell.conversions``)."""
+    from cell.conversions import observation_to_marker
+
+    return observation_to_marker
+
+
+def tick_marker(t_ns: int, frame_id: str = 'world') -> Marker:
+    """The tick tag of a camera message: a DELETE marker (ns ``camera_tick``) stamped t_k.
+
+    Deleting a marker that does not exist is a no-op for viewers, and the obstacle decoder
+    skips DELETE markers; the controller reads the stamp to pair the message with its tick.
+    """
+    m = Marker()
+    m.header.stamp = time_msg(t_ns)
+    m.header.frame_id = frame_id
+    m.ns = TICK_NS
+    m.id = 0
+    m.action = Marker.DELETE
+    m.pose.orientation.w = 1.0
+    return m
+
+
+def frame_markers(released: Sequence[Any] | None, obstacles_by_id: dict[int, Any],
+                  tick_ns: int, encode: Any | None = None, epoch_ns: int = 0) -> MarkerArray:
+    """The MarkerArray of one tick: the tick tag, then the observations released at it.
+
+    Args:
+        released: ``CameraModel.tick`` output (observations stamped with capture time [s]).
+        obstacles_by_id: the scenario's obstacles by id.
+        tick_ns: stamp of the tick [ns] (lockstep: the clock; realtime: epoch + t).
+        encode: the marker encoder (default :func:`_marker_encoder`).
+        epoch_ns: added to every capture stamp (realtime: the run's wall-clock epoch) [ns].
+    """
+    encode = encode or _marker_encoder()
+    arr = MarkerArray()
+    arr.markers = [tick_marker(tick_ns)]
+    if released:
+        markers = [encode(obstacles_by_id[o.id], o) for o in released]
+        if epoch_ns:
+            for m, o in zip(markers, released):
+                m.header.stamp = time_msg(epoch_ns + int(round(o.stamp_s * 1e9)))
+        arr.markers += markers
+    return arr
+
+
+class ObstacleCameraNode(Node):
+    """The camera in the graph (module docstring)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        """Declare the parameters, build world and camera, create the endpoints.
+
+        Args:
+            **kwargs: passed to ``Node`` (``context``, ``parameter_overrides``, ...).
+
+        Raises:
+            NodeStartError, ParameterError: a bad parameter (named).
+        """
+        super().__init__(NODE_NAME, **kwargs)
+        from plant_sim.core.camera import CameraModel
+        from plant_sim.core.config import CameraConfig
+        from plant_sim.core.world import World
+
+        self.exit_code: int | None = None
+        self.spin_timeout_s = 0.05
+        scenario = declare_scenario(self)
+        self.mode = declare_mode(self)
+        self.config = declare_config(self, CameraConfig, overrides=dict(scenario.camera))
+        self.dt_s = float(self.declare_parameter('dt_s', 0.001).value)
+        if not (math.isfinite(self.dt_s) and 0.0 < self.dt_s <= 0.1):
+            raise NodeStartError(f'{NODE_NAME}: bad parameter dt_s: must be in (0, 0.1] s, '
+                                 f'got {self.dt_s}')
+        self.world = World(scenario.obstacles)
+        self.camera = CameraModel(self.world, self.config)
+        self._by_id = {o.id: o for o in scenario.obstacles}
+        self._encode = _marker_encoder()
+        self._pub = self.create_publisher(MarkerArray, topics.CAMERA_OBSTACLES,
+                                          qos_for(topics.CAMERA_OBSTACLES))
+        self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
+                                               qos_for(topics.DIAGNOSTICS))
+        self._gate = StartGate(self, [self._pub])
+        self._pending: list[int] = []
+        self._last_tick_ns: int | None = None
+        self.ticks = 0
+        self.published = 0
+        self.errors = 0
+        self.clock_out_of_order = 0
+        self.republished = 0
+        self._last_arr: MarkerArray | None = None
+        self._epoch_ns: int | None = None
+        self._throttle = Throttle(1.0)
+        self._start_sub = None
+        if self.mode == 'lockstep':
+            self._subs = [self.create_subscription(Clock, topics.CLOCK, self._on_clock,
+                                                   qos_for(topics.CLOCK))]
+        else:
+            self._start_sub = self.create_subscription(
+                JointState, topics.FOLLOWER_JOINT_STATES, self._on_first_state,
+                qos_for(topics.FOLLOWER_JOINT_STATES))
+            self._subs = [self._start_sub]
+        steady_timer(self, declare_diagnostics_period(self), self._publish_diagnostics)
+        self.get_logger().info(
+            f'{scenario.name}: {len(self._by_id)} obstacles, {self.config.rate_hz:g} Hz, '
+            f'latency {self.config.latency_s * 1e3:g} ms, {self.mode}')
+
+    # -- lockstep -------------------------------------------------------------------------
+
+    def _on_clock(self, msg: Clock) -> None:
+        t_ns = stamp_ns(msg.clock)
+        if self._last_tick_ns is not None and t_ns <= self._last_tick_ns:
+            if t_ns == self._last_tick_ns and self._last_arr is not None:
+                self._pub.publish(self._last_arr)  # the plant resent the tick: so do we
+                self.republished += 1
+            else:
+                self.clock_out_of_order += 1
+            return
+        self._last_tick_ns = t_ns
+        self._pending.append(t_ns)
+        self._drain()
+
+    def _drain(self) -> None:
+        if not self._pending or not self._gate.ready():
+            return
+        pending, self._pending = self._pending, []
+        for t_ns in pending:
+            self._tick(t_ns * 1e-9, t_ns, 0)
+
+    # -- realtime -------------------------------------------------------------------------
+
+    def _on_first_state(self, msg: JointState) -> None:
+        if self._epoch_ns is not None:
+            return
+        self._epoch_ns = stamp_ns(msg.header.stamp)
+        steady_timer(self, self.dt_s, self._on_timer)
+        self.get_logger().info('started (first follower state)')
+
+    def _on_timer(self) -> None:
+        if self._epoch_ns is None or not self._gate.ready():
+            return
+        if self._start_sub is not None:
+            self._subs.remove(self._start_sub)
+            self.destroy_subscription(self._start_sub)
+            self._start_sub = None
+        now = self.get_clock().now().nanoseconds
+        t = max((now - self._epoch_ns) * 1e-9, 0.0)
+        self._tick(t, now, self._epoch_ns, publish_empty=False)
+
+    # -- both -----------------------------------------------------------------------------
+
+    def _tick(self, t_s: float, tick_ns: int, epoch_ns: int,
+              publish_empty: bool = True) -> None:
+        self.ticks += 1
+        try:
+            released = self.camera.tick(t_s)
+            arr = frame_markers(released, self._by_id, tick_ns, self._encode, epoch_ns)
+        except (ValueError, KeyError) as exc:
+            self.errors += 1
+            if self._throttle('error'):
+                self.get_logger().error(f'camera frame at t = {t_s:.3f} s not published '
+                                        f'as obstacles: {exc}')
+            released = None
+            arr = MarkerArray(markers=[tick_marker(tick_ns)])
+        if released is None and not publish_empty:
+            return
+        if not publish_empty and released and len({o.stamp_s for o in released}) > 1:
+            # realtime, a late tick released several frames: one array per frame (a frame
+            # holds each obstacle id once)
+            for stamp in sorted({o.stamp_s for o in released}):
+                frame = [o for o in released if o.stamp_s == stamp]
+                self._pub.publish(frame_markers(frame, self._by_id, tick_ns, self._encode,
+                                                epoch_ns))
+                self.published += 1
+            return
+        self._pub.publish(arr)
+        self._last_arr = arr
+        self.published += 1
+
+    def poll(self) -> None:
+        """Open the start gate when the tick of clock 0 is waiting for it."""
+        if self._pending:
+            self._drain()
+
+    def _publish_diagnostics(self) -> None:
+        c = self.camera
+        values = {'ticks': self.ticks, 'published': self.published,
+                  'frames_captured': c.frames_captured, 'frames_released': c.frames_released,
+                  'frames_lost': c.frames_lost, 'observations_dropped': c.observations_dropped,
+                  'errors': self.errors, 'clock_out_of_order': self.clock_out_of_order,
+                  'republished': self.republished,
+                  **endpoint_counts([self._pub], self._subs)}
+        level = 1 if self.errors else 0
+        self._diag_pub.publish(diagnostic_msg(
+            self.get_clock().now().nanoseconds, f'{NODE_NAME}: camera', self.get_name(), level,
+            f'{c.frames_released} frames released', values))
+
+    def close(self) -> None:
+        """Nothing to flush."""
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the camera until stopped."""
+    return run_node(ObstacleCameraNode, NODE_NAME, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,176 @@
+"""The whole graph as separate processes: ``cell run`` in lockstep, its bag, determinism.
+
+Two lockstep runs of the same short scenario (the real entry point in a subprocess, each on
+its own reserved domain) are read back with ``rosbags`` (not our reader): every contract topic
+that has a publisher is in the bag, every message deserializes, nothing collides; the two
+runs agree to 1e-9 rad and both equal ``cell simulate`` of the same scenario to 1e-6 rad.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+import shutil
+import sys
+from typing import Any
+
+import numpy as np
+import pytest
+from ros_helpers import ManagedProcess, ros_env
+from rosbags.rosbag2 import Reader
+from rosbags.typesys import get_typestore, Stores
+
+SCENARIO = 'spheres_full_body_elbow_up'
+DURATION_S = 1.5
+N_TICKS = 1501
+TICK_TOPICS = ('clock', 'follower/joint_states', 'follower/effort_command',
+               'follower/effort_controller/commands', 'follower/controller/state',
+               'plant/clearance', 'leader/joint_states', 'leader/ee_pose', 'leader/ee_twist',
+               'leader/ee_accel', 'camera/obstacles')
+
+pytestmark = pytest.mark.slow
+
+
+def _run_command(out: Path, domain_id: int) -> list[str]:
+    """``cell run`` (through cell.cli once it has the subcommand, else cell.runner)."""
+    from cell import cli
+
+    args = ['--scenario', SCENARIO, '--mode', 'lockstep', '--duration', str(DURATION_S),
+            '--record', str(out), '--domain-id', str(domain_id), '--no-plots',
+            '--timeout', '400']
+    parser = cli.build_parser()
+    subs = [a for a in parser._actions if a.__class__.__name__ == '_SubParsersAction']
+    if subs and 'run' in subs[0].choices:
+        return [sys.executable, '-m', 'cell.cli', 'run', *args]
+    return [sys.executable, '-m', 'cell.runner', *args]
+
+
+def _cell_run(tmp: Path, name: str) -> tuple[int, Path, str]:
+    out = tmp / name
+    with ros_env() as ros:
+        with ManagedProcess(_run_command(out, ros.domain_id), env=ros.env,
+                            log_path=tmp / f'{name}.log') as proc:
+            code = proc.wait(420.0)
+            text = proc.output()
+    return code, out, text
+
+
+@pytest.fixture(scope='module')
+def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[int, Path, str]]:
+    tmp = tmp_path_factory.mktemp('graph')
+    out = {'a': _cell_run(tmp, 'run_a'), 'b': _cell_run(tmp, 'run_b')}
+    yield out
+    shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _read(bag: Path) -> dict[str, list[tuple[int, Any]]]:
+    store = get_typestore(Stores.ROS2_JAZZY)
+    msgs: dict[str, list[tuple[int, Any]]] = {}
+    with Reader(bag) as reader:
+        for conn, t_ns, raw in reader.messages():
+            msgs.setdefault(conn.topic.lstrip('/'), []).append(
+                (t_ns, store.deserialize_cdr(raw, conn.msgtype)))
+    return msgs
+
+
+def _stamp(msg: Any) -> int:
+    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+
+
+def _tick_of(topic: str, msg: Any) -> int | None:
+    """The tick stamp [ns] a message belongs to (None: the message carries none)."""
+    if topic == 'clock':
+        return int(msg.clock.sec) * 1_000_000_000 + int(msg.clock.nanosec)
+    if topic == 'camera/obstacles':
+        return _stamp(msg.markers[0])                       # the camera's tick tag
+    if topic in ('follower/controller/state', 'plant/clearance'):
+        return int(round(msg.data[0] * 1e9))                # 'stamp_s' (cell.core.records)
+    if topic == 'follower/effort_controller/commands':
+        return None
+    return _stamp(msg)
+
+
+def _trajectory(bag: Path) -> np.ndarray:
+    """Follower joint positions by tick (one row per distinct stamp, in stamp order)."""
+    store = get_typestore(Stores.ROS2_JAZZY)
+    rows: dict[int, np.ndarray] = {}
+    with Reader(bag) as reader:
+        conns = [c for c in reader.connections if c.topic == '/follower/joint_states']
+        for conn, _, raw in reader.messages(connections=conns):
+            m = store.deserialize_cdr(raw, conn.msgtype)
+            rows[_stamp(m)] = np.asarray(m.position, dtype=float)
+    return np.array([rows[s] for s in sorted(rows)])
+
+
+def test_lockstep_run_records_every_contract_topic_readable_by_rosbags(runs: dict) -> None:
+    from cell import topics
+
+    code, bag, text = runs['a']
+    assert code == 0, text
+    msgs = _read(bag)  # rosbags deserializes every message of every topic
+    expected = {t.name for t in topics.CONTRACT} - {topics.LEADER_CMD_TWIST}
+    assert expected | {'leader/reference_pose'} <= set(msgs), sorted(msgs)
+    ticks = [k * 1_000_000 for k in range(N_TICKS)]
+    for topic in TICK_TOPICS:  # one message per tick (a resent tick would repeat a stamp)
+        stamps = sorted({_tick_of(topic, m) for _, m in msgs[topic]})
+        assert stamps == (ticks if stamps[0] is not None else [None]), topic
+        assert len(msgs[topic]) >= N_TICKS, (topic, len(msgs[topic]))
+    cmds = [m for _, m in msgs['follower/effort_command']]
+    assert all(len(m.position) == len(m.velocity) == len(m.effort) == 6 for m in cmds)
+    assert len(msgs['leader/reference_pose']) == (N_TICKS + 9) // 10
+    assert len(msgs['follower/controller/markers']) >= 40      # 30 Hz over 1.5 s
+    camera = [m for _, m in msgs['camera/obstacles']]
+    assert sum(len(m.markers) > 1 for m in camera) >= 40               # 30 Hz frames
+    nodes = {st.name.split(':')[0] for _, m in msgs['diagnostics'] for st in m.status}
+    assert {'plant_sim', 'leader_teleop', 'obstacle_camera', 'follower_controller',
+            'cell_record'} <= nodes
+    metrics = json.loads((bag / 'metrics.json').read_text())
+    assert metrics['collision_steps'] == 0 and metrics['min_clearance_m'] > 0.0
+    assert metrics['missed_cycles'] == 0
+    summary = json.loads((bag / 'logs' / 'plant_summary.json').read_text())
+    assert summary['timeouts'] == 0 and summary['rejected_commands'] == 0
+    assert summary['steps'] == N_TICKS - 1
+    assert 'metrics of' in text and 'real time' in text
+
+
+def test_lockstep_is_deterministic_and_equals_cell_simulate(runs: dict, tmp_path: Path) -> None:
+    from cell.simulate import simulate
+
+    (code_a, bag_a, text_a), (code_b, bag_b, text_b) = runs['a'], runs['b']
+    assert code_a == 0, text_a
+    assert code_b == 0, text_b
+    qa, qb = _trajectory(bag_a), _trajectory(bag_b)
+    assert qa.shape == qb.shape == (N_TICKS, 6)
+    assert np.abs(qa - qb).max() <= 1e-9
+    sim = simulate(SCENARIO, out=tmp_path / 'sim', duration_s=DURATION_S, report=False,
+                   quiet=True)
+    qs = _trajectory(sim.bag)
+    assert qs.shape == qa.shape
+    assert np.abs(qa - qs).max() <= 1e-6
+    assert np.abs(qa[-1] - qa[0]).max() > 0.05      # the arm did move
+
+
+def test_cell_run_stops_everything_when_a_node_dies(tmp_path: Path) -> None:
+    """Kill the controller (by its PID, printed by the runner) mid-run: the runner stops the
+    others (SIGINT, then SIGKILL), prints the dead node's log tail and exits non-zero."""
+    import os
+    import re
+    import signal
+    import time
+
+    with ros_env() as ros:
+        args = _run_command(tmp_path / 'bag', ros.domain_id)
+        args[args.index('--duration') + 1] = '60'
+        with ManagedProcess(args, env=ros.env, log_path=tmp_path / 'run.log') as proc:
+            assert proc.wait_for_output('starting the plant', 120.0), proc.output()
+            pids = dict((n, int(p)) for n, p in re.findall(r'(\w+) \(pid (\d+)\)',
+                                                           proc.output()))
+            time.sleep(1.0)
+            os.kill(pids['follower_controller'], signal.SIGKILL)
+            code = proc.wait(60.0)
+            text = proc.output()
+    assert code not in (0, None), text
+    assert '--- follower_controller (exit -9)' in text and 'died' in text
+    for name, pid in pids.items():
+        assert not os.path.exists(f'/proc/{pid}') or \
+            open(f'/proc/{pid}/stat').read().split()[2] == 'Z', name
