@@ -19,7 +19,7 @@ from cell.report import extract
 from cell.simulate import simulate
 
 # Long enough to include each scenario's contact events (seconds of simulated time).
-DURATION_S = {'room_ee': 8.0, 'corner': 8.0, 'room_ball_ee': 7.0, 'swinging_box': 8.0}
+DURATION_S = {'room_ee': 8.0, 'corner': 8.0, 'room_ball_ee': 7.5, 'swinging_box': 8.0}
 DEFAULT_S = 5.0
 
 
@@ -114,14 +114,17 @@ def test_ball_passes_and_the_follower_recovers(runs):
     s = ex.series
     ball = [d for n, d in ex.clearance_pairs.items() if n.endswith('~ball')]
     assert ball and min(float(np.min(d)) for d in ball) > 0.0
-    ball_near = np.min(np.vstack(ball), axis=0) < 0.18
+    # near = within the influence distance; tiny gaps in it (a sample) do not end a pass
+    ball_near = np.convolve(np.min(np.vstack(ball), axis=0) < 0.18, np.ones(50),
+                            mode='same') > 0
     assert ball_near.any(), 'the ball must come within the influence distance'
     e = np.linalg.norm(s.sync_error_m, axis=1)
-    last = np.flatnonzero(ball_near)[-1]
-    t_pass = s.clearance_t_s[last]
-    assert t_pass < s.t_s[-1] - 2.0
-    after = (s.t_s > t_pass) & (s.t_s <= t_pass + 2.0)
-    assert e[after].min() < 5e-3 and e[s.t_s > t_pass + 2.0].max() < 5e-3
+    passes = episodes(ball_near)
+    t_pass = s.clearance_t_s[passes[0][1] - 1]       # the ball leaves the arm (first pass)
+    t_next = s.clearance_t_s[passes[1][0]] if len(passes) > 1 else s.t_s[-1]
+    assert t_pass + 2.0 < t_next, 'the run must cover 2 s after the ball has passed'
+    settled = (s.t_s >= t_pass + 2.0) & (s.t_s < t_next)
+    assert e[settled].max() < 5e-3
 
 
 def test_gamma_reduces_the_projected_error_on_the_swinging_box(runs):

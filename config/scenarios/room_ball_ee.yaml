@@ -1,7 +1,8 @@
 name: room_ball_ee
 description: >
-  Thesis 7.3: the room plus a ball coming straight down onto the end effector (and back
-  up); end effector only, gamma without the Ë term (velocity mode).
+  Thesis 7.3: the room plus a ball coming straight down onto the end effector; it bounces
+  off the floor and comes back up. End effector only, gamma without the Ë term (velocity
+  mode).
 duration_s: 14.0
 leader:
   path: {type: figure_eight, centre_xyz_m: [0.88, 0.0, 1.15], amplitude_m: [0.1, 0.05],
@@ -25,5 +26,5 @@ obstacles:
   - {id: 5, name: right_wall, shape: {type: halfspace},
      motion: {type: static, position_m: [1.6, 0.85, 0.8], rpy_rad: [1.5707963267948966, 0.0, 0.0]}}
   - {id: 10, name: ball, shape: {type: sphere, radius_m: 0.1},
-     motion: {type: linear, start_m: [1.5, 0.04, 2.4], velocity_mps: [0.0, 0.0, -0.45],
-              period_s: 9.0}}
+     motion: {type: linear, start_m: [1.5, 0.04, 2.6], velocity_mps: [0.0, 0.0, -0.5],
+              period_s: 10.0}}
