@@ -276,3 +276,45 @@ def test_bad_bags_exit_nonzero_with_a_clear_message(tmp_path: Path) -> None:
                             log_path=tmp_path / 'allow.log') as proc:
             assert proc.wait(20.0) == 0, proc.output()
             assert 'published' in proc.output()
+
+
+COMMITTED = Path(__file__).resolve().parents[1] / 'bags'
+
+
+@pytest.mark.parametrize('name', ['leader_figure_eight', 'leader_through_floor'])
+def test_committed_leader_bags_replay_in_order_each_once(tmp_path: Path, name: str) -> None:
+    """A committed leader bag (read with rosbags, not our reader) is republished in order,
+    each message exactly once; at --rate 4 the inter-message timing error stays < 2 ms."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import get_typestore, Stores
+
+    bag = COMMITTED / name
+    store = get_typestore(Stores.ROS2_JAZZY)
+    with Reader(bag) as reader:
+        conns = [c for c in reader.connections if c.topic == '/leader/joint_states']
+        expected = [(t, store.deserialize_cdr(raw, c.msgtype).header.stamp)
+                    for c, t, raw in reader.messages(connections=conns)]
+    stamps = [s.sec * 1_000_000_000 + s.nanosec for _t, s in expected][:500]
+    got: list[tuple[int, int]] = []
+    with ros_env() as ros:
+        node = ros.node('committed_listener')
+        node.create_subscription(
+            JointState, '/leader/joint_states',
+            lambda m, info: got.append((m.header.stamp.sec * 1_000_000_000
+                                        + m.header.stamp.nanosec,
+                                        info['received_timestamp'])), QoSProfile(depth=1000))
+        ex = SingleThreadedExecutor(context=ros.context)
+        ex.add_node(node)
+        args = python_module('leader_sim.replay_node', str(bag), '--rate', '4.0',
+                             '--topics', '/leader/joint_states', '--wait-for-subscribers', '1',
+                             '--delay', '0.3')
+        with ManagedProcess(args, env=ros.env, log_path=tmp_path / 'replay.log',
+                            nice=-10) as proc:
+            assert spin_until(ex, lambda: len(got) >= len(stamps), 30.0), proc.output()
+            proc.stop()
+        ex.shutdown()
+    assert [g[0] for g in got[:len(stamps)]] == stamps   # in order, each exactly once
+    log_ns = np.array([t for t, _s in expected][:len(stamps)], dtype=np.int64)
+    recv = np.array([g[1] for g in got[:len(stamps)]], dtype=np.int64)
+    err_ms = np.abs(np.diff(recv) - np.diff(log_ns) / 4.0) / 1e6
+    assert np.percentile(err_ms, 99) < 2.0, np.percentile(err_ms, 99)
