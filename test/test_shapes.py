@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from hypothesis import assume, given, settings, strategies as st
+from hypothesis import assume, example, given, settings, strategies as st
 import numpy as np
 import pytest
 
@@ -46,6 +46,7 @@ def _fd_gradient(shape, pose, x, h):
 @pytest.mark.parametrize('name', sorted(SHAPES))
 @settings(max_examples=60, deadline=None)
 @given(origin=vec3, rpy=angles, offset=vec3)
+@example(origin=(0.0, 0.0, 0.0), rpy=(0.0, 0.0, 0.0), offset=(0.0, 1.0, 1e-11))
 def test_gradient_equals_finite_differences(name, origin, rpy, offset):
     """Analytic grad Z (world frame) equals central differences away from kinks."""
     shape = SHAPES[name]
@@ -57,6 +58,12 @@ def test_gradient_equals_finite_differences(name, origin, rpy, offset):
     # a kink (Z1/Z2 switching branch, a gauge corner) within h shows as disagreement of the
     # two step sizes: that is a non-smooth point, excluded by the property
     assume(np.allclose(g1, g2, atol=1e-6, rtol=1e-6))
+    # |x|^p with 1 < p < 2 (superellipsoid gauges at a coordinate plane) has a merely
+    # Hölder-continuous gradient: symmetric differences agree with each other there but not
+    # with the true one-sided slope. Such points show as a gradient that jumps within 1e-5.
+    near = [evaluate(shape, pose, x + 1e-5 * s * e).gradient[0]
+            for e in np.eye(3) for s in (-1.0, 1.0)]
+    assume(max(np.abs(g - v.gradient[0]).max() for g in near) < 1e-3)
     np.testing.assert_allclose(v.gradient[0], g1, atol=2e-6, rtol=2e-6)
 
 
