@@ -11,9 +11,8 @@ import math
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from cell.core.dynamics import DynamicsConfig, DynamicsError, INTEGRATORS
+from cell.core.params_file import read_params_file as _read_params_file
 from leader_sim.core.errors import LeaderConfigError
 
 ELBOWS = ('up', 'down', 'any')
@@ -238,28 +237,5 @@ class LeaderConfig:
 
 def read_params_file(path: str | Path, node: str,
                      known: set[str] | None = None) -> dict[str, Any]:
-    """The ros__parameters of `node` in a ROS params file, merged over the `/**` section.
-
-    Keys of the shared `/**` section that are not in `known` (e.g. use_sim_time) are
-    dropped; the node's own section is taken whole (unknown keys are the caller's error).
-
-    Raises:
-        LeaderConfigError: unreadable file or a malformed section (the message names it).
-    """
-    try:
-        with open(path, encoding='utf-8') as f:
-            doc = yaml.safe_load(f) or {}
-    except (OSError, yaml.YAMLError) as exc:
-        raise LeaderConfigError(f'cannot read params file {path}: {exc}') from exc
-    out: dict[str, Any] = {}
-    for key in ('/**', node, f'/{node}'):
-        sec = doc.get(key)
-        if sec is None:
-            continue
-        if not isinstance(sec, dict) or not isinstance(sec.get('ros__parameters', {}), dict):
-            raise LeaderConfigError(f'{path}: {key} must hold a ros__parameters mapping')
-        params = dict(sec.get('ros__parameters') or {})
-        if key == '/**' and known is not None:
-            params = {k: v for k, v in params.items() if k in known}
-        out.update(params)
-    return out
+    """The ros__parameters of `node` (cell.core.params_file), errors as LeaderConfigError."""
+    return _read_params_file(path, node, known, error=LeaderConfigError)

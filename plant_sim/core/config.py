@@ -13,9 +13,8 @@ import math
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from cell.core.dynamics import DynamicsConfig, DynamicsError, INTEGRATORS
+from cell.core.params_file import read_params_file as _read_params_file
 from plant_sim.core.errors import PlantConfigError
 
 MODES = ('lockstep', 'realtime')
@@ -232,30 +231,5 @@ class CameraConfig:
 
 def read_params_file(path: str | Path, node: str,
                      known: set[str] | None = None) -> dict[str, Any]:
-    """The ros__parameters of `node` in a ROS params file, merged over the `/**` section.
-
-    Keys of the shared `/**` section not in `known` (e.g. use_sim_time) are dropped; the
-    node's own section is taken whole.
-
-    Raises:
-        PlantConfigError: unreadable file or a malformed section (the message names it).
-    """
-    try:
-        with open(path, encoding='utf-8') as f:
-            doc = yaml.safe_load(f) or {}
-    except (OSError, yaml.YAMLError) as exc:
-        raise PlantConfigError(f'cannot read params file {path}: {exc}') from exc
-    if not isinstance(doc, dict):
-        raise PlantConfigError(f'{path}: top level must be a mapping')
-    out: dict[str, Any] = {}
-    for key in ('/**', node, f'/{node}'):
-        sec = doc.get(key)
-        if sec is None:
-            continue
-        if not isinstance(sec, dict) or not isinstance(sec.get('ros__parameters', {}), dict):
-            raise PlantConfigError(f'{path}: {key} must hold a ros__parameters mapping')
-        params = dict(sec.get('ros__parameters') or {})
-        if key == '/**' and known is not None:
-            params = {k: v for k, v in params.items() if k in known}
-        out.update(params)
-    return out
+    """The ros__parameters of `node` (cell.core.params_file), errors as PlantConfigError."""
+    return _read_params_file(path, node, known, error=PlantConfigError)
