@@ -35,6 +35,7 @@ from cell.core.observation import ObstacleObservation
 from cell.core.obstacles import HalfSpace, Sphere
 from cell.core.robot import load_robot
 from cell.core.sync_reference import compose_offset, ToolState
+from cell.core.transforms import cross3
 from follower_controller.core.config import ControllerConfig
 from follower_controller.core.controller import ControllerInput, FollowerController
 
@@ -89,12 +90,12 @@ def closed_form_distance(seg_a, seg_b, radius, obstacles, influence_m=math.inf):
 
 def _pose(p, z=(0.0, 0.0, 1.0)):
     z = np.asarray(z, float) / np.linalg.norm(z)
-    x = np.cross([0.0, 1.0, 0.0], z)
+    x = cross3(np.array([0.0, 1.0, 0.0]), z)
     if np.linalg.norm(x) < 1e-6:
         x = np.array([1.0, 0.0, 0.0])
     x /= np.linalg.norm(x)
     T = np.eye(4)
-    T[:3, :3] = np.column_stack((x, np.cross(z, x), z))
+    T[:3, :3] = np.column_stack((x, cross3(z, x), z))
     T[:3, 3] = p
     return T
 

@@ -1,10 +1,11 @@
 """Benchmark: all robot-obstacle pairs per control tick, steepest descent vs coal.
 
 A 6-segment arm (KR16-like link capsules) against 10 mixed obstacles (half-space, spheres,
-boxes, ellipsoids, cylinders, a superellipsoid) that move every tick. The four variants
-(two backends, with and without the broad phase) are timed side by side on the same inputs,
-interleaved tick by tick so that they see the same machine load. Prints median and p99 per
-tick and the error of the estimator against coal.
+boxes, ellipsoids, cylinders, a superellipsoid) that move every tick. The six variants
+(two backends; all pairs, the broad phase of ``update``, and the sparse ``near`` the
+controller calls, which returns only the pairs within range) are timed side by side on the
+same inputs, interleaved tick by tick so that they see the same machine load. Prints median
+and p99 per tick and the error of the estimator against coal.
 
 Usage: ``.venv/bin/python bench/bench_distance.py [--ticks 2000] [--rho 0.3]``
 """
@@ -109,6 +110,11 @@ def main() -> None:
         ('coal', f'broad phase {args.rho} m'): DistanceConfig(
             distance_backend='coal', rho_max_m=args.rho),
     }
+    near_keys = [('steepest_descent', f'near {args.rho} m (sparse)'),
+                 ('coal', f'near {args.rho} m (sparse)')]
+    for key in near_keys:
+        variants[key] = DistanceConfig(distance_backend=key[0], **(
+            extra if key[0] == 'steepest_descent' else {}))
     backends = {k: make_distance_backend(c) for k, c in variants.items()}
     times = {k: [] for k in variants}
     evaluated = {k: [] for k in variants}
@@ -127,12 +133,17 @@ def main() -> None:
         obs = obstacles_at(t, poses, vels)
         outs = {}
         for key, est in backends.items():
+            sparse = key in near_keys
             t0 = time.perf_counter()
-            outs[key] = est.update(a, b, r, obs)
+            if sparse:
+                outs[key] = est.near(a, b, r, obs, args.rho)
+            else:
+                outs[key] = est.update(a, b, r, obs)
             elapsed = time.perf_counter() - t0
             if tick >= warm:
                 times[key].append(elapsed)
-                evaluated[key].append(int(outs[key].evaluated.sum()))
+                evaluated[key].append(len(outs[key].distance) if sparse
+                                      else int(outs[key].evaluated.sum()))
         if tick >= warm:
             sd = outs[('steepest_descent', 'all pairs')]
             ref = outs[('coal', 'all pairs')]
@@ -147,12 +158,14 @@ def main() -> None:
     n_pairs = n_seg * len(SHAPES)
     print(f'all pairs of {n_seg} capsules x {len(SHAPES)} mixed obstacles ({n_pairs} pairs), '
           f'{args.ticks} ticks, moving obstacles, load avg {os.getloadavg()[0]:.2f}')
-    print(f'{"backend":18s} {"pairs":22s} {"evaluated":>9s} {"median [us]":>12s} '
+    print(f'{"backend":18s} {"pairs":26s} {"evaluated":>9s} {"median [us]":>12s} '
           f'{"p99 [us]":>10s}')
     for key in variants:
         us = np.array(times[key]) * 1e6
-        print(f'{key[0]:18s} {key[1]:22s} {np.mean(evaluated[key]):9.1f} '
+        print(f'{key[0]:18s} {key[1]:26s} {np.mean(evaluated[key]):9.1f} '
               f'{np.median(us):12.1f} {np.percentile(us, 99):10.1f}')
+    print('evaluated: pairs evaluated exactly per tick (sparse near: pairs returned, those '
+          'within range)')
     cfg = variants[('steepest_descent', 'all pairs')]
     print(f'steepest descent: {cfg.iterations_per_tick} iteration(s)/tick, step '
           f'{cfg.step_normal_m * 1e3:.1f} mm; max |sd - coal| over all non-contact pairs and '

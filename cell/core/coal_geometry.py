@@ -155,11 +155,16 @@ def rotation_z_to(axis: np.ndarray) -> np.ndarray:
     n = float(np.linalg.norm(axis))
     if n < 1e-12:
         return np.eye(3)
-    z = np.asarray(axis, dtype=float) / n
-    ref = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    x = np.cross(ref, z)
-    x /= np.linalg.norm(x)
-    return np.column_stack([x, np.cross(z, x), z])
+    z0, z1, z2 = (float(v) / n for v in axis)
+    # x = ref x z with ref = e_x (or e_y when z is close to e_x), normalised; y = z x x
+    if abs(z0) < 0.9:
+        x = (0.0, -z2, z1)
+    else:
+        x = (z2, 0.0, -z0)
+    k = 1.0 / math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
+    x0, x1, x2 = x[0] * k, x[1] * k, x[2] * k
+    y0, y1, y2 = z1 * x2 - z2 * x1, z2 * x0 - z0 * x2, z0 * x1 - z1 * x0
+    return np.array([[x0, y0, z0], [x1, y1, z1], [x2, y2, z2]])
 
 
 # --------------------------------------------------------------------------------------------
@@ -250,7 +255,11 @@ def _spow(v: np.ndarray, e: float) -> np.ndarray:
 def _orient_outward(verts: np.ndarray, tris: np.ndarray, centre: np.ndarray) -> np.ndarray:
     """Flip triangles of a star-shaped mesh so that they are counter-clockwise from outside."""
     p0, p1, p2 = verts[tris[:, 0]], verts[tris[:, 1]], verts[tris[:, 2]]
-    nrm = np.cross(p1 - p0, p2 - p0)
+    u, w = p1 - p0, p2 - p0
+    nrm = np.empty_like(u)  # row-wise u x w (np.cross has a large per-call overhead)
+    nrm[:, 0] = u[:, 1] * w[:, 2] - u[:, 2] * w[:, 1]
+    nrm[:, 1] = u[:, 2] * w[:, 0] - u[:, 0] * w[:, 2]
+    nrm[:, 2] = u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]
     flip = np.einsum('ij,ij->i', nrm, (p0 + p1 + p2) / 3.0 - centre) < 0.0
     out = tris.copy()
     out[flip, 1], out[flip, 2] = tris[flip, 2], tris[flip, 1]

@@ -630,7 +630,7 @@ class Linear:
     def state(self, t_s: float) -> ObstacleState:
         """State at time ``t_s`` [s]."""
         t = _check_time(t_s)
-        v = np.asarray(self.velocity_mps)
+        v = self.velocity_mps
         if self.period_s is None:
             tau, sign = t, 1.0
         else:
@@ -640,16 +640,42 @@ class Linear:
                 sign = 1.0
             else:
                 tau, sign = self.period_s - tau, -1.0
-        return _state(np.asarray(self.start_m) + v * tau, rpy_to_rotation(self.rpy_rad),
-                      sign * v)
+        p0 = self.start_m
+        return _state([p0[i] + v[i] * tau for i in range(3)], rpy_to_rotation(self.rpy_rad),
+                      [sign * v[i] for i in range(3)])
 
 
-def _plane_basis(normal: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
-    n = np.asarray(normal, dtype=float)
-    ref = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = ref - n * float(ref @ n)
-    e1 /= np.linalg.norm(e1)
-    return e1, np.cross(n, e1)
+def _cross_f(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float]:
+    """Cross product a x b on Python floats (np.cross: ~50 us per call on 3-vectors here)."""
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _plane_basis_f(normal: Sequence[float]) -> tuple[tuple[float, float, float],
+                                                     tuple[float, float, float]]:
+    """In-plane axes (e1, e2 = n x e1) of the plane with unit ``normal``, as float tuples."""
+    n0, n1, n2 = (float(v) for v in normal)
+    ref = (1.0, 0.0, 0.0) if abs(n0) < 0.9 else (0.0, 1.0, 0.0)
+    c = ref[0] * n0 + ref[1] * n1 + ref[2] * n2
+    e = (ref[0] - c * n0, ref[1] - c * n1, ref[2] - c * n2)
+    k = 1.0 / math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+    e1 = (e[0] * k, e[1] * k, e[2] * k)
+    return e1, _cross_f((n0, n1, n2), e1)
+
+
+def _axis_angle_f(k: Sequence[float], angle_rad: float) -> list[list[float]]:
+    """Rodrigues rotation about a unit axis on floats (rows); see `axis_angle_rotation`."""
+    x, y, z = k
+    s, c = math.sin(angle_rad), math.cos(angle_rad)
+    t = 1.0 - c
+    return [[c + t * x * x, t * x * y - s * z, t * x * z + s * y],
+            [t * x * y + s * z, c + t * y * y, t * y * z - s * x],
+            [t * x * z - s * y, t * y * z + s * x, c + t * z * z]]
+
+
+def _matmul_f(a: Sequence[Sequence[float]], b: Sequence[Sequence[float]]) -> list[list[float]]:
+    """3x3 product of row lists."""
+    return [[a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j] for j in range(3)]
+            for i in range(3)]
 
 
 @dataclass(frozen=True)
@@ -684,19 +710,22 @@ class Circular:
     def state(self, t_s: float) -> ObstacleState:
         """State at time ``t_s`` [s]."""
         t = _check_time(t_s)
-        e1, e2 = _plane_basis(self.normal)
+        e1, e2 = _plane_basis_f(self.normal)
         w = self.rate_radps
         th = self.phase_rad + w * t
         c, s = math.cos(th), math.sin(th)
         rho = self.radius_m
-        p = np.asarray(self.centre_m) + rho * (c * e1 + s * e2)
-        v = rho * w * (-s * e1 + c * e2)
-        a = -rho * w * w * (c * e1 + s * e2)
+        u = [c * e1[i] + s * e2[i] for i in range(3)]  # unit radial direction
+        cm = self.centre_m
+        p = [cm[i] + rho * u[i] for i in range(3)]
+        v = [rho * w * (c * e2[i] - s * e1[i]) for i in range(3)]
+        a = [-rho * w * w * u[i] for i in range(3)]
         r0 = rpy_to_rotation(self.rpy_rad)
         if not self.co_rotate:
             return _state(p, r0, v, _Z3, a)
-        n = np.asarray(self.normal)
-        return _state(p, axis_angle_rotation(n, w * t) @ r0, v, w * n, a)
+        n = self.normal
+        rot = np.array(_axis_angle_f(n, w * t)) @ r0
+        return _state(p, rot, v, (w * n[0], w * n[1], w * n[2]), a)
 
 
 @dataclass(frozen=True)
@@ -757,18 +786,26 @@ class CableSwing:
         th = self.amplitude_rad * math.sin(arg)
         thd = self.amplitude_rad * w * math.cos(arg)
         thdd = -w * w * th
-        ez = np.array([0.0, 0.0, 1.0])
-        h = np.cross(np.asarray(self.swing_direction), ez)
-        r_swing = axis_angle_rotation(h, th)
-        phi = self.spin_rate_radps * t
-        rot = r_swing @ axis_angle_rotation(ez, phi) @ rpy_to_rotation(self.rpy_rad)
-        r_vec = self.cable_length_m * (r_swing @ -ez)
-        p = np.asarray(self.pivot_m) + r_vec
-        v = thd * np.cross(h, r_vec)
-        a = thdd * np.cross(h, r_vec) + thd * thd * np.cross(h, np.cross(h, r_vec))
-        axis = r_swing @ ez
-        omega = thd * h + self.spin_rate_radps * axis
-        alpha = thdd * h + self.spin_rate_radps * thd * np.cross(h, axis)
+        d = self.swing_direction
+        h = (d[1], -d[0], 0.0)  # d x e_z (unit: d is a horizontal unit vector)
+        r_swing = _axis_angle_f(h, th)
+        spin = self.spin_rate_radps
+        phi = spin * t
+        cz, sz = math.cos(phi), math.sin(phi)
+        rot = np.array(_matmul_f(r_swing, [[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]])) \
+            @ rpy_to_rotation(self.rpy_rad)
+        axis = (r_swing[0][2], r_swing[1][2], r_swing[2][2])  # R_swing e_z
+        L = self.cable_length_m
+        r_vec = (-L * axis[0], -L * axis[1], -L * axis[2])
+        pv = self.pivot_m
+        p = (pv[0] + r_vec[0], pv[1] + r_vec[1], pv[2] + r_vec[2])
+        hr = _cross_f(h, r_vec)
+        hhr = _cross_f(h, hr)
+        v = [thd * x for x in hr]
+        a = [thdd * hr[i] + thd * thd * hhr[i] for i in range(3)]
+        omega = [thd * h[i] + spin * axis[i] for i in range(3)]
+        ha = _cross_f(h, axis)
+        alpha = [thdd * h[i] + spin * thd * ha[i] for i in range(3)]
         return _state(p, rot, v, omega, a, alpha)
 
 
@@ -802,10 +839,11 @@ class Falling:
         """State at time ``t_s`` [s]."""
         t = _check_time(t_s)
         tau = t if self.period_s is None else t % self.period_s
-        g = np.array([0.0, 0.0, -self.gravity_mps2])
-        v0 = np.asarray(self.velocity_mps)
-        p = np.asarray(self.start_m) + v0 * tau + 0.5 * g * tau * tau
-        return _state(p, rpy_to_rotation(self.rpy_rad), v0 + g * tau, _Z3, g)
+        g = (0.0, 0.0, -self.gravity_mps2)
+        v0, p0 = self.velocity_mps, self.start_m
+        p = [p0[i] + v0[i] * tau + 0.5 * g[i] * tau * tau for i in range(3)]
+        return _state(p, rpy_to_rotation(self.rpy_rad), [v0[i] + g[i] * tau for i in range(3)],
+                      _Z3, g)
 
 
 Motion = Union[Static, Linear, Circular, CableSwing, Falling]

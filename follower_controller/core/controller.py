@@ -7,8 +7,10 @@ One `FollowerController.step` per control tick (1 kHz):
 2. desired tool state = leader tool state composed with the sync offset
    (`cell.core.sync_reference.compose_offset`), ramped in at start and after a stale
    reference resumes; a stale reference (None) holds the last desired pose;
-3. repulsion: obstacles (tracked from the camera stream, `tracker`), the leader arm's
-   capsules, non-adjacent self pairs; distance field (5.1) or time to collision (5.3-5.4);
+3. repulsion: obstacles (tracked from the camera stream, `tracker`; one `near` call of the
+   distance backend, each obstacle with its field's range), the leader arm's capsules and
+   the non-adjacent self pairs (one `pin.computeDistances` over capsule pairs, `_ArmScene`);
+   distance field (5.1) or time to collision (5.3-5.4);
    full body: W = J⁺ᵀ Σ J_pᵀ F_p (5.33, damped); end effector: W_p = Σ F (5.19);
 4. contacts: one normal per obstacle group (its part of W_p), projector on the free
    directions (6.10), γ and β (6.47/6.54/6.93, `projection`);
@@ -19,23 +21,26 @@ One `FollowerController.step` per control tick (1 kHz):
 from __future__ import annotations
 
 import math
+import operator
 import time
 from typing import Any, Callable, Mapping, NamedTuple, Sequence
 
+import coal
 import numpy as np
 import pinocchio as pin
 
+from cell.core.obstacles import bounding_sphere
 from cell.core.observation import ObstacleObservation
 from cell.core.robot import RobotModel
 from cell.core.sync_reference import compose_offset, ToolState
 from follower_controller.core.config import ControllerConfig
 from follower_controller.core.distance import (
-    DistanceConfig, make_distance_backend, PosedObstacle)
+    capsule_placement, DistanceConfig, make_distance_backend)
 from follower_controller.core.errors import ControllerConfigError, ControllerInputError
 from follower_controller.core.projection import (
     constrained_basis_rows, free_projector_rows, gamma_rows, ProjectorFilter)
 from follower_controller.core.repulsion import (
-    cross_rows, distance_field_scalar, joint_limit_repulsion, segment_pair, ttc_field_scalar)
+    distance_field_scalar, joint_limit_repulsion, ttc_field_scalar)
 from follower_controller.core.sync_law import (
     apply_ramp, make_ramp, matvec3, matvec3_t, orientation_command, orientation_terms,
     RampOffset, rate_inverse_rows, rotation_angle, sat3)
@@ -57,13 +62,16 @@ except (ImportError, AttributeError, TypeError):  # pragma: no cover
         return float(np.linalg.det(a))
 _Z3 = np.zeros(3)
 _NO_NORMALS = np.zeros((0, 3))
+_GET_D = operator.attrgetter('min_distance')
 # Contact group keys besides obstacle ids (ids are >= 0).
 _LEADER = -1
 _SELF = -2
 
-# A distance backend: (seg_a (S,3), seg_b (S,3), radius (S,), [PosedObstacle]) -> an
-# object with distance, point_robot, point_obstacle, normal, seg_index, obs_index arrays and
-# optionally point_obstacle_velocity (follower_controller.core.distance.PairDistances).
+# A distance backend: (seg_a (S,3), seg_b (S,3), radius (S,), obstacles) -> an object with
+# distance, point_robot, point_obstacle, normal, seg_index, obs_index arrays and optionally
+# point_obstacle_velocity (follower_controller.core.distance.PairDistances). The obstacles are
+# the tracker's `TrackedObstacle`s (id, shape, pose, linear_velocity, angular_velocity, like
+# `PosedObstacle`). The built-in backends are called through their sparse `near` method.
 DistanceFn = Callable[[np.ndarray, np.ndarray, np.ndarray, Sequence[Any]], Any]
 
 
@@ -105,7 +113,7 @@ class ControllerStatus(NamedTuple):
             active contacts (6.10); equals the error norm without contact [m].
         min_clearance_m: smallest signed clearance the controller saw (obstacle pairs of the
             distance backend, which reports a lower bound for pairs its broad phase skipped;
-            leader and self pairs that passed the bounding-sphere test); inf if none [m].
+            every leader and self pair); inf if none [m].
         active_contacts: number of independent constrained directions (rows of normals).
         active_normals: (m, 3) orthonormal constrained directions (position).
         saturated: a torque, a feedback term or a repulsion hit its limit.
@@ -144,8 +152,7 @@ class _Pairs(NamedTuple):
     """Repulsion pairs of one tick (only pairs with a nonzero force)."""
 
     body: np.ndarray       # (K,) follower capsule index
-    point: np.ndarray      # (K, 3) application point [m]
-    force: np.ndarray      # (K, 3) [m/s^2]
+    wrench: np.ndarray     # (K, 6) world-origin wrench [F; p × F] of the force F at p
     group: list            # (K,) contact group: obstacle id, _LEADER or _SELF
 
 
@@ -220,8 +227,136 @@ class _Capsules:
         return ab[:, :3, 0], ab[:, :3, 1]
 
 
-def _bounding(a: np.ndarray, b: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    return 0.5 * (a + b), 0.5 * np.sqrt(((b - a) ** 2).sum(axis=1)) + r
+def _renamed(model: pin.Model, prefix: str) -> pin.Model:
+    m = pin.Model(model)
+    for i in range(1, m.njoints):
+        m.names[i] = prefix + m.names[i]
+    for f in m.frames:
+        f.name = prefix + f.name
+    return m
+
+
+class _ArmHit(NamedTuple):
+    """A leader or self pair within its range (world, Python floats)."""
+
+    kind: int           # _LEADER or _SELF
+    i: int              # follower capsule
+    j: int              # leader capsule (_LEADER) or second follower capsule (_SELF)
+    distance: float     # surface clearance [m]
+    point_i: list       # point on capsule i's axis [m]
+    point_j: list       # point on capsule j's axis [m]
+    normal: list        # unit normal from j to i
+
+
+class _ArmScene:
+    """The follower's capsules against the leader's and against themselves, in C++.
+
+    One Pinocchio model of both arms (the leader appended; used for nothing but the
+    placements) and one ``pin.GeometryModel`` of their capsules (``coal.Capsule`` fixed on
+    their joints), with every follower-leader pair and the follower's self pairs. Per tick:
+    forward kinematics of both arms, one ``pin.computeDistances`` over the active pairs
+    (closed-form capsule-capsule distances; each result cleared), the distances read
+    through cached proxies, witness points only for the pairs within range. Cheaper than a
+    numpy bounding-sphere broad phase over these ~35 pairs.
+    """
+
+    def __init__(self, follower: RobotModel, caps: _Capsules, leader: RobotModel | None,
+                 lcaps: _Capsules | None, self_pairs: np.ndarray, leader_range_m: float,
+                 self_range_m: float) -> None:
+        if leader is not None:
+            model = pin.appendModel(follower.model, _renamed(leader.model, 'leader/'), 0,
+                                    pin.SE3.Identity())
+        else:
+            model = pin.Model(follower.model)
+        self.model, self.data = model, model.createData()
+        self.nq_f = follower.nq
+        self.q = pin.neutral(model)
+        gm = pin.GeometryModel()
+        f_ids = []
+        for k in range(caps.count):
+            pl, length = capsule_placement(caps.pab[k, :3, 0], caps.pab[k, :3, 1])
+            f_ids.append(gm.addGeometryObject(pin.GeometryObject(
+                f'follower_{k}', caps.joint[k], pl, coal.Capsule(float(caps.radius[k]), length))))
+        l_ids = []
+        if lcaps is not None:
+            off = follower.model.njoints - 1
+            for k in range(lcaps.count):
+                pl, length = capsule_placement(lcaps.pab[k, :3, 0], lcaps.pab[k, :3, 1])
+                l_ids.append(gm.addGeometryObject(pin.GeometryObject(
+                    f'leader_{k}', lcaps.joint[k] + off, pl,
+                    coal.Capsule(float(lcaps.radius[k]), length))))
+        pairs = []  # (kind, i, j, range, r_i, r_j)
+        for i, fi in enumerate(f_ids):
+            for j, lj in enumerate(l_ids):
+                gm.addCollisionPair(pin.CollisionPair(fi, lj))
+                pairs.append((_LEADER, i, j, leader_range_m, float(caps.radius[i]),
+                              float(lcaps.radius[j])))  # type: ignore[union-attr]
+        for i, j in np.asarray(self_pairs, dtype=int).reshape(-1, 2).tolist():
+            gm.addCollisionPair(pin.CollisionPair(f_ids[i], f_ids[j]))
+            pairs.append((_SELF, i, j, self_range_m, float(caps.radius[i]),
+                          float(caps.radius[j])))
+        self.gm, self.gd = gm, pin.GeometryData(gm)
+        for req in self.gd.distanceRequests:
+            req.enable_signed_distance = True
+        self.pairs = pairs
+        self.results = list(self.gd.distanceResults)
+        kinds = np.array([p[0] for p in pairs], dtype=int)
+        self._kinds = kinds
+        self._mode: tuple[bool, bool] | None = None
+        self._active: list = []
+        self._active_idx: list[int] = []
+        self._rho = np.zeros(0)
+
+    def _activate(self, leader_on: bool, self_on: bool) -> None:
+        mode = (leader_on, self_on)
+        if mode == self._mode:
+            return
+        on = ((self._kinds == _LEADER) & leader_on) | ((self._kinds == _SELF) & self_on)
+        n = self.gm.ngeoms
+        cmap = np.zeros((n, n), dtype=bool)
+        for k, cp in enumerate(self.gm.collisionPairs):
+            cmap[cp.first, cp.second] = bool(on[k])
+        self.gd.setActiveCollisionPairs(self.gm, cmap, True)
+        idx = np.flatnonzero(on).tolist()
+        self._active_idx = idx
+        self._active = [self.results[k] for k in idx]
+        self._rho = np.array([self.pairs[k][3] for k in idx])
+        self._mode = mode
+
+    def update(self, q: np.ndarray, leader_q: np.ndarray | None,
+               self_on: bool) -> tuple[list[_ArmHit], float]:
+        """Pairs within range and the smallest clearance of the active pairs [m]."""
+        leader_on = leader_q is not None
+        self._activate(leader_on, self_on)
+        if not self._active:
+            return [], math.inf
+        qc = self.q
+        qc[:self.nq_f] = q
+        if leader_on:
+            qc[self.nq_f:] = leader_q
+        pin.forwardKinematics(self.model, self.data, qc)
+        pin.updateGeometryPlacements(self.model, self.data, self.gm, self.gd)
+        pin.computeDistances(self.gm, self.gd)
+        act = self._active
+        d = np.fromiter(map(_GET_D, act), float, len(act))
+        hits = []
+        for k in np.flatnonzero(d <= self._rho).tolist():
+            res = act[k]
+            kind, i, j, _, ri, rj = self.pairs[self._active_idx[k]]
+            p1 = res.getNearestPoint1().tolist()  # on capsule i's surface
+            p2 = res.getNearestPoint2().tolist()  # on capsule j's surface
+            w = [p1[0] - p2[0], p1[1] - p2[1], p1[2] - p2[2]]
+            dk = float(d[k])
+            wn = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+            if dk > 1e-9 and wn > 1e-12:
+                n = [w[0] / wn, w[1] / wn, w[2] / wn]
+            else:  # touching or overlapping: coal's normal points from i to j
+                nc = res.normal.tolist()
+                n = [-nc[0], -nc[1], -nc[2]]
+            hits.append(_ArmHit(kind, i, j, dk,
+                                [p1[0] + ri * n[0], p1[1] + ri * n[1], p1[2] + ri * n[2]],
+                                [p2[0] - rj * n[0], p2[1] - rj * n[1], p2[2] - rj * n[2]], n))
+        return hits, float(d.min())
 
 
 class FollowerController:
@@ -234,7 +369,8 @@ class FollowerController:
         sync_offset: 4x4 transform of the desired follower tool in the leader tool frame.
         distance_fn: obstacle distance function (see `DistanceFn`); default: the
             `distance_backend` of the config (`follower_controller.core.distance`), one
-            instance per repulsion field with that field's broad-phase range.
+            instance whose `near` gives each obstacle its field's range (ρ₀, or
+            ttc_influence_m for a TTC obstacle).
     """
 
     def __init__(self, config: ControllerConfig, follower: RobotModel,
@@ -252,8 +388,6 @@ class FollowerController:
         self._caps = _Capsules(follower)
         self._lcaps = _Capsules(leader) if leader is not None else None
         self._self_pairs = np.asarray(follower.self_pairs, dtype=int).reshape(-1, 2)
-        self._self_pairs_l = self._self_pairs.tolist()
-        self._cap_radius_l = self._caps.radius.tolist()
         self._tau_max = follower.limits.effort * config.torque_limit_scale
         self._friction = np.asarray(config.friction_viscous_nm_s_per_rad, dtype=float)
         self._tau_max_l = self._tau_max.tolist()
@@ -263,7 +397,18 @@ class FollowerController:
         self._q_hi_l = self._q_hi.tolist()
         self._lam2I = (config.jacobian_damping ** 2) * np.eye(6)
         self._distance_fn = distance_fn
-        self._distance_fns: dict[str, DistanceFn] = {}
+        self._backend: Any = None
+        self._range_cache: tuple[int, np.ndarray] | None = None
+        self._reach_cache: dict[int, tuple[Any, float]] = {}
+        lead = leader if (leader is not None and config.leader_avoidance) else None
+        self_pairs = self._self_pairs if config.self_collision else np.zeros((0, 2), int)
+        if lead is not None or len(self_pairs):
+            self._arm: _ArmScene | None = _ArmScene(
+                follower, self._caps, lead, self._lcaps if lead is not None else None,
+                self_pairs, config.ttc_influence_m if config.leader_field == 'ttc'
+                else config.rho0_m, config.self_rho0_m)
+        else:
+            self._arm = None
         self.tracker = ObstacleTracker(TrackerConfig(
             velocity_tau_s=config.tracker_velocity_tau_s, timeout_s=config.tracker_timeout_s,
             max_extrapolation_s=config.tracker_max_extrapolation_s,
@@ -282,22 +427,86 @@ class FollowerController:
         self._last_desired: ToolState | None = None
         self._ramp: RampOffset | None = None
         self.tracker.reset()
-        self._distance_fns = {}
+        self._backend = None
         self._pos_filter.reset()
         self._ori_filter.reset()
 
-    def _distance(self, kind: str) -> DistanceFn:
-        """Distance function with the broad-phase range of a field kind (ρ₀ or TTC range)."""
-        fn = self._distance_fns.get(kind)
-        if fn is None:
+    def _obstacle_backend(self) -> Any:
+        """The obstacle distance function, or the config's backend (created on first use).
+
+        The coal backend gets the follower's capsules bound to their joints, so Pinocchio
+        places them from the model update of the tick.
+        """
+        if self._backend is None:
             if self._distance_fn is not None:
-                fn = self._distance_fn
+                self._backend = self._distance_fn
             else:
-                rng = self.config.ttc_influence_m if kind == 'ttc' else self.config.rho0_m
-                fn = make_distance_backend(DistanceConfig(
-                    distance_backend=self.config.distance_backend, rho_max_m=rng)).update
-            self._distance_fns[kind] = fn
-        return fn
+                cfg = self.config
+                backend = make_distance_backend(DistanceConfig(
+                    distance_backend=cfg.distance_backend,
+                    rho_max_m=max(cfg.rho0_m, cfg.ttc_influence_m)))
+                if hasattr(backend, 'bind_robot'):
+                    caps = self._caps
+                    placed = [capsule_placement(caps.pab[k, :3, 0], caps.pab[k, :3, 1])
+                              for k in range(caps.count)]
+                    backend.bind_robot(self._model, self._data, caps.joint,
+                                       [p for p, _ in placed], caps.radius,
+                                       np.array([length for _, length in placed]))
+                self._backend = backend
+        return self._backend
+
+    def _ranges(self, ttc_obs: list[bool], tracked: Sequence[Any], seg_a: np.ndarray,
+                seg_b: np.ndarray, body_twists: Callable[[], list] | None) -> np.ndarray:
+        """Influence distance per tracked obstacle [m]: ρ₀, or the TTC field's reach.
+
+        The TTC field (5.3-5.4) is zero unless d ≤ T₀ (-ḋ) or d ≤ ttc_guard_rho0_m, and
+        -ḋ ≤ (fastest robot axis point) + (fastest obstacle surface point), so a TTC
+        obstacle's range is min(ttc_influence_m, max(guard, T₀ (v_robot + v_obstacle))):
+        the pairs beyond it would get no force. The robot bound is the largest speed of the
+        capsule end points (speed is convex along a segment); the obstacle's is
+        |v| + |ω| R with R its bounding radius about its origin.
+        """
+        cfg = self.config
+        if body_twists is None:
+            key = len(ttc_obs)
+            cache = self._range_cache
+            if cache is None or cache[0] != key:
+                cache = (key, np.full(key, cfg.rho0_m))
+                self._range_cache = cache
+            return cache[1]
+        v_rob = 0.0
+        al, bl = seg_a.tolist(), seg_b.tolist()
+        for w, pa, pb in zip(body_twists(), al, bl):
+            for p in (pa, pb):
+                vx = w[0] + w[4] * p[2] - w[5] * p[1]
+                vy = w[1] + w[5] * p[0] - w[3] * p[2]
+                vz = w[2] + w[3] * p[1] - w[4] * p[0]
+                v_rob = max(v_rob, vx * vx + vy * vy + vz * vz)
+        v_rob = math.sqrt(v_rob)
+        out = []
+        for o, ttc in zip(tracked, ttc_obs):
+            if not ttc:
+                out.append(cfg.rho0_m)
+                continue
+            lin, ang = o.linear_velocity, o.angular_velocity
+            v_o = 0.0 if lin is None else math.sqrt(float(lin @ lin))
+            w_o = 0.0 if ang is None else math.sqrt(float(ang @ ang))
+            if w_o > 0.0:
+                v_o += w_o * self._reach(o.shape)
+            out.append(min(cfg.ttc_influence_m,
+                           max(cfg.ttc_guard_rho0_m, cfg.ttc0_s * (v_rob + v_o))))
+        return np.array(out)
+
+    def _reach(self, shape: Any) -> float:
+        """Largest distance of a shape's points from its frame origin (inf if unbounded)."""
+        r = self._reach_cache.get(id(shape))
+        if r is None or r[0] is not shape:
+            c, rad = bounding_sphere(shape)
+            r = (shape, float(np.sqrt(c @ c)) + rad)
+            if len(self._reach_cache) > 256:  # shapes come and go with the camera stream
+                self._reach_cache.clear()
+            self._reach_cache[id(shape)] = r
+        return r[1]
 
     # -- reference ------------------------------------------------------------------------------
 
@@ -340,7 +549,7 @@ class FollowerController:
     # -- repulsion ------------------------------------------------------------------------------
 
     def _pairs(self, inp: ControllerInput, seg_a: np.ndarray, seg_b: np.ndarray,
-               v: np.ndarray) -> tuple[_Pairs | None, float]:
+               q: np.ndarray, v: np.ndarray) -> tuple[_Pairs | None, float]:
         """All pairs with a nonzero repulsion, and the smallest clearance evaluated."""
         cfg = self.config
         caps = self._caps
@@ -349,15 +558,20 @@ class FollowerController:
         t = inp.t_s
         twists: list = []
 
+        def body_twists() -> list:
+            """Spatial twists [v_O; ω] of the capsule bodies, computed once if needed."""
+            if not twists:
+                twists.extend(((caps.support * v) @ self._data.J.T).tolist())
+            return twists
+
         def point_vel(body: int, p: list[float]) -> list[float]:
             """Velocity of a point of a follower capsule body: v_O + ω × p (world)."""
-            if not twists:   # spatial twists of the capsule bodies, computed once if needed
-                twists.extend(((caps.support * v) @ self._data.J.T).tolist())
-            w = twists[body]
+            w = body_twists()[body]
             return [w[0] + w[4] * p[2] - w[5] * p[1], w[1] + w[5] * p[0] - w[3] * p[2],
                     w[2] + w[3] * p[1] - w[4] * p[0]]
 
-        # Obstacles from the camera stream (tracked, extrapolated to t).
+        # Obstacles from the camera stream (tracked, extrapolated to t): one backend call,
+        # each obstacle with its field's range (ρ₀, or ttc_influence_m for TTC obstacles).
         tracked = self.tracker.predict(t)
         if tracked:
             fields = inp.obstacle_fields or {}
@@ -365,23 +579,32 @@ class FollowerController:
             ttc_obs = [fields.get(o.id) == 'ttc' or (default_ttc and o.id not in fields)
                        for o in tracked]
             wide = any(ttc_obs)
-            sa, sb, sr = seg_a, seg_b, caps.radius
-            posed = [PosedObstacle(o.id, o.shape, o.pose, o.linear_velocity,
-                                   o.angular_velocity) for o in tracked]
-            # One call per tick; its broad phase reaches ttc_influence_m only when a TTC
-            # obstacle is present (a second backend instance keeps its own warm starts).
-            res = self._distance('ttc' if wide else 'distance')(sa, sb, sr, posed)
-            d = np.asarray(res.distance, float)
-            if d.size:
-                min_clear = min(min_clear, float(d.min()))
-                obs = np.asarray(res.obs_index)
-                if wide:
-                    pair_ttc = np.array(ttc_obs)[obs]
-                    near = np.flatnonzero(d <= np.where(pair_ttc, cfg.ttc_influence_m,
-                                                        cfg.rho0_m))
-                else:
-                    near = np.flatnonzero(d <= cfg.rho0_m)
-                if near.size:
+            rng = self._ranges(ttc_obs, tracked, seg_a, seg_b, body_twists if wide else None)
+            backend = self._obstacle_backend()
+            near_fn = getattr(backend, 'near', None)
+            pol = vol = None
+            if near_fn is not None:
+                res = near_fn(seg_a, seg_b, caps.radius, tracked, rng, velocities=wide)
+                min_clear = min(min_clear, res.min_distance_m)
+                n_near = len(res.distance)
+                if n_near:
+                    dl = res.distance.tolist()
+                    obl = res.obs_index.tolist()
+                    segl = res.seg_index.tolist()
+                    nl = res.normal.tolist()
+                    pl = res.point_robot.tolist()
+                    if wide:
+                        vol = res.point_obstacle_velocity.tolist()
+            else:
+                res = backend(seg_a, seg_b, caps.radius, tracked)
+                d = np.asarray(res.distance, float)
+                n_near = 0
+                if d.size:
+                    min_clear = min(min_clear, float(d.min()))
+                    obs = np.asarray(res.obs_index)
+                    near = np.flatnonzero(d <= rng[obs])
+                    n_near = near.size
+                if n_near:
                     # Few pairs survive the broad phase: the fields on Python floats.
                     dl = d[near].tolist()
                     obl = obs[near].tolist()
@@ -389,107 +612,94 @@ class FollowerController:
                     nl = np.asarray(res.normal, float)[near].tolist()
                     pl = np.asarray(res.point_robot, float)[near].tolist()
                     v_obs = getattr(res, 'point_obstacle_velocity', None) if wide else None
-                    vol = np.asarray(v_obs, float)[near].tolist() if v_obs is not None else None
-                    rho0, eta, fmax = cfg.rho0_m, cfg.eta_distance_m4ps2, cfg.repulsion_max_mps2
-                    for k in range(near.size):
-                        j = obl[k]
-                        n = nl[k]
-                        if wide and ttc_obs[j]:
-                            p = pl[k]
-                            vr = point_vel(segl[k], p)
-                            if vol is not None:
-                                vo = vol[k]
-                            else:
-                                po = np.asarray(res.point_obstacle, float)[near[k]]
-                                vo = tracked[j].point_velocity(po).tolist()
-                            d_dot = (n[0] * (vr[0] - vo[0]) + n[1] * (vr[1] - vo[1])
-                                     + n[2] * (vr[2] - vo[2]))
-                            mag = ttc_field_scalar(dl[k], d_dot, cfg.ttc0_s, cfg.eta_ttc_m_s,
-                                                   fmax, cfg.ttc_guard_rho0_m, eta)
+                    if v_obs is not None:
+                        vol = np.asarray(v_obs, float)[near].tolist()
+                    elif wide:
+                        pol = np.asarray(res.point_obstacle, float)[near]
+            if n_near:
+                rho0, eta, fmax = cfg.rho0_m, cfg.eta_distance_m4ps2, cfg.repulsion_max_mps2
+                for k in range(n_near):
+                    j = obl[k]
+                    n = nl[k]
+                    if wide and ttc_obs[j]:
+                        p = pl[k]
+                        vr = point_vel(segl[k], p)
+                        if vol is not None:
+                            vo = vol[k]
                         else:
-                            mag = distance_field_scalar(dl[k], rho0, eta, fmax)
-                        if mag > 0.0:
-                            bodies.append(segl[k])
-                            points.append(pl[k])
-                            forces.append([mag * n[0], mag * n[1], mag * n[2]])
-                            groups.append(tracked[j].id)
+                            vo = tracked[j].point_velocity(pol[k]).tolist()
+                        d_dot = (n[0] * (vr[0] - vo[0]) + n[1] * (vr[1] - vo[1])
+                                 + n[2] * (vr[2] - vo[2]))
+                        mag = ttc_field_scalar(dl[k], d_dot, cfg.ttc0_s, cfg.eta_ttc_m_s,
+                                               fmax, cfg.ttc_guard_rho0_m, eta)
+                    else:
+                        mag = distance_field_scalar(dl[k], rho0, eta, fmax)
+                    if mag > 0.0:
+                        bodies.append(segl[k])
+                        points.append(pl[k])
+                        forces.append([mag * n[0], mag * n[1], mag * n[2]])
+                        groups.append(tracked[j].id)
 
-        # The leader arm and the self pairs: capsule-capsule, closed form on floats for
-        # the pairs that pass a bounding-sphere broad phase.
-        fc, fr = _bounding(seg_a, seg_b, caps.radius)
-        fa_l, fb_l = seg_a.tolist(), seg_b.tolist()
-        rad = self._cap_radius_l
-        if (cfg.leader_avoidance and self._lcaps is not None and inp.leader_q is not None
-                and cfg.avoidance != 'off'):
-            lq = np.asarray(inp.leader_q, dtype=float)
-            if lq.shape == (self.leader.nq,) and math.isfinite(float(lq @ lq)):
-                lm, ld = self.leader.model, self.leader.data
-                lv = None if inp.leader_v is None else np.asarray(inp.leader_v, dtype=float)
-                ttc = cfg.leader_field == 'ttc'
-                lv_ok = (ttc and lv is not None and lv.shape == (self.leader.nq,)
-                         and math.isfinite(float(lv @ lv)))
-                if lv_ok:
-                    pin.computeJointJacobians(lm, ld, lq)
+        # The leader arm and the self pairs: capsule-capsule in C++ (`_ArmScene`).
+        if self._arm is not None:
+            lq = None
+            if (cfg.leader_avoidance and self._lcaps is not None
+                    and inp.leader_q is not None):
+                lq_in = np.asarray(inp.leader_q, dtype=float)
+                if lq_in.shape == (self.leader.nq,) and math.isfinite(float(lq_in @ lq_in)):
+                    lq = lq_in
+            hits, clear = self._arm.update(q, lq, cfg.self_collision)
+            min_clear = min(min_clear, clear)
+            ltw = None
+            for h in hits:
+                n = h.normal
+                if h.kind == _SELF:
+                    mag = distance_field_scalar(h.distance, cfg.self_rho0_m, cfg.self_eta_m4ps2,
+                                                cfg.repulsion_max_mps2)
+                    if mag > 0.0:
+                        f = [mag * n[0], mag * n[1], mag * n[2]]
+                        bodies += [h.i, h.j]
+                        points += [h.point_i, h.point_j]
+                        forces += [f, [-f[0], -f[1], -f[2]]]
+                        groups += [_SELF, _SELF]
+                    continue
+                if cfg.leader_field == 'ttc':
+                    if ltw is None:
+                        ltw = self._leader_twists(inp, lq)
+                    vr = point_vel(h.i, h.point_i)
+                    if ltw:
+                        w, pb = ltw[h.j], h.point_j
+                        vo = [w[0] + w[4] * pb[2] - w[5] * pb[1],
+                              w[1] + w[5] * pb[0] - w[3] * pb[2],
+                              w[2] + w[3] * pb[1] - w[4] * pb[0]]
+                    else:
+                        vo = [0.0, 0.0, 0.0]
+                    d_dot = sum(n[k] * (vr[k] - vo[k]) for k in range(3))
+                    mag = ttc_field_scalar(h.distance, d_dot, cfg.ttc0_s, cfg.eta_ttc_m_s,
+                                           cfg.repulsion_max_mps2, cfg.ttc_guard_rho0_m,
+                                           cfg.eta_distance_m4ps2)
                 else:
-                    pin.forwardKinematics(lm, ld, lq)
-                la, lb = self._lcaps.axes(ld)
-                lc, lr = _bounding(la, lb, self._lcaps.radius)
-                fcs, frs, fidx = fc, fr, list(range(caps.count))
-                diff = fcs[:, None, :] - lc[None, :, :]
-                gap = np.sqrt((diff * diff).sum(axis=2)) - frs[:, None] - lr[None, :]
-                influence = cfg.ttc_influence_m if ttc else cfg.rho0_m
-                i_f, i_l = np.nonzero(gap <= influence)
-                if i_f.size:
-                    la_l, lb_l = la.tolist(), lb.tolist()
-                    lrad = self._lcaps.radius.tolist()
-                    ltw = ((self._lcaps.support * lv) @ ld.J.T).tolist() if lv_ok else None
-                    for i, j in zip(i_f.tolist(), i_l.tolist()):
-                        fi = fidx[i]
-                        dist, pa, pb, n = segment_pair(fa_l[fi], fb_l[fi], la_l[j], lb_l[j])
-                        d = dist - rad[fi] - lrad[j]
-                        min_clear = min(min_clear, d)
-                        if ttc:
-                            vr = point_vel(fi, pa)
-                            if ltw is not None:
-                                w = ltw[j]
-                                vo = [w[0] + w[4] * pb[2] - w[5] * pb[1],
-                                      w[1] + w[5] * pb[0] - w[3] * pb[2],
-                                      w[2] + w[3] * pb[1] - w[4] * pb[0]]
-                            else:
-                                vo = [0.0, 0.0, 0.0]
-                            d_dot = sum(n[k] * (vr[k] - vo[k]) for k in range(3))
-                            mag = ttc_field_scalar(d, d_dot, cfg.ttc0_s, cfg.eta_ttc_m_s,
-                                                   cfg.repulsion_max_mps2,
-                                                   cfg.ttc_guard_rho0_m,
-                                                   cfg.eta_distance_m4ps2)
-                        else:
-                            mag = distance_field_scalar(d, cfg.rho0_m, cfg.eta_distance_m4ps2,
-                                                        cfg.repulsion_max_mps2)
-                        if mag > 0.0:
-                            bodies.append(fi)
-                            points.append(pa)
-                            forces.append([mag * n[0], mag * n[1], mag * n[2]])
-                            groups.append(_LEADER)
-        if cfg.self_collision and len(self._self_pairs):
-            sp = self._self_pairs
-            diff = fc[sp[:, 0]] - fc[sp[:, 1]]
-            gap = np.sqrt((diff * diff).sum(axis=1)) - fr[sp[:, 0]] - fr[sp[:, 1]]
-            for k in np.flatnonzero(gap <= cfg.self_rho0_m).tolist():
-                i, j = self._self_pairs_l[k]
-                dist, pa, pb, n = segment_pair(fa_l[i], fb_l[i], fa_l[j], fb_l[j])
-                d = dist - rad[i] - rad[j]
-                min_clear = min(min_clear, d)
-                mag = distance_field_scalar(d, cfg.self_rho0_m, cfg.self_eta_m4ps2,
-                                            cfg.repulsion_max_mps2)
+                    mag = distance_field_scalar(h.distance, cfg.rho0_m, cfg.eta_distance_m4ps2,
+                                                cfg.repulsion_max_mps2)
                 if mag > 0.0:
-                    f = [mag * n[0], mag * n[1], mag * n[2]]
-                    bodies += [i, j]
-                    points += [pa, pb]
-                    forces += [f, [-f[0], -f[1], -f[2]]]
-                    groups += [_SELF, _SELF]
+                    bodies.append(h.i)
+                    points.append(h.point_i)
+                    forces.append([mag * n[0], mag * n[1], mag * n[2]])
+                    groups.append(_LEADER)
         if not bodies:
             return None, min_clear
-        return _Pairs(np.array(bodies), np.array(points), np.array(forces), groups), min_clear
+        wrench = [[f[0], f[1], f[2], p[1] * f[2] - p[2] * f[1], p[2] * f[0] - p[0] * f[2],
+                   p[0] * f[1] - p[1] * f[0]] for p, f in zip(points, forces)]
+        return _Pairs(np.array(bodies), np.array(wrench), groups), min_clear
+
+    def _leader_twists(self, inp: ControllerInput, lq: np.ndarray) -> list:
+        """Spatial twists of the leader's capsule bodies from leader_v ([] when unknown)."""
+        lv = None if inp.leader_v is None else np.asarray(inp.leader_v, dtype=float)
+        if lv is None or lv.shape != (self.leader.nq,) or not math.isfinite(float(lv @ lv)):
+            return []
+        lm, ld = self.leader.model, self.leader.data
+        pin.computeJointJacobians(lm, ld, lq)
+        return ((self._lcaps.support * lv) @ ld.J.T).tolist()
 
     # -- the step -------------------------------------------------------------------------------
 
@@ -535,7 +745,7 @@ class FollowerController:
             if inp.obstacles is not None:
                 self.tracker.update(inp.obstacles)
             seg_a, seg_b = self._caps.axes(data)
-            pairs, min_clear = self._pairs(inp, seg_a, seg_b, v)
+            pairs, min_clear = self._pairs(inp, seg_a, seg_b, q, v)
 
         # 4. contacts: W (5.33), normals, γ, β (6.47, 6.93)
         normals = _NO_NORMALS
@@ -623,12 +833,15 @@ class FollowerController:
         keys = sorted(set(pairs.group))
         index = {g: i for i, g in enumerate(keys)}
         K = len(pairs.group)
-        onehot = np.zeros((len(keys), K))
-        onehot[[index[g] for g in pairs.group], range(K)] = 1.0
         full = cfg.avoidance == 'full_body'
-        wr = np.concatenate((pairs.force, cross_rows(pairs.point, pairs.force)), axis=1)
-        G = (wr @ self._data.J) * self._caps.support[pairs.body]   # (K, nv): J_pᵀ F
-        Wg = (onehot @ G) @ (A_inv @ J).T                          # (groups, 6): J⁺ᵀ τ_g
+        G = (pairs.wrench @ self._data.J) * self._caps.support[pairs.body]  # (K, nv): J_pᵀ F
+        if len(keys) > 1:
+            onehot = np.zeros((len(keys), K))
+            onehot[[index[g] for g in pairs.group], range(K)] = 1.0
+            G = onehot @ G
+        else:
+            G = G.sum(axis=0, keepdims=True)
+        Wg = G @ (A_inv @ J).T                                     # (groups, 6): J⁺ᵀ τ_g
         if not full:
             # End-effector mode: obstacles act on the position only (6.2). Dropping W_o
             # keeps the repulsion's work non-negative: F·(J_p J⁻¹ [W_p; 0]) = |W_p|^2.

@@ -8,11 +8,16 @@ signed clearance between the capsule surface and the obstacle [m] (negative = pe
 witness points (on the segment axis, on the obstacle), the unit normal from obstacle to
 robot, and flags.
 
-Broad phase (both backends): with ``rho_max_m`` finite, a pair is evaluated only if its cheap
-lower bound -- the distance from the segment to the obstacle part's bounding sphere, minus
-the capsule radius -- is within ``rho_max_m``; other pairs report that bound (a valid lower
-bound of the clearance, > rho_max_m), witness points on the bounding sphere, and
-``evaluated = False``. Half-spaces are always evaluated exactly (closed form).
+Broad phase (both backends): with ``rho_max_m`` finite (one value, or one per obstacle), a
+pair is evaluated only if its cheap lower bound -- the distance from the segment to the
+obstacle part's bounding sphere, minus the capsule radius -- is within ``rho_max_m``; other
+pairs report that bound (a valid lower bound of the clearance, > rho_max_m), witness points
+on the bounding sphere, and ``evaluated = False``. Half-spaces are always evaluated exactly
+(closed form).
+
+Per control tick the controller calls ``near(seg_a, seg_b, radius, obstacles, range_m)``
+instead (:class:`NearPairs`): only the pairs within their obstacle's range, plus the
+smallest clearance seen, so nothing is built for the far pairs.
 
 Composites are split into convex parts (:func:`cell.core.obstacles.convex_parts`); the
 distance to an obstacle is the minimum over its parts.
@@ -96,20 +101,29 @@ implicit shapes (e.g. an ellipsoid covering a link, 4.36-4.41, against an obstac
 
 coal
 ----
-Exact signed distance with ``coal.ComputeDistance`` (GJK, EPA for penetration) between a
-``coal.Capsule`` (a ``coal.Sphere`` for a zero-length segment) and each convex part
-(:mod:`cell.core.coal_geometry`: primitives exact, superellipsoids and intersections as
-inscribed convex meshes).
+Exact signed distance (GJK, EPA for penetration) between a ``coal.Capsule`` (length 0 for a
+zero-length segment) and each convex part (:mod:`cell.core.coal_geometry`: primitives
+exact, superellipsoids and intersections as inscribed convex meshes). All pairs live in one
+``pin.GeometryModel``; one ``pin.computeDistances`` call evaluates the active ones in C++
+(and clears each result, so no stale negative distance survives a penetration), and the
+results are read through cached proxies. Obstacle parts are placed only when their
+obstacle's pose changed; the capsules are placed from the segments, or, after
+:meth:`CoalDistance.bind_robot`, by Pinocchio from the robot's joint placements (the
+controller does that). ``near`` evaluates every pair where that is cheaper than the numpy
+broad phase (few pairs of primitives), and the half-spaces in coal too; ``update`` keeps the
+closed form for half-spaces.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 import math
+import operator
 from typing import NamedTuple, Sequence
 
 import coal
 import numpy as np
+import pinocchio as pin
 from numpy._core.umath import clip as _clip
 
 try:  # the C einsum without the Python dispatcher (several us per call saved)
@@ -118,7 +132,8 @@ except ImportError:  # pragma: no cover - other numpy versions
     _einsum = np.einsum
 
 from cell.core import coal_geometry
-from cell.core.obstacles import HalfSpace, Shape, Superellipsoid, bounding_sphere, convex_parts
+from cell.core.obstacles import (
+    Composite, HalfSpace, Shape, Superellipsoid, bounding_sphere, convex_parts)
 from follower_controller.core.shapes import (
     GenericBatch, ImplicitValue, QuadricBatch, SuperellipsoidBatch, evaluate_local, is_quadric)
 
@@ -131,6 +146,15 @@ ACCEL_MAX = 64.0
 ACCEL_MIN_M = 1e-4
 TRUST_MIN_RATIO = 1e-3
 _EZ = np.array([0.0, 0.0, 1.0])
+_GET_D = operator.attrgetter('min_distance')
+# rough per-tick costs (this machine) deciding whether the coal backend's near() runs the
+# numpy broad phase or evaluates every pair in C++ [us]
+_BROAD_PHASE_US = 20.0
+_PAIR_PRIMITIVE_US = 0.4
+_PAIR_MESH_US = 1.5
+_LEVI_CIVITA = np.zeros((3, 3, 3))  # (a x b)_i = eps_ijk a_j b_k
+_LEVI_CIVITA[0, 1, 2] = _LEVI_CIVITA[1, 2, 0] = _LEVI_CIVITA[2, 0, 1] = 1.0
+_LEVI_CIVITA[0, 2, 1] = _LEVI_CIVITA[2, 1, 0] = _LEVI_CIVITA[1, 0, 2] = -1.0
 
 
 class DistanceError(ValueError):
@@ -351,10 +375,12 @@ class _Geometry(NamedTuple):
     centre: np.ndarray  # (K, 3) world bounding-sphere centres
 
 
-def _part_geometry(layout: _Layout, obstacles: Sequence[PosedObstacle]) -> _Geometry:
-    poses = np.array([o.pose for o in obstacles], dtype=float).reshape(-1, 4, 4)
-    if not np.all(np.isfinite(poses)):
-        raise DistanceInputError('obstacle poses must be finite')
+def _part_geometry(layout: _Layout, obstacles: Sequence[PosedObstacle],
+                   poses: np.ndarray | None = None) -> _Geometry:
+    if poses is None:
+        poses = np.array([o.pose for o in obstacles], dtype=float).reshape(-1, 4, 4)
+        if not math.isfinite(float(poses.sum())):
+            raise DistanceInputError('obstacle poses must be finite')
     if not layout.simple:
         poses = poses[layout.part_obs]
     if layout.composed:
@@ -378,10 +404,14 @@ def _check_segments(seg_a: np.ndarray, seg_b: np.ndarray,
     if a.ndim != 2 or a.shape[1] != 3 or b.shape != a.shape or r.shape[0] != a.shape[0]:
         raise DistanceInputError(f'seg_a, seg_b must be (S, 3) and radius (S,), got '
                                  f'{a.shape}, {b.shape}, {r.shape}')
-    if not math.isfinite(float(a.sum()) + float(b.sum()) + float(r.sum())):
+    if not math.isfinite(float(a.sum() + b.sum())):
         raise DistanceInputError('segments and radii must be finite')
-    if float(r.min(initial=0.0)) < 0.0:
-        raise DistanceInputError('radius must be >= 0')
+    if r.size:
+        r_min, r_sum = float(r.min()), float(r.sum())
+        if not math.isfinite(r_sum):
+            raise DistanceInputError('segments and radii must be finite')
+        if r_min < 0.0:
+            raise DistanceInputError('radius must be >= 0')
     return a, b, r
 
 
@@ -774,6 +804,7 @@ class SteepestDescentDistance:
         self.last_penetration_checks = 0  # pairs checked for penetration in the last update
         self.last_cold_starts = 0  # pairs cold-started in the last update
         self.last_restarts = 0  # far-side pairs restarted in the last update
+        self._take_cache: dict[str, tuple[bytes, object]] = {}
 
     def reset(self) -> None:
         """Forget all warm starts."""
@@ -803,10 +834,12 @@ class SteepestDescentDistance:
                     for f in _DescentState.FIELDS:
                         getattr(state[name], f)[i] = getattr(src, f)[hit[1]]
         self._layout, self._state = layout, state
+        self._take_cache = {}
         return layout
 
     def update(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
-               obstacles: Sequence[PosedObstacle]) -> PairDistances:
+               obstacles: Sequence[PosedObstacle], *,
+               rho_max_m: float | np.ndarray | None = None) -> PairDistances:
         """Advance the estimator one control tick and report all pair distances.
 
         Args:
@@ -814,10 +847,18 @@ class SteepestDescentDistance:
             seg_b: (S, 3) segment end points, world [m].
             radius: (S,) capsule radii [m].
             obstacles: posed obstacles (ids stable over time).
+            rho_max_m: broad-phase range, one value or one per obstacle [m]; None: the
+                config's ``rho_max_m``. Skipped pairs keep their warm start.
 
         Returns:
             :class:`PairDistances` over S x len(obstacles) pairs.
         """
+        return self._update(seg_a, seg_b, radius, obstacles, rho_max_m, velocities=True)
+
+    def _update(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
+                obstacles: Sequence[PosedObstacle], rho_max_m: float | np.ndarray | None, *,
+                velocities: bool) -> PairDistances:
+        """`update`; without ``velocities`` point_obstacle_velocity is left at zero."""
         a, b, r = _check_segments(seg_a, seg_b, radius)
         if not obstacles:
             return _empty(a.shape[0], 0)
@@ -828,8 +869,8 @@ class SteepestDescentDistance:
         cfg = self.config
         geo = _part_geometry(layout, obstacles)
         n_rows = layout.n_seg * layout.n_parts
-        d_axis, p_rob, p_obs, normal, evaluated = _defaults(layout, geo, a, b, r,
-                                                            cfg.rho_max_m)
+        rho = cfg.rho_max_m if rho_max_m is None else rho_max_m
+        d_axis, p_rob, p_obs, normal, evaluated = _defaults(layout, geo, a, b, r, rho)
         all_rows = evaluated is None
         if all_rows:
             evaluated = np.ones(n_rows, dtype=bool)
@@ -861,9 +902,28 @@ class SteepestDescentDistance:
         dist = d_axis - r[layout.row_seg]
         dist, (p_rob, p_obs, normal, converged, evaluated, pen) = _reduce(
             layout, dist, (p_rob, p_obs, normal, converged, evaluated, pen))
-        vel = _point_velocity(obstacles, layout.out_obs, p_obs)
+        vel = (_point_velocity(obstacles, layout.out_obs, p_obs) if velocities
+               else np.zeros_like(p_obs))
         return PairDistances(dist, p_rob, p_obs, normal, layout.out_seg, layout.out_obs,
                              converged, evaluated, pen, vel)
+
+    def near(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
+             obstacles: Sequence[PosedObstacle], range_m: float | np.ndarray, *,
+             velocities: bool = True) -> NearPairs:
+        """Advance one tick with the broad phase at ``range_m``; only the pairs within it.
+
+        See :meth:`CoalDistance.near`; the pairs beyond their range are not iterated (their
+        warm starts wait).
+        """
+        res = self._update(seg_a, seg_b, radius, obstacles, range_m, velocities=False)
+        if res.distance.size == 0:
+            return _near_empty(math.inf)
+        rng = np.broadcast_to(np.asarray(range_m, dtype=float), (len(obstacles),))
+        idx = np.flatnonzero(res.distance <= rng[res.obs_index])
+        obs, p_obs = res.obs_index[idx], res.point_obstacle[idx]
+        vel = _point_velocity(obstacles, obs, p_obs) if velocities else np.zeros_like(p_obs)
+        return NearPairs(res.distance[idx], res.point_robot[idx], p_obs, res.normal[idx],
+                         res.seg_index[idx], obs, vel, float(res.distance.min()))
 
     def _update_group(self, name: str, sel: np.ndarray, rows: np.ndarray, layout: _Layout,
                       geo: _Geometry, a_w: np.ndarray, b_w: np.ndarray
@@ -873,7 +933,14 @@ class SteepestDescentDistance:
         full = sel.size == st.psi.shape[0]  # every row of the group (no broad-phase cut)
         batch = layout.batches[name]
         if not full:
-            batch = batch.take(sel)  # type: ignore[attr-defined]
+            # the broad phase admits the same rows tick after tick: reuse the sub-batch
+            key = sel.tobytes()
+            hit = self._take_cache.get(name)
+            if hit is not None and hit[0] == key:
+                batch = hit[1]
+            else:
+                batch = batch.take(sel)  # type: ignore[attr-defined]
+                self._take_cache[name] = (key, batch)
         s = layout.row_seg[rows]
         k = layout.row_part[rows]
         rot = geo.rot[k]
@@ -985,136 +1052,575 @@ class SteepestDescentDistance:
 # coal backend
 
 
+class _Binding(NamedTuple):
+    """Capsules fixed on the joints of a Pinocchio model (see CoalDistance.bind_robot)."""
+
+    model: pin.Model
+    data: pin.Data
+    joints: tuple[int, ...]
+    placements: tuple[pin.SE3, ...]
+    radius: np.ndarray
+    length: np.ndarray
+
+
+def capsule_placement(a_local: np.ndarray, b_local: np.ndarray) -> tuple[pin.SE3, float]:
+    """Placement (coal capsule: axis = local z, centred) of the segment a -> b, and its length.
+
+    Args:
+        a_local: (3,) start point in the frame the placement is expressed in [m].
+        b_local: (3,) end point [m].
+    """
+    a = np.asarray(a_local, dtype=float)
+    b = np.asarray(b_local, dtype=float)
+    d0, d1, d2 = (b - a).tolist()
+    length = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    return pin.SE3(np.array(_rotation_z_to_rows(d0, d1, d2, length)), 0.5 * (a + b)), length
+
+
+def _rotation_z_to_rows(d0: float, d1: float, d2: float, length: float) -> list[list[float]]:
+    """Rows of the rotation taking +z to d / |d| (identity for zero length).
+
+    The shortest arc, ``R = I + [v]x + [v]x^2 / (1 + c)`` with ``v = z x u``, ``c = u_z``
+    (u = d / |d|); ``diag(1, -1, -1)`` when u is close to -z.
+    """
+    if length <= 1e-12:
+        return [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+    ux, uy, uz = d0 / length, d1 / length, d2 / length
+    if uz < -1.0 + 1e-9:
+        return [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]]
+    k = 1.0 / (1.0 + uz)
+    kx = ux * k
+    return [[1.0 - ux * kx, -uy * kx, ux], [-uy * kx, 1.0 - uy * uy * k, uy], [-ux, -uy, uz]]
+
+
+class _CoalScene:
+    """One ``pin.GeometryModel`` of a layout: the capsules and the bounded convex parts.
+
+    Capsule s is geometry s (on its joint when bound, else on the universe with a placement
+    written per tick); bounded part j (layout part ``bnd[j]``) is geometry S + j and
+    half-space part h (``half[h]``) geometry S + B + h, on the universe joint, placed only
+    when their obstacle's pose changed; collision pair p = s * B + j for the bounded parts,
+    S * B + s * H + h for the half-spaces (used by ``near``; ``update`` keeps the numpy
+    closed form). One ``pin.computeDistances`` call runs GJK/EPA over the active pairs in C++
+    and clears each result (no stale negative distance); the results are read through
+    cached proxies.
+    """
+
+    def __init__(self, layout: _Layout, binding: _Binding | None) -> None:
+        n_seg = layout.n_seg
+        self.bnd = np.flatnonzero(layout.bounded)
+        self.half = np.flatnonzero(~layout.bounded)
+        n_b = len(self.bnd)
+        gm = pin.GeometryModel()
+        self.capsules: list[coal.Capsule] = []
+        for s in range(n_seg):
+            if binding is None:
+                geom = coal.Capsule(0.1, 1.0)
+                jid, pl = 0, pin.SE3.Identity()
+            else:
+                geom = coal.Capsule(float(binding.radius[s]), float(binding.length[s]))
+                jid, pl = binding.joints[s], binding.placements[s]
+            self.capsules.append(geom)
+            gm.addGeometryObject(pin.GeometryObject(f'capsule_{s}', jid, pl, geom))
+        n_h = len(self.half)
+        for k in self.bnd.tolist() + self.half.tolist():
+            gm.addGeometryObject(pin.GeometryObject(
+                f'part_{k}', 0, pin.SE3.Identity(), coal_geometry.to_coal(layout.parts[k].shape)))
+        for s in range(n_seg):
+            for j in range(n_b):
+                gm.addCollisionPair(pin.CollisionPair(s, n_seg + j))
+        for s in range(n_seg):
+            for h in range(n_h):
+                gm.addCollisionPair(pin.CollisionPair(s, n_seg + n_b + h))
+        gd = pin.GeometryData(gm)
+        for req in gd.distanceRequests:
+            req.enable_signed_distance = True
+        self.gm, self.gd = gm, gd
+        self.results = list(gd.distanceResults)  # proxies, updated in place
+        self.objects = list(gm.geometryObjects)
+        if binding is None:
+            self.model = pin.Model()
+            self.data = self.model.createData()
+        else:
+            self.model, self.data = binding.model, binding.data
+        self.bound = binding is not None
+        # 1 / |b - a|^2 of the capsule axes: constant for bound capsules
+        self.inv_l2 = None if binding is None else _inv_l2(binding.length)
+        n_g = n_seg + n_b + n_h
+        self.first = np.repeat(np.arange(n_seg), n_b).reshape(n_seg, n_b)
+        self.second = n_seg + np.tile(np.arange(n_b), n_seg).reshape(n_seg, n_b)
+        self.first_h = np.repeat(np.arange(n_seg), n_h)
+        self.second_h = n_seg + n_b + np.tile(np.arange(n_h), n_seg)
+        self.map = np.zeros((n_g, n_g), dtype=bool)
+        self.map_all = self.map.copy()
+        self.map_all[self.first, self.second] = True
+        self.map_all[self.first_h, self.second_h] = True
+        self.map_bounded = self.map_all.copy()
+        self.map_bounded[self.first_h, self.second_h] = False
+        self.active: object = 'all'
+        self.n_seg, self.n_bnd, self.n_half = n_seg, n_b, n_h
+        self.results_half = self.results[n_seg * n_b:]
+        self.b_obs = layout.part_obs[self.bnd]
+        self.b_radius = layout.radius[self.bnd]
+        self.h_obs = layout.part_obs[self.half]
+        self.b_obs_l = self.b_obs.tolist()
+        self.h_obs_l = self.h_obs.tolist()
+        parts = layout.parts
+        # per obstacle: (bounded index j or half index h, local pose or None, centre offset)
+        self.obs_b: list[list[tuple[int, np.ndarray | None, np.ndarray | None]]] = [
+            [] for _ in range(layout.n_obs)]
+        for j, k in enumerate(self.bnd.tolist()):
+            c = layout.centre_local[k]
+            self.obs_b[parts[k].obs_index].append(
+                (j, parts[k].local_pose, c if np.any(c != 0.0) else None))
+        self.obs_h: list[list[tuple[int, np.ndarray | None]]] = [[] for _ in range(layout.n_obs)]
+        for h, k in enumerate(self.half.tolist()):
+            self.obs_h[parts[k].obs_index].append((h, parts[k].local_pose))
+        self.centre = np.zeros((n_b, 3))
+        self.poses: np.ndarray | None = None
+        self.last_segments: list | None = None  # (a, b, r) per capsule at the last placement
+        self.se3 = pin.SE3.Identity()
+        # layout row (s * K + part) of each coal pair
+        self.row_of_pair = (self.first * layout.n_parts + self.bnd[None, :]).reshape(-1)
+        self.simple = layout.simple
+        self.n_obs = layout.n_obs
+        # evaluating every pair in C++ (and reading it) vs the numpy broad phase
+        cost = sum(_PAIR_MESH_US if isinstance(parts[k].shape, (Superellipsoid, Composite))
+                   else _PAIR_PRIMITIVE_US for k in self.bnd.tolist())
+        self.broad_phase = n_seg * cost > _BROAD_PHASE_US
+        # obstacle of every pair (bounded pairs, then half-space pairs)
+        self.n_bp = n_seg * n_b
+        self.obs_of_pair = np.concatenate((np.tile(self.b_obs, n_seg),
+                                           np.tile(self.h_obs, n_seg))).astype(int)
+        self.rho_all = np.zeros(0)  # range of every pair [m] (set by ranges)
+
+    def ranges(self, range_m: float | np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+        """(range per bounded pair (S*B,), per half-space pair (S*H,), any finite) [m]."""
+        rng = np.asarray(range_m, dtype=float)
+        if rng.ndim == 0:
+            rng = np.full(self.n_obs, float(rng))
+        if rng.shape != (self.n_obs,) or math.isnan(float(rng.sum())):
+            raise DistanceInputError(f'range_m must be one number or one per obstacle '
+                                     f'({self.n_obs}), got {range_m!r}')
+        rho_all = rng[self.obs_of_pair]
+        self.rho_all = rho_all
+        return rho_all[:self.n_bp], rho_all[self.n_bp:], bool(float(rng.min()) < math.inf)
+
+    def place_obstacles(self, poses: np.ndarray) -> None:
+        """Write the placements of the parts whose obstacle moved since the last call."""
+        if self.poses is None:
+            changed: Sequence[int] = range(len(poses))
+        else:
+            ch = (poses != self.poses).reshape(len(poses), 16).any(axis=1)
+            if not ch.any():
+                return
+            changed = np.flatnonzero(ch).tolist()
+        self.poses = poses
+        se3, objs, n_seg = self.se3, self.objects, self.n_seg
+        for oi in changed:
+            P = poses[oi]
+            for j, local, c in self.obs_b[oi]:
+                T = P if local is None else P @ local
+                se3.rotation = T[:3, :3]
+                se3.translation = T[:3, 3]
+                objs[n_seg + j].placement = se3
+                if self.broad_phase:
+                    self.centre[j] = T[:3, 3] if c is None else T[:3, :3] @ c + T[:3, 3]
+            for h, local in self.obs_h[oi]:
+                T = P if local is None else P @ local
+                se3.rotation = T[:3, :3]
+                se3.translation = T[:3, 3]
+                objs[n_seg + self.n_bnd + h].placement = se3
+
+    def place_capsules(self, a: np.ndarray, b: np.ndarray, r: np.ndarray) -> None:
+        """Placements (and radius, length) of unbound capsules from the world segments."""
+        al, bl, rl = a.tolist(), b.tolist(), r.tolist()
+        se3, objs, caps = self.se3, self.objects, self.capsules
+        last = self.last_segments
+        for s in range(self.n_seg):
+            a_s, b_s, r_s = al[s], bl[s], rl[s]
+            if last is not None and last[s] == (a_s, b_s, r_s):
+                continue
+            d0, d1, d2 = b_s[0] - a_s[0], b_s[1] - a_s[1], b_s[2] - a_s[2]
+            length = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            cap = caps[s]
+            cap.radius = r_s
+            cap.halfLength = 0.5 * length
+            se3.rotation = np.array(_rotation_z_to_rows(d0, d1, d2, length))
+            se3.translation = np.array([0.5 * (a_s[0] + b_s[0]), 0.5 * (a_s[1] + b_s[1]),
+                                        0.5 * (a_s[2] + b_s[2])])
+            objs[s].placement = se3
+        self.last_segments = list(zip(al, bl, rl))
+
+    def compute(self, active: np.ndarray | None, half: bool) -> None:
+        """Run GJK/EPA over the active pairs in one C++ call.
+
+        Args:
+            active: (S, B) mask of the bounded-part pairs; None: all of them.
+            half: also the half-space pairs.
+        """
+        if active is None:
+            key: object = 'all' if half else 'bounded'
+            if key != self.active:
+                self.gd.setActiveCollisionPairs(
+                    self.gm, self.map_all if half else self.map_bounded, True)
+                self.active = key
+        else:
+            self.map[self.first, self.second] = active
+            self.map[self.first_h, self.second_h] = half
+            self.gd.setActiveCollisionPairs(self.gm, self.map, True)
+            self.active = None
+        pin.computeDistances(self.gm, self.gd)
+
+
+class NearPairs(NamedTuple):
+    """The pairs within their obstacle's influence distance (`CoalDistance.near`).
+
+    One row per (segment, obstacle) pair whose clearance is within that obstacle's range
+    (composites: the nearest part), in no particular order.
+
+    Attributes:
+        distance: (K,) signed clearance capsule surface <-> obstacle [m].
+        point_robot: (K, 3) witness point on the segment axis [m].
+        point_obstacle: (K, 3) witness point on the obstacle surface [m].
+        normal: (K, 3) unit normal from the obstacle to the robot.
+        seg_index: (K,) segment index.
+        obs_index: (K,) obstacle index (position in the obstacle list).
+        point_obstacle_velocity: (K, 3) velocity of the obstacle material point at
+            point_obstacle [m/s].
+        min_distance_m: smallest clearance over all pairs: exact for the evaluated pairs,
+            the broad-phase lower bound for the others; inf without obstacles [m].
+    """
+
+    distance: np.ndarray
+    point_robot: np.ndarray
+    point_obstacle: np.ndarray
+    normal: np.ndarray
+    seg_index: np.ndarray
+    obs_index: np.ndarray
+    point_obstacle_velocity: np.ndarray
+    min_distance_m: float
+
+
+def _near_empty(min_d: float) -> NearPairs:
+    z3 = np.zeros((0, 3))
+    return NearPairs(np.zeros(0), z3, z3, z3, np.zeros(0, int), np.zeros(0, int), z3, min_d)
+
+
 class CoalDistance:
-    """Exact signed distances with coal (GJK/EPA) between capsules and convex parts."""
+    """Exact signed distances with coal (GJK/EPA) between capsules and convex parts.
+
+    All pairs live in one ``pin.GeometryModel`` (:class:`_CoalScene`) evaluated by one
+    ``pin.computeDistances`` call; the broad phase deactivates the pairs it skips, and only
+    the active pairs are read back. Capsules are placed from the segments each tick, or, after
+    :meth:`bind_robot`, by Pinocchio from the robot's joint placements.
+    """
 
     def __init__(self, config: DistanceConfig | None = None) -> None:
         """Create the backend (geometry is built on the first update)."""
         self.config = config or DistanceConfig(distance_backend='coal')
         self._layout: _Layout | None = None
-        self._req = coal.DistanceRequest()
-        self._req.enable_signed_distance = True
-        self._res = coal.DistanceResult()
-        self._caps: list[coal.Capsule] = []
-        self._spheres: list[coal.Sphere] = []
-        self._cap_tf: list[coal.Transform3s] = []
-        self._part_geom: list[coal.CollisionGeometry] = []
-        self._part_tf: list[coal.Transform3s] = []
-        self._seg_of_row: list[int] = []
-        self._part_of_row: list[int] = []
-        self._fn_cap: list[coal.ComputeDistance] = []
-        self._fn_sph: list[coal.ComputeDistance] = []
+        self._scene: _CoalScene | None = None
+        self._binding: _Binding | None = None
+        self._ids: list[int] = []
+        self._shapes: list[Shape] = []
 
     def reset(self) -> None:
         """Drop cached geometry."""
         self._layout = None
+        self._scene = None
 
-    def _relayout(self, n_seg: int, obstacles: Sequence[PosedObstacle]) -> _Layout:
-        layout = _Layout(n_seg, obstacles)
-        self._layout = layout
-        self._caps = [coal.Capsule(0.1, 1.0) for _ in range(n_seg)]
-        self._spheres = [coal.Sphere(0.1) for _ in range(n_seg)]
-        self._cap_tf = [coal.Transform3s() for _ in range(n_seg)]
-        self._part_geom = [coal_geometry.to_coal(p.shape) for p in layout.parts]
-        self._part_tf = [coal.Transform3s() for _ in layout.parts]
-        self._seg_of_row = layout.row_seg.tolist()
-        self._part_of_row = layout.row_part.tolist()
-        self._fn_cap = [coal.ComputeDistance(self._caps[s], self._part_geom[k])
-                        for s, k in zip(self._seg_of_row, self._part_of_row)]
-        self._fn_sph = [coal.ComputeDistance(self._spheres[s], self._part_geom[k])
-                        for s, k in zip(self._seg_of_row, self._part_of_row)]
-        return layout
+    def bind_robot(self, model: pin.Model, data: pin.Data, joints: Sequence[int],
+                   placements: Sequence[pin.SE3], radius: np.ndarray,
+                   length: np.ndarray) -> None:
+        """Fix capsule s on joint ``joints[s]`` at ``placements[s]`` (axis = local z, centred).
+
+        From then on Pinocchio places the capsules from ``data.oMi``: call :meth:`update` /
+        :meth:`near` after the forward kinematics of ``data`` at the configuration whose
+        capsule axes are passed as ``seg_a``, ``seg_b`` (they serve the broad phase and the
+        witness points); radii and lengths are the bound ones.
+
+        Args:
+            model: the robot's Pinocchio model.
+            data: its data (kept current by the caller).
+            joints: (S,) parent joint of each capsule.
+            placements: (S,) capsule placement in its joint frame.
+            radius: (S,) capsule radii [m].
+            length: (S,) capsule axis lengths [m].
+        """
+        self._binding = _Binding(model, data, tuple(int(j) for j in joints), tuple(placements),
+                                 np.asarray(radius, dtype=float).copy(),
+                                 np.asarray(length, dtype=float).copy())
+        self.reset()
+
+    def _prepare(self, a: np.ndarray, b: np.ndarray, r: np.ndarray,
+                 obstacles: Sequence[PosedObstacle]) -> tuple[_Layout, _CoalScene, np.ndarray]:
+        """Layout and scene for these obstacles, with every placement current."""
+        n_seg = a.shape[0]
+        layout, scene = self._layout, self._scene
+        ids = [o.id for o in obstacles]
+        shapes = [o.shape for o in obstacles]
+        if (layout is None or scene is None or layout.n_seg != n_seg or ids != self._ids
+                or any(x is not y and x != y for x, y in zip(shapes, self._shapes))):
+            binding = self._binding
+            if binding is not None and len(binding.joints) != n_seg:
+                raise DistanceInputError(f'{n_seg} segments, but {len(binding.joints)} '
+                                         'capsules are bound')
+            layout = _Layout(n_seg, obstacles)
+            scene = _CoalScene(layout, binding)
+            self._layout, self._scene = layout, scene
+            self._ids = ids
+        self._shapes = shapes  # equal shapes: keep the new objects (identity next time)
+        poses = np.array([o.pose for o in obstacles], dtype=float)
+        if poses.shape != (len(obstacles), 4, 4) or not math.isfinite(float(poses.sum())):
+            raise DistanceInputError('obstacle poses must be finite 4x4 matrices')
+        scene.place_obstacles(poses)
+        if not scene.bound:
+            scene.place_capsules(a, b, r)
+        pin.updateGeometryPlacements(scene.model, scene.data, scene.gm, scene.gd)
+        return layout, scene, poses
 
     def update(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
-               obstacles: Sequence[PosedObstacle]) -> PairDistances:
-        """Exact distances for this tick (same interface as SteepestDescentDistance)."""
+               obstacles: Sequence[PosedObstacle], *,
+               rho_max_m: float | np.ndarray | None = None) -> PairDistances:
+        """Exact distances for this tick (same interface as SteepestDescentDistance).
+
+        Args:
+            seg_a: (S, 3) segment start points, world [m].
+            seg_b: (S, 3) segment end points, world [m].
+            radius: (S,) capsule radii [m].
+            obstacles: posed obstacles.
+            rho_max_m: broad-phase range, one value or one per obstacle [m]; None: the
+                config's ``rho_max_m``.
+        """
         a, b, r = _check_segments(seg_a, seg_b, radius)
         if not obstacles:
             return _empty(a.shape[0], 0)
-        layout = self._layout
-        key = (a.shape[0], tuple((o.id, o.shape) for o in obstacles))
-        if layout is None or layout.key != key:
-            layout = self._relayout(a.shape[0], obstacles)
-        cfg = self.config
-        geo = _part_geometry(layout, obstacles)
-        d_axis, p_rob, p_obs, normal, evaluated = _defaults(layout, geo, a, b, r,
-                                                            cfg.rho_max_m)
-        if evaluated is None:
-            rows = layout.all_rows
-            evaluated = np.ones(len(d_axis), dtype=bool)
-        else:
-            evaluated |= ~layout.bounded[layout.row_part]
-            rows = np.flatnonzero(evaluated)
-        # capsule transforms
-        dvec = b - a
-        length = np.sqrt(_einsum('ij,ij->i', dvec, dvec))
-        zero_list = (length < 1e-12).tolist()
-        rots = _rotations_z_to(dvec, length)
-        centres = 0.5 * (a + b)
-        r_list = r.tolist()
-        len_list = length.tolist()
-        for s in range(layout.n_seg):
-            tf = self._cap_tf[s]
-            tf.setRotation(rots[s])
-            tf.setTranslation(centres[s])
-            if zero_list[s]:
-                self._spheres[s].radius = r_list[s]
-            else:
-                cap = self._caps[s]
-                cap.radius = r_list[s]
-                cap.halfLength = 0.5 * len_list[s]
-        rot, pos = geo.rot, geo.pos
-        for k, tf in enumerate(self._part_tf):
-            tf.setRotation(rot[k])
-            tf.setTranslation(pos[k])
-        res, req = self._res, self._req
-        seg_of_row, part_of_row = self._seg_of_row, self._part_of_row
-        cap_tf, part_tf = self._cap_tf, self._part_tf
-        fn_cap, fn_sph = self._fn_cap, self._fn_sph
-        # the axis point and the normal follow from the obstacle witness p2 (the capsule's
-        # nearest point to p2 lies on the line from its axis point to p2); coal's normal and
-        # p1 are read only where the axis itself is (nearly) in contact
-        contact = [1e-6 - v for v in r_list]
-        d_list, p2_list, close = [], [], []
-        for row in rows.tolist():
-            s = seg_of_row[row]
-            fn = fn_sph[row] if zero_list[s] else fn_cap[row]
-            # a reused DistanceResult keeps a negative min_distance from an earlier
-            # penetrating query (coal 3.0.3): clear it every time
-            res.clear()
-            d = fn(cap_tf[s], part_tf[part_of_row[row]], req, res)
-            d_list.append(d)
-            p2_list.append(res.getNearestPoint2())
-            if d < contact[s]:
-                close.append((len(d_list) - 1, res.getNearestPoint1(), res.normal))
-        dist_rows = np.array(d_list)
-        p2 = np.array(p2_list).reshape(-1, 3)
-        seg = layout.row_seg[rows]
-        rr = r[seg]
-        ax_pt = _closest_on_segment(p2, a[seg], dvec[seg], _inv_l2(length[seg]))
-        v = ax_pt - p2
-        vn = np.sqrt(_einsum('ij,ij->i', v, v))
-        n_ours = v / np.maximum(vn, 1e-300)[:, None]
-        if close:
-            idx = np.array([c[0] for c in close])
-            # coal: p2 - p1 = d n, n from capsule (o1) to obstacle (o2); ours points to the
-            # robot, and the axis point is p1 + r n_ours
-            n_c = -np.array([c[2] for c in close]).reshape(-1, 3)
-            n_ours[idx] = n_c
-            ax_pt[idx] = np.array([c[1] for c in close]).reshape(-1, 3) + rr[idx, None] * n_c
-        d_axis[rows] = dist_rows + rr
-        p_rob[rows] = ax_pt
-        p_obs[rows] = p2
-        normal[rows] = n_ours
+        layout, scene, poses = self._prepare(a, b, r, obstacles)
+        geo = _part_geometry(layout, obstacles, poses)
+        rho = self.config.rho_max_m if rho_max_m is None else rho_max_m
+        d_axis, p_rob, p_obs, normal, evaluated = _defaults(layout, geo, a, b, r, rho)
+        n_rows = len(d_axis)
+        all_rows = evaluated is None
+        if all_rows:
+            evaluated = np.ones(n_rows, dtype=bool)
+        pen = np.zeros(n_rows, dtype=bool)
+        hrows = layout.groups.get('half')
+        if hrows is not None:
+            dh, pr, po, nh = _halfspace_rows(hrows, layout, geo, a, b)
+            d_axis[hrows], p_rob[hrows], p_obs[hrows], normal[hrows] = dh, pr, po, nh
+            evaluated[hrows] = True
+            pen[hrows] = dh < 0.0
+        if scene.n_bnd:
+            act = None if all_rows else evaluated[scene.row_of_pair]
+            pairs = (range(len(scene.row_of_pair)) if act is None
+                     else np.flatnonzero(act).tolist())
+            if len(pairs):
+                scene.compute(None if act is None else act.reshape(scene.n_seg, scene.n_bnd),
+                              False)
+                self._exact_rows(scene, pairs, a, b, r, d_axis, p_rob, p_obs, normal, pen)
         dist = d_axis - r[layout.row_seg]
         conv = evaluated.copy()
-        pen = np.zeros(len(dist), dtype=bool)
-        pen[rows] = dist_rows + rr < 0.0
         dist, (p_rob, p_obs, normal, conv, evaluated, pen) = _reduce(
             layout, dist, (p_rob, p_obs, normal, conv, evaluated, pen))
         vel = _point_velocity(obstacles, layout.out_obs, p_obs)
         return PairDistances(dist, p_rob, p_obs, normal, layout.out_seg, layout.out_obs,
                              conv, evaluated, pen, vel)
+
+    @staticmethod
+    def _exact_rows(scene: _CoalScene, pairs: Sequence[int], a: np.ndarray, b: np.ndarray,
+                    r: np.ndarray, d_axis: np.ndarray, p_rob: np.ndarray, p_obs: np.ndarray,
+                    normal: np.ndarray, pen: np.ndarray) -> None:
+        """Fill the layout rows of evaluated coal pairs (vectorized over the pairs)."""
+        res = scene.results
+        sel = [res[p] for p in pairs]
+        d_rows = np.fromiter(map(_GET_D, sel), float, len(sel))
+        p2 = np.array([x.getNearestPoint2() for x in sel]).reshape(-1, 3)
+        idx = np.asarray(pairs, dtype=int)
+        rows = scene.row_of_pair[idx]
+        seg = idx // max(scene.n_bnd, 1)
+        rr = r[seg]
+        dvec = b - a
+        inv_l2 = _inv_l2(np.sqrt(_einsum('ij,ij->i', dvec, dvec)))
+        ax_pt, n_ours = _axis_witness(sel, list(range(len(sel))), d_rows, p2, a[seg], dvec[seg],
+                                      inv_l2[seg], rr)
+        d_axis[rows] = d_rows + rr
+        p_rob[rows] = ax_pt
+        p_obs[rows] = p2
+        normal[rows] = n_ours
+        pen[rows] = d_rows + rr < 0.0
+
+    def near(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
+             obstacles: Sequence[PosedObstacle], range_m: float | np.ndarray, *,
+             velocities: bool = True) -> NearPairs:
+        """Only the pairs within their obstacle's range (the controller's per-tick call).
+
+        Same distances as :meth:`update` with ``rho_max_m = range_m``, but nothing is built
+        for the pairs beyond it: they only enter ``min_distance_m``. Where evaluating every
+        pair in C++ is cheaper than the numpy broad phase (few pairs, primitives), all pairs
+        are evaluated and ``min_distance_m`` is exact.
+
+        Args:
+            seg_a: (S, 3) segment start points, world [m].
+            seg_b: (S, 3) segment end points, world [m].
+            radius: (S,) capsule radii [m].
+            obstacles: posed obstacles.
+            range_m: influence distance, one value or one per obstacle [m].
+            velocities: fill ``point_obstacle_velocity`` (else zeros).
+        """
+        binding = self._binding
+        if (binding is not None and type(seg_a) is np.ndarray and type(seg_b) is np.ndarray
+                and seg_a.shape == seg_b.shape == (len(binding.joints), 3)
+                and seg_a.dtype == seg_b.dtype == np.float64):
+            # bound capsules: radii and lengths are the bound ones; only the axes are checked
+            a, b, r = seg_a, seg_b, binding.radius
+            if not math.isfinite(float(a.sum() + b.sum())):
+                raise DistanceInputError('segments and radii must be finite')
+        else:
+            a, b, r = _check_segments(seg_a, seg_b, radius)
+        if not obstacles:
+            return _near_empty(math.inf)
+        layout, scene, _ = self._prepare(a, b, r, obstacles)
+        rho_pair, rho_half, finite = scene.ranges(range_m)
+        min_d = math.inf
+        n_b, n_h, n_seg = scene.n_bnd, scene.n_half, scene.n_seg
+        n_bp = n_seg * n_b  # bounded pairs come first, then the half-space pairs
+        dvec = inv_l2 = None
+        pairs = None
+        if n_b and scene.broad_phase and finite:
+            dvec = b - a
+            inv_l2 = scene.inv_l2
+            if inv_l2 is None:
+                inv_l2 = _inv_l2(np.sqrt(_einsum('ij,ij->i', dvec, dvec)))
+            w = scene.centre[None, :, :] - a[:, None, :]  # (S, B, 3)
+            t = _clip(_einsum('sbj,sj->sb', w, dvec) * inv_l2[:, None], 0.0, 1.0)
+            diff = w - t[..., None] * dvec[:, None, :]
+            bound = (np.sqrt(_einsum('sbj,sbj->sb', diff, diff)) - scene.b_radius[None, :]
+                     - r[:, None])
+            act = bound <= rho_pair.reshape(bound.shape)
+            pairs = np.flatnonzero(act)
+            if pairs.size < act.size:
+                min_d = float(bound[~act].min())
+            scene.compute(act, True)
+            res = scene.results
+            sel: Sequence = [res[p] for p in pairs.tolist()] + scene.results_half
+            rho_sel = np.concatenate((rho_pair[pairs], rho_half))
+            pairs = np.concatenate((pairs, np.arange(n_bp, n_bp + n_seg * n_h)))
+        else:
+            scene.compute(None, True)
+            sel = scene.results
+            rho_sel = scene.rho_all
+        coal_hits: list[tuple[int, float, int]] = []  # (pair, d, index into sel)
+        if sel:
+            d = np.fromiter(map(_GET_D, sel), float, len(sel))
+            min_d = min(min_d, float(d.min()))
+            hit = np.flatnonzero(d <= rho_sel)
+            if hit.size:
+                hl = hit.tolist()
+                pl = hl if pairs is None else pairs[hit].tolist()
+                coal_hits = list(zip(pl, d[hit].tolist(), hl))
+        if not coal_hits:
+            return _near_empty(min_d)
+        # few pairs: witness points on Python floats
+        al, rl = a.tolist(), r.tolist()
+        rows: list[tuple] = []  # (d, seg, obs, p_rob, p_obs, normal)
+        if dvec is None:
+            dvec = b - a
+            inv_l2 = scene.inv_l2
+            if inv_l2 is None:
+                inv_l2 = _inv_l2(np.sqrt(_einsum('ij,ij->i', dvec, dvec)))
+        dl, il = dvec.tolist(), inv_l2.tolist()  # type: ignore[union-attr]
+        b_obs, h_obs = scene.b_obs_l, scene.h_obs_l
+        for p, d, i in coal_hits:
+            if p < n_bp:
+                s, j = divmod(p, n_b)
+                o = b_obs[j]
+            else:
+                s, h = divmod(p - n_bp, n_h)
+                o = h_obs[h]
+            x = sel[i]
+            q2 = x.getNearestPoint2().tolist()
+            rs = rl[s]
+            if d < 1e-6 - rs:
+                # the axis is (nearly) in contact: coal's p1 and normal; p2 - p1 = d n_c,
+                # n_c from the capsule to the obstacle, axis point = p1 - r n_c
+                nc = x.normal.tolist()
+                q1 = x.getNearestPoint1().tolist()
+                n = [-nc[0], -nc[1], -nc[2]]
+                pr = [q1[0] + rs * n[0], q1[1] + rs * n[1], q1[2] + rs * n[2]]
+            else:
+                # the capsule's nearest point to p2 lies on the line from its axis point (the
+                # segment point closest to p2) to p2
+                a_s, d_s = al[s], dl[s]
+                u = ((q2[0] - a_s[0]) * d_s[0] + (q2[1] - a_s[1]) * d_s[1]
+                     + (q2[2] - a_s[2]) * d_s[2]) * il[s]
+                u = 0.0 if u < 0.0 else (1.0 if u > 1.0 else u)
+                pr = [a_s[0] + u * d_s[0], a_s[1] + u * d_s[1], a_s[2] + u * d_s[2]]
+                v0, v1, v2 = pr[0] - q2[0], pr[1] - q2[1], pr[2] - q2[2]
+                k = 1.0 / max(math.sqrt(v0 * v0 + v1 * v1 + v2 * v2), 1e-300)
+                n = [v0 * k, v1 * k, v2 * k]
+            rows.append((d, s, o, pr, q2, n))
+        if not scene.simple and len(rows) > 1:  # composites: the nearest part of each pair
+            best: dict[tuple[int, int], tuple] = {}
+            for row in rows:
+                key = (row[1], row[2])
+                if key not in best or row[0] < best[key][0]:
+                    best[key] = row
+            rows = list(best.values())
+        if velocities:
+            cache: dict[int, tuple] = {}
+            flat = [(d, s, o, *pr, *po, *n, *_point_velocity_f(obstacles, o, po, cache))
+                    for d, s, o, pr, po, n in rows]
+        else:
+            flat = [(d, s, o, *pr, *po, *n, 0.0, 0.0, 0.0) for d, s, o, pr, po, n in rows]
+        m = np.array(flat)  # one array, column views: (K, 15)
+        return NearPairs(m[:, 0], m[:, 3:6], m[:, 6:9], m[:, 9:12], m[:, 1].astype(int),
+                         m[:, 2].astype(int), m[:, 12:15], min_d)
+
+
+def _point_velocity_f(obstacles: Sequence[PosedObstacle], o: int, p: Sequence[float],
+                      cache: dict[int, tuple]) -> tuple[float, float, float]:
+    """Velocity v + w x (p - origin) of obstacle o's material point at p, floats [m/s]."""
+    c = cache.get(o)
+    if c is None:
+        ob = obstacles[o]
+        v, w = ob.linear_velocity, ob.angular_velocity
+        c = (None if v is None else np.asarray(v, dtype=float).tolist(),
+             None if w is None else np.asarray(w, dtype=float).tolist(),
+             None if w is None else ob.pose[:3, 3].tolist())
+        cache[o] = c
+    v, w, org = c
+    vx, vy, vz = (0.0, 0.0, 0.0) if v is None else v
+    if w is not None:
+        r0, r1, r2 = p[0] - org[0], p[1] - org[1], p[2] - org[2]
+        vx += w[1] * r2 - w[2] * r1
+        vy += w[2] * r0 - w[0] * r2
+        vz += w[0] * r1 - w[1] * r0
+    return vx, vy, vz
+
+
+def _axis_witness(sel: Sequence, hits: list[int], d: np.ndarray, p2: np.ndarray, a: np.ndarray,
+                  dvec: np.ndarray, inv_l2: np.ndarray, r: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Axis witness point and normal (to the robot) of coal pairs from the obstacle witness.
+
+    The capsule's nearest point to p2 lies on the line from its axis point to p2, so the
+    axis point is the segment point closest to p2; where the axis itself is (nearly) in
+    contact coal's p1 and normal are used: p2 - p1 = d n_coal (n_coal from the capsule to
+    the obstacle), axis point = p1 + r n_ours with n_ours = -n_coal.
+    """
+    ax = _closest_on_segment(p2, a, dvec, inv_l2)
+    v = ax - p2
+    vn = np.sqrt(_einsum('ij,ij->i', v, v))
+    nrm = v / np.maximum(vn, 1e-300)[:, None]
+    close = np.flatnonzero(d < 1e-6 - r)
+    if close.size:
+        cl = close.tolist()
+        n_c = -np.array([sel[hits[i]].normal for i in cl]).reshape(-1, 3)
+        nrm[close] = n_c
+        ax[close] = (np.array([sel[hits[i]].getNearestPoint1() for i in cl]).reshape(-1, 3)
+                     + r[close, None] * n_c)
+    return ax, nrm
 
 
 def _inv_l2(length: np.ndarray) -> np.ndarray:
@@ -1123,59 +1629,40 @@ def _inv_l2(length: np.ndarray) -> np.ndarray:
     return np.where(ok, 1.0 / np.where(ok, l2, 1.0), 0.0)
 
 
+def _row_range(layout: _Layout, rho_max_m: float | np.ndarray) -> float | np.ndarray | None:
+    """Broad-phase range per layout row (one value, or one per obstacle); None: no limit."""
+    if np.ndim(rho_max_m) == 0:
+        rho = float(rho_max_m)  # type: ignore[arg-type]
+        return None if math.isinf(rho) else rho
+    arr = np.asarray(rho_max_m, dtype=float).reshape(-1)
+    if arr.shape != (layout.n_obs,) or np.isnan(arr).any():
+        raise DistanceInputError(f'rho_max_m must be one number or one per obstacle '
+                                 f'({layout.n_obs}), got {rho_max_m!r}')
+    if np.isinf(arr).all():
+        return None
+    return arr[layout.part_obs][layout.row_part]
+
+
 def _defaults(layout: _Layout, geo: _Geometry, a: np.ndarray, b: np.ndarray, r: np.ndarray,
-              rho_max_m: float) -> tuple[np.ndarray, ...]:
+              rho_max_m: float | np.ndarray) -> tuple[np.ndarray, ...]:
     """Initial per-row outputs: broad-phase bounds (or, without broad phase, placeholders).
 
     Returns:
         (d_axis, p_rob, p_obs, normal, evaluated mask or None when every row is evaluated).
     """
     n_rows = layout.n_seg * layout.n_parts
-    if math.isinf(rho_max_m):
+    rho = _row_range(layout, rho_max_m)
+    if rho is None:
         return (np.zeros(n_rows), np.zeros((n_rows, 3)), np.zeros((n_rows, 3)),
                 np.tile(_EZ, (n_rows, 1)), None)
     bound, near, bdir = _broad_phase(layout, geo, a, b, r)
     d_axis = bound + r[layout.row_seg]
-    return d_axis, near, near - bdir * d_axis[:, None], bdir, bound <= rho_max_m
-
-
-def _rotations_z_to(d: np.ndarray, length: np.ndarray) -> np.ndarray:
-    """(S, 3, 3) C-contiguous rotations taking +z to d / |d| (identity for zero length).
-
-    The shortest arc, ``R = I + [v]x + [v]x^2 / (1 + c)`` with ``v = z x u``, ``c = u_z``
-    (u = d / |d|); ``diag(1, -1, -1)`` when u is close to -z.
-    """
-    zero = length <= 1e-12
-    u = d / np.where(zero, 1.0, length)[:, None]
-    u[zero] = _EZ
-    flip = u[:, 2] < -1.0 + 1e-9
-    u[flip] = _EZ
-    ux, uy, uz = u.T
-    k = 1.0 / (1.0 + uz)
-    kx = ux * k
-    rot = np.empty((d.shape[0], 9))
-    rot[:, 0] = 1.0 - ux * kx
-    rot[:, 1] = -uy * kx
-    rot[:, 2] = ux
-    rot[:, 3] = rot[:, 1]
-    rot[:, 4] = 1.0 - uy * uy * k
-    rot[:, 5] = uy
-    rot[:, 6] = -ux
-    rot[:, 7] = -uy
-    rot[:, 8] = uz
-    rot = rot.reshape(-1, 3, 3)
-    if flip.any():
-        rot[flip] = np.diag([1.0, -1.0, -1.0])
-    return rot
+    return d_axis, near, near - bdir * d_axis[:, None], bdir, bound <= rho
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise cross product of (N, 3) arrays (np.cross has a large per-call overhead)."""
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
-    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
-    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
-    return out
+    return _einsum('ijk,nj,nk->ni', _LEVI_CIVITA, a, b)
 
 
 DistanceBackend = SteepestDescentDistance | CoalDistance

@@ -119,6 +119,10 @@ def joint_limit_repulsion(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, *
     q = np.asarray(q, dtype=float)
     lo = distance_field(q - lower, rho0_m=rho0_rad, eta=eta, max_mps2=max_radps2)
     hi = distance_field(upper - q, rho0_m=rho0_rad, eta=eta, max_mps2=max_radps2)
+    # the band edges are q = lower + ρ₀ and upper - ρ₀ exactly: upper - q can round below ρ₀
+    # there (2.0 - 1.8 < 0.2 in floats) and leave a residue of ~1e-16
+    lo = np.where(q >= lower + rho0_rad, 0.0, lo)
+    hi = np.where(q <= upper - rho0_rad, 0.0, hi)
     return lo - hi
 
 

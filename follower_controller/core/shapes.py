@@ -317,7 +317,11 @@ class QuadricBatch:
     @property
     def hessian_diag(self) -> np.ndarray:
         """(M, 3, 3): diagonal of the (constant) Hessian of each folded term, ``2 c_k w_k``."""
-        return 2.0 * self.coef[:, :, None] * self.weight
+        h = self.__dict__.get('_hessian_diag')
+        if h is None:  # the batch is immutable: computed once
+            h = 2.0 * self.coef[:, :, None] * self.weight
+            self._hessian_diag = h
+        return h
 
     @property
     def valid(self) -> np.ndarray:

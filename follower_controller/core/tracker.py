@@ -66,7 +66,7 @@ class TrackerConfig:
 
 
 class _Track:
-    __slots__ = ('shape', 'T', 'p', 'R', 'stamp', 'v', 'w', 'n', 'moving', 'turning')
+    __slots__ = ('shape', 'T', 'p', 'R', 'stamp', 'v', 'w', 'n', 'moving', 'turning', 'dT')
 
     def __init__(self, shape: Any, T: np.ndarray, stamp: float) -> None:
         self.shape = shape
@@ -78,11 +78,16 @@ class _Track:
         self.w = np.zeros(3)
         self.n = 1
         self.moving = self.turning = False
+        self.dT = np.zeros((4, 4))
 
 
-def _clip(x: np.ndarray, limit: float) -> np.ndarray:
-    n = float(np.linalg.norm(x))
-    return x * (limit / n) if n > limit else x
+def _clip3(x: list[float], limit: float) -> list[float]:
+    """Scale a float 3-vector down to norm ``limit`` if longer."""
+    n = math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
+    if n > limit:
+        k = limit / n
+        return [x[0] * k, x[1] * k, x[2] * k]
+    return x
 
 
 class ObstacleTracker:
@@ -107,7 +112,7 @@ class ObstacleTracker:
         cfg = self.config
         for obs in observations:
             T = np.asarray(obs.pose, dtype=float)
-            if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            if T.shape != (4, 4) or not math.isfinite(float(T.sum())):
                 continue
             stamp = float(obs.stamp_s)
             if not math.isfinite(stamp):
@@ -119,20 +124,41 @@ class ObstacleTracker:
             dt = stamp - tr.stamp
             if dt <= 0.0:
                 continue
-            p = T[:3, 3]
+            if not tr.moving and (T == tr.T).all():
+                # at rest and not moved: the velocity filter stays at zero (static obstacles
+                # cost next to nothing per frame)
+                tr.stamp = stamp
+                tr.n += 1
+                continue
+            # on floats: a handful of numpy calls per moving obstacle instead of ~30
+            Tl = T.tolist()
+            p = [Tl[0][3], Tl[1][3], Tl[2][3]]
+            p0 = tr.p.tolist()
+            v_raw = [(p[i] - p0[i]) / dt for i in range(3)]
             R = T[:3, :3]
-            v_raw = (p - tr.p) / dt
-            w_raw = tr.R @ pin.log3(tr.R.T @ R) / dt
+            if tr.turning or not (R == tr.R).all():
+                Rl = tr.R.tolist()
+                lg = pin.log3(tr.R.T @ R).tolist()
+                w_raw = [(Rl[i][0] * lg[0] + Rl[i][1] * lg[1] + Rl[i][2] * lg[2]) / dt
+                         for i in range(3)]
+            else:
+                w_raw = [0.0, 0.0, 0.0]
             a = 1.0 if tr.n == 1 else dt / (cfg.velocity_tau_s + dt)
-            tr.v = _clip(tr.v + a * (v_raw - tr.v), cfg.max_speed_mps)
-            tr.w = _clip(tr.w + a * (w_raw - tr.w), 10.0 * cfg.max_speed_mps)
+            v0, w0 = tr.v.tolist(), tr.w.tolist()
+            v = _clip3([v0[i] + a * (v_raw[i] - v0[i]) for i in range(3)], cfg.max_speed_mps)
+            w = _clip3([w0[i] + a * (w_raw[i] - w0[i]) for i in range(3)],
+                       10.0 * cfg.max_speed_mps)
+            tr.v = np.array(v)
+            tr.w = np.array(w)
             tr.T = T.copy()
             tr.p = tr.T[:3, 3]
             tr.R = tr.T[:3, :3]
             tr.stamp = stamp
             tr.n += 1
-            tr.moving = bool(np.any(tr.v != 0.0)) or bool(np.any(tr.w != 0.0))
-            tr.turning = bool(np.any(tr.w != 0.0))
+            tr.turning = w[0] != 0.0 or w[1] != 0.0 or w[2] != 0.0
+            tr.moving = tr.turning or v[0] != 0.0 or v[1] != 0.0 or v[2] != 0.0
+            tr.dT = np.array([[0.0, 0.0, 0.0, v[0]], [0.0, 0.0, 0.0, v[1]],
+                              [0.0, 0.0, 0.0, v[2]], [0.0, 0.0, 0.0, 0.0]])
         self._cache_t = None
 
     def predict(self, now_s: float) -> list[TrackedObstacle]:
@@ -149,10 +175,12 @@ class ObstacleTracker:
                 continue
             h = min(max(age, 0.0), cfg.max_extrapolation_s)
             if h > 0.0 and tr.moving:
-                T = tr.T.copy()
-                T[:3, 3] += h * tr.v
                 if tr.turning:
+                    T = tr.T.copy()
+                    T[:3, 3] += h * tr.v
                     T[:3, :3] = pin.exp3(h * tr.w) @ tr.R
+                else:
+                    T = tr.T + h * tr.dT  # dT: v in the translation column, zeros elsewhere
             else:
                 T = tr.T     # shared, read-only: static obstacles cost nothing per tick
             out.append(TrackedObstacle(oid, tr.shape, T, tr.v, tr.w, tr.stamp, age))
