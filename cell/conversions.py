@@ -305,7 +305,7 @@ def pose_arrays(msg: PoseStamped) -> tuple[np.ndarray, np.ndarray]:
 
 def tool_state_from_msgs(pose: PoseStamped, twist: TwistStamped,
                          accel: AccelStamped) -> ToolState:
-    """ToolState from the leader's ee_pose / ee_twist / ee_accel messages."""
+    """Build the leader's ToolState from its ee_pose / ee_twist / ee_accel messages."""
     p, R = pose_arrays(pose)
     vals = [_vec3(twist.twist.linear), _vec3(twist.twist.angular),
             _vec3(accel.accel.linear), _vec3(accel.accel.angular)]
