@@ -18,7 +18,9 @@ test: venv
 	@scripts/run_tests.sh $(PYTEST_ARGS)
 
 bench: venv
-	@$(PY) -m cell.cli bench
+	@for b in bench_model bench_distance bench_controller bench_plant bench_recorder; do \
+	  echo "== bench/$$b.py"; $(PY) bench/$$b.py || exit 1; done
+	@echo '(bench/bench_realtime.py and bench/bench_scenarios.py take minutes: run them alone)'
 
 lint: venv
 	@$(PY) -m pytest -q test/test_lint.py
