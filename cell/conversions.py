@@ -262,28 +262,28 @@ def pose_msg(t_ns: int, position: np.ndarray, rotation: np.ndarray,
     return msg
 
 
+def _linear_angular(cls: type, field: str, t_ns: int, linear: np.ndarray,
+                    angular: np.ndarray, frame_id: str):
+    """A stamped message whose `field` holds a (linear, angular) pair of Vector3."""
+    msg = cls()
+    msg.header.stamp = time_msg(t_ns)
+    msg.header.frame_id = frame_id
+    body = getattr(msg, field)
+    for vec, values in ((body.linear, linear), (body.angular, angular)):
+        vec.x, vec.y, vec.z = (float(x) for x in values)
+    return msg
+
+
 def twist_msg(t_ns: int, linear: np.ndarray, angular: np.ndarray,
               frame_id: str = WORLD_FRAME) -> TwistStamped:
     """geometry_msgs/TwistStamped."""
-    msg = TwistStamped()
-    msg.header.stamp = time_msg(t_ns)
-    msg.header.frame_id = frame_id
-    v, w = msg.twist.linear, msg.twist.angular
-    v.x, v.y, v.z = (float(x) for x in linear)
-    w.x, w.y, w.z = (float(x) for x in angular)
-    return msg
+    return _linear_angular(TwistStamped, 'twist', t_ns, linear, angular, frame_id)
 
 
 def accel_msg(t_ns: int, linear: np.ndarray, angular: np.ndarray,
               frame_id: str = WORLD_FRAME) -> AccelStamped:
     """geometry_msgs/AccelStamped."""
-    msg = AccelStamped()
-    msg.header.stamp = time_msg(t_ns)
-    msg.header.frame_id = frame_id
-    a, al = msg.accel.linear, msg.accel.angular
-    a.x, a.y, a.z = (float(x) for x in linear)
-    al.x, al.y, al.z = (float(x) for x in angular)
-    return msg
+    return _linear_angular(AccelStamped, 'accel', t_ns, linear, angular, frame_id)
 
 
 def _vec3(v) -> np.ndarray:

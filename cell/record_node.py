@@ -50,7 +50,6 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 import importlib
 import re
-import signal
 import sys
 import time
 from typing import Any, Callable
@@ -439,28 +438,13 @@ def make_executor(kind: str, context: Any = None) -> Any:
     return SingleThreadedExecutor(context=context)
 
 
-class _StopRequest:
-    """SIGINT/SIGTERM handler that only sets a flag (a second signal interrupts for real).
-
-    rclpy's own handler raises KeyboardInterrupt wherever the main thread happens to be, which
-    can be inside the MCAP writer's chunk finalization and would lose that chunk.
-    """
-
-    def __init__(self) -> None:
-        self.signal: int | None = None
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, self._handle)
-
-    def _handle(self, signum: int, _frame: Any) -> None:
-        if self.signal is not None:
-            raise KeyboardInterrupt
-        self.signal = signum
-
-
 def main(args: list[str] | None = None) -> None:
     """Run the recorder until SIGINT/SIGTERM; exit code 2 when it cannot start."""
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = _StopRequest()
+    # Only a flag: rclpy's own handler raises KeyboardInterrupt wherever the main thread
+    # is, which can be inside the MCAP writer's chunk finalization and lose that chunk.
+    from cell.runner import StopFlag
+    stop = StopFlag()
     node: CellRecordNode | None = None
     try:
         node = CellRecordNode()
