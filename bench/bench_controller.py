@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import math
 import time
-from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -36,56 +35,11 @@ from cell.core.obstacles import HalfSpace, Sphere
 from cell.core.robot import load_robot
 from cell.core.sync_reference import compose_offset, ToolState
 from cell.core.transforms import cross3
+from follower_controller.core import distance
 from follower_controller.core.config import ControllerConfig
 from follower_controller.core.controller import ControllerInput, FollowerController
 
 Q0 = np.array([0.0, -1.3, 1.6, 0.3, 0.8, 0.2])
-
-
-class _Pairs(NamedTuple):
-    distance: np.ndarray
-    point_robot: np.ndarray
-    point_obstacle: np.ndarray
-    normal: np.ndarray
-    seg_index: np.ndarray
-    obs_index: np.ndarray
-    converged: np.ndarray
-
-
-def closed_form_distance(seg_a, seg_b, radius, obstacles, influence_m=math.inf):
-    """Vectorized capsule vs half-space/sphere distances (stand-in backend)."""
-    S = len(seg_a)
-    out = []
-    for j, ob in enumerate(obstacles):
-        shape, T = ob.shape, ob.pose
-        if isinstance(shape, HalfSpace):
-            n, o = T[:3, 2], T[:3, 3]
-            sa, sb = (seg_a - o) @ n, (seg_b - o) @ n
-            use_a = sa <= sb
-            p = np.where(use_a[:, None], seg_a, seg_b)
-            s = np.minimum(sa, sb)
-            d = s - radius
-            po = p - s[:, None] * n
-            nn = np.broadcast_to(n, (S, 3))
-        else:
-            c, R = T[:3, 3], shape.radius_m
-            ab = seg_b - seg_a
-            u = np.clip(((c - seg_a) * ab).sum(1) / (ab * ab).sum(1), 0.0, 1.0)
-            p = seg_a + u[:, None] * ab
-            diff = p - c
-            L = np.sqrt((diff * diff).sum(1))
-            nn = diff / np.maximum(L, 1e-12)[:, None]
-            d = L - radius - R
-            po = c + R * nn
-        keep = np.flatnonzero(d <= influence_m)
-        if keep.size:
-            out.append((d[keep], p[keep], po[keep], nn[keep], keep, np.full(keep.size, j)))
-    if not out:
-        z = np.zeros((0, 3))
-        return _Pairs(np.zeros(0), z, z, z, np.zeros(0, int), np.zeros(0, int),
-                      np.zeros(0, bool))
-    cols = [np.concatenate(c) for c in zip(*out)]
-    return _Pairs(*cols, np.ones(len(cols[0]), bool))
 
 
 def _pose(p, z=(0.0, 0.0, 1.0)):
@@ -177,19 +131,12 @@ def main() -> None:
     ticks = ap.parse_args().ticks
     base = dict(joint_limit_avoidance=True)
     cases = [('free space (avoidance off)', ControllerConfig(avoidance='off', **base), None)]
-    try:
-        from follower_controller.core import distance  # noqa: PLC0415
-        backends = [(b, None) for b in distance.BACKENDS]
-        note = ''
-    except ImportError as exc:
-        backends = [('closed-form stand-in', closed_form_distance)]
-        note = f'follower_controller.core.distance not usable ({exc}); closed-form stand-in'
-    for bname, fn in backends:
-        backend = dict(distance_backend=bname) if fn is None else {}
+    for bname in distance.BACKENDS:
         cases.append((f'full body, 10 obstacles + leader, {bname}',
-                      ControllerConfig(avoidance='full_body', **backend, **base), fn))
+                      ControllerConfig(avoidance='full_body', distance_backend=bname, **base),
+                      None))
     times, contacts = _time_cases(cases, ticks)
-    print(f'{ticks} ticks; {note}' if note else f'{ticks} ticks')
+    print(f'{ticks} ticks')
     print(f'{"case":58s} {"median us":>10s} {"p99 us":>10s} {"contact ticks":>14s}')
     for name, t in times.items():
         t = t * 1e6
