@@ -5,7 +5,7 @@ cd "$(dirname "$0")/.."
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 export RMW_IMPLEMENTATION=rmw_fastrtps_cpp
 export PYTHONHASHSEED=0
-.venv/bin/python -m pytest -q -ra "$@"
+.venv/bin/python -m pytest -q -ra --hypothesis-profile=ci "$@"
 rc=$?
 if [[ $rc -eq 5 ]]; then
   echo 'run_tests: pytest collected no tests: failing' >&2

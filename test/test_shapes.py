@@ -43,6 +43,16 @@ def _fd_gradient(shape, pose, x, h):
                      for e in np.eye(3)])
 
 
+def _superellipsoid_plane_distance(shape, pose, x):
+    """Smallest |local coordinate| of ``x`` over the superellipsoid leaves of ``shape``."""
+    if isinstance(shape, Superellipsoid):
+        return float(np.abs(pose[:3, :3].T @ (x - pose[:3, 3])).min())
+    if isinstance(shape, Composite):
+        return min(_superellipsoid_plane_distance(child, pose @ shape.child_pose(i), x)
+                   for i, (child, _) in enumerate(shape.children))
+    return np.inf
+
+
 @pytest.mark.parametrize('name', sorted(SHAPES))
 @settings(max_examples=60, deadline=None)
 @given(origin=vec3, rpy=angles, offset=vec3)
@@ -58,12 +68,10 @@ def test_gradient_equals_finite_differences(name, origin, rpy, offset):
     # a kink (Z1/Z2 switching branch, a gauge corner) within h shows as disagreement of the
     # two step sizes: that is a non-smooth point, excluded by the property
     assume(np.allclose(g1, g2, atol=1e-6, rtol=1e-6))
-    # |x|^p with 1 < p < 2 (superellipsoid gauges at a coordinate plane) has a merely
-    # Hölder-continuous gradient: symmetric differences agree with each other there but not
-    # with the true one-sided slope. Such points show as a gradient that jumps within 1e-5.
-    near = [evaluate(shape, pose, x + 1e-5 * s * e).gradient[0]
-            for e in np.eye(3) for s in (-1.0, 1.0)]
-    assume(max(np.abs(g - v.gradient[0]).max() for g in near) < 1e-3)
+    # |x|^p with 1 < p < 2 (a superellipsoid gauge at one of its coordinate planes) has a merely
+    # Hölder-continuous gradient: there a central difference is off by ~h^(p-1), far above the
+    # tolerance, while both step sizes still agree. Such points are excluded geometrically.
+    assume(_superellipsoid_plane_distance(shape, pose, x[0]) > 1e-4)
     np.testing.assert_allclose(v.gradient[0], g1, atol=2e-6, rtol=2e-6)
 
 
