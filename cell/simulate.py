@@ -21,11 +21,12 @@ import numpy as np
 from rclpy.serialization import serialize_message
 from visualization_msgs.msg import MarkerArray
 
-from cell import conversions as conv, topics
+from cell import cdr, conversions as conv, topics
 from cell.assembly import assemble, CellParts
 from cell.bag import BagWriter
 from cell.core.metrics import Metrics
-from cell.core.records import CLEARANCE_PREFIX, CONTROLLER_STATE_FIELDS
+from cell.core.records import CLEARANCE_PREFIX, CONTROLLER_STATE_FIELDS, layout_label
+from cell.core.transforms import matrix_to_quat
 from cell.qos import offered_qos_yaml
 
 JOINTS = ('joint_a1', 'joint_a2', 'joint_a3', 'joint_a4', 'joint_a5', 'joint_a6')
@@ -93,18 +94,26 @@ def simulate(scenario: str | Path, *, out: Path, duration_s: float | None = None
     def w(topic: str, msg: Any, t_ns: int) -> None:
         bag.write('/' + topic, serialize_message(msg), t_ns)
 
+    def wb(topic: str, raw: bytes, t_ns: int) -> None:
+        bag.write('/' + topic, raw, t_ns)
+
     plant, leader, camera, ctrl, monitor = (parts.plant, parts.leader, parts.camera,
                                             parts.controller, parts.monitor)
     from follower_controller.core.controller import ControllerInput
 
+    # the per-tick topics through the nodes' CDR codecs (bytes in, bytes out, as over DDS)
+    js_codec = cdr.JointStateCodec(JOINTS)
+    record_codec = cdr.ArrayCodec(layout_label(CONTROLLER_STATE_FIELDS),
+                                  len(CONTROLLER_STATE_FIELDS))
+    clearance_codec = cdr.ArrayCodec(layout_label(clearance_fields), len(clearance_fields))
     wall0 = time.monotonic()
     for k in range(n_steps + 1):
         t_ns = k * dt_ns
         t = t_ns * 1e-9
         w(topics.CLOCK, conv.clock_msg(t_ns), t_ns)
         st = plant.state
-        js = conv.joint_state_msg(t_ns, JOINTS, st.q, st.v, st.effort_nm)
-        w(topics.FOLLOWER_JOINT_STATES, js, t_ns)
+        js = js_codec.encode(t_ns, st.q, st.v, st.effort_nm)
+        wb(topics.FOLLOWER_JOINT_STATES, js, t_ns)
         # camera
         released = camera.tick(t)
         obs = None
@@ -115,36 +124,33 @@ def simulate(scenario: str | Path, *, out: Path, duration_s: float | None = None
             obs = markers_to_obstacles(arr)
         # leader
         ls = leader.step(t, dt)
-        lj = conv.joint_state_msg(t_ns, JOINTS, ls.q, ls.v, ls.effort_nm)
-        tool = ls.tool
-        pm = conv.pose_msg(t_ns, tool.position, tool.rotation)
-        tm = conv.twist_msg(t_ns, tool.linear_velocity, tool.angular_velocity)
-        am = conv.accel_msg(t_ns, tool.linear_acceleration, tool.angular_acceleration)
-        for topic, msg in ((topics.LEADER_JOINT_STATES, lj), (topics.LEADER_EE_POSE, pm),
-                           (topics.LEADER_EE_TWIST, tm), (topics.LEADER_EE_ACCEL, am)):
-            w(topic, msg, t_ns)
+        lj = js_codec.encode(t_ns, ls.q, ls.v, ls.effort_nm)
+        tool_raw = cdr.tool_state_bytes(t_ns, ls.tool)
+        for topic, raw in zip((topics.LEADER_JOINT_STATES, topics.LEADER_EE_POSE,
+                               topics.LEADER_EE_TWIST, topics.LEADER_EE_ACCEL),
+                              (lj, *tool_raw)):
+            wb(topic, raw, t_ns)
         if k % 10 == 0:
-            w(LEADER_REFERENCE, conv.pose_msg(t_ns, ls.reference.position,
-                                              ls.reference.rotation), t_ns)
+            wb(LEADER_REFERENCE, cdr.encode_pose(t_ns, ls.reference.position,
+                                                 matrix_to_quat(ls.reference.rotation)), t_ns)
         # controller (inputs through their message encodings, as over DDS)
-        fstate = conv.joint_state_arrays(js, JOINTS)
-        lstate = conv.joint_state_arrays(lj, JOINTS)
+        fstate = js_codec.decode(js)
+        lstate = js_codec.decode(lj)
         out_c = ctrl.step(ControllerInput(
-            t, fstate.position, fstate.velocity, conv.tool_state_from_msgs(pm, tm, am),
+            t, fstate.position, fstate.velocity, cdr.tool_state_from_bytes(*tool_raw),
             lstate.position, lstate.velocity, obs, fields))
-        cmd = conv.joint_state_msg(t_ns, JOINTS, fstate.position, fstate.velocity, out_c.tau)
+        cmd = js_codec.encode(t_ns, fstate.position, fstate.velocity, out_c.tau)
         solve_ns = int(out_c.status.solve_time_s * 1e9)
-        w(topics.FOLLOWER_EFFORT_COMMAND, cmd, t_ns + solve_ns)
-        w(topics.CONTROLLER_STATE, conv.array_msg(
-            CONTROLLER_STATE_FIELDS, controller_state_values(t, out_c.status)), t_ns + solve_ns)
+        wb(topics.FOLLOWER_EFFORT_COMMAND, cmd, t_ns + solve_ns)
+        wb(topics.CONTROLLER_STATE, record_codec.encode(
+            controller_state_values(t, out_c.status)), t_ns + solve_ns)
         # ground truth at state k, then integrate to k + 1
         rep = monitor.check(t, st.q, ls.q)
-        w(topics.PLANT_CLEARANCE, conv.array_msg(
-            clearance_fields, np.concatenate(([t, rep.min_distance_m, float(rep.collision)],
-                                              rep.distances_m))), t_ns + solve_ns)
+        wb(topics.PLANT_CLEARANCE, clearance_codec.encode(
+            [t, rep.min_distance_m, float(rep.collision),
+             *np.asarray(rep.distances_m, float).tolist()]), t_ns + solve_ns)
         if k < n_steps:
-            plant.step(np.asarray(conv.joint_state_arrays(cmd, JOINTS, require=('effort',))
-                                  .effort))
+            plant.step(js_codec.decode(cmd, require=('effort',)).effort)
         if progress and k % 200 == 0:
             _progress(k, n_steps, wall0, sys.stderr)
     wall = time.monotonic() - wall0

@@ -52,11 +52,10 @@ import sys
 import time
 from typing import Any, NamedTuple, Sequence
 
-from cell import topics
-from cell.conversions import (array_msg, ConversionError, diagnostic_msg, joint_state_arrays,
-                              joint_state_msg, markers_to_obstacles, stamp_ns, time_msg,
-                              tool_state_from_msgs)
-from cell.core.records import CONTROLLER_STATE_FIELDS
+from cell import cdr, topics
+from cell.conversions import (ConversionError, diagnostic_msg, markers_to_obstacles, stamp_ns,
+                              time_msg)
+from cell.core.records import CONTROLLER_STATE_FIELDS, layout_label
 from cell.params import declare_config
 from cell.qos import qos_for
 from cell.runner import (declare_diagnostics_period, declare_mode, declare_scenario,
@@ -211,23 +210,30 @@ class FollowerControllerNode(Node):
         self._pubs = gated + [self._marker_pub]
         self._subs: list[Any] = []
 
-        def sub(cls: Any, topic: str, cb: Any, qos: Any = None) -> None:
-            self._subs.append(self.create_subscription(cls, topic, cb, qos or qos_for(topic)))
+        def sub(cls: Any, topic: str, cb: Any, qos: Any = None, raw: bool = False) -> None:
+            self._subs.append(self.create_subscription(cls, topic, cb, qos or qos_for(topic),
+                                                       raw=raw))
 
-        # realtime: answer the newest state, never a backlog
+        # The per-tick topics arrive and leave as CDR bytes (cell.cdr: ~10x cheaper than
+        # message objects). Realtime: answer the newest state, never a backlog.
+        self._js_codec = cdr.JointStateCodec(JOINTS)
+        self._record_codec = cdr.ArrayCodec(layout_label(CONTROLLER_STATE_FIELDS),
+                                            len(CONTROLLER_STATE_FIELDS))
         sub(JointState, topics.FOLLOWER_JOINT_STATES, self._on_state,
-            None if self.lockstep else latest_only_qos(topics.FOLLOWER_JOINT_STATES))
-        sub(JointState, topics.LEADER_JOINT_STATES, self._on_leader_js)
-        sub(PoseStamped, topics.LEADER_EE_POSE, lambda m: self._on_leader(m, 'pose'))
-        sub(TwistStamped, topics.LEADER_EE_TWIST, lambda m: self._on_leader(m, 'twist'))
-        sub(AccelStamped, topics.LEADER_EE_ACCEL, lambda m: self._on_leader(m, 'accel'))
+            None if self.lockstep else latest_only_qos(topics.FOLLOWER_JOINT_STATES), raw=True)
+        sub(JointState, topics.LEADER_JOINT_STATES, self._on_leader_js, raw=True)
+        sub(PoseStamped, topics.LEADER_EE_POSE, lambda m: self._on_leader(m, 'pose'), raw=True)
+        sub(TwistStamped, topics.LEADER_EE_TWIST, lambda m: self._on_leader(m, 'twist'),
+            raw=True)
+        sub(AccelStamped, topics.LEADER_EE_ACCEL, lambda m: self._on_leader(m, 'accel'),
+            raw=True)
         sub(MarkerArray, topics.CAMERA_OBSTACLES, self._on_camera)
 
         # lockstep barrier
         self._states: deque[tuple[int, Any, float]] = deque()  # (stamp, arrays | None, recv)
         self._camera: dict[int, list | None] = {}              # tick stamp -> observations
         self._last_done_ns = -1                                 # last state computed
-        self._last_cmd: JointState | None = None
+        self._last_cmd: bytes | None = None
         self._leader: dict[int, _LeaderParts] = {}
         # realtime
         self._latest_leader: tuple[_LeaderParts, float] | None = None
@@ -257,17 +263,33 @@ class FollowerControllerNode(Node):
 
     # -- inputs ---------------------------------------------------------------------------
 
-    def _on_state(self, msg: JointState) -> None:
-        recv = time.monotonic()
-        s = stamp_ns(msg.header.stamp)
-        self.states += 1
+    def _joint_state(self, raw: bytes, what: str, counter: Any) -> tuple[int | None, Any]:
+        """(stamp, arrays) of JointState bytes; arrays None (counted, logged) if rejected."""
         try:
-            fs = joint_state_arrays(msg, JOINTS)
+            fs = self._js_codec.decode(raw)
+            return fs.stamp_ns, fs
         except ConversionError as exc:
-            fs = None
-            self.rejected_states += 1
-            if self._throttle('state'):
-                self.get_logger().warning(f'rejected follower state stamped {s} ns: {exc}')
+            counter()
+            try:
+                s: int | None = cdr.stamp_of(raw)
+            except ConversionError:
+                s = None
+            if self._throttle(what):
+                self.get_logger().warning(f'rejected {what} stamped {s} ns: {exc}')
+            return s, None
+
+    def _count_rejected_state(self) -> None:
+        self.rejected_states += 1
+
+    def _count_rejected_leader_js(self) -> None:
+        self.rejected_leader['js'] += 1
+
+    def _on_state(self, raw: bytes) -> None:
+        recv = time.monotonic()
+        self.states += 1
+        s, fs = self._joint_state(raw, 'follower state', self._count_rejected_state)
+        if s is None:
+            return
         if self._epoch_ns is None:
             self._epoch_ns = s
         if self.lockstep:
@@ -308,21 +330,22 @@ class FollowerControllerNode(Node):
                     del self._leader[key]
         return parts
 
-    def _on_leader_js(self, msg: JointState) -> None:
-        s = stamp_ns(msg.header.stamp)
-        try:
-            value: Any = joint_state_arrays(msg, JOINTS)
-        except ConversionError as exc:
-            value = _BAD
-            self.rejected_leader['js'] += 1
-            if self._throttle('leader_js'):
-                self.get_logger().warning(f'rejected leader joint state stamped {s} ns: {exc}')
-        self._parts(s).js = value
+    def _on_leader_js(self, raw: bytes) -> None:
+        s, value = self._joint_state(raw, 'leader joint state', self._count_rejected_leader_js)
+        if s is None:
+            return
+        self._parts(s).js = _BAD if value is None else value
         self._leader_part_done(s)
 
-    def _on_leader(self, msg: Any, part: str) -> None:
-        s = stamp_ns(msg.header.stamp)
-        setattr(self._parts(s), part, msg)
+    def _on_leader(self, raw: bytes, part: str) -> None:
+        try:
+            s = cdr.stamp_of(raw)
+        except ConversionError as exc:
+            self.rejected_leader['tool'] += 1
+            if self._throttle('leader_tool'):
+                self.get_logger().warning(f'rejected leader {part}: {exc}')
+            return
+        setattr(self._parts(s), part, raw)
         self._leader_part_done(s)
 
     def _leader_part_done(self, s: int) -> None:
@@ -340,7 +363,7 @@ class FollowerControllerNode(Node):
         tool = None
         if _BAD not in (parts.pose, parts.twist, parts.accel):
             try:
-                tool = tool_state_from_msgs(parts.pose, parts.twist, parts.accel)
+                tool = cdr.tool_state_from_bytes(parts.pose, parts.twist, parts.accel)
             except ConversionError as exc:
                 self.rejected_leader['tool'] += 1
                 if self._throttle('leader_tool'):
@@ -433,14 +456,14 @@ class FollowerControllerNode(Node):
                 self.get_logger().error(f'controller step at {t:.3f} s failed: {exc}')
             return
         tau = out.tau
-        cmd = joint_state_msg(s, JOINTS, fs.position, fs.velocity, tau)
+        cmd = self._js_codec.encode(s, fs.position, fs.velocity, tau)
         self._cmd_pub.publish(cmd)
         self._last_cmd = cmd
         if self._fwd_pub is not None:
             self._fwd_pub.publish(Float64MultiArray(data=np.asarray(tau, float).tolist()))
         st = out.status
-        self._state_pub.publish(array_msg(CONTROLLER_STATE_FIELDS,
-                                          controller_state_values(s * 1e-9, st)))
+        self._state_pub.publish(self._record_codec.encode(
+            controller_state_values(s * 1e-9, st)))
         self.commands += 1
         self._solve_s.append(st.solve_time_s)
         if st.holding:

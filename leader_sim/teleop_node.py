@@ -38,9 +38,9 @@ from __future__ import annotations
 import sys
 from typing import Any
 
-from cell import topics
-from cell.conversions import (accel_msg, diagnostic_msg, joint_state_msg, pose_msg,
-                              stamp_ns, twist_msg)
+from cell import cdr, topics
+from cell.conversions import diagnostic_msg, stamp_ns
+from cell.core.transforms import matrix_to_quat
 from cell.params import declare_config
 from cell.qos import qos_for
 from cell.runner import (declare_diagnostics_period, declare_mode, declare_scenario,
@@ -127,6 +127,7 @@ class LeaderTeleopNode(Node):
             return self.create_publisher(cls, topic, qos_for(topic))
 
         self._js_pub = pub(JointState, topics.LEADER_JOINT_STATES)
+        self._js_codec = cdr.JointStateCodec(JOINTS)
         self._pose_pub = pub(PoseStamped, topics.LEADER_EE_POSE)
         self._twist_pub = pub(TwistStamped, topics.LEADER_EE_TWIST)
         self._accel_pub = pub(AccelStamped, topics.LEADER_EE_ACCEL)
@@ -177,13 +178,15 @@ class LeaderTeleopNode(Node):
 
     def _publish(self, k: int, t_ns: int, ls: Any) -> None:
         tool = ls.tool
-        self._js_pub.publish(joint_state_msg(t_ns, JOINTS, ls.q, ls.v, ls.effort_nm))
-        self._pose_pub.publish(pose_msg(t_ns, tool.position, tool.rotation))
-        self._twist_pub.publish(twist_msg(t_ns, tool.linear_velocity, tool.angular_velocity))
-        self._accel_pub.publish(accel_msg(t_ns, tool.linear_acceleration,
-                                          tool.angular_acceleration))
+        # as CDR bytes (cell.cdr): ~10x cheaper than building and serializing messages
+        self._js_pub.publish(self._js_codec.encode(t_ns, ls.q, ls.v, ls.effort_nm))
+        pose, twist, accel = cdr.tool_state_bytes(t_ns, tool)
+        self._pose_pub.publish(pose)
+        self._twist_pub.publish(twist)
+        self._accel_pub.publish(accel)
         if k % REFERENCE_EVERY == 0:
-            self._ref_pub.publish(pose_msg(t_ns, ls.reference.position, ls.reference.rotation))
+            self._ref_pub.publish(cdr.encode_pose(t_ns, ls.reference.position,
+                                                  matrix_to_quat(ls.reference.rotation)))
         self.published += 1
         self._last_step = ls
 

@@ -207,6 +207,8 @@ class ObstacleCameraNode(Node):
         self.ticks += 1
         try:
             released = self.camera.tick(t_s)
+            if released is None and not publish_empty:
+                return  # realtime: nothing captured this tick, nothing to build
             arr = frame_markers(released, self._by_id, tick_ns, self._encode, epoch_ns)
         except (ValueError, KeyError) as exc:
             self.errors += 1

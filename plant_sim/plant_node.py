@@ -65,9 +65,9 @@ import sys
 import time
 from typing import Any
 
-from cell import topics
-from cell.conversions import (array_msg, clock_msg, ConversionError, diagnostic_msg,
-                              joint_state_arrays, joint_state_msg, stamp_ns)
+from cell import cdr, topics
+from cell.conversions import clock_msg, ConversionError, diagnostic_msg
+from cell.core.records import layout_label
 from cell.params import declare_config
 from cell.qos import qos_for
 from cell.runner import (declare_diagnostics_period, declare_scenario, endpoint_counts,
@@ -150,6 +150,10 @@ class PlantNode(Node):
                                    q0=np.array(cfg.initial_q_rad, dtype=float))
         self._clearance_fields = CLEARANCE_PREFIX + tuple(self.monitor.pair_names)
         self._nan_pairs = np.full(len(self.monitor.pair_names), np.nan)
+        # the per-tick topics leave and arrive as CDR bytes (cell.cdr)
+        self._js_codec = cdr.JointStateCodec(JOINTS)
+        self._clearance_codec = cdr.ArrayCodec(layout_label(self._clearance_fields),
+                                               len(self._clearance_fields))
         self._substeps = int(p('substeps', 1).value)
         if self._substeps < 1:
             raise NodeStartError(f'{NODE_NAME}: bad parameter substeps: must be >= 1, got '
@@ -176,11 +180,11 @@ class PlantNode(Node):
         qos = qos_for if self.lockstep else latest_only_qos
         self._subs = [self.create_subscription(
             JointState, topics.FOLLOWER_EFFORT_COMMAND, self._on_command,
-            qos(topics.FOLLOWER_EFFORT_COMMAND))]
+            qos(topics.FOLLOWER_EFFORT_COMMAND), raw=True)]
         if cfg.monitor_leader:
             self._subs.append(self.create_subscription(
                 JointState, topics.LEADER_JOINT_STATES, self._on_leader,
-                qos(topics.LEADER_JOINT_STATES)))
+                qos(topics.LEADER_JOINT_STATES), raw=True))
 
         # run state
         self.started = False
@@ -220,29 +224,38 @@ class PlantNode(Node):
 
     # -- validation -----------------------------------------------------------------------
 
-    def _parse_command(self, msg: JointState) -> np.ndarray | None:
-        """The effort of a command, or None (rejected, counted, logged once per second)."""
+    def _parse_command(self, raw: bytes) -> tuple[int | None, np.ndarray | None]:
+        """(stamp, effort) of a command; effort None: rejected, counted, logged at 1 Hz.
+
+        The stamp is None when not even the header could be read (malformed bytes).
+        """
         try:
-            return joint_state_arrays(msg, JOINTS, require=('effort',)).effort
+            cmd = self._js_codec.decode(raw, require=('effort',))
+            return cmd.stamp_ns, cmd.effort
         except ConversionError as exc:
             text = str(exc)
             kind = ('names' if 'names' in text else 'nonfinite' if 'non-finite' in text
                     else 'size')
             self.rejected[kind] += 1
+            try:
+                s: int | None = cdr.stamp_of(raw)
+            except ConversionError:
+                s = None
             if self._throttle('reject'):
                 self.get_logger().warning(
-                    f'rejected effort command stamped {stamp_ns(msg.header.stamp)} ns: {text} '
+                    f'rejected effort command stamped {s} ns: {text} '
                     f'(rejected so far: {self.rejected})')
-            return None
+            return s, None
 
     # -- callbacks ------------------------------------------------------------------------
 
-    def _on_command(self, msg: JointState) -> None:
+    def _on_command(self, raw: bytes) -> None:
         recv = time.monotonic()
         if not self.started or self.finished:
             return
-        s = stamp_ns(msg.header.stamp)
-        tau = self._parse_command(msg)
+        s, tau = self._parse_command(raw)
+        if s is None:
+            return
         if tau is not None:
             self.commands += 1
             pub = self._pub_mono.pop(s, None)
@@ -270,9 +283,10 @@ class PlantNode(Node):
         if self._rt_cmd is None or s >= self._rt_cmd[1]:
             self._rt_cmd = (tau, s, recv)
 
-    def _on_leader(self, msg: JointState) -> None:
+    def _on_leader(self, raw: bytes) -> None:
         try:
-            q = joint_state_arrays(msg, JOINTS).position
+            ls = self._js_codec.decode(raw)
+            q = ls.position
         except ConversionError as exc:
             self.rejected_leader += 1
             if self._throttle('leader'):
@@ -281,7 +295,7 @@ class PlantNode(Node):
         self._last_leader_q = q
         if not self.lockstep or not self.started or self.finished:
             return
-        s = stamp_ns(msg.header.stamp)
+        s = ls.stamp_ns
         if s < self._t_ns:
             return
         self._leader_q[s] = q
@@ -311,7 +325,7 @@ class PlantNode(Node):
         st = self.plant.state
         if self._clock_pub is not None:
             self._clock_pub.publish(clock_msg(t_ns))
-        self._state_pub.publish(joint_state_msg(t_ns, JOINTS, st.q, st.v, st.effort_nm))
+        self._state_pub.publish(self._js_codec.encode(t_ns, st.q, st.v, st.effort_nm))
         now = time.monotonic()
         self._pub_mono[t_ns] = now
         if len(self._pub_mono) > 1000:
@@ -345,8 +359,9 @@ class PlantNode(Node):
         rep = self.monitor.check(t_rel, st.q, q_l, per_pair=per_pair)
         t_stamp = self._t_ns * 1e-9
         dist = rep.distances_m if rep.distances_m is not None else self._nan_pairs
-        self._clear_pub.publish(array_msg(self._clearance_fields, np.concatenate(
-            ([t_stamp, rep.min_distance_m, float(rep.collision)], dist))))
+        self._clear_pub.publish(self._clearance_codec.encode(
+            [t_stamp, rep.min_distance_m, float(rep.collision),
+             *np.asarray(dist, float).tolist()]))
 
     def _at_end(self) -> bool:
         return self._n_steps is not None and self.k >= self._n_steps
@@ -455,7 +470,7 @@ class PlantNode(Node):
         self.resends += 1
         st = self.plant.state
         self._clock_pub.publish(clock_msg(self._t_ns))
-        self._state_pub.publish(joint_state_msg(self._t_ns, JOINTS, st.q, st.v, st.effort_nm))
+        self._state_pub.publish(self._js_codec.encode(self._t_ns, st.q, st.v, st.effort_nm))
         if self._throttle('resend'):
             self.get_logger().warning(
                 f'no command for the state stamped {self._t_ns * 1e-9:.3f} s after '

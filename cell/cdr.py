@@ -1,0 +1,373 @@
+"""CDR codecs for the per-tick topics: serialized bytes <-> numpy, without message objects.
+
+At 1 kHz the generic path costs more than the control law: here ``deserialize_message`` of
+a JointState plus :func:`cell.conversions.joint_state_arrays` takes ~94 us, a PoseStamped
+~46 us, building and serializing a JointState ~35 us (``bench/bench_cdr.py``). These codecs
+read and write the same bytes (XCDR1, the encapsulation Fast DDS uses for ROS 2 messages)
+with one precompiled ``struct`` layout per message shape, so the hot subscriptions take
+``raw=True`` bytes and the hot publishers publish bytes. Every encoder's output is
+byte-identical to ``rclpy.serialization.serialize_message`` of the equivalent message, and
+every decoder agrees with ``deserialize_message`` (``test/test_cdr.py``, the independent
+check); anything the fast layouts do not cover (another frame id, joint order or size, big
+endian) goes through a general parser with the same validation as
+:mod:`cell.conversions`, raising :class:`~cell.conversions.ConversionError`.
+
+Layout rules (OMG CDR, as in ``rosidl_typesupport_fastrtps``): a 4-byte encapsulation
+header (``00 01 00 00`` little endian, ``00 00 00 00`` big endian); primitives aligned to
+their size relative to the end of that header; a string is a uint32 length counting the
+terminating NUL, then the bytes and the NUL; a sequence is a uint32 count, then its
+elements.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from typing import Sequence
+
+import numpy as np
+
+from cell.conversions import ConversionError, JointArrays
+from cell.core.sync_reference import ToolState
+from cell.core.transforms import matrix_to_quat, quat_to_matrix
+
+_LE = b'\x00\x01\x00\x00'
+_BE = b'\x00\x00\x00\x00'
+_HEAD = 4  # encapsulation header; alignment counts from its end
+# |q| tolerance of quat_to_matrix (an unnormalised quaternion is rejected, not fixed)
+_QUAT_TOL = quat_to_matrix.__kwdefaults__['tol']
+
+
+def _pad(offset: int, align: int) -> int:
+    """Bytes to add at payload ``offset`` (from the start of the buffer) to align it."""
+    return -(offset - _HEAD) % align
+
+
+def _string(s: str, offset: int) -> bytes:
+    """A CDR string at ``offset`` (aligned uint32 length incl. NUL, bytes, NUL)."""
+    raw = s.encode()
+    return b'\x00' * _pad(offset, 4) + struct.pack('<I', len(raw) + 1) + raw + b'\x00'
+
+
+class _Reader:
+    """Sequential CDR reader with bounds checks (the general, any-layout path)."""
+
+    def __init__(self, buf: bytes, what: str) -> None:
+        if len(buf) < _HEAD + 8:
+            raise ConversionError(f'{what}: {len(buf)} bytes is too short for a CDR message')
+        enc = bytes(buf[:4])
+        if enc == _LE:
+            self.e = '<'
+        elif enc == _BE:
+            self.e = '>'
+        else:
+            raise ConversionError(f'{what}: unknown CDR encapsulation {enc.hex()}')
+        self.buf, self.pos, self.what = buf, _HEAD, what
+
+    def _take(self, fmt: str, size: int, align: int) -> tuple:
+        self.pos += _pad(self.pos, align)
+        end = self.pos + size
+        if end > len(self.buf):
+            raise ConversionError(f'{self.what}: truncated at byte {self.pos} '
+                                  f'(needs {end}, has {len(self.buf)})')
+        out = struct.unpack_from(self.e + fmt, self.buf, self.pos)
+        self.pos = end
+        return out
+
+    def u32(self) -> int:
+        return self._take('I', 4, 4)[0]
+
+    def time_ns(self) -> int:
+        sec, nsec = self._take('iI', 8, 4)
+        return sec * 1_000_000_000 + nsec
+
+    def string(self) -> str:
+        n = self.u32()
+        if n == 0 or self.pos + n > len(self.buf):
+            raise ConversionError(f'{self.what}: bad string length {n} at byte {self.pos}')
+        raw = bytes(self.buf[self.pos:self.pos + n - 1])
+        self.pos += n
+        try:
+            return raw.decode()
+        except UnicodeDecodeError as exc:
+            raise ConversionError(f'{self.what}: string is not UTF-8: {exc}') from None
+
+    def doubles(self, n: int) -> tuple:
+        if n > len(self.buf):
+            raise ConversionError(f'{self.what}: sequence of {n} doubles exceeds the buffer')
+        return self._take(f'{n}d', 8 * n, 8) if n else ()
+
+    def double_seq(self) -> tuple:
+        return self.doubles(self.u32())
+
+
+def _finite(values: Sequence[float]) -> bool:
+    if math.isfinite(sum(values)):
+        return True
+    return all(math.isfinite(v) for v in values)  # overflow of finite values is fine
+
+
+# -- sensor_msgs/JointState ----------------------------------------------------------------
+
+class JointStateCodec:
+    """JointState bytes for one joint-name list (the cell's 6 joints, frame id '').
+
+    Args:
+        names: the expected joint names, in the order of the arrays.
+        frame_id: the header frame id written (and expected by the fast decode path).
+    """
+
+    def __init__(self, names: Sequence[str], frame_id: str = '') -> None:
+        self.names = list(names)
+        n = len(self.names)
+        self._n = n
+        # the constant part after the stamp: frame id, name count, names; ``_chunks`` are its
+        # pieces without the alignment gaps (which other writers may leave uninitialised)
+        mid = b''
+        chunks = []
+        for piece in ([frame_id], None, self.names):
+            for item in ([None] if piece is None else piece):
+                off = _HEAD + 8 + len(mid)
+                gap = _pad(off, 4)
+                body = (struct.pack('<I', n) if item is None
+                        else _string(item, off + gap))
+                chunks.append((off + gap, off + gap + len(body), body))
+                mid += b'\x00' * gap + body
+        self._chunks = chunks
+        self._mid = mid  # frame id + names, constant
+        self._mid_end = _HEAD + 8 + len(mid)
+        self._structs: dict[tuple[int, int, int], struct.Struct] = {}
+        # fast decode: (position, velocity, effort) offsets when all three have n values
+        self._fast = self._layout((n, n, n))
+        self._fast_len = self._fast.size
+
+    def _layout(self, counts: tuple[int, int, int]) -> struct.Struct:
+        st = self._structs.get(counts)
+        if st is None:
+            fmt = ['<4siI', f'{len(self._mid)}s']
+            off = self._mid_end
+            for c in counts:
+                p = _pad(off, 4)
+                fmt.append(f'{p}xI' if p else 'I')
+                off += p + 4
+                if c:
+                    p = _pad(off, 8)
+                    fmt.append(f'{p}x{c}d' if p else f'{c}d')
+                    off += p + 8 * c
+            st = self._structs[counts] = struct.Struct(''.join(fmt))
+        return st
+
+    def encode(self, t_ns: int, position: Sequence[float] | np.ndarray | None = None,
+               velocity: Sequence[float] | np.ndarray | None = None,
+               effort: Sequence[float] | np.ndarray | None = None) -> bytes:
+        """Serialized JointState at ``t_ns`` (a field given as None is empty)."""
+        vals = []
+        counts = []
+        for v in (position, velocity, effort):
+            lst = [] if v is None else (v.tolist() if isinstance(v, np.ndarray)
+                                        else [float(x) for x in v])
+            if lst and len(lst) != self._n:
+                raise ConversionError(f'JointState field has {len(lst)} values, '
+                                      f'expected {self._n}')
+            counts.append(len(lst))
+            vals.append(lst)
+        t_ns = int(t_ns)
+        args = [_LE, t_ns // 1_000_000_000, t_ns % 1_000_000_000, self._mid]
+        for c, lst in zip(counts, vals):
+            args.append(c)
+            args.extend(lst)
+        return self._layout(tuple(counts)).pack(*args)
+
+    def decode(self, buf: bytes, *, require: Sequence[str] = ('position', 'velocity')
+               ) -> JointArrays:
+        """Validated arrays in the codec's joint order (as ``joint_state_arrays``).
+
+        Raises:
+            ConversionError: malformed bytes, wrong or missing names, wrong sizes, NaN/inf.
+        """
+        n = self._n
+        if (len(buf) == self._fast_len and buf[:4] == _LE
+                and all(buf[a:b] == c for a, b, c in self._chunks)):
+            sec, nsec = struct.unpack_from('<iI', buf, 4)
+            vals = self._fast.unpack(buf)[4:]
+            if not vals[0] == vals[n + 1] == vals[2 * n + 2] == n:
+                return self._decode_general(buf, require)
+            out = []
+            for k, field in enumerate(('position', 'velocity', 'effort')):
+                v = vals[k * (n + 1) + 1:(k + 1) * (n + 1)]
+                if not _finite(v):
+                    raise ConversionError(f'JointState.{field} has non-finite values: '
+                                          f'{list(v)}')
+                out.append(np.array(v))
+            return JointArrays(sec * 1_000_000_000 + nsec, *out)
+        return self._decode_general(buf, require)
+
+    def _decode_general(self, buf: bytes, require: Sequence[str]) -> JointArrays:
+        r = _Reader(buf, 'JointState')
+        t_ns = r.time_ns()
+        r.string()  # frame id: not checked (as joint_state_arrays)
+        count = r.u32()
+        if count > len(buf):
+            raise ConversionError(f'JointState: {count} names exceed the buffer')
+        got = [r.string() for _ in range(count)]
+        names = self.names
+        n = self._n
+        if sorted(got) != sorted(names) or len(got) != n:
+            raise ConversionError(f'joint names {got} do not match the expected {names}')
+        order = [got.index(j) for j in names]
+        out = []
+        for field in ('position', 'velocity', 'effort'):
+            values = r.double_seq()
+            if len(values) == 0 and field not in require:
+                out.append(np.zeros(n))
+                continue
+            if len(values) != n:
+                raise ConversionError(f'JointState.{field} has {len(values)} values, '
+                                      f'expected {n}')
+            if not _finite(values):
+                raise ConversionError(f'JointState.{field} has non-finite values: '
+                                      f'{list(values)}')
+            out.append(np.array(values)[order])
+        return JointArrays(t_ns, *out)
+
+
+# -- geometry_msgs stamped poses, twists, accelerations ------------------------------------
+
+class StampedCodec:
+    """PoseStamped (7 doubles) or TwistStamped / AccelStamped (6 doubles) bytes.
+
+    Args:
+        n_values: 7 for a pose (position xyz, quaternion xyzw), 6 for a twist or an
+            acceleration (linear xyz, angular xyz).
+        frame_id: the header frame id written (and expected by the fast path).
+        what: the message name for errors.
+    """
+
+    def __init__(self, n_values: int, frame_id: str, what: str) -> None:
+        self.n, self.what = n_values, what
+        self._mid = _string(frame_id, _HEAD + 8)
+        off = _HEAD + 8 + len(self._mid)
+        p = _pad(off, 8)
+        self._mid_end = _HEAD + 8 + len(self._mid)
+        self._struct = struct.Struct(f'<4siI{len(self._mid)}s{p}x{n_values}d')
+        self._values = struct.Struct(f'<{n_values}d')
+        self._values_at = off + p
+
+    def encode(self, t_ns: int, values: Sequence[float]) -> bytes:
+        """Serialized message at ``t_ns`` with these ``n_values`` doubles."""
+        t_ns = int(t_ns)
+        return self._struct.pack(_LE, t_ns // 1_000_000_000, t_ns % 1_000_000_000,
+                                 self._mid, *values)
+
+    def decode(self, buf: bytes) -> tuple[int, tuple]:
+        """(stamp [ns], the doubles), finite.
+
+        Raises:
+            ConversionError: malformed bytes or non-finite values.
+        """
+        if (len(buf) == self._struct.size and buf[:4] == _LE
+                and buf[12:self._mid_end] == self._mid):
+            sec, nsec = struct.unpack_from('<iI', buf, 4)
+            vals = self._values.unpack_from(buf, self._values_at)
+            t_ns = sec * 1_000_000_000 + nsec
+        else:
+            r = _Reader(buf, self.what)
+            t_ns = r.time_ns()
+            r.string()
+            vals = r.doubles(self.n)
+        if not _finite(vals):
+            raise ConversionError(f'{self.what} has non-finite values: {list(vals)}')
+        return t_ns, vals
+
+
+POSE = StampedCodec(7, 'world', 'PoseStamped')
+TWIST = StampedCodec(6, 'world', 'TwistStamped')
+ACCEL = StampedCodec(6, 'world', 'AccelStamped')
+
+
+def encode_pose(t_ns: int, position: np.ndarray, quat_xyzw: Sequence[float]) -> bytes:
+    """PoseStamped bytes (frame 'world') from a position and a unit quaternion (x, y, z, w)."""
+    return POSE.encode(t_ns, [*np.asarray(position, float).tolist(),
+                              *(float(x) for x in quat_xyzw)])
+
+
+def encode_vectors(codec: StampedCodec, t_ns: int, linear: np.ndarray,
+                   angular: np.ndarray) -> bytes:
+    """TwistStamped / AccelStamped bytes (frame 'world')."""
+    return codec.encode(t_ns, np.asarray(linear, float).tolist()
+                        + np.asarray(angular, float).tolist())
+
+
+def tool_state_bytes(t_ns: int, tool: ToolState) -> tuple[bytes, bytes, bytes]:
+    """The leader's ee_pose / ee_twist / ee_accel bytes of a ToolState (frame 'world')."""
+    return (encode_pose(t_ns, tool.position, matrix_to_quat(tool.rotation)),
+            encode_vectors(TWIST, t_ns, tool.linear_velocity, tool.angular_velocity),
+            encode_vectors(ACCEL, t_ns, tool.linear_acceleration, tool.angular_acceleration))
+
+
+def tool_state_from_bytes(pose: bytes, twist: bytes, accel: bytes) -> ToolState:
+    """The leader's ToolState from its ee_pose / ee_twist / ee_accel bytes.
+
+    Same result and validation as :func:`cell.conversions.tool_state_from_msgs`.
+
+    Raises:
+        ConversionError: malformed bytes, NaN/inf, an unnormalised quaternion.
+    """
+    _, p = POSE.decode(pose)
+    _, tw = TWIST.decode(twist)
+    _, ac = ACCEL.decode(accel)
+    return ToolState(np.array(p[:3]), _rotation(*p[3:]), np.array(tw[:3]), np.array(tw[3:]),
+                     np.array(ac[:3]), np.array(ac[3:]))
+
+
+def _rotation(x: float, y: float, z: float, w: float) -> np.ndarray:
+    """:func:`cell.core.transforms.quat_to_matrix` on floats (same tolerance and formula)."""
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if abs(n - 1.0) > _QUAT_TOL:
+        raise ConversionError(f'pose orientation: quaternion is not normalised: |q| = {n:.6f}')
+    x, y, z, w = x / n, y / n, z / n, w / n
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def stamp_of(buf: bytes) -> int:
+    """Header stamp [ns] of any message that starts with a std_msgs/Header.
+
+    Raises:
+        ConversionError: too short or an unknown encapsulation.
+    """
+    r = _Reader(buf, 'message')
+    return r.time_ns()
+
+
+# -- std_msgs/Float64MultiArray (the per-step records) -------------------------------------
+
+class ArrayCodec:
+    """Float64MultiArray bytes with one dimension whose label names the fields.
+
+    Byte-identical to ``serialize_message(cell.conversions.array_msg(fields, values))``.
+    """
+
+    def __init__(self, label: str, size: int) -> None:
+        self.size = size
+        mid = struct.pack('<I', 1) + _string(label, _HEAD + 4)
+        off = _HEAD + len(mid)
+        mid += b'\x00' * _pad(off, 4) + struct.pack('<II', size, size)
+        off = _HEAD + len(mid)
+        mid += b'\x00' * _pad(off, 4) + struct.pack('<I', 0)  # data_offset
+        off = _HEAD + len(mid)
+        p = _pad(off, 4)
+        off += p + 4
+        p2 = _pad(off, 8)
+        self._struct = struct.Struct(f'<4s{len(mid)}s{p}xI{p2}x{size}d')
+        self._mid = mid
+
+    def encode(self, values: Sequence[float] | np.ndarray) -> bytes:
+        """Serialized array of ``size`` values."""
+        lst = values.tolist() if isinstance(values, np.ndarray) else list(values)
+        if len(lst) != self.size:
+            raise ConversionError(f'array has {len(lst)} values, expected {self.size}')
+        return self._struct.pack(_LE, self._mid, self.size, *lst)

@@ -1,0 +1,146 @@
+"""The CDR codecs (cell.cdr) against rclpy's own serializer, the independent reference."""
+
+from __future__ import annotations
+
+from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped
+from hypothesis import given, settings, strategies as st
+import numpy as np
+import pytest
+from rclpy.serialization import deserialize_message, serialize_message
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from cell import cdr
+from cell.conversions import (
+    accel_msg, array_msg, ConversionError, joint_state_arrays, joint_state_msg, pose_msg,
+    tool_state_from_msgs, twist_msg)
+from cell.core.records import CONTROLLER_STATE_FIELDS, layout_label
+from cell.core.transforms import matrix_to_quat, rpy_to_matrix
+
+JOINTS = [f'joint_a{i}' for i in range(1, 7)]
+finite = st.floats(-1e6, 1e6, allow_nan=False)
+vec6 = st.lists(finite, min_size=6, max_size=6)
+stamps = st.integers(0, 2 ** 31 * 10 ** 9 - 1)
+
+
+def _same_bytes(ours: bytes, msg) -> None:
+    """Our bytes equal rclpy's serialization of ``msg`` except in alignment gaps.
+
+    rclpy leaves its padding uninitialised, so a differing byte is allowed where ours is
+    zero; rclpy reading our bytes back must give ``msg`` exactly (a differing value byte
+    would change it).
+    """
+    theirs = serialize_message(msg)
+    assert len(ours) == len(theirs)
+    diff = [i for i in range(len(ours)) if ours[i] != theirs[i]]
+    assert all(ours[i] == 0 for i in diff), diff
+    assert deserialize_message(ours, type(msg)) == msg
+
+
+@settings(max_examples=100, deadline=None)
+@given(t=stamps, p=vec6, v=vec6, e=vec6)
+def test_joint_state_bytes_equal_rclpy(t, p, v, e):
+    """encode matches serialize_message(joint_state_msg(...)); decode joint_state_arrays."""
+    codec = cdr.JointStateCodec(JOINTS)
+    raw = codec.encode(t, np.array(p), v, e)
+    _same_bytes(raw, joint_state_msg(t, JOINTS, p, v, e))
+    ref = joint_state_arrays(deserialize_message(raw, JointState), JOINTS)
+    got = codec.decode(raw)
+    assert got.stamp_ns == ref.stamp_ns == t
+    for a, b in zip(got[1:], ref[1:]):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_joint_state_general_path_reorders_and_validates():
+    """Other joint order and frame id: the general parser, same results and errors."""
+    codec = cdr.JointStateCodec(JOINTS)
+    msg = joint_state_msg(7, JOINTS[::-1], np.arange(6.0), np.arange(6.0) * 2)
+    msg.header.frame_id = 'base'
+    raw = serialize_message(msg)
+    got = codec.decode(raw)
+    np.testing.assert_array_equal(got.position, np.arange(6.0)[::-1])
+    np.testing.assert_array_equal(got.effort, np.zeros(6))
+    bad_names = serialize_message(joint_state_msg(7, ['a'] * 6, np.zeros(6), np.zeros(6)))
+    with pytest.raises(ConversionError, match='joint names'):
+        codec.decode(bad_names)
+    nan = codec.encode(7, [0, 0, float('nan'), 0, 0, 0], np.zeros(6), np.zeros(6))
+    with pytest.raises(ConversionError, match='non-finite'):
+        codec.decode(nan)
+    short = serialize_message(joint_state_msg(7, JOINTS, np.zeros(5), np.zeros(6)))
+    with pytest.raises(ConversionError, match='5 values'):
+        codec.decode(short)
+    missing = codec.encode(7, np.zeros(6), None, None)
+    # (an empty sequence: rclpy pads it to 8 and appends 4 bytes, which rosbags rejects;
+    # ours is the plain CDR that both read)
+    back = deserialize_message(missing, JointState)
+    assert list(back.velocity) == [] and list(back.position) == [0.0] * 6
+    with pytest.raises(ConversionError, match='velocity has 0 values'):
+        codec.decode(missing)
+    assert codec.decode(missing, require=('position',)).velocity.tolist() == [0.0] * 6
+
+
+@pytest.mark.parametrize('cut', [0, 3, 11, 40, 100, 283])
+def test_truncated_bytes_raise_named_error(cut):
+    """Any truncation gives a ConversionError, never an IndexError or garbage."""
+    raw = cdr.JointStateCodec(JOINTS).encode(5, np.ones(6), np.ones(6), np.ones(6))
+    with pytest.raises(ConversionError):
+        cdr.JointStateCodec(JOINTS).decode(raw[:cut])
+    with pytest.raises(ConversionError):
+        cdr.POSE.decode(raw[:min(cut, 40)])
+
+
+def test_unknown_encapsulation_is_rejected():
+    """Not CDR: named error."""
+    raw = bytearray(cdr.JointStateCodec(JOINTS).encode(5, np.ones(6), np.ones(6)))
+    raw[1] = 7
+    with pytest.raises(ConversionError, match='encapsulation'):
+        cdr.JointStateCodec(JOINTS).decode(bytes(raw))
+
+
+@settings(max_examples=60, deadline=None)
+@given(t=stamps, p=st.lists(finite, min_size=3, max_size=3),
+       rpy=st.tuples(*[st.floats(-3.1, 3.1)] * 3), v=vec6, a=vec6)
+def test_tool_state_bytes_equal_rclpy(t, p, rpy, v, a):
+    """Pose/twist/accel bytes equal rclpy's; the decoded ToolState equals the msg path."""
+    R = rpy_to_matrix(np.array(rpy))
+    pose = pose_msg(t, np.array(p), R)
+    twist = twist_msg(t, np.array(v[:3]), np.array(v[3:]))
+    accel = accel_msg(t, np.array(a[:3]), np.array(a[3:]))
+    raw_p = cdr.encode_pose(t, np.array(p), matrix_to_quat(R))
+    raw_t = cdr.encode_vectors(cdr.TWIST, t, np.array(v[:3]), np.array(v[3:]))
+    raw_a = cdr.encode_vectors(cdr.ACCEL, t, np.array(a[:3]), np.array(a[3:]))
+    _same_bytes(raw_p, pose)
+    _same_bytes(raw_t, twist)
+    _same_bytes(raw_a, accel)
+    ref = tool_state_from_msgs(deserialize_message(raw_p, PoseStamped),
+                               deserialize_message(raw_t, TwistStamped),
+                               deserialize_message(raw_a, AccelStamped))
+    got = cdr.tool_state_from_bytes(raw_p, raw_t, raw_a)
+    for x, y in zip(got, ref):  # (the rotation: float vs numpy norm, an ulp apart)
+        np.testing.assert_allclose(x, y, rtol=0.0, atol=1e-15)
+    assert cdr.stamp_of(raw_p) == cdr.stamp_of(raw_a) == t
+
+
+def test_tool_state_rejects_bad_quaternion_and_other_frames():
+    """An unnormalised quaternion is named; another frame id still decodes (general path)."""
+    raw_t = cdr.encode_vectors(cdr.TWIST, 1, np.zeros(3), np.zeros(3))
+    bad = cdr.POSE.encode(1, [0, 0, 0, 0.5, 0, 0, 0.5])
+    with pytest.raises(ConversionError, match='orientation'):
+        cdr.tool_state_from_bytes(bad, raw_t, raw_t)
+    msg = pose_msg(3, np.array([1.0, 2.0, 3.0]), np.eye(3), frame_id='map_frame_long')
+    stamp, vals = cdr.POSE.decode(serialize_message(msg))
+    assert stamp == 3 and vals == (1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 1.0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(values=st.lists(finite, min_size=len(CONTROLLER_STATE_FIELDS),
+                       max_size=len(CONTROLLER_STATE_FIELDS)))
+def test_array_bytes_equal_rclpy(values):
+    """The per-step record arrays: byte-identical to serialize_message(array_msg(...))."""
+    codec = cdr.ArrayCodec(layout_label(CONTROLLER_STATE_FIELDS), len(CONTROLLER_STATE_FIELDS))
+    raw = codec.encode(np.array(values))
+    _same_bytes(raw, array_msg(CONTROLLER_STATE_FIELDS, np.array(values)))
+    back = deserialize_message(raw, Float64MultiArray)
+    assert list(back.data) == values
+    with pytest.raises(ConversionError):
+        codec.encode(values[:-1])
