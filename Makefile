@@ -18,7 +18,7 @@ test: venv
 	@scripts/run_tests.sh $(PYTEST_ARGS)
 
 bench: venv
-	@for b in bench_model bench_distance bench_controller bench_plant bench_recorder; do \
+	@for b in bench_model bench_cdr bench_distance bench_controller bench_plant bench_recorder; do \
 	  echo "== bench/$$b.py"; $(PY) bench/$$b.py || exit 1; done
 	@echo '(bench/bench_realtime.py and bench/bench_scenarios.py take minutes: run them alone)'
 
