@@ -286,14 +286,14 @@ ACCEL = StampedCodec(6, 'world', 'AccelStamped')
 
 
 def encode_pose(t_ns: int, position: np.ndarray, quat_xyzw: Sequence[float]) -> bytes:
-    """PoseStamped bytes (frame 'world') from a position and a unit quaternion (x, y, z, w)."""
+    """Serialized PoseStamped (frame 'world'): a position and a unit quaternion (x, y, z, w)."""
     return POSE.encode(t_ns, [*np.asarray(position, float).tolist(),
                               *(float(x) for x in quat_xyzw)])
 
 
 def encode_vectors(codec: StampedCodec, t_ns: int, linear: np.ndarray,
                    angular: np.ndarray) -> bytes:
-    """TwistStamped / AccelStamped bytes (frame 'world')."""
+    """Serialized TwistStamped / AccelStamped (frame 'world')."""
     return codec.encode(t_ns, np.asarray(linear, float).tolist()
                         + np.asarray(angular, float).tolist())
 
