@@ -115,7 +115,7 @@ def main() -> None:
     still = ClearanceMonitor(follower, World.from_config(obstacles(moving=False)), leader)
     rows.append((f'{label}, static obstacles', timed(
         lambda k: still.check(k * 1e-3, Q_F, Q_L), n)))
-    rows.append(('World.states (5 moving, obstacles.py)', timed(
+    rows.append(('World.states (5 moving, 5 static)', timed(
         lambda k: world.states(k * 1e-3 + 1e-4), n)))
     cam = CameraModel(World.from_config(obstacles(moving=True)), CameraConfig())
     rows.append(('CameraModel.tick at 1 kHz (30 Hz frames)', timed(

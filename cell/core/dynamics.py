@@ -32,10 +32,11 @@ joint limits; the arm falls through, so the motion is chaotic and the Euler erro
 On the 0.6 s swing inside the limits of test_dynamics.py: RK4 3e-9 J, Euler 9e-3 J.
 Semi-implicit Euler is *not* symplectic for q-dependent M(q) in (q, q̇) coordinates and
 drifts; RK4 is six to seven orders of magnitude more accurate at 1 ms. Cost per step
-(bench/bench_plant.py; 4 ABA + numpy glue): ≈ 80 µs median against ≈ 30 µs for Euler on
-the 2 shared, loaded cores, i.e. < 10 % of the 1 ms plant period and small against one
-DDS round trip (≈ 0.5 ms, NOTES.md). RK4 is the default; `integrator=
-'semi_implicit_euler'` stays available for comparisons and benchmarks.
+(bench/bench_plant.py, 2 shared cores): ≈ 80 µs median with numpy glue around the 4 ABA
+calls; ≈ 30 µs since the stage states, torques and the combination are compiled kernels
+(`cell.core.fast_dynamics`, same operations in the same order, bitwise equal results;
+the 4 `pin.aba` calls, ≈ 4 µs each, are most of what is left). RK4 is the default;
+`integrator='semi_implicit_euler'` stays available for comparisons and benchmarks.
 
 Stiff terms and stability: the limit-stop spring and damper are set per joint from a
 natural frequency ω_s and damping ratio ζ_s scaled by the *smallest effective inertia*
@@ -58,6 +59,7 @@ from typing import NamedTuple
 import numpy as np
 import pinocchio as pin
 
+from cell.core import fast_dynamics as fd
 from cell.core.robot import RobotModel
 
 INTEGRATORS = ('rk4', 'semi_implicit_euler')
@@ -234,7 +236,18 @@ class RigidBodyDynamics:
         self._upper_l = self._g.upper.tolist()
         self._k_l = self._g.k.tolist()
         self._c_l = self._g.c.tolist()
+        # Packed parameters and work array of the compiled RK4 kernels (fast_dynamics).
+        g = self._g
+        n = robot.nq
+        extra = np.zeros(n)
+        extra[:3] = g.inv_vs, float(g.coulomb), float(cfg.saturate)
+        self._P = np.ascontiguousarray(np.vstack((self._neg_b, g.tc, g.lower, g.upper, g.k,
+                                                  g.c, g.effort, extra)))
+        self._work = np.zeros((4, 3, n))
+        self._total = self._work[0, 0]
+        self._stages = [(w, w[0], w[1], w[2]) for w in self._work[1:]]
         self.reset(q0, v0)
+        self._warm_up()
 
     # -- state ------------------------------------------------------------------------------
 
@@ -292,13 +305,14 @@ class RigidBodyDynamics:
     def saturate(self, tau_nm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Clip a torque command at the effort limits: (tau_motor, saturated mask)."""
         tau = np.asarray(tau_nm, dtype=float)
-        if tau.shape != (self.robot.nq,) or not math.isfinite(float(tau @ tau)):
+        if tau.shape != (self.robot.nq,):
+            raise DynamicsError(f'tau must be {self.robot.nq} finite numbers, got {tau_nm!r}')
+        tau_m, sat, finite = fd.saturate(tau, self._g.effort)
+        if not finite:
             raise DynamicsError(f'tau must be {self.robot.nq} finite numbers, got {tau_nm!r}')
         if not self.config.saturate:
             return tau.copy(), np.zeros(self.robot.nq, dtype=bool)
-        e = self._g.effort
-        tau_m = np.minimum(np.maximum(tau, self._neg_effort), e)
-        return tau_m, tau_m != tau
+        return tau_m, sat
 
     def friction_torque(self, v: np.ndarray) -> np.ndarray:
         """τ_f = -b q̇ - τ_c tanh(q̇ / v_s) [N m]."""
@@ -337,12 +351,6 @@ class RigidBodyDynamics:
         self._add_stop(q, v, tau)
         return pin.aba(self._model, self._data, q, v, tau)
 
-    def _deriv(self, x: np.ndarray, tau_motor: np.ndarray) -> np.ndarray:
-        """ẋ = (q̇, q̈) of the stacked state x = (q, q̇)."""
-        n = self.robot.nq
-        q, v = x[:n], x[n:]
-        return np.concatenate((v, self._acc(q, v, tau_motor)))
-
     # -- integration -------------------------------------------------------------------------
 
     def step(self, tau_nm: np.ndarray, dt_s: float) -> DynamicsStep:
@@ -354,30 +362,52 @@ class RigidBodyDynamics:
         """
         if not (dt_s > 0.0 and math.isfinite(dt_s)):
             raise DynamicsError(f'dt_s must be > 0, got {dt_s!r}')
-        tau_m, sat = self.saturate(tau_nm)
+        tau = np.asarray(tau_nm, dtype=float)
         n = self.robot.nq
-        q, v = self._q, self._v
-        tf = self.friction_torque(v)
-        ts = np.zeros(n)
-        self._add_stop(q, v, ts)
-        a1 = pin.aba(self._model, self._data, q, v, tau_m + tf + ts).copy()
+        if tau.shape != (n,):
+            raise DynamicsError(f'tau must be {n} finite numbers, got {tau_nm!r}')
+        q, v, P, total = self._q, self._v, self._P, self._total
+        buf = np.empty((7, n))
+        sat = np.empty(n, dtype=bool)
+        if not fd.begin_step(tau, q, v, P, buf, sat, total):
+            raise DynamicsError(f'tau must be {n} finite numbers, got {tau_nm!r}')
+        tau_m, tf, ts, q_new, v_new, q_out, v_out = buf
+        model, data, aba = self._model, self._data, pin.aba
+        a1 = aba(model, data, q, v, total)
         if self._rk4:
-            x = np.concatenate((q, v))
-            k1 = np.concatenate((v, a1))
+            # k1 = (q̇, q̈(x)), k2 = f(x + dt/2 k1), k3 = f(x + dt/2 k2), k4 = f(x + dt k3),
+            # x_new = x + dt/6 (k1 + k4 + 2 (k2 + k3)); stage states, torques and the
+            # combination are compiled kernels (fast_dynamics), the accelerations pin.aba.
+            (w2, q2, v2, t2), (w3, q3, v3, t3), (w4, q4, v4, t4) = self._stages
             h = 0.5 * dt_s
-            k2 = self._deriv(x + h * k1, tau_m)
-            k3 = self._deriv(x + h * k2, tau_m)
-            k4 = self._deriv(x + dt_s * k3, tau_m)
-            x_new = x + (dt_s / 6.0) * (k1 + k4 + 2.0 * (k2 + k3))
-            q_new, v_new = x_new[:n], x_new[n:]
+            fd.rk4_stage(q, v, v, a1, h, tau_m, P, w2)
+            a2 = aba(model, data, q2, v2, t2)
+            fd.rk4_stage(q, v, v2, a2, h, tau_m, P, w3)
+            a3 = aba(model, data, q3, v3, t3)
+            fd.rk4_stage(q, v, v3, a3, dt_s, tau_m, P, w4)
+            a4 = aba(model, data, q4, v4, t4)
+            finite = fd.rk4_combine(q, v, dt_s, a1, v2, a2, v3, a3, v4, a4, buf)
         else:
-            v_new = v + dt_s * a1
-            q_new = q + dt_s * v_new
-        if not (math.isfinite(float(q_new @ q_new)) and math.isfinite(float(v_new @ v_new))):
+            v_new[:] = v + dt_s * a1
+            q_new[:] = q + dt_s * v_new
+            q_out[:], v_out[:] = q_new, v_new
+            finite = (math.isfinite(float(q_new @ q_new))
+                      and math.isfinite(float(v_new @ v_new)))
+        if not finite:
             raise DynamicsError(f'integration diverged at q={q!r}, v={v!r}, tau={tau_m!r}, '
                                 f'dt_s={dt_s} (max stable dt {self.max_stable_dt_s():.2e} s)')
         self._q, self._v = q_new, v_new
-        return DynamicsStep(q_new.copy(), v_new.copy(), a1, tau_m, tf, ts, sat)
+        return DynamicsStep(q_out, v_out, a1, tau_m, tf, ts, sat)
+
+    def _warm_up(self) -> None:
+        """Compile (or load from numba's cache) the kernels now, not in the first tick."""
+        z = np.zeros(self.robot.nq)
+        buf = np.empty((7, self.robot.nq))
+        fd.saturate(z, self._g.effort)
+        fd.begin_step(z, self._q, self._v, self._P, buf, np.empty(self.robot.nq, dtype=bool),
+                      self._total)
+        fd.rk4_stage(self._q, self._v, z, z, 0.0, z, self._P, self._work[1])
+        fd.rk4_combine(z, z, 1e-3, z, z, z, z, z, z, z, buf)
 
     def energy_j(self, q: np.ndarray | None = None, v: np.ndarray | None = None) -> float:
         """Kinetic + potential energy [J] (potential zero at the world origin height)."""

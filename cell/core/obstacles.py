@@ -724,7 +724,7 @@ class Circular:
         if not self.co_rotate:
             return _state(p, r0, v, _Z3, a)
         n = self.normal
-        rot = np.array(_axis_angle_f(n, w * t)) @ r0
+        rot = _matmul_f(_axis_angle_f(n, w * t), r0.tolist())
         return _state(p, rot, v, (w * n[0], w * n[1], w * n[2]), a)
 
 
@@ -792,8 +792,8 @@ class CableSwing:
         spin = self.spin_rate_radps
         phi = spin * t
         cz, sz = math.cos(phi), math.sin(phi)
-        rot = np.array(_matmul_f(r_swing, [[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]])) \
-            @ rpy_to_rotation(self.rpy_rad)
+        rot = _matmul_f(_matmul_f(r_swing, [[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]]),
+                        rpy_to_rotation(self.rpy_rad).tolist())
         axis = (r_swing[0][2], r_swing[1][2], r_swing[2][2])  # R_swing e_z
         L = self.cable_length_m
         r_vec = (-L * axis[0], -L * axis[1], -L * axis[2])
@@ -848,6 +848,46 @@ class Falling:
 
 Motion = Union[Static, Linear, Circular, CableSwing, Falling]
 MOTION_TYPES = (Static, Linear, Circular, CableSwing, Falling)
+# Length of a `motion_row` (cell.core.fast_dynamics.MOTION_COLS).
+MOTION_ROW_LENGTH = 28
+
+
+def motion_row(motion: Motion) -> list[float] | None:
+    """The motion's parameters as one row of the compiled motion table, None for Static.
+
+    Layout (cell.core.fast_dynamics.motion_states): [kind, R0 (9, row major), params...],
+    kind 1 Linear (start, velocity, period or 0), 2 Circular (centre, e1, e2, normal,
+    radius, rate, phase, co_rotate), 3 CableSwing (pivot, length, amplitude, omega,
+    direction x y, spin rate, phase), 4 Falling (start, velocity, gravity, period or 0).
+    The kernel repeats each motion's `state` arithmetic, so both give the same numbers.
+    """
+    if isinstance(motion, Static):
+        return None
+    row = [0.0] + rpy_to_rotation(motion.rpy_rad).ravel().tolist()
+    if isinstance(motion, Linear):
+        row += [1.0 * x for x in motion.start_m + motion.velocity_mps]
+        row += [motion.period_s or 0.0]
+        row[0] = 1.0
+    elif isinstance(motion, Circular):
+        e1, e2 = _plane_basis_f(motion.normal)
+        row += [*motion.centre_m, *e1, *e2, *motion.normal, motion.radius_m,
+                motion.rate_radps, motion.phase_rad, float(motion.co_rotate)]
+        row[0] = 2.0
+    elif isinstance(motion, CableSwing):
+        d = motion.swing_direction
+        row += [*motion.pivot_m, motion.cable_length_m, motion.amplitude_rad,
+                float(motion.omega_radps), d[0], d[1],  # type: ignore[arg-type]
+                motion.spin_rate_radps, motion.phase_rad]
+        row[0] = 3.0
+    elif isinstance(motion, Falling):
+        row += [*motion.start_m, *motion.velocity_mps, motion.gravity_mps2,
+                motion.period_s or 0.0]
+        row[0] = 4.0
+    else:
+        raise ObstacleSpecError('motion', 'must be a motion', motion)
+    return [float(x) for x in row] + [0.0] * (MOTION_ROW_LENGTH - len(row))
+
+
 FIELDS = ('distance', 'ttc')
 
 

@@ -36,6 +36,7 @@ from typing import NamedTuple, Protocol
 import numpy as np
 import pinocchio as pin
 
+from cell.core import fast_dynamics as fd
 from cell.core.dynamics import RigidBodyDynamics
 from cell.core.initial_pose import initial_configuration
 from cell.core.robot import RobotModel
@@ -79,11 +80,6 @@ class LeaderStep(NamedTuple):
     rotation_error_rad: float
 
 
-def _clip_norm(x: np.ndarray, limit: float) -> np.ndarray:
-    n = math.sqrt(float(x @ x))
-    return x * (limit / n) if n > limit else x
-
-
 class LeaderArm:
     """A KR16 following an operator path with a soft task-space PD (module docstring).
 
@@ -117,30 +113,37 @@ class LeaderArm:
         self._kp = np.array([cfg.kp_pos_1_s2] * 3 + [cfg.kp_rot_1_s2] * 3)
         self._kd = np.array([cfg.kd_pos_1_s] * 3 + [cfg.kd_rot_1_s] * 3)
         self._zeros = np.zeros(n)
+        # Gains of the compiled control law (cell.core.fast_dynamics.leader_control).
+        self._gains = np.concatenate((self._kp, self._kd, [
+            cfg.accel_feedforward, cfg.max_accel_m_s2, cfg.max_angular_accel_rad_s2,
+            cfg.dls_damping, cfg.joint_damping_1_s, float(bool(cfg.friction_compensation)),
+            0.0]))
+        z3, z6, eye = np.zeros(3), np.zeros(6), np.eye(6)  # compile (or load) the kernel now
+        fd.leader_control(self._gains, z3, z3, z3, z3, z3, z3, z6, eye, z6, eye, z6, z6, z6)
 
     def control(self, t_s: float, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, ToolState,
                                                                          tuple]:
         """Torque of the soft PD at (t, q, v): (τ [N m], reference, (kin, e_p, e_o))."""
-        cfg = self.config
+        tau, ref, kin, e_p, e_o, _, _ = self._control(t_s, q, v)
+        return tau, ref, (kin, e_p, e_o)
+
+    def _control(self, t_s: float, q: np.ndarray, v: np.ndarray) -> tuple:
+        """(τ, reference, kin, e_p, e_o, |e_p|, |e_o|) of the PD (module docstring).
+
+        e_o = log(R_d Rᵀ) by Pinocchio; U, its clipping, the DLS solve and τ = M q̈ + h in
+        one compiled kernel (fast_dynamics.leader_control).
+        """
         kin = self.robot.kinematics(q, v)
         ref = self.path.state(t_s)
         e_p = ref.position - kin.position
         e_o = pin.log3(ref.rotation @ kin.rotation.T)
-        de = np.concatenate((ref.linear_velocity, ref.angular_velocity)) - kin.twist
-        e = np.concatenate((e_p, e_o))
-        U = self._kp * e + self._kd * de
-        if cfg.accel_feedforward > 0.0:
-            U += cfg.accel_feedforward * np.concatenate((ref.linear_acceleration,
-                                                         ref.angular_acceleration))
-        U[:3] = _clip_norm(U[:3], cfg.max_accel_m_s2)
-        U[3:] = _clip_norm(U[3:], cfg.max_angular_accel_rad_s2)
-        J = kin.J
-        y = np.linalg.solve(J @ J.T + self._lam, U - kin.dJdq)
-        qdd = J.T @ y - cfg.joint_damping_1_s * v
-        tau = kin.M @ qdd + kin.h
-        if cfg.friction_compensation:
-            tau -= self.dynamics.friction_torque(v)
-        return tau, ref, (kin, e_p, e_o)
+        tau_f = self.dynamics.friction_torque(v) if self.config.friction_compensation \
+            else self._zeros
+        tau, n_p, n_o = fd.leader_control(
+            self._gains, e_p, e_o, ref.linear_velocity, ref.angular_velocity,
+            ref.linear_acceleration, ref.angular_acceleration, kin.twist, kin.J, kin.dJdq,
+            kin.M, kin.h, v, tau_f)
+        return tau, ref, kin, e_p, e_o, n_p, n_o
 
     def step(self, t_s: float, dt_s: float | None = None) -> LeaderStep:
         """Control at t_s, return the state at t_s, integrate to t_s + dt_s (module doc).
@@ -149,10 +152,10 @@ class LeaderArm:
             LeaderSimError: non-finite time or step.
         """
         dt = self.config.dt_s if dt_s is None else float(dt_s)
-        if not (np.isfinite(t_s) and dt > 0.0):
+        if not (math.isfinite(t_s) and dt > 0.0):
             raise LeaderSimError(f'step needs a finite t_s and dt_s > 0, got {t_s!r}, {dt!r}')
         q, v = self.dynamics.q, self.dynamics.v
-        tau, ref, (kin, e_p, e_o) = self.control(t_s, q, v)
+        tau, ref, kin, _, _, n_p, n_o = self._control(t_s, q, v)
         res = self.dynamics.step(tau, dt)
         acc = kin.J @ res.qdd + kin.dJdq
         tw = kin.twist
@@ -160,10 +163,9 @@ class LeaderArm:
                          tw[3:].copy(), acc[:3], acc[3:])
         self.t_s = float(t_s) + dt
         self.steps += 1
-        if res.saturated.any():
+        if True in res.saturated.tolist():
             self.saturated_steps += 1
-        return LeaderStep(float(t_s), q, v, res.tau_motor, tool, ref, res.saturated,
-                          float(np.linalg.norm(e_p)), float(np.linalg.norm(e_o)))
+        return LeaderStep(float(t_s), q, v, res.tau_motor, tool, ref, res.saturated, n_p, n_o)
 
     def tool_state(self, q: np.ndarray, v: np.ndarray, qdd: np.ndarray) -> ToolState:
         """Tool state of the arm at (q, q̇, q̈): pose, J q̇, J q̈ + J̇q̇ (world frame)."""

@@ -41,6 +41,7 @@ from typing import Any, Callable, NamedTuple, Sequence
 
 import numpy as np
 
+from cell.core import fast_dynamics as fd
 from cell.core.sync_reference import ToolState
 from cell.core.transforms import pose as make_pose
 from cell.core.transforms import rpy_to_matrix
@@ -134,10 +135,9 @@ class Sinusoids(NamedTuple):
         """(p, p', p'') at τ."""
         if len(self.omegas) == 0:
             return self.centre.copy(), _Z3.copy(), _Z3.copy()
-        arg = self.omegas * tau + self.phases
-        s, c = np.sin(arg), np.cos(arg)
-        A, w = self.amplitudes, self.omegas
-        return (self.centre + s @ A, (c * w) @ A, -(s * w * w) @ A)
+        p, dp, ddp = fd.sinusoids(self.centre, self.amplitudes, self.omegas, self.phases,
+                                  float(tau))
+        return p, dp, ddp
 
 
 def _min_jerk(x: float) -> tuple[float, float, float]:
@@ -222,20 +222,22 @@ class RotationChain(NamedTuple):
 
     def __call__(self, tau: float) -> Triple:
         """(R, w, w'): rotation, world angular velocity and its derivative per unit τ."""
-        F = _EYE3
+        F = None  # the identity, not multiplied out
         w = np.zeros(3)
         dw = np.zeros(3)
         for f in self.factors:
             if isinstance(f, np.ndarray):
-                F = F @ f
+                F = f.copy() if F is None else F @ f
                 continue
             axis, theta = f
             th, dth, ddth = theta(tau)
+            if F is None:
+                F = _EYE3
             u = F @ axis
             dw = dw + _cross(w, u) * dth + u * ddth
             w = w + u * dth
             F = F @ _exp_so3(axis, th)
-        return F, w, dw
+        return (_EYE3.copy() if F is None else F), w, dw
 
 
 # -- the path ------------------------------------------------------------------------------
@@ -265,8 +267,8 @@ class ToolPath:
         tau, d1, d2 = self._warp(float(t_s))
         p, dp, ddp = self._position(tau)
         R, w, dw = self._orientation(tau)
-        return ToolState(p, R, dp * d1, w * d1, ddp * (d1 * d1) + dp * d2,
-                         dw * (d1 * d1) + w * d2)
+        v, omega, a, alpha = fd.warp_derivatives(dp, ddp, w, dw, d1, d2)
+        return ToolState(p, R, v, omega, a, alpha)
 
     def pose(self, t_s: float) -> np.ndarray:
         """4x4 world pose at t_s [s]."""

@@ -34,10 +34,11 @@ class _Frame(NamedTuple):
 
 def _rotvec_to_matrix(w: np.ndarray) -> np.ndarray:
     """Exp of a rotation vector [rad] (Rodrigues)."""
-    th = float(np.linalg.norm(w))
+    w0, w1, w2 = (float(c) for c in w)  # scalar math: cheaper than numpy on a 3-vector
+    th = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
     if th < 1e-12:
         return np.eye(3)
-    x, y, z = (w / th).tolist()
+    x, y, z = w0 / th, w1 / th, w2 / th
     s, c = math.sin(th), math.cos(th)
     t = 1.0 - c
     return np.array([[c + t * x * x, t * x * y - s * z, t * x * z + s * y],
@@ -78,8 +79,9 @@ class CameraModel:
         obs = []
         for w in self.world.states(t_c):
             drop = rng.random() < cfg.dropout_prob
-            dp = rng.standard_normal(3) * cfg.position_noise_m
-            dr = rng.standard_normal(3) * cfg.rotation_noise_rad
+            d = rng.standard_normal(6)  # the same stream as two draws of 3
+            dp = d[:3] * cfg.position_noise_m
+            dr = d[3:] * cfg.rotation_noise_rad
             if drop:
                 self.observations_dropped += 1
                 continue

@@ -175,6 +175,8 @@ class ClearanceMonitor:
         self.pair_kinds = np.array(kinds, dtype=int)
         self.pair_obstacle_ids = np.array(obst_ids, dtype=int)
         self._results = list(self.geom_data.distanceResults)  # cached proxies
+        objs = gm.geometryObjects  # cached proxies of the moving obstacles' geometry objects
+        self._moving_objs = [(k, objs[gid], pp) for k, gid, pp in self._obstacle_parts]
         self._q = np.zeros(self.model.nq)
         self.checks = 0
 
@@ -199,16 +201,16 @@ class ClearanceMonitor:
             if q_leader is None:
                 raise WorldError('the monitor checks the leader: q_leader is required')
             self._q[nf:] = q_leader
-        if self._obstacle_parts:
+        if self._moving_objs:
             states = self.world.states(t_s)
-            objs = self.geom_model.geometryObjects
-            for k, gid, part_pose in self._obstacle_parts:
+            SE3 = pin.SE3
+            for k, obj, part_pose in self._moving_objs:
                 s = states[k].state
                 if part_pose is None:
-                    objs[gid].placement = pin.SE3(s.rotation, s.position)
+                    obj.placement = SE3(s.rotation, s.position)
                 else:
                     T = states[k].pose @ part_pose
-                    objs[gid].placement = pin.SE3(T[:3, :3].copy(), T[:3, 3].copy())
+                    obj.placement = SE3(T[:3, :3].copy(), T[:3, 3].copy())
         self.checks += 1
         if not self._results:
             return ClearanceReport(float('inf'), '', False,

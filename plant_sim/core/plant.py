@@ -86,6 +86,7 @@ class FollowerPlant:
                                 f'limit-stop settings')
         self._gdata = robot.model.createData()
         self._vlim = robot.limits.velocity
+        self._vlim_l = self._vlim.tolist()
         n = robot.nq
         self.t0_s = float(t0_s)
         self.steps = 0
@@ -172,9 +173,9 @@ class FollowerPlant:
             self._stale_s += dt
             if self._stale_s > cfg.brake_after_s + 1e-12:
                 self._braked = True
-        q, v = self.dynamics.q, self.dynamics.v
         n = self.robot.nq
         if self._braked:
+            q = self.dynamics.q
             mode = MODE_BRAKE
             self.brake_steps += 1
             self.dynamics.reset(q, np.zeros(n))
@@ -187,15 +188,15 @@ class FollowerPlant:
             else:
                 mode = MODE_HOLD
                 self.hold_steps += 1
-                tau = self.hold_torque(q, v)
+                tau = self.hold_torque(self.dynamics.q, self.dynamics.v)
             res = self.dynamics.step(tau, dt)
             res_tau, res_qdd, sat = res.tau_motor, res.qdd, res.saturated
             q_new, v_new = res.q, res.v
         self.steps += 1
-        if sat.any():
+        if True in sat.tolist():  # (Python scans of 6 entries: cheaper than numpy calls)
             self.saturated_steps += 1
             self.saturated_joint_steps += sat
-        if float(np.max(np.abs(v_new) - self._vlim)) > 0.0:
+        if any(abs(x) > lim for x, lim in zip(v_new.tolist(), self._vlim_l)):
             self.overspeed_steps += 1
         t = self.t0_s + self.steps * dt
         if not math.isfinite(t):

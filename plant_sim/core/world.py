@@ -4,6 +4,11 @@ Wraps `cell.core.obstacles` (shapes, analytic motions, `obstacles_from_config`).
 samples it at capture times (then adds noise, latency and dropouts) and the clearance
 monitor uses it exactly; the controller never sees it. States of the last queried time are
 cached, so the camera and the monitor ticking at the same t compute each motion once.
+
+Cost (the World is queried every 1 ms tick): static obstacles are evaluated once, at
+construction, and their states and poses are shared read-only; the moving ones are evaluated
+together by one compiled kernel (`cell.core.fast_dynamics.motion_states`, the same
+arithmetic as the motions' `state`), whose output rows the states and poses are views of.
 """
 
 from __future__ import annotations
@@ -13,8 +18,9 @@ from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 
-from cell.core.obstacles import Obstacle, ObstacleSpecError, ObstacleState, obstacles_from_config
-from cell.core.obstacles import Static
+from cell.core import fast_dynamics as fd
+from cell.core.obstacles import motion_row, Obstacle, ObstacleSpecError, ObstacleState
+from cell.core.obstacles import obstacles_from_config, Static
 from plant_sim.core.errors import WorldError
 
 
@@ -24,6 +30,16 @@ class WorldObstacle(NamedTuple):
     obstacle: Obstacle
     state: ObstacleState
     pose: np.ndarray
+
+
+def _frozen(obstacle: Obstacle, state: ObstacleState) -> WorldObstacle:
+    """Build the WorldObstacle of a constant state, read-only (shared by every query)."""
+    T = np.eye(4)
+    T[:3, :3] = state.rotation
+    T[:3, 3] = state.position
+    for a in (*state, T):
+        a.flags.writeable = False
+    return WorldObstacle(obstacle, state, T)
 
 
 class World:
@@ -42,6 +58,14 @@ class World:
         self.moving = tuple(not isinstance(o.motion, Static) for o in self.obstacles)
         self._t: float | None = None
         self._states: list[WorldObstacle] = []
+        # Static obstacles: one read-only WorldObstacle each, for all times.
+        self._fixed: list[WorldObstacle | None] = [
+            None if m else _frozen(o, o.state(0.0)) for o, m in zip(self.obstacles, self.moving)]
+        self._moving_k = [k for k, m in enumerate(self.moving) if m]
+        self._table = np.array([motion_row(self.obstacles[k].motion) for k in self._moving_k],
+                               dtype=float).reshape(-1, fd.MOTION_COLS)
+        if self._moving_k:
+            fd.motion_states(self._table, 0.0)  # compile (or load) the kernel now
 
     @classmethod
     def from_config(cls, items: Any, path: str = 'obstacles') -> World:
@@ -64,14 +88,15 @@ class World:
         if not math.isfinite(t_s):
             raise WorldError(f't_s must be finite, got {t_s!r}')
         if self._t != t_s:
-            out = []
-            for o in self.obstacles:
-                s = o.state(t_s)
-                T = np.eye(4)
-                T[:3, :3] = s.rotation
-                T[:3, 3] = s.position
-                out.append(WorldObstacle(o, s, T))
-            self._states = out
+            out = list(self._fixed)
+            if self._moving_k:
+                rows = fd.motion_states(self._table, t_s)
+                obstacles = self.obstacles
+                for k, r in zip(self._moving_k, rows):
+                    s = ObstacleState(r[0:3], r[3:12].reshape(3, 3), r[12:15], r[15:18],
+                                      r[18:21], r[21:24])
+                    out[k] = WorldObstacle(obstacles[k], s, r[24:40].reshape(4, 4))
+            self._states = out  # type: ignore[assignment]
             self._t = t_s
         return self._states
 
