@@ -4,15 +4,23 @@ DESIGN.md section 1: the follower's desired tool pose is the leader tool pose co
 the synchronization offset of config/cell.yaml; its twist and acceleration follow by
 rigid-body kinematics (the w x r and w x (w x r) terms included). This is the one shared
 function that does it, so any leader (simulated, live or a bag) drives any follower.
+
+The composition runs in one compiled kernel (numba) on a packed (8, 3) row block: row 0
+position, rows 1-3 rotation, rows 4-7 linear/angular velocity and linear/angular
+acceleration (the `ToolState` field order); `tool_state_from_rows` views it as a ToolState.
 """
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
+import numba
+from numba import float64
 import numpy as np
 
-from cell.core.transforms import cross3
+_V = float64[:]
+_M = float64[:, :]
+_F64 = np.dtype(np.float64)
 
 
 class ToolState(NamedTuple):
@@ -31,6 +39,96 @@ class ToolState(NamedTuple):
     angular_acceleration: np.ndarray
 
 
+def tool_state_from_rows(rows: np.ndarray) -> ToolState:
+    """The ToolState whose fields are views of a packed (8, 3) row block (module docstring)."""
+    return ToolState(rows[0], rows[1:4], rows[4], rows[5], rows[6], rows[7])
+
+
+def tool_state_rows(ts: ToolState) -> np.ndarray:
+    """Pack a ToolState into a fresh (8, 3) row block (the inverse of the above)."""
+    out = np.empty((8, 3))
+    out[0] = ts.position
+    out[1:4] = ts.rotation
+    out[4] = ts.linear_velocity
+    out[5] = ts.angular_velocity
+    out[6] = ts.linear_acceleration
+    out[7] = ts.angular_acceleration
+    return out
+
+
+@numba.njit(float64(_V, _M, _V, _V, _V, _V, _M, _M), cache=True, error_model='numpy')
+def _compose_kernel(p, R, v, w, a, al, offset, out):  # pragma: no cover (compiled)
+    """`compose_offset` into `out` (8, 3); returns the orthonormality error of R.
+
+    The error is Σ_{i ≤ j} |(RᵀR - I)_ij|, or inf when any input entry is not finite.
+    """
+    o0, o1, o2 = offset[0, 3], offset[1, 3], offset[2, 3]
+    r0 = R[0, 0] * o0 + R[0, 1] * o1 + R[0, 2] * o2
+    r1 = R[1, 0] * o0 + R[1, 1] * o1 + R[1, 2] * o2
+    r2 = R[2, 0] * o0 + R[2, 1] * o1 + R[2, 2] * o2
+    for i in range(3):
+        for j in range(3):
+            out[1 + i, j] = (R[i, 0] * offset[0, j] + R[i, 1] * offset[1, j]
+                             + R[i, 2] * offset[2, j])
+    w0, w1, w2 = w[0], w[1], w[2]
+    x0 = w1 * r2 - w2 * r1           # w x r_w
+    x1 = w2 * r0 - w0 * r2
+    x2 = w0 * r1 - w1 * r0
+    out[0, 0], out[0, 1], out[0, 2] = p[0] + r0, p[1] + r1, p[2] + r2
+    out[4, 0], out[4, 1], out[4, 2] = v[0] + x0, v[1] + x1, v[2] + x2
+    out[5, 0], out[5, 1], out[5, 2] = w0, w1, w2
+    out[6, 0] = a[0] + (al[1] * r2 - al[2] * r1) + (w1 * x2 - w2 * x1)
+    out[6, 1] = a[1] + (al[2] * r0 - al[0] * r2) + (w2 * x0 - w0 * x2)
+    out[6, 2] = a[2] + (al[0] * r1 - al[1] * r0) + (w0 * x1 - w1 * x0)
+    out[7, 0], out[7, 1], out[7, 2] = al[0], al[1], al[2]
+    total = 0.0
+    for i in range(3):
+        s = 0.0
+        for j in range(3):
+            s += R[i, j]
+        total += s
+    for x in (p, v, w, a, al):
+        total += (x[0] + x[1]) + x[2]
+    if not np.isfinite(total):
+        return np.inf
+    err = 0.0
+    for i in range(3):
+        for j in range(i, 3):
+            c = R[0, i] * R[0, j] + R[1, i] * R[1, j] + R[2, i] * R[2, j]
+            err += abs(c - 1.0) if i == j else abs(c)
+    return err
+
+
+def _f64(x: np.ndarray) -> np.ndarray:
+    return x if type(x) is np.ndarray and x.dtype == _F64 else np.asarray(x, dtype=float)
+
+
+def compose_offset_rows(leader: ToolState, offset: np.ndarray) -> tuple[np.ndarray, float]:
+    """`compose_offset` as a fresh packed (8, 3) row block, and the error of the rotation.
+
+    Returns:
+        (rows, err): err = Σ_{i ≤ j} |(RᵀR - I)_ij| of the leader rotation R, inf when any
+        leader entry is not finite (the caller decides what is a usable reference).
+
+    Raises:
+        ValueError: a vector is not (3,), the rotation not (3, 3) or the offset not (4, 4).
+    """
+    p, R = leader.position, leader.rotation
+    v, w = leader.linear_velocity, leader.angular_velocity
+    a, al = leader.linear_acceleration, leader.angular_acceleration
+    if (p.shape != (3,) or v.shape != (3,) or w.shape != (3,) or a.shape != (3,)
+            or al.shape != (3,) or R.shape != (3, 3) or offset.shape != (4, 4)):
+        raise ValueError('a tool state needs (3,) vectors and a (3, 3) rotation, the offset '
+                         'a (4, 4) transform')
+    out = np.empty((8, 3))
+    try:
+        err = _compose_kernel(p, R, v, w, a, al, offset, out)
+    except TypeError:  # not float64 arrays: convert once
+        err = _compose_kernel(_f64(p), _f64(R), _f64(v), _f64(w), _f64(a), _f64(al),
+                              _f64(offset), out)
+    return out, err
+
+
 def compose_offset(leader: ToolState, offset: np.ndarray) -> ToolState:
     """Desired follower tool state = leader tool state composed with a fixed offset.
 
@@ -40,18 +138,7 @@ def compose_offset(leader: ToolState, offset: np.ndarray) -> ToolState:
 
     Returns:
         The desired follower tool state: p_d = p + R r, R_d = R R_o, v_d = v + w x r_w,
-        w_d = w, a_d = a + alpha x r_w + w x (w x r_w), alpha_d = alpha, r_w = R r.
+        w_d = w, a_d = a + alpha x r_w + w x (w x r_w), alpha_d = alpha, r_w = R r
+        (fresh arrays, views of one packed row block).
     """
-    r_w = leader.rotation @ offset[:3, 3]
-    w = leader.angular_velocity
-    alpha = leader.angular_acceleration
-    w_x_r = cross3(w, r_w)
-    return ToolState(
-        position=leader.position + r_w,
-        rotation=leader.rotation @ offset[:3, :3],
-        linear_velocity=leader.linear_velocity + w_x_r,
-        angular_velocity=w.copy(),
-        linear_acceleration=leader.linear_acceleration + cross3(alpha, r_w)
-        + cross3(w, w_x_r),
-        angular_acceleration=alpha.copy(),
-    )
+    return tool_state_from_rows(compose_offset_rows(leader, offset)[0])

@@ -19,10 +19,11 @@ def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Cross product of two 3-vectors.
 
     numpy 2.4's np.cross costs about 50 us per call on 3-vectors here (it moves axes and
-    broadcasts); this scalar form costs about 4 us. Use it on every hot path.
+    broadcasts); this scalar form on Python floats costs about 2 us. Use it on every hot path
+    (or a compiled kernel).
     """
-    a0, a1, a2 = a
-    b0, b1, b2 = b
+    a0, a1, a2 = a.tolist() if type(a) is np.ndarray else a
+    b0, b1, b2 = b.tolist() if type(b) is np.ndarray else b
     return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 

@@ -32,36 +32,23 @@ import pinocchio as pin
 from cell.core.obstacles import bounding_sphere
 from cell.core.observation import ObstacleObservation
 from cell.core.robot import RobotModel
-from cell.core.sync_reference import compose_offset, ToolState
+from cell.core.sync_reference import compose_offset_rows, tool_state_from_rows, ToolState
 from follower_controller.core.config import ControllerConfig
 from follower_controller.core.distance import (
     capsule_placement, DistanceConfig, make_distance_backend)
 from follower_controller.core.errors import ControllerConfigError, ControllerInputError
-from follower_controller.core.projection import (
-    constrained_basis_rows, free_projector_rows, gamma_rows, ProjectorFilter)
-from follower_controller.core.repulsion import (
-    distance_field_scalar, joint_limit_repulsion, ttc_field_scalar)
-from follower_controller.core.sync_law import (
-    apply_ramp, make_ramp, matvec3, matvec3_t, orientation_command, orientation_terms,
-    RampOffset, rate_inverse_rows, rotation_angle, sat3)
+from follower_controller.core.fast_kernels import (
+    body_twists, CO_NB, CO_P, CO_SAT, contact_parameters, CONTACT_OUT_SIZE, contacts,
+    FILTER_SIZE, law_parameters, max_point_speed, OUT_FLAGS, OUT_SIZE, task_terms, torque,
+    TASK_SIZE, TS_DET)
+from follower_controller.core.repulsion import distance_field_scalar, ttc_field_scalar
+from follower_controller.core.sync_law import apply_ramp_rows, make_ramp, RampOffset
 from follower_controller.core.tracker import ObstacleTracker, TrackerConfig
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-try:  # the gufuncs behind np.linalg.inv/det, without their Python wrappers (~4x faster)
-    from numpy.linalg import _umath_linalg as _ul
-
-    def _inv(a: np.ndarray) -> np.ndarray:
-        return _ul.inv(a, signature='d->d')
-
-    def _det(a: np.ndarray) -> float:
-        return float(_ul.det(a, signature='d->d'))
-except (ImportError, AttributeError, TypeError):  # pragma: no cover
-    _inv = np.linalg.inv
-
-    def _det(a: np.ndarray) -> float:
-        return float(np.linalg.det(a))
-_Z3 = np.zeros(3)
 _NO_NORMALS = np.zeros((0, 3))
+_NO_EXTRA = np.zeros(12)   # W, γ, β of a tick without contact
+_EYE3 = np.eye(3)
 _GET_D = operator.attrgetter('min_distance')
 # Contact group keys besides obstacle ids (ids are >= 0).
 _LEADER = -1
@@ -152,8 +139,9 @@ class _Pairs(NamedTuple):
     """Repulsion pairs of one tick (only pairs with a nonzero force)."""
 
     body: np.ndarray       # (K,) follower capsule index
-    wrench: np.ndarray     # (K, 6) world-origin wrench [F; p × F] of the force F at p
-    group: list            # (K,) contact group: obstacle id, _LEADER or _SELF
+    points: np.ndarray     # (K, 3) application points p (world) [m]
+    forces: np.ndarray     # (K, 3) forces F at p [m/s^2]
+    group: np.ndarray      # (K,) contact group: obstacle id, _LEADER or _SELF
 
 
 def _finite_vec(name: str, x: Any, n: int) -> np.ndarray:
@@ -162,32 +150,6 @@ def _finite_vec(name: str, x: Any, n: int) -> np.ndarray:
     if x.shape != (n,) or not math.isfinite(float(x @ x)):
         raise ControllerInputError(name, x, f'must be {n} finite numbers')
     return x
-
-
-def _valid_tool(ts: ToolState | None) -> bool:
-    """A usable reference: 3-vectors and a 3x3 rotation (|RᵀR - I| < 1e-6), all finite."""
-    if ts is None:
-        return False
-    try:
-        R = ts.rotation
-        parts = (ts.position, ts.linear_velocity, ts.angular_velocity,
-                 ts.linear_acceleration, ts.angular_acceleration)
-        if R.shape != (3, 3) or any(p.shape != (3,) for p in parts):
-            return False
-        r0, r1, r2 = R.tolist()
-        total = sum(r0) + sum(r1) + sum(r2)
-        for p in parts:
-            total += sum(p.tolist())
-        if not math.isfinite(total):
-            return False
-        err = 0.0
-        for i in range(3):
-            for j in range(i, 3):
-                c = r0[i] * r0[j] + r1[i] * r1[j] + r2[i] * r2[j]
-                err += abs(c - 1.0) if i == j else abs(c)
-        return err < 1e-6
-    except (TypeError, ValueError, AttributeError):
-        return False
 
 
 class _Capsules:
@@ -390,12 +352,16 @@ class FollowerController:
         self._self_pairs = np.asarray(follower.self_pairs, dtype=int).reshape(-1, 2)
         self._tau_max = follower.limits.effort * config.torque_limit_scale
         self._friction = np.asarray(config.friction_viscous_nm_s_per_rad, dtype=float)
-        self._tau_max_l = self._tau_max.tolist()
         self._q_lo = follower.limits.lower
         self._q_hi = follower.limits.upper
-        self._q_lo_l = self._q_lo.tolist()
-        self._q_hi_l = self._q_hi.tolist()
-        self._lam2I = (config.jacobian_damping ** 2) * np.eye(6)
+        self._lam2 = float(config.jacobian_damping ** 2)
+        # kernel buffers and packed constants (`fast_kernels`)
+        self._task = np.zeros(TASK_SIZE)
+        self._A_inv = np.zeros((6, 6))
+        self._prm = law_parameters(config)
+        self._lim = np.array([self._q_lo, self._q_hi,
+                              np.broadcast_to(self._friction, self._q_lo.shape),
+                              self._tau_max], dtype=float)
         self._distance_fn = distance_fn
         self._backend: Any = None
         self._range_cache: tuple[int, np.ndarray] | None = None
@@ -413,8 +379,9 @@ class FollowerController:
             velocity_tau_s=config.tracker_velocity_tau_s, timeout_s=config.tracker_timeout_s,
             max_extrapolation_s=config.tracker_max_extrapolation_s,
             max_speed_mps=config.tracker_max_speed_mps))
-        self._pos_filter = ProjectorFilter(config.normal_filter_tau_s)
-        self._ori_filter = ProjectorFilter(config.normal_filter_tau_s)
+        self._cprm = contact_parameters(config)
+        self._pos_filter = _FilterState()   # the ProjectorFilters of P and of P_o
+        self._ori_filter = _FilterState()
         self.reset()
 
     # -- state ----------------------------------------------------------------------------------
@@ -456,7 +423,7 @@ class FollowerController:
         return self._backend
 
     def _ranges(self, ttc_obs: list[bool], tracked: Sequence[Any], seg_a: np.ndarray,
-                seg_b: np.ndarray, body_twists: Callable[[], list] | None) -> np.ndarray:
+                seg_b: np.ndarray, body_twists: Callable[[], Any] | None) -> np.ndarray:
         """Influence distance per tracked obstacle [m]: ρ₀, or the TTC field's reach.
 
         The TTC field (5.3-5.4) is zero unless d ≤ T₀ (-ḋ) or d ≤ ttc_guard_rho0_m, and
@@ -474,15 +441,7 @@ class FollowerController:
                 cache = (key, np.full(key, cfg.rho0_m))
                 self._range_cache = cache
             return cache[1]
-        v_rob = 0.0
-        al, bl = seg_a.tolist(), seg_b.tolist()
-        for w, pa, pb in zip(body_twists(), al, bl):
-            for p in (pa, pb):
-                vx = w[0] + w[4] * p[2] - w[5] * p[1]
-                vy = w[1] + w[5] * p[0] - w[3] * p[2]
-                vz = w[2] + w[3] * p[1] - w[4] * p[0]
-                v_rob = max(v_rob, vx * vx + vy * vy + vz * vz)
-        v_rob = math.sqrt(v_rob)
+        v_rob = max_point_speed(np.asarray(body_twists(), dtype=float), seg_a, seg_b)
         out = []
         for o, ttc in zip(tracked, ttc_obs):
             if not ttc:
@@ -510,19 +469,36 @@ class FollowerController:
 
     # -- reference ------------------------------------------------------------------------------
 
-    def _desired(self, inp: ControllerInput, x: np.ndarray, xdot: np.ndarray,
-                 R: np.ndarray) -> tuple[ToolState, ToolState, bool]:
-        """(desired tracked, sync reference for the status, ramping)."""
+    def _reference(self, leader: ToolState | None) -> np.ndarray | None:
+        """Sync reference rows (leader composed with the offset) of a usable leader state.
+
+        Usable: (3,) vectors and a 3x3 rotation (Σ |RᵀR - I| < 1e-6), all finite; else None.
+        """
+        if leader is None:
+            return None
+        try:
+            rows, err = compose_offset_rows(leader, self.sync_offset)
+        except (TypeError, ValueError, AttributeError):
+            return None
+        return rows if err < 1e-6 else None
+
+    def _desired(self, inp: ControllerInput, T_ee: np.ndarray, J: np.ndarray,
+                 v: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+        """(desired tool rows tracked, sync reference rows for the status, ramping).
+
+        Rows: the packed (8, 3) tool state of `cell.core.sync_reference`.
+        """
         cfg = self.config
-        if _valid_tool(inp.leader_tool):
-            ref = compose_offset(inp.leader_tool, self.sync_offset)
+        ref = self._reference(inp.leader_tool)
+        if ref is not None:
             if not self._started or self._holding:
                 last = self._last_desired
                 if last is None:
-                    start = (x, xdot, R)
+                    start = (T_ee[:3, 3], J[:3] @ v, T_ee[:3, :3])
                 else:
-                    start = (last.position, last.linear_velocity, last.rotation)
-                self._ramp = make_ramp(inp.t_s, start[0], start[1], start[2], ref,
+                    start = (last[0], last[4], last[1:4])
+                self._ramp = make_ramp(inp.t_s, start[0], start[1], start[2],
+                                       tool_state_from_rows(ref),
                                        min_duration_s=cfg.ramp_time_s,
                                        accel_max_mps2=cfg.ramp_accel_max_mps2,
                                        angular_accel_max_radps2=cfg.ramp_angular_accel_max_radps2)
@@ -532,18 +508,22 @@ class FollowerController:
             ramping = False
             des = ref
             if self._ramp is not None:
-                des, ramping = apply_ramp(ref, self._ramp, inp.t_s)
+                des, ramping = apply_ramp_rows(ref, self._ramp, inp.t_s)
                 if not ramping:
                     self._ramp = None
             self._last_desired = des
             return des, ref, ramping
         if not self._holding:
             last = self._last_desired
-            pos, rot = (x.copy(), R.copy()) if last is None else (last.position, last.rotation)
-            self._hold = ToolState(pos, rot, _Z3, _Z3, _Z3, _Z3)
+            hold = np.zeros((8, 3))  # at rest: zero twist and acceleration
+            if last is None:
+                hold[0], hold[1:4] = T_ee[:3, 3], T_ee[:3, :3]
+            else:
+                hold[0], hold[1:4] = last[0], last[1:4]
+            self._hold = hold
             self._holding = True
             self._ramp = None
-            self._last_desired = self._hold
+            self._last_desired = hold
         return self._hold, self._hold, False
 
     # -- repulsion ------------------------------------------------------------------------------
@@ -556,17 +536,20 @@ class FollowerController:
         bodies, points, forces, groups = [], [], [], []
         min_clear = math.inf
         t = inp.t_s
-        twists: list = []
+        twists: list = []  # [array (B, 6), its rows as lists], computed once if needed
 
-        def body_twists() -> list:
-            """Spatial twists [v_O; ω] of the capsule bodies, computed once if needed."""
+        def body_twists_array() -> np.ndarray:
+            """Spatial twists [v_O; ω] (B, 6) of the capsule bodies."""
             if not twists:
-                twists.extend(((caps.support * v) @ self._data.J.T).tolist())
-            return twists
+                tw = np.empty((caps.count, 6))
+                body_twists(caps.support, v, self._data.J, tw)
+                twists.extend((tw, tw.tolist()))
+            return twists[0]
 
         def point_vel(body: int, p: list[float]) -> list[float]:
             """Velocity of a point of a follower capsule body: v_O + ω × p (world)."""
-            w = body_twists()[body]
+            body_twists_array()
+            w = twists[1][body]
             return [w[0] + w[4] * p[2] - w[5] * p[1], w[1] + w[5] * p[0] - w[3] * p[2],
                     w[2] + w[3] * p[1] - w[4] * p[0]]
 
@@ -579,7 +562,8 @@ class FollowerController:
             ttc_obs = [fields.get(o.id) == 'ttc' or (default_ttc and o.id not in fields)
                        for o in tracked]
             wide = any(ttc_obs)
-            rng = self._ranges(ttc_obs, tracked, seg_a, seg_b, body_twists if wide else None)
+            rng = self._ranges(ttc_obs, tracked, seg_a, seg_b,
+                               body_twists_array if wide else None)
             backend = self._obstacle_backend()
             near_fn = getattr(backend, 'near', None)
             pol = vol = None
@@ -688,9 +672,8 @@ class FollowerController:
                     groups.append(_LEADER)
         if not bodies:
             return None, min_clear
-        wrench = [[f[0], f[1], f[2], p[1] * f[2] - p[2] * f[1], p[2] * f[0] - p[0] * f[2],
-                   p[0] * f[1] - p[1] * f[0]] for p, f in zip(points, forces)]
-        return _Pairs(np.array(bodies), np.array(wrench), groups), min_clear
+        return _Pairs(np.array(bodies, dtype=np.int64), np.array(points), np.array(forces),
+                      np.array(groups, dtype=np.int64)), min_clear
 
     def _leader_twists(self, inp: ControllerInput, lq: np.ndarray) -> list:
         """Spatial twists of the leader's capsule bodies from leader_v ([] when unknown)."""
@@ -715,28 +698,16 @@ class FollowerController:
         v = _finite_vec('v', inp.v, nv)
         model, data = self._model, self._data
 
-        # 1. model: M, h, J, J̇q̇ and the joint Jacobians from one computeAllTerms
+        # 1. model: M, h, J, J̇ and the joint Jacobians from one computeAllTerms
         pin.computeAllTerms(model, data, q, v)
         T_ee = pin.updateFramePlacement(model, data, self._ee).homogeneous
         J = pin.getFrameJacobian(model, data, self._ee, LWA)
-        dJdq = pin.getFrameJacobianTimeVariation(model, data, self._ee, LWA) @ v
-        x = T_ee[:3, 3]
-        R = T_ee[:3, :3]
-        tw = J @ v
-        twl = tw.tolist()
-        xdot, omega = twl[:3], twl[3:]
-        A_inv = _inv(J @ J.T + self._lam2I)
-        det_j = _det(J)
+        Jdot = pin.getFrameJacobianTimeVariation(model, data, self._ee, LWA)
 
-        # 2. reference (ramped in, or held), errors
-        des, sync, ramping = self._desired(inp, x, tw[:3], R)
-        xl = x.tolist()
-        dp, dv = des.position.tolist(), des.linear_velocity.tolist()
-        e = [xl[0] - dp[0], xl[1] - dp[1], xl[2] - dp[2]]
-        de = [xdot[0] - dv[0], xdot[1] - dv[1], xdot[2] - dv[2]]
-        phi, dphi = orientation_terms(R, des.rotation, omega, des.angular_velocity.tolist(),
-                                      cfg.rpy_singularity_damping)
-        saturated = False
+        # 2. reference (ramped in, or held); J q̇, J̇ q̇, (J Jᵀ + λ² I)⁻¹, e, ė, Φ_e, Φ̇_e
+        des, sync, ramping = self._desired(inp, T_ee, J, v)
+        s, A_inv = self._task, self._A_inv
+        task_terms(J, Jdot, v, T_ee, des, self._lam2, cfg.rpy_singularity_damping, A_inv, s)
 
         # 3. repulsion pairs
         pairs = None
@@ -750,146 +721,75 @@ class FollowerController:
         # 4. contacts: W (5.33), normals, γ, β (6.47, 6.93)
         normals = _NO_NORMALS
         P = None
-        gamma = beta = W = None
+        extra = _NO_EXTRA
+        sat_c = False
         if pairs is not None:
-            W, normals, P, gamma, beta, sat_c = self._contacts(pairs, t, J, A_inv, R, e, de,
-                                                               phi, dphi)
-            saturated |= sat_c
+            extra, normals, P, sat_c = self._contacts(pairs, t, J, A_inv, T_ee, s)
         else:
             self._pos_filter.reset()
             self._ori_filter.reset()
 
-        # 5. U (6.91) with saturated feedback and τ (6.80, 6.97)
-        e_fb, s1 = sat3(e, cfg.position_error_max_m)
-        de_fb, s2 = sat3(de, cfg.velocity_error_max_mps)
-        phi_fb, s3 = sat3(phi, cfg.orientation_error_max_rad)
-        dphi_fb, s4 = sat3(dphi, cfg.angular_velocity_error_max_radps)
-        kp, kd, kpo, kdo = cfg.kp_per_s2, cfg.kd_per_s, cfg.kpo_per_s2, cfg.kdo_per_s
-        a_d = des.linear_acceleration.tolist()
-        u_p = [a_d[i] - kp * e_fb[i] - kd * de_fb[i] for i in range(3)]
-        pd = [kpo * phi_fb[i] + kdo * dphi_fb[i] for i in range(3)]
-        if gamma is not None:
-            u_p = [u_p[i] + gamma[i] for i in range(3)]
-        if beta is not None:
-            pd = [pd[i] + beta[i] for i in range(3)]
-        u_p, s5 = sat3(u_p, cfg.linear_accel_max_mps2)
-        u_o = orientation_command(R.tolist(), omega, des.angular_acceleration.tolist(), phi,
-                                  dphi, pd)
-        u_o, s6 = sat3(u_o, cfg.angular_accel_max_radps2)
-        saturated |= s1 or s2 or s3 or s4 or s5 or s6
-        U = np.array(u_p + u_o)
-        if W is not None:
-            U += W
-        qdd = J.T @ (A_inv @ (U - dJdq))
-        if cfg.joint_limit_avoidance:
-            rho = cfg.joint_limit_rho0_rad
-            ql = q.tolist()
-            if any(qi - lo < rho or hi - qi < rho
-                   for qi, lo, hi in zip(ql, self._q_lo_l, self._q_hi_l)):
-                qdd = qdd + joint_limit_repulsion(
-                    q, self._q_lo, self._q_hi, rho0_rad=rho, eta=cfg.joint_limit_eta_rad3ps2,
-                    max_radps2=cfg.joint_limit_accel_max_radps2)
-        tau = data.M @ qdd + data.nle + self._friction * v
-        fallback = False
-        if not math.isfinite(float(tau @ tau)):
-            tau = np.where(np.isfinite(data.nle), data.nle, 0.0)
-            fallback = True
-        tl = tau.tolist()
-        if any(abs(ti) > mi for ti, mi in zip(tl, self._tau_max_l)):
-            tau = np.minimum(np.maximum(tau, -self._tau_max), self._tau_max)
-            saturated = True
-
-        # status
-        sp = sync.position.tolist()
-        es = [xl[0] - sp[0], xl[1] - sp[1], xl[2] - sp[2]]
-        e_norm = math.sqrt(es[0] * es[0] + es[1] * es[1] + es[2] * es[2])
-        e_sync = np.array(es)
-        if P is None:
-            ep_norm = e_norm
-        else:
-            ep = P @ e_sync
-            ep_norm = math.sqrt(float(ep @ ep))
+        # 5. U (6.91) with saturated feedback and τ (6.80, 6.97), clipped; status numbers
+        out = np.empty(OUT_SIZE)
+        torque(J, A_inv, s, des, sync, T_ee, data.M, data.nle, q, v, extra,
+               _EYE3 if P is None else P, self._lim, self._prm, P is not None, out)
+        e_norm, ep_norm, ori_err, sat_t, fallback = out[OUT_FLAGS:].tolist()
         status = ControllerStatus(
-            desired_position=des.position, desired_rotation=des.rotation,
-            position_error=e_sync, position_error_norm_m=e_norm,
-            orientation_error_rad=rotation_angle(sync.rotation, R),
-            projected_error_norm_m=ep_norm, min_clearance_m=min_clear,
-            active_contacts=int(len(normals)), active_normals=normals, saturated=saturated,
-            solve_time_s=time.perf_counter() - t_start, det_j=det_j, holding=self._holding,
-            ramping=ramping, fallback=fallback)
-        return ControllerOutput(tau, status)
+            desired_position=des[0], desired_rotation=des[1:4],
+            position_error=out[OUT_FLAGS - 3:OUT_FLAGS], position_error_norm_m=e_norm,
+            orientation_error_rad=ori_err, projected_error_norm_m=ep_norm,
+            min_clearance_m=min_clear, active_contacts=len(normals), active_normals=normals,
+            saturated=sat_c or sat_t != 0.0, solve_time_s=time.perf_counter() - t_start,
+            det_j=float(s[TS_DET]), holding=self._holding, ramping=ramping,
+            fallback=fallback != 0.0)
+        return ControllerOutput(out[:nv], status)
 
     def _contacts(self, pairs: _Pairs, t: float, J: np.ndarray, A_inv: np.ndarray,
-                  R: np.ndarray, e: list[float], de: list[float], phi: tuple, dphi: tuple
-                  ) -> tuple:
-        """Mapped force W, contact normals, projector P, γ and β of this tick.
+                  T_ee: np.ndarray, s: np.ndarray) -> tuple:
+        """W, γ, β of this tick (packed for `fast_kernels.torque`), normals, projector P.
 
         Each contact group (an obstacle id, the leader, self) gets its own mapped force
         W_g = J⁺ᵀ Σ_{k in g} J_pkᵀ F_k (5.33); its position part is the group's normal
-        (n = W_p/|W_p| of 6.92 per group, so a corner gives two normals, 6.10).
+        (n = W_p/|W_p| of 6.92 per group, so a corner gives two normals, 6.10). End-effector
+        mode: obstacles act on the position only (6.2): W_o is dropped, which keeps the
+        repulsion's work non-negative: F·(J_p J⁻¹ [W_p; 0]) = |W_p|^2 (for points rigid
+        with the tool, wrist or camera, exactly W = [F; 0]). β (6.93): the normals
+        n_o = B⁻¹ Rᵀ W_o per group, in Φ-space; β = -γ(Φ_e, Φ̇_e) because Φ_e = f(Rᵀ R_d)
+        has the sign of x_d - x. All in `fast_kernels.contacts`.
         """
-        cfg = self.config
-        saturated = False
-        keys = sorted(set(pairs.group))
-        index = {g: i for i, g in enumerate(keys)}
-        K = len(pairs.group)
-        full = cfg.avoidance == 'full_body'
-        G = (pairs.wrench @ self._data.J) * self._caps.support[pairs.body]  # (K, nv): J_pᵀ F
-        if len(keys) > 1:
-            onehot = np.zeros((len(keys), K))
-            onehot[[index[g] for g in pairs.group], range(K)] = 1.0
-            G = onehot @ G
-        else:
-            G = G.sum(axis=0, keepdims=True)
-        Wg = G @ (A_inv @ J).T                                     # (groups, 6): J⁺ᵀ τ_g
-        if not full:
-            # End-effector mode: obstacles act on the position only (6.2). Dropping W_o
-            # keeps the repulsion's work non-negative: F·(J_p J⁻¹ [W_p; 0]) = |W_p|^2.
-            # For points rigid with the tool (wrist, camera) this is exactly W = [F; 0].
-            Wg[:, 3:] = 0.0
-        Wgl = Wg.tolist()
-        W = [sum(col) for col in zip(*Wgl)]
-        wp, s1 = sat3(W[:3], cfg.repulsion_max_mps2)
-        wo, s2 = sat3(W[3:], cfg.repulsion_angular_max_radps2)
-        saturated |= s1 or s2
-        strength = [w[0] * w[0] + w[1] * w[1] + w[2] * w[2] for w in Wgl]
-        fmin2 = cfg.contact_force_min_mps2 ** 2
-        act = sorted((k for k in range(len(keys)) if strength[k] > fmin2),
-                     key=lambda k: -strength[k])
-        normals, P, gamma, beta = _NO_NORMALS, None, None, None
-        if act:
-            basis = constrained_basis_rows([Wgl[k][:3] for k in act],
-                                           cfg.contact_merge_angle_rad)
-            normals = np.array(basis)
-            Pl = free_projector_rows(basis)
-            P = np.array(Pl)
-            dP, ddP = self._pos_filter.update_rows(t, Pl, (tuple(keys[k] for k in act),
-                                                           len(basis)))
-            if cfg.gamma_mode != 'off':
-                g = gamma_rows(Pl, dP, ddP, e, de, cfg.kd_per_s, cfg.gamma_mode)
-                gamma, s3 = sat3(g, cfg.gamma_max_mps2)
-                saturated |= s3
-        else:
-            self._pos_filter.reset()
-        if full and cfg.gamma_mode != 'off':
-            # β (6.93): normals n_o = B⁻¹ Rᵀ W_o per group, in Φ-space; β = -γ(Φ_e, Φ̇_e)
-            # because Φ_e = f(Rᵀ R_d) has the sign of x_d - x.
-            Rl = R.tolist()
-            Binv = rate_inverse_rows(phi[0], phi[1], cfg.rpy_singularity_damping)
-            Fo = [matvec3(Binv, matvec3_t(Rl, w[3:])) for w in Wgl]
-            o_strength = [f[0] * f[0] + f[1] * f[1] + f[2] * f[2] for f in Fo]
-            o_act = sorted((k for k in range(len(keys)) if o_strength[k] > fmin2),
-                           key=lambda k: -o_strength[k])
-            if o_act:
-                o_basis = constrained_basis_rows([Fo[k] for k in o_act],
-                                                 cfg.contact_merge_angle_rad)
-                Po = free_projector_rows(o_basis)
-                dPo, ddPo = self._ori_filter.update_rows(
-                    t, Po, (tuple(keys[k] for k in o_act), len(o_basis)))
-                b = gamma_rows(Po, dPo, ddPo, list(phi), list(dphi), cfg.kdo_per_s,
-                               cfg.gamma_mode)
-                beta, s4 = sat3([-b[0], -b[1], -b[2]], cfg.gamma_max_mps2)
-                saturated |= s4
-            else:
-                self._ori_filter.reset()
-        return np.array(wp + wo), normals, P, gamma, beta, saturated
+        pos, ori = self._pos_filter, self._ori_filter
+        n = len(pairs.group)
+        pos.fit(n)
+        ori.fit(n)
+        out = np.empty(CONTACT_OUT_SIZE)
+        normals = np.empty((3, 3))
+        active = contacts(pairs.body, pairs.points, pairs.forces, pairs.group, self._data.J,
+                          self._caps.support, A_inv, J, T_ee, s, self._cprm, pos.x, pos.key,
+                          ori.x, ori.key, t, out, normals)
+        if not active:
+            pos.reset()
+            return out[:CO_SAT], _NO_NORMALS, None, out[CO_SAT] != 0.0
+        nb = int(out[CO_NB])
+        return out[:CO_SAT], normals[:nb], out[CO_P:CO_P + 9].reshape(3, 3), out[CO_SAT] != 0.0
+
+
+class _FilterState:
+    """A `projection.ProjectorFilter` as arrays for `fast_kernels.contacts`.
+
+    x: t, P, Ṗ, P̈ (row-major); key: valid, basis size, count, the active group keys.
+    """
+
+    def __init__(self) -> None:
+        self.x = np.zeros(FILTER_SIZE)
+        self.key = np.zeros(16, dtype=np.int64)
+
+    def reset(self) -> None:
+        """Forget the history."""
+        self.key[0] = 0
+
+    def fit(self, n_groups: int) -> None:
+        """Room for a key of n_groups groups (the history is kept)."""
+        if self.key.shape[0] < n_groups + 3:
+            key = np.zeros(2 * n_groups + 3, dtype=np.int64)
+            key[:self.key.shape[0]] = self.key
+            self.key = key

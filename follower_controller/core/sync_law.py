@@ -25,8 +25,8 @@ from typing import NamedTuple
 import numpy as np
 import pinocchio as pin
 
-from cell.core.sync_reference import ToolState
-from follower_controller.core.repulsion import cross3
+from cell.core.sync_reference import tool_state_from_rows, tool_state_rows, ToolState
+from follower_controller.core.fast_kernels import ramp_rows
 
 _EYE6 = np.eye(6)
 # Extrema of the quintic blend on [0, 1]: max |H0''| = 10/sqrt(3), max |H1''|.
@@ -327,20 +327,27 @@ def make_ramp(t0_s: float, position: np.ndarray, velocity: np.ndarray, rotation:
     return RampOffset(float(t0_s), T, dp0, dv0, np.asarray(xi0, float))
 
 
-def apply_ramp(ref: ToolState, ramp: RampOffset, t_s: float) -> tuple[ToolState, bool]:
-    """The ramped desired tool state at t_s and whether the ramp is still running."""
+def apply_ramp_rows(ref: np.ndarray, ramp: RampOffset, t_s: float
+                    ) -> tuple[np.ndarray, bool]:
+    """`apply_ramp` on packed tool rows (`cell.core.sync_reference`): (rows, running).
+
+    The ramped rows are fresh; past the ramp the reference rows themselves come back.
+    """
     T = ramp.duration_s
     u = (t_s - ramp.t0_s) / T
     if u >= 1.0:
         return ref, False
-    u = max(u, 0.0)
-    h0, h0d, h0dd, h1, h1d, h1dd = _quintic(u)
-    position = ref.position + h0 * ramp.dp0 + (T * h1) * ramp.dv0
-    velocity = ref.linear_velocity + (h0d / T) * ramp.dp0 + h1d * ramp.dv0
-    accel = ref.linear_acceleration + (h0dd / (T * T)) * ramp.dp0 + (h1dd / T) * ramp.dv0
-    axis_w = ref.rotation @ ramp.xi0
-    rotation = ref.rotation @ pin.exp3(h0 * ramp.xi0)
-    omega = ref.angular_velocity + (h0d / T) * axis_w
-    alpha = (ref.angular_acceleration + (h0dd / (T * T)) * axis_w
-             + (h0d / T) * cross3(ref.angular_velocity, axis_w))
-    return ToolState(position, rotation, velocity, omega, accel, alpha), True
+    out = np.empty((8, 3))
+    ramp_rows(ref, ramp.dp0, ramp.dv0, ramp.xi0, T, max(u, 0.0), out)
+    return out, True
+
+
+def apply_ramp(ref: ToolState, ramp: RampOffset, t_s: float) -> tuple[ToolState, bool]:
+    """The ramped desired tool state at t_s and whether the ramp is still running.
+
+    u = (t - t0)/T clipped at 0; p = p_ref + δ0 H0 + T δ̇0 H1, v = v_ref + δ0 H0'/T + δ̇0 H1',
+    a = a_ref + δ0 H0''/T² + δ̇0 H1''/T, R = R_ref Exp(H0 ξ0), ω = ω_ref + (H0'/T) R_ref ξ0,
+    α = α_ref + (H0''/T²) R_ref ξ0 + (H0'/T) ω_ref × R_ref ξ0 (`fast_kernels.ramp_rows`).
+    """
+    rows, running = apply_ramp_rows(tool_state_rows(ref), ramp, t_s)
+    return (tool_state_from_rows(rows) if running else ref), running

@@ -19,6 +19,7 @@ import numpy as np
 import pinocchio as pin
 
 from cell.core.observation import ObstacleObservation
+from follower_controller.core.fast_kernels import extrapolate
 from follower_controller.core.repulsion import cross3
 
 
@@ -66,7 +67,7 @@ class TrackerConfig:
 
 
 class _Track:
-    __slots__ = ('shape', 'T', 'p', 'R', 'stamp', 'v', 'w', 'n', 'moving', 'turning', 'dT')
+    __slots__ = ('shape', 'T', 'p', 'R', 'stamp', 'v', 'w', 'n', 'moving', 'turning')
 
     def __init__(self, shape: Any, T: np.ndarray, stamp: float) -> None:
         self.shape = shape
@@ -78,7 +79,6 @@ class _Track:
         self.w = np.zeros(3)
         self.n = 1
         self.moving = self.turning = False
-        self.dT = np.zeros((4, 4))
 
 
 def _clip3(x: list[float], limit: float) -> list[float]:
@@ -98,11 +98,13 @@ class ObstacleTracker:
         self._tracks: dict[int, _Track] = {}
         self._cache_t: float | None = None
         self._cache: list[TrackedObstacle] = []
+        self._stack: tuple | None = None   # the tracks as arrays for `predict` (None: stale)
 
     def reset(self) -> None:
         """Forget every obstacle."""
         self._tracks.clear()
         self._cache_t = None
+        self._stack = None
 
     def __len__(self) -> int:
         return len(self._tracks)
@@ -157,33 +159,45 @@ class ObstacleTracker:
             tr.n += 1
             tr.turning = w[0] != 0.0 or w[1] != 0.0 or w[2] != 0.0
             tr.moving = tr.turning or v[0] != 0.0 or v[1] != 0.0 or v[2] != 0.0
-            tr.dT = np.array([[0.0, 0.0, 0.0, v[0]], [0.0, 0.0, 0.0, v[1]],
-                              [0.0, 0.0, 0.0, v[2]], [0.0, 0.0, 0.0, 0.0]])
         self._cache_t = None
+        self._stack = None
+
+    def _stacked(self) -> tuple:
+        """(ids, shapes, poses, v, ω, stamps, motion, v rows, ω rows, stamps, oldest stamp)."""
+        if self._stack is None:
+            trs = list(self._tracks.values())
+            n = len(trs)
+            stamps = [tr.stamp for tr in trs]
+            self._stack = (
+                list(self._tracks), [tr.shape for tr in trs],
+                np.array([tr.T for tr in trs], dtype=float).reshape(n, 4, 4),
+                np.array([tr.v for tr in trs], dtype=float).reshape(n, 3),
+                np.array([tr.w for tr in trs], dtype=float).reshape(n, 3),
+                np.array(stamps, dtype=float),
+                np.array([2 if tr.turning else int(tr.moving) for tr in trs], dtype=np.int64),
+                [tr.v for tr in trs], [tr.w for tr in trs], stamps, min(stamps, default=0.0))
+        return self._stack
 
     def predict(self, now_s: float) -> list[TrackedObstacle]:
-        """Obstacles extrapolated to now_s; forgets those unseen for timeout_s."""
+        """Obstacles extrapolated to now_s; forgets those unseen for timeout_s.
+
+        Constant velocity from the capture stamp: p + h v, and R ← Exp(h ω) R for a turning
+        obstacle, h = clip(now - stamp, 0, max_extrapolation_s) (`fast_kernels.extrapolate`).
+        """
         if self._cache_t == now_s:
             return self._cache
         cfg = self.config
-        out = []
-        for oid in list(self._tracks):
-            tr = self._tracks[oid]
-            age = now_s - tr.stamp
-            if age > cfg.timeout_s:
+        st = self._stacked()
+        if st[0] and now_s - st[10] > cfg.timeout_s:
+            for oid in [o for o, tr in self._tracks.items() if now_s - tr.stamp > cfg.timeout_s]:
                 del self._tracks[oid]
-                continue
-            h = min(max(age, 0.0), cfg.max_extrapolation_s)
-            if h > 0.0 and tr.moving:
-                if tr.turning:
-                    T = tr.T.copy()
-                    T[:3, 3] += h * tr.v
-                    T[:3, :3] = pin.exp3(h * tr.w) @ tr.R
-                else:
-                    T = tr.T + h * tr.dT  # dT: v in the translation column, zeros elsewhere
-            else:
-                T = tr.T     # shared, read-only: static obstacles cost nothing per tick
-            out.append(TrackedObstacle(oid, tr.shape, T, tr.v, tr.w, tr.stamp, age))
+            self._stack = None
+            st = self._stacked()
+        ids, shapes, T, v, w, stamp, motion, vs, ws, stamps, _ = st
+        poses = np.empty_like(T)
+        age = np.empty(len(ids))
+        extrapolate(T, v, w, stamp, motion, now_s, cfg.max_extrapolation_s, poses, age)
+        out = list(map(TrackedObstacle, ids, shapes, poses, vs, ws, stamps, age.tolist()))
         self._cache_t = now_s
         self._cache = out
         return out

@@ -1,0 +1,316 @@
+"""The compiled kernels (`fast_kernels`, `sync_reference`) against the Python formulas.
+
+Each kernel is compared, on random inputs, with the Python implementation it replaced
+(sync_law, projection, repulsion, numpy), to round-off.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from cell.core.sync_reference import compose_offset, compose_offset_rows, ToolState
+from follower_controller.core import fast_kernels as fk
+from follower_controller.core import sync_law as sl
+from follower_controller.core.config import ControllerConfig
+from follower_controller.core.projection import (
+    constrained_basis_rows, free_projector_rows, gamma_rows, ProjectorFilter)
+from follower_controller.core.repulsion import cross3, joint_limit_repulsion
+from follower_controller.core.sync_law import sat3
+
+RTOL = 1e-12
+
+
+def _close(a, b, tol=RTOL):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    np.testing.assert_allclose(a, b, rtol=tol, atol=tol * max(1.0, float(np.abs(b).max())))
+
+
+def _rot(rng) -> np.ndarray:
+    return pin.exp3(rng.normal(size=3) * rng.uniform(0.0, 3.0))
+
+
+def _tool(rng) -> ToolState:
+    return ToolState(rng.normal(size=3), _rot(rng), *(rng.normal(size=(4, 3))))
+
+
+def test_exp3_matches_pinocchio():
+    rng = np.random.default_rng(1)
+    for scale in (3.0, 1.0, 1e-3, 1e-5, 1e-9, 0.0):
+        for _ in range(20):
+            v = rng.normal(size=3) * scale
+            _close(fk.exp3(*v), pin.exp3(v), 1e-14)
+
+
+def test_compose_offset_matches_the_formulas():
+    rng = np.random.default_rng(2)
+    for _ in range(50):
+        ld = _tool(rng)
+        off = np.eye(4)
+        off[:3, :3], off[:3, 3] = _rot(rng), rng.normal(size=3)
+        r_w = ld.rotation @ off[:3, 3]
+        w, al = ld.angular_velocity, ld.angular_acceleration
+        wxr = cross3(w, r_w)
+        ref = (ld.position + r_w, ld.rotation @ off[:3, :3], ld.linear_velocity + wxr, w,
+               ld.linear_acceleration + cross3(al, r_w) + cross3(w, wxr), al)
+        for got, want in zip(compose_offset(ld, off), ref):
+            _close(got, want)
+        assert compose_offset_rows(ld, off)[1] < 1e-12
+    bad = ToolState(np.zeros(3), np.diag([1.0, 1.0, 1.1]), *np.zeros((4, 3)))
+    assert compose_offset_rows(bad, np.eye(4))[1] == pytest.approx(0.21)
+    nan = ToolState(np.array([0.0, math.nan, 0.0]), np.eye(3), *np.zeros((4, 3)))
+    assert compose_offset_rows(nan, np.eye(4))[1] == math.inf
+    as_int = ToolState(np.zeros(3, int), np.eye(3, dtype=int), *np.zeros((4, 3), int))
+    assert compose_offset(as_int, np.eye(4)).position.tolist() == [0.0, 0.0, 0.0]
+
+
+def _ramp_reference(ref: ToolState, ramp: sl.RampOffset, t_s: float) -> ToolState:
+    """The numpy implementation `fast_kernels.ramp_rows` replaced."""
+    T = ramp.duration_s
+    u = max((t_s - ramp.t0_s) / T, 0.0)
+    h0, h0d, h0dd, h1, h1d, h1dd = sl._quintic(u)
+    axis_w = ref.rotation @ ramp.xi0
+    return ToolState(
+        ref.position + h0 * ramp.dp0 + (T * h1) * ramp.dv0,
+        ref.rotation @ pin.exp3(h0 * ramp.xi0),
+        ref.linear_velocity + (h0d / T) * ramp.dp0 + h1d * ramp.dv0,
+        ref.angular_velocity + (h0d / T) * axis_w,
+        ref.linear_acceleration + (h0dd / (T * T)) * ramp.dp0 + (h1dd / T) * ramp.dv0,
+        ref.angular_acceleration + (h0dd / (T * T)) * axis_w
+        + (h0d / T) * cross3(ref.angular_velocity, axis_w))
+
+
+def test_ramp_matches_the_formulas():
+    rng = np.random.default_rng(3)
+    for _ in range(30):
+        ref = _tool(rng)
+        ramp = sl.make_ramp(0.0, rng.normal(size=3), rng.normal(size=3), _rot(rng), ref,
+                            min_duration_s=0.3, accel_max_mps2=5.0,
+                            angular_accel_max_radps2=5.0)
+        for t in (-0.1, 0.0, 0.01, 0.5 * ramp.duration_s, 0.999 * ramp.duration_s):
+            got, running = sl.apply_ramp(ref, ramp, t)
+            assert running
+            for g, w in zip(got, _ramp_reference(ref, ramp, t)):
+                _close(g, w)
+        assert sl.apply_ramp(ref, ramp, ramp.duration_s) == (ref, False)
+
+
+def _task_state(rng):
+    J = rng.normal(size=(6, 6))
+    Jd = rng.normal(size=(6, 6))
+    v = rng.normal(size=6)
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = _rot(rng), rng.normal(size=3)
+    des = np.empty((8, 3))
+    des[0], des[1:4], des[4:] = rng.normal(size=3), _rot(rng), rng.normal(size=(4, 3))
+    return J, Jd, v, T, des
+
+
+def test_task_terms_match_numpy_and_sync_law():
+    rng = np.random.default_rng(4)
+    lam2, damping = 1e-6, 0.03
+    for _ in range(50):
+        J, Jd, v, T, des = _task_state(rng)
+        A_inv, s = np.empty((6, 6)), np.empty(fk.TASK_SIZE)
+        fk.task_terms(J, Jd, v, T, des, lam2, damping, A_inv, s)
+        tw = J @ v
+        _close(A_inv, np.linalg.inv(J @ J.T + lam2 * np.eye(6)), 1e-10)
+        _close(s[fk.TS_TWIST:fk.TS_TWIST + 6], tw)
+        _close(s[fk.TS_DJDQ:fk.TS_DJDQ + 6], Jd @ v)
+        _close(s[fk.TS_E:fk.TS_E + 3], T[:3, 3] - des[0])
+        _close(s[fk.TS_DE:fk.TS_DE + 3], tw[:3] - des[4])
+        phi, dphi = sl.orientation_terms(T[:3, :3], des[1:4], tw[3:].tolist(),
+                                         des[5].tolist(), damping)
+        _close(s[fk.TS_PHI:fk.TS_PHI + 3], phi)
+        _close(s[fk.TS_DPHI:fk.TS_DPHI + 3], dphi, 1e-10)
+        assert s[fk.TS_DET] == pytest.approx(np.linalg.det(J), rel=1e-10)
+
+
+def _torque_reference(cfg, J, A_inv, s, des, sync, T, M, nle, q, v, extra, P, lim):
+    """The Python/numpy step tail `fast_kernels.torque` replaced."""
+    e, de = s[fk.TS_E:fk.TS_E + 3].tolist(), s[fk.TS_DE:fk.TS_DE + 3].tolist()
+    phi = tuple(s[fk.TS_PHI:fk.TS_PHI + 3].tolist())
+    dphi = tuple(s[fk.TS_DPHI:fk.TS_DPHI + 3].tolist())
+    omega = s[fk.TS_TWIST + 3:fk.TS_TWIST + 6].tolist()
+    e_fb, s1 = sat3(e, cfg.position_error_max_m)
+    de_fb, s2 = sat3(de, cfg.velocity_error_max_mps)
+    phi_fb, s3 = sat3(list(phi), cfg.orientation_error_max_rad)
+    dphi_fb, s4 = sat3(list(dphi), cfg.angular_velocity_error_max_radps)
+    a_d = des[6].tolist()
+    u_p = [a_d[i] - cfg.kp_per_s2 * e_fb[i] - cfg.kd_per_s * de_fb[i] + extra[6 + i]
+           for i in range(3)]
+    pd = [cfg.kpo_per_s2 * phi_fb[i] + cfg.kdo_per_s * dphi_fb[i] + extra[9 + i]
+          for i in range(3)]
+    u_p, s5 = sat3(u_p, cfg.linear_accel_max_mps2)
+    u_o = sl.orientation_command(T[:3, :3].tolist(), omega, des[7].tolist(), phi, dphi, pd)
+    u_o, s6 = sat3(u_o, cfg.angular_accel_max_radps2)
+    U = np.array(u_p + u_o) + extra[:6]
+    qdd = J.T @ (A_inv @ (U - s[fk.TS_DJDQ:fk.TS_DJDQ + 6]))
+    qdd = qdd + joint_limit_repulsion(q, lim[0], lim[1], rho0_rad=cfg.joint_limit_rho0_rad,
+                                      eta=cfg.joint_limit_eta_rad3ps2,
+                                      max_radps2=cfg.joint_limit_accel_max_radps2)
+    tau = M @ qdd + nle + lim[2] * v
+    clipped = np.minimum(np.maximum(tau, -lim[3]), lim[3])
+    e_sync = T[:3, 3] - sync[0]
+    return (clipped, e_sync, np.linalg.norm(e_sync), np.linalg.norm(P @ e_sync),
+            sl.rotation_angle(sync[1:4], T[:3, :3]),
+            any([s1, s2, s3, s4, s5, s6]) or bool(np.any(clipped != tau)))
+
+
+def test_torque_matches_sync_law():
+    rng = np.random.default_rng(5)
+    cfg = ControllerConfig()
+    prm = fk.law_parameters(cfg)
+    for k in range(60):
+        J, Jd, v, T, des = _task_state(rng)
+        A_inv, s = np.empty((6, 6)), np.empty(fk.TASK_SIZE)
+        fk.task_terms(J, Jd, v, T, des, 1e-6, 0.03, A_inv, s)
+        s[fk.TS_E:fk.TS_E + 12] *= rng.uniform(0.01, 2.0)   # saturated or not
+        sync = des.copy()
+        sync[0] += rng.normal(size=3) * 0.1
+        Mq = rng.normal(size=(6, 6))
+        M = Mq @ Mq.T + np.eye(6)
+        nle, q = rng.normal(size=6), rng.uniform(-3.0, 3.0, size=6)
+        lim = np.array([np.full(6, -3.1), np.full(6, 3.1), rng.uniform(0, 4, 6),
+                        np.full(6, 1e9 if k % 2 else 50.0)])
+        extra = rng.normal(size=12) if k % 3 else np.zeros(12)
+        n = rng.normal(size=3)
+        P = np.eye(3) - np.outer(n, n) / (n @ n)
+        out = np.empty(fk.OUT_SIZE)
+        fk.torque(J, A_inv, s, des, sync, T, M, nle, q, v, extra, P, lim, prm, True, out)
+        tau, e_sync, e_n, ep_n, ang, sat = _torque_reference(cfg, J, A_inv, s, des, sync, T,
+                                                             M, nle, q, v, extra, P, lim)
+        _close(out[:6], tau, 1e-11)
+        _close(out[6:9], e_sync)
+        f = out[fk.OUT_FLAGS:]
+        assert f[0] == pytest.approx(e_n, rel=1e-12)
+        assert f[1] == pytest.approx(ep_n, rel=1e-12)
+        assert f[2] == pytest.approx(ang, rel=1e-12, abs=1e-14)
+        assert bool(f[3]) == sat and f[4] == 0.0
+    nle[0] = math.nan
+    M[0, 0] = math.inf
+    fk.torque(J, A_inv, s, des, sync, T, M, nle, q, v, extra, P, lim, prm, False, out)
+    assert out[fk.OUT_FLAGS + 4] == 1.0 and out[0] == 0.0
+    _close(out[1:6], np.clip(nle[1:], -lim[3, 1:], lim[3, 1:]))
+
+
+def _contacts_reference(cfg, body, points, forces, group, Jw, support, A_inv, J, T, s, t,
+                        pos: ProjectorFilter, ori: ProjectorFilter):
+    """The Python `_contacts` that `fast_kernels.contacts` replaced."""
+    full = cfg.avoidance == 'full_body'
+    keys = sorted(set(group.tolist()))
+    wr = np.concatenate((forces, np.cross(points, forces)), axis=1)
+    G = (wr @ Jw) * support[body]
+    onehot = np.zeros((len(keys), len(body)))
+    onehot[[keys.index(g) for g in group.tolist()], range(len(body))] = 1.0
+    Wg = (onehot @ G) @ (A_inv @ J).T
+    if not full:
+        Wg[:, 3:] = 0.0
+    Wgl = Wg.tolist()
+    e, de, phi, dphi = (s[fk.TS_E + 3 * i:fk.TS_E + 3 * i + 3].tolist() for i in range(4))
+    W = [sum(col) for col in zip(*Wgl)]
+    wp, _ = sat3(W[:3], cfg.repulsion_max_mps2)
+    wo, _ = sat3(W[3:], cfg.repulsion_angular_max_radps2)
+    strength = [w[0] ** 2 + w[1] ** 2 + w[2] ** 2 for w in Wgl]
+    fmin2 = cfg.contact_force_min_mps2 ** 2
+    act = sorted((k for k in range(len(keys)) if strength[k] > fmin2),
+                 key=lambda k: -strength[k])
+    gamma, beta, P, nb = [0.0] * 3, [0.0] * 3, None, 0
+    if act:
+        basis = constrained_basis_rows([Wgl[k][:3] for k in act], cfg.contact_merge_angle_rad)
+        nb = len(basis)
+        P = free_projector_rows(basis)
+        dP, ddP = pos.update_rows(t, P, (tuple(keys[k] for k in act), nb))
+        gamma, _ = sat3(gamma_rows(P, dP, ddP, e, de, cfg.kd_per_s, cfg.gamma_mode),
+                        cfg.gamma_max_mps2)
+    else:
+        pos.reset()
+    if full:
+        Binv = sl.rate_inverse_rows(phi[0], phi[1], cfg.rpy_singularity_damping)
+        Rl = T[:3, :3].tolist()
+        Fo = [sl.matvec3(Binv, sl.matvec3_t(Rl, w[3:])) for w in Wgl]
+        o_s = [f[0] ** 2 + f[1] ** 2 + f[2] ** 2 for f in Fo]
+        o_act = sorted((k for k in range(len(keys)) if o_s[k] > fmin2), key=lambda k: -o_s[k])
+        if o_act:
+            ob = constrained_basis_rows([Fo[k] for k in o_act], cfg.contact_merge_angle_rad)
+            Po = free_projector_rows(ob)
+            dPo, ddPo = ori.update_rows(t, Po, (tuple(keys[k] for k in o_act), len(ob)))
+            b = gamma_rows(Po, dPo, ddPo, phi, dphi, cfg.kdo_per_s, cfg.gamma_mode)
+            beta, _ = sat3([-b[0], -b[1], -b[2]], cfg.gamma_max_mps2)
+        else:
+            ori.reset()
+    return np.array(wp + wo + gamma + beta), P, nb
+
+
+@pytest.mark.parametrize('avoidance', ['full_body', 'end_effector'])
+@pytest.mark.parametrize('gamma_mode', ['velocity', 'full'])
+def test_contacts_match_the_python_contacts(avoidance, gamma_mode):
+    rng = np.random.default_rng(6)
+    cfg = ControllerConfig(avoidance=avoidance, gamma_mode=gamma_mode)
+    cp = fk.contact_parameters(cfg)
+    support = np.tril(np.ones((6, 6)))
+    pos, ori = ProjectorFilter(cfg.normal_filter_tau_s), ProjectorFilter(cfg.normal_filter_tau_s)
+    fpos, fori = np.zeros(fk.FILTER_SIZE), np.zeros(fk.FILTER_SIZE)
+    kpos, kori = np.zeros(40, np.int64), np.zeros(40, np.int64)
+    J, Jd, v, T, des = _task_state(rng)
+    Jw = rng.normal(size=(6, 6))
+    body0 = rng.integers(0, 6, size=4)
+    for tick in range(80):
+        t = tick * 1e-3
+        J = J + 1e-3 * rng.normal(size=(6, 6))
+        A_inv, s = np.empty((6, 6)), np.empty(fk.TASK_SIZE)
+        fk.task_terms(J, Jd, v, T, des, 1e-6, cfg.rpy_singularity_damping, A_inv, s)
+        K = 4 if tick < 40 else int(rng.integers(1, 6))
+        body = body0 if K == 4 else rng.integers(0, 6, size=K)
+        points = rng.normal(size=(K, 3))
+        forces = rng.normal(size=(K, 3)) * (0.5 if tick % 7 else 1e-4)
+        group = np.array([3, -1, 3, 7][:K] + [-2] * max(0, K - 4), dtype=np.int64)
+        out, normals = np.empty(fk.CONTACT_OUT_SIZE), np.empty((3, 3))
+        active = fk.contacts(body, points, forces, group, Jw, support, A_inv, J, T, s, cp,
+                             fpos, kpos, fori, kori, t, out, normals)
+        if not active:
+            kpos[0] = 0
+        ref, P, nb = _contacts_reference(cfg, body, points, forces, group, Jw, support, A_inv,
+                                         J, T, s, t, pos, ori)
+        _close(out[:fk.CO_SAT], ref, 1e-9)
+        assert bool(active) == (P is not None) and int(out[fk.CO_NB]) == nb
+        if P is not None:
+            _close(out[fk.CO_P:fk.CO_P + 9], np.ravel(P), 1e-10)
+
+
+def test_extrapolate_matches_the_tracker_formulas():
+    rng = np.random.default_rng(7)
+    n = 6
+    T = np.tile(np.eye(4), (n, 1, 1))
+    for i in range(n):
+        T[i, :3, :3], T[i, :3, 3] = _rot(rng), rng.normal(size=3)
+    v, w = rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
+    stamp = rng.uniform(0.0, 0.3, size=n)
+    motion = np.array([0, 1, 2, 2, 1, 0], dtype=np.int64)
+    out, age = np.empty_like(T), np.empty(n)
+    fk.extrapolate(T, v, w, stamp, motion, 0.2, 0.15, out, age)
+    for i in range(n):
+        h = min(max(0.2 - stamp[i], 0.0), 0.15)
+        want = T[i].copy()
+        if h > 0.0 and motion[i]:
+            want[:3, 3] += h * v[i]
+            if motion[i] == 2:
+                want[:3, :3] = pin.exp3(h * w[i]) @ T[i, :3, :3]
+        _close(out[i], want)
+        assert age[i] == 0.2 - stamp[i]
+
+
+def test_body_twists_and_point_speed():
+    rng = np.random.default_rng(8)
+    support = np.tril(np.ones((6, 6)))
+    v, Jw = rng.normal(size=6), rng.normal(size=(6, 6))
+    tw = np.empty((6, 6))
+    fk.body_twists(support, v, Jw, tw)
+    _close(tw, (support * v) @ Jw.T)
+    a, b = rng.normal(size=(6, 3)), rng.normal(size=(6, 3))
+    speeds = [np.linalg.norm(tw[s, :3] + np.cross(tw[s, 3:], p))
+              for s in range(6) for p in (a[s], b[s])]
+    assert fk.max_point_speed(tw, a, b) == pytest.approx(max(speeds), rel=1e-12)
