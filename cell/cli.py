@@ -83,6 +83,14 @@ def _cmd_scenarios(_args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_warmup(_args: argparse.Namespace) -> int:
+    """Compile or load every numba kernel (cell.warmup)."""
+    from cell.warmup import warm
+
+    print(f'cell warmup: kernels ready in {warm():.1f} s')
+    return 0
+
+
 def _yaml_value(text: str) -> object:
     """A --set value: YAML scalars, but only true/false are booleans (not on/off/yes/no)."""
     import yaml
@@ -123,6 +131,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_report)
     p = sub.add_parser('scenarios', help='list the scenarios')
     p.set_defaults(func=_cmd_scenarios)
+    p = sub.add_parser('warmup', help='compile (or load) the numba kernels once')
+    p.set_defaults(func=_cmd_warmup)
     from cell.runner import add_run_parser
     add_run_parser(sub)
     p = sub.add_parser('main', help="the README's main job: `cell run` of a scenario")

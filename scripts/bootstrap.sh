@@ -19,5 +19,7 @@ echo "bootstrap: creating/refreshing $VENV (pinned versions from PyPI)" >&2
   -r requirements.txt -c constraints.txt
 "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
 "$VENV/bin/python" -c 'import rclpy, pinocchio, coal, rosbags, mcap' >/dev/null
+# compile the numba kernels once (~40 s) so that nodes starting together only load them
+"$VENV/bin/cell" warmup >&2
 echo "$want" > "$STAMP"
 echo "bootstrap: done" >&2
