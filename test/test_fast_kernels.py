@@ -314,3 +314,159 @@ def test_body_twists_and_point_speed():
     speeds = [np.linalg.norm(tw[s, :3] + np.cross(tw[s, 3:], p))
               for s in range(6) for p in (a[s], b[s])]
     assert fk.max_point_speed(tw, a, b) == pytest.approx(max(speeds), rel=1e-12)
+
+
+# -- capsule axes and the leader/self capsule pairs -----------------------------------------
+
+
+@pytest.fixture(scope='module')
+def arms():
+    from cell.core.cell_config import load_cell_config
+    from cell.core.robot import load_robot
+    cc = load_cell_config()
+    return load_robot(cc.follower), load_robot(cc.leader)
+
+
+def test_capsule_axes_match_pinocchio(arms):
+    from follower_controller.core.controller import _Capsules
+    rng = np.random.default_rng(9)
+    for robot in arms:
+        caps = _Capsules(robot)
+        assert caps.chain is not None
+        data = robot.model.createData()
+        for _ in range(100):
+            q = rng.uniform(-math.pi, math.pi, robot.nq)
+            pin.forwardKinematics(robot.model, data, q)
+            a, b = caps.axes(data, q)
+            a0, b0 = caps.axes(data)   # from Pinocchio's placements
+            np.testing.assert_allclose(a, a0, rtol=0.0, atol=1e-12)
+            np.testing.assert_allclose(b, b0, rtol=0.0, atol=1e-12)
+            seg = robot.segments(q)
+            np.testing.assert_allclose(a, seg.a, rtol=0.0, atol=1e-12)
+            np.testing.assert_allclose(b, seg.b, rtol=0.0, atol=1e-12)
+            a1, b1 = caps.axes_at(q)
+            np.testing.assert_array_equal(a1, a)
+
+
+class _CoalArmScene:
+    """The coal oracle of `controller._ArmScene`: both arms in one Pinocchio model,
+    ``coal.Capsule`` pairs, one ``pin.computeDistances`` (the implementation it replaced)."""
+
+    def __init__(self, follower, caps, leader, lcaps, self_pairs):
+        import coal
+        from follower_controller.core.distance import capsule_placement
+        m = pin.Model(leader.model)
+        for i in range(1, m.njoints):
+            m.names[i] = 'leader/' + m.names[i]
+        for f in m.frames:
+            f.name = 'leader/' + f.name
+        self.model = pin.appendModel(follower.model, m, 0, pin.SE3.Identity())
+        self.data = self.model.createData()
+        self.nq_f = follower.nq
+        gm = pin.GeometryModel()
+        ids = []
+        for c, off in ((caps, 0), (lcaps, follower.model.njoints - 1)):
+            ids.append([])
+            for k in range(c.count):
+                pl, length = capsule_placement(c.pab[k, :3, 0], c.pab[k, :3, 1])
+                ids[-1].append(gm.addGeometryObject(pin.GeometryObject(
+                    f'g{off}_{k}', c.joint[k] + off, pl,
+                    coal.Capsule(float(c.radius[k]), length))))
+        self.pairs = []
+        for i in range(caps.count):
+            for j in range(lcaps.count):
+                gm.addCollisionPair(pin.CollisionPair(ids[0][i], ids[1][j]))
+                self.pairs.append((-1, i, j, caps.radius[i], lcaps.radius[j]))
+        for i, j in self_pairs.tolist():
+            gm.addCollisionPair(pin.CollisionPair(ids[0][i], ids[0][j]))
+            self.pairs.append((-2, i, j, caps.radius[i], caps.radius[j]))
+        self.gm, self.gd = gm, pin.GeometryData(gm)
+        for req in self.gd.distanceRequests:
+            req.enable_signed_distance = True
+
+    def update(self, q, lq):
+        """[(kind, i, j, d, point_i, point_j, normal)] of every pair."""
+        qc = np.concatenate((q, lq))
+        pin.forwardKinematics(self.model, self.data, qc)
+        pin.updateGeometryPlacements(self.model, self.data, self.gm, self.gd)
+        pin.computeDistances(self.gm, self.gd)
+        out = []
+        for (kind, i, j, ri, rj), res in zip(self.pairs, self.gd.distanceResults):
+            p1, p2 = res.getNearestPoint1(), res.getNearestPoint2()
+            d = res.min_distance
+            w = p1 - p2
+            if d > 1e-9 and np.linalg.norm(w) > 1e-12:
+                n = w / np.linalg.norm(w)
+            else:
+                n = -res.normal
+            out.append((kind, i, j, d, p1 + ri * n, p2 - rj * n, n))
+        return out
+
+
+def test_capsule_pairs_match_coal(arms):
+    """The closed-form leader/self pairs against coal's capsule distances, to 1e-9."""
+    from follower_controller.core.controller import _ArmScene, _Capsules
+    follower, leader = arms
+    caps, lcaps = _Capsules(follower), _Capsules(leader)
+    self_pairs = np.asarray(follower.self_pairs, dtype=int).reshape(-1, 2)
+    oracle = _CoalArmScene(follower, caps, leader, lcaps, self_pairs)
+    scene = _ArmScene(follower, caps, leader, lcaps, self_pairs, math.inf, math.inf)
+    rng = np.random.default_rng(10)
+    base = np.array([0.4, -1.2, 1.3, 0.0, 0.6, 0.0])
+    n_overlap = n_cross = 0
+    for k in range(300):
+        q = rng.uniform(-math.pi, math.pi, 6)
+        # a leader near the follower half of the time, often overlapping it
+        lq = rng.uniform(-math.pi, math.pi, 6) if k % 2 else base + rng.normal(size=6) * 0.6
+        a, b = caps.axes(follower.data, q)
+        la, lb = lcaps.axes_at(lq)
+        hits, min_d = scene.update(q, lq, True, (a, b))
+        assert scene.update(q, lq, True) == (hits, min_d)
+        want = oracle.update(q, lq)
+        assert len(hits) == len(want)
+        assert min_d == pytest.approx(min(w[3] for w in want), abs=1e-9)
+        for h, w in zip(hits, want):
+            assert (h.kind, h.i, h.j) == w[:3]
+            assert h.distance == pytest.approx(w[3], abs=1e-9)
+            n_overlap += w[3] < 0.0
+            np.testing.assert_allclose(h.point_i, w[4], rtol=0.0, atol=1e-9)
+            np.testing.assert_allclose(h.point_j, w[5], rtol=0.0, atol=1e-9)
+            gap = np.subtract(h.point_i, h.point_j)
+            if np.linalg.norm(gap) > 1e-9:
+                np.testing.assert_allclose(h.normal, w[6], rtol=0.0, atol=1e-9)
+            else:   # crossing axes (coal: some unit normal): the common perpendicular
+                n_cross += 1
+                ea = b[h.i] - a[h.i]
+                eb = (lb[h.j] - la[h.j]) if h.kind == -1 else (b[h.j] - a[h.j])
+                assert np.linalg.norm(h.normal) == pytest.approx(1.0, abs=1e-12)
+                assert abs(np.dot(h.normal, ea)) < 1e-9 and abs(np.dot(h.normal, eb)) < 1e-9
+    assert n_overlap > 10 and n_cross > 0
+    # the leader off, ranges: only the self pairs within range
+    scene = _ArmScene(follower, caps, leader, lcaps, self_pairs, 0.2, 0.3)
+    q = rng.uniform(-math.pi, math.pi, 6)
+    a, b = caps.axes(follower.data, q)
+    hits, min_d = scene.update(q, None, True, (a, b))
+    want = [w for w in oracle.update(q, base) if w[0] == -2]
+    assert min_d == pytest.approx(min(w[3] for w in want), abs=1e-9)
+    assert [(h.i, h.j) for h in hits] == [w[1:3] for w in want if w[3] <= 0.3]
+    assert scene.update(q, None, False) == ([], math.inf)
+
+
+def test_segment_closest_degenerate_cases():
+    p, q = np.zeros(3), np.array([1.0, 0.0, 0.0])
+    assert fk.segment_closest(p, p, p + 1.0, p + 1.0) == (0.0, 0.0)   # two points
+    s, t = fk.segment_closest(p, p, np.array([0.5, 1.0, 0.0]), np.array([0.5, -1.0, 0.0]))
+    assert (s, t) == (0.0, 0.5)
+    s, t = fk.segment_closest(p, q, np.array([2.0, 1.0, 0.0]), np.array([2.0, 1.0, 0.0]))
+    assert (s, t) == (1.0, 0.0)
+    s, t = fk.segment_closest(p, q, np.array([0.0, 1.0, 0.0]), np.array([1.0, 1.0, 0.0]))
+    assert t == pytest.approx(s)   # parallel: one pair of the closest set
+    out = np.empty((1, fk.PAIR_OUT_SIZE))   # crossing axes: a unit normal anyway
+    a = np.array([[-1.0, 0.0, 0.0]])
+    b = np.array([[1.0, 0.0, 0.0]])
+    la, lb = np.array([[0.0, -1.0, 0.0]]), np.array([[0.0, 1.0, 0.0]])
+    nh, d = fk.capsule_pairs(a, b, la, lb, np.array([0.1]), np.array([0.1]),
+                             np.array([[fk.PAIR_LEADER, 0, 0]], dtype=np.int64),
+                             np.array([0.5]), out)
+    assert (nh, d) == (1.0, -0.2)
+    assert np.linalg.norm(out[0, 8:11]) == pytest.approx(1.0)

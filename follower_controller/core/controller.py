@@ -3,13 +3,13 @@
 One `FollowerController.step` per control tick (1 kHz):
 
 1. model update at (q, q̇): M, h, J (LOCAL_WORLD_ALIGNED), J̇q̇, the spatial joint Jacobian
-   and the capsule axes (one `computeAllTerms`);
+   (one `computeAllTerms`); the capsule axes (forward kinematics in one kernel);
 2. desired tool state = leader tool state composed with the sync offset
    (`cell.core.sync_reference.compose_offset`), ramped in at start and after a stale
    reference resumes; a stale reference (None) holds the last desired pose;
 3. repulsion: obstacles (tracked from the camera stream, `tracker`; one `near` call of the
    distance backend, each obstacle with its field's range), the leader arm's capsules and
-   the non-adjacent self pairs (one `pin.computeDistances` over capsule pairs, `_ArmScene`);
+   the non-adjacent self pairs (closed-form capsule-capsule pairs in one kernel, `_ArmScene`);
    distance field (5.1) or time to collision (5.3-5.4);
    full body: W = J⁺ᵀ Σ J_pᵀ F_p (5.33, damped); end effector: W_p = Σ F (5.19);
 4. contacts: one normal per obstacle group (its part of W_p), projector on the free
@@ -21,11 +21,9 @@ One `FollowerController.step` per control tick (1 kHz):
 from __future__ import annotations
 
 import math
-import operator
 import time
 from typing import Any, Callable, Mapping, NamedTuple, Sequence
 
-import coal
 import numpy as np
 import pinocchio as pin
 
@@ -38,9 +36,10 @@ from follower_controller.core.distance import (
     capsule_placement, DistanceConfig, make_distance_backend)
 from follower_controller.core.errors import ControllerConfigError, ControllerInputError
 from follower_controller.core.fast_kernels import (
-    body_twists, CO_NB, CO_P, CO_SAT, contact_parameters, CONTACT_OUT_SIZE, contacts,
-    FILTER_SIZE, law_parameters, max_point_speed, OUT_FLAGS, OUT_SIZE, task_terms, torque,
-    TASK_SIZE, TS_DET)
+    body_twists, capsule_axes, capsule_pairs, chain_rows, CO_NB, CO_P, CO_SAT,
+    contact_parameters, CONTACT_OUT_SIZE, contacts, FILTER_SIZE, law_parameters,
+    OUT_FLAGS, OUT_SIZE, PAIR_LEADER, PAIR_OUT_SIZE, PAIR_SELF, task_terms, torque,
+    TASK_SIZE, TS_DET, ttc_ranges)
 from follower_controller.core.repulsion import distance_field_scalar, ttc_field_scalar
 from follower_controller.core.sync_law import apply_ramp_rows, make_ramp, RampOffset
 from follower_controller.core.tracker import ObstacleTracker, TrackerConfig
@@ -49,7 +48,6 @@ LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 _NO_NORMALS = np.zeros((0, 3))
 _NO_EXTRA = np.zeros(12)   # W, γ, β of a tick without contact
 _EYE3 = np.eye(3)
-_GET_D = operator.attrgetter('min_distance')
 # Contact group keys besides obstacle ids (ids are >= 0).
 _LEADER = -1
 _SELF = -2
@@ -153,7 +151,11 @@ def _finite_vec(name: str, x: Any, n: int) -> np.ndarray:
 
 
 class _Capsules:
-    """Fast capsule axes of a RobotModel from its Pinocchio data (after FK)."""
+    """Fast capsule axes of a RobotModel: forward kinematics of its chain in one kernel.
+
+    `fast_kernels.capsule_axes` (Pinocchio's formulas, the same placements to round-off);
+    a chain that kernel does not support (not all revolute) reads Pinocchio's ``data.oMi``.
+    """
 
     def __init__(self, robot: RobotModel) -> None:
         model = robot.model
@@ -180,22 +182,37 @@ class _Capsules:
                     support[i, model.joints[j].idx_v] = 1.0
         self.support = support
         self.count = len(jids)
+        self.model, self.nq = model, model.nq
+        self._data = data   # for the Pinocchio fallback of `axes_at`
+        self.chain = chain_rows(model)
+        self.local = np.column_stack((np.asarray(jids, dtype=float), pab[:, :3, 0],
+                                      pab[:, :3, 1]))
 
-    def axes(self, data: pin.Data) -> tuple[np.ndarray, np.ndarray]:
-        """Capsule endpoints a, b (n, 3) in the world from data.oMi."""
+    def axes(self, data: pin.Data,
+             q: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Capsule endpoints a, b (n, 3) in the world from data.oMi (after FK at q).
+
+        With q (the configuration of that FK), computed from q in one kernel instead.
+        """
+        if q is None or self.chain is None:
+            return self._axes_pin(data)
+        a = np.empty((self.count, 3))
+        b = np.empty((self.count, 3))
+        capsule_axes(q, self.chain, self.local, a, b)
+        return a, b
+
+    def axes_at(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Capsule endpoints a, b (n, 3) in the world at q (no model update needed)."""
+        if self.chain is None:
+            pin.forwardKinematics(self.model, self._data, q)
+        return self.axes(self._data, q)
+
+    def _axes_pin(self, data: pin.Data) -> tuple[np.ndarray, np.ndarray]:
+        """Capsule endpoints from data.oMi."""
         L = data.oMi.tolist()
         H = np.array([L[j].homogeneous for j in self.joint])
         ab = H @ self.pab
         return ab[:, :3, 0], ab[:, :3, 1]
-
-
-def _renamed(model: pin.Model, prefix: str) -> pin.Model:
-    m = pin.Model(model)
-    for i in range(1, m.njoints):
-        m.names[i] = prefix + m.names[i]
-    for f in m.frames:
-        f.name = prefix + f.name
-    return m
 
 
 class _ArmHit(NamedTuple):
@@ -211,114 +228,83 @@ class _ArmHit(NamedTuple):
 
 
 class _ArmScene:
-    """The follower's capsules against the leader's and against themselves, in C++.
+    """The follower's capsules against the leader's and against themselves, closed form.
 
-    One Pinocchio model of both arms (the leader appended; used for nothing but the
-    placements) and one ``pin.GeometryModel`` of their capsules (``coal.Capsule`` fixed on
-    their joints), with every follower-leader pair and the follower's self pairs. Per tick:
-    forward kinematics of both arms, one ``pin.computeDistances`` over the active pairs
-    (closed-form capsule-capsule distances; each result cleared), the distances read
-    through cached proxies, witness points only for the pairs within range. Cheaper than a
-    numpy bounding-sphere broad phase over these ~35 pairs.
+    Every follower-leader pair and the follower's self pairs, evaluated in one kernel
+    (`fast_kernels.capsule_pairs`): the closest points of the two capsule axes (segment-
+    segment closed form), clearance |c_i - c_j| - r_i - r_j, normal from j to i, witness
+    points on the axes. The leader's axes come from its forward kinematics
+    (`_Capsules.axes_at`). This replaced a ``pin.computeDistances`` over ``coal.Capsule``
+    pairs (kept as the oracle of `test/test_fast_kernels.py`): same clearances, points and
+    normals to ~1e-9 (coal's capsule-capsule routine against this closed form; for
+    parallel axes the closest points are not unique and either choice is valid; where
+    two axes cross, coal's normal is arbitrary, this one is their common perpendicular).
     """
 
     def __init__(self, follower: RobotModel, caps: _Capsules, leader: RobotModel | None,
                  lcaps: _Capsules | None, self_pairs: np.ndarray, leader_range_m: float,
                  self_range_m: float) -> None:
-        if leader is not None:
-            model = pin.appendModel(follower.model, _renamed(leader.model, 'leader/'), 0,
-                                    pin.SE3.Identity())
-        else:
-            model = pin.Model(follower.model)
-        self.model, self.data = model, model.createData()
-        self.nq_f = follower.nq
-        self.q = pin.neutral(model)
-        gm = pin.GeometryModel()
-        f_ids = []
-        for k in range(caps.count):
-            pl, length = capsule_placement(caps.pab[k, :3, 0], caps.pab[k, :3, 1])
-            f_ids.append(gm.addGeometryObject(pin.GeometryObject(
-                f'follower_{k}', caps.joint[k], pl, coal.Capsule(float(caps.radius[k]), length))))
-        l_ids = []
+        if leader is None:
+            lcaps = None
+        self.caps, self.lcaps = caps, lcaps
+        pairs = []  # (kind, i, j, range)
         if lcaps is not None:
-            off = follower.model.njoints - 1
-            for k in range(lcaps.count):
-                pl, length = capsule_placement(lcaps.pab[k, :3, 0], lcaps.pab[k, :3, 1])
-                l_ids.append(gm.addGeometryObject(pin.GeometryObject(
-                    f'leader_{k}', lcaps.joint[k] + off, pl,
-                    coal.Capsule(float(lcaps.radius[k]), length))))
-        pairs = []  # (kind, i, j, range, r_i, r_j)
-        for i, fi in enumerate(f_ids):
-            for j, lj in enumerate(l_ids):
-                gm.addCollisionPair(pin.CollisionPair(fi, lj))
-                pairs.append((_LEADER, i, j, leader_range_m, float(caps.radius[i]),
-                              float(lcaps.radius[j])))  # type: ignore[union-attr]
+            for i in range(caps.count):
+                for j in range(lcaps.count):
+                    pairs.append((PAIR_LEADER, i, j, leader_range_m))
         for i, j in np.asarray(self_pairs, dtype=int).reshape(-1, 2).tolist():
-            gm.addCollisionPair(pin.CollisionPair(f_ids[i], f_ids[j]))
-            pairs.append((_SELF, i, j, self_range_m, float(caps.radius[i]),
-                          float(caps.radius[j])))
-        self.gm, self.gd = gm, pin.GeometryData(gm)
-        for req in self.gd.distanceRequests:
-            req.enable_signed_distance = True
+            pairs.append((PAIR_SELF, i, j, self_range_m))
         self.pairs = pairs
-        self.results = list(self.gd.distanceResults)
-        kinds = np.array([p[0] for p in pairs], dtype=int)
-        self._kinds = kinds
+        self._kinds = np.array([p[0] for p in pairs], dtype=int)
+        self._all = np.array([p[:3] for p in pairs], dtype=np.int64).reshape(-1, 3)
+        self._all_rho = np.array([p[3] for p in pairs], dtype=float)
+        self._out = np.empty((len(pairs), PAIR_OUT_SIZE))
+        self._no_leader = np.zeros((0, 3))
+        self._lr = lcaps.radius if lcaps is not None else np.zeros(0)
         self._mode: tuple[bool, bool] | None = None
-        self._active: list = []
-        self._active_idx: list[int] = []
+        self._act = self._all[:0]
         self._rho = np.zeros(0)
+        self._hit_info: list = []
 
     def _activate(self, leader_on: bool, self_on: bool) -> None:
         mode = (leader_on, self_on)
         if mode == self._mode:
             return
-        on = ((self._kinds == _LEADER) & leader_on) | ((self._kinds == _SELF) & self_on)
-        n = self.gm.ngeoms
-        cmap = np.zeros((n, n), dtype=bool)
-        for k, cp in enumerate(self.gm.collisionPairs):
-            cmap[cp.first, cp.second] = bool(on[k])
-        self.gd.setActiveCollisionPairs(self.gm, cmap, True)
-        idx = np.flatnonzero(on).tolist()
-        self._active_idx = idx
-        self._active = [self.results[k] for k in idx]
-        self._rho = np.array([self.pairs[k][3] for k in idx])
+        on = ((self._kinds == PAIR_LEADER) & leader_on) | ((self._kinds == PAIR_SELF) & self_on)
+        idx = np.flatnonzero(on)
+        self._act = np.ascontiguousarray(self._all[idx])
+        self._rho = np.ascontiguousarray(self._all_rho[idx])
+        self._hit_info = [(_LEADER if k == PAIR_LEADER else _SELF, i, j)
+                          for k, i, j in self._act.tolist()]
         self._mode = mode
 
-    def update(self, q: np.ndarray, leader_q: np.ndarray | None,
-               self_on: bool) -> tuple[list[_ArmHit], float]:
-        """Pairs within range and the smallest clearance of the active pairs [m]."""
-        leader_on = leader_q is not None
+    def update(self, q: np.ndarray, leader_q: np.ndarray | None, self_on: bool,
+               axes: tuple[np.ndarray, np.ndarray] | None = None
+               ) -> tuple[list[_ArmHit], float]:
+        """Pairs within range and the smallest clearance of the active pairs [m].
+
+        axes: the follower's capsule axes at q (`_Capsules.axes`) if already computed.
+        """
+        leader_on = leader_q is not None and self.lcaps is not None
         self._activate(leader_on, self_on)
-        if not self._active:
+        if not self._hit_info:
             return [], math.inf
-        qc = self.q
-        qc[:self.nq_f] = q
+        seg_a, seg_b = self.caps.axes_at(q) if axes is None else axes
         if leader_on:
-            qc[self.nq_f:] = leader_q
-        pin.forwardKinematics(self.model, self.data, qc)
-        pin.updateGeometryPlacements(self.model, self.data, self.gm, self.gd)
-        pin.computeDistances(self.gm, self.gd)
-        act = self._active
-        d = np.fromiter(map(_GET_D, act), float, len(act))
+            la, lb = self.lcaps.axes_at(leader_q)  # type: ignore[union-attr]
+        else:
+            la = lb = self._no_leader
+        out = self._out
+        nh, min_d = capsule_pairs(seg_a, seg_b, la, lb, self.caps.radius, self._lr, self._act,
+                                  self._rho, out)
+        if not nh:
+            return [], min_d
+        info = self._hit_info
         hits = []
-        for k in np.flatnonzero(d <= self._rho).tolist():
-            res = act[k]
-            kind, i, j, _, ri, rj = self.pairs[self._active_idx[k]]
-            p1 = res.getNearestPoint1().tolist()  # on capsule i's surface
-            p2 = res.getNearestPoint2().tolist()  # on capsule j's surface
-            w = [p1[0] - p2[0], p1[1] - p2[1], p1[2] - p2[2]]
-            dk = float(d[k])
-            wn = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
-            if dk > 1e-9 and wn > 1e-12:
-                n = [w[0] / wn, w[1] / wn, w[2] / wn]
-            else:  # touching or overlapping: coal's normal points from i to j
-                nc = res.normal.tolist()
-                n = [-nc[0], -nc[1], -nc[2]]
-            hits.append(_ArmHit(kind, i, j, dk,
-                                [p1[0] + ri * n[0], p1[1] + ri * n[1], p1[2] + ri * n[2]],
-                                [p2[0] - rj * n[0], p2[1] - rj * n[1], p2[2] - rj * n[2]], n))
-        return hits, float(d.min())
+        for row in out[:int(nh)].tolist():
+            kind, i, j = info[int(row[0])]
+            hits.append(_ArmHit(kind, i, j, row[1], row[2:5], row[5:8], row[8:11]))
+        return hits, min_d
 
 
 class FollowerController:
@@ -365,6 +351,7 @@ class FollowerController:
         self._distance_fn = distance_fn
         self._backend: Any = None
         self._range_cache: tuple[int, np.ndarray] | None = None
+        self._obs_cache: tuple | None = None   # per camera frame, see `_pairs`
         self._reach_cache: dict[int, tuple[Any, float]] = {}
         lead = leader if (leader is not None and config.leader_avoidance) else None
         self_pairs = self._self_pairs if config.self_collision else np.zeros((0, 2), int)
@@ -423,7 +410,8 @@ class FollowerController:
         return self._backend
 
     def _ranges(self, ttc_obs: list[bool], tracked: Sequence[Any], seg_a: np.ndarray,
-                seg_b: np.ndarray, body_twists: Callable[[], Any] | None) -> np.ndarray:
+                seg_b: np.ndarray, body_twists: Callable[[], Any] | None,
+                speeds: np.ndarray | None = None) -> np.ndarray:
         """Influence distance per tracked obstacle [m]: ρ₀, or the TTC field's reach.
 
         The TTC field (5.3-5.4) is zero unless d ≤ T₀ (-ḋ) or d ≤ ttc_guard_rho0_m, and
@@ -431,7 +419,8 @@ class FollowerController:
         obstacle's range is min(ttc_influence_m, max(guard, T₀ (v_robot + v_obstacle))):
         the pairs beyond it would get no force. The robot bound is the largest speed of the
         capsule end points (speed is convex along a segment); the obstacle's is
-        |v| + |ω| R with R its bounding radius about its origin.
+        |v| + |ω| R with R its bounding radius about its origin (`_obstacle_speeds`, which
+        the caller may pass as ``speeds``: they only change with a camera frame).
         """
         cfg = self.config
         if body_twists is None:
@@ -441,20 +430,27 @@ class FollowerController:
                 cache = (key, np.full(key, cfg.rho0_m))
                 self._range_cache = cache
             return cache[1]
-        v_rob = max_point_speed(np.asarray(body_twists(), dtype=float), seg_a, seg_b)
+        if speeds is None:
+            speeds = self._obstacle_speeds(ttc_obs, tracked)
+        out = np.empty(speeds.shape[0])
+        ttc_ranges(np.asarray(body_twists(), dtype=float), seg_a, seg_b, speeds, cfg.rho0_m,
+                   cfg.ttc_influence_m, cfg.ttc_guard_rho0_m, cfg.ttc0_s, out)
+        return out
+
+    def _obstacle_speeds(self, ttc_obs: list[bool], tracked: Sequence[Any]) -> np.ndarray:
+        """|v| + |ω| R per TTC obstacle (R: `_reach`), -1 for a distance-field obstacle."""
         out = []
         for o, ttc in zip(tracked, ttc_obs):
             if not ttc:
-                out.append(cfg.rho0_m)
+                out.append(-1.0)
                 continue
             lin, ang = o.linear_velocity, o.angular_velocity
             v_o = 0.0 if lin is None else math.sqrt(float(lin @ lin))
             w_o = 0.0 if ang is None else math.sqrt(float(ang @ ang))
             if w_o > 0.0:
                 v_o += w_o * self._reach(o.shape)
-            out.append(min(cfg.ttc_influence_m,
-                           max(cfg.ttc_guard_rho0_m, cfg.ttc0_s * (v_rob + v_o))))
-        return np.array(out)
+            out.append(v_o)
+        return np.array(out, dtype=float)
 
     def _reach(self, shape: Any) -> float:
         """Largest distance of a shape's points from its frame origin (inf if unbounded)."""
@@ -543,27 +539,40 @@ class FollowerController:
             if not twists:
                 tw = np.empty((caps.count, 6))
                 body_twists(caps.support, v, self._data.J, tw)
-                twists.extend((tw, tw.tolist()))
+                twists.append(tw)
             return twists[0]
 
         def point_vel(body: int, p: list[float]) -> list[float]:
             """Velocity of a point of a follower capsule body: v_O + ω × p (world)."""
             body_twists_array()
+            if len(twists) == 1:
+                twists.append(twists[0].tolist())
             w = twists[1][body]
             return [w[0] + w[4] * p[2] - w[5] * p[1], w[1] + w[5] * p[0] - w[3] * p[2],
                     w[2] + w[3] * p[1] - w[4] * p[0]]
 
         # Obstacles from the camera stream (tracked, extrapolated to t): one backend call,
         # each obstacle with its field's range (ρ₀, or ttc_influence_m for TTC obstacles).
-        tracked = self.tracker.predict(t)
+        # The fields, ids and obstacle speed bounds change only with a camera frame (or a
+        # forgotten track: `ObstacleTracker.version`) or other obstacle_fields.
+        tracker = self.tracker
+        tracked = tracker.predict(t)
         if tracked:
             fields = inp.obstacle_fields or {}
-            default_ttc = cfg.field_default == 'ttc'
-            ttc_obs = [fields.get(o.id) == 'ttc' or (default_ttc and o.id not in fields)
-                       for o in tracked]
-            wide = any(ttc_obs)
+            oc = self._obs_cache
+            if (oc is None or oc[0] is not tracker or oc[1] != tracker.version
+                    or oc[2] != fields):
+                default_ttc = cfg.field_default == 'ttc'
+                ttc_l = [fields.get(o.id) == 'ttc' or (default_ttc and o.id not in fields)
+                         for o in tracked]
+                wide_o = any(ttc_l)
+                oc = (tracker, tracker.version, dict(fields), ttc_l, wide_o,
+                      self._obstacle_speeds(ttc_l, tracked) if wide_o else None,
+                      [o.id for o in tracked])
+                self._obs_cache = oc
+            ttc_obs, wide, speeds, ids = oc[3], oc[4], oc[5], oc[6]
             rng = self._ranges(ttc_obs, tracked, seg_a, seg_b,
-                               body_twists_array if wide else None)
+                               body_twists_array if wide else None, speeds)
             backend = self._obstacle_backend()
             near_fn = getattr(backend, 'near', None)
             pol = vol = None
@@ -622,9 +631,9 @@ class FollowerController:
                         bodies.append(segl[k])
                         points.append(pl[k])
                         forces.append([mag * n[0], mag * n[1], mag * n[2]])
-                        groups.append(tracked[j].id)
+                        groups.append(ids[j])
 
-        # The leader arm and the self pairs: capsule-capsule in C++ (`_ArmScene`).
+        # The leader arm and the self pairs: capsule-capsule in closed form (`_ArmScene`).
         if self._arm is not None:
             lq = None
             if (cfg.leader_avoidance and self._lcaps is not None
@@ -632,7 +641,7 @@ class FollowerController:
                 lq_in = np.asarray(inp.leader_q, dtype=float)
                 if lq_in.shape == (self.leader.nq,) and math.isfinite(float(lq_in @ lq_in)):
                     lq = lq_in
-            hits, clear = self._arm.update(q, lq, cfg.self_collision)
+            hits, clear = self._arm.update(q, lq, cfg.self_collision, (seg_a, seg_b))
             min_clear = min(min_clear, clear)
             ltw = None
             for h in hits:
@@ -715,7 +724,7 @@ class FollowerController:
         if cfg.avoidance != 'off':
             if inp.obstacles is not None:
                 self.tracker.update(inp.obstacles)
-            seg_a, seg_b = self._caps.axes(data)
+            seg_a, seg_b = self._caps.axes(data, q)
             pairs, min_clear = self._pairs(inp, seg_a, seg_b, q, v)
 
         # 4. contacts: W (5.33), normals, γ, β (6.47, 6.93)

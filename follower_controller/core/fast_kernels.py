@@ -22,6 +22,7 @@ import math
 
 import numba
 from numba import boolean, float64, int64, void
+from numba.types import UniTuple
 import numpy as np
 
 _V = float64[:]
@@ -674,3 +675,210 @@ def extrapolate(T, v, w, stamp, motion, now, h_max, out, age):  # pragma: no cov
                     for c in range(3):
                         out[i, r, c] = (E[r, 0] * T[i, 0, c] + E[r, 1] * T[i, 1, c]
                                         + E[r, 2] * T[i, 2, c])
+
+
+# -- capsule axes and capsule-capsule pairs -------------------------------------------------
+
+# chain rows (one per joint 1..nj-1, `chain_rows`): parent, type, axis (3), idx_q, R (9,
+# row-major), p (3) of the joint placement in the parent joint's frame
+CH_PARENT, CH_TYPE, CH_AXIS, CH_IDX_Q, CH_R, CH_P = 0, 1, 2, 5, 6, 15
+CHAIN_SIZE = 18
+_REVOLUTE = {'JointModelRX': 0, 'JointModelRY': 1, 'JointModelRZ': 2,
+             'JointModelRevoluteUnaligned': 3}
+# capsule-capsule pair kinds of `capsule_pairs` (the second capsule is the leader's or the
+# follower's own)
+PAIR_SELF, PAIR_LEADER = 0, 1
+PAIR_OUT_SIZE = 11     # hit row: active pair index, d, c_i (3), c_j (3), n (3)
+
+
+def chain_rows(model) -> np.ndarray | None:
+    """The kinematic chain of a Pinocchio model for `capsule_axes`, or None if unsupported.
+
+    Supported: every joint revolute (RX, RY, RZ or unaligned) with one configuration
+    variable; any tree (parents precede children, as in Pinocchio).
+    """
+    rows = np.zeros((model.njoints - 1, CHAIN_SIZE))
+    for i in range(1, model.njoints):
+        jm = model.joints[i]
+        typ = _REVOLUTE.get(jm.shortname())
+        if typ is None or jm.nq != 1:
+            return None
+        row = rows[i - 1]
+        row[CH_PARENT], row[CH_TYPE], row[CH_IDX_Q] = model.parents[i], typ, jm.idx_q
+        if typ == 3:
+            row[CH_AXIS:CH_AXIS + 3] = jm.extract().axis
+        else:
+            row[CH_AXIS + typ] = 1.0
+        pl = model.jointPlacements[i]
+        row[CH_R:CH_R + 9] = np.asarray(pl.rotation).ravel()
+        row[CH_P:CH_P + 3] = pl.translation
+    return rows
+
+
+@numba.njit(void(_V, _M, _M, _M, _M), **_JIT)
+def capsule_axes(q, chain, caps, a, b):  # pragma: no cover (compiled)
+    """Capsule axis end points a, b (S, 3) in the world from q (forward kinematics).
+
+    chain: `chain_rows`; caps (S, 7): parent joint, end a (3), end b (3) in that joint's
+    frame. Pinocchio's formulas (liMi = jointPlacement * M_joint(q), oMi = oMi[parent] liMi,
+    the unaligned joint's rotation by Rodrigues' formula), so the placements agree with
+    `pin.forwardKinematics` to round-off.
+    """
+    nj = chain.shape[0] + 1
+    R = np.empty((nj, 3, 3))
+    p = np.empty((nj, 3))
+    R[0] = 0.0
+    for i in range(3):
+        R[0, i, i] = 1.0
+        p[0, i] = 0.0
+    J = np.empty((3, 3))
+    L = np.empty((3, 3))
+    for i in range(1, nj):
+        row = chain[i - 1]
+        par = int(row[CH_PARENT])
+        typ = int(row[CH_TYPE])
+        x = q[int(row[CH_IDX_Q])]
+        sa, ca = math.sin(x), math.cos(x)
+        if typ == 3:
+            ux, uy, uz = row[CH_AXIS], row[CH_AXIS + 1], row[CH_AXIS + 2]
+            c1 = 1.0 - ca
+            J[0, 0] = c1 * ux * ux + ca
+            J[1, 1] = c1 * uy * uy + ca
+            J[2, 2] = c1 * uz * uz + ca
+            J[0, 1] = c1 * ux * uy - uz * sa
+            J[1, 0] = c1 * ux * uy + uz * sa
+            J[0, 2] = c1 * ux * uz + uy * sa
+            J[2, 0] = c1 * ux * uz - uy * sa
+            J[1, 2] = c1 * uy * uz - ux * sa
+            J[2, 1] = c1 * uy * uz + ux * sa
+        else:
+            J[:, :] = 0.0
+            u, v, w = (typ + 1) % 3, (typ + 2) % 3, typ
+            J[w, w] = 1.0
+            J[u, u] = ca
+            J[v, v] = ca
+            J[u, v] = -sa
+            J[v, u] = sa
+        for r in range(3):  # liMi rotation = R_placement J
+            for c in range(3):
+                L[r, c] = (row[CH_R + 3 * r] * J[0, c] + row[CH_R + 3 * r + 1] * J[1, c]
+                           + row[CH_R + 3 * r + 2] * J[2, c])
+        Rp = R[par]
+        for r in range(3):
+            for c in range(3):
+                R[i, r, c] = Rp[r, 0] * L[0, c] + Rp[r, 1] * L[1, c] + Rp[r, 2] * L[2, c]
+            p[i, r] = p[par, r] + (Rp[r, 0] * row[CH_P] + Rp[r, 1] * row[CH_P + 1]
+                                   + Rp[r, 2] * row[CH_P + 2])
+    for s in range(caps.shape[0]):
+        j = int(caps[s, 0])
+        Rj, c = R[j], caps[s]
+        for r in range(3):
+            a[s, r] = Rj[r, 0] * c[1] + Rj[r, 1] * c[2] + Rj[r, 2] * c[3] + p[j, r]
+            b[s, r] = Rj[r, 0] * c[4] + Rj[r, 1] * c[5] + Rj[r, 2] * c[6] + p[j, r]
+
+
+@numba.njit(**_JIT)
+def _clamp01(x: float) -> float:  # pragma: no cover (compiled)
+    return 0.0 if x < 0.0 else (1.0 if x > 1.0 else x)
+
+
+@numba.njit(**_JIT)
+def segment_closest(p1, q1, p2, q2):  # pragma: no cover (compiled)
+    """Parameters (s, t) of the closest points p1 + s (q1 - p1), p2 + t (q2 - p2).
+
+    The closed form of two segments (Ericson, Real-Time Collision Detection 5.1.9):
+    unique unless the segments are parallel (then one pair of the closest set).
+    """
+    eps = 1e-24
+    d1x, d1y, d1z = q1[0] - p1[0], q1[1] - p1[1], q1[2] - p1[2]
+    d2x, d2y, d2z = q2[0] - p2[0], q2[1] - p2[1], q2[2] - p2[2]
+    rx, ry, rz = p1[0] - p2[0], p1[1] - p2[1], p1[2] - p2[2]
+    a = d1x * d1x + d1y * d1y + d1z * d1z
+    e = d2x * d2x + d2y * d2y + d2z * d2z
+    f = d2x * rx + d2y * ry + d2z * rz
+    if a <= eps and e <= eps:
+        return 0.0, 0.0
+    if a <= eps:
+        return 0.0, _clamp01(f / e)
+    c = d1x * rx + d1y * ry + d1z * rz
+    if e <= eps:
+        return _clamp01(-c / a), 0.0
+    bb = d1x * d2x + d1y * d2y + d1z * d2z
+    den = a * e - bb * bb
+    s = _clamp01((bb * f - c * e) / den) if den > 1e-15 * a * e else 0.0
+    t = (bb * s + f) / e
+    if t < 0.0:
+        return _clamp01(-c / a), 0.0
+    if t > 1.0:
+        return _clamp01((bb - c) / a), 1.0
+    return s, t
+
+
+@numba.njit(UniTuple(float64, 2)(_M, _M, _M, _M, _V, _V, int64[:, :], _V, _M), **_JIT)
+def capsule_pairs(fa, fb, la, lb, fr, lr, pairs, rho, out):  # pragma: no cover (compiled)
+    """Follower capsule i against leader (or follower) capsule j, closed form, per pair.
+
+    pairs (P, 3): kind (PAIR_SELF / PAIR_LEADER), i, j; rho (P,): range. Clearance
+    d = |c_i - c_j| - r_i - r_j with c_i, c_j the closest points of the two axes
+    (`segment_closest`), normal n = (c_i - c_j) / |c_i - c_j| (from j to i; axes that
+    cross: the unit common perpendicular of the axes, else any unit vector). Writes the
+    pairs with d <= rho into out rows (PAIR_OUT_SIZE: pair index, d, c_i, c_j, n); returns
+    (number of such rows, smallest d over all pairs).
+    """
+    min_d = math.inf
+    nh = 0
+    for k in range(pairs.shape[0]):
+        i, j = pairs[k, 1], pairs[k, 2]
+        if pairs[k, 0] == PAIR_LEADER:
+            p2, q2, rj = la[j], lb[j], lr[j]
+        else:
+            p2, q2, rj = fa[j], fb[j], fr[j]
+        p1, q1 = fa[i], fb[i]
+        s, t = segment_closest(p1, q1, p2, q2)
+        c1x = p1[0] + s * (q1[0] - p1[0])
+        c1y = p1[1] + s * (q1[1] - p1[1])
+        c1z = p1[2] + s * (q1[2] - p1[2])
+        c2x = p2[0] + t * (q2[0] - p2[0])
+        c2y = p2[1] + t * (q2[1] - p2[1])
+        c2z = p2[2] + t * (q2[2] - p2[2])
+        wx, wy, wz = c1x - c2x, c1y - c2y, c1z - c2z
+        wn = math.sqrt(wx * wx + wy * wy + wz * wz)
+        d = wn - fr[i] - rj
+        if d < min_d:
+            min_d = d
+        if d > rho[k]:
+            continue
+        if wn > 1e-12:
+            nx, ny, nz = wx / wn, wy / wn, wz / wn
+        else:
+            ux, uy, uz = q1[0] - p1[0], q1[1] - p1[1], q1[2] - p1[2]
+            vx, vy, vz = q2[0] - p2[0], q2[1] - p2[1], q2[2] - p2[2]
+            nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+            m = math.sqrt(nx * nx + ny * ny + nz * nz)
+            if m > 1e-12:
+                nx, ny, nz = nx / m, ny / m, nz / m
+            else:
+                nx, ny, nz = 0.0, 0.0, 1.0
+        o = out[nh]
+        o[0], o[1] = k, d
+        o[2], o[3], o[4] = c1x, c1y, c1z
+        o[5], o[6], o[7] = c2x, c2y, c2z
+        o[8], o[9], o[10] = nx, ny, nz
+        nh += 1
+    return float(nh), min_d
+
+
+@numba.njit(void(_M, _M, _M, _V, float64, float64, float64, float64, _V), **_JIT)
+def ttc_ranges(tw, a, b, v_obs, rho0, reach_max, guard, ttc0, out):  # pragma: no cover
+    """Influence distance per obstacle (`controller.FollowerController._ranges`).
+
+    v_obs (N,): the bound on an obstacle's surface point speed, negative for a distance-
+    field obstacle (range rho0); a TTC obstacle's range is min(reach_max, max(guard,
+    ttc0 (v_robot + v_obs))) with v_robot = `max_point_speed` (tw, a, b).
+    """
+    v_rob = max_point_speed(tw, a, b)
+    for i in range(v_obs.shape[0]):
+        if v_obs[i] < 0.0:
+            out[i] = rho0
+        else:
+            out[i] = min(reach_max, max(guard, ttc0 * (v_rob + v_obs[i])))

@@ -67,12 +67,12 @@ class TrackerConfig:
 
 
 class _Track:
-    __slots__ = ('shape', 'T', 'p', 'R', 'stamp', 'v', 'w', 'n', 'moving', 'turning')
+    __slots__ = ('shape', 'T', 'Tl', 'R', 'stamp', 'v', 'w', 'n', 'moving', 'turning')
 
-    def __init__(self, shape: Any, T: np.ndarray, stamp: float) -> None:
+    def __init__(self, shape: Any, T: np.ndarray, Tl: list, stamp: float) -> None:
         self.shape = shape
         self.T = np.array(T, dtype=float)
-        self.p = self.T[:3, 3]
+        self.Tl = Tl          # the pose as nested lists (cheap comparisons)
         self.R = self.T[:3, :3]
         self.stamp = stamp
         self.v = np.zeros(3)
@@ -99,12 +99,16 @@ class ObstacleTracker:
         self._cache_t: float | None = None
         self._cache: list[TrackedObstacle] = []
         self._stack: tuple | None = None   # the tracks as arrays for `predict` (None: stale)
+        # changes whenever the set of tracks or their estimates may have changed (a frame,
+        # a reset, a track forgotten): what callers may cache per camera frame
+        self.version = 0
 
     def reset(self) -> None:
         """Forget every obstacle."""
         self._tracks.clear()
         self._cache_t = None
         self._stack = None
+        self.version += 1
 
     def __len__(self) -> int:
         return len(self._tracks)
@@ -113,35 +117,38 @@ class ObstacleTracker:
         """Ingest one camera frame. Older-or-equal stamps of a known id are ignored."""
         cfg = self.config
         for obs in observations:
-            T = np.asarray(obs.pose, dtype=float)
-            if T.shape != (4, 4) or not math.isfinite(float(T.sum())):
+            T = obs.pose
+            if type(T) is not np.ndarray or T.dtype != np.float64:
+                T = np.asarray(T, dtype=float)
+            if T.shape != (4, 4):
+                continue
+            # on Python floats: a numpy call costs more than these 16-number loops
+            Tl = T.tolist()
+            if not math.isfinite(sum(Tl[0]) + sum(Tl[1]) + sum(Tl[2]) + sum(Tl[3])):
                 continue
             stamp = float(obs.stamp_s)
             if not math.isfinite(stamp):
                 continue
             tr = self._tracks.get(obs.id)
             if tr is None or tr.shape != obs.shape:
-                self._tracks[obs.id] = _Track(obs.shape, T, stamp)
+                self._tracks[obs.id] = _Track(obs.shape, T, Tl, stamp)
                 continue
             dt = stamp - tr.stamp
             if dt <= 0.0:
                 continue
-            if not tr.moving and (T == tr.T).all():
+            T0l = tr.Tl
+            if not tr.moving and Tl == T0l:
                 # at rest and not moved: the velocity filter stays at zero (static obstacles
                 # cost next to nothing per frame)
                 tr.stamp = stamp
                 tr.n += 1
                 continue
-            # on floats: a handful of numpy calls per moving obstacle instead of ~30
-            Tl = T.tolist()
-            p = [Tl[0][3], Tl[1][3], Tl[2][3]]
-            p0 = tr.p.tolist()
-            v_raw = [(p[i] - p0[i]) / dt for i in range(3)]
-            R = T[:3, :3]
-            if tr.turning or not (R == tr.R).all():
-                Rl = tr.R.tolist()
-                lg = pin.log3(tr.R.T @ R).tolist()
-                w_raw = [(Rl[i][0] * lg[0] + Rl[i][1] * lg[1] + Rl[i][2] * lg[2]) / dt
+            v_raw = [(Tl[0][3] - T0l[0][3]) / dt, (Tl[1][3] - T0l[1][3]) / dt,
+                     (Tl[2][3] - T0l[2][3]) / dt]
+            if tr.turning or Tl[0][:3] != T0l[0][:3] or Tl[1][:3] != T0l[1][:3] \
+                    or Tl[2][:3] != T0l[2][:3]:
+                lg = pin.log3(tr.R.T @ T[:3, :3]).tolist()
+                w_raw = [(T0l[i][0] * lg[0] + T0l[i][1] * lg[1] + T0l[i][2] * lg[2]) / dt
                          for i in range(3)]
             else:
                 w_raw = [0.0, 0.0, 0.0]
@@ -153,7 +160,7 @@ class ObstacleTracker:
             tr.v = np.array(v)
             tr.w = np.array(w)
             tr.T = T.copy()
-            tr.p = tr.T[:3, 3]
+            tr.Tl = Tl
             tr.R = tr.T[:3, :3]
             tr.stamp = stamp
             tr.n += 1
@@ -161,6 +168,7 @@ class ObstacleTracker:
             tr.moving = tr.turning or v[0] != 0.0 or v[1] != 0.0 or v[2] != 0.0
         self._cache_t = None
         self._stack = None
+        self.version += 1
 
     def _stacked(self) -> tuple:
         """(ids, shapes, poses, v, ω, stamps, motion, v rows, ω rows, stamps, oldest stamp)."""
@@ -192,6 +200,7 @@ class ObstacleTracker:
             for oid in [o for o, tr in self._tracks.items() if now_s - tr.stamp > cfg.timeout_s]:
                 del self._tracks[oid]
             self._stack = None
+            self.version += 1
             st = self._stacked()
         ids, shapes, T, v, w, stamp, motion, vs, ws, stamps, _ = st
         poses = np.empty_like(T)
