@@ -3,7 +3,8 @@
 A 6-segment arm (KR16-like link capsules) against 10 mixed obstacles (half-space, spheres,
 boxes, ellipsoids, cylinders, a superellipsoid) that move every tick. The six variants
 (two backends; all pairs, the broad phase of ``update``, and the sparse ``near`` the
-controller calls, which returns only the pairs within range) are timed side by side on the
+controller calls, which returns only the pairs within range; the estimator runs in the
+compiled kernel of ``sd_kernel``) are timed side by side on the
 same inputs, interleaved tick by tick so that they see the same machine load. Prints median
 and p99 per tick and the error of the estimator against coal.
 
@@ -117,6 +118,7 @@ def main() -> None:
             extra if key[0] == 'steepest_descent' else {}))
     backends = {k: make_distance_backend(c) for k, c in variants.items()}
     times = {k: [] for k in variants}
+    first_call = {}
     evaluated = {k: [] for k in variants}
     errors, n_pen = [], []
     dt = 0.001
@@ -140,6 +142,8 @@ def main() -> None:
             else:
                 outs[key] = est.update(a, b, r, obs)
             elapsed = time.perf_counter() - t0
+            if tick == 0:
+                first_call[key] = elapsed
             if tick >= warm:
                 times[key].append(elapsed)
                 evaluated[key].append(len(outs[key].distance) if sparse
@@ -172,6 +176,9 @@ def main() -> None:
           f'ticks {max(errors) * 1e3:.3f} mm (median of per-tick max '
           f'{np.median(errors) * 1e3:.4f} mm); pairs with the axis in contact: '
           f'{np.mean(n_pen):.1f} per tick')
+    first = first_call[('steepest_descent', 'all pairs')]
+    print(f'steepest descent first call (numba kernel load from cache, or compile): '
+          f'{first * 1e3:.0f} ms')
     print(f'numpy call floor on this machine: x * x on (60, 3) {floor_mul * 1e6:.2f} us, '
           f'row-wise einsum {floor_dot * 1e6:.2f} us')
 

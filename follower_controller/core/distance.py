@@ -96,6 +96,14 @@ A warm-started local estimator lags where the optimum *jumps* (a link nearly par
 face whose nearest corner switches to the opposite one, 0.2 m away): the bench shows ~1 mm
 for about 20 ticks in that case, bounded by the step length and the face's tilt.
 
+Implementation: every tick of :class:`SteepestDescentDistance` (broad phase, half-spaces,
+cold starts, penetration checks, the iterations, readout, min over parts, point
+velocities) is one call of a compiled numba kernel (:mod:`.sd_kernel`) on arrays packed once
+per obstacle set; per tick Python only packs the poses and velocities and wraps the output.
+The kernel reproduces the numpy implementation below expression by expression (bit for bit
+for the primitives, test_sd_kernel.py), which stays callable as the reference
+(``SteepestDescentDistance(config, _reference=True)``).
+
 Convex-convex (4.32-4.35): :class:`ConvexPairEstimator` runs the same discretisation on two
 implicit shapes (e.g. an ellipsoid covering a link, 4.36-4.41, against an obstacle).
 
@@ -134,19 +142,20 @@ except ImportError:  # pragma: no cover - other numpy versions
 from cell.core import coal_geometry
 from cell.core.obstacles import (
     Composite, HalfSpace, Shape, Superellipsoid, bounding_sphere, convex_parts)
+from follower_controller.core import sd_kernel as _sdk
+from follower_controller.core.sd_kernel import (  # the estimator's constants
+    ACCEL_COS, ACCEL_MAX, ACCEL_MIN_M, KAPPA_MAX_PER_M, KINK_COS, TRUST_MIN_RATIO,
+    WRONG_SIDE_M)
 from follower_controller.core.shapes import (
     GenericBatch, ImplicitValue, QuadricBatch, SuperellipsoidBatch, evaluate_local, is_quadric)
 
 BACKENDS = ('steepest_descent', 'coal')
-KAPPA_MAX_PER_M = 1e4
-KINK_COS = 0.9
-WRONG_SIDE_M = 1e-4
-ACCEL_COS = 0.95
-ACCEL_MAX = 64.0
-ACCEL_MIN_M = 1e-4
-TRUST_MIN_RATIO = 1e-3
 _EZ = np.array([0.0, 0.0, 1.0])
 _GET_D = operator.attrgetter('min_distance')
+_GET_ID_SHAPE = operator.attrgetter('id', 'shape')
+_GET_POSE = operator.attrgetter('pose')
+_GET_LIN = operator.attrgetter('linear_velocity')
+_GET_ANG = operator.attrgetter('angular_velocity')
 # rough per-tick costs (this machine) deciding whether the coal backend's near() runs the
 # numpy broad phase or evaluates every pair in C++ [us]
 _BROAD_PHASE_US = 20.0
@@ -793,23 +802,131 @@ def _nearest_boundary_quadric(batch: QuadricBatch,
     return x + depth_k[rows, sel][:, None] * n, n
 
 
-class SteepestDescentDistance:
-    """The thesis estimator (4.15), warm-started per (segment, obstacle id, part)."""
+class _KernelLayout:
+    """A layout packed for :mod:`.sd_kernel`, with the warm-start state of every row."""
 
-    def __init__(self, config: DistanceConfig | None = None) -> None:
-        """Create an estimator with no pairs yet."""
+    def __init__(self, layout: _Layout, cfg: DistanceConfig) -> None:
+        self.layout = layout
+        self.key = list(layout.key[1])
+        self.n_seg, self.n_obs = layout.n_seg, layout.n_obs
+        self.lf, self.li, self.cfg = _sdk.pack_layout(
+            layout.parts, layout.n_seg, layout.n_obs,
+            {'h1': cfg.step_normal_m, 'h2': cfg.step_tangent_m,
+             'cold_step': cfg.cold_start_step_m, 'cold_iter': cfg.cold_start_iterations,
+             'iter': cfg.iterations_per_tick, 'tol': cfg.tolerance_m,
+             'contact': cfg.contact_m})
+        n_rows = layout.n_seg * layout.n_parts
+        self.state = np.zeros((n_rows, _sdk.STATE_COLS))
+        self.state[:, _sdk._S_ACCEL] = 1.0
+        self.state[:, _sdk._S_D_PREV] = math.inf
+        n = self.n_obs
+        # the poses, then the linear and the angular velocities (views of one buffer)
+        self.obuf = np.zeros((4 * n + (6 * n + 3) // 4, 4))
+        self.poses = self.obuf[:4 * n]
+        self.twist = self.obuf[4 * n:].reshape(-1)[:6 * n]
+        self.rho = np.zeros(self.n_obs)
+        self.rho_value: float | None = None  # the scalar range in self.rho
+        self.n_pairs = self.n_seg * self.n_obs
+        self.work = np.zeros((layout.n_parts + 1 + int(self.cfg[_sdk.CFG_MAX_CHILD])
+                              + self.n_pairs, _sdk.WORK_COLS))
+
+    def adopt(self, old: _KernelLayout) -> None:
+        """Keep the warm starts of the rows whose (segment, obstacle id, part) and shape stay."""
+        old_layout, layout = old.layout, self.layout
+        old_index = {old_layout.row_key(row): row for row in range(old.state.shape[0])}
+        n_keep = _sdk._S_INIT + 1
+        for row in range(self.state.shape[0]):
+            hit = old_index.get(layout.row_key(row))
+            if hit is None:
+                continue
+            part = layout.parts[int(layout.row_part[row])]
+            if isinstance(part.shape, HalfSpace) or (
+                    old_layout.parts[int(old_layout.row_part[hit])].shape != part.shape):
+                continue
+            self.state[row, :n_keep] = old.state[hit, :n_keep]
+
+    def ranges(self, rho: float | np.ndarray) -> np.ndarray:
+        """Range per obstacle for the kernel (and the broad-phase mode in cfg)."""
+        if type(rho) is float or np.ndim(rho) == 0:
+            v = float(rho)  # type: ignore[arg-type]
+            if v != self.rho_value:
+                self.rho.fill(v)
+                self.rho_value = v if v == v else None
+                self.cfg[_sdk.CFG_RHO_MODE] = (_sdk.RHO_NONE if math.isinf(v)
+                                               else _sdk.RHO_SCALAR)
+            return self.rho
+        arr = np.ascontiguousarray(rho, dtype=float).reshape(-1)
+        if arr.shape != (self.n_obs,):
+            raise DistanceInputError(f'rho_max_m must be one number or one per obstacle '
+                                     f'({self.n_obs}), got {rho!r}')
+        self.rho_value = None
+        self.cfg[_sdk.CFG_RHO_MODE] = _sdk.RHO_ARRAY
+        return arr
+
+
+_KERNEL_ERRORS = {_sdk.ERR_SEGMENTS: 'segments and radii must be finite',
+                  _sdk.ERR_RADIUS: 'radius must be >= 0',
+                  _sdk.ERR_POSES: 'obstacle poses must be finite'}
+_Z3 = (0.0, 0.0, 0.0)
+
+
+class SteepestDescentDistance:
+    """The thesis estimator (4.15), warm-started per (segment, obstacle id, part).
+
+    Each tick runs in one compiled kernel (:mod:`.sd_kernel`); the numpy implementation of
+    this module, which the kernel reproduces, stays available as the reference
+    (``SteepestDescentDistance(config, _reference=True)``, see ``test_sd_kernel.py``).
+    """
+
+    def __init__(self, config: DistanceConfig | None = None, *,
+                 _reference: bool = False) -> None:
+        """Create an estimator with no pairs yet (``_reference``: the numpy path)."""
         self.config = config or DistanceConfig()
+        self._reference = _reference
         self._layout: _Layout | None = None
         self._state: dict[str, _DescentState] = {}
-        self.last_penetration_checks = 0  # pairs checked for penetration in the last update
-        self.last_cold_starts = 0  # pairs cold-started in the last update
-        self.last_restarts = 0  # far-side pairs restarted in the last update
+        self._kl: _KernelLayout | None = None
+        # the reference path's counters (the kernel keeps them in its cfg array)
+        self._counts = {_sdk.CFG_PEN_CHECKS: 0, _sdk.CFG_COLD: 0, _sdk.CFG_RESTARTS: 0}
         self._take_cache: dict[str, tuple[bytes, object]] = {}
+
+    def _count(self, i: int) -> int:
+        if self._reference:
+            return self._counts[i]
+        return 0 if self._kl is None else int(self._kl.cfg[i])
+
+    @property
+    def last_penetration_checks(self) -> int:
+        """Pairs checked for penetration in the last update."""
+        return self._count(_sdk.CFG_PEN_CHECKS)
+
+    @last_penetration_checks.setter
+    def last_penetration_checks(self, value: int) -> None:
+        self._counts[_sdk.CFG_PEN_CHECKS] = value
+
+    @property
+    def last_cold_starts(self) -> int:
+        """Pairs cold-started in the last update."""
+        return self._count(_sdk.CFG_COLD)
+
+    @last_cold_starts.setter
+    def last_cold_starts(self, value: int) -> None:
+        self._counts[_sdk.CFG_COLD] = value
+
+    @property
+    def last_restarts(self) -> int:
+        """Far-side pairs restarted in the last update."""
+        return self._count(_sdk.CFG_RESTARTS)
+
+    @last_restarts.setter
+    def last_restarts(self, value: int) -> None:
+        self._counts[_sdk.CFG_RESTARTS] = value
 
     def reset(self) -> None:
         """Forget all warm starts."""
         self._layout = None
         self._state = {}
+        self._kl = None
 
     def _relayout(self, n_seg: int, obstacles: Sequence[PosedObstacle]) -> _Layout:
         old_layout, old_state = self._layout, self._state
@@ -853,12 +970,100 @@ class SteepestDescentDistance:
         Returns:
             :class:`PairDistances` over S x len(obstacles) pairs.
         """
-        return self._update(seg_a, seg_b, radius, obstacles, rho_max_m, velocities=True)
+        rho = self.config.rho_max_m if rho_max_m is None else rho_max_m
+        if self._reference:
+            return self._update(seg_a, seg_b, radius, obstacles, rho, velocities=True)
+        kl, a, b, r, rho_arr = self._kernel_inputs(seg_a, seg_b, radius, obstacles, rho, True)
+        if kl is None:
+            return _empty(a.shape[0], 0)
+        n = kl.n_pairs
+        out = np.empty((n, _sdk.OUT_COLS))
+        bout = np.empty((n, 3), dtype=bool)
+        err = _sdk.update_tick(a, b, r, kl.obuf, rho_arr, kl.lf, kl.li, kl.state, kl.cfg,
+                               kl.work, out, bout)
+        if err:
+            self._raise(err, rho)
+        return PairDistances(out[:, 0], out[:, 1:4], out[:, 4:7], out[:, 7:10],
+                             kl.layout.out_seg, kl.layout.out_obs, bout[:, 0], bout[:, 1],
+                             bout[:, 2], out[:, 10:13])
+
+    def near(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
+             obstacles: Sequence[PosedObstacle], range_m: float | np.ndarray, *,
+             velocities: bool = True) -> NearPairs:
+        """Advance one tick with the broad phase at ``range_m``; only the pairs within it.
+
+        See :meth:`CoalDistance.near`; the pairs beyond their range are not iterated (their
+        warm starts wait).
+        """
+        if self._reference:
+            return self._near(seg_a, seg_b, radius, obstacles, range_m, velocities=velocities)
+        kl, a, b, r, rho_arr = self._kernel_inputs(seg_a, seg_b, radius, obstacles, range_m,
+                                                   velocities)
+        if kl is None:
+            return _near_empty(math.inf)
+        n = kl.n_pairs
+        out = np.empty((n, _sdk.OUT_COLS))
+        iout = np.empty((n, 2), dtype=np.int64)
+        min_d = _sdk.near_tick(a, b, r, kl.obuf, rho_arr, kl.lf, kl.li, kl.state, kl.cfg,
+                               kl.work, out, iout)
+        if min_d != min_d:
+            self._raise(int(kl.cfg[_sdk.CFG_ERROR]), range_m)
+        k = int(kl.cfg[_sdk.CFG_COUNT])
+        m, io = out[:k], iout[:k]
+        return NearPairs(m[:, 0], m[:, 1:4], m[:, 4:7], m[:, 7:10], io[:, 0], io[:, 1],
+                         m[:, 10:13], min_d)
+
+    def _kernel_inputs(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
+                       obstacles: Sequence[PosedObstacle], rho: float | np.ndarray,
+                       velocities: bool) -> tuple:
+        """Checked segments, the packed layout (relayout if needed), poses, twists, ranges.
+
+        Returns:
+            (kernel layout or None without obstacles, a, b, r, range per obstacle).
+        """
+        a = np.ascontiguousarray(seg_a, dtype=float)
+        b = np.ascontiguousarray(seg_b, dtype=float)
+        r = np.ascontiguousarray(radius, dtype=float).reshape(-1)
+        shape = a.shape
+        if shape != b.shape or shape != (r.shape[0], 3):
+            raise DistanceInputError(f'seg_a, seg_b must be (S, 3) and radius (S,), got '
+                                     f'{a.shape}, {b.shape}, {r.shape}')
+        if not obstacles:
+            _check_segments(a, b, r)
+            return None, a, b, r, None
+        kl = self._kl
+        key = list(map(_GET_ID_SHAPE, obstacles))
+        if kl is None or kl.n_seg != a.shape[0] or kl.key != key:
+            _check_segments(a, b, r)  # before the relayout, as the reference
+            new = _KernelLayout(_Layout(a.shape[0], obstacles), self.config)
+            if kl is not None:
+                new.adopt(kl)
+            self._kl = kl = new
+        np.concatenate(list(map(_GET_POSE, obstacles)), out=kl.poses)
+        kl.cfg[_sdk.CFG_TWIST] = 0.0
+        if velocities:
+            # linear velocities of all obstacles, then their angular velocities
+            tw = list(map(_GET_LIN, obstacles)) + list(map(_GET_ANG, obstacles))
+            try:
+                np.concatenate(tw, out=kl.twist)
+                kl.cfg[_sdk.CFG_TWIST] = 1.0
+            except ValueError:  # some not given (None)
+                given = [x is not None for x in tw]
+                if any(given):
+                    np.concatenate([x if g else _Z3 for x, g in zip(tw, given)], out=kl.twist)
+                    kl.cfg[_sdk.CFG_TWIST] = 1.0
+        return kl, a, b, r, kl.ranges(rho)
+
+    def _raise(self, err: int, rho: object) -> None:
+        if err == _sdk.ERR_RHO:
+            raise DistanceInputError(f'rho_max_m must be one number or one per obstacle '
+                                     f'({self._kl.n_obs}), got {rho!r}')  # type: ignore
+        raise DistanceInputError(_KERNEL_ERRORS[err])
 
     def _update(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
-                obstacles: Sequence[PosedObstacle], rho_max_m: float | np.ndarray | None, *,
+                obstacles: Sequence[PosedObstacle], rho: float | np.ndarray, *,
                 velocities: bool) -> PairDistances:
-        """`update`; without ``velocities`` point_obstacle_velocity is left at zero."""
+        """The numpy reference of `update` (without ``velocities``: zero point velocities)."""
         a, b, r = _check_segments(seg_a, seg_b, radius)
         if not obstacles:
             return _empty(a.shape[0], 0)
@@ -866,10 +1071,8 @@ class SteepestDescentDistance:
         key = (a.shape[0], tuple((o.id, o.shape) for o in obstacles))
         if layout is None or layout.key != key:
             layout = self._relayout(a.shape[0], obstacles)
-        cfg = self.config
         geo = _part_geometry(layout, obstacles)
         n_rows = layout.n_seg * layout.n_parts
-        rho = cfg.rho_max_m if rho_max_m is None else rho_max_m
         d_axis, p_rob, p_obs, normal, evaluated = _defaults(layout, geo, a, b, r, rho)
         all_rows = evaluated is None
         if all_rows:
@@ -907,14 +1110,10 @@ class SteepestDescentDistance:
         return PairDistances(dist, p_rob, p_obs, normal, layout.out_seg, layout.out_obs,
                              converged, evaluated, pen, vel)
 
-    def near(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
-             obstacles: Sequence[PosedObstacle], range_m: float | np.ndarray, *,
-             velocities: bool = True) -> NearPairs:
-        """Advance one tick with the broad phase at ``range_m``; only the pairs within it.
-
-        See :meth:`CoalDistance.near`; the pairs beyond their range are not iterated (their
-        warm starts wait).
-        """
+    def _near(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
+              obstacles: Sequence[PosedObstacle], range_m: float | np.ndarray, *,
+              velocities: bool = True) -> NearPairs:
+        """The numpy reference of `near`."""
         res = self._update(seg_a, seg_b, radius, obstacles, range_m, velocities=False)
         if res.distance.size == 0:
             return _near_empty(math.inf)
