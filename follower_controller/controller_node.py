@@ -193,6 +193,7 @@ class FollowerControllerNode(Node):
                                              load_robot(cell.leader), cell.sync_offset)
         self._viz_robot = load_robot(cell.follower)
         self._viz_distance: Any = None
+        self._warm_up(scenario)
 
         def pub(cls: Any, topic: str) -> Any:
             return self.create_publisher(cls, topic, qos_for(topic))
@@ -260,6 +261,28 @@ class FollowerControllerNode(Node):
         self.get_logger().info(
             f'{scenario.name}: avoidance {cfg.avoidance}, {cfg.distance_backend}, gamma '
             f'{cfg.gamma_mode}, {len(self.fields)} obstacles, {self.mode}')
+
+    def _warm_up(self, scenario: Any) -> None:
+        """One throw-away step with the scenario's obstacles, then a reset.
+
+        The first call of a numba kernel loads it from the cache (about 0.3 s for the
+        distance estimator): paid here, before the start gate opens, not at the first tick
+        (a realtime run would otherwise start with a burst of late commands).
+        """
+        from cell.core.obstacles import pose_matrix
+        from cell.core.observation import ObstacleObservation
+
+        obs = []
+        for o in scenario.obstacles:
+            st = o.motion.state(0.0)
+            obs.append(ObstacleObservation(o.id, o.shape, pose_matrix(st.position, st.rotation),
+                                           0.0))
+        q = np.array([0.4, -1.2, 1.3, 0.0, 0.6, 0.0])
+        try:
+            self.controller.step(ControllerInput(0.0, q, np.zeros(6), None, q, np.zeros(6),
+                                                 obs or None, self.fields))
+        finally:
+            self.controller.reset()
 
     # -- inputs ---------------------------------------------------------------------------
 
