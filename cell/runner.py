@@ -49,6 +49,7 @@ start), 3 persistent fault (the plant: no command for ``max_consecutive_timeouts
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import math
 import os
@@ -280,6 +281,11 @@ def run_node(factory: Callable[[], Any], name: str, args: list[str] | None = Non
             return EXIT_BAD_PARAMETER
         executor = EventsExecutor()
         executor.add_node(node)
+        # Everything built so far (modules, models, kernels) lives as long as the process:
+        # move it out of the collector's reach, so that a full collection in the loop scans
+        # only what the loop allocates (ms-long pauses otherwise, late realtime commands).
+        gc.collect()
+        gc.freeze()
         timeout = node.spin_timeout_s
         while stop.signal is None and node.exit_code is None and rclpy.ok():
             executor.spin_once(timeout_sec=timeout)
