@@ -148,6 +148,22 @@ def declare_diagnostics_period(node: Any) -> float:
     return period
 
 
+def lookahead_until_ns(node: Any, value: Any) -> float:
+    """``lookahead_until_s`` [s] as ns (inf allowed): no tick is published ahead past it.
+
+    Raises:
+        NodeStartError: not a positive number.
+    """
+    try:
+        until = float(value)
+    except (TypeError, ValueError):
+        until = math.nan
+    if not until > 0.0:
+        raise NodeStartError(f'{node.get_name()}: bad parameter lookahead_until_s: must be a '
+                             f'positive time [s] (or .inf), got {value!r}')
+    return until * 1e9 + 0.5  # (a tick stamped exactly at the end is still published)
+
+
 def latest_only_qos(topic: str) -> Any:
     """The contract QoS of ``topic`` with keep-last depth 1 (a realtime reader of a stream).
 
@@ -377,10 +393,12 @@ def node_parameters(scenario_name: str, *, mode: str, duration_s: float | None =
              'duration_s': float(duration)}
     if summary_path is not None:
         plant['summary_path'] = str(summary_path)
-    leader = {**_fields(lcfg), **common, **sim, 'dt_s': float(dt),
+    # lockstep: the leader and the camera publish one tick ahead, but not past the run's end
+    ahead = {'lookahead_until_s': float(duration)} if lockstep else {}
+    leader = {**_fields(lcfg), **common, **sim, **ahead, 'dt_s': float(dt),
               'publish_decimation': int(lcfg.publish_decimation) * substeps,
               'initial_q_rad': [float(x) for x in np.asarray(q_l0)]}
-    camera = {**_fields(camcfg), **common, **sim, 'dt_s': float(dt * substeps)}
+    camera = {**_fields(camcfg), **common, **sim, **ahead, 'dt_s': float(dt * substeps)}
     controller = {**_fields(ccfg), **common, **sim, 'publish_forward_command': True}
     return {'plant_sim': plant, 'leader_teleop': leader, 'obstacle_camera': camera,
             'follower_controller': controller}

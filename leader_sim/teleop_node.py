@@ -19,12 +19,15 @@ motor torque), ``leader/ee_pose``, ``leader/ee_twist``, ``leader/ee_accel`` (the
 tool state in the world frame), and every 10th tick ``leader/reference_pose`` (the operator
 path), exactly as ``cell simulate`` does.
 
-- lockstep: one step per ``clock`` message (use_sim_time). The step for tick k+1 is computed
-  right after tick k is published (the leader does not depend on the follower), so the
-  leader is off the critical path of the lockstep loop: at clock k+1 its messages go out at
-  once. ``dt_s`` must be the plant's step; ``publish_decimation`` must be 1 (the controller
-  waits for the leader state of every tick). A repeated clock (the plant resends a tick
-  nobody answered) republishes the same messages.
+- lockstep: one step per ``clock`` message (use_sim_time). A scripted leader does not depend
+  on the follower, so on clock k it also computes and publishes tick k+1 (look-ahead): the
+  controller holds the leader state of a tick before the plant's state of that tick arrives,
+  and the lockstep barrier never waits for this node. The messages are those clock-driven
+  ticks would give (same steps, same order); none goes out past ``lookahead_until_s`` (the
+  run's end, set by ``cell run``). With live teleop (``leader/cmd_twist``) there is no
+  look-ahead. ``dt_s`` must be the plant's step; ``publish_decimation`` must be 1 (the
+  controller waits for the leader state of every tick). A repeated clock (the plant resends
+  a tick nobody answered) republishes the same messages.
 - realtime: starts at the first ``follower/joint_states`` message (its stamp is the run's
   wall-clock epoch), wakes every ``publish_decimation * dt_s`` on a steady timer, integrates
   up to now on the ``dt_s`` grid (catching up when late) and publishes the last step, stamped
@@ -35,6 +38,7 @@ Diagnostics at 1 Hz: steps, saturated steps, teleop commands/rejected/timeouts, 
 
 from __future__ import annotations
 
+import math
 import sys
 from typing import Any
 
@@ -44,8 +48,8 @@ from cell.core.transforms import matrix_to_quat
 from cell.params import declare_config
 from cell.qos import qos_for
 from cell.runner import (declare_diagnostics_period, declare_mode, declare_scenario,
-                         endpoint_counts, LEADER_REFERENCE, NodeStartError, run_node, StartGate,
-                         steady_timer, Throttle)
+                         endpoint_counts, LEADER_REFERENCE, lookahead_until_ns, NodeStartError,
+                         run_node, StartGate, steady_timer, Throttle)
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped
 import numpy as np
@@ -153,12 +157,16 @@ class LeaderTeleopNode(Node):
         self.clock_gaps = 0
         self.clock_out_of_order = 0
         self.republished = 0
-        self._last_tick: tuple[int, int, Any] | None = None
+        self._last_ticks: list[tuple[int, int, Any]] = []  # published on the last clock
         self._last_step: Any = None
         self._throttle = Throttle(1.0)
         # lockstep look-ahead (teleop input must act when it arrives: none then)
         self._lookahead = self.mode == 'lockstep' and not self.teleop
         self._next_t_ns = 0
+        self._next_sent = False         # the look-ahead tick went out already
+        # lockstep: no tick is published ahead past this sim time (the run's end) [s]
+        self._until_ns = lookahead_until_ns(
+            self, self.declare_parameter('lookahead_until_s', math.inf).value)
         self._next_pub_k = 0            # realtime: first step index of the next publication
         if self.mode == 'lockstep':
             self._subs.append(self.create_subscription(Clock, topics.CLOCK, self._on_clock,
@@ -195,8 +203,9 @@ class LeaderTeleopNode(Node):
     def _on_clock(self, msg: Clock) -> None:
         t_ns = stamp_ns(msg.clock)
         if self._last_clock_ns is not None and t_ns <= self._last_clock_ns:
-            if t_ns == self._last_clock_ns and self._last_tick is not None:
-                self._publish(*self._last_tick)  # the plant resent the tick: so do we
+            if t_ns == self._last_clock_ns and self._last_ticks:
+                for tick in self._last_ticks:  # the plant resent the tick: so do we
+                    self._publish(*tick)
                 self.republished += 1
             else:
                 self.clock_out_of_order += 1
@@ -213,7 +222,7 @@ class LeaderTeleopNode(Node):
             self._lockstep_tick(t_ns)
 
     def _lockstep_tick(self, t_ns: int) -> None:
-        """Publish tick t_ns (precomputed when it is the expected one), compute the next."""
+        """Tick t_ns (unless it went out ahead on the last clock), then tick t_ns + dt ahead."""
         k = self.k
         ls = self._next
         if ls is None or t_ns != self._next_t_ns:
@@ -224,14 +233,21 @@ class LeaderTeleopNode(Node):
                     'the plant step and no clock may be lost): look-ahead disabled')
                 self._lookahead = False
             ls = self.arm.step(t_ns * 1e-9, self._dt)
-        self._publish(k, t_ns, ls)
-        self._last_tick = (k, t_ns, ls)
+            self._next_sent = False
+        if not self._next_sent:
+            self._publish(k, t_ns, ls)
+        self._last_ticks = [(k, t_ns, ls)]
         self.k = k + 1
         self._t_now = t_ns * 1e-9
         self._next = None
+        self._next_sent = False
         if self._lookahead:
             self._next_t_ns = t_ns + self._dt_ns
             self._next = self.arm.step(self._next_t_ns * 1e-9, self._dt)
+            if self._next_t_ns <= self._until_ns:
+                self._publish(k + 1, self._next_t_ns, self._next)
+                self._next_sent = True
+                self._last_ticks.append((k + 1, self._next_t_ns, self._next))
 
     # -- realtime -------------------------------------------------------------------------
 

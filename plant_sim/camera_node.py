@@ -18,11 +18,16 @@ marker that does not exist, the obstacle decoder skips DELETE markers, and the c
 the message with its tick by that stamp -- exact, and immune to a lost or repeated message,
 which pairing by count is not.
 
-- lockstep (``mode:=lockstep``): one ``camera.tick(t_k)`` per ``clock`` message and exactly one
+- lockstep (``mode:=lockstep``): one ``camera.tick(t_k)`` per tick and exactly one
   MarkerArray per tick (only the tag when no frame is released: "no frame"; a released frame
   whose obstacles all dropped out carries no observation either, and the controller core
-  treats both alike). A repeated clock (the plant resends a tick nobody answered) republishes
-  the same array.
+  treats both alike). The camera does not depend on the follower, so on clock k it also
+  publishes tick k+1 = t_k + ``dt_s`` (look-ahead; ``dt_s`` must be the plant step): the
+  controller's lockstep barrier then never waits for this node. The arrays are those
+  clock-driven ticks would give (same ticks, same order, same noise); none goes out past
+  ``lookahead_until_s`` (the run's end, set by ``cell run``). A clock that is not the
+  expected one disables the look-ahead (logged). A repeated clock (the plant resends a tick
+  nobody answered) republishes the same arrays.
 - realtime: starts at the first ``follower/joint_states`` message (its stamp is the run's
   epoch), then ticks on a steady timer every ``dt_s`` (the plant rate) at t = now - epoch and
   publishes only released frames; capture stamps are epoch + capture time (wall clock).
@@ -41,8 +46,8 @@ from cell.conversions import diagnostic_msg, stamp_ns, time_msg
 from cell.params import declare_config
 from cell.qos import qos_for
 from cell.runner import (declare_diagnostics_period, declare_mode, declare_scenario,
-                         endpoint_counts, NodeStartError, run_node, StartGate, steady_timer,
-                         Throttle)
+                         endpoint_counts, lookahead_until_ns, NodeStartError, run_node,
+                         StartGate, steady_timer, Throttle)
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
@@ -142,6 +147,13 @@ class ObstacleCameraNode(Node):
         self.clock_out_of_order = 0
         self.republished = 0
         self._last_arr: MarkerArray | None = None
+        self._sent: list[MarkerArray] = []     # lockstep: the arrays of the last clock
+        self._dt_ns = int(round(self.dt_s * 1e9))
+        self._ahead_ns: int | None = None      # lockstep: the tick published ahead
+        self._lookahead = True
+        # no tick is published ahead past this sim time (the run's end) [s]
+        self._until_ns = lookahead_until_ns(self, self.declare_parameter(
+            'lookahead_until_s', math.inf).value)
         self._epoch_ns: int | None = None
         self._throttle = Throttle(1.0)
         self._start_sub = None
@@ -163,8 +175,9 @@ class ObstacleCameraNode(Node):
     def _on_clock(self, msg: Clock) -> None:
         t_ns = stamp_ns(msg.clock)
         if self._last_tick_ns is not None and t_ns <= self._last_tick_ns:
-            if t_ns == self._last_tick_ns and self._last_arr is not None:
-                self._pub.publish(self._last_arr)  # the plant resent the tick: so do we
+            if t_ns == self._last_tick_ns and self._sent:
+                for arr in self._sent:  # the plant resent the tick: so do we
+                    self._pub.publish(arr)
                 self.republished += 1
             else:
                 self.clock_out_of_order += 1
@@ -178,7 +191,27 @@ class ObstacleCameraNode(Node):
             return
         pending, self._pending = self._pending, []
         for t_ns in pending:
+            self._lockstep_tick(t_ns)
+
+    def _lockstep_tick(self, t_ns: int) -> None:
+        """Tick t_ns (unless it went out ahead on the last clock), then t_ns + dt ahead."""
+        if self._ahead_ns is not None and self._ahead_ns != t_ns and self._lookahead:
+            self._lookahead = False
+            self.errors += 1
+            self.get_logger().error(
+                f'clock {t_ns} ns is not the expected {self._ahead_ns} ns (dt_s must be the '
+                'plant step and no clock may be lost): look-ahead disabled')
+        if self._ahead_ns == t_ns:
+            self._sent = [self._last_arr]  # type: ignore[list-item]
+        else:
             self._tick(t_ns * 1e-9, t_ns, 0)
+            self._sent = [self._last_arr]  # type: ignore[list-item]
+        self._ahead_ns = None
+        if self._lookahead and t_ns + self._dt_ns <= self._until_ns:
+            t_next = t_ns + self._dt_ns
+            self._tick(t_next * 1e-9, t_next, 0)
+            self._ahead_ns = t_next
+            self._sent.append(self._last_arr)  # type: ignore[arg-type]
 
     # -- realtime -------------------------------------------------------------------------
 
