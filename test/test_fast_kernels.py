@@ -470,3 +470,160 @@ def test_segment_closest_degenerate_cases():
                              np.array([0.5]), out)
     assert (nh, d) == (1.0, -0.2)
     assert np.linalg.norm(out[0, 8:11]) == pytest.approx(1.0)
+
+
+# -- repulsion pairs ------------------------------------------------------------------------
+
+
+def _point_vel(w, p):
+    """v_O + ω × p on floats (the controller's former per-pair Python)."""
+    return [w[0] + w[4] * p[2] - w[5] * p[1], w[1] + w[5] * p[0] - w[3] * p[2],
+            w[2] + w[3] * p[1] - w[4] * p[0]]
+
+
+def _obstacle_forces_python(near, index, ttc, gid, tw, cfg):
+    """The per-pair Python loop `fast_kernels.obstacle_forces` replaced."""
+    from follower_controller.core.repulsion import distance_field_scalar, ttc_field_scalar
+    out = []
+    for row, (s, j) in zip(near.tolist(), index.tolist()):
+        d, p, n, vo = row[0], row[1:4], row[7:10], row[10:13]
+        if ttc[j]:
+            vr = _point_vel(tw[s].tolist(), p)
+            d_dot = (n[0] * (vr[0] - vo[0]) + n[1] * (vr[1] - vo[1])
+                     + n[2] * (vr[2] - vo[2]))
+            mag = ttc_field_scalar(d, d_dot, cfg.ttc0_s, cfg.eta_ttc_m_s,
+                                   cfg.repulsion_max_mps2, cfg.ttc_guard_rho0_m,
+                                   cfg.eta_distance_m4ps2)
+        else:
+            mag = distance_field_scalar(d, cfg.rho0_m, cfg.eta_distance_m4ps2,
+                                        cfg.repulsion_max_mps2)
+        if mag > 0.0:
+            out.append((s, p, [mag * n[0], mag * n[1], mag * n[2]], gid[j]))
+    return out
+
+
+def _arm_forces_python(hits, pairs, tw, ltw, cfg):
+    """The per-hit Python loop `fast_kernels.arm_forces` replaced."""
+    from follower_controller.core.repulsion import distance_field_scalar, ttc_field_scalar
+    fmax = cfg.repulsion_max_mps2
+    out = []
+    for row in hits.tolist():
+        kind, i, j = pairs[int(row[0])].tolist()
+        d, ci, cj, n = row[1], row[2:5], row[5:8], row[8:11]
+        if kind == fk.PAIR_SELF:
+            mag = distance_field_scalar(d, cfg.self_rho0_m, cfg.self_eta_m4ps2, fmax)
+            if mag > 0.0:
+                f = [mag * n[0], mag * n[1], mag * n[2]]
+                out += [(i, ci, f, fk.GROUP_SELF), (j, cj, [-f[0], -f[1], -f[2]], fk.GROUP_SELF)]
+            continue
+        if cfg.leader_field == 'ttc':
+            vr = _point_vel(tw[i].tolist(), ci)
+            vo = _point_vel(ltw[j].tolist(), cj) if len(ltw) else [0.0, 0.0, 0.0]
+            d_dot = sum(n[k] * (vr[k] - vo[k]) for k in range(3))
+            mag = ttc_field_scalar(d, d_dot, cfg.ttc0_s, cfg.eta_ttc_m_s, fmax,
+                                   cfg.ttc_guard_rho0_m, cfg.eta_distance_m4ps2)
+        else:
+            mag = distance_field_scalar(d, cfg.rho0_m, cfg.eta_distance_m4ps2, fmax)
+        if mag > 0.0:
+            out.append((i, ci, [mag * n[0], mag * n[1], mag * n[2]], fk.GROUP_LEADER))
+    return out
+
+
+def _rows(n, body, pts, frc, grp, start=0):
+    return [(int(body[k]), pts[k].tolist(), frc[k].tolist(), int(grp[k]))
+            for k in range(start, n)]
+
+
+def _unit_rows(rng, n):
+    x = rng.normal(size=(n, 3))
+    return x / np.linalg.norm(x, axis=1)[:, None]
+
+
+def test_obstacle_forces_match_the_python_loop():
+    rng = np.random.default_rng(21)
+    cfg = ControllerConfig()
+    fp = fk.field_parameters(cfg)
+    for _ in range(30):
+        k, n_obs = int(rng.integers(0, 40)), 7
+        near = np.empty((k, 13))
+        near[:, 0] = rng.uniform(-0.02, 1.2 * cfg.ttc_influence_m, k)
+        near[:3, 0] = [0.0, 1e-101, cfg.rho0_m][:k]
+        near[:, 1:7] = rng.normal(size=(k, 6))
+        near[:, 7:10] = _unit_rows(rng, k)
+        near[:, 10:13] = rng.normal(size=(k, 3))
+        index = np.column_stack((rng.integers(0, 6, k), rng.integers(0, n_obs, k)))
+        ttc = rng.integers(0, 2, n_obs)
+        gid = rng.integers(0, 100, n_obs)
+        tw = rng.normal(size=(6, 6))
+        body, pts, frc, grp = (np.zeros(k, np.int64), np.zeros((k, 3)), np.zeros((k, 3)),
+                               np.zeros(k, np.int64))
+        m = fk.obstacle_forces(near, index, ttc, gid, tw, fp, body, pts, frc, grp)
+        want = _obstacle_forces_python(near, index, ttc, gid, tw, cfg)
+        assert _rows(m, body, pts, frc, grp) == want
+
+
+@pytest.mark.parametrize('leader_field', ['distance', 'ttc'])
+def test_arm_forces_match_the_python_loop(leader_field):
+    rng = np.random.default_rng(22)
+    cfg = ControllerConfig(leader_field=leader_field)
+    fp = fk.field_parameters(cfg)
+    pairs = np.array([[fk.PAIR_LEADER, i, j] for i in range(6) for j in range(5)]
+                     + [[fk.PAIR_SELF, i, j] for i in range(4) for j in range(i + 2, 6)],
+                     dtype=np.int64)
+    for it in range(30):
+        h = int(rng.integers(0, 25))
+        hits = np.empty((h, fk.PAIR_OUT_SIZE))
+        hits[:, 0] = rng.integers(0, len(pairs), h)
+        hits[:, 1] = rng.uniform(-0.01, 0.2, h)
+        hits[:, 2:8] = rng.normal(size=(h, 6))
+        hits[:, 8:11] = _unit_rows(rng, h)
+        tw = rng.normal(size=(6, 6))
+        ltw = rng.normal(size=(5, 6)) if it % 2 else np.zeros((0, 6))
+        start = int(rng.integers(0, 3))
+        m = start + 2 * h
+        body, pts, frc, grp = (np.zeros(m, np.int64), np.zeros((m, 3)), np.zeros((m, 3)),
+                               np.zeros(m, np.int64))
+        n = fk.arm_forces(hits, pairs, tw, ltw, fp, start, body, pts, frc, grp)
+        want = _arm_forces_python(hits, pairs, tw, ltw, cfg)
+        assert _rows(n, body, pts, frc, grp, start) == want
+
+
+def test_field_kernels_match_repulsion_scalars():
+    from follower_controller.core.repulsion import distance_field_scalar, ttc_field_scalar
+    rng = np.random.default_rng(23)
+    ds = np.concatenate(([0.0, -1e-3, 1e-101, 1e-100, 1e-200, 0.18], rng.uniform(-0.01, 0.3, 200)))
+    for d in ds.tolist():
+        assert fk._field(d, 0.18, 0.2, 200.0) == distance_field_scalar(d, 0.18, 0.2, 200.0)
+        for dd in (-5.0, -0.3, -1e-9, 0.0, 0.4):
+            assert (fk._ttc_field(d, dd, 0.5, 0.5, 200.0, 0.04, 0.2)
+                    == ttc_field_scalar(d, dd, 0.5, 0.5, 200.0, 0.04, 0.2))
+
+
+def test_tracker_predict_arrays_match_predict():
+    """`ObstacleTracker.predict_arrays` holds what `predict` returns as objects."""
+    from cell.core.obstacles import Sphere
+    from cell.core.observation import ObstacleObservation
+    from follower_controller.core.tracker import ObstacleTracker
+    rng = np.random.default_rng(24)
+    tr = ObstacleTracker()
+    shapes = [Sphere(0.1), Sphere(0.2), Sphere(0.3)]
+    poses = [np.eye(4) for _ in shapes]
+    for f in range(6):
+        for i, T in enumerate(poses):
+            T[:3, 3] += rng.normal(size=3) * 0.01 * i
+            if i == 2:
+                T[:3, :3] = pin.exp3(rng.normal(size=3) * 0.05) @ T[:3, :3]
+        tr.update([ObstacleObservation(i, s, T.copy(), 0.03 * f) for i, (s, T) in
+                   enumerate(zip(shapes, poses)) if not (f == 5 and i == 0)])
+        now = 0.03 * f + 0.01
+        arr = tr.predict_arrays(now)
+        objs = tr.predict(now)
+        assert tr.predict_arrays(now) is arr and tr.predict(now) is objs
+        n = len(objs)
+        assert arr.ids == [o.id for o in objs] and arr.key == [(o.id, o.shape) for o in objs]
+        for k, o in enumerate(objs):
+            assert arr.poses[k].tolist() == o.pose.tolist()
+            assert arr.twist[k].tolist() == o.linear_velocity.tolist()
+            assert arr.twist[n + k].tolist() == o.angular_velocity.tolist()
+            assert arr.age[k] == o.age_s
+    assert tr.predict_arrays(10.0).ids == [] and tr.predict(10.0) == []

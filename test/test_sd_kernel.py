@@ -19,6 +19,7 @@ import pytest
 from cell.core.obstacles import (
     Box, Composite, Cylinder, Ellipsoid, HalfSpace, Sphere, Superellipsoid, pose_matrix,
     rpy_to_rotation)
+from follower_controller.core import distance
 from follower_controller.core.distance import (
     DistanceConfig, DistanceInputError, PosedObstacle, SteepestDescentDistance)
 
@@ -279,3 +280,38 @@ def test_far_side_restarts_match_reference():
         assert _counters(ker) == _counters(ref), tick
         restarts += ref.last_restarts
     assert restarts > 0
+
+
+def test_near_arrays_and_rows_match_near():
+    """The array entry points (`near_arrays`, `near_rows`) give what `near` gives on objects,
+    kernel and reference path alike."""
+    rng = np.random.default_rng(11)
+    seg = _segments(rng, 6, 0.0)
+    scene = _scene(rng, PRIMITIVES[:7])
+    n_obs = len(scene)
+    rng_m = rng.uniform(0.05, 0.3, n_obs)
+    est = {name: SteepestDescentDistance(_reference=name == 'reference')
+           for name in ('objects', 'arrays', 'rows', 'reference')}
+    key = None
+    for tick in range(200):
+        t = tick * 0.003
+        a, b, r = _segments_at(seg, t)
+        obs = _obstacles_at(scene, t)
+        if key is None:
+            key = [(o.id, o.shape) for o in obs]
+        poses = np.array([o.pose for o in obs])
+        twist = np.array([np.zeros(3) if o.linear_velocity is None else o.linear_velocity
+                          for o in obs] + [np.zeros(3) if o.angular_velocity is None
+                                           else o.angular_velocity for o in obs])
+        vel = tick % 3 != 0
+        tw = twist if vel else None
+        want = est['objects'].near(a, b, r, obs, rng_m, velocities=vel)
+        _compare(est['arrays'].near_arrays(a, b, r, key, poses, tw, rng_m), want, 0.0,
+                 ('arrays', tick))
+        _compare(est['reference'].near_arrays(a, b, r, key, poses, tw, rng_m), want, 1e-9,
+                 ('reference', tick))
+        rows, index, min_d = est['rows'].near_rows(a, b, r, key, poses, tw, rng_m)
+        _compare(distance._near_pairs(rows, index, min_d), want, 0.0, ('rows', tick))
+        assert distance._near_packed(want)[0].tolist() == rows.tolist()
+    with pytest.raises(DistanceInputError):
+        est['rows'].near_rows(a, b, r, key, poses[:-1], None, rng_m)

@@ -33,24 +33,26 @@ from cell.core.robot import RobotModel
 from cell.core.sync_reference import compose_offset_rows, tool_state_from_rows, ToolState
 from follower_controller.core.config import ControllerConfig
 from follower_controller.core.distance import (
-    capsule_placement, DistanceConfig, make_distance_backend)
+    _near_packed, capsule_placement, DistanceConfig, make_distance_backend, NearPairs)
 from follower_controller.core.errors import ControllerConfigError, ControllerInputError
 from follower_controller.core.fast_kernels import (
-    body_twists, capsule_axes, capsule_pairs, chain_rows, CO_NB, CO_P, CO_SAT,
-    contact_parameters, CONTACT_OUT_SIZE, contacts, FILTER_SIZE, law_parameters,
-    OUT_FLAGS, OUT_SIZE, PAIR_LEADER, PAIR_OUT_SIZE, PAIR_SELF, task_terms, torque,
-    TASK_SIZE, TS_DET, ttc_ranges)
-from follower_controller.core.repulsion import distance_field_scalar, ttc_field_scalar
+    arm_forces, body_twists, capsule_axes, capsule_pairs, chain_rows, CO_NB, CO_P, CO_SAT,
+    contact_parameters, CONTACT_OUT_SIZE, contacts, field_parameters, FILTER_SIZE,
+    GROUP_LEADER, GROUP_SELF, law_parameters, obstacle_forces, OUT_FLAGS, OUT_SIZE,
+    PAIR_LEADER, PAIR_OUT_SIZE, PAIR_SELF, task_terms, torque, TASK_SIZE, TS_DET, ttc_ranges)
 from follower_controller.core.sync_law import apply_ramp_rows, make_ramp, RampOffset
-from follower_controller.core.tracker import ObstacleTracker, TrackerConfig
+from follower_controller.core.tracker import ObstacleTracker, TrackedArrays, TrackerConfig
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 _NO_NORMALS = np.zeros((0, 3))
 _NO_EXTRA = np.zeros(12)   # W, γ, β of a tick without contact
 _EYE3 = np.eye(3)
+_NO_TWISTS = np.zeros((0, 6))
+_NO_NEAR = (np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)),
+            np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)))
 # Contact group keys besides obstacle ids (ids are >= 0).
-_LEADER = -1
-_SELF = -2
+_LEADER = GROUP_LEADER
+_SELF = GROUP_SELF
 
 # A distance backend: (seg_a (S,3), seg_b (S,3), radius (S,), obstacles) -> an object with
 # distance, point_robot, point_obstacle, normal, seg_index, obs_index arrays and optionally
@@ -140,6 +142,37 @@ class _Pairs(NamedTuple):
     points: np.ndarray     # (K, 3) application points p (world) [m]
     forces: np.ndarray     # (K, 3) forces F at p [m/s^2]
     group: np.ndarray      # (K,) contact group: obstacle id, _LEADER or _SELF
+
+
+class _PairBuffer:
+    """Room for the `_Pairs` of a tick (the force kernels write into it; grown on demand)."""
+
+    def __init__(self) -> None:
+        self.body = np.zeros(0, dtype=np.int64)
+        self.points = np.zeros((0, 3))
+        self.forces = np.zeros((0, 3))
+        self.group = np.zeros(0, dtype=np.int64)
+
+    def fit(self, n: int) -> None:
+        """At least n rows (the first rows are kept)."""
+        if self.body.shape[0] < n:
+            m = max(n, 2 * self.body.shape[0], 16)
+            old = self.body.shape[0]
+            for name, shape, dtype in (('body', (m,), np.int64), ('points', (m, 3), float),
+                                       ('forces', (m, 3), float), ('group', (m,), np.int64)):
+                arr = np.zeros(shape, dtype=dtype)
+                arr[:old] = getattr(self, name)
+                setattr(self, name, arr)
+
+
+class _ObstacleFields(NamedTuple):
+    """Per tracked obstacle (track order): its field and, with TTC, the speed bounds."""
+
+    ttc_list: list[bool]         # the obstacle has the TTC field
+    ttc: np.ndarray              # the same (N,) as 0/1 for the kernels
+    wide: bool                   # any TTC obstacle
+    speeds: np.ndarray | None    # `_obstacle_speeds` (None without TTC obstacles)
+    group: np.ndarray            # (N,) the contact group: the obstacle id
 
 
 def _finite_vec(name: str, x: Any, n: int) -> np.ndarray:
@@ -278,17 +311,25 @@ class _ArmScene:
                           for k, i, j in self._act.tolist()]
         self._mode = mode
 
-    def update(self, q: np.ndarray, leader_q: np.ndarray | None, self_on: bool,
-               axes: tuple[np.ndarray, np.ndarray] | None = None
-               ) -> tuple[list[_ArmHit], float]:
-        """Pairs within range and the smallest clearance of the active pairs [m].
+    @property
+    def active(self) -> np.ndarray:
+        """The active pairs (P, 3): kind (PAIR_SELF / PAIR_LEADER), i, j (`hit_rows`)."""
+        return self._act
 
-        axes: the follower's capsule axes at q (`_Capsules.axes`) if already computed.
+    def hit_rows(self, q: np.ndarray, leader_q: np.ndarray | None, self_on: bool,
+                 axes: tuple[np.ndarray, np.ndarray] | None = None
+                 ) -> tuple[np.ndarray, float]:
+        """Hit rows of the pairs within range and the smallest clearance of the active pairs.
+
+        The `capsule_pairs` rows (H, PAIR_OUT_SIZE) (their first column indexes `active`);
+        the clearance in [m]. axes: the follower's capsule axes at q (`_Capsules.axes`) if
+        already computed.
+        The rows are a view of a buffer that the next call overwrites.
         """
         leader_on = leader_q is not None and self.lcaps is not None
         self._activate(leader_on, self_on)
         if not self._hit_info:
-            return [], math.inf
+            return self._out[:0], math.inf
         seg_a, seg_b = self.caps.axes_at(q) if axes is None else axes
         if leader_on:
             la, lb = self.lcaps.axes_at(leader_q)  # type: ignore[union-attr]
@@ -297,11 +338,19 @@ class _ArmScene:
         out = self._out
         nh, min_d = capsule_pairs(seg_a, seg_b, la, lb, self.caps.radius, self._lr, self._act,
                                   self._rho, out)
-        if not nh:
-            return [], min_d
+        return out[:int(nh)], min_d
+
+    def update(self, q: np.ndarray, leader_q: np.ndarray | None, self_on: bool,
+               axes: tuple[np.ndarray, np.ndarray] | None = None
+               ) -> tuple[list[_ArmHit], float]:
+        """Pairs within range (`_ArmHit`s) and the smallest clearance of the active pairs [m].
+
+        axes: the follower's capsule axes at q (`_Capsules.axes`) if already computed.
+        """
+        rows, min_d = self.hit_rows(q, leader_q, self_on, axes)
         info = self._hit_info
         hits = []
-        for row in out[:int(nh)].tolist():
+        for row in rows.tolist():
             kind, i, j = info[int(row[0])]
             hits.append(_ArmHit(kind, i, j, row[1], row[2:5], row[5:8], row[8:11]))
         return hits, min_d
@@ -351,7 +400,7 @@ class FollowerController:
         self._distance_fn = distance_fn
         self._backend: Any = None
         self._range_cache: tuple[int, np.ndarray] | None = None
-        self._obs_cache: tuple | None = None   # per camera frame, see `_pairs`
+        self._obs_cache: tuple | None = None   # per camera frame, see `_obstacle_fields`
         self._reach_cache: dict[int, tuple[Any, float]] = {}
         lead = leader if (leader is not None and config.leader_avoidance) else None
         self_pairs = self._self_pairs if config.self_collision else np.zeros((0, 2), int)
@@ -367,6 +416,8 @@ class FollowerController:
             max_extrapolation_s=config.tracker_max_extrapolation_s,
             max_speed_mps=config.tracker_max_speed_mps))
         self._cprm = contact_parameters(config)
+        self._fprm = field_parameters(config)
+        self._pair_buf = _PairBuffer()
         self._pos_filter = _FilterState()   # the ProjectorFilters of P and of P_o
         self._ori_filter = _FilterState()
         self.reset()
@@ -431,24 +482,29 @@ class FollowerController:
                 self._range_cache = cache
             return cache[1]
         if speeds is None:
-            speeds = self._obstacle_speeds(ttc_obs, tracked)
+            speeds = self._obstacle_speeds(
+                ttc_obs, [o.shape for o in tracked], [o.linear_velocity for o in tracked],
+                [o.angular_velocity for o in tracked])
         out = np.empty(speeds.shape[0])
         ttc_ranges(np.asarray(body_twists(), dtype=float), seg_a, seg_b, speeds, cfg.rho0_m,
                    cfg.ttc_influence_m, cfg.ttc_guard_rho0_m, cfg.ttc0_s, out)
         return out
 
-    def _obstacle_speeds(self, ttc_obs: list[bool], tracked: Sequence[Any]) -> np.ndarray:
-        """|v| + |ω| R per TTC obstacle (R: `_reach`), -1 for a distance-field obstacle."""
+    def _obstacle_speeds(self, ttc_obs: list[bool], shapes: Sequence[Any],
+                         linear: Sequence[Any], angular: Sequence[Any]) -> np.ndarray:
+        """|v| + |ω| R per TTC obstacle (R: `_reach`), -1 for a distance-field obstacle.
+
+        linear, angular: each obstacle's velocities (rows, or None: zero).
+        """
         out = []
-        for o, ttc in zip(tracked, ttc_obs):
+        for ttc, shape, lin, ang in zip(ttc_obs, shapes, linear, angular):
             if not ttc:
                 out.append(-1.0)
                 continue
-            lin, ang = o.linear_velocity, o.angular_velocity
             v_o = 0.0 if lin is None else math.sqrt(float(lin @ lin))
             w_o = 0.0 if ang is None else math.sqrt(float(ang @ ang))
             if w_o > 0.0:
-                v_o += w_o * self._reach(o.shape)
+                v_o += w_o * self._reach(shape)
             out.append(v_o)
         return np.array(out, dtype=float)
 
@@ -526,13 +582,17 @@ class FollowerController:
 
     def _pairs(self, inp: ControllerInput, seg_a: np.ndarray, seg_b: np.ndarray,
                q: np.ndarray, v: np.ndarray) -> tuple[_Pairs | None, float]:
-        """All pairs with a nonzero repulsion, and the smallest clearance evaluated."""
+        """All pairs with a nonzero repulsion, and the smallest clearance evaluated.
+
+        The fields of the pairs within range (distance field 5.1, or time to collision
+        5.3-5.4 with the point velocities of the bodies) in two kernels:
+        `fast_kernels.obstacle_forces` (the obstacles) and `fast_kernels.arm_forces` (the
+        leader's capsules and the self pairs), into the buffers of `_PairBuffer`.
+        """
         cfg = self.config
         caps = self._caps
-        bodies, points, forces, groups = [], [], [], []
         min_clear = math.inf
-        t = inp.t_s
-        twists: list = []  # [array (B, 6), its rows as lists], computed once if needed
+        twists: list = []  # the body twists (B, 6), computed once if needed
 
         def body_twists_array() -> np.ndarray:
             """Spatial twists [v_O; ω] (B, 6) of the capsule bodies."""
@@ -542,96 +602,30 @@ class FollowerController:
                 twists.append(tw)
             return twists[0]
 
-        def point_vel(body: int, p: list[float]) -> list[float]:
-            """Velocity of a point of a follower capsule body: v_O + ω × p (world)."""
-            body_twists_array()
-            if len(twists) == 1:
-                twists.append(twists[0].tolist())
-            w = twists[1][body]
-            return [w[0] + w[4] * p[2] - w[5] * p[1], w[1] + w[5] * p[0] - w[3] * p[2],
-                    w[2] + w[3] * p[1] - w[4] * p[0]]
-
+        buf = self._pair_buf
+        n = 0
         # Obstacles from the camera stream (tracked, extrapolated to t): one backend call,
         # each obstacle with its field's range (ρ₀, or ttc_influence_m for TTC obstacles).
-        # The fields, ids and obstacle speed bounds change only with a camera frame (or a
-        # forgotten track: `ObstacleTracker.version`) or other obstacle_fields.
-        tracker = self.tracker
-        tracked = tracker.predict(t)
-        if tracked:
-            fields = inp.obstacle_fields or {}
-            oc = self._obs_cache
-            if (oc is None or oc[0] is not tracker or oc[1] != tracker.version
-                    or oc[2] != fields):
-                default_ttc = cfg.field_default == 'ttc'
-                ttc_l = [fields.get(o.id) == 'ttc' or (default_ttc and o.id not in fields)
-                         for o in tracked]
-                wide_o = any(ttc_l)
-                oc = (tracker, tracker.version, dict(fields), ttc_l, wide_o,
-                      self._obstacle_speeds(ttc_l, tracked) if wide_o else None,
-                      [o.id for o in tracked])
-                self._obs_cache = oc
-            ttc_obs, wide, speeds, ids = oc[3], oc[4], oc[5], oc[6]
-            rng = self._ranges(ttc_obs, tracked, seg_a, seg_b,
-                               body_twists_array if wide else None, speeds)
+        tracks = self.tracker.predict_arrays(inp.t_s)
+        if tracks.ids:
+            oc = self._obstacle_fields(tracks, inp.obstacle_fields or {})
+            wide = oc.wide
+            rng = self._ranges(oc.ttc_list, (), seg_a, seg_b,
+                               body_twists_array if wide else None, oc.speeds)
             backend = self._obstacle_backend()
-            near_fn = getattr(backend, 'near', None)
-            pol = vol = None
-            if near_fn is not None:
-                res = near_fn(seg_a, seg_b, caps.radius, tracked, rng, velocities=wide)
-                min_clear = min(min_clear, res.min_distance_m)
-                n_near = len(res.distance)
-                if n_near:
-                    dl = res.distance.tolist()
-                    obl = res.obs_index.tolist()
-                    segl = res.seg_index.tolist()
-                    nl = res.normal.tolist()
-                    pl = res.point_robot.tolist()
-                    if wide:
-                        vol = res.point_obstacle_velocity.tolist()
+            near_rows = getattr(backend, 'near_rows', None)
+            if near_rows is not None:
+                rows, index, clear = near_rows(seg_a, seg_b, caps.radius, tracks.key,
+                                               tracks.poses, tracks.twist if wide else None, rng)
             else:
-                res = backend(seg_a, seg_b, caps.radius, tracked)
-                d = np.asarray(res.distance, float)
-                n_near = 0
-                if d.size:
-                    min_clear = min(min_clear, float(d.min()))
-                    obs = np.asarray(res.obs_index)
-                    near = np.flatnonzero(d <= rng[obs])
-                    n_near = near.size
-                if n_near:
-                    # Few pairs survive the broad phase: the fields on Python floats.
-                    dl = d[near].tolist()
-                    obl = obs[near].tolist()
-                    segl = np.asarray(res.seg_index)[near].tolist()
-                    nl = np.asarray(res.normal, float)[near].tolist()
-                    pl = np.asarray(res.point_robot, float)[near].tolist()
-                    v_obs = getattr(res, 'point_obstacle_velocity', None) if wide else None
-                    if v_obs is not None:
-                        vol = np.asarray(v_obs, float)[near].tolist()
-                    elif wide:
-                        pol = np.asarray(res.point_obstacle, float)[near]
-            if n_near:
-                rho0, eta, fmax = cfg.rho0_m, cfg.eta_distance_m4ps2, cfg.repulsion_max_mps2
-                for k in range(n_near):
-                    j = obl[k]
-                    n = nl[k]
-                    if wide and ttc_obs[j]:
-                        p = pl[k]
-                        vr = point_vel(segl[k], p)
-                        if vol is not None:
-                            vo = vol[k]
-                        else:
-                            vo = tracked[j].point_velocity(pol[k]).tolist()
-                        d_dot = (n[0] * (vr[0] - vo[0]) + n[1] * (vr[1] - vo[1])
-                                 + n[2] * (vr[2] - vo[2]))
-                        mag = ttc_field_scalar(dl[k], d_dot, cfg.ttc0_s, cfg.eta_ttc_m_s,
-                                               fmax, cfg.ttc_guard_rho0_m, eta)
-                    else:
-                        mag = distance_field_scalar(dl[k], rho0, eta, fmax)
-                    if mag > 0.0:
-                        bodies.append(segl[k])
-                        points.append(pl[k])
-                        forces.append([mag * n[0], mag * n[1], mag * n[2]])
-                        groups.append(ids[j])
+                rows, index, clear = _near_packed(self._near_objects(
+                    backend, self.tracker.predict(inp.t_s), seg_a, seg_b, rng, wide))
+            min_clear = min(min_clear, clear)
+            if rows.shape[0]:
+                buf.fit(rows.shape[0])
+                n = obstacle_forces(rows, index, oc.ttc, oc.group,
+                                    body_twists_array() if wide else _NO_TWISTS, self._fprm,
+                                    buf.body, buf.points, buf.forces, buf.group)
 
         # The leader arm and the self pairs: capsule-capsule in closed form (`_ArmScene`).
         if self._arm is not None:
@@ -641,57 +635,80 @@ class FollowerController:
                 lq_in = np.asarray(inp.leader_q, dtype=float)
                 if lq_in.shape == (self.leader.nq,) and math.isfinite(float(lq_in @ lq_in)):
                     lq = lq_in
-            hits, clear = self._arm.update(q, lq, cfg.self_collision, (seg_a, seg_b))
+            hits, clear = self._arm.hit_rows(q, lq, cfg.self_collision, (seg_a, seg_b))
             min_clear = min(min_clear, clear)
-            ltw = None
-            for h in hits:
-                n = h.normal
-                if h.kind == _SELF:
-                    mag = distance_field_scalar(h.distance, cfg.self_rho0_m, cfg.self_eta_m4ps2,
-                                                cfg.repulsion_max_mps2)
-                    if mag > 0.0:
-                        f = [mag * n[0], mag * n[1], mag * n[2]]
-                        bodies += [h.i, h.j]
-                        points += [h.point_i, h.point_j]
-                        forces += [f, [-f[0], -f[1], -f[2]]]
-                        groups += [_SELF, _SELF]
-                    continue
-                if cfg.leader_field == 'ttc':
-                    if ltw is None:
-                        ltw = self._leader_twists(inp, lq)
-                    vr = point_vel(h.i, h.point_i)
-                    if ltw:
-                        w, pb = ltw[h.j], h.point_j
-                        vo = [w[0] + w[4] * pb[2] - w[5] * pb[1],
-                              w[1] + w[5] * pb[0] - w[3] * pb[2],
-                              w[2] + w[3] * pb[1] - w[4] * pb[0]]
-                    else:
-                        vo = [0.0, 0.0, 0.0]
-                    d_dot = sum(n[k] * (vr[k] - vo[k]) for k in range(3))
-                    mag = ttc_field_scalar(h.distance, d_dot, cfg.ttc0_s, cfg.eta_ttc_m_s,
-                                           cfg.repulsion_max_mps2, cfg.ttc_guard_rho0_m,
-                                           cfg.eta_distance_m4ps2)
-                else:
-                    mag = distance_field_scalar(h.distance, cfg.rho0_m, cfg.eta_distance_m4ps2,
-                                                cfg.repulsion_max_mps2)
-                if mag > 0.0:
-                    bodies.append(h.i)
-                    points.append(h.point_i)
-                    forces.append([mag * n[0], mag * n[1], mag * n[2]])
-                    groups.append(_LEADER)
-        if not bodies:
+            if hits.shape[0]:
+                ttc = cfg.leader_field == 'ttc' and lq is not None
+                buf.fit(n + 2 * hits.shape[0])
+                tw = body_twists_array() if ttc else _NO_TWISTS
+                ltw = self._leader_twists(inp, lq) if ttc else _NO_TWISTS
+                n = arm_forces(hits, self._arm.active, tw, ltw, self._fprm, n, buf.body,
+                               buf.points, buf.forces, buf.group)
+        if not n:
             return None, min_clear
-        return _Pairs(np.array(bodies, dtype=np.int64), np.array(points), np.array(forces),
-                      np.array(groups, dtype=np.int64)), min_clear
+        return _Pairs(buf.body[:n], buf.points[:n], buf.forces[:n], buf.group[:n]), min_clear
 
-    def _leader_twists(self, inp: ControllerInput, lq: np.ndarray) -> list:
-        """Spatial twists of the leader's capsule bodies from leader_v ([] when unknown)."""
+    def _obstacle_fields(self, tracks: TrackedArrays,
+                         fields: Mapping[int, str]) -> _ObstacleFields:
+        """The field of each track and the TTC obstacles' speed bounds (cached).
+
+        They change only with a camera frame (or a forgotten track: `ObstacleTracker.version`)
+        or other obstacle_fields.
+        """
+        tracker = self.tracker
+        oc = self._obs_cache
+        if oc is None or oc[0] is not tracker or oc[1] != tracker.version or oc[2] != fields:
+            default_ttc = self.config.field_default == 'ttc'
+            ttc_l = [fields.get(i) == 'ttc' or (default_ttc and i not in fields)
+                     for i in tracks.ids]
+            wide = any(ttc_l)
+            n = len(ttc_l)
+            speeds = (self._obstacle_speeds(ttc_l, tracks.shapes, tracks.twist[:n],
+                                            tracks.twist[n:]) if wide else None)
+            oc = (tracker, tracker.version, dict(fields), _ObstacleFields(
+                ttc_l, np.array(ttc_l, dtype=np.int64).reshape(n), wide, speeds,
+                np.array(tracks.ids, dtype=np.int64).reshape(n)))
+            self._obs_cache = oc
+        return oc[3]
+
+    def _near_objects(self, backend: Any, tracked: Sequence[Any], seg_a: np.ndarray,
+                      seg_b: np.ndarray, rng: np.ndarray, wide: bool) -> NearPairs:
+        """The pairs within range from a backend's `near`, or from a `DistanceFn`.
+
+        A `DistanceFn` gives all pairs; they are filtered here.
+        """
+        radius = self._caps.radius
+        near_fn = getattr(backend, 'near', None)
+        if near_fn is not None:
+            return near_fn(seg_a, seg_b, radius, tracked, rng, velocities=wide)
+        res = backend(seg_a, seg_b, radius, tracked)
+        d = np.asarray(res.distance, float)
+        if not d.size:
+            return NearPairs(*_NO_NEAR, math.inf)
+        obs = np.asarray(res.obs_index, dtype=np.int64)
+        near = np.flatnonzero(d <= rng[obs])
+        p_obs = np.asarray(res.point_obstacle, float)[near]
+        v_obs = getattr(res, 'point_obstacle_velocity', None) if wide else None
+        if v_obs is not None:
+            v_obs = np.asarray(v_obs, float)[near]
+        elif wide:
+            v_obs = np.array([tracked[j].point_velocity(p) for j, p in
+                              zip(obs[near].tolist(), p_obs)], dtype=float).reshape(-1, 3)
+        else:
+            v_obs = np.zeros_like(p_obs)
+        return NearPairs(d[near], np.asarray(res.point_robot, float)[near], p_obs,
+                         np.asarray(res.normal, float)[near],
+                         np.asarray(res.seg_index, dtype=np.int64)[near], obs[near], v_obs,
+                         float(d.min()))
+
+    def _leader_twists(self, inp: ControllerInput, lq: np.ndarray) -> np.ndarray:
+        """Spatial twists (L, 6) of the leader's capsule bodies from leader_v ((0, 6): unknown)."""
         lv = None if inp.leader_v is None else np.asarray(inp.leader_v, dtype=float)
         if lv is None or lv.shape != (self.leader.nq,) or not math.isfinite(float(lv @ lv)):
-            return []
+            return _NO_TWISTS
         lm, ld = self.leader.model, self.leader.data
         pin.computeJointJacobians(lm, ld, lq)
-        return ((self._lcaps.support * lv) @ ld.J.T).tolist()
+        return np.ascontiguousarray((self._lcaps.support * lv) @ ld.J.T)
 
     # -- the step -------------------------------------------------------------------------------
 

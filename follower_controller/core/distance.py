@@ -827,6 +827,8 @@ class _KernelLayout:
         self.rho = np.zeros(self.n_obs)
         self.rho_value: float | None = None  # the scalar range in self.rho
         self.n_pairs = self.n_seg * self.n_obs
+        self.out = (np.empty((self.n_pairs, _sdk.OUT_COLS)),   # `near_rows` buffers
+                    np.empty((self.n_pairs, 2), dtype=np.int64))
         self.work = np.zeros((layout.n_parts + 1 + int(self.cfg[_sdk.CFG_MAX_CHILD])
                               + self.n_pairs, _sdk.WORK_COLS))
 
@@ -868,6 +870,7 @@ _KERNEL_ERRORS = {_sdk.ERR_SEGMENTS: 'segments and radii must be finite',
                   _sdk.ERR_RADIUS: 'radius must be >= 0',
                   _sdk.ERR_POSES: 'obstacle poses must be finite'}
 _Z3 = (0.0, 0.0, 0.0)
+_EYE4 = np.eye(4)  # the pose of a layout's stand-in obstacle (the layout reads no pose)
 
 
 class SteepestDescentDistance:
@@ -1001,17 +1004,117 @@ class SteepestDescentDistance:
                                                    velocities)
         if kl is None:
             return _near_empty(math.inf)
+        return _near_pairs(*self._near_tick(kl, a, b, r, rho_arr, range_m))
+
+    def near_arrays(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
+                    key: list[tuple[int, Shape]], poses: np.ndarray, twist: np.ndarray | None,
+                    range_m: float | np.ndarray) -> NearPairs:
+        """`near` on obstacles given as arrays (`tracker.TrackedArrays`), without objects.
+
+        Args:
+            seg_a: (S, 3) segment start points, world [m].
+            seg_b: (S, 3) segment end points, world [m].
+            radius: (S,) capsule radii [m].
+            key: (id, shape) per obstacle (passing the same list object again skips the
+                comparison with the last obstacle set).
+            poses: (N, 4, 4) world poses.
+            twist: (2N, 3) the linear velocities (rows 0..N-1), then the angular velocities
+                of the obstacles; None: no point velocities (zero).
+            range_m: influence distance, one value or one per obstacle [m].
+        """
+        if self._reference:
+            n = len(key)
+            obstacles = [PosedObstacle(i, shape, poses[k],
+                                       None if twist is None else twist[k],
+                                       None if twist is None else twist[n + k])
+                         for k, (i, shape) in enumerate(key)]
+            return self._near(seg_a, seg_b, radius, obstacles, range_m,
+                              velocities=twist is not None)
+        return _near_pairs(*self.near_rows(seg_a, seg_b, radius, key, poses, twist, range_m,
+                                           _buffers=False))
+
+    def near_rows(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
+                  key: list[tuple[int, Shape]], poses: np.ndarray, twist: np.ndarray | None,
+                  range_m: float | np.ndarray, *, _buffers: bool = True
+                  ) -> tuple[np.ndarray, np.ndarray, float]:
+        """`near_arrays` packed in two arrays (no `NearPairs` views to build).
+
+        Returns:
+            (rows (K, NEAR_COLS): distance, point_robot (3), point_obstacle (3), normal (3),
+            point_obstacle_velocity (3) (the NEAR_* columns); index (K, 2): segment,
+            obstacle; min_distance_m). The arrays are views of buffers that the next call
+            overwrites.
+        """
+        if self._reference:
+            res = self.near_arrays(seg_a, seg_b, radius, key, poses, twist, range_m)
+            return _near_packed(res)
+        kl, a, b, r = self._kernel_layout(seg_a, seg_b, radius, key)
+        if kl is None:
+            return _NO_ROWS[0], _NO_ROWS[1], math.inf
+        poses = np.asarray(poses, dtype=float)
+        if poses.shape != (kl.n_obs, 4, 4):
+            raise DistanceInputError(f'poses must be ({kl.n_obs}, 4, 4), got {poses.shape}')
+        kl.poses.reshape(poses.shape)[...] = poses
+        if twist is None:
+            kl.cfg[_sdk.CFG_TWIST] = 0.0
+        else:
+            kl.twist[...] = np.asarray(twist, dtype=float).reshape(-1)
+            kl.cfg[_sdk.CFG_TWIST] = 1.0
+        return self._near_tick(kl, a, b, r, kl.ranges(range_m), range_m,
+                               kl.out if _buffers else None)
+
+    def _near_tick(self, kl: _KernelLayout, a: np.ndarray, b: np.ndarray, r: np.ndarray,
+                   rho_arr: np.ndarray, range_m: object,
+                   buffers: tuple[np.ndarray, np.ndarray] | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, float]:
+        """One `sd_kernel.near_tick` on packed inputs: the (rows, index, min distance).
+
+        As `near_rows` returns them, in ``buffers``, else in new arrays.
+        """
         n = kl.n_pairs
-        out = np.empty((n, _sdk.OUT_COLS))
-        iout = np.empty((n, 2), dtype=np.int64)
+        if buffers is None:
+            out, iout = np.empty((n, _sdk.OUT_COLS)), np.empty((n, 2), dtype=np.int64)
+        else:
+            out, iout = buffers
         min_d = _sdk.near_tick(a, b, r, kl.obuf, rho_arr, kl.lf, kl.li, kl.state, kl.cfg,
                                kl.work, out, iout)
         if min_d != min_d:
             self._raise(int(kl.cfg[_sdk.CFG_ERROR]), range_m)
         k = int(kl.cfg[_sdk.CFG_COUNT])
-        m, io = out[:k], iout[:k]
-        return NearPairs(m[:, 0], m[:, 1:4], m[:, 4:7], m[:, 7:10], io[:, 0], io[:, 1],
-                         m[:, 10:13], min_d)
+        return out[:k], iout[:k], min_d
+
+    def _kernel_layout(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
+                       key: list[tuple[int, Shape]],
+                       obstacles: Sequence[PosedObstacle] | None = None) -> tuple:
+        """Checked segments and the packed layout of the obstacle set ``key``.
+
+        A new layout if the set changed (``obstacles``: the objects of key, else stand-ins
+        are made from key).
+
+        Returns:
+            (kernel layout or None without obstacles, a, b, r).
+        """
+        a = np.ascontiguousarray(seg_a, dtype=float)
+        b = np.ascontiguousarray(seg_b, dtype=float)
+        r = np.ascontiguousarray(radius, dtype=float).reshape(-1)
+        shape = a.shape
+        if shape != b.shape or shape != (r.shape[0], 3):
+            raise DistanceInputError(f'seg_a, seg_b must be (S, 3) and radius (S,), got '
+                                     f'{a.shape}, {b.shape}, {r.shape}')
+        if not key:
+            _check_segments(a, b, r)
+            return None, a, b, r
+        kl = self._kl
+        if kl is None or kl.n_seg != a.shape[0] or (kl.key is not key and kl.key != key):
+            _check_segments(a, b, r)  # before the relayout, as the reference
+            if obstacles is None:
+                obstacles = [PosedObstacle(i, shape, _EYE4) for i, shape in key]
+            new = _KernelLayout(_Layout(a.shape[0], obstacles), self.config)
+            new.key = key
+            if kl is not None:
+                new.adopt(kl)
+            self._kl = kl = new
+        return kl, a, b, r
 
     def _kernel_inputs(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
                        obstacles: Sequence[PosedObstacle], rho: float | np.ndarray,
@@ -1021,24 +1124,10 @@ class SteepestDescentDistance:
         Returns:
             (kernel layout or None without obstacles, a, b, r, range per obstacle).
         """
-        a = np.ascontiguousarray(seg_a, dtype=float)
-        b = np.ascontiguousarray(seg_b, dtype=float)
-        r = np.ascontiguousarray(radius, dtype=float).reshape(-1)
-        shape = a.shape
-        if shape != b.shape or shape != (r.shape[0], 3):
-            raise DistanceInputError(f'seg_a, seg_b must be (S, 3) and radius (S,), got '
-                                     f'{a.shape}, {b.shape}, {r.shape}')
-        if not obstacles:
-            _check_segments(a, b, r)
+        kl, a, b, r = self._kernel_layout(seg_a, seg_b, radius,
+                                          list(map(_GET_ID_SHAPE, obstacles)), obstacles)
+        if kl is None:
             return None, a, b, r, None
-        kl = self._kl
-        key = list(map(_GET_ID_SHAPE, obstacles))
-        if kl is None or kl.n_seg != a.shape[0] or kl.key != key:
-            _check_segments(a, b, r)  # before the relayout, as the reference
-            new = _KernelLayout(_Layout(a.shape[0], obstacles), self.config)
-            if kl is not None:
-                new.adopt(kl)
-            self._kl = kl = new
         np.concatenate(list(map(_GET_POSE, obstacles)), out=kl.poses)
         kl.cfg[_sdk.CFG_TWIST] = 0.0
         if velocities:
@@ -1504,6 +1593,35 @@ class NearPairs(NamedTuple):
 def _near_empty(min_d: float) -> NearPairs:
     z3 = np.zeros((0, 3))
     return NearPairs(np.zeros(0), z3, z3, z3, np.zeros(0, int), np.zeros(0, int), z3, min_d)
+
+
+# `near_rows` columns (the kernel's output rows): distance, point_robot, point_obstacle,
+# normal, point_obstacle_velocity
+NEAR_D, NEAR_P_ROBOT, NEAR_P_OBSTACLE, NEAR_NORMAL, NEAR_VELOCITY = (
+    _sdk.OUT_D, _sdk.OUT_P_ROBOT, _sdk.OUT_P_OBSTACLE, _sdk.OUT_NORMAL, _sdk.OUT_VELOCITY)
+NEAR_COLS = _sdk.OUT_COLS
+_NO_ROWS = (np.zeros((0, NEAR_COLS)), np.zeros((0, 2), dtype=np.int64))
+
+
+def _near_pairs(rows: np.ndarray, index: np.ndarray, min_d: float) -> NearPairs:
+    """`NearPairs` (views) of `near_rows` arrays."""
+    return NearPairs(rows[:, NEAR_D], rows[:, NEAR_P_ROBOT:NEAR_P_ROBOT + 3],
+                     rows[:, NEAR_P_OBSTACLE:NEAR_P_OBSTACLE + 3],
+                     rows[:, NEAR_NORMAL:NEAR_NORMAL + 3], index[:, 0], index[:, 1],
+                     rows[:, NEAR_VELOCITY:NEAR_VELOCITY + 3], min_d)
+
+
+def _near_packed(res: NearPairs) -> tuple[np.ndarray, np.ndarray, float]:
+    """`near_rows` arrays of `NearPairs` (of any backend)."""
+    rows = np.empty((len(res.distance), NEAR_COLS))
+    rows[:, NEAR_D] = res.distance
+    rows[:, NEAR_P_ROBOT:NEAR_P_ROBOT + 3] = res.point_robot
+    rows[:, NEAR_P_OBSTACLE:NEAR_P_OBSTACLE + 3] = res.point_obstacle
+    rows[:, NEAR_NORMAL:NEAR_NORMAL + 3] = res.normal
+    rows[:, NEAR_VELOCITY:NEAR_VELOCITY + 3] = res.point_obstacle_velocity
+    index = np.empty((rows.shape[0], 2), dtype=np.int64)
+    index[:, 0], index[:, 1] = res.seg_index, res.obs_index
+    return rows, index, float(res.min_distance_m)
 
 
 class CoalDistance:

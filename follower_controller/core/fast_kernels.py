@@ -25,6 +25,9 @@ from numba import boolean, float64, int64, void
 from numba.types import UniTuple
 import numpy as np
 
+from follower_controller.core.repulsion import distance_field_scalar, ttc_field_scalar
+from follower_controller.core.sd_kernel import OUT_D, OUT_NORMAL, OUT_P_ROBOT, OUT_VELOCITY
+
 _V = float64[:]
 _M = float64[:, :]
 _I = int64[:]
@@ -94,14 +97,17 @@ def _sat3(x0: float, x1: float, x2: float, limit: float):  # pragma: no cover (c
     return x0, x1, x2, False
 
 
+# `repulsion.distance_field_scalar` (5.1) and `repulsion.ttc_field_scalar` (5.3-5.4, with the
+# distance guard), compiled from the Python functions themselves
+_field = numba.njit(**_JIT)(distance_field_scalar)
+_ttc_field = numba.njit(**_JIT)(ttc_field_scalar)
+
+
 @numba.njit(**_JIT)
-def _field(d: float, rho0: float, eta: float, fmax: float) -> float:  # pragma: no cover
-    """`repulsion.distance_field` (5.1) for one float."""
-    if d <= 0.0:
-        return fmax
-    if d > rho0:
-        return 0.0
-    return min(eta * (1.0 / d - 1.0 / rho0) / (d * d), fmax)
+def _point_velocity(w, p):  # pragma: no cover (compiled)
+    """Velocity v_O + ω × p of the point p of a body with spatial twist w = [v_O; ω]."""
+    return (w[0] + w[4] * p[2] - w[5] * p[1], w[1] + w[5] * p[0] - w[3] * p[2],
+            w[2] + w[3] * p[1] - w[4] * p[0])
 
 
 # -- reference ------------------------------------------------------------------------------
@@ -882,3 +888,111 @@ def ttc_ranges(tw, a, b, v_obs, rho0, reach_max, guard, ttc0, out):  # pragma: n
             out[i] = rho0
         else:
             out[i] = min(reach_max, max(guard, ttc0 * (v_rob + v_obs[i])))
+
+
+# -- repulsion pairs -------------------------------------------------------------------------
+
+# contact group keys besides obstacle ids (ids are >= 0)
+GROUP_LEADER, GROUP_SELF = -1, -2
+# field parameters fp: see `field_parameters`
+FP_RHO0, FP_ETA, FP_FMAX, FP_TTC0, FP_ETA_TTC, FP_GUARD, FP_SELF_RHO0, FP_SELF_ETA, \
+    FP_LEADER_TTC = range(9)
+
+
+def field_parameters(cfg) -> np.ndarray:
+    """The ControllerConfig numbers of the repulsion fields, packed (FP_* offsets)."""
+    return np.array([cfg.rho0_m, cfg.eta_distance_m4ps2, cfg.repulsion_max_mps2, cfg.ttc0_s,
+                     cfg.eta_ttc_m_s, cfg.ttc_guard_rho0_m, cfg.self_rho0_m,
+                     cfg.self_eta_m4ps2, 1.0 if cfg.leader_field == 'ttc' else 0.0],
+                    dtype=float)
+
+
+@numba.njit(**_JIT)
+def _pair_force(mag, n, k, b, p, body, pts, frc, grp, g, sign):  # pragma: no cover
+    """Row k of the pair arrays: body b, point p, force sign * mag * n, group g."""
+    body[k] = b
+    grp[k] = g
+    for i in range(3):
+        pts[k, i] = p[i]
+        frc[k, i] = mag * n[i] if sign > 0.0 else -(mag * n[i])
+
+
+# near rows (`distance.SteepestDescentDistance.near_rows`): distance, point on the axis (3),
+# point on the obstacle (3), normal (3), velocity of the obstacle's point (3)
+NEAR_D, NEAR_P, NEAR_N, NEAR_V = OUT_D, OUT_P_ROBOT, OUT_NORMAL, OUT_VELOCITY
+
+
+@numba.njit(int64(_M, int64[:, :], _I, _I, _M, _V, _I, _M, _M, _I), **_JIT)
+def obstacle_forces(near, index, ttc, gid, tw, fp, body, pts, frc, grp):  # pragma: no cover
+    """Repulsions of the obstacle pairs within range (`controller.FollowerController._pairs`).
+
+    Pair k: near[k] (NEAR_* columns: clearance, point on the axis, unit normal from the
+    obstacle, velocity of the obstacle's surface point), index[k] (segment, obstacle).
+    F = f n with f the distance field (5.1) or, for an obstacle with ttc[obs] set, the TTC
+    field (5.3-5.4, with the distance guard) of ḋ = n·(v_robot - v_obstacle), v_robot from
+    the body twists tw (B, 6) (`body_twists`; read only for TTC pairs). Writes the pairs
+    with f > 0, in order, into body, pts, frc, grp (group = gid[obs]); returns their number.
+    """
+    n = 0
+    for k in range(near.shape[0]):
+        row = near[k]
+        s, j = index[k, 0], index[k, 1]
+        nk = row[NEAR_N:NEAR_N + 3]
+        p = row[NEAR_P:NEAR_P + 3]
+        if ttc[j]:
+            vr = _point_velocity(tw[s], p)
+            vo = row[NEAR_V:NEAR_V + 3]
+            d_dot = (nk[0] * (vr[0] - vo[0]) + nk[1] * (vr[1] - vo[1])
+                     + nk[2] * (vr[2] - vo[2]))
+            mag = _ttc_field(row[NEAR_D], d_dot, fp[FP_TTC0], fp[FP_ETA_TTC], fp[FP_FMAX],
+                             fp[FP_GUARD], fp[FP_ETA])
+        else:
+            mag = _field(row[NEAR_D], fp[FP_RHO0], fp[FP_ETA], fp[FP_FMAX])
+        if mag > 0.0:
+            _pair_force(mag, nk, n, s, p, body, pts, frc, grp, gid[j], 1.0)
+            n += 1
+    return n
+
+
+@numba.njit(int64(_M, int64[:, :], _M, _M, _V, int64, _I, _M, _M, _I), **_JIT)
+def arm_forces(hits, pairs, tw, ltw, fp, start, body, pts, frc, grp):  # pragma: no cover
+    """Repulsions of the leader and self pairs within range (`capsule_pairs` hit rows).
+
+    A self pair (i, j): the self distance field (5.1) on both capsules, +F at c_i, -F at
+    c_j (group GROUP_SELF); a leader pair: F at c_i (group GROUP_LEADER), the distance
+    field or (fp[FP_LEADER_TTC]) the TTC field of ḋ = n·(v_i - v_j), v_i from the body
+    twists tw, v_j from the leader's body twists ltw (L, 6) (zero when ltw is empty).
+    Writes from row start on, in hit order; returns the row after the last one written.
+    """
+    n = start
+    leader_ttc = fp[FP_LEADER_TTC] != 0.0
+    for h in range(hits.shape[0]):
+        row = hits[h]
+        k = int(row[0])
+        i, j = pairs[k, 1], pairs[k, 2]
+        d = row[1]
+        nrm = row[8:11]
+        if pairs[k, 0] == PAIR_SELF:
+            mag = _field(d, fp[FP_SELF_RHO0], fp[FP_SELF_ETA], fp[FP_FMAX])
+            if mag > 0.0:
+                _pair_force(mag, nrm, n, i, row[2:5], body, pts, frc, grp, GROUP_SELF, 1.0)
+                _pair_force(mag, nrm, n + 1, j, row[5:8], body, pts, frc, grp, GROUP_SELF,
+                            -1.0)
+                n += 2
+            continue
+        if leader_ttc:
+            vr = _point_velocity(tw[i], row[2:5])
+            if ltw.shape[0]:
+                vo = _point_velocity(ltw[j], row[5:8])
+            else:
+                vo = (0.0, 0.0, 0.0)
+            d_dot = (nrm[0] * (vr[0] - vo[0]) + nrm[1] * (vr[1] - vo[1])
+                     + nrm[2] * (vr[2] - vo[2]))
+            mag = _ttc_field(d, d_dot, fp[FP_TTC0], fp[FP_ETA_TTC], fp[FP_FMAX],
+                             fp[FP_GUARD], fp[FP_ETA])
+        else:
+            mag = _field(d, fp[FP_RHO0], fp[FP_ETA], fp[FP_FMAX])
+        if mag > 0.0:
+            _pair_force(mag, nrm, n, i, row[2:5], body, pts, frc, grp, GROUP_LEADER, 1.0)
+            n += 1
+    return n

@@ -110,6 +110,8 @@ WORK_COLS = 24  # work rows: part placements (K), descent scratch (1), children 
 RHO_NONE, RHO_SCALAR, RHO_ARRAY = 0, 1, 2
 ERR_SEGMENTS, ERR_RADIUS, ERR_POSES, ERR_RHO = 1, 2, 3, 4
 OUT_COLS = 13  # output float columns: d, p_rob 3, p_obs 3, normal 3, velocity 3
+# their offsets: distance, point_robot, point_obstacle, normal, point_obstacle_velocity
+OUT_D, OUT_P_ROBOT, OUT_P_OBSTACLE, OUT_NORMAL, OUT_VELOCITY = 0, 1, 4, 7, 10
 
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 _INF = math.inf

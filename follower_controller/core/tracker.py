@@ -49,6 +49,44 @@ class TrackedObstacle(NamedTuple):
         return self.linear_velocity + cross3(self.angular_velocity, p - self.pose[:3, 3])
 
 
+class TrackedArrays(NamedTuple):
+    """The tracks at one instant as arrays (`ObstacleTracker.predict_arrays`), track order.
+
+    Attributes:
+        ids: obstacle ids (N).
+        shapes: their shapes (N).
+        key: (id, shape) per track; the same list object until the set of tracks or their
+            estimates change (`ObstacleTracker.version`).
+        poses: (N, 4, 4) world poses extrapolated to the query time.
+        twist: (2N, 3) the linear velocities of the pose origins (rows 0..N-1), then the
+            angular velocities (rows N..2N-1), world [m/s, rad/s].
+        age: (N,) query time minus the capture stamp of the last observation [s].
+    """
+
+    ids: list[int]
+    shapes: list[Any]
+    key: list[tuple[int, Any]]
+    poses: np.ndarray
+    twist: np.ndarray
+    age: np.ndarray
+
+
+class _Stack(NamedTuple):
+    """The tracks as arrays for `ObstacleTracker.predict_arrays` (see `TrackedArrays`)."""
+
+    ids: list[int]
+    shapes: list[Any]
+    key: list[tuple[int, Any]]
+    T: np.ndarray            # (N, 4, 4) the last observed poses
+    twist: np.ndarray        # (2N, 3) v rows, then ω rows
+    stamp: np.ndarray        # (N,)
+    motion: np.ndarray       # (N,) 0 at rest, 1 moving, 2 turning
+    vs: list[np.ndarray]     # the tracks' own v, ω arrays (`TrackedObstacle` fields)
+    ws: list[np.ndarray]
+    stamps: list[float]
+    oldest: float            # the oldest stamp
+
+
 @dataclass(frozen=True)
 class TrackerConfig:
     """Tracker settings (a slice of ControllerConfig).
@@ -96,9 +134,10 @@ class ObstacleTracker:
     def __init__(self, config: TrackerConfig | None = None) -> None:
         self.config = config or TrackerConfig()
         self._tracks: dict[int, _Track] = {}
-        self._cache_t: float | None = None
-        self._cache: list[TrackedObstacle] = []
-        self._stack: tuple | None = None   # the tracks as arrays for `predict` (None: stale)
+        self._cache_t: float | None = None   # the time of the cached prediction
+        self._cache_arrays: TrackedArrays | None = None
+        self._cache: list[TrackedObstacle] | None = None  # its objects (built on demand)
+        self._stack: _Stack | None = None   # the tracks as arrays for `predict` (None: stale)
         # changes whenever the set of tracks or their estimates may have changed (a frame,
         # a reset, a track forgotten): what callers may cache per camera frame
         self.version = 0
@@ -170,43 +209,61 @@ class ObstacleTracker:
         self._stack = None
         self.version += 1
 
-    def _stacked(self) -> tuple:
-        """(ids, shapes, poses, v, ω, stamps, motion, v rows, ω rows, stamps, oldest stamp)."""
+    def _stacked(self) -> _Stack:
+        """The tracks as arrays (rebuilt after a frame, a reset or a forgotten track)."""
         if self._stack is None:
             trs = list(self._tracks.values())
             n = len(trs)
             stamps = [tr.stamp for tr in trs]
-            self._stack = (
-                list(self._tracks), [tr.shape for tr in trs],
+            ids, shapes = list(self._tracks), [tr.shape for tr in trs]
+            vs, ws = [tr.v for tr in trs], [tr.w for tr in trs]
+            self._stack = _Stack(
+                ids, shapes, list(zip(ids, shapes)),
                 np.array([tr.T for tr in trs], dtype=float).reshape(n, 4, 4),
-                np.array([tr.v for tr in trs], dtype=float).reshape(n, 3),
-                np.array([tr.w for tr in trs], dtype=float).reshape(n, 3),
+                np.array(vs + ws, dtype=float).reshape(2 * n, 3),
                 np.array(stamps, dtype=float),
                 np.array([2 if tr.turning else int(tr.moving) for tr in trs], dtype=np.int64),
-                [tr.v for tr in trs], [tr.w for tr in trs], stamps, min(stamps, default=0.0))
+                vs, ws, stamps, min(stamps, default=0.0))
         return self._stack
+
+    def predict_arrays(self, now_s: float) -> TrackedArrays:
+        """`predict` as arrays: the same poses, velocities and ages (see `TrackedArrays`).
+
+        Constant velocity from the capture stamp: p + h v, and R ← Exp(h ω) R for a turning
+        obstacle, h = clip(now - stamp, 0, max_extrapolation_s) (`fast_kernels.extrapolate`,
+        one call for all tracks); forgets the obstacles unseen for timeout_s.
+        """
+        if self._cache_t == now_s:
+            return self._cache_arrays  # type: ignore[return-value]
+        cfg = self.config
+        st = self._stacked()
+        if st.ids and now_s - st.oldest > cfg.timeout_s:
+            for oid in [o for o, tr in self._tracks.items() if now_s - tr.stamp > cfg.timeout_s]:
+                del self._tracks[oid]
+            self._stack = None
+            self.version += 1
+            st = self._stacked()
+        poses = np.empty_like(st.T)
+        age = np.empty(len(st.ids))
+        n = len(st.ids)
+        extrapolate(st.T, st.twist[:n], st.twist[n:], st.stamp, st.motion, now_s,
+                    cfg.max_extrapolation_s, poses, age)
+        arrays = TrackedArrays(st.ids, st.shapes, st.key, poses, st.twist, age)
+        self._cache_t = now_s
+        self._cache_arrays = arrays
+        self._cache = None
+        return arrays
 
     def predict(self, now_s: float) -> list[TrackedObstacle]:
         """Obstacles extrapolated to now_s; forgets those unseen for timeout_s.
 
         Constant velocity from the capture stamp: p + h v, and R ← Exp(h ω) R for a turning
         obstacle, h = clip(now - stamp, 0, max_extrapolation_s) (`fast_kernels.extrapolate`).
+        The objects of `predict_arrays` (cached per now_s).
         """
-        if self._cache_t == now_s:
-            return self._cache
-        cfg = self.config
-        st = self._stacked()
-        if st[0] and now_s - st[10] > cfg.timeout_s:
-            for oid in [o for o, tr in self._tracks.items() if now_s - tr.stamp > cfg.timeout_s]:
-                del self._tracks[oid]
-            self._stack = None
-            self.version += 1
+        arrays = self.predict_arrays(now_s)
+        if self._cache is None:
             st = self._stacked()
-        ids, shapes, T, v, w, stamp, motion, vs, ws, stamps, _ = st
-        poses = np.empty_like(T)
-        age = np.empty(len(ids))
-        extrapolate(T, v, w, stamp, motion, now_s, cfg.max_extrapolation_s, poses, age)
-        out = list(map(TrackedObstacle, ids, shapes, poses, vs, ws, stamps, age.tolist()))
-        self._cache_t = now_s
-        self._cache = out
-        return out
+            self._cache = list(map(TrackedObstacle, arrays.ids, arrays.shapes, arrays.poses,
+                                   st.vs, st.ws, st.stamps, arrays.age.tolist()))
+        return self._cache
