@@ -47,26 +47,36 @@ STATE_COLS = 40
 # -- rigid-body dynamics (cell.core.dynamics) ------------------------------------------------
 
 
+@numba.njit(cache=True, inline='always')
+def _friction_i(P, i, vi, coulomb, inv_vs):  # pragma: no cover (compiled)
+    """τ_f of joint i: viscous, minus the tanh-smoothed Coulomb term when enabled."""
+    tf = P[0, i] * vi
+    if coulomb:
+        tf -= P[1, i] * math.tanh(vi * inv_vs)
+    return tf
+
+
+@numba.njit(cache=True, inline='always')
+def _stop_i(P, i, x, vi):  # pragma: no cover (compiled)
+    """τ_s of joint i: the spring-damper of a joint-limit stop (pushing only), else 0."""
+    if x > P[3, i]:
+        f = P[4, i] * (x - P[3, i]) + P[5, i] * vi
+        if f > 0.0:
+            return -f
+    elif x < P[2, i]:
+        f = P[4, i] * (P[2, i] - x) - P[5, i] * vi
+        if f > 0.0:
+            return f
+    return 0.0
+
+
 @numba.njit(cache=True)
 def _torque(q, v, tau_m, P, out):  # pragma: no cover (compiled)
     """Write τ_m + τ_f(v) + τ_s(q, v) into out (operation order of RigidBodyDynamics._acc)."""
     coulomb = P[7, 1] > 0.0
     inv_vs = P[7, 0]
     for i in range(q.shape[0]):
-        tf = P[0, i] * v[i]
-        if coulomb:
-            tf -= P[1, i] * math.tanh(v[i] * inv_vs)
-        t = tau_m[i] + tf
-        x = q[i]
-        if x > P[3, i]:
-            f = P[4, i] * (x - P[3, i]) + P[5, i] * v[i]
-            if f > 0.0:
-                t -= f
-        elif x < P[2, i]:
-            f = P[4, i] * (P[2, i] - x) - P[5, i] * v[i]
-            if f > 0.0:
-                t += f
-        out[i] = t
+        out[i] = (tau_m[i] + _friction_i(P, i, v[i], coulomb, inv_vs)) + _stop_i(P, i, q[i], v[i])
 
 
 @numba.njit(cache=True)
@@ -93,20 +103,9 @@ def begin_step(tau_cmd, q, v, P, buf, sat, total):  # pragma: no cover (compiled
         y = min(max(x, -P[6, i]), P[6, i]) if clip else x
         buf[0, i] = y
         sat[i] = y != x
-        tf = P[0, i] * v[i]
-        if coulomb:
-            tf -= P[1, i] * math.tanh(v[i] * inv_vs)
+        tf = _friction_i(P, i, v[i], coulomb, inv_vs)
         buf[1, i] = tf
-        ts = 0.0
-        x = q[i]
-        if x > P[3, i]:
-            f = P[4, i] * (x - P[3, i]) + P[5, i] * v[i]
-            if f > 0.0:
-                ts -= f
-        elif x < P[2, i]:
-            f = P[4, i] * (P[2, i] - x) - P[5, i] * v[i]
-            if f > 0.0:
-                ts += f
+        ts = _stop_i(P, i, q[i], v[i])
         buf[2, i] = ts
         total[i] = (y + tf) + ts
     return True
