@@ -627,3 +627,87 @@ def test_tracker_predict_arrays_match_predict():
             assert arr.twist[n + k].tolist() == o.angular_velocity.tolist()
             assert arr.age[k] == o.age_s
     assert tr.predict_arrays(10.0).ids == [] and tr.predict(10.0) == []
+
+
+def test_tracker_update_matches_the_numpy_filter():
+    """`ObstacleTracker.update` (Python floats) gives the velocities of the numpy formulas
+    it replaced: v ← v + a ((p_k - p_{k-1}) / Δt - v), ω ← ω + a (R_{k-1} Log(R_{k-1}ᵀ R_k)
+    / Δt - ω), a = Δt / (τ + Δt) (1 for the first difference), clipped."""
+    from cell.core.obstacles import Box
+    from cell.core.observation import ObstacleObservation
+    from follower_controller.core.tracker import ObstacleTracker, TrackerConfig
+
+    def clip(x, limit):
+        n = np.sqrt(x @ x)
+        return x * (limit / n) if n > limit else x
+
+    cfg = TrackerConfig(max_speed_mps=1.0)
+    tr = ObstacleTracker(cfg)
+    rng = np.random.default_rng(7)
+    shape = Box((0.1, 0.2, 0.3))
+    T = np.eye(4)
+    v, w, T0, t0 = np.zeros(3), np.zeros(3), None, 0.0
+    for f in range(12):
+        t = 0.033 * f
+        if 3 <= f < 9:  # moves, turns (fast at f == 4: the clips), then rests
+            T = T.copy()
+            T[:3, 3] += rng.normal(size=3) * (0.2 if f == 4 else 0.01)
+            T[:3, :3] = pin.exp3(rng.normal(size=3) * (0.6 if f == 4 else 0.05)) @ T[:3, :3]
+        tr.update([ObstacleObservation(5, shape, T.copy(), t)])
+        if T0 is not None and (f < 3 or f >= 9) and not (v.any() or w.any()):
+            pass  # at rest: unchanged
+        elif T0 is not None:
+            dt = t - t0
+            a = 1.0 if f == 1 else dt / (cfg.velocity_tau_s + dt)
+            v = clip(v + a * ((T[:3, 3] - T0[:3, 3]) / dt - v), cfg.max_speed_mps)
+            w_raw = T0[:3, :3] @ pin.log3(T0[:3, :3].T @ T[:3, :3]) / dt
+            w = clip(w + a * (w_raw - w), 10.0 * cfg.max_speed_mps)
+        T0, t0 = T.copy(), t
+        o = tr.predict(t)[0]
+        np.testing.assert_allclose(o.linear_velocity, v, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(o.angular_velocity, w, rtol=0, atol=1e-12)
+
+
+def test_twists_ttc_ranges_is_body_twists_then_ttc_ranges():
+    """The merged kernel writes what `body_twists` and `ttc_ranges` write, bit for bit."""
+    from follower_controller.core.config import ControllerConfig
+    rng = np.random.default_rng(11)
+    cfg = ControllerConfig()
+    support = (rng.random((7, 6)) < 0.6).astype(float)
+    v, Jw = rng.normal(size=6), rng.normal(size=(6, 6))
+    a, b = rng.normal(size=(7, 3)), rng.normal(size=(7, 3))
+    v_obs = np.array([-1.0, 0.0, 0.3, 5.0, -1.0])
+    tw_ref, r_ref = np.empty((7, 6)), np.empty(5)
+    fk.body_twists(support, v, Jw, tw_ref)
+    fk.ttc_ranges(tw_ref, a, b, v_obs, cfg.rho0_m, cfg.ttc_influence_m, cfg.ttc_guard_rho0_m,
+                  cfg.ttc0_s, r_ref)
+    tw, r = np.empty((7, 6)), np.empty(5)
+    fk.twists_ttc_ranges(support, v, Jw, a, b, v_obs, fk.range_parameters(cfg), tw, r)
+    assert tw.tolist() == tw_ref.tolist() and r.tolist() == r_ref.tolist()
+
+
+def test_leader_capsule_pairs_is_capsule_axes_then_capsule_pairs(arms):
+    """The merged kernel gives the leader axes and the hit rows of the two kernels."""
+    from follower_controller.core.controller import _ArmScene, _Capsules
+    follower, leader = arms
+    caps, lcaps = _Capsules(follower), _Capsules(leader)
+    self_pairs = np.asarray(follower.self_pairs, dtype=int).reshape(-1, 2)
+    scene = _ArmScene(follower, caps, leader, lcaps, self_pairs, 0.3, 0.1)
+    scene.hit_rows(np.zeros(6), np.zeros(6), True)  # activates the pairs
+    rng = np.random.default_rng(12)
+    for _ in range(50):
+        q, lq = rng.uniform(-math.pi, math.pi, 6), rng.uniform(-math.pi, math.pi, 6)
+        a, b = caps.axes(follower.data, q)
+        la, lb = np.empty((lcaps.count, 3)), np.empty((lcaps.count, 3))
+        fk.capsule_axes(lq, lcaps.chain, lcaps.local, la, lb)
+        out_ref, out = np.empty_like(scene._out), np.empty_like(scene._out)
+        want = fk.capsule_pairs(a, b, la, lb, caps.radius, lcaps.radius, scene.active,
+                                scene._rho, out_ref)
+        la2, lb2 = np.empty_like(la), np.empty_like(lb)
+        got = fk.leader_capsule_pairs(lq, lcaps.chain, lcaps.local, la2, lb2, a, b, caps.radius,
+                                      lcaps.radius, scene.active, scene._rho, out)
+        assert got == want and la2.tolist() == la.tolist() and lb2.tolist() == lb.tolist()
+        k = int(want[0])
+        assert out[:k].tolist() == out_ref[:k].tolist()
+        rows, min_d = scene.hit_rows(q, lq, True, (a, b))
+        assert min_d == want[1] and rows.tolist() == out_ref[:k].tolist()

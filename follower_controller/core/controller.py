@@ -38,8 +38,9 @@ from follower_controller.core.errors import ControllerConfigError, ControllerInp
 from follower_controller.core.fast_kernels import (
     arm_forces, body_twists, capsule_axes, capsule_pairs, chain_rows, CO_NB, CO_P, CO_SAT,
     contact_parameters, CONTACT_OUT_SIZE, contacts, field_parameters, FILTER_SIZE,
-    GROUP_LEADER, GROUP_SELF, law_parameters, obstacle_forces, OUT_FLAGS, OUT_SIZE,
-    PAIR_LEADER, PAIR_OUT_SIZE, PAIR_SELF, task_terms, torque, TASK_SIZE, TS_DET, ttc_ranges)
+    GROUP_LEADER, GROUP_SELF, law_parameters, leader_capsule_pairs, obstacle_forces,
+    OUT_FLAGS, OUT_SIZE, PAIR_LEADER, PAIR_OUT_SIZE, PAIR_SELF, range_parameters, task_terms,
+    torque, TASK_SIZE, TS_DET, ttc_ranges, twists_ttc_ranges)
 from follower_controller.core.sync_law import apply_ramp_rows, make_ramp, RampOffset
 from follower_controller.core.tracker import ObstacleTracker, TrackedArrays, TrackerConfig
 
@@ -175,10 +176,15 @@ class _ObstacleFields(NamedTuple):
     group: np.ndarray            # (N,) the contact group: the obstacle id
 
 
+def _all_finite(x: np.ndarray) -> bool:
+    """All entries of a float vector finite (a sum of Python floats: cheaper than numpy)."""
+    return math.isfinite(sum(x.tolist()))
+
+
 def _finite_vec(name: str, x: Any, n: int) -> np.ndarray:
     if type(x) is not np.ndarray or x.dtype != np.float64:
         x = np.asarray(x, dtype=float) if x is not None else np.zeros(0)
-    if x.shape != (n,) or not math.isfinite(float(x @ x)):
+    if x.shape != (n,) or not _all_finite(x):
         raise ControllerInputError(name, x, f'must be {n} finite numbers')
     return x
 
@@ -294,6 +300,8 @@ class _ArmScene:
         self._out = np.empty((len(pairs), PAIR_OUT_SIZE))
         self._no_leader = np.zeros((0, 3))
         self._lr = lcaps.radius if lcaps is not None else np.zeros(0)
+        n_lead = lcaps.count if lcaps is not None else 0
+        self._la, self._lb = np.empty((n_lead, 3)), np.empty((n_lead, 3))  # leader axes
         self._mode: tuple[bool, bool] | None = None
         self._act = self._all[:0]
         self._rho = np.zeros(0)
@@ -331,11 +339,18 @@ class _ArmScene:
         if not self._hit_info:
             return self._out[:0], math.inf
         seg_a, seg_b = self.caps.axes_at(q) if axes is None else axes
+        out = self._out
+        lcaps = self.lcaps
+        if leader_on and lcaps.chain is not None:  # type: ignore[union-attr]
+            # the leader's axes at leader_q and the pairs in one kernel
+            nh, min_d = leader_capsule_pairs(
+                leader_q, lcaps.chain, lcaps.local, self._la, self._lb,  # type: ignore
+                seg_a, seg_b, self.caps.radius, self._lr, self._act, self._rho, out)
+            return out[:int(nh)], min_d
         if leader_on:
-            la, lb = self.lcaps.axes_at(leader_q)  # type: ignore[union-attr]
+            la, lb = lcaps.axes_at(leader_q)  # type: ignore[union-attr]
         else:
             la = lb = self._no_leader
-        out = self._out
         nh, min_d = capsule_pairs(seg_a, seg_b, la, lb, self.caps.radius, self._lr, self._act,
                                   self._rho, out)
         return out[:int(nh)], min_d
@@ -417,6 +432,10 @@ class FollowerController:
             max_speed_mps=config.tracker_max_speed_mps))
         self._cprm = contact_parameters(config)
         self._fprm = field_parameters(config)
+        self._rprm = range_parameters(config)
+        self._contact_out = np.empty(CONTACT_OUT_SIZE)
+        self._twists = np.empty((self._caps.count, 6))   # body twists of a tick
+        self._rng = np.empty(0)                           # TTC ranges of a tick
         self._pair_buf = _PairBuffer()
         self._pos_filter = _FilterState()   # the ProjectorFilters of P and of P_o
         self._ori_filter = _FilterState()
@@ -494,15 +513,17 @@ class FollowerController:
                          linear: Sequence[Any], angular: Sequence[Any]) -> np.ndarray:
         """|v| + |ω| R per TTC obstacle (R: `_reach`), -1 for a distance-field obstacle.
 
-        linear, angular: each obstacle's velocities (rows, or None: zero).
+        linear, angular: each obstacle's velocities (3 numbers each, or None: zero).
         """
         out = []
         for ttc, shape, lin, ang in zip(ttc_obs, shapes, linear, angular):
             if not ttc:
                 out.append(-1.0)
                 continue
-            v_o = 0.0 if lin is None else math.sqrt(float(lin @ lin))
-            w_o = 0.0 if ang is None else math.sqrt(float(ang @ ang))
+            v_o = 0.0 if lin is None else math.sqrt(lin[0] * lin[0] + lin[1] * lin[1]
+                                                    + lin[2] * lin[2])
+            w_o = 0.0 if ang is None else math.sqrt(ang[0] * ang[0] + ang[1] * ang[1]
+                                                    + ang[2] * ang[2])
             if w_o > 0.0:
                 v_o += w_o * self._reach(shape)
             out.append(v_o)
@@ -597,9 +618,8 @@ class FollowerController:
         def body_twists_array() -> np.ndarray:
             """Spatial twists [v_O; ω] (B, 6) of the capsule bodies."""
             if not twists:
-                tw = np.empty((caps.count, 6))
-                body_twists(caps.support, v, self._data.J, tw)
-                twists.append(tw)
+                body_twists(caps.support, v, self._data.J, self._twists)
+                twists.append(self._twists)
             return twists[0]
 
         buf = self._pair_buf
@@ -610,8 +630,16 @@ class FollowerController:
         if tracks.ids:
             oc = self._obstacle_fields(tracks, inp.obstacle_fields or {})
             wide = oc.wide
-            rng = self._ranges(oc.ttc_list, (), seg_a, seg_b,
-                               body_twists_array if wide else None, oc.speeds)
+            if wide and oc.speeds is not None:
+                # `_ranges` of the TTC obstacles with the body twists, in one kernel
+                rng = self._rng
+                if rng.shape[0] != oc.speeds.shape[0]:
+                    rng = self._rng = np.empty(oc.speeds.shape[0])
+                twists_ttc_ranges(caps.support, v, self._data.J, seg_a, seg_b, oc.speeds,
+                                  self._rprm, self._twists, rng)
+                twists.append(self._twists)
+            else:
+                rng = self._ranges(oc.ttc_list, (), seg_a, seg_b, None)
             backend = self._obstacle_backend()
             near_rows = getattr(backend, 'near_rows', None)
             if near_rows is not None:
@@ -633,7 +661,7 @@ class FollowerController:
             if (cfg.leader_avoidance and self._lcaps is not None
                     and inp.leader_q is not None):
                 lq_in = np.asarray(inp.leader_q, dtype=float)
-                if lq_in.shape == (self.leader.nq,) and math.isfinite(float(lq_in @ lq_in)):
+                if lq_in.shape == (self.leader.nq,) and _all_finite(lq_in):
                     lq = lq_in
             hits, clear = self._arm.hit_rows(q, lq, cfg.self_collision, (seg_a, seg_b))
             min_clear = min(min_clear, clear)
@@ -653,23 +681,30 @@ class FollowerController:
         """The field of each track and the TTC obstacles' speed bounds (cached).
 
         They change only with a camera frame (or a forgotten track: `ObstacleTracker.version`)
-        or other obstacle_fields.
+        or other obstacle_fields; a frame of the same obstacles only updates the speeds.
         """
         tracker = self.tracker
         oc = self._obs_cache
         if oc is None or oc[0] is not tracker or oc[1] != tracker.version or oc[2] != fields:
-            default_ttc = self.config.field_default == 'ttc'
-            ttc_l = [fields.get(i) == 'ttc' or (default_ttc and i not in fields)
-                     for i in tracks.ids]
+            ids = tracks.ids
+            n = len(ids)
+            if oc is not None and oc[0] is tracker and oc[2] == fields and oc[3] == ids:
+                ttc_l, ttc, group = oc[4].ttc_list, oc[4].ttc, oc[4].group
+            else:
+                default_ttc = self.config.field_default == 'ttc'
+                ttc_l = [fields.get(i) == 'ttc' or (default_ttc and i not in fields)
+                         for i in ids]
+                ttc = np.array(ttc_l, dtype=np.int64).reshape(n)
+                group = np.array(ids, dtype=np.int64).reshape(n)
             wide = any(ttc_l)
-            n = len(ttc_l)
-            speeds = (self._obstacle_speeds(ttc_l, tracks.shapes, tracks.twist[:n],
-                                            tracks.twist[n:]) if wide else None)
-            oc = (tracker, tracker.version, dict(fields), _ObstacleFields(
-                ttc_l, np.array(ttc_l, dtype=np.int64).reshape(n), wide, speeds,
-                np.array(tracks.ids, dtype=np.int64).reshape(n)))
+            speeds = None
+            if wide:
+                twist = tracks.twist.tolist()
+                speeds = self._obstacle_speeds(ttc_l, tracks.shapes, twist[:n], twist[n:])
+            oc = (tracker, tracker.version, dict(fields), list(ids),
+                  _ObstacleFields(ttc_l, ttc, wide, speeds, group))
             self._obs_cache = oc
-        return oc[3]
+        return oc[4]
 
     def _near_objects(self, backend: Any, tracked: Sequence[Any], seg_a: np.ndarray,
                       seg_b: np.ndarray, rng: np.ndarray, wide: bool) -> NearPairs:
@@ -704,7 +739,7 @@ class FollowerController:
     def _leader_twists(self, inp: ControllerInput, lq: np.ndarray) -> np.ndarray:
         """Spatial twists (L, 6) of the leader's capsule bodies from leader_v ((0, 6): unknown)."""
         lv = None if inp.leader_v is None else np.asarray(inp.leader_v, dtype=float)
-        if lv is None or lv.shape != (self.leader.nq,) or not math.isfinite(float(lv @ lv)):
+        if lv is None or lv.shape != (self.leader.nq,) or not _all_finite(lv):
             return _NO_TWISTS
         lm, ld = self.leader.model, self.leader.data
         pin.computeJointJacobians(lm, ld, lq)
@@ -787,7 +822,7 @@ class FollowerController:
         n = len(pairs.group)
         pos.fit(n)
         ori.fit(n)
-        out = np.empty(CONTACT_OUT_SIZE)
+        out = self._contact_out   # read within the tick only
         normals = np.empty((3, 3))
         active = contacts(pairs.body, pairs.points, pairs.forces, pairs.group, self._data.J,
                           self._caps.support, A_inv, J, T_ee, s, self._cprm, pos.x, pos.key,

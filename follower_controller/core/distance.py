@@ -849,6 +849,11 @@ class _KernelLayout:
 
     def ranges(self, rho: float | np.ndarray) -> np.ndarray:
         """Range per obstacle for the kernel (and the broad-phase mode in cfg)."""
+        if (type(rho) is np.ndarray and rho.shape == (self.n_obs,) and rho.dtype == np.float64
+                and rho.flags.c_contiguous):   # the controller's per-obstacle ranges
+            self.rho_value = None
+            self.cfg[_sdk.CFG_RHO_MODE] = _sdk.RHO_ARRAY
+            return rho
         if type(rho) is float or np.ndim(rho) == 0:
             v = float(rho)  # type: ignore[arg-type]
             if v != self.rho_value:

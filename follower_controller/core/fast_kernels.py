@@ -874,6 +874,18 @@ def capsule_pairs(fa, fb, la, lb, fr, lr, pairs, rho, out):  # pragma: no cover 
     return float(nh), min_d
 
 
+_LEADER_PAIRS_SIG = UniTuple(float64, 2)(_V, _M, _M, _M, _M, _M, _M, _V, _V, int64[:, :], _V,
+                                         _M)
+
+
+@numba.njit(_LEADER_PAIRS_SIG, **_JIT)
+def leader_capsule_pairs(lq, chain, local, la, lb, fa, fb, fr, lr, pairs, rho,
+                         out):  # pragma: no cover (compiled)
+    """`capsule_axes` of the leader at lq into la, lb, then `capsule_pairs`: one call."""
+    capsule_axes(lq, chain, local, la, lb)
+    return capsule_pairs(fa, fb, la, lb, fr, lr, pairs, rho, out)
+
+
 @numba.njit(void(_M, _M, _M, _V, float64, float64, float64, float64, _V), **_JIT)
 def ttc_ranges(tw, a, b, v_obs, rho0, reach_max, guard, ttc0, out):  # pragma: no cover
     """Influence distance per obstacle (`controller.FollowerController._ranges`).
@@ -888,6 +900,25 @@ def ttc_ranges(tw, a, b, v_obs, rho0, reach_max, guard, ttc0, out):  # pragma: n
             out[i] = rho0
         else:
             out[i] = min(reach_max, max(guard, ttc0 * (v_rob + v_obs[i])))
+
+
+RANGE_PRM_SIZE = 4     # rho0, reach_max, guard, ttc0 of `ttc_ranges` (`range_parameters`)
+
+
+def range_parameters(cfg) -> np.ndarray:
+    """The `ttc_ranges` constants of a ControllerConfig for `twists_ttc_ranges`."""
+    return np.array([cfg.rho0_m, cfg.ttc_influence_m, cfg.ttc_guard_rho0_m, cfg.ttc0_s],
+                    dtype=float)
+
+
+@numba.njit(void(_M, _V, _M, _M, _M, _V, _V, _M, _V), **_JIT)
+def twists_ttc_ranges(support, v, Jw, a, b, v_obs, rp, tw, out):  # pragma: no cover
+    """`body_twists` into tw (B, 6), then `ttc_ranges` from them into out: one call.
+
+    rp: `range_parameters`.
+    """
+    body_twists(support, v, Jw, tw)
+    ttc_ranges(tw, a, b, v_obs, rp[0], rp[1], rp[2], rp[3], out)
 
 
 # -- repulsion pairs -------------------------------------------------------------------------

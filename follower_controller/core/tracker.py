@@ -79,10 +79,10 @@ class _Stack(NamedTuple):
     key: list[tuple[int, Any]]
     T: np.ndarray            # (N, 4, 4) the last observed poses
     twist: np.ndarray        # (2N, 3) v rows, then ω rows
+    v: np.ndarray            # (N, 3) its v rows (a view)
+    w: np.ndarray            # (N, 3) its ω rows (a view)
     stamp: np.ndarray        # (N,)
     motion: np.ndarray       # (N,) 0 at rest, 1 moving, 2 turning
-    vs: list[np.ndarray]     # the tracks' own v, ω arrays (`TrackedObstacle` fields)
-    ws: list[np.ndarray]
     stamps: list[float]
     oldest: float            # the oldest stamp
 
@@ -105,16 +105,17 @@ class TrackerConfig:
 
 
 class _Track:
-    __slots__ = ('shape', 'T', 'Tl', 'R', 'stamp', 'v', 'w', 'n', 'moving', 'turning')
+    __slots__ = ('shape', 'T', 'Tl', 'stamp', 'v', 'w', 'n', 'moving', 'turning')
 
     def __init__(self, shape: Any, T: np.ndarray, Tl: list, stamp: float) -> None:
         self.shape = shape
         self.T = np.array(T, dtype=float)
         self.Tl = Tl          # the pose as nested lists (cheap comparisons)
-        self.R = self.T[:3, :3]
         self.stamp = stamp
-        self.v = np.zeros(3)
-        self.w = np.zeros(3)
+        # v, ω as Python floats: a frame updates them in float arithmetic, and the arrays
+        # are built once per frame for all tracks (`ObstacleTracker._stacked`)
+        self.v = [0.0, 0.0, 0.0]
+        self.w = [0.0, 0.0, 0.0]
         self.n = 1
         self.moving = self.turning = False
 
@@ -163,12 +164,19 @@ class ObstacleTracker:
                 continue
             # on Python floats: a numpy call costs more than these 16-number loops
             Tl = T.tolist()
+            stamp = float(obs.stamp_s)
+            tr = self._tracks.get(obs.id)
+            if (tr is not None and not tr.moving and Tl == tr.Tl and tr.stamp < stamp < math.inf
+                    and tr.shape == obs.shape):
+                # at rest and not moved (the pose equals a stored one, so it is finite): the
+                # velocity filter stays at zero (static obstacles cost next to nothing)
+                tr.stamp = stamp
+                tr.n += 1
+                continue
             if not math.isfinite(sum(Tl[0]) + sum(Tl[1]) + sum(Tl[2]) + sum(Tl[3])):
                 continue
-            stamp = float(obs.stamp_s)
             if not math.isfinite(stamp):
                 continue
-            tr = self._tracks.get(obs.id)
             if tr is None or tr.shape != obs.shape:
                 self._tracks[obs.id] = _Track(obs.shape, T, Tl, stamp)
                 continue
@@ -176,31 +184,28 @@ class ObstacleTracker:
             if dt <= 0.0:
                 continue
             T0l = tr.Tl
-            if not tr.moving and Tl == T0l:
-                # at rest and not moved: the velocity filter stays at zero (static obstacles
-                # cost next to nothing per frame)
-                tr.stamp = stamp
-                tr.n += 1
-                continue
-            v_raw = [(Tl[0][3] - T0l[0][3]) / dt, (Tl[1][3] - T0l[1][3]) / dt,
-                     (Tl[2][3] - T0l[2][3]) / dt]
-            if tr.turning or Tl[0][:3] != T0l[0][:3] or Tl[1][:3] != T0l[1][:3] \
-                    or Tl[2][:3] != T0l[2][:3]:
-                lg = pin.log3(tr.R.T @ T[:3, :3]).tolist()
-                w_raw = [(T0l[i][0] * lg[0] + T0l[i][1] * lg[1] + T0l[i][2] * lg[2]) / dt
-                         for i in range(3)]
-            else:
-                w_raw = [0.0, 0.0, 0.0]
+            r0, r1, r2 = Tl[0], Tl[1], Tl[2]
+            s0, s1, s2 = T0l[0], T0l[1], T0l[2]
             a = 1.0 if tr.n == 1 else dt / (cfg.velocity_tau_s + dt)
-            v0, w0 = tr.v.tolist(), tr.w.tolist()
-            v = _clip3([v0[i] + a * (v_raw[i] - v0[i]) for i in range(3)], cfg.max_speed_mps)
-            w = _clip3([w0[i] + a * (w_raw[i] - w0[i]) for i in range(3)],
-                       10.0 * cfg.max_speed_mps)
-            tr.v = np.array(v)
-            tr.w = np.array(w)
+            # v ← v + a (v_raw - v), v_raw = (p_k - p_{k-1}) / Δt
+            v0, v1, v2 = tr.v
+            v = _clip3([v0 + a * ((r0[3] - s0[3]) / dt - v0), v1 + a * ((r1[3] - s1[3]) / dt - v1),
+                        v2 + a * ((r2[3] - s2[3]) / dt - v2)], cfg.max_speed_mps)
+            w0, w1, w2 = tr.w
+            if tr.turning or r0[:3] != s0[:3] or r1[:3] != s1[:3] or r2[:3] != s2[:3]:
+                # ω_raw = R_{k-1} Log(R_{k-1}ᵀ R_k) / Δt
+                g0, g1, g2 = pin.log3(tr.T[:3, :3].T @ T[:3, :3]).tolist()
+                w = _clip3([w0 + a * ((s0[0] * g0 + s0[1] * g1 + s0[2] * g2) / dt - w0),
+                            w1 + a * ((s1[0] * g0 + s1[1] * g1 + s1[2] * g2) / dt - w1),
+                            w2 + a * ((s2[0] * g0 + s2[1] * g1 + s2[2] * g2) / dt - w2)],
+                           10.0 * cfg.max_speed_mps)
+            else:
+                w = _clip3([w0 + a * (0.0 - w0), w1 + a * (0.0 - w1), w2 + a * (0.0 - w2)],
+                           10.0 * cfg.max_speed_mps)
+            tr.v = v
+            tr.w = w
             tr.T = T.copy()
             tr.Tl = Tl
-            tr.R = tr.T[:3, :3]
             tr.stamp = stamp
             tr.n += 1
             tr.turning = w[0] != 0.0 or w[1] != 0.0 or w[2] != 0.0
@@ -216,14 +221,18 @@ class ObstacleTracker:
             n = len(trs)
             stamps = [tr.stamp for tr in trs]
             ids, shapes = list(self._tracks), [tr.shape for tr in trs]
-            vs, ws = [tr.v for tr in trs], [tr.w for tr in trs]
+            twist: list[float] = []  # flat: numpy builds an array from it faster than rows
+            for tr in trs:
+                twist += tr.v
+            for tr in trs:
+                twist += tr.w
+            tw = np.array(twist, dtype=float).reshape(2 * n, 3)
             self._stack = _Stack(
                 ids, shapes, list(zip(ids, shapes)),
                 np.array([tr.T for tr in trs], dtype=float).reshape(n, 4, 4),
-                np.array(vs + ws, dtype=float).reshape(2 * n, 3),
-                np.array(stamps, dtype=float),
+                tw, tw[:n], tw[n:], np.array(stamps, dtype=float),
                 np.array([2 if tr.turning else int(tr.moving) for tr in trs], dtype=np.int64),
-                vs, ws, stamps, min(stamps, default=0.0))
+                stamps, min(stamps, default=0.0))
         return self._stack
 
     def predict_arrays(self, now_s: float) -> TrackedArrays:
@@ -244,10 +253,9 @@ class ObstacleTracker:
             self.version += 1
             st = self._stacked()
         poses = np.empty_like(st.T)
-        age = np.empty(len(st.ids))
-        n = len(st.ids)
-        extrapolate(st.T, st.twist[:n], st.twist[n:], st.stamp, st.motion, now_s,
-                    cfg.max_extrapolation_s, poses, age)
+        age = np.empty_like(st.stamp)
+        extrapolate(st.T, st.v, st.w, st.stamp, st.motion, now_s, cfg.max_extrapolation_s,
+                    poses, age)
         arrays = TrackedArrays(st.ids, st.shapes, st.key, poses, st.twist, age)
         self._cache_t = now_s
         self._cache_arrays = arrays
@@ -265,5 +273,5 @@ class ObstacleTracker:
         if self._cache is None:
             st = self._stacked()
             self._cache = list(map(TrackedObstacle, arrays.ids, arrays.shapes, arrays.poses,
-                                   st.vs, st.ws, st.stamps, arrays.age.tolist()))
+                                   st.v.copy(), st.w.copy(), st.stamps, arrays.age.tolist()))
         return self._cache
