@@ -192,7 +192,6 @@ class FollowerControllerNode(Node):
         self.controller = FollowerController(cfg, load_robot(cell.follower),
                                              load_robot(cell.leader), cell.sync_offset)
         self._viz_robot = load_robot(cell.follower)
-        self._viz_distance: Any = None
         self._warm_up(scenario)
 
         def pub(cls: Any, topic: str) -> Any:
@@ -495,35 +494,8 @@ class FollowerControllerNode(Node):
             self._last_marker_t = t
             self._publish_markers(s, t, fs.position, st)
 
-    def _closest_lines(self, t: float, q: np.ndarray) -> list:
-        """(robot point, obstacle point) of the tracked obstacles' pairs within ρ₀."""
-        if self.config.avoidance == 'off':
-            return []
-        from follower_controller.core.distance import (DistanceConfig, make_distance_backend,
-                                                       PosedObstacle)
-
-        tracked = self.controller.tracker.predict(t)  # the controller's cached prediction
-        if not tracked:
-            return []
-        if self._viz_distance is None:
-            self._viz_distance = make_distance_backend(DistanceConfig(
-                distance_backend='coal', rho_max_m=self.config.rho0_m)).update
-        seg = self._viz_robot.segments(q)
-        posed = [PosedObstacle(o.id, o.shape, o.pose) for o in tracked]
-        res = self._viz_distance(seg.a, seg.b, seg.radius, posed)
-        d = np.asarray(res.distance, float)
-        near = np.flatnonzero(d <= self.config.rho0_m)
-        pr = np.asarray(res.point_robot, float)
-        po = np.asarray(res.point_obstacle, float)
-        return [(pr[i], po[i]) for i in near]
-
     def _publish_markers(self, s: int, t: float, q: np.ndarray, status: Any) -> None:
-        try:
-            lines = self._closest_lines(t, q)
-        except (ValueError, RuntimeError) as exc:
-            lines = []
-            if self._throttle('markers'):
-                self.get_logger().warning(f'closest-point markers skipped: {exc}')
+        lines = self.controller.closest_lines()  # the witness points the step used
         self._marker_pub.publish(controller_markers(s, self._viz_robot, q, status, lines))
 
     # -- misc -----------------------------------------------------------------------------

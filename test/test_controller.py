@@ -665,6 +665,14 @@ def test_distance_backends_in_the_loop(follower, backend):
     assert out.status.min_clearance_m == pytest.approx(expect, abs=tol)
     assert out.status.active_contacts >= 1
     assert np.all(np.isfinite(out.tau))
+    # the closest-point lines of the markers are the step's witness points: the sphere's
+    # point lies on it, and the line's length minus the capsule radius is the clearance
+    lines = ctrl.closest_lines()
+    on_sphere = [(pr, po) for pr, po in lines if abs(np.linalg.norm(po - centre) - 0.05) < 1e-3]
+    assert on_sphere
+    gaps = [np.linalg.norm(pr - po) - seg.radius[-1] for pr, po in on_sphere]
+    sphere = closed_form_distance(seg.a, seg.b, seg.radius, [obs[0]]).distance.min()
+    assert min(gaps) == pytest.approx(sphere, abs=tol)
 
 
 # -- tracker --------------------------------------------------------------------------------------

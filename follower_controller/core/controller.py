@@ -33,7 +33,8 @@ from cell.core.robot import RobotModel
 from cell.core.sync_reference import compose_offset_rows, tool_state_from_rows, ToolState
 from follower_controller.core.config import ControllerConfig
 from follower_controller.core.distance import (
-    _near_packed, capsule_placement, DistanceConfig, make_distance_backend, NearPairs)
+    _near_packed, capsule_placement, DistanceConfig, make_distance_backend, NEAR_COLS, NEAR_D,
+    NEAR_P_OBSTACLE, NEAR_P_ROBOT, NearPairs)
 from follower_controller.core.errors import ControllerConfigError, ControllerInputError
 from follower_controller.core.fast_kernels import (
     arm_forces, body_twists, capsule_axes, capsule_pairs, chain_rows, CO_NB, CO_P, CO_SAT,
@@ -46,6 +47,7 @@ from follower_controller.core.tracker import ObstacleTracker, TrackedArrays, Tra
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 _NO_NORMALS = np.zeros((0, 3))
+_NO_NEAR_ROWS = np.zeros((0, NEAR_COLS))  # no obstacle pair near (closest_lines)
 _NO_EXTRA = np.zeros(12)   # W, γ, β of a tick without contact
 _EYE3 = np.eye(3)
 _NO_TWISTS = np.zeros((0, 6))
@@ -454,6 +456,18 @@ class FollowerController:
         self._backend = None
         self._pos_filter.reset()
         self._ori_filter.reset()
+        self._last_near: np.ndarray = _NO_NEAR_ROWS
+
+    def closest_lines(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(robot axis point, obstacle point) [m] of the last step's obstacle pairs within ρ₀.
+
+        The witness points the repulsion of that step used (for the closest-point markers):
+        no second distance computation.
+        """
+        rows = self._last_near
+        keep = rows[:, NEAR_D] <= self.config.rho0_m
+        return list(zip(rows[keep, NEAR_P_ROBOT:NEAR_P_ROBOT + 3].copy(),
+                        rows[keep, NEAR_P_OBSTACLE:NEAR_P_OBSTACLE + 3].copy()))
 
     def _obstacle_backend(self) -> Any:
         """The obstacle distance function, or the config's backend (created on first use).
@@ -614,6 +628,7 @@ class FollowerController:
         caps = self._caps
         min_clear = math.inf
         twists: list = []  # the body twists (B, 6), computed once if needed
+        self._last_near = _NO_NEAR_ROWS
 
         def body_twists_array() -> np.ndarray:
             """Spatial twists [v_O; ω] (B, 6) of the capsule bodies."""
@@ -649,6 +664,7 @@ class FollowerController:
                 rows, index, clear = _near_packed(self._near_objects(
                     backend, self.tracker.predict(inp.t_s), seg_a, seg_b, rng, wide))
             min_clear = min(min_clear, clear)
+            self._last_near = rows
             if rows.shape[0]:
                 buf.fit(rows.shape[0])
                 n = obstacle_forces(rows, index, oc.ttc, oc.group,
