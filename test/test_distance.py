@@ -13,6 +13,7 @@ from cell.core.obstacles import (
 from follower_controller.core.distance import (
     CoalDistance, ConvexPairEstimator, DistanceConfig, DistanceConfigError, DistanceInputError,
     PosedObstacle, SteepestDescentDistance, make_distance_backend)
+from sweep import sweeping_arm
 
 R = np.array([0.05])
 SHAPES = {
@@ -349,11 +350,7 @@ def test_link_through_a_box_and_out_again():
     outside_err, inside_gap, flagged = [], [], []
     for k in range(1300, 2500, 2):  # 1.3 s .. 2.5 s of the plot's arm, link 3
         t = k * 1e-3
-        q = np.array([1.05 + 0.45 * np.sin(1.3 * t), -1.25 + 0.55 * np.sin(1.9 * t + 0.4),
-                      -0.6 + 0.7 * np.sin(2.3 * t + 1.0)])
-        ang = np.cumsum(q)
-        pts = np.cumsum([[0.0, 0.0, 0.0]] + [[li * np.cos(g), 0.0, li * np.sin(g)]
-                                             for li, g in zip((0.6, 0.5, 0.35), ang)], axis=0)
+        pts = sweeping_arm(t)
         a, b = pts[2:3], pts[3:4]
         est = sd.update(a, b, r, obs)
         exact = ref.update(a, b, r, obs)

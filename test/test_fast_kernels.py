@@ -67,11 +67,27 @@ def test_compose_offset_matches_the_formulas():
     assert compose_offset(as_int, np.eye(4)).position.tolist() == [0.0, 0.0, 0.0]
 
 
+def _hermite_basis(u: float) -> tuple[float, ...]:
+    """H0, H0', H0'', H1, H1', H1'' at u: the quintics with zero end slopes and curvatures
+    (H0: 1 -> 0, H1: slope 1 at 0), solved from their boundary conditions (independent of
+    the closed forms in the kernel)."""
+    def rows(x):
+        return [[x ** k for k in range(6)], [k * x ** (k - 1) if k else 0.0 for k in range(6)],
+                [k * (k - 1) * x ** (k - 2) if k > 1 else 0.0 for k in range(6)]]
+
+    A = np.array(rows(0.0) + rows(1.0))
+    out = []
+    for rhs in ([1, 0, 0, 0, 0, 0], [0, 1, 0, 0, 0, 0]):
+        c = np.linalg.solve(A, np.array(rhs, float))
+        out += [sum(r[k] * c[k] for k in range(6)) for r in rows(u)]
+    return tuple(out)
+
+
 def _ramp_reference(ref: ToolState, ramp: sl.RampOffset, t_s: float) -> ToolState:
     """The numpy implementation `fast_kernels.ramp_rows` replaced."""
     T = ramp.duration_s
     u = max((t_s - ramp.t0_s) / T, 0.0)
-    h0, h0d, h0dd, h1, h1d, h1dd = sl._quintic(u)
+    h0, h0d, h0dd, h1, h1d, h1dd = _hermite_basis(u)
     axis_w = ref.rotation @ ramp.xi0
     return ToolState(
         ref.position + h0 * ramp.dp0 + (T * h1) * ramp.dv0,

@@ -22,6 +22,7 @@ from cell.core.obstacles import (
 from follower_controller.core import distance
 from follower_controller.core.distance import (
     DistanceConfig, DistanceInputError, PosedObstacle, SteepestDescentDistance)
+from sweep import sweeping_arm
 
 PRIMITIVES = [Sphere(0.15), Box((0.3, 0.4, 0.5)), Ellipsoid((0.1, 0.2, 0.3)),
               Cylinder(0.1, 0.6), Superellipsoid((0.2, 0.2, 0.3), 0.5, 0.8), Sphere(0.1),
@@ -245,11 +246,7 @@ def test_link_through_obstacles_and_out_again_matches_reference():
     pen = 0
     for k in range(1300, 2500, 2):
         t = k * 1e-3
-        q = np.array([1.05 + 0.45 * np.sin(1.3 * t), -1.25 + 0.55 * np.sin(1.9 * t + 0.4),
-                      -0.6 + 0.7 * np.sin(2.3 * t + 1.0)])
-        ang = np.cumsum(q)
-        pts = np.cumsum([[0.0, 0.0, 0.0]] + [[li * np.cos(g), 0.0, li * np.sin(g)]
-                                             for li, g in zip((0.6, 0.5, 0.35), ang)], axis=0)
+        pts = sweeping_arm(t)
         a, b = pts[:3], pts[1:]
         rk, rr = ker.update(a, b, r, obs), ref.update(a, b, r, obs)
         _compare(rk, rr, 1e-9, k)

@@ -290,19 +290,6 @@ def saturate_torque(tau: np.ndarray, limit: np.ndarray) -> tuple[np.ndarray, boo
 # -- ramp-in (dyssynchrony) -------------------------------------------------------------------
 
 
-def _quintic(u: float) -> tuple[float, float, float, float, float, float]:
-    """H0, H0', H0'', H1, H1', H1'' at u in [0, 1] (derivatives w.r.t. u)."""
-    u2 = u * u
-    u3 = u2 * u
-    h0 = 1.0 - u3 * (10.0 - 15.0 * u + 6.0 * u2)
-    h0d = -u2 * (30.0 - 60.0 * u + 30.0 * u2)
-    h0dd = -u * (60.0 - 180.0 * u + 120.0 * u2)
-    h1 = u - u3 * (6.0 - 8.0 * u + 3.0 * u2)
-    h1d = 1.0 - u2 * (18.0 - 32.0 * u + 15.0 * u2)
-    h1dd = -u * (36.0 - 96.0 * u + 60.0 * u2)
-    return h0, h0d, h0dd, h1, h1d, h1dd
-
-
 def make_ramp(t0_s: float, position: np.ndarray, velocity: np.ndarray, rotation: np.ndarray,
               ref: ToolState, *, min_duration_s: float, accel_max_mps2: float,
               angular_accel_max_radps2: float) -> RampOffset | None:
