@@ -504,11 +504,7 @@ def _descend_quad(st, row, lf, li, k, ax, ay, az, dx, dy, dz, inv_l2, fixed, qx,
         px, py, pz, spx, spy, spz, trust, accel, step_t, step_n = _advance(
             px, py, pz, cx, cy, cz, nx, ny, nz, tx, ty, tz, mx, my, mz, kappa, trust, accel,
             spx, spy, spz, h2)
-    st[row, _S_PSI], st[row, _S_PSI + 1], st[row, _S_PSI + 2] = px, py, pz
-    st[row, _S_PSI_PREV], st[row, _S_PSI_PREV + 1], st[row, _S_PSI_PREV + 2] = ppx, ppy, ppz
-    st[row, _S_N_PREV], st[row, _S_N_PREV + 1], st[row, _S_N_PREV + 2] = nx, ny, nz
-    st[row, _S_KAPPA], st[row, _S_TRUST], st[row, _S_ACCEL] = kappa, trust, accel
-    st[row, _S_STEP_PREV], st[row, _S_STEP_PREV + 1], st[row, _S_STEP_PREV + 2] = spx, spy, spz
+    _store(st, row, px, py, pz, ppx, ppy, ppz, nx, ny, nz, kappa, trust, accel, spx, spy, spz)
     return z, nx, ny, nz, sx, sy, sz, cx, cy, cz, step_t, step_n
 
 
@@ -575,12 +571,20 @@ def _descend_smooth(st, row, lf, li, k, kind, ax, ay, az, dx, dy, dz, inv_l2, fi
         px, py, pz, spx, spy, spz, trust, accel, step_t, step_n = _advance(
             px, py, pz, cx, cy, cz, nx, ny, nz, tx, ty, tz, mx, my, mz, kappa, trust, accel,
             spx, spy, spz, h2)
+    _store(st, row, px, py, pz, ppx, ppy, ppz, npx, npy, npz, kappa, trust, accel, spx, spy,
+           spz)
+    return z, nx, ny, nz, sx, sy, sz, cx, cy, cz, step_t, step_n
+
+
+@_jit
+def _store(st, row, px, py, pz, ppx, ppy, ppz, nx, ny, nz, kappa, trust, accel, spx, spy,
+           spz):
+    """Write a pair's descent state back (psi, previous psi and normal, curvature, steps)."""
     st[row, _S_PSI], st[row, _S_PSI + 1], st[row, _S_PSI + 2] = px, py, pz
     st[row, _S_PSI_PREV], st[row, _S_PSI_PREV + 1], st[row, _S_PSI_PREV + 2] = ppx, ppy, ppz
-    st[row, _S_N_PREV], st[row, _S_N_PREV + 1], st[row, _S_N_PREV + 2] = npx, npy, npz
+    st[row, _S_N_PREV], st[row, _S_N_PREV + 1], st[row, _S_N_PREV + 2] = nx, ny, nz
     st[row, _S_KAPPA], st[row, _S_TRUST], st[row, _S_ACCEL] = kappa, trust, accel
     st[row, _S_STEP_PREV], st[row, _S_STEP_PREV + 1], st[row, _S_STEP_PREV + 2] = spx, spy, spz
-    return z, nx, ny, nz, sx, sy, sz, cx, cy, cz, step_t, step_n
 
 
 @_jit
