@@ -164,6 +164,72 @@ def lookahead_until_ns(node: Any, value: Any) -> float:
     return until * 1e9 + 0.5  # (a tick stamped exactly at the end is still published)
 
 
+class LockstepTicks:
+    """The clock-driven ticks of a lockstep node that does not depend on the follower.
+
+    On clock t it runs ``tick(t)`` (unless that tick went out ahead on the last clock) and,
+    with ``lookahead``, ``tick(t + dt)`` at once, never past ``until_ns`` (the run's end):
+    the controller's lockstep barrier then never waits for the node, and the ticks run in
+    the order clock-driven ticks would (same data). ``tick`` returns what it published; a
+    repeated clock (the plant resends a tick nobody answered) hands those to ``republish``.
+    Clocks that arrive before the start gate opens wait in order (:meth:`drain`). A clock
+    that is not the expected one (``dt_ns`` is not the plant step, or a clock was lost)
+    disables the look-ahead, logged and counted in ``gaps``.
+    """
+
+    def __init__(self, node: Any, gate: StartGate, tick: Callable[[int], Any],
+                 republish: Callable[[Any], None], dt_ns: int, *, lookahead: bool,
+                 until_ns: float) -> None:
+        self._node, self._gate, self._tick, self._republish = node, gate, tick, republish
+        self._dt_ns, self._lookahead, self._until_ns = int(dt_ns), lookahead, until_ns
+        self._pending: list[int] = []
+        self._last_clock_ns: int | None = None
+        self._ahead_ns: int | None = None
+        self._sent: list[Any] = []  # what the ticks of the last clock published
+        self.gaps = 0
+        self.out_of_order = 0
+        self.republished = 0
+
+    def on_clock(self, t_ns: int) -> None:
+        """A ``clock`` message at t_ns [ns]."""
+        if self._last_clock_ns is not None and t_ns <= self._last_clock_ns:
+            if t_ns == self._last_clock_ns and self._sent:
+                for item in self._sent:  # the plant resent the tick: so do we
+                    self._republish(item)
+                self.republished += 1
+            else:
+                self.out_of_order += 1
+            return
+        self._last_clock_ns = t_ns
+        self._pending.append(t_ns)
+        self.drain()
+
+    def drain(self) -> None:
+        """Run the clocks that waited for the start gate (call it from the node's poll)."""
+        if not self._pending or not self._gate.ready():
+            return
+        pending, self._pending = self._pending, []
+        for t_ns in pending:
+            self._run(t_ns)
+
+    def _run(self, t_ns: int) -> None:
+        if self._ahead_ns is not None and self._ahead_ns != t_ns:
+            self.gaps += 1
+            self._lookahead = False
+            self._node.get_logger().error(
+                f'clock {t_ns} ns is not the expected {self._ahead_ns} ns (dt_s must be the '
+                'plant step and no clock may be lost): look-ahead disabled')
+        if self._ahead_ns == t_ns:
+            self._sent = self._sent[-1:]
+        else:
+            self._sent = [self._tick(t_ns)]
+        self._ahead_ns = None
+        t_next = t_ns + self._dt_ns
+        if self._lookahead and t_next <= self._until_ns:
+            self._sent.append(self._tick(t_next))
+            self._ahead_ns = t_next
+
+
 def latest_only_qos(topic: str) -> Any:
     """The contract QoS of ``topic`` with keep-last depth 1 (a realtime reader of a stream).
 

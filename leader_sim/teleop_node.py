@@ -48,8 +48,8 @@ from cell.core.transforms import matrix_to_quat
 from cell.params import declare_config
 from cell.qos import qos_for
 from cell.runner import (declare_diagnostics_period, declare_mode, declare_scenario,
-                         endpoint_counts, LEADER_REFERENCE, lookahead_until_ns, NodeStartError,
-                         run_node, StartGate, steady_timer, Throttle)
+                         endpoint_counts, LEADER_REFERENCE, LockstepTicks, lookahead_until_ns,
+                         NodeStartError, run_node, StartGate, steady_timer, Throttle)
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped
 import numpy as np
@@ -147,32 +147,23 @@ class LeaderTeleopNode(Node):
                 TwistStamped, topics.LEADER_CMD_TWIST, self._on_twist,
                 qos_for(topics.LEADER_CMD_TWIST)))
         self.k = 0                      # index of the next tick to publish
-        self._next: Any = None          # lockstep look-ahead: the step of the next tick
-        self._pending: list[int] = []
-        self._last_clock_ns: int | None = None
         self._epoch_ns: int | None = None
         self._start_sub = None
         self._t_now = 0.0
         self.published = 0
-        self.clock_gaps = 0
-        self.clock_out_of_order = 0
-        self.republished = 0
-        self._last_ticks: list[tuple[int, int, Any]] = []  # published on the last clock
         self._last_step: Any = None
         self._throttle = Throttle(1.0)
-        # lockstep look-ahead (teleop input must act when it arrives: none then)
-        self._lookahead = self.mode == 'lockstep' and not self.teleop
-        self._next_t_ns = 0
-        self._next_sent = False         # the look-ahead tick went out already
-        # lockstep: no tick is published ahead past this sim time (the run's end) [s]
-        self._until_ns = lookahead_until_ns(
-            self, self.declare_parameter('lookahead_until_s', math.inf).value)
+        # lockstep ticks, one ahead (teleop input must act when it arrives: none then), not
+        # past lookahead_until_s (the run's end) [s]
+        self._ticks = LockstepTicks(
+            self, self._gate, self._lockstep_tick, lambda tick: self._publish(*tick),
+            self._dt_ns, lookahead=not self.teleop, until_ns=lookahead_until_ns(
+                self, self.declare_parameter('lookahead_until_s', math.inf).value))
         self._next_pub_k = 0            # realtime: first step index of the next publication
         if self.mode == 'lockstep':
-            self._subs.append(self.create_subscription(Clock, topics.CLOCK, self._on_clock,
-                                                       qos_for(topics.CLOCK)))
-            if self._lookahead:
-                self._next = self.arm.step(0.0, self._dt)
+            self._subs.append(self.create_subscription(
+                Clock, topics.CLOCK, lambda msg: self._ticks.on_clock(stamp_ns(msg.clock)),
+                qos_for(topics.CLOCK)))
         else:
             self._start_sub = self.create_subscription(
                 JointState, topics.FOLLOWER_JOINT_STATES, self._on_first_state,
@@ -200,54 +191,14 @@ class LeaderTeleopNode(Node):
 
     # -- lockstep -------------------------------------------------------------------------
 
-    def _on_clock(self, msg: Clock) -> None:
-        t_ns = stamp_ns(msg.clock)
-        if self._last_clock_ns is not None and t_ns <= self._last_clock_ns:
-            if t_ns == self._last_clock_ns and self._last_ticks:
-                for tick in self._last_ticks:  # the plant resent the tick: so do we
-                    self._publish(*tick)
-                self.republished += 1
-            else:
-                self.clock_out_of_order += 1
-            return
-        self._last_clock_ns = t_ns
-        self._pending.append(t_ns)
-        self._drain()
-
-    def _drain(self) -> None:
-        if not self._pending or not self._gate.ready():
-            return
-        pending, self._pending = self._pending, []
-        for t_ns in pending:
-            self._lockstep_tick(t_ns)
-
-    def _lockstep_tick(self, t_ns: int) -> None:
-        """Tick t_ns (unless it went out ahead on the last clock), then tick t_ns + dt ahead."""
+    def _lockstep_tick(self, t_ns: int) -> tuple[int, int, Any]:
+        """Step to t_ns and publish that tick (`LockstepTicks`); what was published."""
         k = self.k
-        ls = self._next
-        if ls is None or t_ns != self._next_t_ns:
-            if ls is not None:
-                self.clock_gaps += 1
-                self.get_logger().error(
-                    f'clock {t_ns} ns is not the expected {self._next_t_ns} ns (dt_s must be '
-                    'the plant step and no clock may be lost): look-ahead disabled')
-                self._lookahead = False
-            ls = self.arm.step(t_ns * 1e-9, self._dt)
-            self._next_sent = False
-        if not self._next_sent:
-            self._publish(k, t_ns, ls)
-        self._last_ticks = [(k, t_ns, ls)]
+        ls = self.arm.step(t_ns * 1e-9, self._dt)
+        self._publish(k, t_ns, ls)
         self.k = k + 1
         self._t_now = t_ns * 1e-9
-        self._next = None
-        self._next_sent = False
-        if self._lookahead:
-            self._next_t_ns = t_ns + self._dt_ns
-            self._next = self.arm.step(self._next_t_ns * 1e-9, self._dt)
-            if self._next_t_ns <= self._until_ns:
-                self._publish(k + 1, self._next_t_ns, self._next)
-                self._next_sent = True
-                self._last_ticks.append((k + 1, self._next_t_ns, self._next))
+        return k, t_ns, ls
 
     # -- realtime -------------------------------------------------------------------------
 
@@ -297,15 +248,15 @@ class LeaderTeleopNode(Node):
 
     def poll(self) -> None:
         """Open the start gate when a clock tick is waiting for it."""
-        if self._pending:
-            self._drain()
+        self._ticks.drain()
 
     def _publish_diagnostics(self) -> None:
         arm = self.arm
         values: dict[str, object] = {
             'steps': arm.steps, 'published': self.published,
-            'saturated_steps': arm.saturated_steps, 'clock_gaps': self.clock_gaps,
-            'clock_out_of_order': self.clock_out_of_order, 'republished': self.republished,
+            'saturated_steps': arm.saturated_steps, 'clock_gaps': self._ticks.gaps,
+            'clock_out_of_order': self._ticks.out_of_order,
+            'republished': self._ticks.republished,
             'teleop': self.teleop, **endpoint_counts(self._pubs, self._subs)}
         ls = self._last_step
         if ls is not None:
@@ -316,7 +267,7 @@ class LeaderTeleopNode(Node):
                            'twist_rejected': self.path.rejected,
                            'twist_timeouts': self.path.timeouts,
                            'twist_timed_out': self.path.timed_out(self._t_now)})
-        level = 1 if (self.teleop and self.path.rejected) or self.clock_gaps else 0
+        level = 1 if (self.teleop and self.path.rejected) or self._ticks.gaps else 0
         self._diag_pub.publish(diagnostic_msg(
             self.get_clock().now().nanoseconds, f'{NODE_NAME}: leader', self.get_name(), level,
             f'{self.published} ticks published', values))

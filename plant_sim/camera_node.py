@@ -46,8 +46,8 @@ from cell.conversions import diagnostic_msg, stamp_ns, time_msg
 from cell.params import declare_config
 from cell.qos import qos_for
 from cell.runner import (declare_diagnostics_period, declare_mode, declare_scenario,
-                         endpoint_counts, lookahead_until_ns, NodeStartError, run_node,
-                         StartGate, steady_timer, Throttle)
+                         endpoint_counts, LockstepTicks, lookahead_until_ns, NodeStartError,
+                         run_node, StartGate, steady_timer, Throttle)
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
@@ -139,27 +139,22 @@ class ObstacleCameraNode(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
                                                qos_for(topics.DIAGNOSTICS))
         self._gate = StartGate(self, [self._pub])
-        self._pending: list[int] = []
-        self._last_tick_ns: int | None = None
         self.ticks = 0
         self.published = 0
         self.errors = 0
-        self.clock_out_of_order = 0
-        self.republished = 0
         self._last_arr: MarkerArray | None = None
-        self._sent: list[MarkerArray] = []     # lockstep: the arrays of the last clock
-        self._dt_ns = int(round(self.dt_s * 1e9))
-        self._ahead_ns: int | None = None      # lockstep: the tick published ahead
-        self._lookahead = True
-        # no tick is published ahead past this sim time (the run's end) [s]
-        self._until_ns = lookahead_until_ns(self, self.declare_parameter(
-            'lookahead_until_s', math.inf).value)
+        # lockstep ticks, one ahead, not past lookahead_until_s (the run's end) [s]
+        self._ticks = LockstepTicks(
+            self, self._gate, self._lockstep_tick, self._pub.publish,
+            int(round(self.dt_s * 1e9)), lookahead=True, until_ns=lookahead_until_ns(
+                self, self.declare_parameter('lookahead_until_s', math.inf).value))
         self._epoch_ns: int | None = None
         self._throttle = Throttle(1.0)
         self._start_sub = None
         if self.mode == 'lockstep':
-            self._subs = [self.create_subscription(Clock, topics.CLOCK, self._on_clock,
-                                                   qos_for(topics.CLOCK))]
+            self._subs = [self.create_subscription(
+                Clock, topics.CLOCK, lambda msg: self._ticks.on_clock(stamp_ns(msg.clock)),
+                qos_for(topics.CLOCK))]
         else:
             self._start_sub = self.create_subscription(
                 JointState, topics.FOLLOWER_JOINT_STATES, self._on_first_state,
@@ -172,46 +167,10 @@ class ObstacleCameraNode(Node):
 
     # -- lockstep -------------------------------------------------------------------------
 
-    def _on_clock(self, msg: Clock) -> None:
-        t_ns = stamp_ns(msg.clock)
-        if self._last_tick_ns is not None and t_ns <= self._last_tick_ns:
-            if t_ns == self._last_tick_ns and self._sent:
-                for arr in self._sent:  # the plant resent the tick: so do we
-                    self._pub.publish(arr)
-                self.republished += 1
-            else:
-                self.clock_out_of_order += 1
-            return
-        self._last_tick_ns = t_ns
-        self._pending.append(t_ns)
-        self._drain()
-
-    def _drain(self) -> None:
-        if not self._pending or not self._gate.ready():
-            return
-        pending, self._pending = self._pending, []
-        for t_ns in pending:
-            self._lockstep_tick(t_ns)
-
-    def _lockstep_tick(self, t_ns: int) -> None:
-        """Tick t_ns (unless it went out ahead on the last clock), then t_ns + dt ahead."""
-        if self._ahead_ns is not None and self._ahead_ns != t_ns and self._lookahead:
-            self._lookahead = False
-            self.errors += 1
-            self.get_logger().error(
-                f'clock {t_ns} ns is not the expected {self._ahead_ns} ns (dt_s must be the '
-                'plant step and no clock may be lost): look-ahead disabled')
-        if self._ahead_ns == t_ns:
-            self._sent = [self._last_arr]  # type: ignore[list-item]
-        else:
-            self._tick(t_ns * 1e-9, t_ns, 0)
-            self._sent = [self._last_arr]  # type: ignore[list-item]
-        self._ahead_ns = None
-        if self._lookahead and t_ns + self._dt_ns <= self._until_ns:
-            t_next = t_ns + self._dt_ns
-            self._tick(t_next * 1e-9, t_next, 0)
-            self._ahead_ns = t_next
-            self._sent.append(self._last_arr)  # type: ignore[arg-type]
+    def _lockstep_tick(self, t_ns: int) -> MarkerArray:
+        """Camera tick at t_ns, its array published (`LockstepTicks`); the array."""
+        self._tick(t_ns * 1e-9, t_ns, 0)
+        return self._last_arr  # type: ignore[return-value]
 
     # -- realtime -------------------------------------------------------------------------
 
@@ -267,18 +226,18 @@ class ObstacleCameraNode(Node):
 
     def poll(self) -> None:
         """Open the start gate when the tick of clock 0 is waiting for it."""
-        if self._pending:
-            self._drain()
+        self._ticks.drain()
 
     def _publish_diagnostics(self) -> None:
         c = self.camera
         values = {'ticks': self.ticks, 'published': self.published,
                   'frames_captured': c.frames_captured, 'frames_released': c.frames_released,
                   'frames_lost': c.frames_lost, 'observations_dropped': c.observations_dropped,
-                  'errors': self.errors, 'clock_out_of_order': self.clock_out_of_order,
-                  'republished': self.republished,
+                  'errors': self.errors + self._ticks.gaps,
+                  'clock_out_of_order': self._ticks.out_of_order,
+                  'republished': self._ticks.republished,
                   **endpoint_counts([self._pub], self._subs)}
-        level = 1 if self.errors else 0
+        level = 1 if self.errors or self._ticks.gaps else 0
         self._diag_pub.publish(diagnostic_msg(
             self.get_clock().now().nanoseconds, f'{NODE_NAME}: camera', self.get_name(), level,
             f'{c.frames_released} frames released', values))
