@@ -231,7 +231,6 @@ class RigidBodyDynamics:
             coulomb=bool(np.any(np.array(cfg.coulomb_nm) > 0.0)))
         self._rk4 = cfg.integrator == 'rk4'
         self._neg_b = -self._g.b
-        self._neg_effort = -self._g.effort
         self._lower_l = self._g.lower.tolist()
         self._upper_l = self._g.upper.tolist()
         self._k_l = self._g.k.tolist()

@@ -109,7 +109,6 @@ class LeaderArm:
         self.steps = 0
         self.saturated_steps = 0
         n = robot.nq
-        self._lam = cfg.dls_damping * np.eye(6)
         self._kp = np.array([cfg.kp_pos_1_s2] * 3 + [cfg.kp_rot_1_s2] * 3)
         self._kd = np.array([cfg.kd_pos_1_s] * 3 + [cfg.kd_rot_1_s] * 3)
         self._zeros = np.zeros(n)

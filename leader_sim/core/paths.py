@@ -510,10 +510,6 @@ def _wobble(r: _Reader) -> tuple:
     return tuple(out)
 
 
-def _no_sines() -> ScalarSines:
-    return ScalarSines(np.zeros(0), np.zeros(0), np.zeros(0))
-
-
 def paths_from_config(d: Any, *, where: str = 'leader.path',
                       teleop_defaults: TeleopConfig | None = None) -> ToolPath | TwistTeleop:
     """Build a leader path from its scenario dict (`leader.path`, docs/scenario_format.md).

@@ -22,7 +22,7 @@ per check. Signed distance (`enable_signed_distance`): negative = penetration de
 from __future__ import annotations
 
 import operator
-from typing import NamedTuple, Sequence
+from typing import NamedTuple
 
 import coal
 import numpy as np
@@ -237,8 +237,3 @@ class ClearanceMonitor:
             m = self.pair_obstacle_ids == oid
             out[oid] = float(distances_m[m].min()) if m.any() else float('inf')
         return out
-
-    @staticmethod
-    def pair_sequence(names: Sequence[str]) -> str:
-        """The pair names as one ';'-separated string (e.g. for a diagnostics key)."""
-        return ';'.join(names)
