@@ -23,19 +23,18 @@ from __future__ import annotations
 
 import math
 import struct
+from types import SimpleNamespace
 from typing import Sequence
 
 import numpy as np
 
-from cell.conversions import ConversionError, JointArrays
+from cell.conversions import ConversionError, joint_state_arrays, JointArrays
 from cell.core.sync_reference import ToolState
-from cell.core.transforms import matrix_to_quat, quat_to_matrix
+from cell.core.transforms import matrix_to_quat, quat_to_matrix, TransformError
 
 _LE = b'\x00\x01\x00\x00'
 _BE = b'\x00\x00\x00\x00'
 _HEAD = 4  # encapsulation header; alignment counts from its end
-# |q| tolerance of quat_to_matrix (an unnormalised quaternion is rejected, not fixed)
-_QUAT_TOL = quat_to_matrix.__kwdefaults__['tol']
 
 
 def _pad(offset: int, align: int) -> int:
@@ -203,32 +202,19 @@ class JointStateCodec:
         return self._decode_general(buf, require)
 
     def _decode_general(self, buf: bytes, require: Sequence[str]) -> JointArrays:
+        """Any layout: parsed field by field, validated by `joint_state_arrays` itself."""
         r = _Reader(buf, 'JointState')
         t_ns = r.time_ns()
         r.string()  # frame id: not checked (as joint_state_arrays)
         count = r.u32()
         if count > len(buf):
             raise ConversionError(f'JointState: {count} names exceed the buffer')
-        got = [r.string() for _ in range(count)]
-        names = self.names
-        n = self._n
-        if sorted(got) != sorted(names) or len(got) != n:
-            raise ConversionError(f'joint names {got} do not match the expected {names}')
-        order = [got.index(j) for j in names]
-        out = []
-        for field in ('position', 'velocity', 'effort'):
-            values = r.double_seq()
-            if len(values) == 0 and field not in require:
-                out.append(np.zeros(n))
-                continue
-            if len(values) != n:
-                raise ConversionError(f'JointState.{field} has {len(values)} values, '
-                                      f'expected {n}')
-            if not _finite(values):
-                raise ConversionError(f'JointState.{field} has non-finite values: '
-                                      f'{list(values)}')
-            out.append(np.array(values)[order])
-        return JointArrays(t_ns, *out)
+        names = [r.string() for _ in range(count)]
+        stamp = SimpleNamespace(sec=t_ns // 1_000_000_000, nanosec=t_ns % 1_000_000_000)
+        msg = SimpleNamespace(header=SimpleNamespace(stamp=stamp), name=names,
+                              position=r.double_seq(), velocity=r.double_seq(),
+                              effort=r.double_seq())
+        return joint_state_arrays(msg, self.names, require=require)
 
 
 # -- geometry_msgs stamped poses, twists, accelerations ------------------------------------
@@ -316,21 +302,12 @@ def tool_state_from_bytes(pose: bytes, twist: bytes, accel: bytes) -> ToolState:
     _, p = POSE.decode(pose)
     _, tw = TWIST.decode(twist)
     _, ac = ACCEL.decode(accel)
-    return ToolState(np.array(p[:3]), _rotation(*p[3:]), np.array(tw[:3]), np.array(tw[3:]),
+    try:
+        R = quat_to_matrix(p[3:])
+    except TransformError as exc:
+        raise ConversionError(f'pose orientation: {exc}') from exc
+    return ToolState(np.array(p[:3]), R, np.array(tw[:3]), np.array(tw[3:]),
                      np.array(ac[:3]), np.array(ac[3:]))
-
-
-def _rotation(x: float, y: float, z: float, w: float) -> np.ndarray:
-    """:func:`cell.core.transforms.quat_to_matrix` on floats (same tolerance and formula)."""
-    n = math.sqrt(x * x + y * y + z * z + w * w)
-    if abs(n - 1.0) > _QUAT_TOL:
-        raise ConversionError(f'pose orientation: quaternion is not normalised: |q| = {n:.6f}')
-    x, y, z, w = x / n, y / n, z / n, w / n
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
 
 
 def stamp_of(buf: bytes) -> int:

@@ -116,7 +116,7 @@ def test_tool_state_bytes_equal_rclpy(t, p, rpy, v, a):
                                deserialize_message(raw_t, TwistStamped),
                                deserialize_message(raw_a, AccelStamped))
     got = cdr.tool_state_from_bytes(raw_p, raw_t, raw_a)
-    for x, y in zip(got, ref):  # (the rotation: float vs numpy norm, an ulp apart)
+    for x, y in zip(got, ref):
         np.testing.assert_allclose(x, y, rtol=0.0, atol=1e-15)
     assert cdr.stamp_of(raw_p) == cdr.stamp_of(raw_a) == t
 

@@ -86,12 +86,15 @@ def quat_to_matrix(q_xyzw: np.ndarray, *, tol: float = 1e-3) -> np.ndarray:
             (an unnormalised quaternion is a bug upstream; it is not silently fixed).
     """
     q = np.asarray(q_xyzw, dtype=float)
-    if q.shape != (4,) or not np.all(np.isfinite(q)):
+    if q.shape != (4,):
         raise TransformError(f'quaternion must be 4 finite numbers, got {q_xyzw!r}')
-    n = float(np.linalg.norm(q))
+    x, y, z, w = q.tolist()  # (float math: a 4-vector is cheaper without numpy)
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if not math.isfinite(n):
+        raise TransformError(f'quaternion must be 4 finite numbers, got {q_xyzw!r}')
     if abs(n - 1.0) > tol:
         raise TransformError(f'quaternion is not normalised: |q| = {n:.6f}')
-    x, y, z, w = q / n
+    x, y, z, w = x / n, y / n, z / n, w / n
     return np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
