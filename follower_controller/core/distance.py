@@ -878,6 +878,17 @@ _Z3 = (0.0, 0.0, 0.0)
 _EYE4 = np.eye(4)  # the pose of a layout's stand-in obstacle (the layout reads no pose)
 
 
+def _counter(index: int, doc: str) -> property:
+    """A per-update counter of SteepestDescentDistance: the kernel's, or the reference's."""
+    def get(self: 'SteepestDescentDistance') -> int:
+        return self._count(index)
+
+    def put(self: 'SteepestDescentDistance', value: int) -> None:
+        self._counts[index] = value
+
+    return property(get, put, doc=doc)
+
+
 class SteepestDescentDistance:
     """The thesis estimator (4.15), warm-started per (segment, obstacle id, part).
 
@@ -903,32 +914,10 @@ class SteepestDescentDistance:
             return self._counts[i]
         return 0 if self._kl is None else int(self._kl.cfg[i])
 
-    @property
-    def last_penetration_checks(self) -> int:
-        """Pairs checked for penetration in the last update."""
-        return self._count(_sdk.CFG_PEN_CHECKS)
-
-    @last_penetration_checks.setter
-    def last_penetration_checks(self, value: int) -> None:
-        self._counts[_sdk.CFG_PEN_CHECKS] = value
-
-    @property
-    def last_cold_starts(self) -> int:
-        """Pairs cold-started in the last update."""
-        return self._count(_sdk.CFG_COLD)
-
-    @last_cold_starts.setter
-    def last_cold_starts(self, value: int) -> None:
-        self._counts[_sdk.CFG_COLD] = value
-
-    @property
-    def last_restarts(self) -> int:
-        """Far-side pairs restarted in the last update."""
-        return self._count(_sdk.CFG_RESTARTS)
-
-    @last_restarts.setter
-    def last_restarts(self, value: int) -> None:
-        self._counts[_sdk.CFG_RESTARTS] = value
+    last_penetration_checks = _counter(_sdk.CFG_PEN_CHECKS,
+                                       'Pairs checked for penetration in the last update.')
+    last_cold_starts = _counter(_sdk.CFG_COLD, 'Pairs cold-started in the last update.')
+    last_restarts = _counter(_sdk.CFG_RESTARTS, 'Far-side pairs restarted in the last update.')
 
     def reset(self) -> None:
         """Forget all warm starts."""
