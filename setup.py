@@ -2,8 +2,11 @@
 
 from glob import glob
 import os
+import shlex
+import subprocess
+import sysconfig
 
-from setuptools import find_packages, setup
+from setuptools import Extension, find_packages, setup
 
 PACKAGE = 'leader_follower_cell'
 
@@ -16,6 +19,48 @@ def _tree(src: str, dst_root: str) -> list[tuple[str, list[str]]]:
         if paths:
             out.append((os.path.join(dst_root, dirpath), paths))
     return out
+
+
+def _coal_flags() -> tuple[list[str], list[str], list[str]]:
+    """(include dirs, library dirs, compile definitions) of coal and Eigen.
+
+    From the PyPI wheels (cmeel prefix in site-packages: `coal`, `cmeel-eigen`), else from
+    pkg-config (a ROS / system install of coal).
+    """
+    prefix = os.path.join(sysconfig.get_paths()['purelib'], 'cmeel.prefix')
+    if os.path.isfile(os.path.join(prefix, 'include', 'coal', 'distance.h')):
+        inc = [os.path.join(prefix, 'include'), os.path.join(prefix, 'include', 'eigen3')]
+        # the compile definitions coal's CMake config exports to its users
+        defs = ['COAL_HAS_OCTOMAP', 'COAL_HAVE_OCTOMAP', 'OCTOMAP_MAJOR_VERSION=1',
+                'OCTOMAP_MINOR_VERSION=10', 'OCTOMAP_PATCH_VERSION=0']
+        return inc, [os.path.join(prefix, 'lib')], defs
+    try:
+        cflags = subprocess.run(['pkg-config', '--cflags', 'coal'], check=True,
+                                capture_output=True, text=True).stdout
+        libs = subprocess.run(['pkg-config', '--libs-only-L', 'coal'], check=True,
+                              capture_output=True, text=True).stdout
+    except (OSError, subprocess.CalledProcessError) as exc:
+        raise SystemExit('leader_follower_cell: the coal headers were not found (pip install '
+                         'coal cmeel-eigen, or a system coal with pkg-config)') from exc
+    flags = shlex.split(cflags)
+    return ([f[2:] for f in flags if f.startswith('-I')],
+            [f[2:] for f in shlex.split(libs) if f.startswith('-L')],
+            [f[2:] for f in flags if f.startswith('-D')])
+
+
+def _extensions() -> list[Extension]:
+    """The compiled coal pair batch (follower_controller/core/_coal_pairs.cpp)."""
+    import pybind11  # a build requirement (requirements.txt)
+    inc, lib, defs = _coal_flags()
+    return [Extension(
+        'follower_controller.core._coal_pairs',
+        sources=['follower_controller/core/_coal_pairs.cpp'],
+        include_dirs=[pybind11.get_include(), *inc],
+        library_dirs=lib, runtime_library_dirs=lib, libraries=['coal'],
+        define_macros=[tuple(d.split('=', 1)) if '=' in d else (d, None) for d in defs],
+        # no -march=native: Eigen's alignment must match the prebuilt libcoal
+        extra_compile_args=['-std=c++17', '-O2', '-fvisibility=hidden'],
+        language='c++')]
 
 
 CONSOLE_SCRIPTS: list[str] = [
@@ -39,8 +84,9 @@ setup(
         *_tree('config', 'share/' + PACKAGE),
         ('share/' + PACKAGE + '/bags', glob('bags/*.md')),
     ],
+    ext_modules=_extensions(),
     install_requires=['setuptools'],
-    zip_safe=True,
+    zip_safe=False,
     maintainer='leader_follower_cell developers',
     maintainer_email='cell@example.com',
     description='Leader-follower KR16 cell: synchronization with obstacle avoidance.',

@@ -115,7 +115,7 @@ def test_near_broad_phase_reports_a_lower_bound():
     est = CoalDistance()
     a, b, r = _arm(0.3)
     near = est.near(a, b, r, obs, 0.2)
-    assert est._scene.broad_phase
+    assert not est.update(a, b, r, obs, rho_max_m=0.2).evaluated.all()  # pairs were skipped
     exact = CoalDistance().update(a, b, r, obs)
     assert near.min_distance_m <= exact.distance.min() + 1e-9
     assert np.all(near.distance <= 0.2)

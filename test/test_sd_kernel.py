@@ -17,69 +17,16 @@ import numpy as np
 import pytest
 
 from cell.core.obstacles import (
-    Box, Composite, Cylinder, Ellipsoid, HalfSpace, Sphere, Superellipsoid, pose_matrix,
-    rpy_to_rotation)
+    Box, Cylinder, Ellipsoid, Sphere, Superellipsoid, pose_matrix, rpy_to_rotation)
 from follower_controller.core import distance
 from follower_controller.core.distance import (
     DistanceConfig, DistanceInputError, PosedObstacle, SteepestDescentDistance)
+from scenes import (
+    COMPOSITES, PRIMITIVES, make_scene, obstacles_at, segments, segments_at)
 from sweep import sweeping_arm
 
-PRIMITIVES = [Sphere(0.15), Box((0.3, 0.4, 0.5)), Ellipsoid((0.1, 0.2, 0.3)),
-              Cylinder(0.1, 0.6), Superellipsoid((0.2, 0.2, 0.3), 0.5, 0.8), Sphere(0.1),
-              Box((0.2, 0.2, 0.2)), Cylinder(0.15, 0.3), Ellipsoid((0.2, 0.1, 0.15)),
-              Superellipsoid((0.25, 0.2, 0.3), 1.4, 1.1)]
-COMPOSITES = [
-    Composite('union', ((Box((0.2, 0.2, 0.2)), pose_matrix([0.15, 0, 0])),
-                        (Sphere(0.12), pose_matrix([-0.15, 0, 0])))),
-    Composite('intersection', ((Sphere(0.3), pose_matrix([0.15, 0, 0])),
-                               (Sphere(0.3), pose_matrix([-0.15, 0, 0])))),
-    Composite('intersection', ((Box((0.4, 0.3, 0.3)), np.eye(4)),
-                               (Cylinder(0.2, 0.5), pose_matrix([0.05, 0, 0],
-                                                                rpy_to_rotation([0.3, 0, 0]))),
-                               (Ellipsoid((0.3, 0.25, 0.2)), np.eye(4)))),
-    Composite('intersection', ((Superellipsoid((0.2, 0.25, 0.3), 0.6, 0.9), np.eye(4)),
-                               (HalfSpace(), pose_matrix([0, 0, 0.1])))),
-]
 FIELDS = ('distance', 'point_robot', 'point_obstacle', 'normal', 'point_obstacle_velocity')
 FLAGS = ('seg_index', 'obs_index', 'converged', 'evaluated', 'penetrating')
-
-
-def _segments(rng, n_seg, t):
-    """Random capsules swinging through the scene (some zero length, some pass through)."""
-    base = rng.uniform(-0.3, 0.3, (n_seg, 3))
-    u = rng.normal(size=(n_seg, 3))
-    u /= np.linalg.norm(u, axis=1, keepdims=True)
-    length = np.where(rng.uniform(size=n_seg) < 0.2, 0.0, rng.uniform(0.1, 0.7, n_seg))
-    return base, u, length, rng.uniform(0.02, 0.12, n_seg)
-
-
-def _segments_at(seg, t):
-    base, u, length, r = seg
-    c = base + 0.25 * np.sin(3.0 * t + np.arange(len(base)))[:, None] * u[::-1]
-    return c - 0.5 * length[:, None] * u, c + 0.5 * length[:, None] * u, r
-
-
-def _scene(rng, shapes, half=True):
-    obs = []
-    if half:
-        obs.append((HalfSpace(), pose_matrix([0, 0, -0.6], rpy_to_rotation([0.1, -0.05, 0])),
-                    None, None))
-    for shape in shapes:
-        pose = pose_matrix(rng.uniform(-0.6, 0.6, 3), rpy_to_rotation(rng.uniform(-3, 3, 3)))
-        obs.append((shape, pose, rng.normal(size=3) * 0.5, rng.normal(size=3)))
-    return obs
-
-
-def _obstacles_at(scene, t, ids=None):
-    out = []
-    for i, (shape, pose, v, w) in enumerate(scene):
-        p = pose.copy()
-        if v is not None:
-            p[:3, 3] += v * math.sin(t)
-            p[:3, :3] = rpy_to_rotation(w * t) @ p[:3, :3]
-        out.append(PosedObstacle(i if ids is None else ids[i], shape, p,
-                                 None if v is None else v * math.cos(t), w))
-    return out
 
 
 def _compare(k, ref, tol, where):
@@ -111,14 +58,14 @@ def _counters(est):
 def test_update_matches_reference_on_moving_primitives(seed):
     """All pairs, 8 segments x 11 obstacles, 400 ticks: bit-for-bit agreement (<= 1e-9)."""
     rng = np.random.default_rng(seed)
-    seg = _segments(rng, 8, 0.0)
-    scene = _scene(rng, PRIMITIVES)
+    seg = segments(rng, 8, 0.0)
+    scene = make_scene(rng, PRIMITIVES)
     ker, ref = _pair()
     pen = 0
     for tick in range(400):
         t = tick * 0.002
-        a, b, r = _segments_at(seg, t)
-        obs = _obstacles_at(scene, t)
+        a, b, r = segments_at(seg, t)
+        obs = obstacles_at(scene, t)
         rk, rr = ker.update(a, b, r, obs), ref.update(a, b, r, obs)
         _compare(rk, rr, 1e-9, ('tick', tick))
         assert _counters(ker) == _counters(ref), tick
@@ -130,8 +77,8 @@ def test_update_matches_reference_on_moving_primitives(seed):
 def test_broad_phase_and_near_match_reference(rho):
     """Broad phase (one range, or one per obstacle with inf entries) and the sparse near()."""
     rng = np.random.default_rng(5)
-    seg = _segments(rng, 6, 0.0)
-    scene = _scene(rng, PRIMITIVES[:7])
+    seg = segments(rng, 6, 0.0)
+    scene = make_scene(rng, PRIMITIVES[:7])
     n_obs = len(scene)
     rng_m = (0.15 if rho == 0.15 else
              np.where(np.arange(n_obs) % 3 == 0, np.inf, rng.uniform(0.05, 0.3, n_obs)))
@@ -139,8 +86,8 @@ def test_broad_phase_and_near_match_reference(rho):
     ker_n, ref_n = _pair()
     for tick in range(300):
         t = tick * 0.003
-        a, b, r = _segments_at(seg, t)
-        obs = _obstacles_at(scene, t)
+        a, b, r = segments_at(seg, t)
+        obs = obstacles_at(scene, t)
         _compare(ker_u.update(a, b, r, obs, rho_max_m=rng_m),
                  ref_u.update(a, b, r, obs, rho_max_m=rng_m), 1e-9, ('update', tick))
         vel = tick % 2 == 0
@@ -152,8 +99,8 @@ def test_broad_phase_and_near_match_reference(rho):
 def test_relayout_keeps_warm_starts_like_the_reference():
     """Reordering, adding and removing obstacles, changing the segment count."""
     rng = np.random.default_rng(11)
-    seg = _segments(rng, 5, 0.0)
-    scene = _scene(rng, PRIMITIVES[:6])
+    seg = segments(rng, 5, 0.0)
+    scene = make_scene(rng, PRIMITIVES[:6])
     ids = [7, 3, 9, 1, 4, 8, 2]
     ker, ref = _pair()
     orders = [list(range(7)), [3, 0, 5, 1, 4, 2, 6], [0, 1, 2], list(range(7)), [6, 5, 4]]
@@ -161,10 +108,10 @@ def test_relayout_keeps_warm_starts_like_the_reference():
     for order in orders:
         for _ in range(40):
             t = tick * 0.002
-            a, b, r = _segments_at(seg, t)
+            a, b, r = segments_at(seg, t)
             if tick % 80 >= 60:  # fewer segments for a while
                 a, b, r = a[:3], b[:3], r[:3]
-            full = _obstacles_at(scene, t, ids)
+            full = obstacles_at(scene, t, ids)
             obs = [full[i] for i in order]
             _compare(ker.update(a, b, r, obs), ref.update(a, b, r, obs), 1e-9, tick)
             assert _counters(ker) == _counters(ref), tick
@@ -194,14 +141,14 @@ def test_composites_match_reference():
     differs between CPU kernels and batch sizes; agreement to 1e-6.
     """
     rng = np.random.default_rng(21)
-    seg = _segments(rng, 6, 0.0)
-    scene = _scene(rng, COMPOSITES + PRIMITIVES[:3])
+    seg = segments(rng, 6, 0.0)
+    scene = make_scene(rng, COMPOSITES + PRIMITIVES[:3])
     ker, ref = _pair()
     errs = []
     for tick in range(300):
         t = tick * 0.002
-        a, b, r = _segments_at(seg, t)
-        obs = _obstacles_at(scene, t)
+        a, b, r = segments_at(seg, t)
+        obs = obstacles_at(scene, t)
         rk, rr = ker.update(a, b, r, obs), ref.update(a, b, r, obs)
         _compare(rk, rr, 1e-6, tick)
         errs.append(float(np.max(np.abs(rk.distance - rr.distance))))
@@ -283,8 +230,8 @@ def test_near_arrays_and_rows_match_near():
     """The array entry points (`near_arrays`, `near_rows`) give what `near` gives on objects,
     kernel and reference path alike."""
     rng = np.random.default_rng(11)
-    seg = _segments(rng, 6, 0.0)
-    scene = _scene(rng, PRIMITIVES[:7])
+    seg = segments(rng, 6, 0.0)
+    scene = make_scene(rng, PRIMITIVES[:7])
     n_obs = len(scene)
     rng_m = rng.uniform(0.05, 0.3, n_obs)
     est = {name: SteepestDescentDistance(_reference=name == 'reference')
@@ -292,8 +239,8 @@ def test_near_arrays_and_rows_match_near():
     key = None
     for tick in range(200):
         t = tick * 0.003
-        a, b, r = _segments_at(seg, t)
-        obs = _obstacles_at(scene, t)
+        a, b, r = segments_at(seg, t)
+        obs = obstacles_at(scene, t)
         if key is None:
             key = [(o.id, o.shape) for o in obs]
         poses = np.array([o.pose for o in obs])

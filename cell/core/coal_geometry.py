@@ -83,25 +83,44 @@ def set_transform(transform: coal.Transform3s, pose: np.ndarray) -> None:
     transform.setTranslation(np.ascontiguousarray(m[:3, 3]))
 
 
-def to_coal(shape: Shape) -> coal.CollisionGeometry:
-    """Build the coal geometry of a convex shape (see the module table).
+# part kinds of `part_spec` (the numbering of follower_controller/core/_coal_pairs.cpp)
+KIND_HALF, KIND_SPHERE, KIND_BOX, KIND_ELLIPSOID, KIND_CYLINDER, KIND_CONVEX = range(6)
+
+
+class PartSpec(NamedTuple):
+    """The coal geometry of a convex shape as plain data (see the module table).
+
+    Attributes:
+        kind: one of the KIND_* constants.
+        params: (4,) sphere (r), box (sx, sy, sz), ellipsoid (a, b, c), cylinder (r, h);
+            zeros for the half-space (n = +z, d = 0) and for meshes.
+        mesh: (vertices (V, 3), triangles (T, 3)) of a KIND_CONVEX part, else None.
+    """
+
+    kind: int
+    params: tuple[float, float, float, float]
+    mesh: tuple[np.ndarray, np.ndarray] | None
+
+
+def part_spec(shape: Shape) -> PartSpec:
+    """The coal geometry of a convex shape, as data (:func:`to_coal` builds it).
 
     Raises:
         UnsupportedShapeError: for a union (use :func:`to_coal_parts`), an unbounded or empty
             intersection, or an intersection with a non-convex child.
     """
     if isinstance(shape, HalfSpace):
-        return coal.Halfspace(np.array([0.0, 0.0, 1.0]), 0.0)
+        return PartSpec(KIND_HALF, (0.0, 0.0, 0.0, 0.0), None)
     if isinstance(shape, Sphere):
-        return coal.Sphere(shape.radius_m)
+        return PartSpec(KIND_SPHERE, (shape.radius_m, 0.0, 0.0, 0.0), None)
     if isinstance(shape, Ellipsoid):
-        return coal.Ellipsoid(*shape.semi_axes_m)
+        return PartSpec(KIND_ELLIPSOID, (*shape.semi_axes_m, 0.0), None)
     if isinstance(shape, Box):
-        return coal.Box(*shape.size_m)
+        return PartSpec(KIND_BOX, (*shape.size_m, 0.0), None)
     if isinstance(shape, Cylinder):
-        return coal.Cylinder(shape.radius_m, shape.height_m)
+        return PartSpec(KIND_CYLINDER, (shape.radius_m, shape.height_m, 0.0, 0.0), None)
     if isinstance(shape, Superellipsoid):
-        return _convex_cached(shape)
+        return PartSpec(KIND_CONVEX, (0.0, 0.0, 0.0, 0.0), _mesh_cached(shape))
     if isinstance(shape, Composite):
         if shape.op == 'union':
             raise UnsupportedShapeError('shape', 'is a union: use to_coal_parts (distance = '
@@ -113,8 +132,29 @@ def to_coal(shape: Shape) -> coal.CollisionGeometry:
                     raise UnsupportedShapeError(f'children[{i}]', 'is not convex (an '
                                                 'intersection needs convex children; use '
                                                 'to_coal_parts)')
-        return _convex_cached(shape)
+        return PartSpec(KIND_CONVEX, (0.0, 0.0, 0.0, 0.0), _mesh_cached(shape))
     raise UnsupportedShapeError('shape', 'is not a known shape', shape)
+
+
+def to_coal(shape: Shape) -> coal.CollisionGeometry:
+    """Build the coal geometry of a convex shape (see the module table and `part_spec`).
+
+    Raises:
+        UnsupportedShapeError: as :func:`part_spec`.
+    """
+    spec = part_spec(shape)
+    p = spec.params
+    if spec.kind == KIND_HALF:
+        return coal.Halfspace(np.array([0.0, 0.0, 1.0]), 0.0)
+    if spec.kind == KIND_SPHERE:
+        return coal.Sphere(p[0])
+    if spec.kind == KIND_ELLIPSOID:
+        return coal.Ellipsoid(p[0], p[1], p[2])
+    if spec.kind == KIND_BOX:
+        return coal.Box(p[0], p[1], p[2])
+    if spec.kind == KIND_CYLINDER:
+        return coal.Cylinder(p[0], p[1])
+    return _convex_cached(shape)
 
 
 def to_coal_parts(shape: Shape, pose: np.ndarray | None = None) -> list[CoalPart]:
@@ -172,9 +212,16 @@ def rotation_z_to(axis: np.ndarray) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=256)
-def _convex_cached(shape: Shape) -> coal.CollisionGeometry:
+def _mesh_cached(shape: Shape) -> tuple[np.ndarray, np.ndarray]:
     vertices, triangles = convex_mesh(shape)
-    return make_convex(vertices, triangles)
+    vertices.setflags(write=False)
+    triangles.setflags(write=False)
+    return vertices, triangles
+
+
+@functools.lru_cache(maxsize=256)
+def _convex_cached(shape: Shape) -> coal.CollisionGeometry:
+    return make_convex(*_mesh_cached(shape))
 
 
 def make_convex(vertices: np.ndarray, triangles: np.ndarray) -> coal.Convex:

@@ -109,17 +109,19 @@ implicit shapes (e.g. an ellipsoid covering a link, 4.36-4.41, against an obstac
 
 coal
 ----
-Exact signed distance (GJK, EPA for penetration) between a ``coal.Capsule`` (length 0 for a
+Exact signed distance (GJK, EPA for penetration) between a capsule (length 0 for a
 zero-length segment) and each convex part (:mod:`cell.core.coal_geometry`: primitives
-exact, superellipsoids and intersections as inscribed convex meshes). All pairs live in one
-``pin.GeometryModel``; one ``pin.computeDistances`` call evaluates the active ones in C++
-(and clears each result, so no stale negative distance survives a penetration), and the
-results are read through cached proxies. Obstacle parts are placed only when their
-obstacle's pose changed; the capsules are placed from the segments, or, after
-:meth:`CoalDistance.bind_robot`, by Pinocchio from the robot's joint placements (the
-controller does that). ``near`` evaluates every pair where that is cheaper than the numpy
-broad phase (few pairs of primitives), and the half-spaces in coal too; ``update`` keeps the
-closed form for half-spaces.
+exact, superellipsoids and intersections as inscribed convex meshes), with the closed form
+for half-spaces. Each tick is one call into the C++ extension ``_coal_pairs``
+(``_coal_pairs.cpp``, built by ``pip install -e .``): the broad phase, coal's distance for
+every pair within range (GJK warm-started per pair from its last result), the axis witness
+points, the min over parts and the point velocities, written into numpy buffers, so no
+coal result crosses into Python one attribute at a time. The poses and velocities of
+`PosedObstacle` lists are packed for both backends by ``_coal_pairs.pack_obstacles`` (numpy
+when an item is not a float64 array). The earlier Python implementation on one
+``pin.GeometryModel`` (one ``pin.computeDistances`` call, results read through coal's
+bindings) stays as the reference: ``CoalDistance(config, _reference=True)``
+(``test_coal_pairs.py``).
 """
 
 from __future__ import annotations
@@ -143,6 +145,13 @@ from cell.core import coal_geometry
 from cell.core.obstacles import (
     Composite, HalfSpace, Shape, Superellipsoid, bounding_sphere, convex_parts)
 from follower_controller.core import sd_kernel as _sdk
+try:  # built by `pip install -e .` (setup.py); CoalDistance says so when it is missing
+    from follower_controller.core import _coal_pairs
+    _COAL_PAIRS_IMPORT_ERROR = ''
+    _pack_obstacles = _coal_pairs.pack_obstacles
+except ImportError as exc:  # pragma: no cover - depends on the build
+    _coal_pairs = _pack_obstacles = None
+    _COAL_PAIRS_IMPORT_ERROR = str(exc)
 from follower_controller.core.sd_kernel import (  # the estimator's constants
     ACCEL_COS, ACCEL_MAX, ACCEL_MIN_M, KAPPA_MAX_PER_M, KINK_COS, TRUST_MIN_RATIO,
     WRONG_SIDE_M)
@@ -802,13 +811,62 @@ def _nearest_boundary_quadric(batch: QuadricBatch,
     return x + depth_k[rows, sel][:, None] * n, n
 
 
-class _KernelLayout:
-    """A layout packed for :mod:`.sd_kernel`, with the warm-start state of every row."""
+def _range_message(n_obs: int, rho: object) -> str:
+    return (f'the range (rho_max_m of update, range_m of near) must be one number or one per '
+            f'obstacle ({n_obs}), got {rho!r}')
 
-    def __init__(self, layout: _Layout, cfg: DistanceConfig) -> None:
+
+class _Packed:
+    """A layout's obstacle inputs packed for a compiled backend, and its output buffers.
+
+    ``obuf`` holds the obstacle poses (4 rows each), then the linear and the angular
+    velocities (flat, ``twist``): the layout :mod:`.sd_kernel` and ``_coal_pairs`` read.
+    """
+
+    def __init__(self, layout: _Layout) -> None:
         self.layout = layout
         self.key = list(layout.key[1])
         self.n_seg, self.n_obs = layout.n_seg, layout.n_obs
+        n = self.n_obs
+        # the poses, then the linear and the angular velocities (views of one buffer)
+        self.obuf = np.zeros((4 * n + (6 * n + 3) // 4, 4))
+        self.poses = self.obuf[:4 * n]
+        self.twist = self.obuf[4 * n:].reshape(-1)[:6 * n]
+        self.use_twist = False
+        self.rho = np.zeros(self.n_obs)
+        self.rho_value: float | None = None  # the scalar range in self.rho
+        self.rho_mode = _sdk.RHO_NONE
+        self.n_pairs = self.n_seg * self.n_obs
+        self.out = (np.empty((self.n_pairs, _sdk.OUT_COLS)),   # `near_rows` buffers
+                    np.empty((self.n_pairs, 2), dtype=np.int64))
+
+    def ranges(self, rho: float | np.ndarray) -> np.ndarray:
+        """Range per obstacle (and the broad-phase mode in ``rho_mode``)."""
+        if (type(rho) is np.ndarray and rho.shape == (self.n_obs,) and rho.dtype == np.float64
+                and rho.flags.c_contiguous):   # the controller's per-obstacle ranges
+            self.rho_value = None
+            self.rho_mode = _sdk.RHO_ARRAY
+            return rho
+        if type(rho) is float or np.ndim(rho) == 0:
+            v = float(rho)  # type: ignore[arg-type]
+            if v != self.rho_value:
+                self.rho.fill(v)
+                self.rho_value = v if v == v else None
+                self.rho_mode = _sdk.RHO_NONE if math.isinf(v) else _sdk.RHO_SCALAR
+            return self.rho
+        arr = np.ascontiguousarray(rho, dtype=float).reshape(-1)
+        if arr.shape != (self.n_obs,):
+            raise DistanceInputError(_range_message(self.n_obs, rho))
+        self.rho_value = None
+        self.rho_mode = _sdk.RHO_ARRAY
+        return arr
+
+
+class _KernelLayout(_Packed):
+    """A layout packed for :mod:`.sd_kernel`, with the warm-start state of every row."""
+
+    def __init__(self, layout: _Layout, cfg: DistanceConfig) -> None:
+        super().__init__(layout)
         self.lf, self.li, self.cfg = _sdk.pack_layout(
             layout.parts, layout.n_seg, layout.n_obs,
             {'h1': cfg.step_normal_m, 'h2': cfg.step_tangent_m,
@@ -819,16 +877,6 @@ class _KernelLayout:
         self.state = np.zeros((n_rows, _sdk.STATE_COLS))
         self.state[:, _sdk._S_ACCEL] = 1.0
         self.state[:, _sdk._S_D_PREV] = math.inf
-        n = self.n_obs
-        # the poses, then the linear and the angular velocities (views of one buffer)
-        self.obuf = np.zeros((4 * n + (6 * n + 3) // 4, 4))
-        self.poses = self.obuf[:4 * n]
-        self.twist = self.obuf[4 * n:].reshape(-1)[:6 * n]
-        self.rho = np.zeros(self.n_obs)
-        self.rho_value: float | None = None  # the scalar range in self.rho
-        self.n_pairs = self.n_seg * self.n_obs
-        self.out = (np.empty((self.n_pairs, _sdk.OUT_COLS)),   # `near_rows` buffers
-                    np.empty((self.n_pairs, 2), dtype=np.int64))
         self.work = np.zeros((layout.n_parts + 1 + int(self.cfg[_sdk.CFG_MAX_CHILD])
                               + self.n_pairs, _sdk.WORK_COLS))
 
@@ -847,28 +895,11 @@ class _KernelLayout:
                 continue
             self.state[row, :n_keep] = old.state[hit, :n_keep]
 
-    def ranges(self, rho: float | np.ndarray) -> np.ndarray:
-        """Range per obstacle for the kernel (and the broad-phase mode in cfg)."""
-        if (type(rho) is np.ndarray and rho.shape == (self.n_obs,) and rho.dtype == np.float64
-                and rho.flags.c_contiguous):   # the controller's per-obstacle ranges
-            self.rho_value = None
-            self.cfg[_sdk.CFG_RHO_MODE] = _sdk.RHO_ARRAY
-            return rho
-        if type(rho) is float or np.ndim(rho) == 0:
-            v = float(rho)  # type: ignore[arg-type]
-            if v != self.rho_value:
-                self.rho.fill(v)
-                self.rho_value = v if v == v else None
-                self.cfg[_sdk.CFG_RHO_MODE] = (_sdk.RHO_NONE if math.isinf(v)
-                                               else _sdk.RHO_SCALAR)
-            return self.rho
-        arr = np.ascontiguousarray(rho, dtype=float).reshape(-1)
-        if arr.shape != (self.n_obs,):
-            raise DistanceInputError(f'rho_max_m must be one number or one per obstacle '
-                                     f'({self.n_obs}), got {rho!r}')
-        self.rho_value = None
-        self.cfg[_sdk.CFG_RHO_MODE] = _sdk.RHO_ARRAY
-        return arr
+    def sync_modes(self) -> None:
+        """Copy the range mode and the twist flag into the kernel's cfg."""
+        cfg = self.cfg
+        cfg[_sdk.CFG_RHO_MODE] = self.rho_mode
+        cfg[_sdk.CFG_TWIST] = 1.0 if self.use_twist else 0.0
 
 
 _KERNEL_ERRORS = {_sdk.ERR_SEGMENTS: 'segments and radii must be finite',
@@ -889,7 +920,222 @@ def _counter(index: int, doc: str) -> property:
     return property(get, put, doc=doc)
 
 
-class SteepestDescentDistance:
+class _PackedBackend:
+    """The per-tick interface shared by both backends, on packed inputs (:class:`_Packed`).
+
+    A subclass provides the packed layout of an obstacle set (``_pack``), one tick over every
+    pair (``_tick_all``), one over the pairs within range (``_tick_near``), and the
+    reference implementations that ``_reference=True`` selects (``_ref_update``,
+    ``_ref_near``: the numpy/Python code the compiled paths reproduce, kept as test oracles).
+    """
+
+    def __init__(self, config: DistanceConfig, reference: bool) -> None:
+        self.config = config
+        self._reference = reference
+        self._kl: _Packed | None = None
+
+    def reset(self) -> None:
+        """Forget the packed layout (and any warm starts)."""
+        self._kl = None
+
+    def update(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
+               obstacles: Sequence[PosedObstacle], *,
+               rho_max_m: float | np.ndarray | None = None) -> PairDistances:
+        """Advance one control tick and report all pair distances.
+
+        Args:
+            seg_a: (S, 3) segment start points, world [m].
+            seg_b: (S, 3) segment end points, world [m].
+            radius: (S,) capsule radii [m].
+            obstacles: posed obstacles (ids stable over time).
+            rho_max_m: broad-phase range, one value or one per obstacle [m]; None: the
+                config's ``rho_max_m``. Pairs beyond it report the bounding-sphere lower
+                bound and ``evaluated = False`` (the estimator keeps their warm start).
+
+        Returns:
+            :class:`PairDistances` over S x len(obstacles) pairs.
+        """
+        rho = self.config.rho_max_m if rho_max_m is None else rho_max_m
+        if self._reference:
+            return self._ref_update(seg_a, seg_b, radius, obstacles, rho)
+        kl, a, b, r, rho_arr = self._kernel_inputs(seg_a, seg_b, radius, obstacles, rho, True)
+        if kl is None:
+            return _empty(a.shape[0], 0)
+        return self._tick_all(kl, a, b, r, rho_arr, rho)
+
+    def near(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
+             obstacles: Sequence[PosedObstacle], range_m: float | np.ndarray, *,
+             velocities: bool = True) -> NearPairs:
+        """Only the pairs within their obstacle's range (the controller's per-tick call).
+
+        Same distances as :meth:`update` with ``rho_max_m = range_m``, but only the pairs
+        within range are returned; the others enter ``min_distance_m`` (with their
+        broad-phase lower bound where they were not evaluated).
+
+        Args:
+            seg_a: (S, 3) segment start points, world [m].
+            seg_b: (S, 3) segment end points, world [m].
+            radius: (S,) capsule radii [m].
+            obstacles: posed obstacles.
+            range_m: influence distance, one value or one per obstacle [m].
+            velocities: fill ``point_obstacle_velocity`` (else zeros).
+        """
+        if self._reference:
+            return self._ref_near(seg_a, seg_b, radius, obstacles, range_m,
+                                  velocities=velocities)
+        kl, a, b, r, rho_arr = self._kernel_inputs(seg_a, seg_b, radius, obstacles, range_m,
+                                                   velocities)
+        if kl is None:
+            return _near_empty(math.inf)
+        return _near_pairs(*self._tick_near(kl, a, b, r, rho_arr, range_m))
+
+    def near_arrays(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
+                    key: list[tuple[int, Shape]], poses: np.ndarray, twist: np.ndarray | None,
+                    range_m: float | np.ndarray) -> NearPairs:
+        """`near` on obstacles given as arrays (`tracker.TrackedArrays`), without objects.
+
+        Args:
+            seg_a: (S, 3) segment start points, world [m].
+            seg_b: (S, 3) segment end points, world [m].
+            radius: (S,) capsule radii [m].
+            key: (id, shape) per obstacle (passing the same list object again skips the
+                comparison with the last obstacle set).
+            poses: (N, 4, 4) world poses.
+            twist: (2N, 3) the linear velocities (rows 0..N-1), then the angular velocities
+                of the obstacles; None: no point velocities (zero).
+            range_m: influence distance, one value or one per obstacle [m].
+        """
+        if self._reference:
+            n = len(key)
+            obstacles = [PosedObstacle(i, shape, poses[k],
+                                       None if twist is None else twist[k],
+                                       None if twist is None else twist[n + k])
+                         for k, (i, shape) in enumerate(key)]
+            return self._ref_near(seg_a, seg_b, radius, obstacles, range_m,
+                                  velocities=twist is not None)
+        return _near_pairs(*self.near_rows(seg_a, seg_b, radius, key, poses, twist, range_m,
+                                           _buffers=False))
+
+    def near_rows(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
+                  key: list[tuple[int, Shape]], poses: np.ndarray, twist: np.ndarray | None,
+                  range_m: float | np.ndarray, *, _buffers: bool = True
+                  ) -> tuple[np.ndarray, np.ndarray, float]:
+        """`near_arrays` packed in two arrays (no `NearPairs` views to build).
+
+        Returns:
+            (rows (K, NEAR_COLS): distance, point_robot (3), point_obstacle (3), normal (3),
+            point_obstacle_velocity (3) (the NEAR_* columns); index (K, 2): segment,
+            obstacle; min_distance_m). The arrays are views of buffers that the next call
+            overwrites.
+        """
+        if self._reference:
+            res = self.near_arrays(seg_a, seg_b, radius, key, poses, twist, range_m)
+            return _near_packed(res)
+        kl, a, b, r = self._kernel_layout(seg_a, seg_b, radius, key)
+        if kl is None:
+            return _NO_ROWS[0], _NO_ROWS[1], math.inf
+        poses = np.asarray(poses, dtype=float)
+        if poses.shape != (kl.n_obs, 4, 4):
+            raise DistanceInputError(f'poses must be ({kl.n_obs}, 4, 4), got {poses.shape}')
+        kl.poses.reshape(poses.shape)[...] = poses
+        kl.use_twist = twist is not None
+        if twist is not None:
+            kl.twist[...] = np.asarray(twist, dtype=float).reshape(-1)
+        return self._tick_near(kl, a, b, r, kl.ranges(range_m), range_m,
+                               kl.out if _buffers else None)
+
+    def _kernel_layout(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
+                       key: list[tuple[int, Shape]],
+                       obstacles: Sequence[PosedObstacle] | None = None) -> tuple:
+        """Checked segments and the packed layout of the obstacle set ``key``.
+
+        A new layout if the set changed (``obstacles``: the objects of key, else stand-ins
+        are made from key).
+
+        Returns:
+            (packed layout or None without obstacles, a, b, r).
+        """
+        a = np.ascontiguousarray(seg_a, dtype=float)
+        b = np.ascontiguousarray(seg_b, dtype=float)
+        r = np.ascontiguousarray(radius, dtype=float).reshape(-1)
+        shape = a.shape
+        if shape != b.shape or shape != (r.shape[0], 3):
+            raise DistanceInputError(f'seg_a, seg_b must be (S, 3) and radius (S,), got '
+                                     f'{a.shape}, {b.shape}, {r.shape}')
+        if not key:
+            _check_segments(a, b, r)
+            return None, a, b, r
+        kl = self._kl
+        if kl is None or kl.n_seg != a.shape[0] or (kl.key is not key and kl.key != key):
+            _check_segments(a, b, r)  # before the relayout, as the reference
+            if obstacles is None:
+                obstacles = [PosedObstacle(i, shape, _EYE4) for i, shape in key]
+            new = self._pack(_Layout(a.shape[0], obstacles), kl)
+            new.key = key
+            self._kl = kl = new
+        return kl, a, b, r
+
+    def _kernel_inputs(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
+                       obstacles: Sequence[PosedObstacle], rho: float | np.ndarray,
+                       velocities: bool) -> tuple:
+        """Checked segments, the packed layout (relayout if needed), poses, twists, ranges.
+
+        Returns:
+            (packed layout or None without obstacles, a, b, r, range per obstacle).
+        """
+        kl, a, b, r = self._kernel_layout(seg_a, seg_b, radius,
+                                          list(map(_GET_ID_SHAPE, obstacles)), obstacles)
+        if kl is None:
+            return None, a, b, r, None
+        packed = -1 if _pack_obstacles is None else _pack_obstacles(obstacles, kl.obuf)
+        if packed >= 0:  # every pose and velocity was a float64 array: packed in C++
+            kl.use_twist = velocities and packed == 1
+            return kl, a, b, r, kl.ranges(rho)
+        np.concatenate(list(map(_GET_POSE, obstacles)), out=kl.poses)
+        kl.use_twist = False
+        if velocities:
+            # linear velocities of all obstacles, then their angular velocities
+            tw = list(map(_GET_LIN, obstacles)) + list(map(_GET_ANG, obstacles))
+            try:
+                np.concatenate(tw, out=kl.twist)
+                kl.use_twist = True
+            except ValueError:  # some not given (None)
+                given = [x is not None for x in tw]
+                if any(given):
+                    np.concatenate([x if g else _Z3 for x, g in zip(tw, given)], out=kl.twist)
+                    kl.use_twist = True
+        return kl, a, b, r, kl.ranges(rho)
+
+    def _raise(self, err: int, rho: object) -> None:
+        if err == _sdk.ERR_RHO:
+            raise DistanceInputError(_range_message(self._kl.n_obs, rho))  # type: ignore
+        raise DistanceInputError(_KERNEL_ERRORS[err])
+
+    def _pack(self, layout: _Layout, old: _Packed | None) -> _Packed:
+        raise NotImplementedError
+
+    def _tick_all(self, kl, a: np.ndarray, b: np.ndarray, r: np.ndarray,
+                  rho_arr: np.ndarray, rho: object) -> PairDistances:
+        raise NotImplementedError
+
+    def _tick_near(self, kl, a: np.ndarray, b: np.ndarray, r: np.ndarray,
+                   rho_arr: np.ndarray, range_m: object,
+                   buffers: tuple[np.ndarray, np.ndarray] | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, float]:
+        raise NotImplementedError
+
+    def _ref_update(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
+                    obstacles: Sequence[PosedObstacle], rho: float | np.ndarray
+                    ) -> PairDistances:
+        raise NotImplementedError
+
+    def _ref_near(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
+                  obstacles: Sequence[PosedObstacle], range_m: float | np.ndarray, *,
+                  velocities: bool = True) -> NearPairs:
+        raise NotImplementedError
+
+
+class SteepestDescentDistance(_PackedBackend):
     """The thesis estimator (4.15), warm-started per (segment, obstacle id, part).
 
     Each tick runs in one compiled kernel (:mod:`.sd_kernel`); the numpy implementation of
@@ -900,11 +1146,9 @@ class SteepestDescentDistance:
     def __init__(self, config: DistanceConfig | None = None, *,
                  _reference: bool = False) -> None:
         """Create an estimator with no pairs yet (``_reference``: the numpy path)."""
-        self.config = config or DistanceConfig()
-        self._reference = _reference
+        super().__init__(config or DistanceConfig(), _reference)
         self._layout: _Layout | None = None
         self._state: dict[str, _DescentState] = {}
-        self._kl: _KernelLayout | None = None
         # the reference path's counters (the kernel keeps them in its cfg array)
         self._counts = {_sdk.CFG_PEN_CHECKS: 0, _sdk.CFG_COLD: 0, _sdk.CFG_RESTARTS: 0}
         self._take_cache: dict[str, tuple[bytes, object]] = {}
@@ -912,7 +1156,7 @@ class SteepestDescentDistance:
     def _count(self, i: int) -> int:
         if self._reference:
             return self._counts[i]
-        return 0 if self._kl is None else int(self._kl.cfg[i])
+        return 0 if self._kl is None else int(self._kl.cfg[i])  # type: ignore[attr-defined]
 
     last_penetration_checks = _counter(_sdk.CFG_PEN_CHECKS,
                                        'Pairs checked for penetration in the last update.')
@@ -921,9 +1165,54 @@ class SteepestDescentDistance:
 
     def reset(self) -> None:
         """Forget all warm starts."""
+        super().reset()
         self._layout = None
         self._state = {}
-        self._kl = None
+
+    def _pack(self, layout: _Layout, old: _Packed | None) -> _KernelLayout:
+        new = _KernelLayout(layout, self.config)
+        if isinstance(old, _KernelLayout):
+            new.adopt(old)
+        return new
+
+    def _tick_all(self, kl: _KernelLayout, a: np.ndarray, b: np.ndarray, r: np.ndarray,
+                  rho_arr: np.ndarray, rho: object) -> PairDistances:
+        """One `sd_kernel.update_tick` over every pair."""
+        kl.sync_modes()
+        n = kl.n_pairs
+        out = np.empty((n, _sdk.OUT_COLS))
+        bout = np.empty((n, 3), dtype=bool)
+        err = _sdk.update_tick(a, b, r, kl.obuf, rho_arr, kl.lf, kl.li, kl.state, kl.cfg,
+                               kl.work, out, bout)
+        if err:
+            self._raise(err, rho)
+        return _pair_distances(kl, out, bout)
+
+    def _tick_near(self, kl: _KernelLayout, a: np.ndarray, b: np.ndarray, r: np.ndarray,
+                   rho_arr: np.ndarray, range_m: object,
+                   buffers: tuple[np.ndarray, np.ndarray] | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, float]:
+        """One `sd_kernel.near_tick` on packed inputs: the (rows, index, min distance).
+
+        As `near_rows` returns them, in ``buffers``, else in new arrays.
+        """
+        kl.sync_modes()
+        n = kl.n_pairs
+        if buffers is None:
+            out, iout = np.empty((n, _sdk.OUT_COLS)), np.empty((n, 2), dtype=np.int64)
+        else:
+            out, iout = buffers
+        min_d = _sdk.near_tick(a, b, r, kl.obuf, rho_arr, kl.lf, kl.li, kl.state, kl.cfg,
+                               kl.work, out, iout)
+        if min_d != min_d:
+            self._raise(int(kl.cfg[_sdk.CFG_ERROR]), range_m)
+        k = int(kl.cfg[_sdk.CFG_COUNT])
+        return out[:k], iout[:k], min_d
+
+    def _ref_update(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
+                    obstacles: Sequence[PosedObstacle], rho: float | np.ndarray
+                    ) -> PairDistances:
+        return self._update(seg_a, seg_b, radius, obstacles, rho, velocities=True)
 
     def _relayout(self, n_seg: int, obstacles: Sequence[PosedObstacle]) -> _Layout:
         old_layout, old_state = self._layout, self._state
@@ -950,198 +1239,6 @@ class SteepestDescentDistance:
         self._layout, self._state = layout, state
         self._take_cache = {}
         return layout
-
-    def update(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
-               obstacles: Sequence[PosedObstacle], *,
-               rho_max_m: float | np.ndarray | None = None) -> PairDistances:
-        """Advance the estimator one control tick and report all pair distances.
-
-        Args:
-            seg_a: (S, 3) segment start points, world [m].
-            seg_b: (S, 3) segment end points, world [m].
-            radius: (S,) capsule radii [m].
-            obstacles: posed obstacles (ids stable over time).
-            rho_max_m: broad-phase range, one value or one per obstacle [m]; None: the
-                config's ``rho_max_m``. Skipped pairs keep their warm start.
-
-        Returns:
-            :class:`PairDistances` over S x len(obstacles) pairs.
-        """
-        rho = self.config.rho_max_m if rho_max_m is None else rho_max_m
-        if self._reference:
-            return self._update(seg_a, seg_b, radius, obstacles, rho, velocities=True)
-        kl, a, b, r, rho_arr = self._kernel_inputs(seg_a, seg_b, radius, obstacles, rho, True)
-        if kl is None:
-            return _empty(a.shape[0], 0)
-        n = kl.n_pairs
-        out = np.empty((n, _sdk.OUT_COLS))
-        bout = np.empty((n, 3), dtype=bool)
-        err = _sdk.update_tick(a, b, r, kl.obuf, rho_arr, kl.lf, kl.li, kl.state, kl.cfg,
-                               kl.work, out, bout)
-        if err:
-            self._raise(err, rho)
-        return PairDistances(out[:, 0], out[:, 1:4], out[:, 4:7], out[:, 7:10],
-                             kl.layout.out_seg, kl.layout.out_obs, bout[:, 0], bout[:, 1],
-                             bout[:, 2], out[:, 10:13])
-
-    def near(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
-             obstacles: Sequence[PosedObstacle], range_m: float | np.ndarray, *,
-             velocities: bool = True) -> NearPairs:
-        """Advance one tick with the broad phase at ``range_m``; only the pairs within it.
-
-        See :meth:`CoalDistance.near`; the pairs beyond their range are not iterated (their
-        warm starts wait).
-        """
-        if self._reference:
-            return self._near(seg_a, seg_b, radius, obstacles, range_m, velocities=velocities)
-        kl, a, b, r, rho_arr = self._kernel_inputs(seg_a, seg_b, radius, obstacles, range_m,
-                                                   velocities)
-        if kl is None:
-            return _near_empty(math.inf)
-        return _near_pairs(*self._near_tick(kl, a, b, r, rho_arr, range_m))
-
-    def near_arrays(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
-                    key: list[tuple[int, Shape]], poses: np.ndarray, twist: np.ndarray | None,
-                    range_m: float | np.ndarray) -> NearPairs:
-        """`near` on obstacles given as arrays (`tracker.TrackedArrays`), without objects.
-
-        Args:
-            seg_a: (S, 3) segment start points, world [m].
-            seg_b: (S, 3) segment end points, world [m].
-            radius: (S,) capsule radii [m].
-            key: (id, shape) per obstacle (passing the same list object again skips the
-                comparison with the last obstacle set).
-            poses: (N, 4, 4) world poses.
-            twist: (2N, 3) the linear velocities (rows 0..N-1), then the angular velocities
-                of the obstacles; None: no point velocities (zero).
-            range_m: influence distance, one value or one per obstacle [m].
-        """
-        if self._reference:
-            n = len(key)
-            obstacles = [PosedObstacle(i, shape, poses[k],
-                                       None if twist is None else twist[k],
-                                       None if twist is None else twist[n + k])
-                         for k, (i, shape) in enumerate(key)]
-            return self._near(seg_a, seg_b, radius, obstacles, range_m,
-                              velocities=twist is not None)
-        return _near_pairs(*self.near_rows(seg_a, seg_b, radius, key, poses, twist, range_m,
-                                           _buffers=False))
-
-    def near_rows(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
-                  key: list[tuple[int, Shape]], poses: np.ndarray, twist: np.ndarray | None,
-                  range_m: float | np.ndarray, *, _buffers: bool = True
-                  ) -> tuple[np.ndarray, np.ndarray, float]:
-        """`near_arrays` packed in two arrays (no `NearPairs` views to build).
-
-        Returns:
-            (rows (K, NEAR_COLS): distance, point_robot (3), point_obstacle (3), normal (3),
-            point_obstacle_velocity (3) (the NEAR_* columns); index (K, 2): segment,
-            obstacle; min_distance_m). The arrays are views of buffers that the next call
-            overwrites.
-        """
-        if self._reference:
-            res = self.near_arrays(seg_a, seg_b, radius, key, poses, twist, range_m)
-            return _near_packed(res)
-        kl, a, b, r = self._kernel_layout(seg_a, seg_b, radius, key)
-        if kl is None:
-            return _NO_ROWS[0], _NO_ROWS[1], math.inf
-        poses = np.asarray(poses, dtype=float)
-        if poses.shape != (kl.n_obs, 4, 4):
-            raise DistanceInputError(f'poses must be ({kl.n_obs}, 4, 4), got {poses.shape}')
-        kl.poses.reshape(poses.shape)[...] = poses
-        if twist is None:
-            kl.cfg[_sdk.CFG_TWIST] = 0.0
-        else:
-            kl.twist[...] = np.asarray(twist, dtype=float).reshape(-1)
-            kl.cfg[_sdk.CFG_TWIST] = 1.0
-        return self._near_tick(kl, a, b, r, kl.ranges(range_m), range_m,
-                               kl.out if _buffers else None)
-
-    def _near_tick(self, kl: _KernelLayout, a: np.ndarray, b: np.ndarray, r: np.ndarray,
-                   rho_arr: np.ndarray, range_m: object,
-                   buffers: tuple[np.ndarray, np.ndarray] | None = None
-                   ) -> tuple[np.ndarray, np.ndarray, float]:
-        """One `sd_kernel.near_tick` on packed inputs: the (rows, index, min distance).
-
-        As `near_rows` returns them, in ``buffers``, else in new arrays.
-        """
-        n = kl.n_pairs
-        if buffers is None:
-            out, iout = np.empty((n, _sdk.OUT_COLS)), np.empty((n, 2), dtype=np.int64)
-        else:
-            out, iout = buffers
-        min_d = _sdk.near_tick(a, b, r, kl.obuf, rho_arr, kl.lf, kl.li, kl.state, kl.cfg,
-                               kl.work, out, iout)
-        if min_d != min_d:
-            self._raise(int(kl.cfg[_sdk.CFG_ERROR]), range_m)
-        k = int(kl.cfg[_sdk.CFG_COUNT])
-        return out[:k], iout[:k], min_d
-
-    def _kernel_layout(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
-                       key: list[tuple[int, Shape]],
-                       obstacles: Sequence[PosedObstacle] | None = None) -> tuple:
-        """Checked segments and the packed layout of the obstacle set ``key``.
-
-        A new layout if the set changed (``obstacles``: the objects of key, else stand-ins
-        are made from key).
-
-        Returns:
-            (kernel layout or None without obstacles, a, b, r).
-        """
-        a = np.ascontiguousarray(seg_a, dtype=float)
-        b = np.ascontiguousarray(seg_b, dtype=float)
-        r = np.ascontiguousarray(radius, dtype=float).reshape(-1)
-        shape = a.shape
-        if shape != b.shape or shape != (r.shape[0], 3):
-            raise DistanceInputError(f'seg_a, seg_b must be (S, 3) and radius (S,), got '
-                                     f'{a.shape}, {b.shape}, {r.shape}')
-        if not key:
-            _check_segments(a, b, r)
-            return None, a, b, r
-        kl = self._kl
-        if kl is None or kl.n_seg != a.shape[0] or (kl.key is not key and kl.key != key):
-            _check_segments(a, b, r)  # before the relayout, as the reference
-            if obstacles is None:
-                obstacles = [PosedObstacle(i, shape, _EYE4) for i, shape in key]
-            new = _KernelLayout(_Layout(a.shape[0], obstacles), self.config)
-            new.key = key
-            if kl is not None:
-                new.adopt(kl)
-            self._kl = kl = new
-        return kl, a, b, r
-
-    def _kernel_inputs(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
-                       obstacles: Sequence[PosedObstacle], rho: float | np.ndarray,
-                       velocities: bool) -> tuple:
-        """Checked segments, the packed layout (relayout if needed), poses, twists, ranges.
-
-        Returns:
-            (kernel layout or None without obstacles, a, b, r, range per obstacle).
-        """
-        kl, a, b, r = self._kernel_layout(seg_a, seg_b, radius,
-                                          list(map(_GET_ID_SHAPE, obstacles)), obstacles)
-        if kl is None:
-            return None, a, b, r, None
-        np.concatenate(list(map(_GET_POSE, obstacles)), out=kl.poses)
-        kl.cfg[_sdk.CFG_TWIST] = 0.0
-        if velocities:
-            # linear velocities of all obstacles, then their angular velocities
-            tw = list(map(_GET_LIN, obstacles)) + list(map(_GET_ANG, obstacles))
-            try:
-                np.concatenate(tw, out=kl.twist)
-                kl.cfg[_sdk.CFG_TWIST] = 1.0
-            except ValueError:  # some not given (None)
-                given = [x is not None for x in tw]
-                if any(given):
-                    np.concatenate([x if g else _Z3 for x, g in zip(tw, given)], out=kl.twist)
-                    kl.cfg[_sdk.CFG_TWIST] = 1.0
-        return kl, a, b, r, kl.ranges(rho)
-
-    def _raise(self, err: int, rho: object) -> None:
-        if err == _sdk.ERR_RHO:
-            raise DistanceInputError(f'rho_max_m must be one number or one per obstacle '
-                                     f'({self._kl.n_obs}), got {rho!r}')  # type: ignore
-        raise DistanceInputError(_KERNEL_ERRORS[err])
 
     def _update(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
                 obstacles: Sequence[PosedObstacle], rho: float | np.ndarray, *,
@@ -1193,9 +1290,9 @@ class SteepestDescentDistance:
         return PairDistances(dist, p_rob, p_obs, normal, layout.out_seg, layout.out_obs,
                              converged, evaluated, pen, vel)
 
-    def _near(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
-              obstacles: Sequence[PosedObstacle], range_m: float | np.ndarray, *,
-              velocities: bool = True) -> NearPairs:
+    def _ref_near(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
+                  obstacles: Sequence[PosedObstacle], range_m: float | np.ndarray, *,
+                  velocities: bool = True) -> NearPairs:
         """The numpy reference of `near`."""
         res = self._update(seg_a, seg_b, radius, obstacles, range_m, velocities=False)
         if res.distance.size == 0:
@@ -1482,8 +1579,7 @@ class _CoalScene:
         if rng.ndim == 0:
             rng = np.full(self.n_obs, float(rng))
         if rng.shape != (self.n_obs,) or math.isnan(float(rng.sum())):
-            raise DistanceInputError(f'range_m must be one number or one per obstacle '
-                                     f'({self.n_obs}), got {range_m!r}')
+            raise DistanceInputError(_range_message(self.n_obs, range_m))
         rho_all = rng[self.obs_of_pair]
         self.rho_all = rho_all
         return rho_all[:self.n_bp], rho_all[self.n_bp:], bool(float(rng.min()) < math.inf)
@@ -1618,18 +1714,49 @@ def _near_packed(res: NearPairs) -> tuple[np.ndarray, np.ndarray, float]:
     return rows, index, float(res.min_distance_m)
 
 
-class CoalDistance:
+class _CoalLayout(_Packed):
+    """A layout packed for ``_coal_pairs.PairSet``: the convex parts as coal geometry."""
+
+    def __init__(self, layout: _Layout) -> None:
+        super().__init__(layout)
+        if _coal_pairs is None:
+            raise DistanceError(
+                'the compiled coal pair batch (follower_controller/core/_coal_pairs.cpp) is '
+                f'not built ({_COAL_PAIRS_IMPORT_ERROR}); scripts/bootstrap.sh builds it '
+                '(pip install -e .)')
+        specs = [coal_geometry.part_spec(p.shape) for p in layout.parts]
+        eye = np.eye(4)
+        self.pairs = _coal_pairs.PairSet(
+            np.array([sp.kind for sp in specs], dtype=np.int64).reshape(-1),
+            np.array([sp.params for sp in specs], dtype=float).reshape(-1, 4),
+            np.array([eye if p.local_pose is None else p.local_pose
+                      for p in layout.parts], dtype=float).reshape(-1, 4, 4),
+            layout.part_obs.astype(np.int64), np.ascontiguousarray(layout.centre_local),
+            np.ascontiguousarray(layout.radius, dtype=float), [sp.mesh for sp in specs],
+            layout.n_obs)
+
+
+def _pair_distances(kl: _Packed, out: np.ndarray, flags: np.ndarray) -> PairDistances:
+    """`PairDistances` (views) of a compiled tick's output rows and flags."""
+    return PairDistances(out[:, 0], out[:, 1:4], out[:, 4:7], out[:, 7:10],
+                         kl.layout.out_seg, kl.layout.out_obs, flags[:, 0], flags[:, 1],
+                         flags[:, 2], out[:, 10:13])
+
+
+class CoalDistance(_PackedBackend):
     """Exact signed distances with coal (GJK/EPA) between capsules and convex parts.
 
-    All pairs live in one ``pin.GeometryModel`` (:class:`_CoalScene`) evaluated by one
-    ``pin.computeDistances`` call; the broad phase deactivates the pairs it skips, and only
-    the active pairs are read back. Capsules are placed from the segments each tick, or, after
-    :meth:`bind_robot`, by Pinocchio from the robot's joint placements.
+    Each tick is one call into ``_coal_pairs`` (C++): bounding-sphere broad phase, coal's
+    distance for every pair within range, the axis witness points, min over parts, point
+    velocities, written into numpy buffers. The Python implementation on a
+    ``pin.GeometryModel`` (one ``pin.computeDistances`` call, results read through coal's
+    bindings) stays as the reference: ``CoalDistance(config, _reference=True)``.
     """
 
-    def __init__(self, config: DistanceConfig | None = None) -> None:
+    def __init__(self, config: DistanceConfig | None = None, *,
+                 _reference: bool = False) -> None:
         """Create the backend (geometry is built on the first update)."""
-        self.config = config or DistanceConfig(distance_backend='coal')
+        super().__init__(config or DistanceConfig(distance_backend='coal'), _reference)
         self._layout: _Layout | None = None
         self._scene: _CoalScene | None = None
         self._binding: _Binding | None = None
@@ -1638,6 +1765,7 @@ class CoalDistance:
 
     def reset(self) -> None:
         """Drop cached geometry."""
+        super().reset()
         self._layout = None
         self._scene = None
 
@@ -1646,10 +1774,10 @@ class CoalDistance:
                    length: np.ndarray) -> None:
         """Fix capsule s on joint ``joints[s]`` at ``placements[s]`` (axis = local z, centred).
 
-        From then on Pinocchio places the capsules from ``data.oMi``: call :meth:`update` /
-        :meth:`near` after the forward kinematics of ``data`` at the configuration whose
-        capsule axes are passed as ``seg_a``, ``seg_b`` (they serve the broad phase and the
-        witness points); radii and lengths are the bound ones.
+        From then on the radii are the bound ones, and the capsule axes passed as ``seg_a``,
+        ``seg_b`` must be those of the configuration in ``data`` (the reference path lets
+        Pinocchio place the capsules from ``data.oMi``; the compiled path places them from
+        the axes).
 
         Args:
             model: the robot's Pinocchio model.
@@ -1663,6 +1791,45 @@ class CoalDistance:
                                  np.asarray(radius, dtype=float).copy(),
                                  np.asarray(length, dtype=float).copy())
         self.reset()
+
+    def _kernel_layout(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
+                       key: list[tuple[int, Shape]],
+                       obstacles: Sequence[PosedObstacle] | None = None) -> tuple:
+        binding = self._binding
+        if binding is not None and np.shape(seg_a) == (len(binding.joints), 3):
+            radius = binding.radius
+        return super()._kernel_layout(seg_a, seg_b, radius, key, obstacles)
+
+    def _pack(self, layout: _Layout, old: _Packed | None) -> _CoalLayout:
+        return _CoalLayout(layout)
+
+    def _tick_all(self, kl: _CoalLayout, a: np.ndarray, b: np.ndarray, r: np.ndarray,
+                  rho_arr: np.ndarray, rho: object) -> PairDistances:
+        """One `PairSet.update` over every pair."""
+        n = kl.n_pairs
+        out = np.empty((n, _sdk.OUT_COLS))
+        flags = np.empty((n, 3), dtype=bool)
+        err = kl.pairs.update(a, b, r, kl.obuf, kl.use_twist, rho_arr,
+                              kl.rho_mode != _sdk.RHO_NONE, out, flags)
+        if err:
+            self._raise(err, rho)
+        return _pair_distances(kl, out, flags)
+
+    def _tick_near(self, kl: _CoalLayout, a: np.ndarray, b: np.ndarray, r: np.ndarray,
+                   rho_arr: np.ndarray, range_m: object,
+                   buffers: tuple[np.ndarray, np.ndarray] | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, float]:
+        """One `PairSet.near`: the (rows, index, min distance) of the pairs within range."""
+        if buffers is None:
+            n = kl.n_pairs
+            out, iout = np.empty((n, _sdk.OUT_COLS)), np.empty((n, 2), dtype=np.int64)
+        else:
+            out, iout = buffers
+        err, k, min_d = kl.pairs.near(a, b, r, kl.obuf, kl.use_twist, rho_arr,
+                                      kl.rho_mode != _sdk.RHO_NONE, out, iout)
+        if err:
+            self._raise(err, range_m)
+        return out[:k], iout[:k], min_d
 
     def _prepare(self, a: np.ndarray, b: np.ndarray, r: np.ndarray,
                  obstacles: Sequence[PosedObstacle]) -> tuple[_Layout, _CoalScene, np.ndarray]:
@@ -1691,25 +1858,15 @@ class CoalDistance:
         pin.updateGeometryPlacements(scene.model, scene.data, scene.gm, scene.gd)
         return layout, scene, poses
 
-    def update(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
-               obstacles: Sequence[PosedObstacle], *,
-               rho_max_m: float | np.ndarray | None = None) -> PairDistances:
-        """Exact distances for this tick (same interface as SteepestDescentDistance).
-
-        Args:
-            seg_a: (S, 3) segment start points, world [m].
-            seg_b: (S, 3) segment end points, world [m].
-            radius: (S,) capsule radii [m].
-            obstacles: posed obstacles.
-            rho_max_m: broad-phase range, one value or one per obstacle [m]; None: the
-                config's ``rho_max_m``.
-        """
+    def _ref_update(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
+                    obstacles: Sequence[PosedObstacle], rho: float | np.ndarray
+                    ) -> PairDistances:
+        """The reference of `update`: pin.computeDistances, results read through coal."""
         a, b, r = _check_segments(seg_a, seg_b, radius)
         if not obstacles:
             return _empty(a.shape[0], 0)
         layout, scene, poses = self._prepare(a, b, r, obstacles)
         geo = _part_geometry(layout, obstacles, poses)
-        rho = self.config.rho_max_m if rho_max_m is None else rho_max_m
         d_axis, p_rob, p_obs, normal, evaluated = _defaults(layout, geo, a, b, r, rho)
         n_rows = len(d_axis)
         all_rows = evaluated is None
@@ -1753,31 +1910,21 @@ class CoalDistance:
         rr = r[seg]
         dvec = b - a
         inv_l2 = _inv_l2(np.sqrt(_einsum('ij,ij->i', dvec, dvec)))
-        ax_pt, n_ours = _axis_witness(sel, list(range(len(sel))), d_rows, p2, a[seg], dvec[seg],
-                                      inv_l2[seg], rr)
+        ax_pt, n_ours, d_rows = _axis_witness(sel, list(range(len(sel))), d_rows, p2, a[seg],
+                                              dvec[seg], inv_l2[seg], rr)
         d_axis[rows] = d_rows + rr
         p_rob[rows] = ax_pt
         p_obs[rows] = p2
         normal[rows] = n_ours
         pen[rows] = d_rows + rr < 0.0
 
-    def near(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
-             obstacles: Sequence[PosedObstacle], range_m: float | np.ndarray, *,
-             velocities: bool = True) -> NearPairs:
-        """Only the pairs within their obstacle's range (the controller's per-tick call).
+    def _ref_near(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
+                  obstacles: Sequence[PosedObstacle], range_m: float | np.ndarray, *,
+                  velocities: bool = True) -> NearPairs:
+        """The reference of `near`.
 
-        Same distances as :meth:`update` with ``rho_max_m = range_m``, but nothing is built
-        for the pairs beyond it: they only enter ``min_distance_m``. Where evaluating every
-        pair in C++ is cheaper than the numpy broad phase (few pairs, primitives), all pairs
-        are evaluated and ``min_distance_m`` is exact.
-
-        Args:
-            seg_a: (S, 3) segment start points, world [m].
-            seg_b: (S, 3) segment end points, world [m].
-            radius: (S,) capsule radii [m].
-            obstacles: posed obstacles.
-            range_m: influence distance, one value or one per obstacle [m].
-            velocities: fill ``point_obstacle_velocity`` (else zeros).
+        It evaluates every pair where that is cheaper than the numpy broad phase (few pairs of
+        primitives), and the half-spaces in coal too.
         """
         binding = self._binding
         if (binding is not None and type(seg_a) is np.ndarray and type(seg_b) is np.ndarray
@@ -1868,8 +2015,12 @@ class CoalDistance:
                 u = 0.0 if u < 0.0 else (1.0 if u > 1.0 else u)
                 pr = [a_s[0] + u * d_s[0], a_s[1] + u * d_s[1], a_s[2] + u * d_s[2]]
                 v0, v1, v2 = pr[0] - q2[0], pr[1] - q2[1], pr[2] - q2[2]
-                k = 1.0 / max(math.sqrt(v0 * v0 + v1 * v1 + v2 * v2), 1e-300)
+                vn = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+                k = 1.0 / max(vn, 1e-300)
                 n = [v0 * k, v1 * k, v2 * k]
+                if 0.0 < vn - rs < d:  # as _axis_witness
+                    d = vn - rs
+                    min_d = min(min_d, d)
             rows.append((d, s, o, pr, q2, n))
         if not scene.simple and len(rows) > 1:  # composites: the nearest part of each pair
             best: dict[tuple[int, int], tuple] = {}
@@ -1912,18 +2063,23 @@ def _point_velocity_f(obstacles: Sequence[PosedObstacle], o: int, p: Sequence[fl
 
 def _axis_witness(sel: Sequence, hits: list[int], d: np.ndarray, p2: np.ndarray, a: np.ndarray,
                   dvec: np.ndarray, inv_l2: np.ndarray, r: np.ndarray
-                  ) -> tuple[np.ndarray, np.ndarray]:
-    """Axis witness point and normal (to the robot) of coal pairs from the obstacle witness.
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Axis witness point, normal (to the robot) and distance of coal pairs.
 
     The capsule's nearest point to p2 lies on the line from its axis point to p2, so the
     axis point is the segment point closest to p2; where the axis itself is (nearly) in
     contact coal's p1 and normal are used: p2 - p1 = d n_coal (n_coal from the capsule to
-    the obstacle), axis point = p1 + r n_ours with n_ours = -n_coal.
+    the obstacle), axis point = p1 + r n_ours with n_ours = -n_coal. For separated pairs the
+    distance is ``min(d, |axis point - p2| - r)``: p2 is a point of the obstacle, so that is
+    an upper bound of the true distance too, and tighter where GJK stopped early (on the
+    10^4-vertex intersection meshes by up to 0.7 mm, measured in test_coal_pairs.py).
     """
     ax = _closest_on_segment(p2, a, dvec, inv_l2)
     v = ax - p2
     vn = np.sqrt(_einsum('ij,ij->i', v, v))
     nrm = v / np.maximum(vn, 1e-300)[:, None]
+    tight = vn - r
+    d = np.where((d > 0.0) & (tight > 0.0) & (tight < d), tight, d)
     close = np.flatnonzero(d < 1e-6 - r)
     if close.size:
         cl = close.tolist()
@@ -1931,7 +2087,7 @@ def _axis_witness(sel: Sequence, hits: list[int], d: np.ndarray, p2: np.ndarray,
         nrm[close] = n_c
         ax[close] = (np.array([sel[hits[i]].getNearestPoint1() for i in cl]).reshape(-1, 3)
                      + r[close, None] * n_c)
-    return ax, nrm
+    return ax, nrm, d
 
 
 def _inv_l2(length: np.ndarray) -> np.ndarray:
@@ -1947,8 +2103,7 @@ def _row_range(layout: _Layout, rho_max_m: float | np.ndarray) -> float | np.nda
         return None if math.isinf(rho) else rho
     arr = np.asarray(rho_max_m, dtype=float).reshape(-1)
     if arr.shape != (layout.n_obs,) or np.isnan(arr).any():
-        raise DistanceInputError(f'rho_max_m must be one number or one per obstacle '
-                                 f'({layout.n_obs}), got {rho_max_m!r}')
+        raise DistanceInputError(_range_message(layout.n_obs, rho_max_m))
     if np.isinf(arr).all():
         return None
     return arr[layout.part_obs][layout.row_part]
