@@ -727,3 +727,139 @@ def test_leader_capsule_pairs_is_capsule_axes_then_capsule_pairs(arms):
         assert out[:k].tolist() == out_ref[:k].tolist()
         rows, min_d = scene.hit_rows(q, lq, True, (a, b))
         assert min_d == want[1] and rows.tolist() == out_ref[:k].tolist()
+
+
+# -- the two kernels of an avoiding tick ----------------------------------------------------
+
+
+@pytest.mark.parametrize('leader_on', [True, False])
+def test_step_geometry_is_the_kernels_in_sequence(arms, leader_on):
+    """`step_geometry` writes what its kernels write one after the other, bit for bit
+    (with the arm inputs in the order `_ArmScene.pair_inputs` gives them)."""
+    from follower_controller.core.controller import _ArmScene, _Capsules
+    follower, leader = arms
+    caps, lcaps = _Capsules(follower), _Capsules(leader)
+    self_pairs = np.asarray(follower.self_pairs, dtype=int).reshape(-1, 2)
+    scene = _ArmScene(follower, caps, leader, lcaps, self_pairs, 0.3, 0.2)
+    cfg = ControllerConfig()
+    rp = fk.range_parameters(cfg)
+    rng = np.random.default_rng(31)
+    n_obs, nb = 5, caps.count
+    for _ in range(20):
+        J, Jd, v, T, des = _task_state(rng)
+        q, lq = rng.uniform(-math.pi, math.pi, 6), rng.uniform(-math.pi, math.pi, 6)
+        oT = np.tile(np.eye(4), (n_obs, 1, 1))
+        oT[:, :3, 3] = rng.normal(size=(n_obs, 3))
+        tw6 = rng.normal(size=(2 * n_obs, 3))
+        stamp, motion = rng.uniform(0.0, 0.2, n_obs), np.array([0, 1, 2, 2, 1])
+        support, Jw = caps.support, rng.normal(size=(6, 6))
+        v_obs = np.array([-1.0, 0.0, 0.4, -1.0, 2.0])
+        want = [np.empty((6, 6)), np.empty(fk.TASK_SIZE), np.empty((nb, 3)), np.empty((nb, 3)),
+                np.empty((n_obs, 4, 4)), np.empty(n_obs), np.empty((nb, 6)), np.empty(n_obs)]
+        got = [np.empty_like(x) for x in want]
+        fk.task_terms(J, Jd, v, T, des, 1e-6, 0.03, want[0], want[1])
+        fk.capsule_axes(q, caps.chain, caps.local, want[2], want[3])
+        fk.extrapolate(oT, tw6[:n_obs], tw6[n_obs:], stamp, motion, 0.2, 0.15, want[4],
+                       want[5])
+        fk.twists_ttc_ranges(support, v, Jw, want[2], want[3], v_obs, rp, want[6], want[7])
+        hits_ref = np.empty_like(scene._out)
+        inputs = scene.pair_inputs(lq if leader_on else None, True)
+        _, lchain, llocal, la, lb, fr, lr, act, rho, hits = inputs
+        if leader_on:
+            la_ref, lb_ref = np.empty_like(la), np.empty_like(lb)
+            pairs_ref = fk.leader_capsule_pairs(lq, lcaps.chain, lcaps.local, la_ref, lb_ref,
+                                                want[2], want[3], caps.radius, lcaps.radius,
+                                                act, rho, hits_ref)
+        else:
+            pairs_ref = fk.capsule_pairs(want[2], want[3], la, lb, caps.radius, lr, act, rho,
+                                         hits_ref)
+        res = fk.step_geometry(J, Jd, v, T, des, 1e-6, 0.03, got[0], got[1], q, caps.chain,
+                               caps.local, True, got[2], got[3], oT, tw6[:n_obs], tw6[n_obs:],
+                               stamp, motion, 0.2, 0.15, got[4], got[5], support, Jw, v_obs,
+                               rp, got[6], got[7], lq, *inputs)
+        assert res == pairs_ref
+        for g, w in zip(got, want):
+            assert g.tolist() == w.tolist()
+        k = int(res[0])
+        assert hits[:k].tolist() == hits_ref[:k].tolist()
+        if leader_on:
+            assert la.tolist() == la_ref.tolist() and lb.tolist() == lb_ref.tolist()
+
+
+@pytest.mark.parametrize('avoidance', ['full_body', 'end_effector'])
+def test_step_forces_is_the_kernels_in_sequence(avoidance):
+    """`step_forces` gives what `obstacle_forces`, `arm_forces`, `contacts` and `torque` give
+    one after the other (with the controller's filter resets), bit for bit."""
+    rng = np.random.default_rng(32)
+    cfg = ControllerConfig(avoidance=avoidance, leader_field='ttc')
+    fp, cp, prm = fk.field_parameters(cfg), fk.contact_parameters(cfg), fk.law_parameters(cfg)
+    pairs = np.array([[fk.PAIR_LEADER, i, j] for i in range(6) for j in range(5)]
+                     + [[fk.PAIR_SELF, i, j] for i in range(4) for j in range(i + 2, 6)],
+                     dtype=np.int64)
+    support = np.tril(np.ones((6, 6)))
+    J, Jd, v, T, des = _task_state(rng)
+    Mq = rng.normal(size=(6, 6))
+    M, nle, q = Mq @ Mq.T + np.eye(6), rng.normal(size=6), rng.uniform(-3.0, 3.0, 6)
+    lim = np.array([np.full(6, -3.1), np.full(6, 3.1), rng.uniform(0, 4, 6), np.full(6, 80.0)])
+    sync = des.copy()
+    filt = [[np.zeros(fk.FILTER_SIZE), np.zeros(40, np.int64), np.zeros(fk.FILTER_SIZE),
+             np.zeros(40, np.int64)] for _ in range(2)]   # reference, merged
+    for tick in range(60):
+        t = tick * 1e-3
+        J = J + 1e-3 * rng.normal(size=(6, 6))
+        A_inv, s = np.empty((6, 6)), np.empty(fk.TASK_SIZE)
+        fk.task_terms(J, Jd, v, T, des, 1e-6, cfg.rpy_singularity_damping, A_inv, s)
+        k = 0 if tick % 5 == 0 else int(rng.integers(0, 8))
+        near = np.empty((k, 13))
+        near[:, 0] = rng.uniform(-0.02, 0.3, k)
+        near[:, 1:7] = rng.normal(size=(k, 6))
+        near[:, 7:10] = _unit_rows(rng, k)
+        near[:, 10:13] = rng.normal(size=(k, 3))
+        index = np.column_stack((rng.integers(0, 6, k), rng.integers(0, 4, k)))
+        ttc, gid = rng.integers(0, 2, 4), np.array([3, 7, 8, 3])
+        h = 0 if tick % 5 == 0 else int(rng.integers(0, 4))
+        hits = np.empty((h, fk.PAIR_OUT_SIZE))
+        hits[:, 0] = rng.integers(0, len(pairs), h)
+        hits[:, 1] = rng.uniform(-0.01, 0.2, h)
+        hits[:, 2:8] = rng.normal(size=(h, 6))
+        hits[:, 8:11] = _unit_rows(rng, h)
+        tw, ltw, Jw = rng.normal(size=(6, 6)), rng.normal(size=(5, 6)), rng.normal(size=(6, 6))
+        m = k + 2 * h
+        bufs = [(np.zeros(m, np.int64), np.zeros((m, 3)), np.zeros((m, 3)),
+                 np.zeros(m, np.int64)) for _ in range(2)]
+        outs = [(np.empty(fk.CONTACT_OUT_SIZE), np.empty((3, 3)), np.empty(fk.OUT_SIZE))
+                for _ in range(2)]
+        # reference: the kernels one after the other, as the controller called them
+        fpos, kpos, fori, kori = filt[0]
+        co, normals, out = outs[0]
+        n = fk.obstacle_forces(near, index, ttc, gid, tw, fp, *bufs[0])
+        n = fk.arm_forces(hits, pairs, tw, ltw, fp, n, *bufs[0])
+        extra, P, active = np.zeros(12), np.eye(3), 0.0
+        if n:
+            b = [x[:n] for x in bufs[0]]
+            active = fk.contacts(*b, Jw, support, A_inv, J, T, s, cp, fpos, kpos, fori, kori,
+                                 t, co, normals)
+            extra = co[:fk.CO_SAT]
+            if active:
+                P = co[fk.CO_P:fk.CO_P + 9].reshape(3, 3)
+            else:
+                kpos[0] = 0
+        else:
+            kpos[0] = kori[0] = 0
+        fk.torque(J, A_inv, s, des, sync, T, M, nle, q, v, extra, P, lim, prm, bool(active),
+                  out)
+        co2, normals2, out2 = outs[1]
+        got = fk.step_forces(near, index, ttc, gid, tw, hits, pairs, ltw, fp, *bufs[1], Jw,
+                             support, A_inv, J, T, s, cp, *filt[1][:4], t, co2, normals2,
+                             des, sync, M, nle, q, v, lim, prm, out2)
+        assert got == active and out2.tolist() == out.tolist()
+        assert [x[:n].tolist() for x in bufs[1]] == [x[:n].tolist() for x in bufs[0]]
+        assert [x.tolist() for x in filt[1]] == [x.tolist() for x in filt[0]]
+        if n:
+            assert co2[:fk.CO_P].tolist() == co[:fk.CO_P].tolist()
+        else:
+            assert co2[:fk.CO_P].tolist() == [0.0] * fk.CO_P
+        if active:
+            nb = int(co[fk.CO_NB])
+            assert co2[fk.CO_P:].tolist() == co[fk.CO_P:].tolist()
+            assert normals2[:nb].tolist() == normals[:nb].tolist()

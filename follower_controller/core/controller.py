@@ -37,13 +37,13 @@ from follower_controller.core.distance import (
     NEAR_P_OBSTACLE, NEAR_P_ROBOT, NearPairs)
 from follower_controller.core.errors import ControllerConfigError, ControllerInputError
 from follower_controller.core.fast_kernels import (
-    arm_forces, body_twists, capsule_axes, capsule_pairs, chain_rows, CO_NB, CO_P, CO_SAT,
-    contact_parameters, CONTACT_OUT_SIZE, contacts, field_parameters, FILTER_SIZE,
-    GROUP_LEADER, GROUP_SELF, law_parameters, leader_capsule_pairs, obstacle_forces,
-    OUT_FLAGS, OUT_SIZE, PAIR_LEADER, PAIR_OUT_SIZE, PAIR_SELF, range_parameters, task_terms,
-    torque, TASK_SIZE, TS_DET, ttc_ranges, twists_ttc_ranges)
+    capsule_axes, capsule_pairs, CHAIN_SIZE, chain_rows, CO_NB, CO_SAT, contact_parameters,
+    CONTACT_OUT_SIZE, field_parameters, FILTER_SIZE, GROUP_LEADER, GROUP_SELF, law_parameters,
+    leader_capsule_pairs, OUT_FLAGS, OUT_SIZE, PAIR_LEADER, PAIR_OUT_SIZE, PAIR_SELF,
+    range_parameters, step_forces, step_geometry, task_terms, torque, TASK_SIZE, TS_DET,
+    ttc_ranges)
 from follower_controller.core.sync_law import apply_ramp_rows, make_ramp, RampOffset
-from follower_controller.core.tracker import ObstacleTracker, TrackedArrays, TrackerConfig
+from follower_controller.core.tracker import ObstacleTracker, TrackStack, TrackerConfig
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 _NO_NORMALS = np.zeros((0, 3))
@@ -51,6 +51,8 @@ _NO_NEAR_ROWS = np.zeros((0, NEAR_COLS))  # no obstacle pair near (closest_lines
 _NO_EXTRA = np.zeros(12)   # W, γ, β of a tick without contact
 _EYE3 = np.eye(3)
 _NO_TWISTS = np.zeros((0, 6))
+_NO_INDEX = np.zeros((0, 2), dtype=np.int64)
+_NO_Q = np.zeros(0)   # leader_q of a tick without the leader (not read)
 _NO_NEAR = (np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)),
             np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)))
 # Contact group keys besides obstacle ids (ids are >= 0).
@@ -138,17 +140,13 @@ class ControllerOutput(NamedTuple):
     status: ControllerStatus
 
 
-class _Pairs(NamedTuple):
-    """Repulsion pairs of one tick (only pairs with a nonzero force)."""
-
-    body: np.ndarray       # (K,) follower capsule index
-    points: np.ndarray     # (K, 3) application points p (world) [m]
-    forces: np.ndarray     # (K, 3) forces F at p [m/s^2]
-    group: np.ndarray      # (K,) contact group: obstacle id, _LEADER or _SELF
-
-
 class _PairBuffer:
-    """Room for the `_Pairs` of a tick (the force kernels write into it; grown on demand)."""
+    """Room for the repulsion pairs of a tick (grown on demand).
+
+    The force kernels write a row per pair with a nonzero force: body (follower capsule),
+    points (application point p, world [m]), forces (F at p [m/s^2]), group (contact
+    group: obstacle id, _LEADER or _SELF).
+    """
 
     def __init__(self) -> None:
         self.body = np.zeros(0, dtype=np.int64)
@@ -174,7 +172,7 @@ class _ObstacleFields(NamedTuple):
     ttc_list: list[bool]         # the obstacle has the TTC field
     ttc: np.ndarray              # the same (N,) as 0/1 for the kernels
     wide: bool                   # any TTC obstacle
-    speeds: np.ndarray | None    # `_obstacle_speeds` (None without TTC obstacles)
+    speeds: np.ndarray           # `_obstacle_speeds` (all -1 without TTC obstacles)
     group: np.ndarray            # (N,) the contact group: the obstacle id
 
 
@@ -226,6 +224,8 @@ class _Capsules:
         self.model, self.nq = model, model.nq
         self._data = data   # for the Pinocchio fallback of `axes_at`
         self.chain = chain_rows(model)
+        # the chain for `step_geometry` (empty, and not read, if `chain_rows` is None)
+        self.kernel_chain = self.chain if self.chain is not None else np.zeros((0, CHAIN_SIZE))
         self.local = np.column_stack((np.asarray(jids, dtype=float), pab[:, :3, 0],
                                       pab[:, :3, 1]))
 
@@ -308,6 +308,7 @@ class _ArmScene:
         self._act = self._all[:0]
         self._rho = np.zeros(0)
         self._hit_info: list = []
+        self._inputs: tuple = ()   # `pair_inputs` of the mode
 
     def _activate(self, leader_on: bool, self_on: bool) -> None:
         mode = (leader_on, self_on)
@@ -320,11 +321,33 @@ class _ArmScene:
         self._hit_info = [(_LEADER if k == PAIR_LEADER else _SELF, i, j)
                           for k, i, j in self._act.tolist()]
         self._mode = mode
+        lcaps = self.lcaps if self.lcaps is not None else self.caps  # not read without it
+        la, lb = (self._la, self._lb) if leader_on else (self._no_leader, self._no_leader)
+        self._inputs = (leader_on, lcaps.kernel_chain, lcaps.local, la, lb, self.caps.radius,
+                        self._lr, self._act, self._rho, self._out)
 
     @property
     def active(self) -> np.ndarray:
         """The active pairs (P, 3): kind (PAIR_SELF / PAIR_LEADER), i, j (`hit_rows`)."""
         return self._act
+
+    def pair_inputs(self, leader_q: np.ndarray | None, self_on: bool) -> tuple:
+        """Activate the pairs of a tick; the pairs kernels' inputs besides the axes.
+
+        (leader axes by the kernel, leader chain, leader capsules (`_Capsules.local`),
+        leader axes la, lb, follower radii, leader radii, `active`, their ranges, the hit
+        row buffer), in the order of `fast_kernels.step_geometry`. With the leader's chain
+        supported the kernel computes its axes at leader_q into la, lb
+        (`leader_capsule_pairs`); else they are its axes (`_Capsules.axes_at`), or empty
+        without the leader.
+        """
+        lcaps = self.lcaps
+        leader_on = leader_q is not None and lcaps is not None
+        self._activate(leader_on, self_on)
+        if leader_on and lcaps.chain is None:  # type: ignore[union-attr]
+            la, lb = lcaps.axes_at(leader_q)  # type: ignore[union-attr]
+            return (False,) + self._inputs[1:3] + (la, lb) + self._inputs[5:]
+        return self._inputs
 
     def hit_rows(self, q: np.ndarray, leader_q: np.ndarray | None, self_on: bool,
                  axes: tuple[np.ndarray, np.ndarray] | None = None
@@ -333,28 +356,20 @@ class _ArmScene:
 
         The `capsule_pairs` rows (H, PAIR_OUT_SIZE) (their first column indexes `active`);
         the clearance in [m]. axes: the follower's capsule axes at q (`_Capsules.axes`) if
-        already computed.
+        already computed. (The controller's step computes the same in `step_geometry`.)
         The rows are a view of a buffer that the next call overwrites.
         """
-        leader_on = leader_q is not None and self.lcaps is not None
-        self._activate(leader_on, self_on)
+        inputs = self.pair_inputs(leader_q, self_on)
+        leader_fk, lchain, llocal, la, lb, fr, lr, act, rho, out = inputs
         if not self._hit_info:
-            return self._out[:0], math.inf
+            return out[:0], math.inf
         seg_a, seg_b = self.caps.axes_at(q) if axes is None else axes
-        out = self._out
-        lcaps = self.lcaps
-        if leader_on and lcaps.chain is not None:  # type: ignore[union-attr]
+        if leader_fk:
             # the leader's axes at leader_q and the pairs in one kernel
-            nh, min_d = leader_capsule_pairs(
-                leader_q, lcaps.chain, lcaps.local, self._la, self._lb,  # type: ignore
-                seg_a, seg_b, self.caps.radius, self._lr, self._act, self._rho, out)
-            return out[:int(nh)], min_d
-        if leader_on:
-            la, lb = lcaps.axes_at(leader_q)  # type: ignore[union-attr]
+            nh, min_d = leader_capsule_pairs(leader_q, lchain, llocal, la, lb, seg_a, seg_b,
+                                             fr, lr, act, rho, out)
         else:
-            la = lb = self._no_leader
-        nh, min_d = capsule_pairs(seg_a, seg_b, la, lb, self.caps.radius, self._lr, self._act,
-                                  self._rho, out)
+            nh, min_d = capsule_pairs(seg_a, seg_b, la, lb, fr, lr, act, rho, out)
         return out[:int(nh)], min_d
 
     def update(self, q: np.ndarray, leader_q: np.ndarray | None, self_on: bool,
@@ -416,18 +431,14 @@ class FollowerController:
                               self._tau_max], dtype=float)
         self._distance_fn = distance_fn
         self._backend: Any = None
-        self._range_cache: tuple[int, np.ndarray] | None = None
         self._obs_cache: tuple | None = None   # per camera frame, see `_obstacle_fields`
         self._reach_cache: dict[int, tuple[Any, float]] = {}
         lead = leader if (leader is not None and config.leader_avoidance) else None
         self_pairs = self._self_pairs if config.self_collision else np.zeros((0, 2), int)
-        if lead is not None or len(self_pairs):
-            self._arm: _ArmScene | None = _ArmScene(
-                follower, self._caps, lead, self._lcaps if lead is not None else None,
-                self_pairs, config.ttc_influence_m if config.leader_field == 'ttc'
-                else config.rho0_m, config.self_rho0_m)
-        else:
-            self._arm = None
+        self._arm = _ArmScene(
+            follower, self._caps, lead, self._lcaps if lead is not None else None,
+            self_pairs, config.ttc_influence_m if config.leader_field == 'ttc'
+            else config.rho0_m, config.self_rho0_m)
         self.tracker = ObstacleTracker(TrackerConfig(
             velocity_tau_s=config.tracker_velocity_tau_s, timeout_s=config.tracker_timeout_s,
             max_extrapolation_s=config.tracker_max_extrapolation_s,
@@ -436,9 +447,14 @@ class FollowerController:
         self._fprm = field_parameters(config)
         self._rprm = range_parameters(config)
         self._contact_out = np.empty(CONTACT_OUT_SIZE)
-        self._twists = np.empty((self._caps.count, 6))   # body twists of a tick
-        self._rng = np.empty(0)                           # TTC ranges of a tick
+        # buffers of a tick: capsule axes, body twists; per track: pose, age, range
+        self._seg = (np.empty((self._caps.count, 3)), np.empty((self._caps.count, 3)))
+        self._twists = np.empty((self._caps.count, 6))
+        self._poses = np.empty((0, 4, 4))
+        self._age = np.empty(0)
+        self._rng = np.empty(0)
         self._pair_buf = _PairBuffer()
+        self._pair_room = 0   # pairs the buffer and the filter keys have room for
         self._pos_filter = _FilterState()   # the ProjectorFilters of P and of P_o
         self._ori_filter = _FilterState()
         self.reset()
@@ -494,7 +510,7 @@ class FollowerController:
         return self._backend
 
     def _ranges(self, ttc_obs: list[bool], tracked: Sequence[Any], seg_a: np.ndarray,
-                seg_b: np.ndarray, body_twists: Callable[[], Any] | None,
+                seg_b: np.ndarray, body_twists: Callable[[], Any],
                 speeds: np.ndarray | None = None) -> np.ndarray:
         """Influence distance per tracked obstacle [m]: ρ₀, or the TTC field's reach.
 
@@ -504,16 +520,10 @@ class FollowerController:
         the pairs beyond it would get no force. The robot bound is the largest speed of the
         capsule end points (speed is convex along a segment); the obstacle's is
         |v| + |ω| R with R its bounding radius about its origin (`_obstacle_speeds`, which
-        the caller may pass as ``speeds``: they only change with a camera frame).
+        the caller may pass as ``speeds``: they only change with a camera frame). The step
+        computes the same in `fast_kernels.step_geometry`.
         """
         cfg = self.config
-        if body_twists is None:
-            key = len(ttc_obs)
-            cache = self._range_cache
-            if cache is None or cache[0] != key:
-                cache = (key, np.full(key, cfg.rho0_m))
-                self._range_cache = cache
-            return cache[1]
         if speeds is None:
             speeds = self._obstacle_speeds(
                 ttc_obs, [o.shape for o in tracked], [o.linear_velocity for o in tracked],
@@ -615,84 +625,16 @@ class FollowerController:
 
     # -- repulsion ------------------------------------------------------------------------------
 
-    def _pairs(self, inp: ControllerInput, seg_a: np.ndarray, seg_b: np.ndarray,
-               q: np.ndarray, v: np.ndarray) -> tuple[_Pairs | None, float]:
-        """All pairs with a nonzero repulsion, and the smallest clearance evaluated.
+    def _leader_q(self, inp: ControllerInput) -> np.ndarray | None:
+        """The leader's joint positions if its capsules are obstacles and they are usable."""
+        lq = inp.leader_q
+        if lq is None or not self.config.leader_avoidance or self._lcaps is None:
+            return None
+        if type(lq) is not np.ndarray or lq.dtype != np.float64:
+            lq = np.asarray(lq, dtype=float)
+        return lq if lq.shape == (self.leader.nq,) and _all_finite(lq) else None
 
-        The fields of the pairs within range (distance field 5.1, or time to collision
-        5.3-5.4 with the point velocities of the bodies) in two kernels:
-        `fast_kernels.obstacle_forces` (the obstacles) and `fast_kernels.arm_forces` (the
-        leader's capsules and the self pairs), into the buffers of `_PairBuffer`.
-        """
-        cfg = self.config
-        caps = self._caps
-        min_clear = math.inf
-        twists: list = []  # the body twists (B, 6), computed once if needed
-        self._last_near = _NO_NEAR_ROWS
-
-        def body_twists_array() -> np.ndarray:
-            """Spatial twists [v_O; ω] (B, 6) of the capsule bodies."""
-            if not twists:
-                body_twists(caps.support, v, self._data.J, self._twists)
-                twists.append(self._twists)
-            return twists[0]
-
-        buf = self._pair_buf
-        n = 0
-        # Obstacles from the camera stream (tracked, extrapolated to t): one backend call,
-        # each obstacle with its field's range (ρ₀, or ttc_influence_m for TTC obstacles).
-        tracks = self.tracker.predict_arrays(inp.t_s)
-        if tracks.ids:
-            oc = self._obstacle_fields(tracks, inp.obstacle_fields or {})
-            wide = oc.wide
-            if wide and oc.speeds is not None:
-                # `_ranges` of the TTC obstacles with the body twists, in one kernel
-                rng = self._rng
-                if rng.shape[0] != oc.speeds.shape[0]:
-                    rng = self._rng = np.empty(oc.speeds.shape[0])
-                twists_ttc_ranges(caps.support, v, self._data.J, seg_a, seg_b, oc.speeds,
-                                  self._rprm, self._twists, rng)
-                twists.append(self._twists)
-            else:
-                rng = self._ranges(oc.ttc_list, (), seg_a, seg_b, None)
-            backend = self._obstacle_backend()
-            near_rows = getattr(backend, 'near_rows', None)
-            if near_rows is not None:
-                rows, index, clear = near_rows(seg_a, seg_b, caps.radius, tracks.key,
-                                               tracks.poses, tracks.twist if wide else None, rng)
-            else:
-                rows, index, clear = _near_packed(self._near_objects(
-                    backend, self.tracker.predict(inp.t_s), seg_a, seg_b, rng, wide))
-            min_clear = min(min_clear, clear)
-            self._last_near = rows
-            if rows.shape[0]:
-                buf.fit(rows.shape[0])
-                n = obstacle_forces(rows, index, oc.ttc, oc.group,
-                                    body_twists_array() if wide else _NO_TWISTS, self._fprm,
-                                    buf.body, buf.points, buf.forces, buf.group)
-
-        # The leader arm and the self pairs: capsule-capsule in closed form (`_ArmScene`).
-        if self._arm is not None:
-            lq = None
-            if (cfg.leader_avoidance and self._lcaps is not None
-                    and inp.leader_q is not None):
-                lq_in = np.asarray(inp.leader_q, dtype=float)
-                if lq_in.shape == (self.leader.nq,) and _all_finite(lq_in):
-                    lq = lq_in
-            hits, clear = self._arm.hit_rows(q, lq, cfg.self_collision, (seg_a, seg_b))
-            min_clear = min(min_clear, clear)
-            if hits.shape[0]:
-                ttc = cfg.leader_field == 'ttc' and lq is not None
-                buf.fit(n + 2 * hits.shape[0])
-                tw = body_twists_array() if ttc else _NO_TWISTS
-                ltw = self._leader_twists(inp, lq) if ttc else _NO_TWISTS
-                n = arm_forces(hits, self._arm.active, tw, ltw, self._fprm, n, buf.body,
-                               buf.points, buf.forces, buf.group)
-        if not n:
-            return None, min_clear
-        return _Pairs(buf.body[:n], buf.points[:n], buf.forces[:n], buf.group[:n]), min_clear
-
-    def _obstacle_fields(self, tracks: TrackedArrays,
+    def _obstacle_fields(self, tracks: TrackStack,
                          fields: Mapping[int, str]) -> _ObstacleFields:
         """The field of each track and the TTC obstacles' speed bounds (cached).
 
@@ -713,10 +655,11 @@ class FollowerController:
                 ttc = np.array(ttc_l, dtype=np.int64).reshape(n)
                 group = np.array(ids, dtype=np.int64).reshape(n)
             wide = any(ttc_l)
-            speeds = None
             if wide:
                 twist = tracks.twist.tolist()
                 speeds = self._obstacle_speeds(ttc_l, tracks.shapes, twist[:n], twist[n:])
+            else:
+                speeds = np.full(n, -1.0)
             oc = (tracker, tracker.version, dict(fields), list(ids),
                   _ObstacleFields(ttc_l, ttc, wide, speeds, group))
             self._obs_cache = oc
@@ -781,52 +724,46 @@ class FollowerController:
         J = pin.getFrameJacobian(model, data, self._ee, LWA)
         Jdot = pin.getFrameJacobianTimeVariation(model, data, self._ee, LWA)
 
-        # 2. reference (ramped in, or held); J q̇, J̇ q̇, (J Jᵀ + λ² I)⁻¹, e, ė, Φ_e, Φ̇_e
+        # 2. reference (ramped in, or held)
         des, sync, ramping = self._desired(inp, T_ee, J, v)
-        s, A_inv = self._task, self._A_inv
-        task_terms(J, Jdot, v, T_ee, des, self._lam2, cfg.rpy_singularity_damping, A_inv, s)
 
-        # 3. repulsion pairs
-        pairs = None
-        min_clear = math.inf
+        # 3.-5. J q̇, J̇ q̇, (J Jᵀ + λ² I)⁻¹, e, ė, Φ_e, Φ̇_e; repulsion and contacts; U (6.91)
+        # with saturated feedback and τ (6.80, 6.97), clipped; status numbers
+        out = np.empty(OUT_SIZE)
+        s = self._task
         if cfg.avoidance != 'off':
-            if inp.obstacles is not None:
-                self.tracker.update(inp.obstacles)
-            seg_a, seg_b = self._caps.axes(data, q)
-            pairs, min_clear = self._pairs(inp, seg_a, seg_b, q, v)
-
-        # 4. contacts: W (5.33), normals, γ, β (6.47, 6.93)
-        normals = _NO_NORMALS
-        P = None
-        extra = _NO_EXTRA
-        sat_c = False
-        if pairs is not None:
-            extra, normals, P, sat_c = self._contacts(pairs, t, J, A_inv, T_ee, s)
+            normals, min_clear, sat_c = self._avoiding_step(inp, t, q, v, T_ee, J, Jdot, des,
+                                                            sync, out)
         else:
+            normals, min_clear, sat_c = _NO_NORMALS, math.inf, False
             self._pos_filter.reset()
             self._ori_filter.reset()
-
-        # 5. U (6.91) with saturated feedback and τ (6.80, 6.97), clipped; status numbers
-        out = np.empty(OUT_SIZE)
-        torque(J, A_inv, s, des, sync, T_ee, data.M, data.nle, q, v, extra,
-               _EYE3 if P is None else P, self._lim, self._prm, P is not None, out)
+            A_inv = self._A_inv
+            task_terms(J, Jdot, v, T_ee, des, self._lam2, cfg.rpy_singularity_damping, A_inv, s)
+            torque(J, A_inv, s, des, sync, T_ee, data.M, data.nle, q, v, _NO_EXTRA, _EYE3,
+                   self._lim, self._prm, False, out)
         e_norm, ep_norm, ori_err, sat_t, fallback = out[OUT_FLAGS:].tolist()
         status = ControllerStatus(
-            desired_position=des[0], desired_rotation=des[1:4],
-            position_error=out[OUT_FLAGS - 3:OUT_FLAGS], position_error_norm_m=e_norm,
-            orientation_error_rad=ori_err, projected_error_norm_m=ep_norm,
-            min_clearance_m=min_clear, active_contacts=len(normals), active_normals=normals,
-            saturated=sat_c or sat_t != 0.0, solve_time_s=time.perf_counter() - t_start,
-            det_j=float(s[TS_DET]), holding=self._holding, ramping=ramping,
-            fallback=fallback != 0.0)
+            des[0], des[1:4], out[OUT_FLAGS - 3:OUT_FLAGS], e_norm, ori_err, ep_norm,
+            min_clear, len(normals), normals, sat_c or sat_t != 0.0,
+            time.perf_counter() - t_start, float(s[TS_DET]), self._holding, ramping,
+            fallback != 0.0)
         return ControllerOutput(out[:nv], status)
 
-    def _contacts(self, pairs: _Pairs, t: float, J: np.ndarray, A_inv: np.ndarray,
-                  T_ee: np.ndarray, s: np.ndarray) -> tuple:
-        """W, γ, β of this tick (packed for `fast_kernels.torque`), normals, projector P.
+    def _avoiding_step(self, inp: ControllerInput, t: float, q: np.ndarray, v: np.ndarray,
+                       T_ee: np.ndarray, J: np.ndarray, Jdot: np.ndarray, des: np.ndarray,
+                       sync: np.ndarray, out: np.ndarray) -> tuple[np.ndarray, float, bool]:
+        """Steps 3-5 with avoidance: the torques into out; (normals, min clearance, sat.).
 
-        Each contact group (an obstacle id, the leader, self) gets its own mapped force
-        W_g = J⁺ᵀ Σ_{k in g} J_pkᵀ F_k (5.33); its position part is the group's normal
+        `fast_kernels.step_geometry`: the task terms, the capsule axes, the tracks (from
+        the camera stream, extrapolated to t) and their ranges (ρ₀, or the TTC reach of
+        `_ranges`), the leader and self pairs in closed form (`_ArmScene`); one call of the
+        distance backend for the obstacle pairs within range; `fast_kernels.step_forces`:
+        their repulsions (distance field 5.1 or time to collision 5.3-5.4), the contacts
+        and the torques.
+
+        Contacts: each contact group (an obstacle id, the leader, self) gets its own mapped
+        force W_g = J⁺ᵀ Σ_{k in g} J_pkᵀ F_k (5.33); its position part is the group's normal
         (n = W_p/|W_p| of 6.92 per group, so a corner gives two normals, 6.10). End-effector
         mode: obstacles act on the position only (6.2): W_o is dropped, which keeps the
         repulsion's work non-negative: F·(J_p J⁻¹ [W_p; 0]) = |W_p|^2 (for points rigid
@@ -834,20 +771,58 @@ class FollowerController:
         n_o = B⁻¹ Rᵀ W_o per group, in Φ-space; β = -γ(Φ_e, Φ̇_e) because Φ_e = f(Rᵀ R_d)
         has the sign of x_d - x. All in `fast_kernels.contacts`.
         """
-        pos, ori = self._pos_filter, self._ori_filter
-        n = len(pairs.group)
-        pos.fit(n)
-        ori.fit(n)
-        out = self._contact_out   # read within the tick only
+        cfg = self.config
+        caps, arm, data, tracker = self._caps, self._arm, self._data, self.tracker
+        if inp.obstacles is not None:
+            tracker.update(inp.obstacles)
+        st = tracker.stack(t)
+        oc = self._obstacle_fields(st, inp.obstacle_fields or {})
+        n_obs = len(st.ids)
+        if self._rng.shape[0] != n_obs:
+            self._poses, self._age, self._rng = (np.empty((n_obs, 4, 4)), np.empty(n_obs),
+                                                 np.empty(n_obs))
+        lq = self._leader_q(inp)
+        arm_in = arm.pair_inputs(lq, cfg.self_collision)
+        fk = caps.chain is not None
+        seg_a, seg_b = self._seg if fk else caps.axes(data)
+        nh, arm_clear = step_geometry(
+            J, Jdot, v, T_ee, des, self._lam2, cfg.rpy_singularity_damping, self._A_inv,
+            self._task, q, caps.kernel_chain, caps.local, fk, seg_a, seg_b,
+            st.T, st.v, st.w, st.stamp, st.motion, t, tracker.config.max_extrapolation_s,
+            self._poses, self._age, caps.support, data.J, oc.speeds, self._rprm, self._twists,
+            self._rng, _NO_Q if lq is None else lq, *arm_in)
+        hit_buf, act = arm_in[-1], arm_in[-3]
+        near, index, clear = _NO_NEAR_ROWS, _NO_INDEX, math.inf
+        if n_obs:
+            backend = self._obstacle_backend()
+            near_rows = getattr(backend, 'near_rows', None)
+            if near_rows is not None:
+                near, index, clear = near_rows(seg_a, seg_b, caps.radius, st.key, self._poses,
+                                               st.twist if oc.wide else None, self._rng)
+            else:
+                near, index, clear = _near_packed(self._near_objects(
+                    backend, tracker.predict(t), seg_a, seg_b, self._rng, oc.wide))
+        self._last_near = near
+        nh = int(nh)
+        ltw = _NO_TWISTS
+        if nh and cfg.leader_field == 'ttc' and lq is not None:
+            ltw = self._leader_twists(inp, lq)
+        m = near.shape[0] + 2 * nh
+        buf, pos, ori = self._pair_buf, self._pos_filter, self._ori_filter
+        if m > self._pair_room:
+            buf.fit(m)
+            pos.fit(m)
+            ori.fit(m)
+            self._pair_room = m
+        co = self._contact_out   # read within the tick only
         normals = np.empty((3, 3))
-        active = contacts(pairs.body, pairs.points, pairs.forces, pairs.group, self._data.J,
-                          self._caps.support, A_inv, J, T_ee, s, self._cprm, pos.x, pos.key,
-                          ori.x, ori.key, t, out, normals)
-        if not active:
-            pos.reset()
-            return out[:CO_SAT], _NO_NORMALS, None, out[CO_SAT] != 0.0
-        nb = int(out[CO_NB])
-        return out[:CO_SAT], normals[:nb], out[CO_P:CO_P + 9].reshape(3, 3), out[CO_SAT] != 0.0
+        active = step_forces(
+            near, index, oc.ttc, oc.group, self._twists, hit_buf[:nh], act, ltw, self._fprm,
+            buf.body, buf.points, buf.forces, buf.group, data.J, caps.support, self._A_inv, J,
+            T_ee, self._task, self._cprm, pos.x, pos.key, ori.x, ori.key, t, co, normals, des,
+            sync, data.M, data.nle, q, v, self._lim, self._prm, out)
+        normals = normals[:int(co[CO_NB])] if active else _NO_NORMALS
+        return normals, min(clear, arm_clear), co[CO_SAT] != 0.0
 
 
 class _FilterState:

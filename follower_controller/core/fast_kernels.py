@@ -1027,3 +1027,78 @@ def arm_forces(hits, pairs, tw, ltw, fp, start, body, pts, frc, grp):  # pragma:
             _pair_force(mag, nrm, n, i, row[2:5], body, pts, frc, grp, GROUP_LEADER, 1.0)
             n += 1
     return n
+
+
+# -- one control tick in two kernels ------------------------------------------------------
+
+_T3 = float64[:, :, :]
+_GEOMETRY_SIG = UniTuple(float64, 2)(
+    _M, _M, _V, _M, _M, float64, float64, _M, _V,        # task_terms
+    _V, _M, _M, boolean, _M, _M,                         # capsule_axes
+    _T3, _M, _M, _V, _I, float64, float64, _T3, _V,      # extrapolate
+    _M, _M, _V, _V, _M, _V,                              # twists_ttc_ranges
+    _V, boolean, _M, _M, _M, _M, _V, _V, int64[:, :], _V, _M)   # (leader_)capsule_pairs
+
+
+@numba.njit(_GEOMETRY_SIG, **_JIT)
+def step_geometry(J, Jdot, v, T, des, lam2, damping, A_inv, s,
+                  q, chain, local, fk, a, b,
+                  obs_T, obs_v, obs_w, stamp, motion, now, h_max, poses, age,
+                  support, Jw, v_obs, rp, tw, rng,
+                  lq, leader_fk, lchain, llocal, la, lb, fr, lr, pairs, rho,
+                  hits):  # pragma: no cover (compiled)
+    """The avoidance tick up to the obstacle distances, in one call.
+
+    `task_terms`; the capsule axes a, b (`capsule_axes` at q if fk, else given); the track
+    poses at now (`extrapolate`); the body twists tw and the obstacle ranges rng
+    (`twists_ttc_ranges`, v_obs < 0 for a distance-field obstacle: range rp[0]); the
+    leader and self pairs (`leader_capsule_pairs` if leader_fk, else `capsule_pairs` on
+    the given leader axes la, lb). Returns what the pairs kernel returns.
+    """
+    task_terms(J, Jdot, v, T, des, lam2, damping, A_inv, s)
+    if fk:
+        capsule_axes(q, chain, local, a, b)
+    extrapolate(obs_T, obs_v, obs_w, stamp, motion, now, h_max, poses, age)
+    twists_ttc_ranges(support, v, Jw, a, b, v_obs, rp, tw, rng)
+    if leader_fk:
+        return leader_capsule_pairs(lq, lchain, llocal, la, lb, a, b, fr, lr, pairs, rho, hits)
+    return capsule_pairs(a, b, la, lb, fr, lr, pairs, rho, hits)
+
+
+_FORCES_SIG = float64(
+    _M, int64[:, :], _I, _I, _M, _M, int64[:, :], _M, _V, _I, _M, _M, _I,   # forces
+    _M, _M, _M, _M, _M, _V, _V, _V, _I, _V, _I, float64, _V, _M,         # contacts
+    _M, _M, _M, _V, _V, _V, _M, _V, _V)                                    # torque
+
+
+@numba.njit(_FORCES_SIG, **_JIT)
+def step_forces(near, index, ttc, gid, tw, hits, pairs, ltw, fp, body, pts, frc, grp,
+                Jw, support, A_inv, J, T, s, cp, fpos, kpos, fori, kori, t, cout, normals,
+                des, sync, M, nle, q, v, lim, prm, out):  # pragma: no cover (compiled)
+    """The avoidance tick from the pairs within range to the torques, in one call.
+
+    `obstacle_forces` of the near rows, then `arm_forces` of the hit rows (into body,
+    pts, frc, grp); with any pair, `contacts` (cout, normals; a position filter without
+    an active contact is reset), without, both filters are reset, cout gets W = γ = β = 0,
+    no saturation and no normal; then `torque` (the free projector of cout when a
+    position contact is active). Returns 1.0 with an active position contact, else 0.0.
+    """
+    n = obstacle_forces(near, index, ttc, gid, tw, fp, body, pts, frc, grp)
+    n = arm_forces(hits, pairs, tw, ltw, fp, n, body, pts, frc, grp)
+    active = 0.0
+    if n:
+        active = contacts(body[:n], pts[:n], frc[:n], grp[:n], Jw, support, A_inv, J, T, s,
+                          cp, fpos, kpos, fori, kori, t, cout, normals)
+        if active == 0.0:
+            kpos[0] = 0
+    else:
+        kpos[0] = 0
+        kori[0] = 0
+        cout[:CO_P] = 0.0
+    P = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            P[i, j] = cout[CO_P + 3 * i + j]
+    torque(J, A_inv, s, des, sync, T, M, nle, q, v, cout[:CO_SAT], P, lim, prm, active != 0.0,
+           out)
+    return active

@@ -71,8 +71,11 @@ class TrackedArrays(NamedTuple):
     age: np.ndarray
 
 
-class _Stack(NamedTuple):
-    """The tracks as arrays for `ObstacleTracker.predict_arrays` (see `TrackedArrays`)."""
+class TrackStack(NamedTuple):
+    """The tracks as arrays, not extrapolated (`ObstacleTracker.stack`), track order.
+
+    Attributes as in `TrackedArrays`, and the state `fast_kernels.extrapolate` reads.
+    """
 
     ids: list[int]
     shapes: list[Any]
@@ -138,7 +141,7 @@ class ObstacleTracker:
         self._cache_t: float | None = None   # the time of the cached prediction
         self._cache_arrays: TrackedArrays | None = None
         self._cache: list[TrackedObstacle] | None = None  # its objects (built on demand)
-        self._stack: _Stack | None = None   # the tracks as arrays for `predict` (None: stale)
+        self._stack: TrackStack | None = None   # the tracks as arrays for `predict` (None: stale)
         # changes whenever the set of tracks or their estimates may have changed (a frame,
         # a reset, a track forgotten): what callers may cache per camera frame
         self.version = 0
@@ -214,7 +217,7 @@ class ObstacleTracker:
         self._stack = None
         self.version += 1
 
-    def _stacked(self) -> _Stack:
+    def _stacked(self) -> TrackStack:
         """The tracks as arrays (rebuilt after a frame, a reset or a forgotten track)."""
         if self._stack is None:
             trs = list(self._tracks.values())
@@ -227,13 +230,30 @@ class ObstacleTracker:
             for tr in trs:
                 twist += tr.w
             tw = np.array(twist, dtype=float).reshape(2 * n, 3)
-            self._stack = _Stack(
+            self._stack = TrackStack(
                 ids, shapes, list(zip(ids, shapes)),
                 np.array([tr.T for tr in trs], dtype=float).reshape(n, 4, 4),
                 tw, tw[:n], tw[n:], np.array(stamps, dtype=float),
                 np.array([2 if tr.turning else int(tr.moving) for tr in trs], dtype=np.int64),
                 stamps, min(stamps, default=0.0))
         return self._stack
+
+    def stack(self, now_s: float) -> TrackStack:
+        """The tracks at now_s as arrays, not extrapolated; forgets those unseen for timeout_s.
+
+        For a caller that extrapolates them in its own kernel (`fast_kernels.extrapolate`);
+        the arrays change with the next frame, reset or forgotten track (`version`).
+        """
+        st = self._stacked()
+        timeout = self.config.timeout_s
+        if st.ids and now_s - st.oldest > timeout:
+            for oid in [o for o, tr in self._tracks.items() if now_s - tr.stamp > timeout]:
+                del self._tracks[oid]
+            self._stack = None
+            self._cache_t = None
+            self.version += 1
+            st = self._stacked()
+        return st
 
     def predict_arrays(self, now_s: float) -> TrackedArrays:
         """`predict` as arrays: the same poses, velocities and ages (see `TrackedArrays`).
@@ -245,13 +265,7 @@ class ObstacleTracker:
         if self._cache_t == now_s:
             return self._cache_arrays  # type: ignore[return-value]
         cfg = self.config
-        st = self._stacked()
-        if st.ids and now_s - st.oldest > cfg.timeout_s:
-            for oid in [o for o, tr in self._tracks.items() if now_s - tr.stamp > cfg.timeout_s]:
-                del self._tracks[oid]
-            self._stack = None
-            self.version += 1
-            st = self._stacked()
+        st = self.stack(now_s)
         poses = np.empty_like(st.T)
         age = np.empty_like(st.stamp)
         extrapolate(st.T, st.v, st.w, st.stamp, st.motion, now_s, cfg.max_extrapolation_s,
