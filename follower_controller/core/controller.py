@@ -781,6 +781,11 @@ class FollowerController:
         if self._rng.shape[0] != n_obs:
             self._poses, self._age, self._rng = (np.empty((n_obs, 4, 4)), np.empty(n_obs),
                                                  np.empty(n_obs))
+        backend = self._obstacle_backend() if n_obs else None
+        packed = getattr(backend, 'packed', None)
+        # the built-in backends: the kernel writes the poses and ranges into their inputs
+        kl = None if packed is None else packed(caps.count, st.key)
+        poses, rng = (self._poses, self._rng) if kl is None else (kl.poses4, kl.rho)
         lq = self._leader_q(inp)
         arm_in = arm.pair_inputs(lq, cfg.self_collision)
         fk = caps.chain is not None
@@ -789,19 +794,17 @@ class FollowerController:
             J, Jdot, v, T_ee, des, self._lam2, cfg.rpy_singularity_damping, self._A_inv,
             self._task, q, caps.kernel_chain, caps.local, fk, seg_a, seg_b,
             st.T, st.v, st.w, st.stamp, st.motion, t, tracker.config.max_extrapolation_s,
-            self._poses, self._age, caps.support, data.J, oc.speeds, self._rprm, self._twists,
-            self._rng, _NO_Q if lq is None else lq, *arm_in)
+            poses, self._age, caps.support, data.J, oc.speeds, self._rprm, self._twists,
+            rng, _NO_Q if lq is None else lq, *arm_in)
         hit_buf, act = arm_in[-1], arm_in[-3]
         near, index, clear = _NO_NEAR_ROWS, _NO_INDEX, math.inf
-        if n_obs:
-            backend = self._obstacle_backend()
-            near_rows = getattr(backend, 'near_rows', None)
-            if near_rows is not None:
-                near, index, clear = near_rows(seg_a, seg_b, caps.radius, st.key, self._poses,
-                                               st.twist if oc.wide else None, self._rng)
-            else:
-                near, index, clear = _near_packed(self._near_objects(
-                    backend, tracker.predict(t), seg_a, seg_b, self._rng, oc.wide))
+        if kl is not None:
+            if oc.wide:
+                kl.twist2[...] = st.twist
+            near, index, clear = backend.tick_packed(kl, seg_a, seg_b, caps.radius, oc.wide)
+        elif n_obs:
+            near, index, clear = _near_packed(self._near_objects(
+                backend, tracker.predict(t), seg_a, seg_b, rng, oc.wide))
         self._last_near = near
         nh = int(nh)
         ltw = _NO_TWISTS

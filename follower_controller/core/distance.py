@@ -832,6 +832,8 @@ class _Packed:
         self.obuf = np.zeros((4 * n + (6 * n + 3) // 4, 4))
         self.poses = self.obuf[:4 * n]
         self.twist = self.obuf[4 * n:].reshape(-1)[:6 * n]
+        self.poses4 = self.poses.reshape(n, 4, 4)  # views for `tick_packed` callers
+        self.twist2 = self.twist.reshape(2 * n, 3)
         self.use_twist = False
         self.rho = np.zeros(self.n_obs)
         self.rho_value: float | None = None  # the scalar range in self.rho
@@ -1068,12 +1070,49 @@ class _PackedBackend:
         kl = self._kl
         if kl is None or kl.n_seg != a.shape[0] or (kl.key is not key and kl.key != key):
             _check_segments(a, b, r)  # before the relayout, as the reference
-            if obstacles is None:
-                obstacles = [PosedObstacle(i, shape, _EYE4) for i, shape in key]
-            new = self._pack(_Layout(a.shape[0], obstacles), kl)
-            new.key = key
-            self._kl = kl = new
+            kl = self._relayout_packed(a.shape[0], key, obstacles)
         return kl, a, b, r
+
+    def _relayout_packed(self, n_seg: int, key: list[tuple[int, Shape]],
+                         obstacles: Sequence[PosedObstacle] | None) -> _Packed:
+        if obstacles is None:
+            obstacles = [PosedObstacle(i, shape, _EYE4) for i, shape in key]
+        new = self._pack(_Layout(n_seg, obstacles), self._kl)
+        new.key = key
+        self._kl = new
+        return new
+
+    def packed(self, n_seg: int, key: list[tuple[int, Shape]]) -> _Packed:
+        """The packed inputs of obstacle set ``key`` for a caller that fills them itself.
+
+        Write the tick's obstacle poses into ``poses4`` (N, 4, 4), the ranges into ``rho``
+        (N,) and, if any, the linear then angular velocities into ``twist2`` (2N, 3), then
+        call :meth:`tick_packed`: no copies and no per-tick checks beyond the kernel's
+        (finite inputs). The object stays valid while ``key`` (same list, or equal) and
+        ``n_seg`` stay; a new one is made (warm starts carried over) when they change.
+        """
+        if self._reference:
+            raise DistanceError('packed inputs are for the compiled paths (not _reference)')
+        kl = self._kl
+        if kl is None or kl.n_seg != n_seg or (kl.key is not key and kl.key != key):
+            kl = self._relayout_packed(n_seg, key, None)
+        return kl
+
+    def tick_packed(self, kl: _Packed, seg_a: np.ndarray, seg_b: np.ndarray,
+                    radius: np.ndarray, use_twist: bool) -> tuple[np.ndarray, np.ndarray, float]:
+        """`near_rows` on the inputs written into :meth:`packed`'s buffers.
+
+        Args:
+            kl: the object :meth:`packed` returned for this tick.
+            seg_a: (S, 3) C-contiguous float64 segment start points, world [m].
+            seg_b: (S, 3) C-contiguous float64 segment end points, world [m].
+            radius: (S,) C-contiguous float64 capsule radii [m].
+            use_twist: ``twist2`` holds the obstacle velocities (else zero velocities).
+        """
+        kl.use_twist = use_twist
+        kl.rho_mode = _sdk.RHO_ARRAY
+        kl.rho_value = None
+        return self._tick_near(kl, seg_a, seg_b, radius, kl.rho, kl.rho, kl.out)
 
     def _kernel_inputs(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
                        obstacles: Sequence[PosedObstacle], rho: float | np.ndarray,
