@@ -21,7 +21,10 @@ echo "bootstrap: creating/refreshing $VENV (pinned versions from PyPI)" >&2
 "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check \
   -r requirements.txt -c constraints.txt
 # builds the C++ coal pair batch ($EXT, ~30 s) against the coal and Eigen wheels
-"$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
+# (the warning silenced is setuptools' generic note that editable installs import from here)
+PYTHONWARNINGS='ignore:Editable installation' \
+  "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --no-deps \
+  --no-build-isolation -e .
 "$VENV/bin/python" -c 'import rclpy, pinocchio, coal, rosbags, mcap
 from follower_controller.core import _coal_pairs' >/dev/null
 # compile the numba kernels once (~40 s) so that nodes starting together only load them
