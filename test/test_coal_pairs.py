@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from cell.core import coal_geometry
-from cell.core.obstacles import Box, HalfSpace, Sphere, pose_matrix
+from cell.core.obstacles import Box, HalfSpace, Sphere, pose_matrix, rpy_to_rotation
 from follower_controller.core import _coal_pairs
 from follower_controller.core.distance import (
     CoalDistance, DistanceConfig, DistanceInputError, PosedObstacle)
@@ -224,3 +224,47 @@ def test_part_kinds_are_numbered_alike():
     """coal_geometry's part kinds are the numbering the C++ batch reads."""
     for name in ('HALF', 'SPHERE', 'BOX', 'ELLIPSOID', 'CYLINDER', 'CONVEX'):
         assert getattr(coal_geometry, 'KIND_' + name) == getattr(_coal_pairs, 'KIND_' + name)
+
+
+@pytest.mark.parametrize('shape', [Box((0.3, 0.4, 0.5)), Sphere(0.2)])
+def test_closed_forms_match_coal(shape):
+    """Capsule-box (axis outside) and capsule-sphere in closed form: coal's GJK/EPA values.
+
+    Segments at random poses around the shape, some parallel to a face or an edge, some
+    through it (the box then goes to GJK/EPA), some of zero length.
+    """
+    rng = np.random.default_rng(9)
+    fast, ref = _pair()
+    pose = pose_matrix([0.1, -0.2, 0.3], rpy_to_rotation([0.4, -0.3, 1.1]))
+    n = 0
+    for k in range(300):
+        c = rng.uniform(-0.6, 0.6, 3)
+        u = rng.normal(size=3)
+        if k % 5 == 0:   # parallel to a face / an edge of the shape frame
+            u = pose[:3, :3] @ np.eye(3)[k % 3]
+        u /= np.linalg.norm(u)
+        length = 0.0 if k % 17 == 0 else rng.uniform(0.05, 0.8)
+        a = (pose[:3, :3] @ c + pose[:3, 3] - 0.5 * length * u)[None]
+        b = a + length * u
+        r = np.array([rng.uniform(0.0, 0.1)])
+        obs = [PosedObstacle(0, shape, pose)]
+        x, y = fast.update(a, b, r, obs), ref.update(a, b, r, obs)
+        assert x.distance[0] == pytest.approx(y.distance[0], abs=1e-6), k
+        assert x.penetrating[0] == y.penetrating[0] or abs(x.distance[0] + r[0]) < 1e-6
+        _check_consistent(x, a, b, r, obs, f'case {k}')
+        n += int(x.distance[0] > 0)
+    assert 50 < n < 300   # both separated and overlapping cases
+
+
+def test_pack_checks_the_obstacle_set():
+    """pack_obstacles refuses a list that is not the packed layout's (ids, shapes)."""
+    obs = [PosedObstacle(0, Sphere(0.1), np.eye(4)), PosedObstacle(1, HalfSpace(), np.eye(4))]
+    buf = np.zeros((8 + 3, 4))
+    key = [(0, Sphere(0.1)), (1, HalfSpace())]
+    assert _coal_pairs.pack_obstacles(obs, buf, key) == 0
+    np.testing.assert_array_equal(buf[:8], np.vstack([np.eye(4), np.eye(4)]))
+    assert _coal_pairs.pack_obstacles(obs, buf, key[:1]) == -2
+    assert _coal_pairs.pack_obstacles(obs, buf, [(0, Sphere(0.2)), key[1]]) == -2
+    assert _coal_pairs.pack_obstacles(obs, buf, [(2, Sphere(0.1)), key[1]]) == -2
+    assert _coal_pairs.pack_obstacles([obs[0]._replace(linear_velocity=np.ones(3)), obs[1]],
+                                      buf, key) == 1

@@ -26,7 +26,7 @@
 #include <pybind11/stl.h>
 
 #include <coal/collision_data.h>
-#include <coal/distance.h>
+#include <coal/narrowphase/narrowphase.h>
 #include <coal/shape/convex.h>
 #include <coal/shape/geometric_shapes.h>
 
@@ -229,6 +229,43 @@ class PairSet {
     return 0;
   }
 
+  // `update` into fresh arrays, returned as result_type(distance, point_robot,
+  // point_obstacle, normal, seg_index, obs_index, converged, evaluated, penetrating,
+  // point_obstacle_velocity) (distance.PairDistances); an int error code on bad inputs.
+  py::object update_result(py::array a, py::array b, py::array r, py::array obuf,
+                           bool use_twist, py::array rho, bool use_rho, py::object result_type,
+                           py::object seg_index, py::object obs_index) {
+    const In ob = view<const double>(obuf, 2, false, "obuf");
+    const int err = tick(a, b, r, ob, rho, use_rho);
+    if (err) return py::int_(err);
+    const py::ssize_t n = static_cast<py::ssize_t>(n_seg_) * n_obs_;
+    py::array_t<double> dist(n), vel({n, py::ssize_t(3)});
+    py::array_t<double> pr({n, py::ssize_t(3)}), po({n, py::ssize_t(3)}), nrm({n, py::ssize_t(3)});
+    py::array_t<bool> ev(n), conv(n), pen(n);
+    double* pd = dist.mutable_data();
+    double* pp = pr.mutable_data();
+    double* pq = po.mutable_data();
+    double* pn = nrm.mutable_data();
+    double* pv = vel.mutable_data();
+    bool* pe = ev.mutable_data();
+    bool* pc = conv.mutable_data();
+    bool* px = pen.mutable_data();
+    double row[kCols];
+    const Out o{row, 1, kCols};
+    for (py::ssize_t i = 0; i < n; ++i) {
+      const Row& x = reduced_[i];
+      write(o, 0, x, ob, use_twist, static_cast<int>(i % n_obs_));
+      pd[i] = row[0];
+      std::copy(row + 1, row + 4, pp + 3 * i);
+      std::copy(row + 4, row + 7, pq + 3 * i);
+      std::copy(row + 7, row + 10, pn + 3 * i);
+      std::copy(row + 10, row + 13, pv + 3 * i);
+      pe[i] = pc[i] = x.evaluated;  // exact results: converged where evaluated
+      px[i] = x.pen;
+    }
+    return result_type(dist, pr, po, nrm, seg_index, obs_index, conv, ev, pen, vel);
+  }
+
   // Only the rows with d <= range, compacted into out (>= K, 13) and index (>= K, 2)
   // (segment, obstacle) in row order. Returns (error code, K, smallest d over all rows).
   py::tuple near(py::array a, py::array b, py::array r, py::array obuf, bool use_twist,
@@ -346,11 +383,15 @@ class PairSet {
                     {near.x - dir.x * d_axis, near.y - dir.y * d_axis, near.z - dir.z * d_axis},
                     dir, false, false};
           } else {
-            if (!placed) {
-              place_capsule(s, pa, dv, std::sqrt(l2), rs);
-              placed = true;
+            if (part.kind == kSphere) {
+              x = sphere(k, pa, dv, inv_l2, rs);
+            } else if (!(part.kind == kBox && box(k, pa, dv, rs, x))) {
+              if (!placed) {
+                place_capsule(s, pa, dv, std::sqrt(l2), rs);
+                placed = true;
+              }
+              x = exact(s, k, pa, dv, inv_l2, rs);
             }
-            x = exact(s, k, pa, dv, inv_l2, rs);
           }
         }
         const size_t row = static_cast<size_t>(s) * n_obs_ + obs;
@@ -365,18 +406,12 @@ class PairSet {
 
   void resize(int n_seg) {
     n_seg_ = n_seg;
-    capsules_.clear();
+    capsules_.assign(n_seg, coal::Capsule(0.1, 1.0));
     capsule_tf_.assign(n_seg, coal::Transform3s());
-    for (int s = 0; s < n_seg; ++s) capsules_.push_back(std::make_shared<coal::Capsule>(0.1, 1.0));
-    functors_.clear();
-    functors_.resize(static_cast<size_t>(n_seg) * parts_.size());
-    guess_.assign(functors_.size(), coal::Vec3s(1.0, 0.0, 0.0));
-    hint_.assign(functors_.size(), coal::support_func_guess_t::Zero());
-    for (int s = 0; s < n_seg; ++s)
-      for (size_t k = 0; k < parts_.size(); ++k)
-        if (parts_[k].geometry)
-          functors_[s * parts_.size() + k] = std::make_unique<coal::ComputeDistance>(
-              capsules_[s].get(), parts_[k].geometry.get());
+    // one GJK solver per pair: it keeps the pair's last result as its warm start
+    solvers_.clear();
+    for (size_t i = 0; i < static_cast<size_t>(n_seg) * parts_.size(); ++i)
+      solvers_.push_back(std::make_unique<coal::GJKSolver>(request_));
   }
 
   void place_parts(const In& ob) {
@@ -406,7 +441,7 @@ class PairSet {
   }
 
   void place_capsule(int s, const Vec& pa, const Vec& dv, double length, double rs) {
-    coal::Capsule& cap = *capsules_[s];
+    coal::Capsule& cap = capsules_[s];
     cap.radius = rs;
     cap.halfLength = 0.5 * length;
     capsule_tf_[s].setRotation(rotation_z_to(dv.x, dv.y, dv.z, length));
@@ -428,25 +463,133 @@ class PairSet {
     return Row{d - rs, p, {p.x - d * n.x, p.y - d * n.y, p.z - d * n.z}, n, true, d < 0.0};
   }
 
+  // Capsule <-> sphere in closed form (exact, penetration included): the axis point closest
+  // to the centre c, pr, and d = |pr - c| - R - r.
+  Row sphere(int k, const Vec& pa, const Vec& dv, double inv_l2, double rs) const {
+    const Vec& c = centre_[k];  // a sphere's bounding sphere is itself
+    const double big_r = parts_[k].radius;
+    double t = dot(sub(c, pa), dv) * inv_l2;
+    t = t < 0.0 ? 0.0 : (t > 1.0 ? 1.0 : t);
+    const Vec pr{pa.x + t * dv.x, pa.y + t * dv.y, pa.z + t * dv.z};
+    const Vec v = sub(pr, c);
+    const double vn = std::sqrt(dot(v, v));
+    Vec n;
+    if (vn > 1e-12) {
+      n = {v.x / vn, v.y / vn, v.z / vn};
+    } else {  // the axis through the centre: any direction across the axis
+      const Vec e = std::fabs(dv.x) < std::fabs(dv.z) ? Vec{1.0, 0.0, 0.0} : Vec{0.0, 0.0, 1.0};
+      Vec m{dv.y * e.z - dv.z * e.y, dv.z * e.x - dv.x * e.z, dv.x * e.y - dv.y * e.x};
+      const double mn = std::sqrt(dot(m, m));
+      n = mn > 1e-12 ? Vec{m.x / mn, m.y / mn, m.z / mn} : Vec{0.0, 0.0, 1.0};
+    }
+    const double d_axis = vn - big_r;
+    return Row{d_axis - rs, pr, {c.x + big_r * n.x, c.y + big_r * n.y, c.z + big_r * n.z}, n,
+               true, d_axis < 0.0};
+  }
+
+  // Capsule <-> box in closed form when the axis misses the box (else false: GJK/EPA).
+  // In the box frame the squared distance of the axis point p0 + t d to the box is
+  // sum_i max(|p0_i + t d_i| - h_i, 0)^2: convex and piecewise quadratic in t, with breaks
+  // where a coordinate crosses +-h_i; its minimum is that of the pieces' minima.
+  bool box(int k, const Vec& pa, const Vec& dv, double rs, Row& x) const {
+    const coal::Matrix3s& rot = part_tf_[k].getRotation();
+    const coal::Vec3s& org = part_tf_[k].getTranslation();
+    const coal::Box& bx = static_cast<const coal::Box&>(*parts_[k].geometry);
+    double p0[3], d[3], h[3];
+    const Vec w = sub(pa, Vec{org(0), org(1), org(2)});
+    for (int i = 0; i < 3; ++i) {
+      p0[i] = rot(0, i) * w.x + rot(1, i) * w.y + rot(2, i) * w.z;
+      d[i] = rot(0, i) * dv.x + rot(1, i) * dv.y + rot(2, i) * dv.z;
+      h[i] = bx.halfSide(i);
+    }
+    double brk[8];
+    int nb = 0;
+    brk[nb++] = 0.0;
+    for (int i = 0; i < 3; ++i) {
+      if (d[i] == 0.0) continue;
+      for (double sgn : {-1.0, 1.0}) {
+        const double t = (sgn * h[i] - p0[i]) / d[i];
+        if (t > 0.0 && t < 1.0) brk[nb++] = t;
+      }
+    }
+    brk[nb++] = 1.0;
+    std::sort(brk, brk + nb);
+    double best_f = kInf, best_t = 0.0;
+    for (int j = 0; j + 1 < nb; ++j) {
+      const double lo = brk[j], hi = brk[j + 1], mid = 0.5 * (lo + hi);
+      double qa = 0.0, qb = 0.0;  // the piece: sum over the outside axes of (c_i + t d_i)^2
+      for (int i = 0; i < 3; ++i) {
+        const double xm = p0[i] + mid * d[i];
+        const double ci = xm > h[i] ? p0[i] - h[i] : (xm < -h[i] ? p0[i] + h[i] : 0.0);
+        if (ci == 0.0 && xm >= -h[i] && xm <= h[i]) continue;
+        qa += d[i] * d[i];
+        qb += ci * d[i];
+      }
+      double t = qa > 0.0 ? -qb / qa : lo;
+      t = t < lo ? lo : (t > hi ? hi : t);
+      double f = 0.0;
+      for (int i = 0; i < 3; ++i) {
+        const double xi = p0[i] + t * d[i];
+        const double e = xi > h[i] ? xi - h[i] : (xi < -h[i] ? -h[i] - xi : 0.0);
+        f += e * e;
+      }
+      if (f < best_f) best_f = f, best_t = t;
+    }
+    const double d_axis = std::sqrt(best_f);
+    if (!(d_axis > 1e-9)) return false;  // the axis touches or enters the box
+    double q[3];
+    for (int i = 0; i < 3; ++i) {
+      const double xi = p0[i] + best_t * d[i];
+      q[i] = xi > h[i] ? h[i] : (xi < -h[i] ? -h[i] : xi);
+    }
+    const Vec po{rot(0, 0) * q[0] + rot(0, 1) * q[1] + rot(0, 2) * q[2] + org(0),
+                 rot(1, 0) * q[0] + rot(1, 1) * q[1] + rot(1, 2) * q[2] + org(1),
+                 rot(2, 0) * q[0] + rot(2, 1) * q[1] + rot(2, 2) * q[2] + org(2)};
+    const Vec pr{pa.x + best_t * dv.x, pa.y + best_t * dv.y, pa.z + best_t * dv.z};
+    const Vec v = sub(pr, po);
+    const double vn = std::sqrt(dot(v, v));
+    x = Row{vn - rs, pr, po, {v.x / vn, v.y / vn, v.z / vn}, true, false};
+    return true;
+  }
+
   // Capsule s <-> bounded part k with coal (distance.CoalDistance._exact_rows).
   Row exact(int s, int k, const Vec& pa, const Vec& dv, double inv_l2, double rs) {
-    // GJK warm-started from this pair's last result (as Pinocchio's GeometryData does)
-    const size_t pair = s * parts_.size() + k;
-    request_.cached_gjk_guess = guess_[pair];
-    request_.cached_support_func_guess = hint_[pair];
-    result_.clear();
-    (*functors_[pair])(capsule_tf_[s], part_tf_[k], request_, result_);
-    guess_[pair] = result_.cached_gjk_guess;
-    hint_[pair] = result_.cached_support_func_guess;
-    double d = result_.min_distance;
-    const coal::Vec3s& q1 = result_.nearest_points[0];
-    const coal::Vec3s& q2 = result_.nearest_points[1];
+    // GJK (EPA when they overlap) on the shape types themselves: coal's templates,
+    // compiled here, without the dispatch and result bookkeeping of coal::distance
+    const coal::GJKSolver& solver = *solvers_[s * parts_.size() + k];
+    const coal::Capsule& cap = capsules_[s];
+    const coal::Transform3s& tc = capsule_tf_[s];
+    const coal::Transform3s& tp = part_tf_[k];
+    const coal::ShapeBase& g = *parts_[k].geometry;
+    coal::Vec3s q1, q2, nc;
+    double d;
+    switch (parts_[k].kind) {
+      case kSphere:
+        d = solver.shapeDistance(cap, tc, static_cast<const coal::Sphere&>(g), tp, true, q1,
+                                 q2, nc);
+        break;
+      case kBox:
+        d = solver.shapeDistance(cap, tc, static_cast<const coal::Box&>(g), tp, true, q1, q2,
+                                 nc);
+        break;
+      case kEllipsoid:
+        d = solver.shapeDistance(cap, tc, static_cast<const coal::Ellipsoid&>(g), tp, true, q1,
+                                 q2, nc);
+        break;
+      case kCylinder:
+        d = solver.shapeDistance(cap, tc, static_cast<const coal::Cylinder&>(g), tp, true, q1,
+                                 q2, nc);
+        break;
+      default:
+        d = solver.shapeDistance(cap, tc, static_cast<const coal::Convex<coal::Triangle>&>(g),
+                                 tp, true, q1, q2, nc);
+    }
     const Vec p2{q2(0), q2(1), q2(2)};
     Vec pr, n;
     if (d < 1e-6 - rs) {
       // the axis is (nearly) in contact: p2 - p1 = d n_coal, n_coal from the capsule to the
       // obstacle, axis point = p1 + r n with n = -n_coal
-      n = {-result_.normal(0), -result_.normal(1), -result_.normal(2)};
+      n = {-nc(0), -nc(1), -nc(2)};
       pr = {q1(0) + rs * n.x, q1(1) + rs * n.y, q1(2) + rs * n.z};
     } else {
       double u = dot(sub(p2, pa), dv) * inv_l2;
@@ -470,15 +613,12 @@ class PairSet {
   std::vector<Part> parts_;
   std::vector<coal::Transform3s> part_tf_;
   std::vector<Vec> centre_;
-  std::vector<std::shared_ptr<coal::Capsule>> capsules_;
+  std::vector<coal::Capsule> capsules_;
   std::vector<coal::Transform3s> capsule_tf_;
-  std::vector<std::unique_ptr<coal::ComputeDistance>> functors_;  // s * K + k
-  std::vector<coal::Vec3s> guess_;                     // GJK warm starts, s * K + k
-  std::vector<coal::support_func_guess_t> hint_;
+  std::vector<std::unique_ptr<coal::GJKSolver>> solvers_;  // s * K + k
   std::vector<Row> reduced_;
   std::vector<char> filled_;
   coal::DistanceRequest request_;
-  coal::DistanceResult result_;
 };
 
 // A float64 C-contiguous ndarray of n elements (any shape with that size), or null.
@@ -494,22 +634,34 @@ const double* exact_array(PyObject* o, py::ssize_t n) {
   return size == n ? reinterpret_cast<const double*>(ap->data) : nullptr;
 }
 
-// Pack the poses and twists of distance.PosedObstacle tuples (id, shape, pose (4, 4),
-// linear velocity (3,) or None, angular velocity (3,) or None) into obuf (the `_Packed`
-// layout). Returns 1 if any velocity was given (the missing ones are zero), 0 if none, -1
-// if an item is not in that exact form (float64 C-contiguous arrays; the caller then packs
-// with numpy, which converts and reports what is wrong).
-int pack_obstacles(py::sequence obstacles, py::array obuf) {
+// Pack the poses and twists of a list of distance.PosedObstacle tuples (id, shape, pose
+// (4, 4), linear velocity (3,) or None, angular velocity (3,) or None) into obuf (the
+// `_Packed` layout). Returns 1 if any velocity was given (the missing ones are zero), 0 if
+// none, -1 if an item is not in that exact form (float64 C-contiguous arrays; the caller
+// then packs with numpy, which converts and reports what is wrong), -2 if key (a list of
+// (id, shape), or None: not checked) is not the list's (id, shape) sequence.
+int pack_obstacles(py::list obstacles, py::array obuf, py::object key) {
+  const py::ssize_t n = PyList_GET_SIZE(obstacles.ptr());
+  PyObject* kl = key.ptr();
+  if (kl != Py_None && (!PyList_Check(kl) || PyList_GET_SIZE(kl) != n)) return -2;
   const Out ob = view<double>(obuf, 2, true, "obuf");
-  const py::ssize_t n = py::len(obstacles);
   if (ob.n1 != 4 || ob.n0 < 4 * n + (6 * n + 3) / 4)
     throw std::invalid_argument("pack_obstacles: obuf of the wrong shape");
   double* twist = ob.p + 16 * n;
   int any = 0;
   for (py::ssize_t i = 0; i < n; ++i) {
-    py::object item = obstacles[i];
-    PyObject* t = item.ptr();
+    PyObject* t = PyList_GET_ITEM(obstacles.ptr(), i);
     if (!PyTuple_Check(t) || PyTuple_GET_SIZE(t) < 5) return -1;
+    if (kl != Py_None) {  // the obstacle set of the packed layout: (id, shape) per obstacle
+      PyObject* k = PyList_GET_ITEM(kl, i);
+      if (!PyTuple_Check(k) || PyTuple_GET_SIZE(k) != 2) return -2;
+      for (int j = 0; j < 2; ++j) {
+        const int eq = PyObject_RichCompareBool(PyTuple_GET_ITEM(t, j), PyTuple_GET_ITEM(k, j),
+                                                Py_EQ);
+        if (eq < 0) throw py::error_already_set();
+        if (!eq) return -2;
+      }
+    }
     const double* pose = exact_array(PyTuple_GET_ITEM(t, 2), 16);
     if (!pose) return -1;
     std::copy(pose, pose + 16, ob.p + 16 * i);
@@ -539,7 +691,8 @@ PYBIND11_MODULE(_coal_pairs, m) {
   m.attr("KIND_ELLIPSOID") = kEllipsoid;
   m.attr("KIND_CYLINDER") = kCylinder;
   m.attr("KIND_CONVEX") = kConvex;
-  m.def("pack_obstacles", &pack_obstacles, py::arg("obstacles"), py::arg("obuf").noconvert());
+  m.def("pack_obstacles", &pack_obstacles, py::arg("obstacles"), py::arg("obuf").noconvert(),
+        py::arg("key") = py::none());
   py::class_<PairSet>(m, "PairSet")
       .def(py::init<py::array_t<int64_t, py::array::c_style>, Array, Array,
                     py::array_t<int64_t, py::array::c_style>, Array, Array, py::list, int>(),
@@ -549,6 +702,7 @@ PYBIND11_MODULE(_coal_pairs, m) {
       .def("update", &PairSet::update, py::arg("a"), py::arg("b"), py::arg("r"),
            py::arg("obuf"), py::arg("use_twist"), py::arg("rho"), py::arg("use_rho"),
            py::arg("out").noconvert(), py::arg("flags").noconvert())
+      .def("update_result", &PairSet::update_result)
       .def("near", &PairSet::near, py::arg("a"), py::arg("b"), py::arg("r"), py::arg("obuf"),
            py::arg("use_twist"), py::arg("rho"), py::arg("use_rho"),
            py::arg("out").noconvert(), py::arg("index").noconvert());

@@ -1122,11 +1122,22 @@ class _PackedBackend:
         Returns:
             (packed layout or None without obstacles, a, b, r, range per obstacle).
         """
+        kl = self._kl
+        if kl is not None and _pack_obstacles is not None and type(obstacles) is list:
+            # the obstacle set of the last tick: pack (C++ checks the ids and shapes)
+            packed = _pack_obstacles(obstacles, kl.obuf, kl.key)
+            if packed >= 0:
+                same, a, b, r = self._kernel_layout(seg_a, seg_b, radius, kl.key)
+                if same is kl:
+                    kl.use_twist = velocities and packed == 1
+                    return kl, a, b, r, kl.ranges(rho)
         kl, a, b, r = self._kernel_layout(seg_a, seg_b, radius,
                                           list(map(_GET_ID_SHAPE, obstacles)), obstacles)
         if kl is None:
             return None, a, b, r, None
-        packed = -1 if _pack_obstacles is None else _pack_obstacles(obstacles, kl.obuf)
+        packed = -1
+        if _pack_obstacles is not None and type(obstacles) is list:
+            packed = _pack_obstacles(obstacles, kl.obuf)
         if packed >= 0:  # every pose and velocity was a float64 array: packed in C++
             kl.use_twist = velocities and packed == 1
             return kl, a, b, r, kl.ranges(rho)
@@ -1845,14 +1856,12 @@ class CoalDistance(_PackedBackend):
     def _tick_all(self, kl: _CoalLayout, a: np.ndarray, b: np.ndarray, r: np.ndarray,
                   rho_arr: np.ndarray, rho: object) -> PairDistances:
         """One `PairSet.update` over every pair."""
-        n = kl.n_pairs
-        out = np.empty((n, _sdk.OUT_COLS))
-        flags = np.empty((n, 3), dtype=bool)
-        err = kl.pairs.update(a, b, r, kl.obuf, kl.use_twist, rho_arr,
-                              kl.rho_mode != _sdk.RHO_NONE, out, flags)
-        if err:
-            self._raise(err, rho)
-        return _pair_distances(kl, out, flags)
+        res = kl.pairs.update_result(a, b, r, kl.obuf, kl.use_twist, rho_arr,
+                                     kl.rho_mode != _sdk.RHO_NONE, PairDistances,
+                                     kl.layout.out_seg, kl.layout.out_obs)
+        if type(res) is int:
+            self._raise(res, rho)
+        return res
 
     def _tick_near(self, kl: _CoalLayout, a: np.ndarray, b: np.ndarray, r: np.ndarray,
                    rho_arr: np.ndarray, range_m: object,
