@@ -842,6 +842,18 @@ class _Packed:
         self.out = (np.empty((self.n_pairs, _sdk.OUT_COLS)),   # `near_rows` buffers
                     np.empty((self.n_pairs, 2), dtype=np.int64))
 
+    def same_key(self, key: list[tuple[int, Shape]]) -> bool:
+        """Whether ``key`` is this layout's obstacle set.
+
+        An equal list is adopted, so that the next call with it is an identity check.
+        """
+        if key is self.key:
+            return True
+        if key != self.key:
+            return False
+        self.key = key
+        return True
+
     def ranges(self, rho: float | np.ndarray) -> np.ndarray:
         """Range per obstacle (and the broad-phase mode in ``rho_mode``)."""
         if (type(rho) is np.ndarray and rho.shape == (self.n_obs,) and rho.dtype == np.float64
@@ -1068,7 +1080,7 @@ class _PackedBackend:
             _check_segments(a, b, r)
             return None, a, b, r
         kl = self._kl
-        if kl is None or kl.n_seg != a.shape[0] or (kl.key is not key and kl.key != key):
+        if kl is None or kl.n_seg != a.shape[0] or not kl.same_key(key):
             _check_segments(a, b, r)  # before the relayout, as the reference
             kl = self._relayout_packed(a.shape[0], key, obstacles)
         return kl, a, b, r
@@ -1094,7 +1106,7 @@ class _PackedBackend:
         if self._reference:
             raise DistanceError('packed inputs are for the compiled paths (not _reference)')
         kl = self._kl
-        if kl is None or kl.n_seg != n_seg or (kl.key is not key and kl.key != key):
+        if kl is None or kl.n_seg != n_seg or not kl.same_key(key):
             kl = self._relayout_packed(n_seg, key, None)
         return kl
 
