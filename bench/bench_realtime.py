@@ -1,7 +1,7 @@
 """Benchmark of the ROS graph: realtime loop timing at 250/500/1000 Hz, lockstep speed.
 
 Run: ``.venv/bin/python bench/bench_realtime.py [--duration 30] [--rates 250 500 1000]
-[--scenario NAME] [--lockstep-duration 5]`` (printed, not asserted).
+[--scenario NAME] [--lockstep-duration 5] [--rt-priorities 0 50]`` (printed, not asserted).
 
 Each row is one ``cell run`` (:func:`cell.runner.run`: the five processes, recorder included,
 on a fresh DDS domain). Realtime rows: the plant ticks on a steady timer at the rate (the plant
@@ -75,6 +75,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--scenario', default='spheres_full_body_elbow_up')
     ap.add_argument('--lockstep-duration', type=float, default=5.0,
                     help='lockstep run length [s] (0: skip)')
+    ap.add_argument('--rt-priorities', type=int, nargs='+', default=[0, 50], metavar='P',
+                    help='realtime rows for each: plant and controller SCHED_FIFO at P '
+                    '(0: normal priority); default both side by side')
     ap.add_argument('--keep', action='store_true', help='keep the bags (printed)')
     args = ap.parse_args(argv)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -82,14 +85,16 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     try:
         for rate in args.rates:
-            t0 = time.monotonic()
-            code, s = run(args.scenario, mode='realtime', duration_s=args.duration,
-                          rate_hz=rate, record=root / f'realtime-{rate:g}', report=False,
-                          plots=False, quiet=True)
-            s['exit'] = code
-            rows.append(_row('realtime', rate, s))
-            print(f'realtime {rate:g} Hz: exit {code}, {time.monotonic() - t0:.0f} s',
-                  file=sys.stderr, flush=True)
+            for prio in args.rt_priorities:
+                mode = 'realtime' if not prio else f'rt fifo{prio}'
+                t0 = time.monotonic()
+                code, s = run(args.scenario, mode='realtime', duration_s=args.duration,
+                              rate_hz=rate, record=root / f'realtime-{rate:g}-{prio}',
+                              report=False, plots=False, quiet=True, rt_priority=prio)
+                s['exit'] = code
+                rows.append(_row(mode, rate, s))
+                print(f'{mode} {rate:g} Hz: exit {code}, {time.monotonic() - t0:.0f} s',
+                      file=sys.stderr, flush=True)
         if args.lockstep_duration > 0:
             code, s = run(args.scenario, mode='lockstep', duration_s=args.lockstep_duration,
                           record=root / 'lockstep', report=False, plots=False, quiet=True)

@@ -1,7 +1,7 @@
 """`cell run`: the launch-free runner of the graph, and the node side of its protocol.
 
 Runner (``cell run --scenario NAME|FILE [--mode lockstep|realtime] [--duration S]
-[--record DIR] [--domain-id N] [--rate-hz HZ] [--timeout S] [--no-plots]
+[--record DIR] [--domain-id N] [--rate-hz HZ] [--rt-priority P] [--timeout S] [--no-plots]
 [--summary-json FILE]``; also ``python -m cell.runner ...`` with the same flags):
 
 1. resolves the scenario exactly as ``cell simulate`` does (:mod:`cell.assembly`: configs from
@@ -339,6 +339,43 @@ def percentiles_ms(samples_s: Sequence[float]) -> dict[str, float]:
             'max': float(a.max())}
 
 
+RT_PRIORITY_ENV = 'CELL_RT_PRIORITY'
+# the nodes that run SCHED_FIFO with --rt-priority: the control loop. The recorder stays at
+# normal priority: at FIFO below the loop it lost more messages at 1 kHz (1025 vs 65 of
+# ~64 k in 8 s, bench_realtime)
+RT_NODES = ('plant_sim', 'follower_controller')
+
+
+def _node_env(env: dict[str, str], name: str, mode: str, rt_priority: int) -> dict[str, str]:
+    """The environment of a node: with its SCHED_FIFO priority in realtime mode."""
+    if not rt_priority or mode != 'realtime' or name not in RT_NODES:
+        return env
+    return {**env, RT_PRIORITY_ENV: str(int(rt_priority))}
+
+
+def _realtime_priority(name: str) -> None:
+    """SCHED_FIFO at priority ``$CELL_RT_PRIORITY`` (1-99) for this process, if set.
+
+    Set before rclpy starts its DDS threads, which inherit it (as ros2_control's controller
+    manager does for its loop). Without the privilege (CAP_SYS_NICE / an rtprio limit) the
+    node says so once and runs at normal priority.
+    """
+    value = os.environ.get(RT_PRIORITY_ENV, '')
+    if not value:
+        return
+    try:
+        prio = int(value)
+        if not 1 <= prio <= 99:
+            raise ValueError(value)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+    except ValueError:
+        print(f'{name}: ignoring {RT_PRIORITY_ENV}={value!r} (want 1-99)', file=sys.stderr,
+              flush=True)
+    except OSError as exc:
+        print(f'{name}: no realtime priority ({exc.strerror}); running at normal priority',
+              file=sys.stderr, flush=True)
+
+
 def run_node(factory: Callable[[], Any], name: str, args: list[str] | None = None) -> int:
     """Init rclpy, build the node, spin an EventsExecutor until stopped; the exit code.
 
@@ -351,6 +388,7 @@ def run_node(factory: Callable[[], Any], name: str, args: list[str] | None = Non
     from rclpy.experimental import EventsExecutor
     from rclpy.signals import SignalHandlerOptions
 
+    _realtime_priority(name)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = StopFlag()
     node = None
@@ -621,8 +659,15 @@ def _recorder_lost(log_text: str) -> int | None:
 def run(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = None,
         record: Path | None = None, domain_id: int | None = None, rate_hz: float | None = None,
         plots: bool = True, report: bool = True, timeout_s: float | None = None,
-        quiet: bool = False) -> tuple[int, dict[str, Any]]:
-    """Run the graph for a scenario (module docstring); (exit code, run summary)."""
+        quiet: bool = False, rt_priority: int = 50) -> tuple[int, dict[str, Any]]:
+    """Run the graph for a scenario (module docstring); (exit code, run summary).
+
+    ``rt_priority`` (1-99; 0: off; realtime mode only): the plant and the controller run
+    SCHED_FIFO at that priority (`_realtime_priority`, as ros2_control's loop does), the
+    other nodes at normal priority.
+    """
+    if not 0 <= int(rt_priority) <= 99:
+        raise ValueError(f'rt_priority must be 0 (off) or 1-99, got {rt_priority}')
     import contextlib
 
     from cell import procs
@@ -657,7 +702,8 @@ def run(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = Non
         say(f'cell run: {sc.name}, {mode}, {duration:g} s, domain {did}, bag {out}')
         rec = procs.start(RECORDER, MODULES[RECORDER], [
             '--ros-args', '-p', f'output:={out.resolve()}', '-p', 'discovery_period_s:=0.1',
-            '-p', 'diagnostics_period_s:=0.5'], env=env, log_dir=scratch)
+            '-p', 'diagnostics_period_s:=0.5'], env=_node_env(env, RECORDER, mode, rt_priority),
+            log_dir=scratch)
         started.append(rec)
         deadline = time.monotonic() + 30.0
         while not out.exists():
@@ -669,7 +715,9 @@ def run(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = Non
             pfile = write_params_file(logs / 'params' / f'{name}.yaml', name, params[name])
             args = ['--ros-args', '--params-file', str(config_dir() / CONFIG_FILES[name]),
                     '--params-file', str(pfile)]
-            started.append(procs.start(name, MODULES[name], args, env=env, log_dir=logs))
+            started.append(procs.start(name, MODULES[name], args,
+                                       env=_node_env(env, name, mode, rt_priority),
+                                       log_dir=logs))
         say('started ' + ', '.join(f'{p.name} (pid {p.pid})' for p in started))
         by_name = {p.name: p for p in started}
         watcher = _Watcher(int(did))
@@ -799,6 +847,10 @@ def add_run_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument('--rate-hz', type=float, default=None,
                    help='realtime tick rate [Hz], a divisor of the plant rate (default: the '
                    'plant rate, 1 kHz)')
+    p.add_argument('--rt-priority', type=int, default=50, metavar='P',
+                   help='realtime mode: run the plant and the controller SCHED_FIFO at '
+                   'priority P (1-99; needs CAP_SYS_NICE or an rtprio limit, else they say '
+                   'so and run at normal priority; 0: off; default 50)')
     p.add_argument('--timeout', type=float, default=None, help='wall-clock limit [s]')
     p.add_argument('--no-plots', action='store_true')
     p.add_argument('--summary-json', default=None, metavar='FILE',
@@ -813,7 +865,8 @@ def run_cmd(args: argparse.Namespace) -> int:
         code, summary = run(args.scenario, mode=args.mode, duration_s=args.duration,
                             record=Path(args.record) if args.record else None,
                             domain_id=args.domain_id, rate_hz=args.rate_hz,
-                            plots=not args.no_plots, timeout_s=args.timeout)
+                            plots=not args.no_plots, timeout_s=args.timeout,
+                            rt_priority=args.rt_priority)
     except (ValueError, FileExistsError) as exc:
         print(f'cell run: {exc}', file=sys.stderr)
         return EXIT_BAD_PARAMETER
