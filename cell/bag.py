@@ -32,17 +32,19 @@ from __future__ import annotations
 from dataclasses import dataclass
 import heapq
 import io
+import itertools
 import os
 from pathlib import Path
 import struct
 import time
 from typing import Any, BinaryIO, Iterable, Iterator, Mapping, NamedTuple, Sequence
 
-from mcap.data_stream import ReadDataStream
+from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.reader import SeekingReader
 from mcap.records import Channel as McapChannel
 from mcap.records import Chunk as McapChunk
 from mcap.records import Message as McapMessage
+from mcap.records import MessageIndex as McapMessageIndex
 from mcap.records import Schema as McapSchema
 from mcap.stream_reader import breakup_chunk
 from mcap.writer import CompressionType
@@ -58,6 +60,7 @@ INFINITE_NS = 2**63 - 1  # rclpy's and rmw's infinite duration (RMW_DURATION_INF
 _MCAP_MAGIC = b'\x89MCAP0\r\n'
 _SQLITE_MAGIC = b'SQLite format 3\x00'
 _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 1, 2, 3, 4, 5, 6
+_OP_MESSAGE_INDEX = 7
 _OP_DATA_END = 0x0F
 _COMPRESSION = {
     'zstd': CompressionType.ZSTD,
@@ -65,6 +68,11 @@ _COMPRESSION = {
     'none': CompressionType.NONE,
 }
 _LIBRARY = f'leader_follower_cell cell.bag; {MCAP_LIBRARY}'
+# libyaml's emitter and parser when present: the same text and data as PyYAML's safe ones
+# (test_bag.py), ~5x faster (metadata.yaml is rewritten at every flush, and every topic's QoS
+# YAML is parsed when it is added).
+_YAML_DUMPER = getattr(yaml, 'CSafeDumper', yaml.SafeDumper)
+_YAML_LOADER = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
 
 
 class BagError(Exception):
@@ -157,12 +165,22 @@ class QosProfile(NamedTuple):
         )
 
 
+def _dump_yaml(data: Any) -> str:
+    """Block-style YAML of plain data, keys in insertion order (as ``yaml.safe_dump``)."""
+    return yaml.dump(data, Dumper=_YAML_DUMPER, sort_keys=False, default_flow_style=False)
+
+
+def _load_yaml(text: str) -> Any:
+    """Plain data of a YAML document (as ``yaml.safe_load``)."""
+    return yaml.load(text, Loader=_YAML_LOADER)
+
+
 def qos_profiles_to_yaml(profiles: Iterable[QosProfile]) -> str:
     """Serialize offered profiles as the YAML string rosbag2 stores in MCAP channel metadata."""
     items = [p.to_yaml_dict() for p in profiles]
     if not items:
         return ''
-    return yaml.safe_dump(items, sort_keys=False, default_flow_style=False).rstrip('\n')
+    return _dump_yaml(items).rstrip('\n')
 
 
 def parse_qos_profiles(value: str | Sequence[Mapping[str, Any]] | None) -> list[QosProfile]:
@@ -173,7 +191,7 @@ def parse_qos_profiles(value: str | Sequence[Mapping[str, Any]] | None) -> list[
     """
     if not value:
         return []
-    items = yaml.safe_load(value) if isinstance(value, str) else value
+    items = _load_yaml(value) if isinstance(value, str) else value
     if not items:
         return []
     if not isinstance(items, list) or not all(isinstance(i, Mapping) for i in items):
@@ -223,6 +241,80 @@ def message_definition(type_name: str) -> MessageDefinition:
 
 # --------------------------------------------------------------------------------------------
 # Writer
+
+
+class _MessageIndex(McapMessageIndex):
+    """mcap's message index record, written with one ``struct`` call (the same bytes)."""
+
+    def write(self, stream: RecordBuilder) -> None:
+        """Append the record: channel id, byte length, then (log time, offset) pairs."""
+        n = len(self.records)
+        stream.start_record(_OP_MESSAGE_INDEX)
+        stream.write(struct.pack(f'<HI{2 * n}Q', self.channel_id, 16 * n,
+                                 *itertools.chain.from_iterable(self.records)))
+        stream.finish_record()
+
+
+class _McapWriter(McapWriter):
+    """mcap's ``Writer`` with a batched message path that writes the same bytes.
+
+    ``add_message`` builds a record object and writes it field by field, and each chunk's
+    message index is written entry by entry: ~9 us per message, most of what a 1 kHz
+    simulation spent on its bag. :meth:`add_messages` packs each record with one ``struct``
+    call into the same chunk builder, with the same message indexes (:class:`_MessageIndex`),
+    statistics and chunk boundaries, so the file is byte-identical (test_bag.py). It uses
+    the writer's private (name-mangled) state: mcap is pinned in requirements.txt.
+    """
+
+    _RECORD = struct.Struct('<BQHIQQ')  # opcode, length, channel, sequence, log, publish time
+
+    def __init__(self, stream: BinaryIO, *, chunk_size: int,
+                 compression: CompressionType) -> None:
+        """Open a chunked writer on ``stream`` (see ``mcap.writer.Writer``)."""
+        super().__init__(stream, chunk_size=chunk_size, compression=compression)
+        self._stats = self._Writer__statistics  # type: ignore[attr-defined]
+        self._chunk = self._Writer__chunk_builder  # type: ignore[attr-defined]
+        self._finalize_chunk = self._Writer__finalize_chunk  # type: ignore[attr-defined]
+        self._chunk_limit = chunk_size
+
+    def add_messages(self, records: Iterable[tuple[int, bytes, int, int, int]]) -> None:
+        """Add messages in order, each (channel id, data, log time, publish time, sequence).
+
+        Same effect as one ``add_message(channel_id, log_time, data, publish_time,
+        sequence)`` per record.
+        """
+        stats, chunk = self._stats, self._chunk
+        out, indexes = chunk.record_writer, chunk.message_indices
+        per_channel = stats.channel_message_counts
+        pack = self._RECORD.pack
+        pieces: list[bytes] = []  # records of the open chunk, written in one go
+        offset = out.count
+        for cid, data, log_time, publish_time, sequence in records:
+            pieces.append(pack(_OP_MESSAGE, 22 + len(data), cid, sequence, log_time,
+                               publish_time))
+            pieces.append(data)
+            if stats.message_count == 0 or log_time < stats.message_start_time:
+                stats.message_start_time = log_time
+            if log_time > stats.message_end_time:
+                stats.message_end_time = log_time
+            per_channel[cid] += 1
+            stats.message_count += 1
+            if chunk.num_messages == 0 or log_time < chunk.message_start_time:
+                chunk.message_start_time = log_time
+            if log_time > chunk.message_end_time:
+                chunk.message_end_time = log_time
+            index = indexes.get(cid)
+            if index is None:
+                index = indexes[cid] = _MessageIndex(channel_id=cid, records=[])
+            index.records.append((log_time, offset))
+            chunk.num_messages += 1
+            offset += 31 + len(data)
+            if offset > self._chunk_limit:
+                out.write(b''.join(pieces))
+                pieces.clear()
+                self._finalize_chunk()
+                offset = out.count
+        out.write(b''.join(pieces))
 
 
 @dataclass(frozen=True)
@@ -293,7 +385,7 @@ class BagWriter:
         except OSError as err:
             raise BagError(self.path, f'cannot create bag: {err.strerror or err}') from err
         self.custom_data = dict(custom_data or {})
-        self._mcap: McapWriter | None = McapWriter(
+        self._mcap: _McapWriter | None = _McapWriter(
             self._file, chunk_size=chunk_size, compression=_COMPRESSION[compression])
         self._mcap.start(profile='ros2', library=_LIBRARY)
         self._file.flush()
@@ -394,16 +486,47 @@ class BagWriter:
         if cid is None or self._mcap is None:
             raise BagError(self.path, 'writer is closed' if self._mcap is None
                            else f'topic {topic!r} was not added')
-        self._mcap.add_message(
-            cid, log_time_ns, data,
-            log_time_ns if publish_time_ns is None else publish_time_ns,
-            sequence & 0xFFFFFFFF)
-        self._counts[cid] += 1
-        self._bytes[cid] += len(data)
-        if log_time_ns < self._start_ns:
-            self._start_ns = log_time_ns
-        if log_time_ns > self._end_ns:
-            self._end_ns = log_time_ns
+        self._append([(cid, data, log_time_ns,
+                       log_time_ns if publish_time_ns is None else publish_time_ns,
+                       sequence & 0xFFFFFFFF)])
+
+    def write_batch(self, messages: Iterable[tuple[int, bytes, int]]) -> None:
+        """Append CDR-serialized messages in order (e.g. everything of one simulated tick).
+
+        The same as :meth:`write` per message with its default publish time and sequence,
+        at a fraction of the cost per message.
+
+        Args:
+            messages: (channel id returned by :meth:`add_topic`, CDR bytes, log time [ns]).
+
+        Raises:
+            BagError: a channel id that was not added, or a closed writer (then nothing of
+                the batch is written).
+        """
+        if self._mcap is None:
+            raise BagError(self.path, 'writer is closed')
+        n = len(self._counts)
+        records = []
+        for cid, data, t in messages:
+            if not (isinstance(cid, int) and 0 < cid < n):
+                raise BagError(self.path, f'channel id {cid!r} was not added')
+            records.append((cid, data, t, t, 0))
+        self._append(records)
+
+    def _append(self, records: list[tuple[int, bytes, int, int, int]]) -> None:
+        """Count and write validated records; flush when ``flush_period_s`` has passed."""
+        assert self._mcap is not None
+        self._mcap.add_messages(records)
+        counts, sizes = self._counts, self._bytes
+        start, end = self._start_ns, self._end_ns
+        for cid, data, t, _publish, _sequence in records:
+            counts[cid] += 1
+            sizes[cid] += len(data)
+            if t < start:
+                start = t
+            if t > end:
+                end = t
+        self._start_ns, self._end_ns = start, end
         if time.monotonic_ns() >= self._next_flush_ns:
             self.flush()
 
@@ -438,8 +561,8 @@ class BagWriter:
             return
         mcap, self._mcap = self._mcap, None
         try:
-            mcap.add_metadata('rosbag2', {'serialized_metadata': yaml.safe_dump(
-                self._metadata()['rosbag2_bagfile_information'], sort_keys=False)})
+            mcap.add_metadata('rosbag2', {'serialized_metadata': _dump_yaml(
+                self._metadata()['rosbag2_bagfile_information'])})
             mcap.finish()
             self._file.flush()
             os.fsync(self._file.fileno())
@@ -495,7 +618,7 @@ class BagWriter:
         }}
 
     def _write_metadata(self) -> None:
-        text = yaml.safe_dump(self._metadata(), sort_keys=False, default_flow_style=False)
+        text = _dump_yaml(self._metadata())
         target = self.path / METADATA_FILE
         tmp = target.with_suffix('.yaml.tmp')
         with open(tmp, 'w', encoding='utf-8') as out:
@@ -896,7 +1019,7 @@ class BagReader:
             self._sources.extend(_McapFile(f) for f in files)
             return
         try:
-            doc = yaml.safe_load(meta_path.read_text(encoding='utf-8'))
+            doc = _load_yaml(meta_path.read_text(encoding='utf-8'))
             info = doc['rosbag2_bagfile_information']
             storage = str(info['storage_identifier'])
             files = [path / Path(p).name for p in info['relative_file_paths']]

@@ -10,6 +10,7 @@ messages below fill every sequence.
 from __future__ import annotations
 
 import dataclasses
+import io
 import os
 from pathlib import Path
 import shutil
@@ -21,11 +22,12 @@ import time
 from typing import Any
 
 from builtin_interfaces.msg import Time
-from cell.bag import (BagConfigError, BagError, BagReader, BagWriter, jazzy_typestore,
-                      QosProfile, qos_profiles_to_yaml, recover_bag)
+from cell.bag import (_load_yaml, _McapWriter, BagConfigError, BagError, BagReader, BagWriter,
+                      jazzy_typestore, QosProfile, qos_profiles_to_yaml, recover_bag)
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from mcap.reader import make_reader, NonSeekingReader
+from mcap.writer import CompressionType, Writer as McapWriter
 import numpy as np
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message
@@ -366,6 +368,69 @@ def test_writer_config_is_validated(tmp_path: Path) -> None:
             bag.add_topic('/x', 'sensor_msgs/msg/JointState')
         with pytest.raises(BagError, match='typestore'):
             bag.add_topic('/z', 'nope_msgs/msg/Nope')
+
+
+def _random_messages(n: int) -> list[tuple[int, bytes, int]]:
+    """(channel index 0-2, payload, log time [ns]): ~9 per 1 ms tick, sizes 0-300 bytes."""
+    rng = np.random.default_rng(1)
+    return [(int(rng.integers(0, 3)),
+             rng.integers(0, 256, int(rng.integers(0, 300)), dtype=np.uint8).tobytes(),
+             T0 + 1_000_000 * (k // 9) + int(rng.integers(0, 400_000))) for k in range(n)]
+
+
+def test_batched_mcap_path_writes_the_bytes_of_add_message() -> None:
+    """_McapWriter.add_messages against mcap's own Writer.add_message: the same file."""
+    events = _random_messages(3000)
+    files = []
+    for batched in (False, True):
+        stream = io.BytesIO()
+        writer = (_McapWriter if batched else McapWriter)(
+            stream, chunk_size=4096, compression=CompressionType.ZSTD)
+        writer.start(profile='ros2', library='test')
+        sid = writer.register_schema('std_msgs/msg/Empty', 'ros2msg', b'')
+        for i in range(3):
+            writer.register_channel(f'/t{i}', 'cdr', sid)
+        if batched:
+            for k in range(0, len(events), 9):
+                writer.add_messages([(i + 1, d, t, t + 5, k) for i, d, t in events[k:k + 9]])
+        else:
+            for k, (i, d, t) in enumerate(events):
+                writer.add_message(i + 1, t, d, t + 5, k - k % 9)
+        writer.finish()
+        files.append(stream.getvalue())
+    assert files[1] == files[0]
+    summary = make_reader(io.BytesIO(files[1]), validate_crcs=True).get_summary()
+    assert summary is not None and len(summary.chunk_indexes) > 10
+
+
+def test_write_batch_equals_write_and_rejects_unknown_channels(tmp_path: Path) -> None:
+    """One batch per tick or one write per message: the same bag; bad ids write nothing."""
+    events = _random_messages(2000)
+    types = ['sensor_msgs/msg/JointState', 'rosgraph_msgs/msg/Clock',
+             'std_msgs/msg/Float64MultiArray']
+    for name in ('single', 'batch'):
+        with BagWriter(tmp_path / name / 'run', chunk_size=4096, flush_period_s=3600.0) as bag:
+            cids = [bag.add_topic(f'/t{i}', t) for i, t in enumerate(types)]
+            if name == 'single':
+                for i, d, t in events:
+                    bag.write(f'/t{i}', d, t)
+                continue
+            for k in range(0, len(events), 9):
+                bag.write_batch([(cids[i], d, t) for i, d, t in events[k:k + 9]])
+            before = bag.message_count
+            for bad in (0, 4, '/t0'):
+                with pytest.raises(BagError, match='not added'):
+                    bag.write_batch([(cids[0], b'x', T0), (bad, b'y', T0)])
+            assert bag.message_count == before == len(events)
+        with pytest.raises(BagError, match='closed'):
+            bag.write_batch([(1, b'x', T0)])
+    for file in ('run_0.mcap', 'metadata.yaml'):
+        single = (tmp_path / 'single' / 'run' / file).read_bytes()
+        assert (tmp_path / 'batch' / 'run' / file).read_bytes() == single
+    # metadata.yaml (libyaml's emitter and parser when present): PyYAML's own text and data
+    text = (tmp_path / 'single' / 'run' / 'metadata.yaml').read_text()
+    assert text == yaml.safe_dump(yaml.safe_load(text), sort_keys=False)
+    assert _load_yaml(text) == yaml.safe_load(text)
 
 
 KILL_SCRIPT = textwrap.dedent('''
