@@ -160,18 +160,27 @@ class JointStateCodec:
                velocity: Sequence[float] | np.ndarray | None = None,
                effort: Sequence[float] | np.ndarray | None = None) -> bytes:
         """Serialized JointState at ``t_ns`` (a field given as None is empty)."""
+        t_ns = int(t_ns)
+        sec, nsec = t_ns // 1_000_000_000, t_ns % 1_000_000_000
+        n = self._n
+        shape = (n,)
+        if (type(position) is np.ndarray and type(velocity) is np.ndarray
+                and type(effort) is np.ndarray
+                and position.shape == velocity.shape == effort.shape == shape):
+            # the per-tick case: three full arrays, one precompiled layout
+            return self._fast.pack(_LE, sec, nsec, self._mid, n, *position.tolist(), n,
+                                   *velocity.tolist(), n, *effort.tolist())
         vals = []
         counts = []
         for v in (position, velocity, effort):
             lst = [] if v is None else (v.tolist() if isinstance(v, np.ndarray)
                                         else [float(x) for x in v])
-            if lst and len(lst) != self._n:
+            if lst and len(lst) != n:
                 raise ConversionError(f'JointState field has {len(lst)} values, '
-                                      f'expected {self._n}')
+                                      f'expected {n}')
             counts.append(len(lst))
             vals.append(lst)
-        t_ns = int(t_ns)
-        args = [_LE, t_ns // 1_000_000_000, t_ns % 1_000_000_000, self._mid]
+        args = [_LE, sec, nsec, self._mid]
         for c, lst in zip(counts, vals):
             args.append(c)
             args.extend(lst)
@@ -186,19 +195,21 @@ class JointStateCodec:
         """
         n = self._n
         if (len(buf) == self._fast_len and buf[:4] == _LE
-                and all(buf[a:b] == c for a, b, c in self._chunks)):
-            sec, nsec = struct.unpack_from('<iI', buf, 4)
-            vals = self._fast.unpack(buf)[4:]
-            if not vals[0] == vals[n + 1] == vals[2 * n + 2] == n:
+                and (buf[_HEAD + 8:self._mid_end] == self._mid
+                     or all(buf[a:b] == c for a, b, c in self._chunks))):
+            vals = self._fast.unpack(buf)[1:]  # sec, nsec, names, then count, values x 3
+            if not vals[3] == vals[n + 4] == vals[2 * n + 5] == n:
                 return self._decode_general(buf, require)
-            out = []
-            for k, field in enumerate(('position', 'velocity', 'effort')):
-                v = vals[k * (n + 1) + 1:(k + 1) * (n + 1)]
-                if not _finite(v):
-                    raise ConversionError(f'JointState.{field} has non-finite values: '
-                                          f'{list(v)}')
-                out.append(np.array(v))
-            return JointArrays(sec * 1_000_000_000 + nsec, *out)
+            data = vals[4:]  # the three fields, separated by their (finite) counts
+            if not _finite(data):
+                for k, field in enumerate(('position', 'velocity', 'effort')):
+                    v = data[k * (n + 1):k * (n + 1) + n]
+                    if not _finite(v):
+                        raise ConversionError(f'JointState.{field} has non-finite values: '
+                                              f'{list(v)}')
+            arr = np.array(data)  # one array, the fields are views of it
+            return JointArrays(vals[0] * 1_000_000_000 + vals[1], arr[:n], arr[n + 1:2 * n + 1],
+                               arr[2 * n + 2:])
         return self._decode_general(buf, require)
 
     def _decode_general(self, buf: bytes, require: Sequence[str]) -> JointArrays:
@@ -234,10 +245,7 @@ class StampedCodec:
         self._mid = _string(frame_id, _HEAD + 8)
         off = _HEAD + 8 + len(self._mid)
         p = _pad(off, 8)
-        self._mid_end = _HEAD + 8 + len(self._mid)
         self._struct = struct.Struct(f'<4siI{len(self._mid)}s{p}x{n_values}d')
-        self._values = struct.Struct(f'<{n_values}d')
-        self._values_at = off + p
 
     def encode(self, t_ns: int, values: Sequence[float]) -> bytes:
         """Serialized message at ``t_ns`` with these ``n_values`` doubles."""
@@ -245,17 +253,22 @@ class StampedCodec:
         return self._struct.pack(_LE, t_ns // 1_000_000_000, t_ns % 1_000_000_000,
                                  self._mid, *values)
 
+    def encode_parts(self, t_ns: int, first: np.ndarray, second: np.ndarray) -> bytes:
+        """Serialized message at ``t_ns`` with the values of two float arrays, in order."""
+        t_ns = int(t_ns)
+        return self._struct.pack(_LE, t_ns // 1_000_000_000, t_ns % 1_000_000_000,
+                                 self._mid, *first.tolist(), *second.tolist())
+
     def decode(self, buf: bytes) -> tuple[int, tuple]:
         """(stamp [ns], the doubles), finite.
 
         Raises:
             ConversionError: malformed bytes or non-finite values.
         """
-        if (len(buf) == self._struct.size and buf[:4] == _LE
-                and buf[12:self._mid_end] == self._mid):
-            sec, nsec = struct.unpack_from('<iI', buf, 4)
-            vals = self._values.unpack_from(buf, self._values_at)
-            t_ns = sec * 1_000_000_000 + nsec
+        vals = self._struct.unpack(buf) if len(buf) == self._struct.size else None
+        if vals is not None and vals[0] == _LE and vals[3] == self._mid:
+            t_ns = vals[1] * 1_000_000_000 + vals[2]
+            vals = vals[4:]
         else:
             r = _Reader(buf, self.what)
             t_ns = r.time_ns()
@@ -273,15 +286,13 @@ ACCEL = StampedCodec(6, 'world', 'AccelStamped')
 
 def encode_pose(t_ns: int, position: np.ndarray, quat_xyzw: Sequence[float]) -> bytes:
     """Serialized PoseStamped (frame 'world'): a position and a unit quaternion (x, y, z, w)."""
-    return POSE.encode(t_ns, [*np.asarray(position, float).tolist(),
-                              *(float(x) for x in quat_xyzw)])
+    return POSE.encode_parts(t_ns, np.asarray(position, float), np.asarray(quat_xyzw, float))
 
 
 def encode_vectors(codec: StampedCodec, t_ns: int, linear: np.ndarray,
                    angular: np.ndarray) -> bytes:
     """Serialized TwistStamped / AccelStamped (frame 'world')."""
-    return codec.encode(t_ns, np.asarray(linear, float).tolist()
-                        + np.asarray(angular, float).tolist())
+    return codec.encode_parts(t_ns, np.asarray(linear, float), np.asarray(angular, float))
 
 
 def tool_state_bytes(t_ns: int, tool: ToolState) -> tuple[bytes, bytes, bytes]:
@@ -306,8 +317,8 @@ def tool_state_from_bytes(pose: bytes, twist: bytes, accel: bytes) -> ToolState:
         R = quat_to_matrix(p[3:])
     except TransformError as exc:
         raise ConversionError(f'pose orientation: {exc}') from exc
-    return ToolState(np.array(p[:3]), R, np.array(tw[:3]), np.array(tw[3:]),
-                     np.array(ac[:3]), np.array(ac[3:]))
+    v, w, a, alpha = np.array(tw + ac).reshape(4, 3)  # one array, four row views
+    return ToolState(np.array(p[:3]), R, v, w, a, alpha)
 
 
 def stamp_of(buf: bytes) -> int:
@@ -318,6 +329,17 @@ def stamp_of(buf: bytes) -> int:
     """
     r = _Reader(buf, 'message')
     return r.time_ns()
+
+
+# -- rosgraph_msgs/Clock ----------------------------------------------------------------
+
+_CLOCK = struct.Struct('<4siI')
+
+
+def encode_clock(t_ns: int) -> bytes:
+    """Serialized rosgraph_msgs/Clock at ``t_ns`` (``serialize_message(clock_msg(t_ns))``)."""
+    t_ns = int(t_ns)
+    return _CLOCK.pack(_LE, t_ns // 1_000_000_000, t_ns % 1_000_000_000)
 
 
 # -- std_msgs/Float64MultiArray (the per-step records) -------------------------------------

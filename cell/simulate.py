@@ -21,7 +21,7 @@ import numpy as np
 from rclpy.serialization import serialize_message
 from visualization_msgs.msg import MarkerArray
 
-from cell import cdr, conversions as conv, topics
+from cell import cdr, topics
 from cell.assembly import assemble, CellParts
 from cell.bag import BagWriter
 from cell.core.metrics import Metrics
@@ -84,24 +84,30 @@ def simulate(scenario: str | Path, *, out: Path, duration_s: float | None = None
     obstacles_by_id = {o.id: o for o in sc.obstacles}
 
     bag = BagWriter(out)
+    channel: dict[str, int] = {}  # topic -> bag channel id
     for spec in topics.CONTRACT:
         if spec.name in (topics.LEADER_CMD_TWIST, topics.FOLLOWER_EFFORT_FORWARD):
             continue
-        bag.add_topic('/' + spec.name, spec.type_name, qos_yaml=offered_qos_yaml(spec.qos))
-    bag.add_topic('/' + LEADER_REFERENCE, 'geometry_msgs/msg/PoseStamped',
-                  qos_yaml=offered_qos_yaml('stream'))
-
-    def w(topic: str, msg: Any, t_ns: int) -> None:
-        bag.write('/' + topic, serialize_message(msg), t_ns)
-
-    def wb(topic: str, raw: bytes, t_ns: int) -> None:
-        bag.write('/' + topic, raw, t_ns)
+        channel[spec.name] = bag.add_topic('/' + spec.name, spec.type_name,
+                                           qos_yaml=offered_qos_yaml(spec.qos))
+    channel[LEADER_REFERENCE] = bag.add_topic('/' + LEADER_REFERENCE,
+                                              'geometry_msgs/msg/PoseStamped',
+                                              qos_yaml=offered_qos_yaml('stream'))
+    c_clock, c_follower, c_camera, c_reference, c_command, c_record, c_clearance = (
+        channel[name] for name in (
+            topics.CLOCK, topics.FOLLOWER_JOINT_STATES, topics.CAMERA_OBSTACLES,
+            LEADER_REFERENCE, topics.FOLLOWER_EFFORT_COMMAND, topics.CONTROLLER_STATE,
+            topics.PLANT_CLEARANCE))
+    c_leader = tuple(channel[name] for name in (
+        topics.LEADER_JOINT_STATES, topics.LEADER_EE_POSE, topics.LEADER_EE_TWIST,
+        topics.LEADER_EE_ACCEL))
 
     plant, leader, camera, ctrl, monitor = (parts.plant, parts.leader, parts.camera,
                                             parts.controller, parts.monitor)
     from follower_controller.core.controller import ControllerInput
 
-    # the per-tick topics through the nodes' CDR codecs (bytes in, bytes out, as over DDS)
+    # the per-tick topics through the nodes' CDR codecs (bytes in, bytes out, as over DDS);
+    # each tick's messages go to the bag in one batch, in the order they are published
     js_codec = cdr.JointStateCodec(JOINTS)
     record_codec = cdr.ArrayCodec(layout_label(CONTROLLER_STATE_FIELDS),
                                   len(CONTROLLER_STATE_FIELDS))
@@ -110,29 +116,25 @@ def simulate(scenario: str | Path, *, out: Path, duration_s: float | None = None
     for k in range(n_steps + 1):
         t_ns = k * dt_ns
         t = t_ns * 1e-9
-        w(topics.CLOCK, conv.clock_msg(t_ns), t_ns)
         st = plant.state
         js = js_codec.encode(t_ns, st.q, st.v, st.effort_nm)
-        wb(topics.FOLLOWER_JOINT_STATES, js, t_ns)
+        tick = [(c_clock, cdr.encode_clock(t_ns), t_ns), (c_follower, js, t_ns)]
         # camera
         released = camera.tick(t)
         obs = None
         if released is not None:
             arr = MarkerArray()
             arr.markers = [observation_to_marker(obstacles_by_id[o.id], o) for o in released]
-            w(topics.CAMERA_OBSTACLES, arr, t_ns)
+            tick.append((c_camera, serialize_message(arr), t_ns))
             obs = markers_to_obstacles(arr)
         # leader
         ls = leader.step(t, dt)
         lj = js_codec.encode(t_ns, ls.q, ls.v, ls.effort_nm)
         tool_raw = cdr.tool_state_bytes(t_ns, ls.tool)
-        for topic, raw in zip((topics.LEADER_JOINT_STATES, topics.LEADER_EE_POSE,
-                               topics.LEADER_EE_TWIST, topics.LEADER_EE_ACCEL),
-                              (lj, *tool_raw)):
-            wb(topic, raw, t_ns)
+        tick.extend((c, raw, t_ns) for c, raw in zip(c_leader, (lj, *tool_raw)))
         if k % 10 == 0:
-            wb(LEADER_REFERENCE, cdr.encode_pose(t_ns, ls.reference.position,
-                                                 matrix_to_quat(ls.reference.rotation)), t_ns)
+            tick.append((c_reference, cdr.encode_pose(
+                t_ns, ls.reference.position, matrix_to_quat(ls.reference.rotation)), t_ns))
         # controller (inputs through their message encodings, as over DDS)
         fstate = js_codec.decode(js)
         lstate = js_codec.decode(lj)
@@ -140,15 +142,16 @@ def simulate(scenario: str | Path, *, out: Path, duration_s: float | None = None
             t, fstate.position, fstate.velocity, cdr.tool_state_from_bytes(*tool_raw),
             lstate.position, lstate.velocity, obs, fields))
         cmd = js_codec.encode(t_ns, fstate.position, fstate.velocity, out_c.tau)
-        solve_ns = int(out_c.status.solve_time_s * 1e9)
-        wb(topics.FOLLOWER_EFFORT_COMMAND, cmd, t_ns + solve_ns)
-        wb(topics.CONTROLLER_STATE, record_codec.encode(
-            controller_state_values(t, out_c.status)), t_ns + solve_ns)
+        t_cmd = t_ns + int(out_c.status.solve_time_s * 1e9)
+        tick.append((c_command, cmd, t_cmd))
+        tick.append((c_record, record_codec.encode(
+            controller_state_values(t, out_c.status)), t_cmd))
         # ground truth at state k, then integrate to k + 1
         rep = monitor.check(t, st.q, ls.q)
-        wb(topics.PLANT_CLEARANCE, clearance_codec.encode(
+        tick.append((c_clearance, clearance_codec.encode(
             [t, rep.min_distance_m, float(rep.collision),
-             *np.asarray(rep.distances_m, float).tolist()]), t_ns + solve_ns)
+             *np.asarray(rep.distances_m, float).tolist()]), t_cmd))
+        bag.write_batch(tick)
         if k < n_steps:
             plant.step(js_codec.decode(cmd, require=('effort',)).effort)
         if progress and k % 200 == 0:

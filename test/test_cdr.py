@@ -12,8 +12,8 @@ from std_msgs.msg import Float64MultiArray
 
 from cell import cdr
 from cell.conversions import (
-    accel_msg, array_msg, ConversionError, joint_state_arrays, joint_state_msg, pose_msg,
-    tool_state_from_msgs, twist_msg)
+    accel_msg, array_msg, clock_msg, ConversionError, joint_state_arrays, joint_state_msg,
+    pose_msg, tool_state_from_msgs, twist_msg)
 from cell.core.records import CONTROLLER_STATE_FIELDS, layout_label
 from cell.core.transforms import matrix_to_quat, rpy_to_matrix
 
@@ -44,6 +44,8 @@ def test_joint_state_bytes_equal_rclpy(t, p, v, e):
     codec = cdr.JointStateCodec(JOINTS)
     raw = codec.encode(t, np.array(p), v, e)
     _same_bytes(raw, joint_state_msg(t, JOINTS, p, v, e))
+    # three arrays (the per-tick fast path) and lists (the general path): the same bytes
+    assert codec.encode(t, np.array(p), np.array(v), np.array(e)) == raw
     ref = joint_state_arrays(deserialize_message(raw, JointState), JOINTS)
     got = codec.decode(raw)
     assert got.stamp_ns == ref.stamp_ns == t
@@ -130,6 +132,13 @@ def test_tool_state_rejects_bad_quaternion_and_other_frames():
     msg = pose_msg(3, np.array([1.0, 2.0, 3.0]), np.eye(3), frame_id='map_frame_long')
     stamp, vals = cdr.POSE.decode(serialize_message(msg))
     assert stamp == 3 and vals == (1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 1.0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(t=stamps)
+def test_clock_bytes_equal_rclpy(t):
+    """encode_clock is serialize_message(clock_msg(t)), byte for byte (no padding)."""
+    assert cdr.encode_clock(t) == serialize_message(clock_msg(t))
 
 
 @settings(max_examples=40, deadline=None)
