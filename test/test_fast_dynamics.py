@@ -13,7 +13,8 @@ from cell.core import obstacles as ob
 from cell.core.cell_config import load_cell_config
 from cell.core.dynamics import DynamicsConfig, RigidBodyDynamics
 from cell.core.robot import load_robot
-from leader_sim.core.paths import paths_from_config, Sinusoids
+from leader_sim.core.paths import _cross, _exp_so3, paths_from_config, RotationChain
+from leader_sim.core.paths import ScalarSines, Sinusoids
 from plant_sim.core.world import World
 
 
@@ -178,3 +179,55 @@ def test_path_kernels_match_numpy():
     assert np.array_equal(out, np.array([dp * d1, w * d1, ddp * (d1 * d1) + dp * d2,
                                          dw * (d1 * d1) + w * d2]))
     assert math.isfinite(float(out.sum()))
+
+
+def _reference_chain(factors, tau):
+    """RotationChain.__call__ before the kernels: numpy and Python scalars throughout."""
+    F = None
+    w = np.zeros(3)
+    dw = np.zeros(3)
+    for f in factors:
+        if isinstance(f, np.ndarray):
+            F = f.copy() if F is None else F @ f
+            continue
+        axis, theta = f
+        th, dth, ddth = theta(tau)
+        if F is None:
+            F = np.eye(3)
+        u = F @ axis
+        dw = dw + _cross(w, u) * dth + u * ddth
+        w = w + u * dth
+        F = F @ _exp_so3(axis, th)
+    return (np.eye(3) if F is None else F), w, dw
+
+
+def _random_chain(rng):
+    factors = []
+    for _ in range(int(rng.integers(0, 6))):
+        if rng.random() < 0.3:
+            factors.append(_exp_so3(_unit(rng), float(rng.uniform(-3.0, 3.0))))
+        else:
+            k = int(rng.integers(1, 4))
+            factors.append((_unit(rng), ScalarSines(
+                rng.normal(0.0, 0.5, k), rng.normal(0.0, 2.0, k), rng.uniform(0.0, 6.3, k),
+                float(rng.normal()))))
+    return tuple(factors)
+
+
+def _unit(rng):
+    a = rng.normal(size=3)
+    return a / np.linalg.norm(a)
+
+
+def test_rotation_chain_kernels_equal_the_numpy_chain_bitwise():
+    """chain_angles + chain_rates with numpy's products: the very numbers of the old chain."""
+    rng = np.random.default_rng(8)
+    chains = [_random_chain(rng) for _ in range(200)]
+    chains.append(paths_from_config({'type': 'smooth_random'})._orientation.factors)
+    chains.append(paths_from_config({'type': 'sweep', 'wobble': [
+        {'axis': [0, 1, 0], 'amplitude_rad': 0.2, 'period_s': 3.0}]})._orientation.factors)
+    for factors in chains:
+        chain = RotationChain(factors)
+        for tau in rng.uniform(-5.0, 40.0, 5):
+            for a, b in zip(chain(float(tau)), _reference_chain(factors, float(tau))):
+                assert np.array_equal(a, b)

@@ -14,11 +14,20 @@ glue into one call each; the physics stays in the callers' modules and is unchan
   every moving obstacle of a World at t in one call (`motion_states`).
 * The leader's task-space control law (leader_sim/core/leader.py module docstring): the
   DLS solve y = (J Jᵀ + λ I)⁻¹ (U − J̇q̇) by a Cholesky factorisation and τ = M q̈ + h.
+* The leader paths' profiles (leader_sim.core.paths): sums of sinusoids, the warped-time
+  derivatives, and the scalar parts of the orientation chain R = C_0 Exp(a_1 θ_1) C_1 ...:
+  the angles and Exp factors (`chain_angles`) and the world angular velocity and
+  acceleration (`chain_rates`). The chain's 3x3 products stay numpy's (BLAS, whose fused
+  multiply-adds a compiled loop would not reproduce bit for bit).
 
 Parameter layout of the dynamics kernels, one (8, n) float array P:
 rows 0 −b, 1 τ_c, 2 q_min, 3 q_max, 4 k_stop, 5 c_stop, 6 effort limit,
 7 [1/v_s, coulomb on, saturate on, 0 ...]. One step writes its results into a fresh (7, n)
 array (rows τ_m, τ_f, τ_s, q, q̇, q, q̇): cheaper than returning arrays from a kernel.
+
+Chain table of `chain_angles`, one row per axis-angle factor: column 0 the angle offset, 1
+the number m of sine terms, 2-4 the unit axis, then m triples (amplitude, ω, phase) from
+column CHAIN_TERMS (θ = offset + Σ A sin(ω τ + φ), paths.ScalarSines).
 
 Motion table of `motion_states`, one row of MOTION_COLS floats per moving obstacle: column 0
 the kind (MOTION_LINEAR ...), columns 1-9 the constant rotation R0 (row major), then the
@@ -39,6 +48,8 @@ MOTION_CABLE_SWING = 3.0
 MOTION_FALLING = 4.0
 # Columns of one motion row.
 MOTION_COLS = 28
+# First sine-term column of the rotation-chain table.
+CHAIN_TERMS = 5
 # Columns of one state row of `motion_states`: p (3), R (9, row major), v, ω, a, α (3 each),
 # then the 4x4 pose (16, row major).
 STATE_COLS = 40
@@ -483,4 +494,58 @@ def warp_derivatives(dp, ddp, w, dw, d1, d2):  # pragma: no cover (compiled)
         out[1, i] = w[i] * d1
         out[2, i] = ddp[i] * d11 + dp[i] * d2
         out[3, i] = dw[i] * d11 + w[i] * d2
+    return out
+
+
+@numba.njit(cache=True)
+def chain_angles(table, tau):  # pragma: no cover (compiled)
+    """Rows (θ, θ', θ'', Exp(a θ) row major) of the axis-angle factors of a rotation chain.
+
+    θ = offset + Σ A sin(ω τ + φ) and its derivatives in τ as paths.ScalarSines, Exp as
+    paths._exp_so3 (the same scalar arithmetic).
+    """
+    out = np.empty((table.shape[0], 12))
+    for j in range(table.shape[0]):
+        row = table[j]
+        th = row[0]
+        dth = 0.0
+        ddth = 0.0
+        for i in range(int(row[1])):
+            A = row[CHAIN_TERMS + 3 * i]
+            w = row[CHAIN_TERMS + 3 * i + 1]
+            x = w * tau + row[CHAIN_TERMS + 3 * i + 2]
+            s = math.sin(x)
+            c = math.cos(x)
+            th += A * s
+            dth += A * w * c
+            ddth -= A * w * w * s
+        o = out[j]
+        o[0] = th
+        o[1] = dth
+        o[2] = ddth
+        _axis_angle(row[2], row[3], row[4], th, o[3:])
+    return out
+
+
+@numba.njit(cache=True)
+def chain_rates(U, angles):  # pragma: no cover (compiled)
+    """Rows ω, ω' of a rotation chain from its world axes U (m, 3) and `chain_angles`.
+
+    ω' ← ω' + (ω × u_k) θ_k' + u_k θ_k'', then ω ← ω + u_k θ_k' (paths module docstring), in
+    the operation order of the numpy chain.
+    """
+    out = np.zeros((2, 3))
+    w = out[0]
+    dw = out[1]
+    c = np.empty(3)
+    for k in range(U.shape[0]):
+        u = U[k]
+        dth = angles[k, 1]
+        ddth = angles[k, 2]
+        c[0] = w[1] * u[2] - w[2] * u[1]
+        c[1] = w[2] * u[0] - w[0] * u[2]
+        c[2] = w[0] * u[1] - w[1] * u[0]
+        for i in range(3):
+            dw[i] = dw[i] + c[i] * dth + u[i] * ddth
+            w[i] = w[i] + u[i] * dth
     return out

@@ -156,7 +156,7 @@ class LeaderArm:
         q, v = self.dynamics.q, self.dynamics.v
         tau, ref, kin, _, _, n_p, n_o = self._control(t_s, q, v)
         res = self.dynamics.step(tau, dt)
-        acc = kin.J @ res.qdd + kin.dJdq
+        acc = kin.J.dot(res.qdd) + kin.dJdq  # (ndarray.dot: the BLAS call of @, less dispatch)
         tw = kin.twist
         tool = ToolState(kin.position.copy(), kin.rotation.copy(), tw[:3].copy(),
                          tw[3:].copy(), acc[:3], acc[3:])

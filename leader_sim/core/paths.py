@@ -200,9 +200,9 @@ class Arc(NamedTuple):
         phi, dphi, ddphi = self.angle(tau)
         rho, drho, ddrho = self.radial(tau)
         R = _exp_so3(self.axis, phi)
-        r = R @ (self.r0 + rho * self.u0)
-        rq1 = R @ (drho * self.u0)
-        rq2 = R @ (ddrho * self.u0)
+        r = R.dot(self.r0 + rho * self.u0)  # (ndarray.dot: the BLAS call of @, less dispatch)
+        rq1 = R.dot(drho * self.u0)
+        rq2 = R.dot(ddrho * self.u0)
         a = self.axis
         axr = _cross(a, r)
         dp = dphi * axr + rq1
@@ -211,33 +211,54 @@ class Arc(NamedTuple):
         return self.pivot + r, dp, ddp
 
 
-class RotationChain(NamedTuple):
+class RotationChain:
     """R(τ) = product of factors, each a constant (3x3) or an (axis, ScalarSines) pair.
 
     Axes of the axis-angle factors are in the frame built so far (the first factor's axis
-    is a world axis); see the module docstring for ω and α.
+    is a world axis); see the module docstring for ω and α. The angles, Exp factors, ω and
+    α are compiled kernels over a table packed at construction
+    (fast_dynamics.chain_angles, chain_rates); the 3x3 products stay numpy's BLAS calls
+    (ndarray.dot: the cblas call of @ on contiguous arrays, at half its dispatch cost).
+
+    Args:
+        factors: the factors, in product order.
     """
 
-    factors: tuple
+    def __init__(self, factors: tuple) -> None:
+        self.factors = tuple(factors)
+        turns = [f for f in self.factors if not isinstance(f, np.ndarray)]
+        terms = max((len(theta.amplitudes) for _axis, theta in turns), default=0)
+        self._table = np.zeros((len(turns), fd.CHAIN_TERMS + 3 * terms))
+        for row, (axis, theta) in zip(self._table, turns):
+            k = len(theta.amplitudes)
+            row[:fd.CHAIN_TERMS] = (theta.offset, k, *axis)
+            row[fd.CHAIN_TERMS:fd.CHAIN_TERMS + 3 * k] = np.column_stack(
+                (theta.amplitudes, theta.omegas, theta.phases)).reshape(-1)
+        self._axes = np.array([axis for axis, _theta in turns], dtype=float).reshape(-1, 3)
+        self._constant: np.ndarray | None = None
+        R = self(0.0)[0]  # (compiles or loads the kernels now)
+        if not turns:
+            self._constant = R  # a chain of constants is one constant
 
     def __call__(self, tau: float) -> Triple:
         """(R, w, w'): rotation, world angular velocity and its derivative per unit τ."""
+        if self._constant is not None:
+            return self._constant.copy(), np.zeros(3), np.zeros(3)
+        angles = fd.chain_angles(self._table, float(tau))
+        exps = angles[:, 3:].reshape(-1, 3, 3)  # Exp(a_k θ_k)
+        U = np.empty_like(self._axes)  # world axes u_k = F_{k-1} a_k
         F = None  # the identity, not multiplied out
-        w = np.zeros(3)
-        dw = np.zeros(3)
+        k = 0
         for f in self.factors:
             if isinstance(f, np.ndarray):
-                F = f.copy() if F is None else F @ f
+                F = f.copy() if F is None else F.dot(f)
                 continue
-            axis, theta = f
-            th, dth, ddth = theta(tau)
-            if F is None:
-                F = _EYE3
-            u = F @ axis
-            dw = dw + _cross(w, u) * dth + u * ddth
-            w = w + u * dth
-            F = F @ _exp_so3(axis, th)
-        return (_EYE3.copy() if F is None else F), w, dw
+            G = _EYE3 if F is None else F
+            G.dot(f[0], out=U[k])
+            F = G.dot(exps[k])
+            k += 1
+        rates = fd.chain_rates(U, angles)
+        return (_EYE3.copy() if F is None else F), rates[0], rates[1]
 
 
 # -- the path ------------------------------------------------------------------------------

@@ -134,8 +134,8 @@ class FollowerPlant:
             tau = np.asarray(tau_nm, dtype=float)
         except (TypeError, ValueError):
             return False
-        # tau @ tau is inf/nan iff an entry is (or |tau| > 1e154 N m: not a torque either)
-        return tau.shape == (self.robot.nq,) and math.isfinite(float(tau @ tau))
+        # tau·tau is inf/nan iff an entry is (or |tau| > 1e154 N m: not a torque either)
+        return tau.shape == (self.robot.nq,) and math.isfinite(float(tau.dot(tau)))
 
     def hold_torque(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Gravity compensation plus damping, τ = g(q) − k M(q) q̇ [N m]."""

@@ -92,10 +92,12 @@ class World:
             if self._moving_k:
                 rows = fd.motion_states(self._table, t_s)
                 obstacles = self.obstacles
-                for k, r in zip(self._moving_k, rows):
-                    s = ObstacleState(r[0:3], r[3:12].reshape(3, 3), r[12:15], r[15:18],
-                                      r[18:21], r[21:24])
-                    out[k] = WorldObstacle(obstacles[k], s, r[24:40].reshape(4, 4))
+                # one view per column block, iterated: row views without per-row slicing
+                blocks = (rows[:, 0:3], rows[:, 3:12].reshape(-1, 3, 3), rows[:, 12:15],
+                          rows[:, 15:18], rows[:, 18:21], rows[:, 21:24],
+                          rows[:, 24:40].reshape(-1, 4, 4))
+                for k, p, R, v, w, a, alpha, T in zip(self._moving_k, *blocks):
+                    out[k] = WorldObstacle(obstacles[k], ObstacleState(p, R, v, w, a, alpha), T)
             self._states = out  # type: ignore[assignment]
             self._t = t_s
         return self._states
