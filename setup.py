@@ -58,8 +58,9 @@ def _extensions() -> list[Extension]:
         include_dirs=[pybind11.get_include(), *inc],
         library_dirs=lib, runtime_library_dirs=lib, libraries=['coal'],
         define_macros=[tuple(d.split('=', 1)) if '=' in d else (d, None) for d in defs],
-        # no -march=native: Eigen's alignment must match the prebuilt libcoal
-        extra_compile_args=['-std=c++17', '-O2', '-fvisibility=hidden'],
+        # no -march=native: Eigen's alignment must match the prebuilt libcoal; NDEBUG: no
+        # Eigen bounds asserts in the hot loop (4 us of 37 per tick when they were on)
+        extra_compile_args=['-std=c++17', '-O2', '-DNDEBUG', '-fvisibility=hidden'],
         language='c++')]
 
 

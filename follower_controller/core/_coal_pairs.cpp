@@ -239,31 +239,31 @@ class PairSet {
     const int err = tick(a, b, r, ob, rho, use_rho);
     if (err) return py::int_(err);
     const py::ssize_t n = static_cast<py::ssize_t>(n_seg_) * n_obs_;
-    py::array_t<double> dist(n), vel({n, py::ssize_t(3)});
-    py::array_t<double> pr({n, py::ssize_t(3)}), po({n, py::ssize_t(3)}), nrm({n, py::ssize_t(3)});
-    py::array_t<bool> ev(n), conv(n), pen(n);
-    double* pd = dist.mutable_data();
-    double* pp = pr.mutable_data();
-    double* pq = po.mutable_data();
-    double* pn = nrm.mutable_data();
-    double* pv = vel.mutable_data();
-    bool* pe = ev.mutable_data();
-    bool* pc = conv.mutable_data();
-    bool* px = pen.mutable_data();
-    double row[kCols];
-    const Out o{row, 1, kCols};
+    // one row block and one flag block; the fields are column views of them
+    py::array_t<double> rows({n, py::ssize_t(kCols)});
+    py::array_t<bool> flags({n, py::ssize_t(3)});
+    const Out o{rows.mutable_data(), n, kCols};
+    bool* f = flags.mutable_data();
     for (py::ssize_t i = 0; i < n; ++i) {
       const Row& x = reduced_[i];
-      write(o, 0, x, ob, use_twist, static_cast<int>(i % n_obs_));
-      pd[i] = row[0];
-      std::copy(row + 1, row + 4, pp + 3 * i);
-      std::copy(row + 4, row + 7, pq + 3 * i);
-      std::copy(row + 7, row + 10, pn + 3 * i);
-      std::copy(row + 10, row + 13, pv + 3 * i);
-      pe[i] = pc[i] = x.evaluated;  // exact results: converged where evaluated
-      px[i] = x.pen;
+      write(o, static_cast<int>(i), x, ob, use_twist, static_cast<int>(i % n_obs_));
+      f[3 * i] = f[3 * i + 1] = x.evaluated;  // exact results: converged where evaluated
+      f[3 * i + 2] = x.pen;
     }
-    return result_type(dist, pr, po, nrm, seg_index, obs_index, conv, ev, pen, vel);
+    const py::ssize_t rs = kCols * sizeof(double);
+    auto col = [&](int c, int width) {
+      double* p0 = o.p + c;
+      if (width == 1) return py::array(py::dtype::of<double>(), {n}, {rs}, p0, rows);
+      return py::array(py::dtype::of<double>(), {n, py::ssize_t(width)},
+                       {rs, py::ssize_t(sizeof(double))}, p0, rows);
+    };
+    auto flag = [&](int c) {
+      return py::array(py::dtype::of<bool>(), {n}, {py::ssize_t(3)}, f + c, flags);
+    };
+    py::tuple fields = py::make_tuple(col(0, 1), col(1, 3), col(4, 3), col(7, 3), seg_index,
+                                      obs_index, flag(0), flag(1), flag(2), col(10, 3));
+    static py::object tuple_new = py::module_::import("builtins").attr("tuple").attr("__new__");
+    return tuple_new(result_type, fields);
   }
 
   // Only the rows with d <= range, compacted into out (>= K, 13) and index (>= K, 2)
