@@ -659,7 +659,7 @@ def _recorder_lost(log_text: str) -> int | None:
 def run(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = None,
         record: Path | None = None, domain_id: int | None = None, rate_hz: float | None = None,
         plots: bool = True, report: bool = True, timeout_s: float | None = None,
-        quiet: bool = False, rt_priority: int = 50) -> tuple[int, dict[str, Any]]:
+        quiet: bool = False, rt_priority: int = 0) -> tuple[int, dict[str, Any]]:
     """Run the graph for a scenario (module docstring); (exit code, run summary).
 
     ``rt_priority`` (1-99; 0: off; realtime mode only): the plant and the controller run
@@ -847,10 +847,12 @@ def add_run_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument('--rate-hz', type=float, default=None,
                    help='realtime tick rate [Hz], a divisor of the plant rate (default: the '
                    'plant rate, 1 kHz)')
-    p.add_argument('--rt-priority', type=int, default=50, metavar='P',
+    p.add_argument('--rt-priority', type=int, default=0, metavar='P',
                    help='realtime mode: run the plant and the controller SCHED_FIFO at '
                    'priority P (1-99; needs CAP_SYS_NICE or an rtprio limit, else they say '
-                   'so and run at normal priority; 0: off; default 50)')
+                   'so and run at normal priority); default 0: normal priority. 50 makes '
+                   '250 Hz on time on two cores; at 1 kHz, where the loop alone fills them, '
+                   'it starves the other nodes')
     p.add_argument('--timeout', type=float, default=None, help='wall-clock limit [s]')
     p.add_argument('--no-plots', action='store_true')
     p.add_argument('--summary-json', default=None, metavar='FILE',
