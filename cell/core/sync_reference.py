@@ -56,12 +56,21 @@ def tool_state_rows(ts: ToolState) -> np.ndarray:
     return out
 
 
+_BAD_SHAPE = -1.0  # `_compose_kernel`'s error for inputs of the wrong shape
+
+
 @numba.njit(float64(_V, _M, _V, _V, _V, _V, _M, _M), cache=True, error_model='numpy')
 def _compose_kernel(p, R, v, w, a, al, offset, out):  # pragma: no cover (compiled)
     """`compose_offset` into `out` (8, 3); returns the orthonormality error of R.
 
-    The error is Σ_{i ≤ j} |(RᵀR - I)_ij|, or inf when any input entry is not finite.
+    The error is Σ_{i ≤ j} |(RᵀR - I)_ij|, or inf when any input entry is not finite;
+    _BAD_SHAPE when a vector is not (3,), R not (3, 3) or the offset not (4, 4) (checked
+    here: the same checks in Python cost more than the whole kernel).
     """
+    if (p.shape[0] != 3 or v.shape[0] != 3 or w.shape[0] != 3 or a.shape[0] != 3
+            or al.shape[0] != 3 or R.shape[0] != 3 or R.shape[1] != 3 or out.shape[0] != 8
+            or out.shape[1] != 3 or offset.shape[0] != 4 or offset.shape[1] != 4):
+        return _BAD_SHAPE
     o0, o1, o2 = offset[0, 3], offset[1, 3], offset[2, 3]
     r0 = R[0, 0] * o0 + R[0, 1] * o1 + R[0, 2] * o2
     r1 = R[1, 0] * o0 + R[1, 1] * o1 + R[1, 2] * o2
@@ -113,19 +122,20 @@ def compose_offset_rows(leader: ToolState, offset: np.ndarray) -> tuple[np.ndarr
     Raises:
         ValueError: a vector is not (3,), the rotation not (3, 3) or the offset not (4, 4).
     """
-    p, R = leader.position, leader.rotation
-    v, w = leader.linear_velocity, leader.angular_velocity
-    a, al = leader.linear_acceleration, leader.angular_acceleration
-    if (p.shape != (3,) or v.shape != (3,) or w.shape != (3,) or a.shape != (3,)
-            or al.shape != (3,) or R.shape != (3, 3) or offset.shape != (4, 4)):
-        raise ValueError('a tool state needs (3,) vectors and a (3, 3) rotation, the offset '
-                         'a (4, 4) transform')
+    p, R, v, w, a, al = leader
     out = np.empty((8, 3))
     try:
         err = _compose_kernel(p, R, v, w, a, al, offset, out)
-    except TypeError:  # not float64 arrays: convert once
-        err = _compose_kernel(_f64(p), _f64(R), _f64(v), _f64(w), _f64(a), _f64(al),
-                              _f64(offset), out)
+    except TypeError:  # not float64 arrays of the right dimensions: convert once
+        p, R, v, w, a, al, off = (_f64(x) for x in (p, R, v, w, a, al, offset))
+        if (p.ndim != 1 or v.ndim != 1 or w.ndim != 1 or a.ndim != 1 or al.ndim != 1
+                or R.ndim != 2 or off.ndim != 2):
+            err = _BAD_SHAPE
+        else:
+            err = _compose_kernel(p, R, v, w, a, al, off, out)
+    if err == _BAD_SHAPE:
+        raise ValueError('a tool state needs (3,) vectors and a (3, 3) rotation, the offset '
+                         'a (4, 4) transform')
     return out, err
 
 

@@ -176,13 +176,16 @@ class _ObstacleFields(NamedTuple):
     group: np.ndarray            # (N,) the contact group: the obstacle id
 
 
+_F64 = np.dtype(np.float64)  # the dtype object float64 arrays carry (identity test)
+
+
 def _all_finite(x: np.ndarray) -> bool:
     """All entries of a float vector finite (a sum of Python floats: cheaper than numpy)."""
     return math.isfinite(sum(x.tolist()))
 
 
 def _finite_vec(name: str, x: Any, n: int) -> np.ndarray:
-    if type(x) is not np.ndarray or x.dtype != np.float64:
+    if type(x) is not np.ndarray or x.dtype is not _F64:
         x = np.asarray(x, dtype=float) if x is not None else np.zeros(0)
     if x.shape != (n,) or not _all_finite(x):
         raise ControllerInputError(name, x, f'must be {n} finite numbers')
@@ -630,7 +633,7 @@ class FollowerController:
         lq = inp.leader_q
         if lq is None or not self.config.leader_avoidance or self._lcaps is None:
             return None
-        if type(lq) is not np.ndarray or lq.dtype != np.float64:
+        if type(lq) is not np.ndarray or lq.dtype is not _F64:
             lq = np.asarray(lq, dtype=float)
         return lq if lq.shape == (self.leader.nq,) and _all_finite(lq) else None
 
