@@ -4,7 +4,8 @@ A 6-segment arm (KR16-like link capsules) against 10 mixed obstacles (half-space
 boxes, ellipsoids, cylinders, a superellipsoid) that move every tick. The six variants
 (two backends; all pairs, the broad phase of ``update``, and the sparse ``near`` the
 controller calls, which returns only the pairs within range; the estimator runs in the
-compiled kernel of ``sd_kernel``) are timed side by side on the
+compiled kernel of ``sd_kernel``, coal in the C++ batch ``_coal_pairs``) are timed side by
+side on the
 same inputs, interleaved tick by tick so that they see the same machine load. Prints median
 and p99 per tick and the error of the estimator against coal.
 
