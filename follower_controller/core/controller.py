@@ -177,6 +177,7 @@ class _ObstacleFields(NamedTuple):
 
 
 _F64 = np.dtype(np.float64)  # the dtype object float64 arrays carry (identity test)
+_new_tuple = tuple.__new__
 
 
 def _all_finite(x: np.ndarray) -> bool:
@@ -746,12 +747,13 @@ class FollowerController:
             torque(J, A_inv, s, des, sync, T_ee, data.M, data.nle, q, v, _NO_EXTRA, _EYE3,
                    self._lim, self._prm, False, out)
         e_norm, ep_norm, ori_err, sat_t, fallback = out[OUT_FLAGS:].tolist()
-        status = ControllerStatus(
+        # tuple.__new__: the NamedTuples' own __new__ is Python code (twice the cost)
+        status = _new_tuple(ControllerStatus, (
             des[0], des[1:4], out[OUT_FLAGS - 3:OUT_FLAGS], e_norm, ori_err, ep_norm,
             min_clear, len(normals), normals, sat_c or sat_t != 0.0,
             time.perf_counter() - t_start, float(s[TS_DET]), self._holding, ramping,
-            fallback != 0.0)
-        return ControllerOutput(out[:nv], status)
+            fallback != 0.0))
+        return _new_tuple(ControllerOutput, (out[:nv], status))
 
     def _avoiding_step(self, inp: ControllerInput, t: float, q: np.ndarray, v: np.ndarray,
                        T_ee: np.ndarray, J: np.ndarray, Jdot: np.ndarray, des: np.ndarray,
