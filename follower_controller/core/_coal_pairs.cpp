@@ -4,14 +4,15 @@
 // once per tick: the segments, the packed obstacle poses and twists, and the ranges go in;
 // the per-pair clearances, witness points, normals and point velocities come out in numpy
 // buffers. Reading coal's results back through its Python bindings one attribute at a time
-// cost ~8 us per pair; here it costs nothing (see bench/bench_distance.py).
+// cost ~8 us per pair; here the whole tick of 60 pairs costs ~25 us (bench_distance.py).
 //
 // Conventions (the same as the numpy reference in distance.py, which the tests compare):
 // - capsule s: axis a_s -> b_s (coal capsule: local z, centred), radius r_s;
 // - part k of obstacle part_obs[k]: world pose = obstacle pose @ local pose;
 // - half-spaces (n = part z, through the part origin) in closed form, always evaluated;
 // - bounded parts: skipped when the bounding-sphere lower bound exceeds the obstacle's
-//   range (then the row reports that bound), else coal's signed distance (GJK/EPA);
+//   range (then the row reports that bound), else the exact signed distance: in closed
+//   form for spheres and for boxes the axis misses, coal's GJK/EPA for the rest;
 // - rows (segment-major, s * N + o) are reduced over the parts of each obstacle (min);
 // - the witness on the robot is on the segment axis: the segment point closest to coal's
 //   obstacle witness p2 (the capsule's nearest point lies on the line from it to p2), or,
@@ -205,33 +206,10 @@ class PairSet {
     request_.gjk_initial_guess = coal::GJKInitialGuess::CachedGuess;
   }
 
-  int n_parts() const { return static_cast<int>(parts_.size()); }
-
-  // Every (segment, obstacle) row into out (S * N, 13) and flags (S * N, 3); returns an
-  // error code (0: fine; then nothing was written).
-  int update(py::array a, py::array b, py::array r, py::array obuf, bool use_twist,
-             py::array rho, bool use_rho, py::array out, py::array flags) {
-    const In ob = view<const double>(obuf, 2, false, "obuf");
-    const int err = tick(a, b, r, ob, rho, use_rho);
-    if (err) return err;
-    const int n_rows = n_seg_ * n_obs_;
-    const Out o = view<double>(out, 2, true, "out");
-    const View<bool> f = view<bool>(flags, 2, true, "flags");
-    if (o.n0 != n_rows || o.n1 != kCols || f.n0 != n_rows || f.n1 != 3)
-      throw std::invalid_argument("PairSet.update: output buffers of the wrong shape");
-    for (int row = 0; row < n_rows; ++row) {
-      const Row& x = reduced_[row];
-      write(o, row, x, ob, use_twist, row % n_obs_);
-      f(row, 0) = x.evaluated;
-      f(row, 1) = x.evaluated;
-      f(row, 2) = x.pen;
-    }
-    return 0;
-  }
-
-  // `update` into fresh arrays, returned as result_type(distance, point_robot,
-  // point_obstacle, normal, seg_index, obs_index, converged, evaluated, penetrating,
-  // point_obstacle_velocity) (distance.PairDistances); an int error code on bad inputs.
+  // Every (segment, obstacle) row in fresh arrays, returned as result_type(distance,
+  // point_robot, point_obstacle, normal, seg_index, obs_index, converged, evaluated,
+  // penetrating, point_obstacle_velocity) (distance.PairDistances); an int error code on
+  // bad inputs.
   py::object update_result(py::array a, py::array b, py::array r, py::array obuf,
                            bool use_twist, py::array rho, bool use_rho, py::object result_type,
                            py::object seg_index, py::object obs_index) {
@@ -555,7 +533,8 @@ class PairSet {
   // Capsule s <-> bounded part k with coal (distance.CoalDistance._exact_rows).
   Row exact(int s, int k, const Vec& pa, const Vec& dv, double inv_l2, double rs) {
     // GJK (EPA when they overlap) on the shape types themselves: coal's templates,
-    // compiled here, without the dispatch and result bookkeeping of coal::distance
+    // compiled here, without the dispatch and result bookkeeping of coal::distance (spheres
+    // never come here: `sphere`)
     const coal::GJKSolver& solver = *solvers_[s * parts_.size() + k];
     const coal::Capsule& cap = capsules_[s];
     const coal::Transform3s& tc = capsule_tf_[s];
@@ -564,10 +543,6 @@ class PairSet {
     coal::Vec3s q1, q2, nc;
     double d;
     switch (parts_[k].kind) {
-      case kSphere:
-        d = solver.shapeDistance(cap, tc, static_cast<const coal::Sphere&>(g), tp, true, q1,
-                                 q2, nc);
-        break;
       case kBox:
         d = solver.shapeDistance(cap, tc, static_cast<const coal::Box&>(g), tp, true, q1, q2,
                                  nc);
@@ -698,10 +673,6 @@ PYBIND11_MODULE(_coal_pairs, m) {
                     py::array_t<int64_t, py::array::c_style>, Array, Array, py::list, int>(),
            py::arg("kinds"), py::arg("params"), py::arg("local_poses"), py::arg("part_obs"),
            py::arg("centre"), py::arg("radius"), py::arg("meshes"), py::arg("n_obs"))
-      .def_property_readonly("n_parts", &PairSet::n_parts)
-      .def("update", &PairSet::update, py::arg("a"), py::arg("b"), py::arg("r"),
-           py::arg("obuf"), py::arg("use_twist"), py::arg("rho"), py::arg("use_rho"),
-           py::arg("out").noconvert(), py::arg("flags").noconvert())
       .def("update_result", &PairSet::update_result)
       .def("near", &PairSet::near, py::arg("a"), py::arg("b"), py::arg("r"), py::arg("obuf"),
            py::arg("use_twist"), py::arg("rho"), py::arg("use_rho"),

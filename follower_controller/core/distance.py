@@ -1135,21 +1135,22 @@ class _PackedBackend:
             (packed layout or None without obstacles, a, b, r, range per obstacle).
         """
         kl = self._kl
-        if kl is not None and _pack_obstacles is not None and type(obstacles) is list:
+        in_cxx = _pack_obstacles is not None and type(obstacles) is list
+        packed = -1
+        if kl is not None and in_cxx:
             # the obstacle set of the last tick: pack (C++ checks the ids and shapes)
             packed = _pack_obstacles(obstacles, kl.obuf, kl.key)
             if packed >= 0:
                 same, a, b, r = self._kernel_layout(seg_a, seg_b, radius, kl.key)
-                if same is kl:
-                    kl.use_twist = velocities and packed == 1
-                    return kl, a, b, r, kl.ranges(rho)
-        kl, a, b, r = self._kernel_layout(seg_a, seg_b, radius,
-                                          list(map(_GET_ID_SHAPE, obstacles)), obstacles)
-        if kl is None:
-            return None, a, b, r, None
-        packed = -1
-        if _pack_obstacles is not None and type(obstacles) is list:
-            packed = _pack_obstacles(obstacles, kl.obuf)
+                if same is not kl:  # another segment count: packed into the old layout
+                    packed = -1
+        if packed < 0:
+            kl, a, b, r = self._kernel_layout(seg_a, seg_b, radius,
+                                              list(map(_GET_ID_SHAPE, obstacles)), obstacles)
+            if kl is None:
+                return None, a, b, r, None
+            if in_cxx:
+                packed = _pack_obstacles(obstacles, kl.obuf)
         if packed >= 0:  # every pose and velocity was a float64 array: packed in C++
             kl.use_twist = velocities and packed == 1
             return kl, a, b, r, kl.ranges(rho)
