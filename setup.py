@@ -2,6 +2,7 @@
 
 from glob import glob
 import os
+import re
 import shlex
 import subprocess
 import sysconfig
@@ -31,8 +32,9 @@ def _coal_flags() -> tuple[list[str], list[str], list[str]]:
     if os.path.isfile(os.path.join(prefix, 'include', 'coal', 'distance.h')):
         inc = [os.path.join(prefix, 'include'), os.path.join(prefix, 'include', 'eigen3')]
         # the compile definitions coal's CMake config exports to its users
-        defs = ['COAL_HAS_OCTOMAP', 'COAL_HAVE_OCTOMAP', 'OCTOMAP_MAJOR_VERSION=1',
-                'OCTOMAP_MINOR_VERSION=10', 'OCTOMAP_PATCH_VERSION=0']
+        with open(os.path.join(prefix, 'lib', 'cmake', 'coal', 'coalTargets.cmake')) as f:
+            found = re.search(r'INTERFACE_COMPILE_DEFINITIONS "([^"]*)"', f.read())
+        defs = found.group(1).split(';') if found else []
         return inc, [os.path.join(prefix, 'lib')], defs
     try:
         cflags = subprocess.run(['pkg-config', '--cflags', 'coal'], check=True,
