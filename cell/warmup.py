@@ -26,8 +26,8 @@ def warm(scenarios: Sequence[str] | None = None, *, ticks: int = 5) -> float:
     names = list(scenarios) if scenarios is not None else list_scenarios()
     with tempfile.TemporaryDirectory(prefix='cell-warmup-') as tmp:
         runs = [(name, None) for name in names]
-        if names:  # both distance backends (the scenarios pick one each)
-            runs += [(names[0], {'distance_backend': b}) for b in ('coal', 'steepest_descent')]
+        if names:  # the scenarios use the default backend (steepest descent); also coal
+            runs.append((names[0], {'distance_backend': 'coal'}))
         for i, (name, overrides) in enumerate(runs):
             simulate(name, out=Path(tmp) / str(i), duration_s=ticks * 1e-3,
                      overrides=overrides, report=False, plots=False, quiet=True)

@@ -142,7 +142,6 @@ class ObstacleCameraNode(Node):
         self.ticks = 0
         self.published = 0
         self.errors = 0
-        self._last_arr: MarkerArray | None = None
         # lockstep ticks, one ahead, not past lookahead_until_s (the run's end) [s]
         self._ticks = LockstepTicks(
             self, self._gate, self._lockstep_tick, self._pub.publish,
@@ -169,8 +168,7 @@ class ObstacleCameraNode(Node):
 
     def _lockstep_tick(self, t_ns: int) -> MarkerArray:
         """Camera tick at t_ns, its array published (`LockstepTicks`); the array."""
-        self._tick(t_ns * 1e-9, t_ns, 0)
-        return self._last_arr  # type: ignore[return-value]
+        return self._tick(t_ns * 1e-9, t_ns, 0)  # type: ignore[return-value]
 
     # -- realtime -------------------------------------------------------------------------
 
@@ -195,12 +193,13 @@ class ObstacleCameraNode(Node):
     # -- both -----------------------------------------------------------------------------
 
     def _tick(self, t_s: float, tick_ns: int, epoch_ns: int,
-              publish_empty: bool = True) -> None:
+              publish_empty: bool = True) -> MarkerArray | None:
+        """Publish the tick's array (or, realtime, one per released frame); the one array."""
         self.ticks += 1
         try:
             released = self.camera.tick(t_s)
             if released is None and not publish_empty:
-                return  # realtime: nothing captured this tick, nothing to build
+                return None  # realtime: nothing captured this tick, nothing to build
             arr = frame_markers(released, self._by_id, tick_ns, self._encode, epoch_ns)
         except (ValueError, KeyError) as exc:
             self.errors += 1
@@ -210,7 +209,7 @@ class ObstacleCameraNode(Node):
             released = None
             arr = MarkerArray(markers=[tick_marker(tick_ns)])
         if released is None and not publish_empty:
-            return
+            return None
         if not publish_empty and released and len({o.stamp_s for o in released}) > 1:
             # realtime, a late tick released several frames: one array per frame (a frame
             # holds each obstacle id once)
@@ -219,10 +218,10 @@ class ObstacleCameraNode(Node):
                 self._pub.publish(frame_markers(frame, self._by_id, tick_ns, self._encode,
                                                 epoch_ns))
                 self.published += 1
-            return
+            return None
         self._pub.publish(arr)
-        self._last_arr = arr
         self.published += 1
+        return arr
 
     def poll(self) -> None:
         """Open the start gate when the tick of clock 0 is waiting for it."""

@@ -13,7 +13,8 @@ from cell.core import obstacles as ob
 from cell.core.cell_config import load_cell_config
 from cell.core.dynamics import DynamicsConfig, RigidBodyDynamics
 from cell.core.robot import load_robot
-from leader_sim.core.paths import _cross, _exp_so3, paths_from_config, RotationChain
+from cell.core.transforms import cross3
+from leader_sim.core.paths import _exp_so3, paths_from_config, RotationChain
 from leader_sim.core.paths import ScalarSines, Sinusoids
 from plant_sim.core.world import World
 
@@ -195,7 +196,7 @@ def _reference_chain(factors, tau):
         if F is None:
             F = np.eye(3)
         u = F @ axis
-        dw = dw + _cross(w, u) * dth + u * ddth
+        dw = dw + cross3(w, u) * dth + u * ddth
         w = w + u * dth
         F = F @ _exp_so3(axis, th)
     return (np.eye(3) if F is None else F), w, dw

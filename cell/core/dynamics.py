@@ -341,15 +341,6 @@ class RigidBodyDynamics:
                 if f > 0.0:
                     tau[i] += f
 
-    def acceleration(self, q: np.ndarray, v: np.ndarray, tau_motor: np.ndarray) -> np.ndarray:
-        """Joint acceleration [rad/s^2] (ABA) under motor torque + friction + stops."""
-        return self._acc(q, v, tau_motor).copy()
-
-    def _acc(self, q: np.ndarray, v: np.ndarray, tau_motor: np.ndarray) -> np.ndarray:
-        tau = tau_motor + self.friction_torque(v)
-        self._add_stop(q, v, tau)
-        return pin.aba(self._model, self._data, q, v, tau)
-
     # -- integration -------------------------------------------------------------------------
 
     def step(self, tau_nm: np.ndarray, dt_s: float) -> DynamicsStep:

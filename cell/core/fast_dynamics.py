@@ -29,7 +29,8 @@ Chain table of `chain_angles`, one row per axis-angle factor: column 0 the angle
 the number m of sine terms, 2-4 the unit axis, then m triples (amplitude, ω, phase) from
 column CHAIN_TERMS (θ = offset + Σ A sin(ω τ + φ), paths.ScalarSines).
 
-Motion table of `motion_states`, one row of MOTION_COLS floats per moving obstacle: column 0
+Motion table of `motion_states`, one row of `obstacles.MOTION_COLS` floats per moving
+obstacle: column 0
 the kind (MOTION_LINEAR ...), columns 1-9 the constant rotation R0 (row major), then the
 kind's parameters (see `motion_row` in cell.core.obstacles).
 """
@@ -41,13 +42,9 @@ import math
 import numba
 import numpy as np
 
-# Kinds of the motion table (column 0).
-MOTION_LINEAR = 1.0
-MOTION_CIRCULAR = 2.0
-MOTION_CABLE_SWING = 3.0
-MOTION_FALLING = 4.0
-# Columns of one motion row.
-MOTION_COLS = 28
+# the motion table's kinds (column 0), as `motion_row` writes them
+from cell.core.obstacles import MOTION_CABLE_SWING, MOTION_CIRCULAR, MOTION_LINEAR
+
 # First sine-term column of the rotation-chain table.
 CHAIN_TERMS = 5
 # Columns of one state row of `motion_states`: p (3), R (9, row major), v, ω, a, α (3 each),
@@ -83,7 +80,11 @@ def _stop_i(P, i, x, vi):  # pragma: no cover (compiled)
 
 @numba.njit(cache=True)
 def _torque(q, v, tau_m, P, out):  # pragma: no cover (compiled)
-    """Write τ_m + τ_f(v) + τ_s(q, v) into out (operation order of RigidBodyDynamics._acc)."""
+    """Write τ_m + τ_f(v) + τ_s(q, v) into out.
+
+    The operation order of ``tau_m + RigidBodyDynamics.friction_torque(v)``, then its
+    ``_add_stop``.
+    """
     coulomb = P[7, 1] > 0.0
     inv_vs = P[7, 0]
     for i in range(q.shape[0]):

@@ -848,8 +848,10 @@ class Falling:
 
 Motion = Union[Static, Linear, Circular, CableSwing, Falling]
 MOTION_TYPES = (Static, Linear, Circular, CableSwing, Falling)
-# Length of a `motion_row` (cell.core.fast_dynamics.MOTION_COLS).
-MOTION_ROW_LENGTH = 28
+# The compiled motion table (cell.core.fast_dynamics.motion_states): the kinds of column 0
+# and the length of a `motion_row`.
+MOTION_LINEAR, MOTION_CIRCULAR, MOTION_CABLE_SWING, MOTION_FALLING = 1.0, 2.0, 3.0, 4.0
+MOTION_COLS = 28
 
 
 def motion_row(motion: Motion) -> list[float] | None:
@@ -867,25 +869,25 @@ def motion_row(motion: Motion) -> list[float] | None:
     if isinstance(motion, Linear):
         row += [1.0 * x for x in motion.start_m + motion.velocity_mps]
         row += [motion.period_s or 0.0]
-        row[0] = 1.0
+        row[0] = MOTION_LINEAR
     elif isinstance(motion, Circular):
         e1, e2 = _plane_basis_f(motion.normal)
         row += [*motion.centre_m, *e1, *e2, *motion.normal, motion.radius_m,
                 motion.rate_radps, motion.phase_rad, float(motion.co_rotate)]
-        row[0] = 2.0
+        row[0] = MOTION_CIRCULAR
     elif isinstance(motion, CableSwing):
         d = motion.swing_direction
         row += [*motion.pivot_m, motion.cable_length_m, motion.amplitude_rad,
                 float(motion.omega_radps), d[0], d[1],  # type: ignore[arg-type]
                 motion.spin_rate_radps, motion.phase_rad]
-        row[0] = 3.0
+        row[0] = MOTION_CABLE_SWING
     elif isinstance(motion, Falling):
         row += [*motion.start_m, *motion.velocity_mps, motion.gravity_mps2,
                 motion.period_s or 0.0]
-        row[0] = 4.0
+        row[0] = MOTION_FALLING
     else:
         raise ObstacleSpecError('motion', 'must be a motion', motion)
-    return [float(x) for x in row] + [0.0] * (MOTION_ROW_LENGTH - len(row))
+    return [float(x) for x in row] + [0.0] * (MOTION_COLS - len(row))
 
 
 FIELDS = ('distance', 'ttc')

@@ -109,11 +109,11 @@ class LeaderArm:
         self.steps = 0
         self.saturated_steps = 0
         n = robot.nq
-        self._kp = np.array([cfg.kp_pos_1_s2] * 3 + [cfg.kp_rot_1_s2] * 3)
-        self._kd = np.array([cfg.kd_pos_1_s] * 3 + [cfg.kd_rot_1_s] * 3)
+        kp = np.array([cfg.kp_pos_1_s2] * 3 + [cfg.kp_rot_1_s2] * 3)
+        kd = np.array([cfg.kd_pos_1_s] * 3 + [cfg.kd_rot_1_s] * 3)
         self._zeros = np.zeros(n)
         # Gains of the compiled control law (cell.core.fast_dynamics.leader_control).
-        self._gains = np.concatenate((self._kp, self._kd, [
+        self._gains = np.concatenate((kp, kd, [
             cfg.accel_feedforward, cfg.max_accel_m_s2, cfg.max_angular_accel_rad_s2,
             cfg.dls_damping, cfg.joint_damping_1_s, float(bool(cfg.friction_compensation)),
             0.0]))

@@ -43,8 +43,7 @@ import numpy as np
 
 from cell.core import fast_dynamics as fd
 from cell.core.sync_reference import ToolState
-from cell.core.transforms import pose as make_pose
-from cell.core.transforms import rpy_to_matrix
+from cell.core.transforms import cross3, pose as make_pose, rpy_to_matrix
 from leader_sim.core.config import TeleopConfig
 from leader_sim.core.errors import LeaderSimError, PathError
 
@@ -58,13 +57,6 @@ DEFAULT_CENTRE_M = (1.1, 0.0, 1.1)
 _Z3 = np.zeros(3)
 _EYE3 = np.eye(3)
 Triple = tuple[np.ndarray, np.ndarray, np.ndarray]
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross product a × b of two 3-vectors (np.cross: ~50 µs per call here; this: ~1.5)."""
-    a0, a1, a2 = a.tolist()
-    b0, b1, b2 = b.tolist()
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
 def _exp_so3(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -204,10 +196,10 @@ class Arc(NamedTuple):
         rq1 = R.dot(drho * self.u0)
         rq2 = R.dot(ddrho * self.u0)
         a = self.axis
-        axr = _cross(a, r)
+        axr = cross3(a, r)
         dp = dphi * axr + rq1
-        ddp = (ddphi * axr + dphi * dphi * _cross(a, axr)
-               + 2.0 * dphi * _cross(a, rq1) + rq2)
+        ddp = (ddphi * axr + dphi * dphi * cross3(a, axr)
+               + 2.0 * dphi * cross3(a, rq1) + rq2)
         return self.pivot + r, dp, ddp
 
 

@@ -128,7 +128,7 @@ class ClearanceMonitor:
                     f'leader/{name}', jid + off, pl, coal.Capsule(r, length)))))
         # Obstacles: one geometry object per convex part, on the universe joint.
         # moving parts: (obstacle index, geometry id, part pose in the obstacle or None = I)
-        self._obstacle_parts: list[tuple[int, int, np.ndarray | None]] = []
+        moving_parts: list[tuple[int, int, np.ndarray | None]] = []
         obstacle_geoms: list[tuple[str, int, int]] = []  # (pair label, obstacle id, gid)
         states = world.states(0.0)
         for k, w in enumerate(states):
@@ -147,7 +147,7 @@ class ClearanceMonitor:
                 obstacle_geoms.append((label, o.id, gid))
                 if world.moving[k]:
                     pp = np.asarray(part.pose, dtype=float)
-                    self._obstacle_parts.append(
+                    moving_parts.append(
                         (k, gid, None if np.array_equal(pp, np.eye(4)) else pp))
         names, kinds, obst_ids = [], [], []
         for fname, fg in f_ids:
@@ -176,7 +176,7 @@ class ClearanceMonitor:
         self.pair_obstacle_ids = np.array(obst_ids, dtype=int)
         self._results = list(self.geom_data.distanceResults)  # cached proxies
         objs = gm.geometryObjects  # cached proxies of the moving obstacles' geometry objects
-        self._moving_objs = [(k, objs[gid], pp) for k, gid, pp in self._obstacle_parts]
+        self._moving_objs = [(k, objs[gid], pp) for k, gid, pp in moving_parts]
         self._q = np.zeros(self.model.nq)
         self.checks = 0
 

@@ -85,8 +85,7 @@ class FollowerPlant:
                                 f'{self.dynamics.max_stable_dt_s():.2e} s of the friction and '
                                 f'limit-stop settings')
         self._gdata = robot.model.createData()
-        self._vlim = robot.limits.velocity
-        self._vlim_l = self._vlim.tolist()
+        self._vlim_l = robot.limits.velocity.tolist()
         n = robot.nq
         self.t0_s = float(t0_s)
         self.steps = 0

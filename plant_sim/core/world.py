@@ -19,7 +19,8 @@ from typing import Any, NamedTuple, Sequence
 import numpy as np
 
 from cell.core import fast_dynamics as fd
-from cell.core.obstacles import motion_row, Obstacle, ObstacleSpecError, ObstacleState
+from cell.core.obstacles import (
+    MOTION_COLS, motion_row, Obstacle, ObstacleSpecError, ObstacleState)
 from cell.core.obstacles import obstacles_from_config, Static
 from plant_sim.core.errors import WorldError
 
@@ -63,7 +64,7 @@ class World:
             None if m else _frozen(o, o.state(0.0)) for o, m in zip(self.obstacles, self.moving)]
         self._moving_k = [k for k, m in enumerate(self.moving) if m]
         self._table = np.array([motion_row(self.obstacles[k].motion) for k in self._moving_k],
-                               dtype=float).reshape(-1, fd.MOTION_COLS)
+                               dtype=float).reshape(-1, MOTION_COLS)
         if self._moving_k:
             fd.motion_states(self._table, 0.0)  # compile (or load) the kernel now
 
