@@ -13,12 +13,13 @@ import pinocchio as pin
 import pytest
 
 from cell.core.sync_reference import compose_offset, compose_offset_rows, ToolState
+from cell.core.transforms import cross3
 from follower_controller.core import fast_kernels as fk
 from follower_controller.core import sync_law as sl
 from follower_controller.core.config import ControllerConfig
 from follower_controller.core.projection import (
     constrained_basis_rows, free_projector_rows, gamma_rows, ProjectorFilter)
-from follower_controller.core.repulsion import cross3, joint_limit_repulsion
+from follower_controller.core.repulsion import joint_limit_repulsion
 from follower_controller.core.sync_law import sat3
 
 RTOL = 1e-12

@@ -33,8 +33,8 @@ from cell.core.robot import RobotModel
 from cell.core.sync_reference import compose_offset_rows, tool_state_from_rows, ToolState
 from follower_controller.core.config import ControllerConfig
 from follower_controller.core.distance import (
-    _near_packed, capsule_placement, DistanceConfig, make_distance_backend, NEAR_COLS, NEAR_D,
-    NEAR_P_OBSTACLE, NEAR_P_ROBOT, NearPairs)
+    _near_empty, _near_packed, capsule_placement, DistanceConfig, make_distance_backend,
+    NEAR_COLS, NEAR_D, NEAR_P_OBSTACLE, NEAR_P_ROBOT, NearPairs)
 from follower_controller.core.errors import ControllerConfigError, ControllerInputError
 from follower_controller.core.fast_kernels import (
     capsule_axes, capsule_pairs, CHAIN_SIZE, chain_rows, CO_NB, CO_SAT, contact_parameters,
@@ -53,8 +53,6 @@ _EYE3 = np.eye(3)
 _NO_TWISTS = np.zeros((0, 6))
 _NO_INDEX = np.zeros((0, 2), dtype=np.int64)
 _NO_Q = np.zeros(0)   # leader_q of a tick without the leader (not read)
-_NO_NEAR = (np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)),
-            np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)))
 # Contact group keys besides obstacle ids (ids are >= 0).
 _LEADER = GROUP_LEADER
 _SELF = GROUP_SELF
@@ -206,7 +204,6 @@ class _Capsules:
         q0 = pin.neutral(model)
         pin.forwardKinematics(model, data, q0)
         seg = robot.segments(q0)
-        self.names = [c.name for c in robot.capsules]
         jids = []
         pab = np.ones((len(robot.capsules), 4, 2))
         for i, c in enumerate(robot.capsules):
@@ -225,7 +222,7 @@ class _Capsules:
                     support[i, model.joints[j].idx_v] = 1.0
         self.support = support
         self.count = len(jids)
-        self.model, self.nq = model, model.nq
+        self.model = model
         self._data = data   # for the Pinocchio fallback of `axes_at`
         self.chain = chain_rows(model)
         # the chain for `step_geometry` (empty, and not read, if `chain_rows` is None)
@@ -473,7 +470,8 @@ class FollowerController:
         self._last_desired: ToolState | None = None
         self._ramp: RampOffset | None = None
         self.tracker.reset()
-        self._backend = None
+        if self._backend is not None and self._backend is not self._distance_fn:
+            self._backend.reset()  # its warm starts; the backend and its binding stay
         self._pos_filter.reset()
         self._ori_filter.reset()
         self._last_near: np.ndarray = _NO_NEAR_ROWS
@@ -647,7 +645,8 @@ class FollowerController:
         """
         tracker = self.tracker
         oc = self._obs_cache
-        if oc is None or oc[0] is not tracker or oc[1] != tracker.version or oc[2] != fields:
+        if (oc is None or oc[0] is not tracker or oc[1] != tracker.version
+                or (oc[2] is not fields and oc[2] != fields)):
             ids = tracks.ids
             n = len(ids)
             if oc is not None and oc[0] is tracker and oc[2] == fields and oc[3] == ids:
@@ -682,7 +681,7 @@ class FollowerController:
         res = backend(seg_a, seg_b, radius, tracked)
         d = np.asarray(res.distance, float)
         if not d.size:
-            return NearPairs(*_NO_NEAR, math.inf)
+            return _near_empty(math.inf)
         obs = np.asarray(res.obs_index, dtype=np.int64)
         near = np.flatnonzero(d <= rng[obs])
         p_obs = np.asarray(res.point_obstacle, float)[near]

@@ -902,9 +902,6 @@ def ttc_ranges(tw, a, b, v_obs, rho0, reach_max, guard, ttc0, out):  # pragma: n
             out[i] = min(reach_max, max(guard, ttc0 * (v_rob + v_obs[i])))
 
 
-RANGE_PRM_SIZE = 4     # rho0, reach_max, guard, ttc0 of `ttc_ranges` (`range_parameters`)
-
-
 def range_parameters(cfg) -> np.ndarray:
     """The `ttc_ranges` constants of a ControllerConfig for `twists_ttc_ranges`."""
     return np.array([cfg.rho0_m, cfg.ttc_influence_m, cfg.ttc_guard_rho0_m, cfg.ttc0_s],
@@ -955,7 +952,7 @@ NEAR_D, NEAR_P, NEAR_N, NEAR_V = OUT_D, OUT_P_ROBOT, OUT_NORMAL, OUT_VELOCITY
 
 @numba.njit(int64(_M, int64[:, :], _I, _I, _M, _V, _I, _M, _M, _I), **_JIT)
 def obstacle_forces(near, index, ttc, gid, tw, fp, body, pts, frc, grp):  # pragma: no cover
-    """Repulsions of the obstacle pairs within range (`controller.FollowerController._pairs`).
+    """Repulsions of the obstacle pairs within range (the distance backend's near rows).
 
     Pair k: near[k] (NEAR_* columns: clearance, point on the axis, unit normal from the
     obstacle, velocity of the obstacle's surface point), index[k] (segment, obstacle).

@@ -57,13 +57,6 @@ def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.einsum('ijk,...j,...k->...i', _LEVI_CIVITA, a, b)
 
 
-def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross product of two 3-vectors on Python floats (~1 µs instead of np.cross)."""
-    a0, a1, a2 = a.tolist()
-    b0, b1, b2 = b.tolist()
-    return np.array((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0))
-
-
 # -- fields -----------------------------------------------------------------------------------
 
 

@@ -19,8 +19,8 @@ import numpy as np
 import pinocchio as pin
 
 from cell.core.observation import ObstacleObservation
+from cell.core.transforms import cross3
 from follower_controller.core.fast_kernels import extrapolate
-from follower_controller.core.repulsion import cross3
 
 
 class TrackedObstacle(NamedTuple):
