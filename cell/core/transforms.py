@@ -85,42 +85,47 @@ def quat_to_matrix(q_xyzw: np.ndarray, *, tol: float = 1e-3) -> np.ndarray:
         TransformError: the quaternion has NaN/inf or its norm is off 1 by more than `tol`
             (an unnormalised quaternion is a bug upstream; it is not silently fixed).
     """
-    q = np.asarray(q_xyzw, dtype=float)
-    if q.shape != (4,):
-        raise TransformError(f'quaternion must be 4 finite numbers, got {q_xyzw!r}')
-    x, y, z, w = q.tolist()  # (float math: a 4-vector is cheaper without numpy)
+    if type(q_xyzw) is tuple and len(q_xyzw) == 4:  # e.g. decoded doubles: no array needed
+        x, y, z, w = map(float, q_xyzw)
+    else:
+        q = np.asarray(q_xyzw, dtype=float)
+        if q.shape != (4,):
+            raise TransformError(f'quaternion must be 4 finite numbers, got {q_xyzw!r}')
+        x, y, z, w = q.tolist()  # (float math: a 4-vector is cheaper without numpy)
     n = math.sqrt(x * x + y * y + z * z + w * w)
     if not math.isfinite(n):
         raise TransformError(f'quaternion must be 4 finite numbers, got {q_xyzw!r}')
     if abs(n - 1.0) > tol:
         raise TransformError(f'quaternion is not normalised: |q| = {n:.6f}')
     x, y, z, w = x / n, y / n, z / n, w / n
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array((
+        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
+    )).reshape(3, 3)
 
 
 def matrix_to_quat(R: np.ndarray) -> np.ndarray:
     """Rotation matrix to a unit quaternion (x, y, z, w) with w >= 0 (Shepperd's method)."""
-    m = R
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = (
+        R.tolist() if type(R) is np.ndarray else np.asarray(R, dtype=float).tolist())
+    tr = m00 + m11 + m22  # (float math on a list: 9 numpy element reads cost more)
     if tr > 0.0:
         s = math.sqrt(tr + 1.0) * 2.0
-        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2.0
-        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
-    elif m[1, 1] > m[2, 2]:
-        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2.0
-        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+        x, y, z, w = (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s
+    elif m00 > m11 and m00 > m22:
+        s = math.sqrt(1.0 + m00 - m11 - m22) * 2.0
+        x, y, z, w = 0.25 * s, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s
+    elif m11 > m22:
+        s = math.sqrt(1.0 + m11 - m00 - m22) * 2.0
+        x, y, z, w = (m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s
     else:
-        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2.0
-        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
-    qa = np.array(q)
-    qa /= np.linalg.norm(qa)
-    return -qa if qa[3] < 0.0 else qa
+        s = math.sqrt(1.0 + m22 - m00 - m11) * 2.0
+        x, y, z, w = (m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if w < 0.0:
+        n = -n
+    return np.array((x / n, y / n, z / n, w / n))
 
 
 def matrix_to_rpy_thesis(R: np.ndarray) -> np.ndarray:
