@@ -2,7 +2,8 @@
 
 Run: ``.venv/bin/python bench/bench_cdr.py [--n 20000]``. Side by side in one run, interleaved,
 median and p99 per call [us]: what a node does per tick with the follower/leader joint
-states, the leader tool state (pose + twist + accel) and the controller's per-step record.
+states, the leader tool state (pose + twist + accel), the controller's per-step record, and
+a camera frame (MarkerArray: built and serialized by the camera, decoded by the controller).
 """
 
 from __future__ import annotations
@@ -19,12 +20,16 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'
 from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped  # noqa: E402
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
+from visualization_msgs.msg import MarkerArray  # noqa: E402
 
 from cell import cdr  # noqa: E402
 from cell.conversions import (  # noqa: E402
-    accel_msg, array_msg, joint_state_arrays, joint_state_msg, pose_msg, tool_state_from_msgs,
-    twist_msg)
+    accel_msg, array_msg, joint_state_arrays, joint_state_msg, markers_to_obstacles,
+    obstacles_from_records, observation_record, observation_to_marker, pose_msg,
+    tool_state_from_msgs, twist_msg)
+from cell.core.observation import ObstacleObservation  # noqa: E402
 from cell.core.records import CONTROLLER_STATE_FIELDS, layout_label  # noqa: E402
+from cell.core.scenario import load_scenario  # noqa: E402
 from cell.core.transforms import matrix_to_quat  # noqa: E402
 
 JOINTS = [f'joint_a{i}' for i in range(1, 7)]
@@ -44,7 +49,23 @@ def main() -> None:
     rec = cdr.ArrayCodec(layout_label(CONTROLLER_STATE_FIELDS), len(CONTROLLER_STATE_FIELDS))
     vals = np.arange(len(CONTROLLER_STATE_FIELDS), dtype=float)
     quat = matrix_to_quat(R)
+    # one camera frame of the 8-obstacle full-body scenario (its obstacles at their poses)
+    sc = load_scenario('spheres_full_body_elbow_up')
+    frame = [ObstacleObservation(o.id, o.shape, np.eye(4), 1.25) for o in sc.obstacles]
+    by_id = {o.id: o for o in sc.obstacles}
+    cam = serialize_message(MarkerArray(
+        markers=[observation_to_marker(by_id[o.id], o) for o in frame]))
     cases = {
+        f'camera frame out, {len(frame)} obstacles (Markers + serialize)':
+            lambda: serialize_message(MarkerArray(
+                markers=[observation_to_marker(by_id[o.id], o) for o in frame])),
+        'camera frame out (observation_record + cdr.encode_marker_array)':
+            lambda: cdr.encode_marker_array([observation_record(by_id[o.id], o)
+                                             for o in frame]),
+        'camera frame in (deserialize + markers_to_obstacles)':
+            lambda: markers_to_obstacles(deserialize_message(cam, MarkerArray)),
+        'camera frame in (cdr.decode_marker_array + obstacles_from_records)':
+            lambda: obstacles_from_records(cdr.decode_marker_array(cam)),
         'JointState in (deserialize + joint_state_arrays)':
             lambda: joint_state_arrays(deserialize_message(js, JointState), JOINTS),
         'JointState in (cdr.JointStateCodec.decode)': lambda: codec.decode(js),

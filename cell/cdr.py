@@ -28,7 +28,7 @@ from typing import Sequence
 
 import numpy as np
 
-from cell.conversions import ConversionError, joint_state_arrays, JointArrays
+from cell.conversions import ConversionError, joint_state_arrays, JointArrays, MarkerFields
 from cell.core.sync_reference import ToolState
 from cell.core.transforms import matrix_to_quat, quat_to_matrix, TransformError
 
@@ -51,8 +51,8 @@ def _string(s: str, offset: int) -> bytes:
 class _Reader:
     """Sequential CDR reader with bounds checks (the general, any-layout path)."""
 
-    def __init__(self, buf: bytes, what: str) -> None:
-        if len(buf) < _HEAD + 8:
+    def __init__(self, buf: bytes, what: str, min_payload: int = 8) -> None:
+        if len(buf) < _HEAD + min_payload:
             raise ConversionError(f'{what}: {len(buf)} bytes is too short for a CDR message')
         enc = bytes(buf[:4])
         if enc == _LE:
@@ -295,9 +295,14 @@ def encode_vectors(codec: StampedCodec, t_ns: int, linear: np.ndarray,
     return codec.encode_parts(t_ns, np.asarray(linear, float), np.asarray(angular, float))
 
 
-def tool_state_bytes(t_ns: int, tool: ToolState) -> tuple[bytes, bytes, bytes]:
-    """The leader's ee_pose / ee_twist / ee_accel bytes of a ToolState (frame 'world')."""
-    return (encode_pose(t_ns, tool.position, matrix_to_quat(tool.rotation)),
+def tool_state_bytes(t_ns: int, tool: ToolState,
+                     quat_xyzw: np.ndarray | None = None) -> tuple[bytes, bytes, bytes]:
+    """The leader's ee_pose / ee_twist / ee_accel bytes of a ToolState (frame 'world').
+
+    ``quat_xyzw``: ``matrix_to_quat(tool.rotation)`` if the caller has it already.
+    """
+    quat = matrix_to_quat(tool.rotation) if quat_xyzw is None else quat_xyzw
+    return (encode_pose(t_ns, tool.position, quat),
             encode_vectors(TWIST, t_ns, tool.linear_velocity, tool.angular_velocity),
             encode_vectors(ACCEL, t_ns, tool.linear_acceleration, tool.angular_acceleration))
 
@@ -317,8 +322,21 @@ def tool_state_from_bytes(pose: bytes, twist: bytes, accel: bytes) -> ToolState:
         R = quat_to_matrix(p[3:])
     except TransformError as exc:
         raise ConversionError(f'pose orientation: {exc}') from exc
-    v, w, a, alpha = np.array(tw + ac).reshape(4, 3)  # one array, four row views
-    return ToolState(np.array(p[:3]), R, v, w, a, alpha)
+    pos, v, w, a, alpha = np.array(p[:3] + tw + ac).reshape(5, 3)  # one array, row views
+    return ToolState(pos, R, v, w, a, alpha)
+
+
+def tool_state_received(tool: ToolState, quat_xyzw: np.ndarray) -> ToolState:
+    """What :func:`tool_state_from_bytes` decodes from ``tool_state_bytes(t, tool, quat)``.
+
+    Without the bytes: CDR carries float64 exactly, so only the rotation changes on the
+    way, rebuilt from the quaternion sent (``quat_xyzw = matrix_to_quat(tool.rotation)``).
+    The vectors are ``tool``'s own arrays, not copies. (For ``cell simulate``, whose
+    controller sees the leader through its messages; test_cdr checks the equality.)
+    """
+    return ToolState(tool.position, quat_to_matrix(tuple(quat_xyzw.tolist())),
+                     tool.linear_velocity, tool.angular_velocity, tool.linear_acceleration,
+                     tool.angular_acceleration)
 
 
 def stamp_of(buf: bytes) -> int:
@@ -370,3 +388,230 @@ class ArrayCodec:
         if len(lst) != self.size:
             raise ConversionError(f'array has {len(lst)} values, expected {self.size}')
         return self._struct.pack(_LE, self._mid, self.size, *lst)
+
+
+# -- visualization_msgs/MarkerArray (the camera's obstacles) -------------------------------
+
+# Marker action / type constants (visualization_msgs/Marker)
+MARKER_ADD, MARKER_DELETE, MARKER_DELETEALL = 0, 2, 3
+
+
+_MARKER_LAYOUTS: dict[tuple[int, int, int, int], tuple[struct.Struct, int]] = {}
+
+
+def _marker_layout(off: int, n_frame: int, n_ns: int, n_text: int) -> tuple[struct.Struct, int]:
+    """The struct of one marker starting at ``off`` (its strings' byte lengths); its end.
+
+    Cached by (off mod 8, lengths): the layout only depends on those.
+    """
+    key = (off % 8, n_frame, n_ns, n_text)
+    hit = _MARKER_LAYOUTS.get(key)
+    if hit is not None:
+        return hit[0], off - key[0] + hit[1]
+    base = off - key[0]
+    pos = off
+    fmt = ['<']
+
+    def put(code: str, size: int, align: int) -> None:
+        nonlocal pos
+        p = _pad(pos, align)
+        if p:
+            fmt.append(f'{p}x')
+        fmt.append(code)
+        pos += p + size
+
+    def string(n: int) -> None:
+        put('I', 4, 4)
+        put(f'{n + 1}s', n + 1, 1)
+
+    put('iI', 8, 4)            # header.stamp
+    string(n_frame)            # header.frame_id
+    string(n_ns)               # ns
+    put('iii', 12, 4)          # id, type, action
+    put('7d', 56, 8)           # pose
+    put('3d', 24, 8)           # scale
+    put('4f', 16, 4)           # color
+    put('iI', 8, 4)            # lifetime
+    put('?', 1, 1)             # frame_locked
+    put('I', 4, 4)             # points (0)
+    put('I', 4, 4)             # colors (0)
+    string(0)                  # texture_resource
+    put('iI', 8, 4)            # texture.header.stamp
+    string(0)                  # texture.header.frame_id
+    string(0)                  # texture.format
+    put('I', 4, 4)             # texture.data (0)
+    put('I', 4, 4)             # uv_coordinates (0)
+    string(n_text)             # text
+    string(0)                  # mesh_resource
+    string(0)                  # mesh_file.filename
+    put('I', 4, 4)             # mesh_file.data (0)
+    put('?', 1, 1)             # mesh_use_embedded_materials
+    st = struct.Struct(''.join(fmt))
+    _MARKER_LAYOUTS[key] = (st, pos - base)
+    return st, pos
+
+
+def encode_marker_array(markers: Sequence[MarkerFields]) -> bytes:
+    """Serialized MarkerArray of these markers.
+
+    Deserializes (``rclpy.serialization.deserialize_message``) to the message with these
+    fields and every other field at its default (test_cdr.py), at a small fraction of the
+    cost of building Marker objects. Alignment padding is written as zeros.
+    """
+    pieces = [_LE, struct.pack('<I', len(markers))]
+    off = _HEAD + 4
+    for m in markers:
+        frame, ns, text = m.frame_id.encode(), m.ns.encode(), m.text.encode()
+        st, end = _marker_layout(off, len(frame), len(ns), len(text))
+        pieces.append(st.pack(
+            m.sec, m.nanosec, len(frame) + 1, frame, len(ns) + 1, ns, m.id, m.type, m.action,
+            *m.position, *m.orientation, *m.scale, *m.color, 0, 0, False, 0, 0,
+            1, b'', 0, 0, 1, b'', 1, b'', 0, 0, len(text) + 1, text, 1, b'', 1, b'', 0, False))
+        off = end
+    return b''.join(pieces)
+
+
+class _MarkerReader(_Reader):
+    """The MarkerArray parts of the general reader."""
+
+    def i32s(self, n: int) -> tuple:
+        return self._take(f'{n}i', 4 * n, 4)
+
+    def f32s(self, n: int) -> tuple:
+        return self._take(f'{n}f', 4 * n, 4)
+
+    def skip_seq(self, elem_size: int, align: int) -> None:
+        """Skip a sequence of fixed-size elements (count, then count elements)."""
+        n = self.u32()
+        if n:
+            self.pos += _pad(self.pos, align)
+            end = self.pos + n * elem_size
+            if end > len(self.buf):
+                raise ConversionError(f'{self.what}: sequence of {n} elements at byte '
+                                      f'{self.pos} exceeds the buffer')
+            self.pos = end
+
+    def flag(self) -> None:
+        self._take('?', 1, 1)
+
+
+def _layout(off: int, parts: Sequence[tuple[str, int, int]]) -> tuple[struct.Struct, int]:
+    """The struct of consecutive (code, size, alignment) items from payload ``off``; size."""
+    pos, fmt = off, ['<']
+    for code, size, align in parts:
+        p = _pad(pos, align)
+        if p:
+            fmt.append(f'{p}x')
+        fmt.append(code)
+        pos += p + size
+    return struct.Struct(''.join(fmt)), pos - off
+
+
+_EMPTY_STRING = (('I', 4, 4), ('1s', 1, 1))
+# From ``id`` to the length of ``text``, every sequence and string between them empty
+_MARKER_MID = (('iii', 12, 4), ('7d', 56, 8), ('3d', 24, 8), ('4f', 16, 4), ('iI', 8, 4),
+               ('?', 1, 1), ('I', 4, 4), ('I', 4, 4), *_EMPTY_STRING, ('iI', 8, 4),
+               *_EMPTY_STRING, *_EMPTY_STRING, ('I', 4, 4), ('I', 4, 4), ('I', 4, 4))
+# After ``text``: mesh_resource, mesh_file (empty), mesh_use_embedded_materials
+_MARKER_TAIL = (*_EMPTY_STRING, *_EMPTY_STRING, ('I', 4, 4), ('?', 1, 1))
+_MIDS = [_layout(_HEAD + k, _MARKER_MID) for k in range(8)]
+_TAILS = [_layout(_HEAD + k, _MARKER_TAIL) for k in range(8)]
+_U32 = struct.Struct('<I')
+_STAMP_FRAME = struct.Struct('<iII')
+
+
+def _fast_marker(buf: bytes, off: int) -> tuple[MarkerFields, int] | None:
+    """One marker at ``off`` if its optional parts are empty (what the cell sends); its end.
+
+    None when it is not that shape (the general parser reads it then).
+    """
+    a = off + _pad(off, 4)
+    sec, nanosec, n_frame = _STAMP_FRAME.unpack_from(buf, a)
+    q = a + 12 + n_frame
+    frame = buf[a + 12:q - 1]
+    q += _pad(q, 4)
+    if n_frame == 0 or q + 4 > len(buf):
+        return None
+    (n_ns,) = _U32.unpack_from(buf, q)
+    ns_at = q + 4
+    q = ns_at + n_ns
+    if n_ns == 0:
+        return None
+    st, size = _MIDS[(q - _HEAD) % 8]
+    if q + size > len(buf):
+        return None
+    v = st.unpack_from(buf, q)
+    # v: 0-2 id type action, 3-9 pose, 10-12 scale, 13-16 color, 17-18 lifetime, 19 locked,
+    # 20 points, 21 colors, 22-23 texture_resource, 24-25 texture stamp, 26-27 its frame,
+    # 28-29 format, 30 texture data, 31 uv coordinates, 32 text length
+    if (v[20] or v[21] or v[22] != 1 or v[26] != 1 or v[28] != 1 or v[30] or v[31]
+            or v[32] == 0):
+        return None
+    q += size
+    text_end = q + v[32]
+    st, size = _TAILS[(text_end - _HEAD) % 8]
+    if text_end + size > len(buf):
+        return None
+    t = st.unpack_from(buf, text_end)
+    if t[0] != 1 or t[2] != 1 or t[4]:
+        return None
+    try:
+        fields = MarkerFields(sec, nanosec, frame.decode(), buf[ns_at:ns_at + n_ns - 1].decode(),
+                              v[0], v[1], v[2], v[3:6], v[6:10], v[10:13], v[13:17],
+                              buf[q:text_end - 1].decode())
+    except UnicodeDecodeError:
+        return None
+    return fields, text_end + size
+
+
+def _general_marker(r: _MarkerReader) -> MarkerFields:
+    """One marker at the reader's position, any content (the optional parts skipped)."""
+    sec, nanosec = r.i32s(2)
+    frame = r.string()
+    ns = r.string()
+    mid, mtype, action = r.i32s(3)
+    pose = r.doubles(7)
+    scale = r.doubles(3)
+    color = r.f32s(4)
+    r.i32s(2)                 # lifetime
+    r.flag()                  # frame_locked
+    r.skip_seq(24, 8)         # points
+    r.skip_seq(16, 4)         # colors
+    r.string()                # texture_resource
+    r.i32s(2)                 # texture.header.stamp
+    r.string()                # texture.header.frame_id
+    r.string()                # texture.format
+    r.skip_seq(1, 1)          # texture.data
+    r.skip_seq(8, 4)          # uv_coordinates
+    text = r.string()
+    r.string()                # mesh_resource
+    r.string()                # mesh_file.filename
+    r.skip_seq(1, 1)          # mesh_file.data
+    r.flag()                  # mesh_use_embedded_materials
+    return MarkerFields(sec, nanosec & 0xFFFFFFFF, frame, ns, mid, mtype, action, pose[:3],
+                        pose[3:], scale, color, text)
+
+
+def decode_marker_array(buf: bytes) -> list[MarkerFields]:
+    """The markers of a serialized MarkerArray (any content; see :class:`MarkerFields`).
+
+    Markers shaped as the cell sends them (no points, colours, texture or mesh) are read
+    with precompiled layouts, any other through the general parser.
+
+    Raises:
+        ConversionError: malformed or truncated bytes, an unknown encapsulation.
+    """
+    r = _MarkerReader(buf, 'MarkerArray', 4)  # (an empty array is its count alone)
+    n = r.u32()
+    if n > len(buf):
+        raise ConversionError(f'MarkerArray: {n} markers exceed the buffer')
+    fast = r.e == '<'
+    out = []
+    for _ in range(n):
+        hit = _fast_marker(buf, r.pos) if fast and r.pos + 16 <= len(buf) else None
+        if hit is None:
+            out.append(_general_marker(r))
+        else:
+            out.append(hit[0])
+            r.pos = hit[1]
+    return out

@@ -51,6 +51,59 @@ def seconds_to_stamp(t_s: float) -> Time:
     return Time(sec=sec, nanosec=nanosec)
 
 
+class MarkerFields(NamedTuple):
+    """The fields of one visualization_msgs/Marker that the cell reads or writes.
+
+    Attributes:
+        sec, nanosec: ``header.stamp``.
+        frame_id: ``header.frame_id``.
+        ns, id, type, action: as in the message.
+        position: ``pose.position`` (x, y, z).
+        orientation: ``pose.orientation`` (x, y, z, w).
+        scale: (x, y, z).
+        color: (r, g, b, a) (float32 on the wire).
+        text: ``text``.
+
+    Encoded with every other field empty or zero (lifetime 0, no points, colours, texture,
+    mesh); decoded from any Marker, the other fields skipped (bounds-checked).
+    """
+
+    sec: int
+    nanosec: int
+    frame_id: str
+    ns: str
+    id: int
+    type: int
+    action: int
+    position: tuple
+    orientation: tuple
+    scale: tuple
+    color: tuple
+    text: str
+
+
+def marker_record(marker: Marker) -> MarkerFields:
+    """The :class:`MarkerFields` of a Marker message."""
+    h, p, q, sc, c = marker.header, marker.pose.position, marker.pose.orientation, \
+        marker.scale, marker.color
+    return MarkerFields(int(h.stamp.sec), int(h.stamp.nanosec), h.frame_id, marker.ns,
+                        int(marker.id), int(marker.type), int(marker.action), (p.x, p.y, p.z),
+                        (q.x, q.y, q.z, q.w), (sc.x, sc.y, sc.z), (c.r, c.g, c.b, c.a),
+                        marker.text)
+
+
+def observation_record(obstacle: Obstacle, obs: ObstacleObservation,
+                       frame_id: str = 'world') -> MarkerFields:
+    """:func:`observation_to_marker` as plain fields (for :func:`cell.cdr.encode_marker_array`)."""
+    state = ObstacleState(obs.pose[:3, 3], obs.pose[:3, :3], _Z3, _Z3, _Z3, _Z3)
+    fields = encode_marker_fields(obstacle, state)
+    stamp = seconds_to_stamp(float(obs.stamp_s))
+    return MarkerFields(stamp.sec, stamp.nanosec, frame_id, fields['ns'], int(fields['id']),
+                        int(fields['type']), Marker.ADD, tuple(fields['position']),
+                        tuple(fields['orientation']), tuple(fields['scale']),
+                        OBSTACLE_COLOR_RGBA, fields['text'])
+
+
 def obstacle_to_marker(obstacle: Obstacle, state: ObstacleState, stamp: Time | float,
                        frame_id: str = 'world') -> Marker:
     """Encode one obstacle at one state as a Marker (action ADD).
@@ -111,20 +164,6 @@ def obstacles_to_marker_array(obstacles: Sequence[Obstacle], states: Sequence[Ob
     return out
 
 
-def marker_fields(marker: Marker) -> dict[str, object]:
-    """The plain fields of a Marker (inverse of the copy in :func:`obstacle_to_marker`)."""
-    p, q, s = marker.pose.position, marker.pose.orientation, marker.scale
-    return {
-        'type': int(marker.type),
-        'ns': marker.ns,
-        'id': int(marker.id),
-        'position': (p.x, p.y, p.z),
-        'orientation': (q.x, q.y, q.z, q.w),
-        'scale': (s.x, s.y, s.z),
-        'text': marker.text,
-    }
-
-
 def markers_to_obstacles(msg: MarkerArray, frame_id: str | None = 'world'
                          ) -> list[ObstacleObservation]:
     """Decode a camera MarkerArray into obstacles.
@@ -144,27 +183,40 @@ def markers_to_obstacles(msg: MarkerArray, frame_id: str | None = 'world'
             ``text``, wrong frame, negative or duplicate id; the message names the marker,
             e.g. ``markers[3] (ns 'sphere/ball', id 7).scale[0] must be > 0, got -0.2``.
     """
+    return obstacles_from_records([marker_record(m) for m in msg.markers], frame_id)
+
+
+def obstacles_from_records(markers: Sequence[MarkerFields], frame_id: str | None = 'world'
+                           ) -> list[ObstacleObservation]:
+    """Decode camera markers given as :class:`MarkerFields` into obstacles.
+
+    :func:`markers_to_obstacles` for e.g. :func:`cell.cdr.decode_marker_array` of a
+    MarkerArray's bytes: the same rules, results and errors.
+    """
     out: list[ObstacleObservation] = []
     seen: dict[int, int] = {}
-    for i, marker in enumerate(msg.markers):
+    for i, marker in enumerate(markers):
         if marker.action in (Marker.DELETE, Marker.DELETEALL):
             continue
         path = f'markers[{i}] (ns {marker.ns!r}, id {marker.id})'
         if marker.action != Marker.ADD:
             raise ObstacleSpecError(f'{path}.action', 'must be ADD, DELETE or DELETEALL',
                                     marker.action)
-        if frame_id is not None and marker.header.frame_id != frame_id:
+        if frame_id is not None and marker.frame_id != frame_id:
             raise ObstacleSpecError(f'{path}.header.frame_id', f'must be {frame_id!r}',
-                                    marker.header.frame_id)
+                                    marker.frame_id)
         if marker.id < 0:
             raise ObstacleSpecError(f'{path}.id', 'must be >= 0', marker.id)
         if marker.id in seen:
             raise ObstacleSpecError(f'{path}.id', f'duplicates markers[{seen[marker.id]}]',
                                     marker.id)
         seen[marker.id] = i
-        shape, pose = decode_marker_fields(marker_fields(marker), path)
-        out.append(ObstacleObservation(int(marker.id), shape, pose,
-                                       stamp_to_seconds(marker.header.stamp)))
+        shape, pose = decode_marker_fields(
+            {'type': marker.type, 'ns': marker.ns, 'id': marker.id,
+             'position': marker.position, 'orientation': marker.orientation,
+             'scale': marker.scale, 'text': marker.text}, path)
+        out.append(ObstacleObservation(marker.id, shape, pose,
+                                       float(marker.sec) + 1e-9 * float(marker.nanosec)))
     return out
 
 

@@ -53,7 +53,7 @@ import time
 from typing import Any, NamedTuple, Sequence
 
 from cell import cdr, topics
-from cell.conversions import (ConversionError, diagnostic_msg, markers_to_obstacles, stamp_ns,
+from cell.conversions import (ConversionError, diagnostic_msg, obstacles_from_records,
                               time_msg)
 from cell.core.records import CONTROLLER_STATE_FIELDS, layout_label
 from cell.params import declare_config
@@ -227,7 +227,7 @@ class FollowerControllerNode(Node):
             raw=True)
         sub(AccelStamped, topics.LEADER_EE_ACCEL, lambda m: self._on_leader(m, 'accel'),
             raw=True)
-        sub(MarkerArray, topics.CAMERA_OBSTACLES, self._on_camera)
+        sub(MarkerArray, topics.CAMERA_OBSTACLES, self._on_camera, raw=True)
 
         # lockstep barrier
         self._states: deque[tuple[int, Any, float]] = deque()  # (stamp, arrays | None, recv)
@@ -395,15 +395,22 @@ class FollowerControllerNode(Node):
             return LeaderInput(tool, None, None)
         return LeaderInput(tool, js.position, js.velocity)
 
-    def _on_camera(self, msg: MarkerArray) -> None:
+    def _on_camera(self, raw: bytes) -> None:
         obs: list | None = None
         tick: int | None = None
-        if msg.markers and msg.markers[0].ns == TICK_NS:
-            tick = stamp_ns(msg.markers[0].header.stamp)
-        if any(m.action == Marker.ADD for m in msg.markers):
+        try:
+            markers = cdr.decode_marker_array(raw)
+        except ConversionError as exc:
+            self.rejected_camera += 1
+            if self._throttle('camera'):
+                self.get_logger().warning(f'rejected camera message: {exc}')
+            return
+        if markers and markers[0].ns == TICK_NS:
+            tick = markers[0].sec * 1_000_000_000 + markers[0].nanosec
+        if any(m.action == Marker.ADD for m in markers):
             self.camera_frames += 1
             try:
-                obs = markers_to_obstacles(msg) or None
+                obs = obstacles_from_records(markers) or None
             except ValueError as exc:
                 self.rejected_camera += 1
                 if self._throttle('camera'):
@@ -421,7 +428,7 @@ class FollowerControllerNode(Node):
                 self._drain()
             return
         if obs and self._epoch_ns is not None:
-            stamps = {m.id: stamp_ns(m.header.stamp) for m in msg.markers}
+            stamps = {m.id: m.sec * 1_000_000_000 + m.nanosec for m in markers}
             epoch = self._epoch_ns
             self._rt_obs.extend(o._replace(stamp_s=(stamps[o.id] - epoch) * 1e-9) for o in obs)
 

@@ -13,7 +13,7 @@ obstacle in the encoding of docs/obstacle_encoding.md (``cell.conversions``), ea
 with its capture time.
 
 Every MarkerArray starts with a *tick tag*: a ``DELETE`` marker in namespace ``camera_tick``
-(id 0) stamped with the tick time t_k (:func:`tick_marker`). Viewers ignore the deletion of a
+(id 0) stamped with the tick time t_k (:func:`tick_record`). Viewers ignore the deletion of a
 marker that does not exist, the obstacle decoder skips DELETE markers, and the controller pairs
 the message with its tick by that stamp -- exact, and immune to a lost or repeated message,
 which pairing by count is not.
@@ -42,7 +42,8 @@ import sys
 from typing import Any, Sequence
 
 from cell import topics
-from cell.conversions import diagnostic_msg, stamp_ns, time_msg
+from cell.cdr import encode_marker_array
+from cell.conversions import diagnostic_msg, MarkerFields, observation_record, stamp_ns
 from cell.params import declare_config
 from cell.qos import qos_for
 from cell.runner import (declare_diagnostics_period, declare_mode, declare_scenario,
@@ -58,50 +59,43 @@ NODE_NAME = 'obstacle_camera'
 TICK_NS = 'camera_tick'
 
 
-def _marker_encoder() -> Any:
-    """The observation encoder ``cell simulate`` uses (``cell.conversions``)."""
-    from cell.conversions import observation_to_marker
-
-    return observation_to_marker
-
-
-def tick_marker(t_ns: int, frame_id: str = 'world') -> Marker:
+def tick_record(t_ns: int, frame_id: str = 'world') -> MarkerFields:
     """The tick tag of a camera message: a DELETE marker (ns ``camera_tick``) stamped t_k.
 
     Deleting a marker that does not exist is a no-op for viewers, and the obstacle decoder
     skips DELETE markers; the controller reads the stamp to pair the message with its tick.
     """
-    m = Marker()
-    m.header.stamp = time_msg(t_ns)
-    m.header.frame_id = frame_id
-    m.ns = TICK_NS
-    m.id = 0
-    m.action = Marker.DELETE
-    m.pose.orientation.w = 1.0
-    return m
+    t_ns = int(t_ns)
+    return MarkerFields(t_ns // 1_000_000_000, t_ns % 1_000_000_000, frame_id, TICK_NS, 0,
+                        Marker.ARROW, Marker.DELETE, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0),
+                        (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0), '')
 
 
-def frame_markers(released: Sequence[Any] | None, obstacles_by_id: dict[int, Any],
-                  tick_ns: int, encode: Any | None = None, epoch_ns: int = 0) -> MarkerArray:
-    """The MarkerArray of one tick: the tick tag, then the observations released at it.
+def frame_bytes(released: Sequence[Any] | None, obstacles_by_id: dict[int, Any],
+                tick_ns: int, epoch_ns: int = 0) -> bytes:
+    """The serialized MarkerArray of one tick: the tick tag, then the observations released.
+
+    The markers are those of ``cell.conversions.observation_to_marker`` (what ``cell
+    simulate`` records), written by :func:`cell.cdr.encode_marker_array` without message
+    objects (~40x cheaper than building and serializing Markers).
 
     Args:
         released: ``CameraModel.tick`` output (observations stamped with capture time [s]).
         obstacles_by_id: the scenario's obstacles by id.
         tick_ns: stamp of the tick [ns] (lockstep: the clock; realtime: epoch + t).
-        encode: the marker encoder (default :func:`_marker_encoder`).
         epoch_ns: added to every capture stamp (realtime: the run's wall-clock epoch) [ns].
+
+    Raises:
+        KeyError: an observation of an unknown obstacle id; ValueError: it cannot be encoded.
     """
-    encode = encode or _marker_encoder()
-    arr = MarkerArray()
-    arr.markers = [tick_marker(tick_ns)]
-    if released:
-        markers = [encode(obstacles_by_id[o.id], o) for o in released]
+    records = [tick_record(tick_ns)]
+    for o in released or ():
+        rec = observation_record(obstacles_by_id[o.id], o)
         if epoch_ns:
-            for m, o in zip(markers, released):
-                m.header.stamp = time_msg(epoch_ns + int(round(o.stamp_s * 1e9)))
-        arr.markers += markers
-    return arr
+            t = epoch_ns + int(round(o.stamp_s * 1e9))
+            rec = rec._replace(sec=t // 1_000_000_000, nanosec=t % 1_000_000_000)
+        records.append(rec)
+    return encode_marker_array(records)
 
 
 class ObstacleCameraNode(Node):
@@ -133,7 +127,6 @@ class ObstacleCameraNode(Node):
         self.world = World(scenario.obstacles)
         self.camera = CameraModel(self.world, self.config)
         self._by_id = {o.id: o for o in scenario.obstacles}
-        self._encode = _marker_encoder()
         self._pub = self.create_publisher(MarkerArray, topics.CAMERA_OBSTACLES,
                                           qos_for(topics.CAMERA_OBSTACLES))
         self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
@@ -166,7 +159,7 @@ class ObstacleCameraNode(Node):
 
     # -- lockstep -------------------------------------------------------------------------
 
-    def _lockstep_tick(self, t_ns: int) -> MarkerArray:
+    def _lockstep_tick(self, t_ns: int) -> bytes:
         """Camera tick at t_ns, its array published (`LockstepTicks`); the array."""
         return self._tick(t_ns * 1e-9, t_ns, 0)  # type: ignore[return-value]
 
@@ -193,21 +186,21 @@ class ObstacleCameraNode(Node):
     # -- both -----------------------------------------------------------------------------
 
     def _tick(self, t_s: float, tick_ns: int, epoch_ns: int,
-              publish_empty: bool = True) -> MarkerArray | None:
+              publish_empty: bool = True) -> bytes | None:
         """Publish the tick's array (or, realtime, one per released frame); the one array."""
         self.ticks += 1
         try:
             released = self.camera.tick(t_s)
             if released is None and not publish_empty:
                 return None  # realtime: nothing captured this tick, nothing to build
-            arr = frame_markers(released, self._by_id, tick_ns, self._encode, epoch_ns)
+            arr = frame_bytes(released, self._by_id, tick_ns, epoch_ns)
         except (ValueError, KeyError) as exc:
             self.errors += 1
             if self._throttle('error'):
                 self.get_logger().error(f'camera frame at t = {t_s:.3f} s not published '
                                         f'as obstacles: {exc}')
             released = None
-            arr = MarkerArray(markers=[tick_marker(tick_ns)])
+            arr = encode_marker_array([tick_record(tick_ns)])
         if released is None and not publish_empty:
             return None
         if not publish_empty and released and len({o.stamp_s for o in released}) > 1:
@@ -215,8 +208,7 @@ class ObstacleCameraNode(Node):
             # holds each obstacle id once)
             for stamp in sorted({o.stamp_s for o in released}):
                 frame = [o for o in released if o.stamp_s == stamp]
-                self._pub.publish(frame_markers(frame, self._by_id, tick_ns, self._encode,
-                                                epoch_ns))
+                self._pub.publish(frame_bytes(frame, self._by_id, tick_ns, epoch_ns))
                 self.published += 1
             return None
         self._pub.publish(arr)

@@ -7,13 +7,19 @@ from hypothesis import given, settings, strategies as st
 import numpy as np
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message
+from geometry_msgs.msg import Point
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import ColorRGBA, Float64MultiArray
+from visualization_msgs.msg import Marker, MarkerArray
 
 from cell import cdr
 from cell.conversions import (
     accel_msg, array_msg, clock_msg, ConversionError, joint_state_arrays, joint_state_msg,
-    pose_msg, tool_state_from_msgs, twist_msg)
+    marker_record, markers_to_obstacles, obstacles_from_records, observation_record,
+    observation_to_marker, pose_msg, tool_state_from_msgs, twist_msg)
+from cell.core.observation import ObstacleObservation
+from cell.core.scenario import list_scenarios, load_scenario
+from cell.core.sync_reference import ToolState
 from cell.core.records import CONTROLLER_STATE_FIELDS, layout_label
 from cell.core.transforms import matrix_to_quat, rpy_to_matrix
 
@@ -121,6 +127,14 @@ def test_tool_state_bytes_equal_rclpy(t, p, rpy, v, a):
     for x, y in zip(got, ref):
         np.testing.assert_allclose(x, y, rtol=0.0, atol=1e-15)
     assert cdr.stamp_of(raw_p) == cdr.stamp_of(raw_a) == t
+    # what cell simulate hands its controller instead of decoding: the decoded state exactly
+    tool = ToolState(np.array(p), R, np.array(v[:3]), np.array(v[3:]), np.array(a[:3]),
+                     np.array(a[3:]))
+    quat = matrix_to_quat(R)
+    raws = cdr.tool_state_bytes(t, tool, quat)
+    assert raws == cdr.tool_state_bytes(t, tool) == (raw_p, raw_t, raw_a)
+    for x, y in zip(cdr.tool_state_received(tool, quat), got):
+        np.testing.assert_array_equal(x, y)
 
 
 def test_tool_state_rejects_bad_quaternion_and_other_frames():
@@ -153,3 +167,88 @@ def test_array_bytes_equal_rclpy(values):
     assert list(back.data) == values
     with pytest.raises(ConversionError):
         codec.encode(values[:-1])
+
+
+# -- MarkerArray ---------------------------------------------------------------------------
+
+text = st.text(st.characters(codec='utf-8', exclude_characters='\x00'), max_size=12)
+f64 = st.floats(-1e6, 1e6, allow_nan=False, width=64)
+f32 = st.floats(0.0, 1.0, width=32)
+
+
+@st.composite
+def markers(draw):
+    """Any Marker: strings of any length, with or without points, colours, texture, mesh."""
+    m = Marker()
+    m.header.stamp.sec = draw(st.integers(0, 2 ** 31 - 1))
+    m.header.stamp.nanosec = draw(st.integers(0, 10 ** 9 - 1))
+    m.header.frame_id, m.ns, m.text = draw(text), draw(text), draw(text)
+    m.id, m.type = draw(st.integers(-5, 10 ** 6)), draw(st.integers(0, 12))
+    m.action = draw(st.sampled_from([0, 2, 3]))
+    p, o = m.pose.position, m.pose.orientation
+    p.x, p.y, p.z, o.x, o.y, o.z, o.w = draw(st.tuples(*[f64] * 7))
+    m.scale.x, m.scale.y, m.scale.z = draw(st.tuples(*[f64] * 3))
+    m.color.r, m.color.g, m.color.b, m.color.a = draw(st.tuples(*[f32] * 4))
+    m.frame_locked = draw(st.booleans())
+    if draw(st.booleans()):  # the optional parts the general parser skips
+        m.points = [Point(x=draw(f64)) for _ in range(draw(st.integers(0, 3)))]
+        m.colors = [ColorRGBA(g=0.5) for _ in range(draw(st.integers(0, 2)))]
+        m.texture_resource, m.mesh_resource = draw(text), draw(text)
+        m.texture.format = draw(text)
+        m.texture.data = draw(st.binary(max_size=5))
+        m.mesh_file.filename = draw(text)
+        m.mesh_file.data = draw(st.binary(max_size=7))
+        m.mesh_use_embedded_materials = draw(st.booleans())
+    return m
+
+
+@settings(max_examples=150, deadline=None)
+@given(ms=st.lists(markers(), max_size=5))
+def test_marker_array_decode_equals_rclpy(ms):
+    """decode_marker_array of rclpy's bytes gives every marker's fields (fast or general)."""
+    raw = serialize_message(MarkerArray(markers=ms))
+    ref = [marker_record(m) for m in deserialize_message(raw, MarkerArray).markers]
+    assert cdr.decode_marker_array(raw) == ref
+    # ours: the same markers with their optional parts empty, read back by rclpy
+    ours = cdr.encode_marker_array(ref)
+    bare = MarkerArray(markers=[Marker(header=m.header, ns=m.ns, id=m.id, type=m.type,
+                                       action=m.action, pose=m.pose, scale=m.scale,
+                                       color=m.color, text=m.text) for m in ms])
+    _same_bytes(ours, bare)
+    assert cdr.decode_marker_array(ours) == ref
+
+
+def test_marker_array_truncated_or_foreign_bytes_raise():
+    """Truncation anywhere raises ConversionError (never IndexError or a struct.error)."""
+    m = Marker(ns='sphere/ball', text='{"e1": 1}')
+    m.header.frame_id = 'world'
+    raw = cdr.encode_marker_array([marker_record(m)] * 2)
+    for cut in range(len(raw)):
+        with pytest.raises(ConversionError):
+            cdr.decode_marker_array(raw[:cut])
+    with pytest.raises(ConversionError, match='encapsulation'):
+        cdr.decode_marker_array(b'\x07\x07\x00\x00' + raw[4:])
+
+
+@pytest.mark.parametrize('scenario', list_scenarios())
+def test_camera_records_equal_the_marker_path(scenario):
+    """Every scenario obstacle: observation_record is observation_to_marker's fields, its
+    bytes read back by rclpy are that marker, and both decode to the same observations."""
+    sc = load_scenario(scenario)
+    rng = np.random.default_rng(7)
+    obs = []
+    for o in sc.obstacles:
+        pose = np.eye(4)
+        pose[:3, 3] = rng.normal(size=3)
+        obs.append(ObstacleObservation(o.id, o.shape, pose, float(rng.uniform(0, 30))))
+    by_id = {o.id: o for o in sc.obstacles}
+    records = [observation_record(by_id[o.id], o) for o in obs]
+    msg = MarkerArray(markers=[observation_to_marker(by_id[o.id], o) for o in obs])
+    # (through rclpy once: the colour is float32 on the wire)
+    _same_bytes(cdr.encode_marker_array(records),
+                deserialize_message(serialize_message(msg), MarkerArray))
+    ref = markers_to_obstacles(msg)
+    got = obstacles_from_records(cdr.decode_marker_array(cdr.encode_marker_array(records)))
+    assert [(a.id, a.shape, a.stamp_s) for a in got] == [(b.id, b.shape, b.stamp_s) for b in ref]
+    for a, b in zip(got, ref):
+        np.testing.assert_array_equal(a.pose, b.pose)
