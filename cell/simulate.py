@@ -18,8 +18,6 @@ import time
 from typing import Any, NamedTuple
 
 import numpy as np
-from rclpy.serialization import serialize_message
-from visualization_msgs.msg import MarkerArray
 
 from cell import cdr, topics
 from cell.assembly import assemble, CellParts
@@ -65,7 +63,7 @@ def simulate(scenario: str | Path, *, out: Path, duration_s: float | None = None
              overrides: dict[str, Any] | None = None, progress: bool | None = None,
              report: bool = True, plots: bool = True, quiet: bool = False) -> SimResult:
     """Run a scenario offline and write its bag (and metrics/plots) into `out`."""
-    from cell.conversions import markers_to_obstacles, observation_to_marker
+    from cell.conversions import obstacles_from_records, observation_record
 
     parts: CellParts = assemble(scenario, overrides=overrides)
     sc = parts.scenario
@@ -123,25 +121,23 @@ def simulate(scenario: str | Path, *, out: Path, duration_s: float | None = None
         released = camera.tick(t)
         obs = None
         if released is not None:
-            arr = MarkerArray()
-            arr.markers = [observation_to_marker(obstacles_by_id[o.id], o) for o in released]
-            tick.append((c_camera, serialize_message(arr), t_ns))
-            obs = markers_to_obstacles(arr)
+            records = [observation_record(obstacles_by_id[o.id], o) for o in released]
+            tick.append((c_camera, cdr.encode_marker_array(records), t_ns))
+            obs = obstacles_from_records(records)  # (what decoding those bytes gives)
         # leader
         ls = leader.step(t, dt)
         lj = js_codec.encode(t_ns, ls.q, ls.v, ls.effort_nm)
-        tool_raw = cdr.tool_state_bytes(t_ns, ls.tool)
+        quat = matrix_to_quat(ls.tool.rotation)
+        tool_raw = cdr.tool_state_bytes(t_ns, ls.tool, quat)
         tick.extend((c, raw, t_ns) for c, raw in zip(c_leader, (lj, *tool_raw)))
         if k % 10 == 0:
             tick.append((c_reference, cdr.encode_pose(
                 t_ns, ls.reference.position, matrix_to_quat(ls.reference.rotation)), t_ns))
-        # controller (inputs through their message encodings, as over DDS)
-        fstate = js_codec.decode(js)
-        lstate = js_codec.decode(lj)
+        # controller: its inputs as decoded from their messages (CDR carries float64
+        # exactly: the joint states as they are, the leader's rotation through its quaternion)
         out_c = ctrl.step(ControllerInput(
-            t, fstate.position, fstate.velocity, cdr.tool_state_from_bytes(*tool_raw),
-            lstate.position, lstate.velocity, obs, fields))
-        cmd = js_codec.encode(t_ns, fstate.position, fstate.velocity, out_c.tau)
+            t, st.q, st.v, cdr.tool_state_received(ls.tool, quat), ls.q, ls.v, obs, fields))
+        cmd = js_codec.encode(t_ns, st.q, st.v, out_c.tau)
         t_cmd = t_ns + int(out_c.status.solve_time_s * 1e9)
         tick.append((c_command, cmd, t_cmd))
         tick.append((c_record, record_codec.encode(
@@ -153,7 +149,7 @@ def simulate(scenario: str | Path, *, out: Path, duration_s: float | None = None
              *np.asarray(rep.distances_m, float).tolist()]), t_cmd))
         bag.write_batch(tick)
         if k < n_steps:
-            plant.step(js_codec.decode(cmd, require=('effort',)).effort)
+            plant.step(out_c.tau)  # (the command's effort, exactly)
         if progress and k % 200 == 0:
             _progress(k, n_steps, wall0, sys.stderr)
     wall = time.monotonic() - wall0
