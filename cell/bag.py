@@ -30,6 +30,7 @@ indexed ``SeekingReader``) or a bare sqlite3 ``.db3`` (rosbags), and yields
 from __future__ import annotations
 
 from dataclasses import dataclass
+from collections import defaultdict
 import heapq
 import io
 import itertools
@@ -276,6 +277,7 @@ class _McapWriter(McapWriter):
         self._chunk = self._Writer__chunk_builder  # type: ignore[attr-defined]
         self._finalize_chunk = self._Writer__finalize_chunk  # type: ignore[attr-defined]
         self._chunk_limit = chunk_size
+        self.channel_bytes: defaultdict[int, int] = defaultdict(int)  # payload bytes written
 
     def add_messages(self, records: Iterable[tuple[int, bytes, int, int, int]]) -> None:
         """Add messages in order, each (channel id, data, log time, publish time, sequence).
@@ -285,36 +287,47 @@ class _McapWriter(McapWriter):
         """
         stats, chunk = self._stats, self._chunk
         out, indexes = chunk.record_writer, chunk.message_indices
-        per_channel = stats.channel_message_counts
+        per_channel, sizes = stats.channel_message_counts, self.channel_bytes
         pack = self._RECORD.pack
         pieces: list[bytes] = []  # records of the open chunk, written in one go
+        times: list[int] = []  # their log times (the statistics are updated per chunk)
         offset = out.count
         for cid, data, log_time, publish_time, sequence in records:
-            pieces.append(pack(_OP_MESSAGE, 22 + len(data), cid, sequence, log_time,
-                               publish_time))
-            pieces.append(data)
-            if stats.message_count == 0 or log_time < stats.message_start_time:
-                stats.message_start_time = log_time
-            if log_time > stats.message_end_time:
-                stats.message_end_time = log_time
+            n = len(data)
+            pieces += (pack(_OP_MESSAGE, 22 + n, cid, sequence, log_time, publish_time), data)
             per_channel[cid] += 1
-            stats.message_count += 1
-            if chunk.num_messages == 0 or log_time < chunk.message_start_time:
-                chunk.message_start_time = log_time
-            if log_time > chunk.message_end_time:
-                chunk.message_end_time = log_time
+            sizes[cid] += n
             index = indexes.get(cid)
             if index is None:
                 index = indexes[cid] = _MessageIndex(channel_id=cid, records=[])
             index.records.append((log_time, offset))
-            chunk.num_messages += 1
-            offset += 31 + len(data)
+            times.append(log_time)
+            offset += 31 + n
             if offset > self._chunk_limit:
+                self._count(times)
+                times.clear()
                 out.write(b''.join(pieces))
                 pieces.clear()
                 self._finalize_chunk()
                 offset = out.count
+        if times:
+            self._count(times)
         out.write(b''.join(pieces))
+
+    def _count(self, times: list[int]) -> None:
+        """Add messages with these log times to the file's and the open chunk's statistics."""
+        lo, hi, k = min(times), max(times), len(times)
+        stats, chunk = self._stats, self._chunk
+        if stats.message_count == 0 or lo < stats.message_start_time:
+            stats.message_start_time = lo
+        if hi > stats.message_end_time:
+            stats.message_end_time = hi
+        stats.message_count += k
+        if chunk.num_messages == 0 or lo < chunk.message_start_time:
+            chunk.message_start_time = lo
+        if hi > chunk.message_end_time:
+            chunk.message_end_time = hi
+        chunk.num_messages += k
 
 
 @dataclass(frozen=True)
@@ -393,10 +406,9 @@ class BagWriter:
         self._schema_ids: dict[str, int] = {}
         self._channel_ids: dict[str, int] = {}
         self._topics: list[tuple[str, str, list[QosProfile], str]] = [('', '', [], '')]
-        self._counts: list[int] = [0]
-        self._bytes: list[int] = [0]
-        self._start_ns = INFINITE_NS
-        self._end_ns = 0
+        # what was written, counted by the MCAP writer (its statistics, and bytes per channel)
+        self._stats = self._mcap._stats
+        self._channel_bytes = self._mcap.channel_bytes
         self._period_ns = int(self.config.flush_period_s * 1e9)
         self._next_flush_ns = time.monotonic_ns() + self._period_ns
         self.flush_count = 0
@@ -451,20 +463,19 @@ class BagWriter:
         assert cid == len(self._topics)
         self._channel_ids[name] = cid
         self._topics.append((name, type_name, profiles, rihs))
-        self._counts.append(0)
-        self._bytes.append(0)
         return cid
 
     @property
     def topics(self) -> dict[str, TopicStats]:
         """Topics registered so far with what was written on each."""
-        return {t[0]: TopicStats(t[0], t[1], self._counts[cid], self._bytes[cid])
+        counts = self._stats.channel_message_counts
+        return {t[0]: TopicStats(t[0], t[1], counts.get(cid, 0), self._channel_bytes.get(cid, 0))
                 for cid, t in enumerate(self._topics) if cid}
 
     @property
     def message_count(self) -> int:
         """Messages written so far."""
-        return sum(self._counts)
+        return self._stats.message_count
 
     # -- hot path -------------------------------------------------------------------------
 
@@ -505,7 +516,7 @@ class BagWriter:
         """
         if self._mcap is None:
             raise BagError(self.path, 'writer is closed')
-        n = len(self._counts)
+        n = len(self._topics)
         records = []
         for cid, data, t in messages:
             if not (isinstance(cid, int) and 0 < cid < n):
@@ -517,16 +528,6 @@ class BagWriter:
         """Count and write validated records; flush when ``flush_period_s`` has passed."""
         assert self._mcap is not None
         self._mcap.add_messages(records)
-        counts, sizes = self._counts, self._bytes
-        start, end = self._start_ns, self._end_ns
-        for cid, data, t, _publish, _sequence in records:
-            counts[cid] += 1
-            sizes[cid] += len(data)
-            if t < start:
-                start = t
-            if t > end:
-                end = t
-        self._start_ns, self._end_ns = start, end
         if time.monotonic_ns() >= self._next_flush_ns:
             self.flush()
 
@@ -585,9 +586,11 @@ class BagWriter:
     # -- metadata.yaml --------------------------------------------------------------------
 
     def _metadata(self) -> dict[str, Any]:
-        count = sum(self._counts)
-        start = self._start_ns if count else 0
-        duration = self._end_ns - self._start_ns if count else 0
+        stats = self._stats
+        count = stats.message_count
+        start = stats.message_start_time if count else 0
+        duration = stats.message_end_time - stats.message_start_time if count else 0
+        counts = stats.channel_message_counts
         file_name = self.mcap_path.name
         return {'rosbag2_bagfile_information': {
             'version': METADATA_VERSION,
@@ -602,7 +605,7 @@ class BagWriter:
                     'serialization_format': 'cdr',
                     'offered_qos_profiles': [p.to_yaml_dict() for p in profiles],
                     'type_description_hash': rihs,
-                }, 'message_count': self._counts[cid]}
+                }, 'message_count': counts.get(cid, 0)}
                 for cid, (name, type_name, profiles, rihs) in enumerate(self._topics) if cid],
             'compression_format': '',
             'compression_mode': '',

@@ -66,7 +66,7 @@ import time
 from typing import Any
 
 from cell import cdr, topics
-from cell.conversions import clock_msg, ConversionError, diagnostic_msg
+from cell.conversions import ConversionError, diagnostic_msg
 from cell.core.records import layout_label
 from cell.params import declare_config
 from cell.qos import qos_for
@@ -324,7 +324,7 @@ class PlantNode(Node):
         self._t_ns = t_ns = self._epoch_ns + self.k * self._dt_ns
         st = self.plant.state
         if self._clock_pub is not None:
-            self._clock_pub.publish(clock_msg(t_ns))
+            self._clock_pub.publish(cdr.encode_clock(t_ns))  # (bytes: no message object)
         self._state_pub.publish(self._js_codec.encode(t_ns, st.q, st.v, st.effort_nm))
         now = time.monotonic()
         self._pub_mono[t_ns] = now
@@ -469,7 +469,7 @@ class PlantNode(Node):
         self._resends_k += 1
         self.resends += 1
         st = self.plant.state
-        self._clock_pub.publish(clock_msg(self._t_ns))
+        self._clock_pub.publish(cdr.encode_clock(self._t_ns))
         self._state_pub.publish(self._js_codec.encode(self._t_ns, st.q, st.v, st.effort_nm))
         if self._throttle('resend'):
             self.get_logger().warning(
