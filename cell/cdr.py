@@ -396,15 +396,16 @@ class ArrayCodec:
 MARKER_ADD, MARKER_DELETE, MARKER_DELETEALL = 0, 2, 3
 
 
-_MARKER_LAYOUTS: dict[tuple[int, int, int, int], tuple[struct.Struct, int]] = {}
+_MARKER_LAYOUTS: dict[tuple[int, ...], tuple[struct.Struct, int]] = {}
 
 
-def _marker_layout(off: int, n_frame: int, n_ns: int, n_text: int) -> tuple[struct.Struct, int]:
+def _marker_layout(off: int, n_frame: int, n_ns: int, n_text: int,
+                   n_points: int) -> tuple[struct.Struct, int]:
     """The struct of one marker starting at ``off`` (its strings' byte lengths); its end.
 
     Cached by (off mod 8, lengths): the layout only depends on those.
     """
-    key = (off % 8, n_frame, n_ns, n_text)
+    key = (off % 8, n_frame, n_ns, n_text, n_points)
     hit = _MARKER_LAYOUTS.get(key)
     if hit is not None:
         return hit[0], off - key[0] + hit[1]
@@ -433,7 +434,9 @@ def _marker_layout(off: int, n_frame: int, n_ns: int, n_text: int) -> tuple[stru
     put('4f', 16, 4)           # color
     put('iI', 8, 4)            # lifetime
     put('?', 1, 1)             # frame_locked
-    put('I', 4, 4)             # points (0)
+    put('I', 4, 4)             # points
+    if n_points:
+        put(f'{3 * n_points}d', 24 * n_points, 8)
     put('I', 4, 4)             # colors (0)
     string(0)                  # texture_resource
     put('iI', 8, 4)            # texture.header.stamp
@@ -462,10 +465,12 @@ def encode_marker_array(markers: Sequence[MarkerFields]) -> bytes:
     off = _HEAD + 4
     for m in markers:
         frame, ns, text = m.frame_id.encode(), m.ns.encode(), m.text.encode()
-        st, end = _marker_layout(off, len(frame), len(ns), len(text))
+        pts = m.points
+        st, end = _marker_layout(off, len(frame), len(ns), len(text), len(pts))
         pieces.append(st.pack(
             m.sec, m.nanosec, len(frame) + 1, frame, len(ns) + 1, ns, m.id, m.type, m.action,
-            *m.position, *m.orientation, *m.scale, *m.color, 0, 0, False, 0, 0,
+            *m.position, *m.orientation, *m.scale, *m.color, 0, 0, False, len(pts),
+            *(c for p in pts for c in p), 0,
             1, b'', 0, 0, 1, b'', 1, b'', 0, 0, len(text) + 1, text, 1, b'', 1, b'', 0, False))
         off = end
     return b''.join(pieces)
@@ -565,7 +570,7 @@ def _fast_marker(buf: bytes, off: int) -> tuple[MarkerFields, int] | None:
 
 
 def _general_marker(r: _MarkerReader) -> MarkerFields:
-    """One marker at the reader's position, any content (the optional parts skipped)."""
+    """One marker at the reader's position, any content (the parts not recorded skipped)."""
     sec, nanosec = r.i32s(2)
     frame = r.string()
     ns = r.string()
@@ -575,7 +580,8 @@ def _general_marker(r: _MarkerReader) -> MarkerFields:
     color = r.f32s(4)
     r.i32s(2)                 # lifetime
     r.flag()                  # frame_locked
-    r.skip_seq(24, 8)         # points
+    flat = r.doubles(3 * r.u32())  # points
+    points = tuple(flat[i:i + 3] for i in range(0, len(flat), 3))
     r.skip_seq(16, 4)         # colors
     r.string()                # texture_resource
     r.i32s(2)                 # texture.header.stamp
@@ -589,7 +595,7 @@ def _general_marker(r: _MarkerReader) -> MarkerFields:
     r.skip_seq(1, 1)          # mesh_file.data
     r.flag()                  # mesh_use_embedded_materials
     return MarkerFields(sec, nanosec & 0xFFFFFFFF, frame, ns, mid, mtype, action, pose[:3],
-                        pose[3:], scale, color, text)
+                        pose[3:], scale, color, text, points)
 
 
 def decode_marker_array(buf: bytes) -> list[MarkerFields]:

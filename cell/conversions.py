@@ -63,9 +63,10 @@ class MarkerFields(NamedTuple):
         scale: (x, y, z).
         color: (r, g, b, a) (float32 on the wire).
         text: ``text``.
+        points: ``points`` as (x, y, z) tuples (line lists: capsules, closest points).
 
-    Encoded with every other field empty or zero (lifetime 0, no points, colours, texture,
-    mesh); decoded from any Marker, the other fields skipped (bounds-checked).
+    Encoded with every other field empty or zero (lifetime 0, no colours, texture or mesh);
+    decoded from any Marker, the other fields skipped (bounds-checked).
     """
 
     sec: int
@@ -80,6 +81,7 @@ class MarkerFields(NamedTuple):
     scale: tuple
     color: tuple
     text: str
+    points: tuple = ()
 
 
 def marker_record(marker: Marker) -> MarkerFields:
@@ -89,7 +91,7 @@ def marker_record(marker: Marker) -> MarkerFields:
     return MarkerFields(int(h.stamp.sec), int(h.stamp.nanosec), h.frame_id, marker.ns,
                         int(marker.id), int(marker.type), int(marker.action), (p.x, p.y, p.z),
                         (q.x, q.y, q.z, q.w), (sc.x, sc.y, sc.z), (c.r, c.g, c.b, c.a),
-                        marker.text)
+                        marker.text, tuple((pt.x, pt.y, pt.z) for pt in marker.points))
 
 
 def observation_record(obstacle: Obstacle, obs: ObstacleObservation,

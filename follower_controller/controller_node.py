@@ -53,8 +53,8 @@ import time
 from typing import Any, NamedTuple, Sequence
 
 from cell import cdr, topics
-from cell.conversions import (ConversionError, diagnostic_msg, obstacles_from_records,
-                              time_msg)
+from cell.conversions import (ConversionError, diagnostic_msg, MarkerFields,
+                              obstacles_from_records)
 from cell.core.records import CONTROLLER_STATE_FIELDS, layout_label
 from cell.params import declare_config
 from cell.qos import qos_for
@@ -65,7 +65,7 @@ from cell.simulate import controller_state_values
 from diagnostic_msgs.msg import DiagnosticArray
 from follower_controller.core.controller import ControllerInput
 from follower_controller.core.errors import ControllerError
-from geometry_msgs.msg import AccelStamped, Point, PoseStamped, TwistStamped
+from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped
 import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -98,14 +98,16 @@ class _LeaderParts:
                 and self.accel is not None)
 
 
-def _point(p: Sequence[float]) -> Point:
-    return Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+_ARROW_ON_Z = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
 
 
 def controller_markers(t_ns: int, robot: Any, q: np.ndarray, status: Any,
                        lines: Sequence[tuple[np.ndarray, np.ndarray]] = (),
-                       frame_id: str = 'world') -> MarkerArray:
-    """Markers of one controller tick: capsules, closest-point lines, desired tool pose.
+                       frame_id: str = 'world') -> bytes:
+    """Markers of one controller tick, serialized: capsules, closest-point lines, desired pose.
+
+    Written by :func:`cell.cdr.encode_marker_array` (building Marker objects took ~1 ms, a
+    stall of the 1 kHz loop at every marker tick).
 
     Args:
         t_ns: stamp [ns].
@@ -117,41 +119,29 @@ def controller_markers(t_ns: int, robot: Any, q: np.ndarray, status: Any,
     """
     from cell.core.transforms import matrix_to_quat
 
-    stamp = time_msg(t_ns)
+    sec, nsec = int(t_ns) // 1_000_000_000, int(t_ns) % 1_000_000_000
     seg = robot.segments(q)
-    out = MarkerArray()
+    unit, zero = (0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0)
 
-    def marker(ns: str, mid: int, mtype: int) -> Marker:
-        m = Marker()
-        m.header.stamp = stamp
-        m.header.frame_id = frame_id
-        m.ns, m.id, m.type, m.action = ns, mid, mtype, Marker.ADD
-        m.pose.orientation.w = 1.0
-        return m
+    def marker(ns: str, mid: int, mtype: int, scale: tuple, color: tuple,
+               points: tuple = (), position: tuple = zero,
+               orientation: tuple = unit) -> MarkerFields:
+        return MarkerFields(sec, nsec, frame_id, ns, mid, mtype, Marker.ADD, position,
+                            orientation, scale, color, '', points)
 
-    for i in range(len(seg.radius)):
-        m = marker('capsules', i, Marker.LINE_LIST)
-        m.scale.x = 2.0 * float(seg.radius[i])
-        m.points = [_point(seg.a[i]), _point(seg.b[i])]
-        m.color.r, m.color.g, m.color.b, m.color.a = 0.2, 0.5, 0.9, 0.5
-        out.markers.append(m)
-    m = marker('closest_points', 0, Marker.LINE_LIST)
-    m.scale.x = 0.005
-    m.color.r, m.color.g, m.color.b, m.color.a = 1.0, 0.1, 0.1, 1.0
-    m.points = [p for a, b in lines for p in (_point(a), _point(b))]
-    out.markers.append(m)
-    m = marker('reference', 0, Marker.ARROW)
-    m.pose.position = _point(status.desired_position)
+    out = [marker('capsules', i, Marker.LINE_LIST, (2.0 * r, 0.0, 0.0), (0.2, 0.5, 0.9, 0.5),
+                  (tuple(a), tuple(b)))
+           for i, (r, a, b) in enumerate(zip(seg.radius.tolist(), seg.a.tolist(),
+                                             seg.b.tolist()))]
+    out.append(marker('closest_points', 0, Marker.LINE_LIST, (0.005, 0.0, 0.0),
+                      (1.0, 0.1, 0.1, 1.0),
+                      tuple(tuple(map(float, p)) for a, b in lines for p in (a, b))))
     # the arrow points along the marker's x axis: turn it onto the tool's z (approach) axis
-    rz = np.asarray(status.desired_rotation) @ np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0],
-                                                         [1.0, 0.0, 0.0]])
-    qx, qy, qz, qw = (float(x) for x in matrix_to_quat(rz))
-    m.pose.orientation.x, m.pose.orientation.y = qx, qy
-    m.pose.orientation.z, m.pose.orientation.w = qz, qw
-    m.scale.x, m.scale.y, m.scale.z = 0.15, 0.015, 0.015
-    m.color.r, m.color.g, m.color.b, m.color.a = 0.1, 0.9, 0.2, 1.0
-    out.markers.append(m)
-    return out
+    rz = np.asarray(status.desired_rotation) @ _ARROW_ON_Z
+    out.append(marker('reference', 0, Marker.ARROW, (0.15, 0.015, 0.015), (0.1, 0.9, 0.2, 1.0),
+                      position=tuple(map(float, status.desired_position)),
+                      orientation=tuple(matrix_to_quat(rz).tolist())))
+    return cdr.encode_marker_array(out)
 
 
 class FollowerControllerNode(Node):

@@ -190,8 +190,8 @@ def markers(draw):
     m.scale.x, m.scale.y, m.scale.z = draw(st.tuples(*[f64] * 3))
     m.color.r, m.color.g, m.color.b, m.color.a = draw(st.tuples(*[f32] * 4))
     m.frame_locked = draw(st.booleans())
-    if draw(st.booleans()):  # the optional parts the general parser skips
-        m.points = [Point(x=draw(f64)) for _ in range(draw(st.integers(0, 3)))]
+    if draw(st.booleans()):  # points, and the parts the general parser skips
+        m.points = [Point(x=draw(f64), z=draw(f64)) for _ in range(draw(st.integers(0, 3)))]
         m.colors = [ColorRGBA(g=0.5) for _ in range(draw(st.integers(0, 2)))]
         m.texture_resource, m.mesh_resource = draw(text), draw(text)
         m.texture.format = draw(text)
@@ -213,7 +213,8 @@ def test_marker_array_decode_equals_rclpy(ms):
     ours = cdr.encode_marker_array(ref)
     bare = MarkerArray(markers=[Marker(header=m.header, ns=m.ns, id=m.id, type=m.type,
                                        action=m.action, pose=m.pose, scale=m.scale,
-                                       color=m.color, text=m.text) for m in ms])
+                                       color=m.color, text=m.text, points=m.points)
+                                for m in ms])
     _same_bytes(ours, bare)
     assert cdr.decode_marker_array(ours) == ref
 
