@@ -22,7 +22,7 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <exec_depend>pinocchio</exec_depend>
+  <depend>pinocchio</depend>
   <depend>coal</depend>
   <build_depend>pybind11-dev</build_depend>
 

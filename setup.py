@@ -22,48 +22,111 @@ def _tree(src: str, dst_root: str) -> list[tuple[str, list[str]]]:
     return out
 
 
-def _coal_flags() -> tuple[list[str], list[str], list[str]]:
-    """(include dirs, library dirs, compile definitions) of coal and Eigen.
+_PREFIX = os.path.join(sysconfig.get_paths()['purelib'], 'cmeel.prefix')
+# The generator expression by which a CMake target exports another one's definitions.
+_TARGET_DEFS = re.compile(r'\\?\$<TARGET_PROPERTY:([^,>]+),INTERFACE_COMPILE_DEFINITIONS>')
 
-    From the PyPI wheels (cmeel prefix in site-packages: `coal`, `cmeel-eigen`), else from
-    pkg-config (a ROS / system install of coal).
+
+def _cmake_targets(package: str) -> dict[str, dict[str, str]]:
+    """Properties of the imported targets in a package's CMake config, by target name.
+
+    Read from `<prefix>/lib/cmake/<package>/<package>Targets.cmake` of the cmeel prefix;
+    empty when the package has no such file there.
     """
-    prefix = os.path.join(sysconfig.get_paths()['purelib'], 'cmeel.prefix')
-    if os.path.isfile(os.path.join(prefix, 'include', 'coal', 'distance.h')):
-        inc = [os.path.join(prefix, 'include'), os.path.join(prefix, 'include', 'eigen3')]
-        # the compile definitions coal's CMake config exports to its users
-        with open(os.path.join(prefix, 'lib', 'cmake', 'coal', 'coalTargets.cmake')) as f:
-            found = re.search(r'INTERFACE_COMPILE_DEFINITIONS "([^"]*)"', f.read())
-        defs = found.group(1).split(';') if found else []
-        return inc, [os.path.join(prefix, 'lib')], defs
+    path = os.path.join(_PREFIX, 'lib', 'cmake', package, f'{package}Targets.cmake')
+    if not os.path.isfile(path):
+        return {}
+    with open(path) as f:
+        text = f.read()
+    blocks = re.findall(r'set_target_properties\((\S+) PROPERTIES\n(.*?)\n\)', text, re.S)
+    return {name: dict(re.findall(r'(\w+) "([^"]*)"', body)) for name, body in blocks}
+
+
+def _cmake_definitions(target: str, seen: set[str] | None = None) -> list[str]:
+    """INTERFACE_COMPILE_DEFINITIONS a CMake target exports to its users, transitively.
+
+    Follows the `$<TARGET_PROPERTY:t,INTERFACE_COMPILE_DEFINITIONS>` expressions and the
+    `ns::name` targets of INTERFACE_LINK_LIBRARIES, each in `<ns>Targets.cmake` of the
+    cmeel prefix. Targets without such a file (Eigen3::Eigen, Boost::*) are left out: on
+    Linux they export no definitions that change the compiled code (Boost's are MSVC
+    auto-link switches).
+    """
+    seen = set() if seen is None else seen
+    if target in seen:
+        return []
+    seen.add(target)
+    props = _cmake_targets(target.split('::')[0]).get(target)
+    if props is None:
+        return []
+    out: list[str] = []
+    for item in filter(None, props.get('INTERFACE_COMPILE_DEFINITIONS', '').split(';')):
+        found = _TARGET_DEFS.fullmatch(item)
+        if found:
+            out += _cmake_definitions(found.group(1), seen)
+        elif item.startswith(('$<', '\\$<')):
+            raise SystemExit(f'leader_follower_cell: {target} exports a generator expression '
+                             f'this setup.py does not read: {item}')
+        else:
+            out.append(item)
+    for dep in props.get('INTERFACE_LINK_LIBRARIES', '').split(';'):
+        if '::' in dep:
+            out += _cmake_definitions(dep, seen)
+    return list(dict.fromkeys(out))  # first occurrence of each, in order
+
+
+def _cpp_flags(package: str, target: str, header: str) -> tuple[list[str], list[str], list[str]]:
+    """(include dirs, library dirs, compile definitions) of a C++ library and Eigen.
+
+    From the PyPI wheels (cmeel prefix in site-packages: `coal`, `pin`, `cmeel-eigen`), the
+    definitions read from the library's CMake config; else from pkg-config (a ROS / system
+    install of the library).
+    """
+    if os.path.isfile(os.path.join(_PREFIX, 'include', header)):
+        inc = [os.path.join(_PREFIX, 'include'), os.path.join(_PREFIX, 'include', 'eigen3')]
+        return inc, [os.path.join(_PREFIX, 'lib')], _cmake_definitions(target)
     try:
-        cflags = subprocess.run(['pkg-config', '--cflags', 'coal'], check=True,
+        cflags = subprocess.run(['pkg-config', '--cflags', package], check=True,
                                 capture_output=True, text=True).stdout
-        libs = subprocess.run(['pkg-config', '--libs-only-L', 'coal'], check=True,
+        libs = subprocess.run(['pkg-config', '--libs-only-L', package], check=True,
                               capture_output=True, text=True).stdout
     except (OSError, subprocess.CalledProcessError) as exc:
-        raise SystemExit('leader_follower_cell: the coal headers were not found (pip install '
-                         'coal cmeel-eigen, or a system coal with pkg-config)') from exc
+        raise SystemExit(f'leader_follower_cell: the {package} headers were not found (pip '
+                         f'install -r requirements.txt, or a system {package} with '
+                         f'pkg-config)') from exc
     flags = shlex.split(cflags)
     return ([f[2:] for f in flags if f.startswith('-I')],
             [f[2:] for f in shlex.split(libs) if f.startswith('-L')],
             [f[2:] for f in flags if f.startswith('-D')])
 
 
-def _extensions() -> list[Extension]:
-    """The compiled coal pair batch (follower_controller/core/_coal_pairs.cpp)."""
+def _extension(name: str, source: str, flags: tuple[list[str], list[str], list[str]],
+               libraries: list[str], extra: tuple[str, ...] = ()) -> Extension:
+    """A pybind11 extension built with the library flags of `_cpp_flags`."""
     import pybind11  # a build requirement (requirements.txt)
-    inc, lib, defs = _coal_flags()
-    return [Extension(
-        'follower_controller.core._coal_pairs',
-        sources=['follower_controller/core/_coal_pairs.cpp'],
-        include_dirs=[pybind11.get_include(), *inc],
-        library_dirs=lib, runtime_library_dirs=lib, libraries=['coal'],
+    inc, lib, defs = flags
+    return Extension(
+        name, sources=[source], include_dirs=[pybind11.get_include(), *inc],
+        library_dirs=lib, runtime_library_dirs=lib, libraries=libraries,
         define_macros=[tuple(d.split('=', 1)) if '=' in d else (d, None) for d in defs],
-        # no -march=native: Eigen's alignment must match the prebuilt libcoal; NDEBUG: no
+        # no -march=native: Eigen's alignment must match the prebuilt libraries; NDEBUG: no
         # Eigen bounds asserts in the hot loop (4 us of 37 per tick when they were on)
-        extra_compile_args=['-std=c++17', '-O2', '-DNDEBUG', '-fvisibility=hidden'],
-        language='c++')]
+        extra_compile_args=['-std=c++17', '-O2', '-DNDEBUG', '-fvisibility=hidden', *extra],
+        language='c++')
+
+
+def _extensions() -> list[Extension]:
+    """The compiled parts: the coal pair batch and the Pinocchio step/kinematics."""
+    return [
+        _extension('follower_controller.core._coal_pairs',
+                   'follower_controller/core/_coal_pairs.cpp',
+                   _cpp_flags('coal', 'coal::coal', 'coal/distance.h'), ['coal']),
+        # -ffp-contract=off: no fused multiply-adds (where the CPU has them), so the step
+        # repeats the numba kernels' arithmetic bit for bit (cell/core/_pin_dynamics.cpp)
+        _extension('cell.core._pin_dynamics', 'cell/core/_pin_dynamics.cpp',
+                   _cpp_flags('pinocchio', 'pinocchio::pinocchio_default',
+                              'pinocchio/algorithm/aba.hpp'),
+                   ['pinocchio_default', 'boost_serialization'], ('-ffp-contract=off',)),
+    ]
 
 
 CONSOLE_SCRIPTS: list[str] = [

@@ -1,7 +1,10 @@
 """Benchmark: per-step cost of the plant side and the simulated leader, median and p99.
 
 Run: .venv/bin/python bench/bench_plant.py [--n 5000]
-Rows: the shared integrator (RK4, the default, vs semi-implicit Euler), one plant step, the
+Rows: the shared integrator (RK4, the default, vs semi-implicit Euler), the arm's model
+update (RobotModel.kinematics), one plant step (each of these three, and the leader step, in
+C++ and, interleaved call by call with it so that both see the same load, through the
+Python reference path: `[ref]` rows), the
 ground-truth clearance monitor (10 obstacles, 5 of them moving, + the leader arm + the
 follower's self pairs: with per-pair readout, minimum only, with the obstacle states
 already cached for that time (so the cost of the motions of cell.core.obstacles is left
@@ -86,6 +89,39 @@ def timed(fn: Callable[[int], object], n: int) -> np.ndarray:
     return out / 1e3
 
 
+def timed_pair(fa: Callable[[int], object], fb: Callable[[int], object],
+               n: int) -> tuple[np.ndarray, np.ndarray]:
+    """`timed` of two functions, interleaved call by call (the same load on both) [us]."""
+    w = max(1, n // 10)
+    for k in range(w):
+        fa(k)
+        fb(k)
+    out = np.empty((2, n))
+    for i in range(n):
+        for j, fn in enumerate((fa, fb)):
+            t0 = time.perf_counter_ns()
+            fn(w + i)
+            out[j, i] = time.perf_counter_ns() - t0
+    return out[0] / 1e3, out[1] / 1e3
+
+
+def reference_plant(cell, q0: np.ndarray) -> FollowerPlant:
+    """A FollowerPlant whose integrator steps through the Python reference path."""
+    plant = FollowerPlant(load_robot(cell.follower), q0=q0)
+    plant.dynamics = RigidBodyDynamics(plant.robot, plant.config.dynamics_config(), q0=q0,
+                                       _reference=True)
+    return plant
+
+
+def reference_leader(cell, path) -> LeaderArm:
+    """A LeaderArm whose integrator and kinematics run the Python reference paths."""
+    arm = LeaderArm(load_robot(cell.leader), path)
+    arm.dynamics = RigidBodyDynamics(arm.robot, arm.config.dynamics_config(),
+                                     q0=arm.dynamics.q, _reference=True)
+    arm.robot.kinematics = arm.robot._reference_kinematics
+    return arm
+
+
 def main() -> None:
     """Print the benchmark table."""
     ap = argparse.ArgumentParser(description=__doc__)
@@ -97,11 +133,24 @@ def main() -> None:
     rng = np.random.default_rng(0)
     taus = g + rng.normal(0.0, 5.0, (n + n // 10 + 1, 6))
     rows = []
+
+    def pair(label: str, fa: Callable[[int], object], fb: Callable[[int], object],
+             m: int = n) -> None:
+        ta, tb = timed_pair(fa, fb, m)
+        rows.extend(((label, ta), (f'{label} [ref]', tb)))
+
     for integ in ('rk4', 'semi_implicit_euler'):
-        dyn = RigidBodyDynamics(follower, DynamicsConfig(integrator=integ), q0=Q_F)
-        rows.append((f'dynamics.step ({integ})', timed(lambda k: dyn.step(taus[k], 1e-3), n)))
-    plant = FollowerPlant(load_robot(cell.follower), q0=Q_F)
-    rows.append(('FollowerPlant.step (RK4)', timed(lambda k: plant.step(taus[k]), n)))
+        cfg = DynamicsConfig(integrator=integ)
+        dyn = RigidBodyDynamics(follower, cfg, q0=Q_F)
+        ref = RigidBodyDynamics(follower, cfg, q0=Q_F, _reference=True)
+        pair(f'dynamics.step ({integ})', lambda k, d=dyn: d.step(taus[k], 1e-3),
+             lambda k, d=ref: d.step(taus[k], 1e-3))
+    vs = rng.normal(0.0, 0.5, (n + n // 10 + 1, 6))
+    pair('RobotModel.kinematics', lambda k: follower.kinematics(Q_F, vs[k]),
+         lambda k: follower._reference_kinematics(Q_F, vs[k]))
+    plant, plant_ref = FollowerPlant(load_robot(cell.follower), q0=Q_F), reference_plant(cell, Q_F)
+    pair('FollowerPlant.step (RK4)', lambda k: plant.step(taus[k]),
+         lambda k: plant_ref.step(taus[k]))
     world = World.from_config(obstacles(moving=True))
     mon = ClearanceMonitor(follower, world, leader)
     label = f'monitor.check, {mon.n_pairs} pairs'
@@ -124,8 +173,10 @@ def main() -> None:
     m = max(50, n // 30)
     rows.append(('CameraModel.tick capturing a frame (10 obst.)', timed(
         lambda k: cam2.tick(k / 30.0), m)))
-    arm = LeaderArm(load_robot(cell.leader), paths_from_config({'type': 'figure_eight'}))
-    rows.append(('LeaderArm.step (figure_eight, RK4)', timed(lambda k: arm.step(k * 1e-3), n)))
+    path = paths_from_config({'type': 'figure_eight'})
+    arm, arm_ref = LeaderArm(load_robot(cell.leader), path), reference_leader(cell, path)
+    pair('LeaderArm.step (figure_eight, RK4)', lambda k: arm.step(k * 1e-3),
+         lambda k: arm_ref.step(k * 1e-3))
     print(f'{"what":52s} {"median us":>10s} {"p99 us":>10s}')
     for name, t in rows:
         print(f'{name:52s} {np.median(t):10.1f} {np.percentile(t, 99):10.1f}')

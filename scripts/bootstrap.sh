@@ -8,10 +8,15 @@ PY=${PYTHON:-python3.11}
 command -v "$PY" >/dev/null 2>&1 || PY=python3
 VENV=.venv
 STAMP=$VENV/.bootstrap-stamp
-EXT=follower_controller/core/_coal_pairs.cpp
-want=$(cat requirements.txt constraints.txt setup.py setup.cfg package.xml $EXT | sha256sum | cut -d' ' -f1)
-# the compiled coal pair batch is built in place by the editable install
-built=$(ls follower_controller/core/_coal_pairs.*.so 2>/dev/null | head -1 || true)
+# the C++ extensions (setup.py): the coal pair batch, the Pinocchio step and kinematics
+EXT=(follower_controller/core/_coal_pairs.cpp cell/core/_pin_dynamics.cpp)
+want=$(cat requirements.txt constraints.txt setup.py setup.cfg package.xml "${EXT[@]}" \
+  | sha256sum | cut -d' ' -f1)
+# each is built in place (next to its source) by the editable install
+built=yes
+for src in "${EXT[@]}"; do
+  compgen -G "${src%.cpp}.*.so" >/dev/null || built=
+done
 if [[ -x $VENV/bin/python && -f $STAMP && "$(cat "$STAMP")" == "$want" && -n $built ]]; then
   exit 0
 fi
@@ -20,13 +25,16 @@ echo "bootstrap: creating/refreshing $VENV (pinned versions from PyPI)" >&2
 "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --upgrade 'pip>=24'
 "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check \
   -r requirements.txt -c constraints.txt
-# builds the C++ coal pair batch ($EXT, ~30 s) against the coal and Eigen wheels
+# builds the C++ extensions (${EXT[*]}) against the coal, pin and Eigen wheels, one after
+# the other: ~2 min (_coal_pairs ~30 s; _pin_dynamics ~75 s, ~30 s of it instantiating
+# Pinocchio's model deserialization)
 # (the warning silenced is setuptools' generic note that editable installs import from here)
 PYTHONWARNINGS='ignore:Editable installation' \
   "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --no-deps \
   --no-build-isolation -e .
 "$VENV/bin/python" -c 'import rclpy, pinocchio, coal, rosbags, mcap
-from follower_controller.core import _coal_pairs' >/dev/null
+from follower_controller.core import _coal_pairs
+from cell.core import _pin_dynamics' >/dev/null
 # compile the numba kernels once (~40 s) so that nodes starting together only load them
 "$VENV/bin/cell" warmup >&2
 echo "$want" > "$STAMP"

@@ -11,8 +11,9 @@ with τ_m = clip(τ_cmd, -τ_max, τ_max) the motor torque saturated at the URDF
 τ_f = -b q̇ - τ_c tanh(q̇ / v_s) viscous plus (optional) smoothed Coulomb friction, and
 τ_s the joint-limit stops: beyond a position limit a stiff spring-damper pushes back,
 never pulls (τ_s = -max(0, k e + c q̇) past the upper limit, e = q - q_max, mirrored at
-the lower one). q̈ comes from Pinocchio's ABA (`pin.aba`) on a private `Data`, so the
-integrator never disturbs the RobotModel's own cached kinematics.
+the lower one). q̈ comes from Pinocchio's ABA on a private Model and Data (a C++ twin of
+the robot's, `cell.core._pin_dynamics`), so the integrator never disturbs the
+RobotModel's own cached kinematics.
 
 Integrator: classical RK4 on x = (q, q̇) with the torque held over the step (zero-order
 hold of the command). Chosen by measurement (KR16 follower model with the 3 kg camera,
@@ -33,10 +34,13 @@ On the 0.6 s swing inside the limits of test_dynamics.py: RK4 3e-9 J, Euler 9e-3
 Semi-implicit Euler is *not* symplectic for q-dependent M(q) in (q, q̇) coordinates and
 drifts; RK4 is six to seven orders of magnitude more accurate at 1 ms. Cost per step
 (bench/bench_plant.py, 2 shared cores): ≈ 80 µs median with numpy glue around the 4 ABA
-calls; ≈ 30 µs since the stage states, torques and the combination are compiled kernels
-(`cell.core.fast_dynamics`, same operations in the same order, bitwise equal results;
-the 4 `pin.aba` calls, ≈ 4 µs each, are most of what is left). RK4 is the default;
-`integrator='semi_implicit_euler'` stays available for comparisons and benchmarks.
+calls; ≈ 30 µs with the stage states, torques and the combination as compiled kernels
+(`cell.core.fast_dynamics`, same operations in the same order, bitwise equal results);
+≈ 16-20 µs as one call into C++ (`cell/core/_pin_dynamics.cpp`: the same operations
+again, with the same Pinocchio ABA, bitwise equal to that numba path, which stays as the
+reference `_reference_step`; the 4 ABA evaluations, ≈ 3 µs each, are most of what is
+left). RK4 is the default; `integrator='semi_implicit_euler'` stays available for
+comparisons and benchmarks.
 
 Stiff terms and stability: the limit-stop spring and damper are set per joint from a
 natural frequency ω_s and damping ratio ζ_s scaled by the *smallest effective inertia*
@@ -59,6 +63,7 @@ from typing import NamedTuple
 import numpy as np
 import pinocchio as pin
 
+from cell.core import _pin_dynamics as _pd
 from cell.core import fast_dynamics as fd
 from cell.core.robot import RobotModel
 
@@ -206,15 +211,23 @@ def min_effective_inertia(robot: RobotModel, *, samples: int = 256,
 class RigidBodyDynamics:
     """State (q, q̇) of one KR16 and its integration under held torques.
 
+    A step is one call into Pinocchio's C++ (`cell.core._pin_dynamics.Arm.step`, its own
+    Model rebuilt from the robot's and its own Data); the Python path of numba kernels
+    around `pin.aba` stays as the reference it is tested against (`_reference_step`).
+
     Args:
-        robot: the robot model (payloads must be added *before* construction).
+        robot: the robot model (payloads must be added *before* construction: the limit
+            stops are scaled from its inertia then; a later `add_payload` still changes
+            the accelerations, as it changes the model).
         config: friction, saturation, stops and integrator.
         q0: initial joint positions [rad].
         v0: initial joint velocities [rad/s] (default zero).
+        _reference: step with the Python reference path (tests and benchmarks).
     """
 
     def __init__(self, robot: RobotModel, config: DynamicsConfig | None = None, *,
-                 q0: np.ndarray, v0: np.ndarray | None = None) -> None:
+                 q0: np.ndarray, v0: np.ndarray | None = None,
+                 _reference: bool = False) -> None:
         self.robot = robot
         self.config = config if config is not None else DynamicsConfig()
         self._model = robot.model
@@ -245,6 +258,9 @@ class RigidBodyDynamics:
         self._work = np.zeros((4, 3, n))
         self._total = self._work[0, 0]
         self._stages = [(w, w[0], w[1], w[2]) for w in self._work[1:]]
+        # The C++ step (None: the reference path) and the robot.model_version it was built at.
+        self._arm = None if _reference else robot.native_arm()
+        self._arm_version = robot.model_version
         self.reset(q0, v0)
         self._warm_up()
 
@@ -346,9 +362,46 @@ class RigidBodyDynamics:
     def step(self, tau_nm: np.ndarray, dt_s: float) -> DynamicsStep:
         """Advance the state by dt_s [s] under the torque command tau_nm [N m], held.
 
+        One call into C++ (`_pin_dynamics.Arm.step`): the arithmetic of `_reference_step`
+        in the same order, with the same `pin.aba` (bitwise equal results,
+        test_pin_dynamics.py). Each step returns fresh arrays (not the state's).
+
         Raises:
             DynamicsError: tau is not 6 finite numbers, dt_s is not > 0, or the state
                 became non-finite (a diverged integration is never returned silently).
+        """
+        arm = self._arm
+        if arm is None:
+            return self._reference_step(tau_nm, dt_s)
+        if not (dt_s > 0.0 and math.isfinite(dt_s)):
+            raise DynamicsError(f'dt_s must be > 0, got {dt_s!r}')
+        tau = np.asarray(tau_nm, dtype=float)
+        n = self.robot.nq
+        if tau.shape != (n,):
+            raise DynamicsError(f'tau must be {n} finite numbers, got {tau_nm!r}')
+        if self._arm_version != self.robot.model_version:  # add_payload since: rebuild
+            arm = self._arm = self.robot.native_arm()
+            self._arm_version = self.robot.model_version
+        q, v = self._q, self._v
+        code, q_out, v_out, qdd, tau_m, tf, ts, sat, q_new, v_new = arm.step(
+            tau, q, v, self._P, dt_s, self._rk4)
+        if code != _pd.STEP_OK:
+            if code == _pd.STEP_BAD_TAU:
+                raise DynamicsError(f'tau must be {n} finite numbers, got {tau_nm!r}')
+            raise self._diverged(q, v, tau_m, dt_s)
+        self._q, self._v = q_new, v_new
+        return DynamicsStep(q_out, v_out, qdd, tau_m, tf, ts, sat)
+
+    def _diverged(self, q: np.ndarray, v: np.ndarray, tau_m: np.ndarray,
+                  dt_s: float) -> DynamicsError:
+        """The error of a step from (q, v) that left the finite numbers."""
+        return DynamicsError(f'integration diverged at q={q!r}, v={v!r}, tau={tau_m!r}, '
+                             f'dt_s={dt_s} (max stable dt {self.max_stable_dt_s():.2e} s)')
+
+    def _reference_step(self, tau_nm: np.ndarray, dt_s: float) -> DynamicsStep:
+        """`step` in Python: the numba kernels of fast_dynamics around `pin.aba` (the oracle).
+
+        Same contract, errors and results as `step`, on the same state.
         """
         if not (dt_s > 0.0 and math.isfinite(dt_s)):
             raise DynamicsError(f'dt_s must be > 0, got {dt_s!r}')
@@ -384,16 +437,20 @@ class RigidBodyDynamics:
             finite = (math.isfinite(float(q_new @ q_new))
                       and math.isfinite(float(v_new @ v_new)))
         if not finite:
-            raise DynamicsError(f'integration diverged at q={q!r}, v={v!r}, tau={tau_m!r}, '
-                                f'dt_s={dt_s} (max stable dt {self.max_stable_dt_s():.2e} s)')
+            raise self._diverged(q, v, tau_m, dt_s)
         self._q, self._v = q_new, v_new
         return DynamicsStep(q_out, v_out, a1, tau_m, tf, ts, sat)
 
     def _warm_up(self) -> None:
-        """Compile (or load from numba's cache) the kernels now, not in the first tick."""
+        """Compile (or load from numba's cache) the kernels now, not in the first tick.
+
+        Only `saturate`'s unless the reference path steps (the C++ step needs none).
+        """
         z = np.zeros(self.robot.nq)
         buf = np.empty((7, self.robot.nq))
         fd.saturate(z, self._g.effort)
+        if self._arm is not None:
+            return
         fd.begin_step(z, self._q, self._v, self._P, buf, np.empty(self.robot.nq, dtype=bool),
                       self._total)
         fd.rk4_stage(self._q, self._v, z, z, 0.0, z, self._P, self._work[1])

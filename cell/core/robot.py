@@ -6,6 +6,10 @@ Jacobians are LOCAL_WORLD_ALIGNED (origin at the frame, axes of the world), orde
 [linear; angular]. J̇q̇ is the *classical* acceleration of the frame at zero joint
 acceleration (not the spatial one). Joint order is A1..A6 (joint_a1..joint_a6), and the
 joint angles equal the thesis / KUKA controller values (../shared/kr16.md).
+
+The per-tick model update (`RobotModel.kinematics`) is one call into C++
+(`cell/core/_pin_dynamics.cpp`: the same Pinocchio calls on a twin of `model` rebuilt from
+`model.saveToString()`): ≈ 7-10 µs instead of ≈ 24-27 µs from Python (bench_plant.py).
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import numpy as np
 import pinocchio as pin
 import yaml
 
+from cell.core import _pin_dynamics
 from cell.core.transforms import rot_z, skew
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -146,7 +151,12 @@ class RobotModel:
             if f.parentJoint == 0 and f.name != 'universe':
                 f.placement = base * f.placement
         self.model = model
-        self.data = model.createData()
+        self._data = model.createData()
+        # The C++ twin of kinematics() (built on first use) and whether _data lags behind it.
+        self._arm: _pin_dynamics.Arm | None = None
+        self._data_behind = False
+        # add_payload calls so far: a native_arm() twin built at another count is out of date
+        self.model_version = 0
         if not model.existFrame(ee_frame):
             raise RobotModelError(f'unknown ee_frame {ee_frame!r}')
         self.ee_frame = ee_frame
@@ -200,7 +210,32 @@ class RobotModel:
         jid = self.model.getJointId('joint_a6')
         extra = pin.Inertia(float(mass_kg), np.asarray(com_in_link6_m, float), np.zeros((3, 3)))
         self.model.inertias[jid] = self.model.inertias[jid] + extra
-        self.data = self.model.createData()
+        self._data = self.model.createData()
+        self._data_behind = False
+        self._arm = None  # rebuilt from the new model on the next kinematics()
+        self.model_version += 1
+
+    # -- the C++ twin ----------------------------------------------------------------------
+
+    @property
+    def data(self) -> pin.Data:
+        """Pinocchio Data of `model`, as the last update left it.
+
+        `kinematics()` runs in C++ on its own Data; the first access after it brings this
+        one up to date by the same sequence in Python (`_reference_kinematics`), so
+        `segments()`, `point_jacobian()` and readers of `data` see that update.
+        """
+        if self._data_behind:
+            self._reference_kinematics(*self._arm.last_state())
+        return self._data
+
+    def native_arm(self) -> _pin_dynamics.Arm:
+        """A new C++ twin of the model as it is now (`cell.core._pin_dynamics.Arm`).
+
+        Rebuilt from `model.saveToString()`, so payloads included. `model_version` counts
+        the `add_payload` calls: a twin built at another version is out of date.
+        """
+        return _pin_dynamics.Arm(self.model.saveToString(), self.ee_frame)
 
     # -- checks ---------------------------------------------------------------------------
 
@@ -217,9 +252,27 @@ class RobotModel:
     def kinematics(self, q: np.ndarray, v: np.ndarray) -> KinematicState:
         """Full model update at (q, v): FK, J, J̇q̇, M, h, g for the end-effector frame.
 
-        Pinocchio 4 fills M symmetrically (checked by the tests), so it is used as is.
+        One call into C++ (`_pin_dynamics.Arm.kinematics`) running the Pinocchio sequence
+        of `_reference_kinematics`; every field is a fresh array.
+
+        Raises:
+            ValueError: q or v is not 6 numbers.
         """
-        model, data = self.model, self.data
+        arm = self._arm
+        if arm is None:
+            arm = self._arm = self.native_arm()
+        state = KinematicState._make(arm.kinematics(q, v))
+        self._data_behind = True
+        return state
+
+    def _reference_kinematics(self, q: np.ndarray, v: np.ndarray) -> KinematicState:
+        """`kinematics` in Python, on `data` (the oracle of the tests, and the data sync).
+
+        Pinocchio 4's Python computeAllTerms fills M symmetrically (checked by the tests),
+        so it is used as is.
+        """
+        self._data_behind = False  # this is now the last update of data
+        model, data = self.model, self._data
         pin.computeAllTerms(model, data, q, v)
         pin.updateFramePlacement(model, data, self.ee_id)
         J = pin.getFrameJacobian(model, data, self.ee_id, LWA)
