@@ -44,6 +44,9 @@ from cell.core.sync_reference import ToolState
 from cell.core.transforms import pose as make_pose
 from leader_sim.core.config import LeaderConfig
 from leader_sim.core.errors import LeaderSimError
+from leader_sim.core.fast_paths import pose_error as _pose_error, tool_rows as _tool_rows
+
+_new = tuple.__new__  # NamedTuples without their Python __new__
 
 
 class PathLike(Protocol):
@@ -129,13 +132,16 @@ class LeaderArm:
     def _control(self, t_s: float, q: np.ndarray, v: np.ndarray) -> tuple:
         """(τ, reference, kin, e_p, e_o, |e_p|, |e_o|) of the PD (module docstring).
 
-        e_o = log(R_d Rᵀ) by Pinocchio; U, its clipping, the DLS solve and τ = M q̈ + h in
-        one compiled kernel (fast_dynamics.leader_control).
+        e_p and R_d Rᵀ in one compiled call (fast_paths.pose_error), e_o = log(R_d Rᵀ) by
+        Pinocchio; U, its clipping, the DLS solve and τ = M q̈ + h in one compiled kernel
+        (fast_dynamics.leader_control).
         """
         kin = self.robot.kinematics(q, v)
         ref = self.path.state(t_s)
-        e_p = ref.position - kin.position
-        e_o = pin.log3(ref.rotation @ kin.rotation.T)
+        err = np.empty((4, 3))  # e_p, then R_d Rᵀ
+        _pose_error(ref.position, ref.rotation, kin.position, kin.rotation, err)
+        e_p = err[0]
+        e_o = pin.log3(err[1:4])
         tau_f = self.dynamics.friction_torque(v) if self.config.friction_compensation \
             else self._zeros
         tau, n_p, n_o = fd.leader_control(
@@ -156,15 +162,16 @@ class LeaderArm:
         q, v = self.dynamics.q, self.dynamics.v
         tau, ref, kin, _, _, n_p, n_o = self._control(t_s, q, v)
         res = self.dynamics.step(tau, dt)
-        acc = kin.J.dot(res.qdd) + kin.dJdq  # (ndarray.dot: the BLAS call of @, less dispatch)
-        tw = kin.twist
-        tool = ToolState(kin.position.copy(), kin.rotation.copy(), tw[:3].copy(),
-                         tw[3:].copy(), acc[:3], acc[3:])
-        self.t_s = float(t_s) + dt
+        # the tool state: copies of the pose and J q̇, and J q̈ + J̇q̇, in one compiled call
+        rows = np.empty((8, 3))
+        _tool_rows(kin.position, kin.rotation, kin.twist, kin.J.dot(res.qdd), kin.dJdq, rows)
+        t = float(t_s)
+        self.t_s = t + dt
         self.steps += 1
         if True in res.saturated.tolist():
             self.saturated_steps += 1
-        return LeaderStep(float(t_s), q, v, res.tau_motor, tool, ref, res.saturated, n_p, n_o)
+        tool = _new(ToolState, (rows[0], rows[1:4], rows[4], rows[5], rows[6], rows[7]))
+        return _new(LeaderStep, (t, q, v, res.tau_motor, tool, ref, res.saturated, n_p, n_o))
 
     def tool_state(self, q: np.ndarray, v: np.ndarray, qdd: np.ndarray) -> ToolState:
         """Tool state of the arm at (q, q̇, q̈): pose, J q̇, J q̈ + J̇q̇ (world frame)."""

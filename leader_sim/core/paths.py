@@ -32,18 +32,23 @@ Paths (`paths_from_config`, the scenario's `leader.path`, docs/scenario_format.m
 - `teleop`: `TwistTeleop`, live MoveIt-Servo-style twists integrated into a pose.
 
 Every path can add an orientation `wobble`: sinusoidal rotations about tool-frame axes.
+
+Cost (the leader and its node query a path every 1 ms tick): a path is packed into flat
+arrays once and each state is one compiled call (`leader_sim.core.fast_paths`: warp,
+profile, chain and derivatives together, the arithmetic of the numpy code it replaced, bit
+for bit); `TwistTeleop` integrates in one compiled call per state too.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any, Callable, NamedTuple, Sequence
+from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 
-from cell.core import fast_dynamics as fd
 from cell.core.sync_reference import ToolState
-from cell.core.transforms import cross3, pose as make_pose, rpy_to_matrix
+from cell.core.transforms import pose as make_pose, rpy_to_matrix
+from leader_sim.core import fast_paths as fp
 from leader_sim.core.config import TeleopConfig
 from leader_sim.core.errors import LeaderSimError, PathError
 
@@ -54,13 +59,18 @@ DEFAULT_RPY_RAD = (0.0, math.pi / 2, 0.0)
 # Default path centre in front of the leader at the origin [m] (reachable, elbow up).
 DEFAULT_CENTRE_M = (1.1, 0.0, 1.1)
 
-_Z3 = np.zeros(3)
 _EYE3 = np.eye(3)
+_path_state = fp.path_state  # (module globals: one lookup less per call)
+_teleop_advance = fp.teleop_advance
 Triple = tuple[np.ndarray, np.ndarray, np.ndarray]
+_new = tuple.__new__  # ToolState(...) without the NamedTuple's Python __new__
 
 
 def _exp_so3(axis: np.ndarray, angle: float) -> np.ndarray:
-    """Rodrigues: rotation by `angle` [rad] about the unit `axis` (scalar arithmetic)."""
+    """Rodrigues: rotation by `angle` [rad] about the unit `axis` (scalar arithmetic).
+
+    The Python form of the kernels' `fast_paths._axis_angle` (tests compare the two).
+    """
     x, y, z = axis.tolist()
     s, c = math.sin(angle), math.cos(angle)
     t = 1.0 - c
@@ -69,29 +79,16 @@ def _exp_so3(axis: np.ndarray, angle: float) -> np.ndarray:
                      [t * x * z - s * y, t * y * z + s * x, c + t * z * z]])
 
 
-# -- time warp ------------------------------------------------------------------------------
-
-
-class TimeWarp(NamedTuple):
-    """C² start-from-rest warp τ(t) with τ' = 1 after `ramp_s` [s] (module docstring)."""
-
-    ramp_s: float
-
-    def __call__(self, t: float) -> tuple[float, float, float]:
-        """(τ, dτ/dt, d²τ/dt²) at t [s] (t < 0 is held at the start)."""
-        T = self.ramp_s
-        if t <= 0.0:
-            return 0.0, 0.0, 0.0
-        if T <= 0.0:
-            return t, 1.0, 0.0
-        if t >= T:
-            return t - 0.5 * T, 1.0, 0.0
-        x = math.pi * t / T
-        return (0.5 * t - T / (2.0 * math.pi) * math.sin(x), 0.5 * (1.0 - math.cos(x)),
-                0.5 * math.pi / T * math.sin(x))
+def _tool_state(rows: np.ndarray) -> ToolState:
+    """The ToolState viewing an (8, 3) row block (cell.core.sync_reference layout)."""
+    return _new(ToolState, (rows[0], rows[1:4], rows[4], rows[5], rows[6], rows[7]))
 
 
 # -- scalar and vector profiles -----------------------------------------------------------
+#
+# Each profile packs itself once (`packed`, the layouts of leader_sim.core.fast_paths) and is
+# evaluated by the compiled kernels; calling a profile packs it anew (for tests and plots:
+# a ToolPath packs its parts once and evaluates them in one kernel call per state).
 
 
 class ScalarSines(NamedTuple):
@@ -102,8 +99,13 @@ class ScalarSines(NamedTuple):
     phases: np.ndarray
     offset: float = 0.0
 
+    def packed(self) -> list[float]:
+        """The sines block [offset, m, m x (A, ω, φ)]."""
+        terms = np.column_stack((self.amplitudes, self.omegas, self.phases)).reshape(-1)
+        return [float(self.offset), float(len(self.amplitudes)), *terms.tolist()]
+
     def __call__(self, tau: float) -> tuple[float, float, float]:
-        """(θ, θ', θ'') at τ (a Python loop: a few terms are cheaper than numpy calls)."""
+        """(θ, θ', θ'') at τ (Python floats: the kernels' `_sines` computes the same)."""
         th, dth, ddth = self.offset, 0.0, 0.0
         for A, w, ph in zip(self.amplitudes.tolist(), self.omegas.tolist(),
                             self.phases.tolist()):
@@ -115,6 +117,19 @@ class ScalarSines(NamedTuple):
         return th, dth, ddth
 
 
+def _profile_at(packed: np.ndarray, tau: float) -> Triple:
+    out = np.empty((3, 3))
+    fp.profile(packed, float(tau), out)
+    return out[0], out[1], out[2]
+
+
+def _sinusoids_block(s: Sinusoids) -> list[float]:
+    k = len(s.omegas)
+    terms = np.column_stack((np.asarray(s.amplitudes, dtype=float).reshape(k, 3), s.omegas,
+                             s.phases)).reshape(-1)
+    return [*np.asarray(s.centre, dtype=float).tolist(), float(k), *terms.tolist()]
+
+
 class Sinusoids(NamedTuple):
     """p(τ) = centre + Σ_j A_j sin(ω_j τ + φ_j), A_j (k, 3) [m], ω_j (k,) [rad/s]."""
 
@@ -123,24 +138,13 @@ class Sinusoids(NamedTuple):
     omegas: np.ndarray
     phases: np.ndarray
 
+    def packed(self) -> np.ndarray:
+        """The packed profile (fast_paths.PROFILE_SINES)."""
+        return np.array([fp.PROFILE_SINES, *_sinusoids_block(self)])
+
     def __call__(self, tau: float) -> Triple:
         """(p, p', p'') at τ."""
-        if len(self.omegas) == 0:
-            return self.centre.copy(), _Z3.copy(), _Z3.copy()
-        p, dp, ddp = fd.sinusoids(self.centre, self.amplitudes, self.omegas, self.phases,
-                                  float(tau))
-        return p, dp, ddp
-
-
-def _min_jerk(x: float) -> tuple[float, float, float]:
-    """s(x) = 10x³ - 15x⁴ + 6x⁵ on [0, 1] and its derivatives in x (held outside)."""
-    if x <= 0.0:
-        return 0.0, 0.0, 0.0
-    if x >= 1.0:
-        return 1.0, 0.0, 0.0
-    x2 = x * x
-    return (x2 * x * (10.0 - 15.0 * x + 6.0 * x2), 30.0 * x2 * (1.0 - x) ** 2,
-            60.0 * x * (1.0 - x) * (1.0 - 2.0 * x))
+        return _profile_at(self.packed(), tau)
 
 
 class Segment(NamedTuple):
@@ -155,22 +159,17 @@ class Segment(NamedTuple):
     mode: str
     extra: Sinusoids | None = None
 
+    def packed(self) -> np.ndarray:
+        """The packed profile (fast_paths.PROFILE_ONCE or PROFILE_BACK_AND_FORTH)."""
+        kind = fp.PROFILE_ONCE if self.mode == 'once' else fp.PROFILE_BACK_AND_FORTH
+        extra = [] if self.extra is None else _sinusoids_block(self.extra)
+        # 2.0: the exponent of the min-jerk (1 - x)², read at run time (fast_paths)
+        return np.array([kind, *self.start.tolist(), *self.end.tolist(),
+                         float(self.travel_s), 2.0, float(bool(extra)), *extra])
+
     def __call__(self, tau: float) -> Triple:
         """(p, p', p'') at τ."""
-        T = self.travel_s
-        if self.mode == 'once':
-            s, ds, dds = _min_jerk(tau / T)
-            ds, dds = ds / T, dds / (T * T)
-        else:
-            w = math.pi / T
-            s, ds, dds = (0.5 * (1.0 - math.cos(w * tau)), 0.5 * w * math.sin(w * tau),
-                          0.5 * w * w * math.cos(w * tau))
-        d = self.end - self.start
-        p, dp, ddp = self.start + s * d, ds * d, dds * d
-        if self.extra is not None:
-            e, de, dde = self.extra(tau)
-            p, dp, ddp = p + e, dp + de, ddp + dde
-        return p, dp, ddp
+        return _profile_at(self.packed(), tau)
 
 
 class Arc(NamedTuple):
@@ -187,30 +186,27 @@ class Arc(NamedTuple):
     angle: ScalarSines
     radial: ScalarSines
 
+    def packed(self) -> np.ndarray:
+        """The packed profile (fast_paths.PROFILE_ARC)."""
+        return np.array([fp.PROFILE_ARC, *self.pivot.tolist(), *self.r0.tolist(),
+                         *self.u0.tolist(), *self.axis.tolist(), *self.angle.packed(),
+                         *self.radial.packed()])
+
     def __call__(self, tau: float) -> Triple:
         """(p, p', p'') at τ."""
-        phi, dphi, ddphi = self.angle(tau)
-        rho, drho, ddrho = self.radial(tau)
-        R = _exp_so3(self.axis, phi)
-        r = R.dot(self.r0 + rho * self.u0)  # (ndarray.dot: the BLAS call of @, less dispatch)
-        rq1 = R.dot(drho * self.u0)
-        rq2 = R.dot(ddrho * self.u0)
-        a = self.axis
-        axr = cross3(a, r)
-        dp = dphi * axr + rq1
-        ddp = (ddphi * axr + dphi * dphi * cross3(a, axr)
-               + 2.0 * dphi * cross3(a, rq1) + rq2)
-        return self.pivot + r, dp, ddp
+        return _profile_at(self.packed(), tau)
+
+
+Profile = Sinusoids | Segment | Arc
 
 
 class RotationChain:
     """R(τ) = product of factors, each a constant (3x3) or an (axis, ScalarSines) pair.
 
     Axes of the axis-angle factors are in the frame built so far (the first factor's axis
-    is a world axis); see the module docstring for ω and α. The angles, Exp factors, ω and
-    α are compiled kernels over a table packed at construction
-    (fast_dynamics.chain_angles, chain_rates); the 3x3 products stay numpy's BLAS calls
-    (ndarray.dot: the cblas call of @ on contiguous arrays, at half its dispatch cost).
+    is a world axis); see the module docstring for ω and α. The chain is packed once
+    (`packed`, the layout of fast_paths), its leading constants multiplied out here by
+    numpy: the kernel evaluates the rest.
 
     Args:
         factors: the factors, in product order.
@@ -218,39 +214,29 @@ class RotationChain:
 
     def __init__(self, factors: tuple) -> None:
         self.factors = tuple(factors)
-        turns = [f for f in self.factors if not isinstance(f, np.ndarray)]
-        terms = max((len(theta.amplitudes) for _axis, theta in turns), default=0)
-        self._table = np.zeros((len(turns), fd.CHAIN_TERMS + 3 * terms))
-        for row, (axis, theta) in zip(self._table, turns):
-            k = len(theta.amplitudes)
-            row[:fd.CHAIN_TERMS] = (theta.offset, k, *axis)
-            row[fd.CHAIN_TERMS:fd.CHAIN_TERMS + 3 * k] = np.column_stack(
-                (theta.amplitudes, theta.omegas, theta.phases)).reshape(-1)
-        self._axes = np.array([axis for axis, _theta in turns], dtype=float).reshape(-1, 3)
-        self._constant: np.ndarray | None = None
-        R = self(0.0)[0]  # (compiles or loads the kernels now)
-        if not turns:
-            self._constant = R  # a chain of constants is one constant
+        F = _EYE3
+        k = 0
+        for f in self.factors:  # the leading constants: F_0
+            if not isinstance(f, np.ndarray):
+                break
+            F = f.copy() if k == 0 else F.dot(f)
+            k += 1
+        ops: list[float] = []
+        for f in self.factors[k:]:
+            if isinstance(f, np.ndarray):
+                ops += [fp.CHAIN_CONSTANT, *np.asarray(f, dtype=float).reshape(9).tolist()]
+            else:
+                axis, theta = f
+                ops += [fp.CHAIN_TURN, *np.asarray(axis, dtype=float).reshape(3).tolist(),
+                        *theta.packed()]
+        self.packed = np.array([*np.asarray(F, dtype=float).reshape(9).tolist(),
+                                float(len(self.factors) - k), *ops])
 
     def __call__(self, tau: float) -> Triple:
         """(R, w, w'): rotation, world angular velocity and its derivative per unit τ."""
-        if self._constant is not None:
-            return self._constant.copy(), np.zeros(3), np.zeros(3)
-        angles = fd.chain_angles(self._table, float(tau))
-        exps = angles[:, 3:].reshape(-1, 3, 3)  # Exp(a_k θ_k)
-        U = np.empty_like(self._axes)  # world axes u_k = F_{k-1} a_k
-        F = None  # the identity, not multiplied out
-        k = 0
-        for f in self.factors:
-            if isinstance(f, np.ndarray):
-                F = f.copy() if F is None else F.dot(f)
-                continue
-            G = _EYE3 if F is None else F
-            G.dot(f[0], out=U[k])
-            F = G.dot(exps[k])
-            k += 1
-        rates = fd.chain_rates(U, angles)
-        return (_EYE3.copy() if F is None else F), rates[0], rates[1]
+        out = np.empty((5, 3))
+        fp.chain(self.packed, float(tau), out)
+        return out[0:3], out[3], out[4]
 
 
 # -- the path ------------------------------------------------------------------------------
@@ -259,29 +245,31 @@ class RotationChain:
 class ToolPath:
     """A leader tool path: position profile + orientation chain + start ramp.
 
+    One compiled call per state (fast_paths.path_state).
+
     Args:
         kind: the path type (one of PATH_TYPES).
-        position: τ -> (p, p', p'') [m].
-        orientation: τ -> (R, w, w') (world angular velocity per unit τ).
+        position: the profile τ -> (p, p', p'') [m].
+        orientation: the chain τ -> (R, w, w') (world angular velocity per unit τ).
         ramp_s: start-from-rest ramp [s].
     """
 
-    def __init__(self, kind: str, position: Callable[[float], Triple],
-                 orientation: Callable[[float], Triple], ramp_s: float = 1.0) -> None:
+    def __init__(self, kind: str, position: Profile, orientation: RotationChain,
+                 ramp_s: float = 1.0) -> None:
         self.kind = kind
         self._position = position
         self._orientation = orientation
-        self._warp = TimeWarp(float(ramp_s))
+        self.ramp_s = float(ramp_s)
+        self._profile = position.packed()
+        self._chain = orientation.packed
 
     def state(self, t_s: float) -> ToolState:
         """Pose, twist and acceleration of the ideal path at time t_s [s] (world frame)."""
         if not math.isfinite(t_s):
             raise LeaderSimError(f't_s must be finite, got {t_s!r}')
-        tau, d1, d2 = self._warp(float(t_s))
-        p, dp, ddp = self._position(tau)
-        R, w, dw = self._orientation(tau)
-        v, omega, a, alpha = fd.warp_derivatives(dp, ddp, w, dw, d1, d2)
-        return ToolState(p, R, v, omega, a, alpha)
+        out = np.empty((8, 3))
+        _path_state(self._profile, self._chain, self.ramp_s, t_s, out)
+        return _tool_state(out)
 
     def pose(self, t_s: float) -> np.ndarray:
         """4x4 world pose at t_s [s]."""
@@ -290,23 +278,6 @@ class ToolPath:
 
 
 # -- teleop ------------------------------------------------------------------------------
-
-
-class TwistCommand(NamedTuple):
-    """A MoveIt-Servo-style twist command (geometry_msgs/TwistStamped, numbers only).
-
-    stamp_s [s], linear [m/s], angular [rad/s], frame 'world' or 'tool'.
-    """
-
-    stamp_s: float
-    linear: np.ndarray
-    angular: np.ndarray
-    frame: str
-
-
-def _clip_norm(x: np.ndarray, limit: float) -> np.ndarray:
-    n = math.sqrt(float(x @ x))
-    return x * (limit / n) if n > limit else x
 
 
 class TwistTeleop:
@@ -318,6 +289,12 @@ class TwistTeleop:
     integration); a command older than `timeout_s` (MoveIt Servo's
     incoming_command_timeout) is replaced by a zero twist, so the tool decelerates to rest;
     the position is clamped to the workspace box, and the outward velocity there zeroed.
+    Per sub-step dt, with the clamped target twist (v_t, w_t):
+
+        v⁺ = v + clip(v_t − v, a_max dt),  p⁺ = p + (v + v⁺) dt / 2  (then the box clamp)
+        w⁺ = w + clip(w_t − w, α_max dt),  R⁺ = Exp(w_m dt) R,  w_m = (w + w⁺) / 2
+
+    with a = (v⁺ − v) / dt, α = (w⁺ − w) / dt; compiled (fast_paths.teleop_advance).
 
     Args:
         initial_pose: 4x4 world pose of the tool at t0_s.
@@ -329,22 +306,24 @@ class TwistTeleop:
 
     def __init__(self, initial_pose: np.ndarray, config: TeleopConfig | None = None, *,
                  t0_s: float = 0.0) -> None:
-        self.config = config if config is not None else TeleopConfig()
+        self.config = cfg = config if config is not None else TeleopConfig()
         T = np.asarray(initial_pose, dtype=float)
-        self._p = T[:3, 3].copy()
-        self._R = T[:3, :3].copy()
-        self._v = np.zeros(3)
-        self._w = np.zeros(3)
-        self._a = np.zeros(3)
-        self._alpha = np.zeros(3)
-        self._t = float(t0_s)
-        self._cmd: TwistCommand | None = None
-        self._lo = np.array(self.config.workspace_min_m)
-        self._hi = np.array(self.config.workspace_max_m)
+        self._state = np.zeros((8, 3))  # ToolState rows: p, R, v, ω, a, α
+        self._state[0] = T[:3, 3]
+        self._state[1:4] = T[:3, :3]
+        self._cmd = np.zeros(fp.CMD_SIZE)  # none in force yet
+        self._limits = np.array([
+            cfg.timeout_s, cfg.max_linear_m_s, cfg.max_angular_rad_s, cfg.max_linear_accel_m_s2,
+            cfg.max_angular_accel_rad_s2, cfg.substep_s, *cfg.workspace_min_m,
+            *cfg.workspace_max_m], dtype=float)
+        self._clock = np.array([float(t0_s), 1.0, 0.0])  # t, timed out, timeouts
         self.commands = 0
         self.rejected = 0
-        self.timeouts = 0
-        self._timed_out = True
+
+    @property
+    def timeouts(self) -> int:
+        """Number of times a command in force timed out."""
+        return int(self._clock[fp.CLOCK_TIMEOUTS])
 
     def command(self, stamp_s: float, linear_m_s: Sequence[float],
                 angular_rad_s: Sequence[float], frame: str = 'world') -> None:
@@ -359,53 +338,19 @@ class TwistTeleop:
         if frame not in ('world', 'tool'):
             self.rejected += 1
             raise PathError('cmd_twist.frame', "must be 'world' or 'tool'", frame)
+        values = lin.tolist() + ang.tolist()  # (scalar checks: cheaper than numpy's)
         if lin.shape != (3,) or ang.shape != (3,) or not (
-                np.all(np.isfinite(lin)) and np.all(np.isfinite(ang))
-                and math.isfinite(stamp_s)):
+                all(map(math.isfinite, values)) and math.isfinite(stamp_s)):
             self.rejected += 1
             raise PathError('cmd_twist', 'must be finite 3-vectors with a finite stamp',
                             (stamp_s, linear_m_s, angular_rad_s))
-        self._cmd = TwistCommand(float(stamp_s), lin, ang, frame)
+        self._cmd = np.array([1.0, float(stamp_s), float(frame == 'tool'), *values])
         self.commands += 1
 
     def timed_out(self, t_s: float) -> bool:
         """True if no command is in force at t_s (none yet, or older than timeout_s)."""
-        return self._cmd is None or t_s - self._cmd.stamp_s > self.config.timeout_s
-
-    def _target(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        if self.timed_out(t):
-            if not self._timed_out and self._cmd is not None:
-                self.timeouts += 1
-            self._timed_out = True
-            return np.zeros(3), np.zeros(3)
-        self._timed_out = False
-        c = self._cmd
-        assert c is not None
-        lin, ang = c.linear, c.angular
-        if c.frame == 'tool':
-            lin, ang = self._R @ lin, self._R @ ang
-        return (_clip_norm(lin, self.config.max_linear_m_s),
-                _clip_norm(ang, self.config.max_angular_rad_s))
-
-    def _advance(self, t: float, dt: float) -> None:
-        cfg = self.config
-        v_t, w_t = self._target(t)
-        dv = _clip_norm(v_t - self._v, cfg.max_linear_accel_m_s2 * dt)
-        dw = _clip_norm(w_t - self._w, cfg.max_angular_accel_rad_s2 * dt)
-        v_new, w_new = self._v + dv, self._w + dw
-        p_new = self._p + 0.5 * (self._v + v_new) * dt
-        clipped = np.clip(p_new, self._lo, self._hi)
-        out = clipped != p_new
-        if np.any(out):
-            v_new = np.where(out, 0.0, v_new)
-            p_new = clipped
-        w_mid = 0.5 * (self._w + w_new)
-        n = float(np.linalg.norm(w_mid))
-        if n > 0.0:
-            self._R = _exp_so3(w_mid / n, n * dt) @ self._R
-        self._a = (v_new - self._v) / dt
-        self._alpha = (w_new - self._w) / dt
-        self._p, self._v, self._w = p_new, v_new, w_new
+        cmd = self._cmd
+        return cmd[fp.CMD_ON] == 0.0 or t_s - cmd[fp.CMD_STAMP] > self.config.timeout_s
 
     def state(self, t_s: float) -> ToolState:
         """Integrate up to t_s [s] (sub-steps <= substep_s) and return the tool state.
@@ -414,13 +359,8 @@ class TwistTeleop:
         """
         if not math.isfinite(t_s):
             raise LeaderSimError(f't_s must be finite, got {t_s!r}')
-        h = self.config.substep_s
-        while t_s - self._t > 1e-12:
-            dt = min(h, t_s - self._t)
-            self._advance(self._t, dt)
-            self._t += dt
-        return ToolState(self._p.copy(), self._R.copy(), self._v.copy(), self._w.copy(),
-                         self._a.copy(), self._alpha.copy())
+        _teleop_advance(self._state, self._cmd, self._limits, self._clock, t_s)
+        return _tool_state(self._state.copy())
 
     def pose(self, t_s: float) -> np.ndarray:
         """4x4 world pose at t_s [s] (integrates up to t_s)."""
