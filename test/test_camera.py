@@ -196,3 +196,35 @@ def test_scenario_overrides():
     assert cfg.rate_hz == 15.0 and cfg.seed == 4 and cfg.latency_s == CameraConfig().latency_s
     with pytest.raises(PlantConfigError, match='camera.rate_hz'):
         CameraConfig().with_overrides({'rate_hz': -1.0})
+
+
+def test_noise_kernel_equals_the_python_noise_bitwise():
+    """noisy_poses vs p + σ_p n and Rodrigues(σ_r n) @ R in Python floats and numpy."""
+    from plant_sim.core.fast_world import noisy_poses
+
+    def rodrigues(w):
+        w0, w1, w2 = (float(c) for c in w)
+        th = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+        if th < 1e-12:
+            return np.eye(3)
+        x, y, z = w0 / th, w1 / th, w2 / th
+        s, c = math.sin(th), math.cos(th)
+        t = 1.0 - c
+        return np.array([[c + t * x * x, t * x * y - s * z, t * x * z + s * y],
+                         [t * x * y + s * z, c + t * y * y, t * y * z - s * x],
+                         [t * x * z - s * y, t * y * z + s * x, c + t * z * z]])
+
+    rng = np.random.default_rng(2)
+    world = World.from_config(OBSTACLES)
+    for t in rng.uniform(0.0, 10.0, 50):
+        T0 = world.pose_block(float(t))
+        d = rng.standard_normal((len(T0), 6))
+        for sp, sr in ((0.0005, 0.01), (0.0, 0.0), (0.01, 1e-13), (0.0, 2.0)):
+            out = np.empty_like(T0)
+            noisy_poses(T0, d, sp, sr, out)
+            for k in range(len(T0)):
+                T = T0[k].copy()
+                T[:3, 3] += d[k, :3] * sp
+                if sr > 0.0:
+                    T[:3, :3] = rodrigues(d[k, 3:] * sr) @ T[:3, :3]
+                assert out[k].tobytes() == T.tobytes()

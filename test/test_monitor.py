@@ -200,3 +200,60 @@ def test_union_parts_and_unsupported_shapes(robots):
             'shape': {'type': 'composite', 'op': 'intersection', 'children': children}}
     with pytest.raises(WorldError, match=r'obstacle 6 \(slab\)'):
         ClearanceMonitor(follower, World.from_config([slab]), None)
+
+
+def test_views_give_the_numbers_of_the_bindings(robots, monkeypatch):
+    """The placement and distance views vs pin.SE3 placements and DistanceResult proxies."""
+    import plant_sim.core.monitor as monitor_module
+    follower, leader = robots
+    swing = {'id': 8, 'name': 'pair', 'shape': {'type': 'composite', 'op': 'union', 'children': [
+        {'shape': {'type': 'sphere', 'radius_m': 0.1}},
+        {'shape': {'type': 'box', 'size_m': [0.1, 0.2, 0.3]}, 'xyz_m': [0.0, 0.4, 0.0],
+         'rpy_rad': [0.3, 0.2, 0.1]}]},
+        'motion': {'type': 'cable_swing', 'pivot_m': [1.4, 0.3, 2.4], 'cable_length_m': 0.8,
+                   'amplitude_rad': 0.3, 'spin_rate_radps': 0.5}}
+    falling = {'id': 9, 'name': 'drop', 'shape': {'type': 'sphere', 'radius_m': 0.1},
+               'motion': {'type': 'falling', 'start_m': [1.7, 0.0, 2.5], 'period_s': 2.0}}
+    world = World.from_config(OBSTACLES + [swing, falling])
+    fast = ClearanceMonitor(follower, world, leader)
+    assert not fast._plain_parts and fast._distances is not None  # (views on this build)
+    monkeypatch.setattr(monitor_module, '_placement_view', lambda gm: None)
+    monkeypatch.setattr(monitor_module, '_distance_view', lambda results: None)
+    slow = ClearanceMonitor(follower, world, leader)
+    assert slow._plain_parts and slow._distances is None
+    rng = np.random.default_rng(3)
+    objs_f, objs_s = fast.geom_model.geometryObjects, slow.geom_model.geometryObjects
+    for i, (qf, ql) in enumerate(zip(random_qs(rng, follower, 40), random_qs(rng, leader, 40))):
+        t = 0.13 * i
+        per_pair = i % 5 > 0
+        a, b = fast.check(t, qf, ql, per_pair=per_pair), slow.check(t, qf, ql, per_pair=per_pair)
+        assert (a.min_distance_m, a.min_pair, a.collision) == (
+            b.min_distance_m, b.min_pair, b.collision)
+        assert (a.distances_m is None) == (b.distances_m is None)
+        if a.distances_m is not None:
+            assert a.distances_m.tobytes() == b.distances_m.tobytes()
+            assert a.distances_m.tobytes() == np.array(
+                [r.min_distance for r in fast.geom_data.distanceResults]).tobytes()
+        for g in range(fast.geom_model.ngeoms):
+            pa, pb = objs_f[g].placement, objs_s[g].placement
+            assert pa.rotation.tobytes() == pb.rotation.tobytes()
+            assert pa.translation.tobytes() == pb.translation.tobytes()
+
+
+def test_joint_positions_of_any_array_type(robots, world):
+    """Lists, integer and read-only arrays give the numbers of float arrays; sizes checked."""
+    follower, leader = robots
+    mon = ClearanceMonitor(follower, world, leader)
+    q = np.array([0.1, -1.2, 1.3, 0.2, 0.5, 0.1])
+    ref = mon.check(0.3, q, q)
+    read_only = np.frombuffer(q.tobytes())
+    for qf, ql in ((q.tolist(), tuple(q)), (read_only, read_only), (q[:, None], q)):
+        rep = mon.check(0.3, qf, ql)
+        assert rep.distances_m.tobytes() == ref.distances_m.tobytes()
+    zeros = mon.check(0.3, np.zeros(6), np.zeros(6))
+    assert mon.check(0.3, np.zeros(6, dtype=int), [0] * 6).distances_m.tobytes() == (
+        zeros.distances_m.tobytes())
+    with pytest.raises(WorldError, match='6 follower and 6 leader'):
+        mon.check(0.3, q[:5], q)
+    with pytest.raises(WorldError, match='6 follower and 6 leader'):
+        mon.check(0.3, q, np.zeros(7))

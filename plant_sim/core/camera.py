@@ -10,6 +10,10 @@ Per frame, in a fixed order from one seeded numpy Generator: the frame-loss draw
 jitter draw, then per obstacle (scenario order) a dropout draw, 3 position noise and 3
 rotation noise draws. The noise is Gaussian: p + N(0, σ_p² I) and Exp([N(0, σ_r² I)]×) R
 (a random rotation vector in the world frame). Same seed, same stream of observations.
+
+Cost: the draws are the Generator's own calls (the stream above); the noise on every pose
+of a frame is one compiled call (`fast_world.noisy_poses`) on the World's pose block, and
+the frame's observations hold views of its one (n, 4, 4) array of noisy poses.
 """
 
 from __future__ import annotations
@@ -23,27 +27,16 @@ import numpy as np
 from cell.core.observation import ObstacleObservation
 from plant_sim.core.config import CameraConfig
 from plant_sim.core.errors import PlantSimError
+from plant_sim.core.fast_world import noisy_poses
 from plant_sim.core.world import World
+
+_new = tuple.__new__  # NamedTuples without their Python __new__
 
 
 class _Frame(NamedTuple):
     release_s: float
     stamp_s: float
     observations: list[ObstacleObservation]
-
-
-def _rotvec_to_matrix(w: np.ndarray) -> np.ndarray:
-    """Exp of a rotation vector [rad] (Rodrigues)."""
-    w0, w1, w2 = (float(c) for c in w)  # scalar math: cheaper than numpy on a 3-vector
-    th = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
-    if th < 1e-12:
-        return np.eye(3)
-    x, y, z = w0 / th, w1 / th, w2 / th
-    s, c = math.sin(th), math.cos(th)
-    t = 1.0 - c
-    return np.array([[c + t * x * x, t * x * y - s * z, t * x * z + s * y],
-                     [t * x * y + s * z, c + t * y * y, t * y * z - s * x],
-                     [t * x * z - s * y, t * y * z + s * x, c + t * z * z]])
 
 
 class CameraModel:
@@ -66,6 +59,9 @@ class CameraModel:
         self.frames_lost = 0
         self.frames_released = 0
         self.observations_dropped = 0
+        self._labels = [(o.id, o.shape) for o in world.obstacles]
+        self._next_s = self.capture_time(0)  # capture time of frame _k
+        self._eps = 1e-9 / self.config.rate_hz
 
     def capture_time(self, k: int) -> float:
         """Capture time of frame k [s] (t0 + k / rate, no accumulated rounding)."""
@@ -76,20 +72,19 @@ class CameraModel:
         rng = self._rng
         lost = rng.random() < cfg.frame_dropout_prob
         jitter = rng.random() * cfg.latency_jitter_s
-        obs = []
-        for w in self.world.states(t_c):
-            drop = rng.random() < cfg.dropout_prob
-            d = rng.standard_normal(6)  # the same stream as two draws of 3
-            dp = d[:3] * cfg.position_noise_m
-            dr = d[3:] * cfg.rotation_noise_rad
-            if drop:
-                self.observations_dropped += 1
-                continue
-            T = w.pose.copy()
-            T[:3, 3] += dp
-            if cfg.rotation_noise_rad > 0.0:
-                T[:3, :3] = _rotvec_to_matrix(dr) @ T[:3, :3]
-            obs.append(ObstacleObservation(w.obstacle.id, w.obstacle.shape, T, t_c))
+        draws = np.empty((len(self._labels), 6))
+        kept = []
+        p_drop = cfg.dropout_prob
+        for k, row in enumerate(draws):  # the stream order of the module docstring
+            if not rng.random() < p_drop:
+                kept.append(k)
+            rng.standard_normal(out=row)  # (the same stream as two draws of 3)
+        poses = np.empty((len(draws), 4, 4))
+        noisy_poses(self.world.pose_block(t_c), draws, cfg.position_noise_m,
+                    cfg.rotation_noise_rad, poses)
+        labels = self._labels
+        obs = [_new(ObstacleObservation, (*labels[k], poses[k], t_c)) for k in kept]
+        self.observations_dropped += len(draws) - len(kept)
         self.frames_captured += 1
         if lost:
             self.frames_lost += 1
@@ -114,10 +109,10 @@ class CameraModel:
         if t_s < self._last_tick:
             raise PlantSimError(f'camera tick time went back: {t_s} < {self._last_tick}')
         self._last_tick = t_s
-        eps = 1e-9 / self.config.rate_hz
-        while self.capture_time(self._k) <= t_s + eps:
-            self._capture(self.capture_time(self._k))
+        while self._next_s <= t_s + self._eps:
+            self._capture(self._next_s)
             self._k += 1
+            self._next_s = self.capture_time(self._k)
         out: list[ObstacleObservation] | None = None
         while self._pending and self._pending[0].release_s <= t_s + 1e-12:
             frame = self._pending.popleft()

@@ -14,13 +14,24 @@ follower with the leader appended, leader joints and frames renamed `leader/...`
 the obstacles (on the universe joint). One `pin.computeDistances(model, data, geom_model,
 geom_data, q)` call does the forward kinematics, the placements and all GJK/EPA distances
 in C++ and returns the index of the closest pair, so the minimum and the collision flag
-cost one readout. Per-pair distances are read from *cached* DistanceResult proxies (≈ 0.2
-µs per pair instead of ≈ 1 µs for a fresh proxy); only moving obstacles get a new placement
-per check. Signed distance (`enable_signed_distance`): negative = penetration depth.
+cost one readout. Signed distance (`enable_signed_distance`): negative = penetration depth.
+
+The Python around that call, per check (NOTES.md: pulling 60 distances through the bindings
+costs 40-55 µs): only the moving obstacles get a new placement, written by one compiled
+call (`fast_world.write_placements`) from the World's motion rows into a numpy view of the
+geometry objects' placements; every pair's distance is read by one copy of a strided view
+of the DistanceResults' `min_distance`. Both views look at the memory of the models' C++
+vectors, so the geometry model must not change after construction. They are built from the
+addresses the bindings hand out (a placement's rotation and translation, a result's
+`normal`) and checked against the bindings' values (the placements at construction, the
+distances in the first checks); where a check fails (another Pinocchio or coal layout) the
+monitor uses the bindings instead (`pin.SE3` per moving geometry, a cached DistanceResult
+proxy per pair: the same numbers, slower).
 """
 
 from __future__ import annotations
 
+import ctypes
 import operator
 from typing import NamedTuple
 
@@ -32,12 +43,20 @@ from cell.core.coal_geometry import to_coal_parts
 from cell.core.obstacles import ObstacleSpecError
 from cell.core.robot import RobotModel
 from plant_sim.core.errors import WorldError
+from plant_sim.core.fast_world import write_placements
 from plant_sim.core.world import World
 
 KIND_OBSTACLE = 0
 KIND_LEADER = 1
 KIND_SELF = 2
 _GET_D = operator.attrgetter('min_distance')
+# coal 3's DistanceResult: min_distance is the double just before `normal` (a field the
+# bindings hand out as a view of the result's memory) [bytes]; checked in the first checks
+_MIN_DISTANCE_BEFORE_NORMAL = 8
+_VERIFY_CHECKS = 3  # first checks that compare the distance view with the proxies
+_new = tuple.__new__  # NamedTuples without their Python __new__
+_NO_Q = np.zeros(0)
+_NO_ROWS = np.zeros((0, 40))
 
 
 class ClearanceReport(NamedTuple):
@@ -82,6 +101,50 @@ def _capsules_in_joint_frames(
         pl, length = _capsule_placement(oMi.actInv(seg.a[i]), oMi.actInv(seg.b[i]))
         out.append((c.name, int(jid), pl, float(c.radius_m), length))
     return out
+
+
+def _strided_view(addresses: list[int], width: int) -> np.ndarray | None:
+    """(n, width) float64 view of `width` doubles at each address, if equally spaced.
+
+    The addresses are one field of the consecutive elements of a C++ std::vector (their
+    spacing the element size); None if they are not.
+    """
+    n = len(addresses)
+    if n == 0:
+        return None
+    stride = addresses[1] - addresses[0] if n > 1 else 8 * width
+    if stride < 8 * width or any(a != addresses[0] + i * stride
+                                 for i, a in enumerate(addresses)):
+        return None
+    buf = (ctypes.c_char * ((n - 1) * stride + 8 * width)).from_address(addresses[0])
+    return np.ndarray((n, width), np.float64, buf, 0, (stride, 8))
+
+
+def _placement_view(gm: pin.GeometryModel) -> np.ndarray | None:
+    """(ngeoms, 12) view of the geometry objects' placements: R column major (0-8), t.
+
+    None unless each placement is an SE3's memory as Eigen lays it out (a column-major
+    rotation, then the translation) and the view reads back every placement.
+    """
+    objs = gm.geometryObjects
+    pls = [objs[g].placement for g in range(gm.ngeoms)]
+    rot = [pl.rotation for pl in pls]
+    if any(r.strides != (8, 24) or pl.translation.ctypes.data != r.ctypes.data + 72
+           for r, pl in zip(rot, pls)):
+        return None
+    P = _strided_view([r.ctypes.data for r in rot], 12)
+    if P is None or not all(
+            np.array_equal(P[g, :9], pl.rotation.reshape(-1, order='F'))
+            and np.array_equal(P[g, 9:], pl.translation) for g, pl in enumerate(pls)):
+        return None
+    return P
+
+
+def _distance_view(results: list) -> np.ndarray | None:
+    """(n_pairs,) view of the DistanceResults' min_distance (checked by the caller)."""
+    view = _strided_view([r.normal.ctypes.data - _MIN_DISTANCE_BEFORE_NORMAL for r in results],
+                         1)
+    return None if view is None else view[:, 0]
 
 
 def _renamed(model: pin.Model, prefix: str) -> pin.Model:
@@ -175,10 +238,28 @@ class ClearanceMonitor:
         self.pair_kinds = np.array(kinds, dtype=int)
         self.pair_obstacle_ids = np.array(obst_ids, dtype=int)
         self._results = list(self.geom_data.distanceResults)  # cached proxies
-        objs = gm.geometryObjects  # cached proxies of the moving obstacles' geometry objects
-        self._moving_objs = [(k, objs[gid], pp) for k, gid, pp in moving_parts]
         self._q = np.zeros(self.model.nq)
         self.checks = 0
+        # moving parts: (motion row, geometry id) placed by write_placements; parts with a
+        # pose in their obstacle (composites) placed through the bindings
+        row_of = {k: j for j, k in enumerate(world.moving_indices)}
+        plain = [(row_of[k], gid) for k, gid, pp in moving_parts if pp is None]
+        objs = gm.geometryObjects  # (cached proxies)
+        self._composite_parts = [(row_of[k], objs[gid], pp) for k, gid, pp in moving_parts
+                                 if pp is not None]
+        self._moving = bool(moving_parts)
+        P = _placement_view(gm) if plain else None
+        self._plain_parts: list[tuple[int, pin.GeometryObject]] = []
+        if P is None:  # no view: a pin.SE3 per moving geometry (write_placements sets q only)
+            self._plain_parts = [(j, objs[gid]) for j, gid in plain]
+            plain, P = [], np.zeros((0, 12))
+        self._placements = P
+        self._place_src = np.array([j for j, _ in plain], dtype=np.int64)
+        self._place_dst = np.array([g for _, g in plain], dtype=np.int64)
+        self._distances = _distance_view(self._results) if self._results else None
+        # checks left in which the view is compared with the proxies (in `check`: a
+        # computeDistances here would change the GJK warm starts of the first checks)
+        self._unverified = _VERIFY_CHECKS if self._distances is not None else 0
 
     @property
     def n_pairs(self) -> int:
@@ -195,32 +276,52 @@ class ClearanceMonitor:
             q_leader: leader joint positions [rad] (required when a leader is monitored).
             per_pair: also read every pair's distance (else distances_m is None).
         """
-        nf = self.nq_follower
-        self._q[:nf] = q_follower
         if self.nq_leader:
             if q_leader is None:
                 raise WorldError('the monitor checks the leader: q_leader is required')
-            self._q[nf:] = q_leader
-        if self._moving_objs:
-            states = self.world.states(t_s)
-            SE3 = pin.SE3
-            for k, obj, part_pose in self._moving_objs:
-                s = states[k].state
-                if part_pose is None:
-                    obj.placement = SE3(s.rotation, s.position)
-                else:
-                    T = states[k].pose @ part_pose
-                    obj.placement = SE3(T[:3, :3].copy(), T[:3, 3].copy())
+        else:
+            q_leader = _NO_Q
+        rows = self.world.motion_rows(t_s) if self._moving else _NO_ROWS
+        if len(q_follower) != self.nq_follower or len(q_leader) != self.nq_leader:
+            raise WorldError(f'the monitor needs {self.nq_follower} follower and '
+                             f'{self.nq_leader} leader joint positions, got '
+                             f'{len(q_follower)} and {len(q_leader)}')
+        try:
+            write_placements(q_follower, q_leader, self._q, rows, self._place_src,
+                             self._place_dst, self._placements)
+        except TypeError:  # not float arrays (lists, integers): their values as floats
+            write_placements(np.asarray(q_follower, dtype=float).reshape(-1),
+                             np.asarray(q_leader, dtype=float).reshape(-1), self._q, rows,
+                             self._place_src, self._place_dst, self._placements)
+        for j, obj in self._plain_parts:
+            obj.placement = pin.SE3(rows[j, 3:12].reshape(3, 3), rows[j, 0:3])
+        for j, obj, part_pose in self._composite_parts:
+            T = rows[j, 24:40].reshape(4, 4) @ part_pose
+            obj.placement = pin.SE3(T[:3, :3].copy(), T[:3, 3].copy())
         self.checks += 1
         if not self._results:
             return ClearanceReport(float('inf'), '', False,
                                    np.zeros(0) if per_pair else None)
         i = pin.computeDistances(self.model, self.data, self.geom_model, self.geom_data,
                                  self._q)
-        d_min = self._results[i].min_distance
-        dist = (np.fromiter(map(_GET_D, self._results), float, len(self._results))
-                if per_pair else None)
-        return ClearanceReport(float(d_min), self.pair_names[i], bool(d_min < 0.0), dist)
+        if self._unverified:
+            self._verify_distances()
+        if self._distances is not None:
+            dist = self._distances.copy() if per_pair else None
+            d_min = float(self._distances[i])
+        else:
+            dist = (np.fromiter(map(_GET_D, self._results), float, len(self._results))
+                    if per_pair else None)
+            d_min = self._results[i].min_distance
+        return _new(ClearanceReport, (d_min, self.pair_names[i], d_min < 0.0, dist))
+
+    def _verify_distances(self) -> None:
+        """Compare the distance view with the proxies; on a mismatch use the proxies."""
+        self._unverified -= 1
+        d = np.fromiter(map(_GET_D, self._results), float, len(self._results))
+        if self._distances is not None and d.tobytes() != self._distances.tobytes():
+            self._distances = None
+            self._unverified = 0
 
     def nearest_points(self, pair: int) -> tuple[np.ndarray, np.ndarray]:
         """World nearest points (on the follower side, on the other side) of a pair [m].

@@ -1,0 +1,121 @@
+"""Compiled (numba) kernels of the ground truth's per-tick glue (plant_sim.core).
+
+* `write_placements` (monitor.py): copies both arms' joint positions into the monitor's
+  configuration and the poses of the moving obstacles, from the World's motion rows
+  (`world.World.motion_rows`), into the placements of their geometry objects, seen through a
+  view of the GeometryModel's placements (`monitor._placement_view`): one call instead of
+  one `pin.SE3` and one property assignment per moving geometry. Plain copies, so the
+  placements hold the very numbers `pin.SE3(R, p)` would.
+* `noisy_poses` (camera.py): the camera's noise on every obstacle pose of a frame,
+  p + σ_p n_p and Exp(σ_r n_r) R, from the frame's standard normal draws. Rodrigues is the
+  camera's former Python float arithmetic; the product Exp R is numpy's 3x3 OpenBLAS gemm as
+  its Haswell kernels (also Zen's) sum it, C_ij = 0 + fma(a_i2, b_2j, fma(a_i1, b_1j,
+  a_i0 b_0j)) (leader_sim.core.fast_paths explains it; node packages do not import each
+  other, so `_fma` and `_gemm3` are repeated here), so the poses are the same bits.
+"""
+
+from __future__ import annotations
+
+import math
+
+from llvmlite import ir
+import numba
+from numba import float64, int64, types, void
+from numba.extending import intrinsic
+import numpy as np
+
+_JIT = dict(cache=True, error_model='numpy', nogil=True)
+
+
+@intrinsic
+def _fma(typingctx, a, b, c):
+    """Fused multiply-add a * b + c (one rounding): llvm.fma, as the BLAS kernels compute."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        dbl = ir.DoubleType()
+        fn = builder.module.declare_intrinsic('llvm.fma', [dbl],
+                                              ir.FunctionType(dbl, [dbl, dbl, dbl]))
+        return builder.call(fn, args)
+
+    return sig, codegen
+
+
+@numba.njit(inline='always', **_JIT)
+def _gemm3(A, B, out):  # pragma: no cover (compiled)
+    """A @ B of 3x3 A, B into out, as numpy's BLAS call sums it (out must not alias them)."""
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = 0.0 + _fma(A[i, 2], B[2, j], _fma(A[i, 1], B[1, j], A[i, 0] * B[0, j]))
+
+
+_RO = types.Array(float64, 1, 'A', readonly=True)  # (also takes writable arrays)
+
+
+@numba.njit(void(_RO, _RO, float64[::1], float64[:, ::1], int64[::1], int64[::1],
+                 float64[:, :]), **_JIT)
+def write_placements(q_f, q_l, q, rows, src, dst, P):  # pragma: no cover (compiled)
+    """Set q = (q_f, q_l) and P[dst[m]] = the pose of motion row src[m] (R column major, t).
+
+    Args:
+        q_f: follower joint positions [rad].
+        q_l: leader joint positions (empty: no leader) [rad].
+        q: the monitor's configuration (both arms), overwritten.
+        rows: motion rows (World.motion_rows): p (0-2), R (3-11, row major), ...
+        src: motion row of each moving geometry.
+        dst: its geometry index (the row of P).
+        P: (n_geometries, 12) placements, an SE3's memory (Eigen: R column major, then t).
+    """
+    nf = q_f.shape[0]
+    for i in range(nf):
+        q[i] = q_f[i]
+    for i in range(q_l.shape[0]):
+        q[nf + i] = q_l[i]
+    for m in range(src.shape[0]):
+        j = src[m]
+        g = dst[m]
+        for r in range(3):
+            for c in range(3):
+                P[g, 3 * c + r] = rows[j, 3 + 3 * r + c]
+            P[g, 9 + r] = rows[j, r]
+
+
+@numba.njit(void(float64[:, :, ::1], float64[:, ::1], float64, float64, float64[:, :, ::1]),
+            **_JIT)
+def noisy_poses(T0, d, sigma_p, sigma_r, out):  # pragma: no cover (compiled)
+    """out[k] = pose T0[k] with the noise of the draws d[k] (camera module docstring).
+
+    p + d[k, 0:3] σ_p; with σ_r > 0 also R ← Exp([w]×) R, w = d[k, 3:6] σ_r (the identity
+    for |w| < 1e-12).
+    """
+    E = np.empty((3, 3))
+    for k in range(T0.shape[0]):
+        for i in range(4):
+            for j in range(4):
+                out[k, i, j] = T0[k, i, j]
+        for i in range(3):
+            out[k, i, 3] = T0[k, i, 3] + d[k, i] * sigma_p
+        if sigma_r > 0.0:
+            w0 = d[k, 3] * sigma_r
+            w1 = d[k, 4] * sigma_r
+            w2 = d[k, 5] * sigma_r
+            th = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+            if th < 1e-12:
+                for i in range(3):
+                    for j in range(3):
+                        E[i, j] = 1.0 if i == j else 0.0
+            else:
+                x, y, z = w0 / th, w1 / th, w2 / th
+                s = math.sin(th)
+                c = math.cos(th)
+                t = 1.0 - c
+                E[0, 0] = c + t * x * x
+                E[0, 1] = t * x * y - s * z
+                E[0, 2] = t * x * z + s * y
+                E[1, 0] = t * x * y + s * z
+                E[1, 1] = c + t * y * y
+                E[1, 2] = t * y * z - s * x
+                E[2, 0] = t * x * z - s * y
+                E[2, 1] = t * y * z + s * x
+                E[2, 2] = c + t * z * z
+            _gemm3(E, T0[k, :3, :3], out[k, :3, :3])
