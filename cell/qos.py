@@ -2,9 +2,9 @@
 
 | key | reliability | history | durability | why |
 |---|---|---|---|---|
-| stream | reliable | keep last 100 | volatile | 1 kHz state/command streams: depth 100 survives a 100 ms stall of a reader without loss (depth 10 loses on > 10 ms stalls, NOTES.md) |
-| latest | reliable | keep last 10 | volatile | camera frames, markers, teleop, diagnostics: only recent samples matter |
-| clock | reliable | keep last 100 | volatile | /clock; a reliable writer also matches rclpy's best-effort TimeSource reader |
+| stream | reliable | keep last 1000 | volatile | 1 kHz streams (and the camera's per-tick arrays in lockstep): a reliable keep-last writer drops what a slow reader has not acknowledged once its history is full, so the depth is how long a reader -- the recorder on a loaded machine -- may stall without loss: 1 s (depth 100 lost ticks in CI-like load; 10 loses on > 10 ms stalls, NOTES.md). Readers that must not queue (the realtime controller, the plant's commands) keep only the newest sample |
+| latest | reliable | keep last 10 | volatile | markers, teleop, diagnostics: only recent samples matter |
+| clock | reliable | keep last 1000 | volatile | /clock (1 kHz in lockstep, recorded: as stream); a reliable writer also matches rclpy's best-effort TimeSource reader |
 """  # noqa: E501
 
 from __future__ import annotations
@@ -14,13 +14,13 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from cell.topics import BY_NAME
 
 PROFILES: dict[str, QoSProfile] = {
-    'stream': QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST,
+    'stream': QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE),
     'latest': QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE),
-    'clock': QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST,
+    'clock': QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE),
 }

@@ -32,9 +32,9 @@ class TopicSpec(NamedTuple):
     qos: str
 
 
-# QoS keys (see cell.qos for the profiles): 'stream' = reliable, keep-last 100, volatile
-# (1 kHz state/command streams survive a 100 ms stall without loss); 'latest' = reliable,
-# keep-last 10; 'clock' = reliable keep-last 10 (compatible with rclpy's best-effort
+# QoS keys (see cell.qos for the profiles): 'stream' = reliable, keep-last 1000, volatile
+# (1 kHz streams survive a 1 s stall of a reader without loss); 'latest' = reliable,
+# keep-last 10; 'clock' = reliable keep-last 1000 (compatible with rclpy's best-effort
 # TimeSource subscriber).
 CONTRACT: tuple[TopicSpec, ...] = (
     TopicSpec(CLOCK, 'rosgraph_msgs/msg/Clock', 'clock'),
@@ -43,7 +43,7 @@ CONTRACT: tuple[TopicSpec, ...] = (
     TopicSpec(LEADER_EE_TWIST, 'geometry_msgs/msg/TwistStamped', 'stream'),
     TopicSpec(LEADER_EE_ACCEL, 'geometry_msgs/msg/AccelStamped', 'stream'),
     TopicSpec(LEADER_CMD_TWIST, 'geometry_msgs/msg/TwistStamped', 'latest'),
-    TopicSpec(CAMERA_OBSTACLES, 'visualization_msgs/msg/MarkerArray', 'latest'),
+    TopicSpec(CAMERA_OBSTACLES, 'visualization_msgs/msg/MarkerArray', 'stream'),
     TopicSpec(FOLLOWER_JOINT_STATES, 'sensor_msgs/msg/JointState', 'stream'),
     TopicSpec(FOLLOWER_EFFORT_COMMAND, 'sensor_msgs/msg/JointState', 'stream'),
     TopicSpec(FOLLOWER_EFFORT_FORWARD, 'std_msgs/msg/Float64MultiArray', 'stream'),

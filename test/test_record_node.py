@@ -26,7 +26,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 import yaml
 
-STREAM_QOS = QoSProfile(depth=100)  # the contract's 'stream' profile (cell/topics.py)
+STREAM_QOS = QoSProfile(depth=1000)  # the contract's 'stream' profile (cell/qos.py)
 RATE_HZ = 1000.0
 
 
