@@ -360,7 +360,32 @@ def encode_clock(t_ns: int) -> bytes:
     return _CLOCK.pack(_LE, t_ns // 1_000_000_000, t_ns % 1_000_000_000)
 
 
+def decode_clock(buf: bytes) -> int:
+    """The time [ns] of a serialized rosgraph_msgs/Clock.
+
+    Raises:
+        ConversionError: malformed bytes or an unknown encapsulation.
+    """
+    if len(buf) == _CLOCK.size and buf[:4] == _LE:
+        _, sec, nsec = _CLOCK.unpack(buf)
+        return sec * 1_000_000_000 + nsec
+    r = _Reader(buf, 'Clock', 8)
+    return r.time_ns()
+
+
 # -- std_msgs/Float64MultiArray (the per-step records) -------------------------------------
+
+def encode_float64_array(values: Sequence[float] | np.ndarray) -> bytes:
+    """Serialized Float64MultiArray with an empty layout (a ros2_control forward command).
+
+    The bytes of ``serialize_message(Float64MultiArray(data=values))`` (alignment padding
+    written as zeros).
+    """
+    lst = values.tolist() if isinstance(values, np.ndarray) else [float(v) for v in values]
+    # layout: no dimensions, data_offset 0; then the data (uint32 count at payload 8,
+    # the doubles from payload 16, 8-aligned)
+    return struct.pack(f'<4sIIIxxxx{len(lst)}d', _LE, 0, 0, len(lst), *lst)
+
 
 class ArrayCodec:
     """Float64MultiArray bytes with one dimension whose label names the fields.

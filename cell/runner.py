@@ -189,6 +189,36 @@ class LockstepTicks:
         self.gaps = 0
         self.out_of_order = 0
         self.republished = 0
+        self.bad_clocks = 0
+
+    @property
+    def last_clock_ns(self) -> int | None:
+        """Stamp of the newest clock received [ns] (the node's sim time), None before one."""
+        return self._last_clock_ns
+
+    def subscribe(self) -> Any:
+        """Create the node's ``clock`` subscription that feeds :meth:`on_clock`.
+
+        CDR bytes, decoded by :func:`cell.cdr.decode_clock` (no message object per tick); a
+        malformed message is logged and counted in ``bad_clocks``.
+        """
+        from rosgraph_msgs.msg import Clock
+
+        from cell import cdr, topics
+        from cell.conversions import ConversionError
+        from cell.qos import qos_for
+
+        def on_bytes(raw: bytes) -> None:
+            try:
+                t_ns = cdr.decode_clock(raw)
+            except ConversionError as exc:
+                self.bad_clocks += 1
+                self._node.get_logger().error(f'rejected clock message: {exc}')
+                return
+            self.on_clock(t_ns)
+
+        return self._node.create_subscription(Clock, topics.CLOCK, on_bytes,
+                                              qos_for(topics.CLOCK), raw=True)
 
     def on_clock(self, t_ns: int) -> None:
         """A ``clock`` message at t_ns [ns]."""
@@ -228,6 +258,18 @@ class LockstepTicks:
         if self._lookahead and t_next <= self._until_ns:
             self._sent.append(self._tick(t_next))
             self._ahead_ns = t_next
+
+
+def node_time_ns(node: Any, sim_ns: int | None) -> int:
+    """Stamp a node's own messages (diagnostics) [ns]: with ``sim_ns`` if given, else now.
+
+    ``sim_ns``: the node's newest sim tick (lockstep); otherwise the node's clock is read.
+
+    The lockstep nodes read ``clock`` themselves, so ``cell run`` does not set
+    ``use_sim_time``: rclpy's TimeSource would be one more ``clock`` reader per node, one
+    more Python callback per tick.
+    """
+    return int(sim_ns) if sim_ns is not None else node.get_clock().now().nanoseconds
 
 
 def latest_only_qos(topic: str) -> Any:
@@ -491,7 +533,8 @@ def node_parameters(scenario_name: str, *, mode: str, duration_s: float | None =
             raise ValueError('lockstep runs at the plant rate (it must equal cell simulate); '
                              '--rate-hz is for realtime runs')
     common = {'scenario': str(Path(sc.path).resolve()), 'mode': mode}
-    sim = {'use_sim_time': lockstep, 'diagnostics_period_s': 0.25}
+    # (no use_sim_time: the lockstep nodes read the clock themselves, see node_time_ns)
+    sim = {'diagnostics_period_s': 0.25}
     plant = {**_fields(pcfg), **common, 'substeps': substeps, 'diagnostics_period_s': 0.25,
              'initial_q_rad': [float(x) for x in np.asarray(q_f0)],
              'duration_s': float(duration)}

@@ -59,8 +59,8 @@ from cell.core.records import CONTROLLER_STATE_FIELDS, layout_label
 from cell.params import declare_config
 from cell.qos import qos_for
 from cell.runner import (declare_diagnostics_period, declare_mode, declare_scenario,
-                         endpoint_counts, latest_only_qos, NodeStartError, percentiles_ms,
-                         run_node, StartGate, steady_timer, Throttle)
+                         endpoint_counts, latest_only_qos, node_time_ns, NodeStartError,
+                         percentiles_ms, run_node, StartGate, steady_timer, Throttle)
 from cell.simulate import controller_state_values
 from diagnostic_msgs.msg import DiagnosticArray
 from follower_controller.core.controller import ControllerInput
@@ -479,7 +479,7 @@ class FollowerControllerNode(Node):
         self._cmd_pub.publish(cmd)
         self._last_cmd = cmd
         if self._fwd_pub is not None:
-            self._fwd_pub.publish(Float64MultiArray(data=np.asarray(tau, float).tolist()))
+            self._fwd_pub.publish(cdr.encode_float64_array(tau))
         st = out.status
         self._state_pub.publish(self._record_codec.encode(
             controller_state_values(s * 1e-9, st)))
@@ -524,8 +524,9 @@ class FollowerControllerNode(Node):
                + self.controller_errors + self.pairing_errors)
         level = 2 if self.controller_errors or self.pairing_errors else 1 if bad else 0
         self._diag_pub.publish(diagnostic_msg(
-            self.get_clock().now().nanoseconds, f'{NODE_NAME}: controller', self.get_name(),
-            level, f'{self.commands} commands', values))
+            node_time_ns(self, self._last_done_ns if self.lockstep else None),
+            f'{NODE_NAME}: controller', self.get_name(), level, f'{self.commands} commands',
+            values))
 
     def close(self) -> None:
         """Nothing to flush."""

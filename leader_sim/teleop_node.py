@@ -49,13 +49,13 @@ from cell.params import declare_config
 from cell.qos import qos_for
 from cell.runner import (declare_diagnostics_period, declare_mode, declare_scenario,
                          endpoint_counts, LEADER_REFERENCE, LockstepTicks, lookahead_until_ns,
-                         NodeStartError, run_node, StartGate, steady_timer, Throttle)
+                         node_time_ns, NodeStartError, run_node, StartGate, steady_timer,
+                         Throttle)
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped
 import numpy as np
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 NODE_NAME = 'leader_teleop'
@@ -161,9 +161,7 @@ class LeaderTeleopNode(Node):
                 self, self.declare_parameter('lookahead_until_s', math.inf).value))
         self._next_pub_k = 0            # realtime: first step index of the next publication
         if self.mode == 'lockstep':
-            self._subs.append(self.create_subscription(
-                Clock, topics.CLOCK, lambda msg: self._ticks.on_clock(stamp_ns(msg.clock)),
-                qos_for(topics.CLOCK)))
+            self._subs.append(self._ticks.subscribe())
         else:
             self._start_sub = self.create_subscription(
                 JointState, topics.FOLLOWER_JOINT_STATES, self._on_first_state,
@@ -269,7 +267,8 @@ class LeaderTeleopNode(Node):
                            'twist_timed_out': self.path.timed_out(self._t_now)})
         level = 1 if (self.teleop and self.path.rejected) or self._ticks.gaps else 0
         self._diag_pub.publish(diagnostic_msg(
-            self.get_clock().now().nanoseconds, f'{NODE_NAME}: leader', self.get_name(), level,
+            node_time_ns(self, self._ticks.last_clock_ns), f'{NODE_NAME}: leader',
+            self.get_name(), level,
             f'{self.published} ticks published', values))
 
     def close(self) -> None:

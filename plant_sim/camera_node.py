@@ -47,11 +47,10 @@ from cell.conversions import diagnostic_msg, MarkerFields, observation_record, s
 from cell.params import declare_config
 from cell.qos import qos_for
 from cell.runner import (declare_diagnostics_period, declare_mode, declare_scenario,
-                         endpoint_counts, LockstepTicks, lookahead_until_ns, NodeStartError,
-                         run_node, StartGate, steady_timer, Throttle)
+                         endpoint_counts, LockstepTicks, lookahead_until_ns, node_time_ns,
+                         NodeStartError, run_node, StartGate, steady_timer, Throttle)
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
-from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -144,9 +143,7 @@ class ObstacleCameraNode(Node):
         self._throttle = Throttle(1.0)
         self._start_sub = None
         if self.mode == 'lockstep':
-            self._subs = [self.create_subscription(
-                Clock, topics.CLOCK, lambda msg: self._ticks.on_clock(stamp_ns(msg.clock)),
-                qos_for(topics.CLOCK))]
+            self._subs = [self._ticks.subscribe()]
         else:
             self._start_sub = self.create_subscription(
                 JointState, topics.FOLLOWER_JOINT_STATES, self._on_first_state,
@@ -230,7 +227,8 @@ class ObstacleCameraNode(Node):
                   **endpoint_counts([self._pub], self._subs)}
         level = 1 if self.errors or self._ticks.gaps else 0
         self._diag_pub.publish(diagnostic_msg(
-            self.get_clock().now().nanoseconds, f'{NODE_NAME}: camera', self.get_name(), level,
+            node_time_ns(self, self._ticks.last_clock_ns), f'{NODE_NAME}: camera',
+            self.get_name(), level,
             f'{c.frames_released} frames released', values))
 
     def close(self) -> None:

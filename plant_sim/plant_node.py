@@ -323,10 +323,12 @@ class PlantNode(Node):
     def _publish_state(self) -> None:
         self._t_ns = t_ns = self._epoch_ns + self.k * self._dt_ns
         st = self.plant.state
-        if self._clock_pub is not None:
-            self._clock_pub.publish(cdr.encode_clock(t_ns))  # (bytes: no message object)
+        # the state first: it is what the controller waits for (a publish costs ~35 us per
+        # matched reader, and the clock has up to four)
         self._state_pub.publish(self._js_codec.encode(t_ns, st.q, st.v, st.effort_nm))
         now = time.monotonic()
+        if self._clock_pub is not None:
+            self._clock_pub.publish(cdr.encode_clock(t_ns))  # (bytes: no message object)
         self._pub_mono[t_ns] = now
         if len(self._pub_mono) > 1000:
             for key in sorted(self._pub_mono)[:500]:

@@ -153,6 +153,25 @@ def test_tool_state_rejects_bad_quaternion_and_other_frames():
 def test_clock_bytes_equal_rclpy(t):
     """encode_clock is serialize_message(clock_msg(t)), byte for byte (no padding)."""
     assert cdr.encode_clock(t) == serialize_message(clock_msg(t))
+    assert cdr.decode_clock(serialize_message(clock_msg(t))) == t
+
+
+def test_clock_decode_rejects_malformed_bytes():
+    """Short bytes and a foreign encapsulation raise ConversionError; big endian decodes."""
+    raw = cdr.encode_clock(3_000_000_007)
+    for bad in (raw[:7], b'\x09\x09\x00\x00' + raw[4:]):
+        with pytest.raises(ConversionError):
+            cdr.decode_clock(bad)
+    big = b'\x00\x00\x00\x00' + (3).to_bytes(4, 'big') + (7).to_bytes(4, 'big')
+    assert cdr.decode_clock(big) == 3_000_000_007
+
+
+@settings(max_examples=40, deadline=None)
+@given(values=st.lists(finite, max_size=9))
+def test_float64_array_bytes_equal_rclpy(values):
+    """The forward command (empty layout): rclpy's bytes and message."""
+    _same_bytes(cdr.encode_float64_array(np.array(values)), Float64MultiArray(data=values))
+    assert cdr.encode_float64_array(values) == cdr.encode_float64_array(np.array(values))
 
 
 @settings(max_examples=40, deadline=None)
