@@ -109,8 +109,10 @@ def _extension(name: str, source: str, flags: tuple[list[str], list[str], list[s
         library_dirs=lib, runtime_library_dirs=lib, libraries=libraries,
         define_macros=[tuple(d.split('=', 1)) if '=' in d else (d, None) for d in defs],
         # no -march=native: Eigen's alignment must match the prebuilt libraries; NDEBUG: no
-        # Eigen bounds asserts in the hot loop (4 us of 37 per tick when they were on)
-        extra_compile_args=['-std=c++17', '-O2', '-DNDEBUG', '-fvisibility=hidden', *extra],
+        # Eigen bounds asserts in the hot loop (4 us of 37 per tick when they were on); -g0:
+        # no debug info (Python's CFLAGS have -g: 40 MB for _pin_dynamics with it)
+        extra_compile_args=['-std=c++17', '-O2', '-DNDEBUG', '-fvisibility=hidden', '-g0',
+                            *extra],
         language='c++')
 
 

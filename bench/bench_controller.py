@@ -2,14 +2,18 @@
 
 Run: .venv/bin/python bench/bench_controller.py [--ticks 3000]
 
-Cases (one run, interleaved tick by tick so machine load hits all alike):
+Cases (one run, interleaved tick by tick so machine load hits all alike; the order of the
+cases rotates from tick to tick, so none always runs after the same one, warm caches):
 
 - free space (avoidance off);
 - full body, 10 obstacles (floor, 4 walls, 5 moving spheres; camera frame every 33 ticks
   with 20 ms latency, tracked) plus the leader arm (moving, its 5 capsules), self pairs,
   joint limits, once per distance backend of `follower_controller.core.distance`
   ('steepest_descent', 'coal') when that module is importable, else with a closed-form
-  capsule/half-space/sphere stand-in (reported as such).
+  capsule/half-space/sphere stand-in (reported as such);
+- free space and full body (steepest_descent) again with the reference model update
+  (`FollowerController(..., _reference=True)`: the four Pinocchio calls from Python
+  instead of one `Arm.task_model` call into C++), to read the gain side by side.
 
 Two reference rows calibrate the machine: the bare task-space computed-torque step of
 NOTES.md (22 µs median on an idle machine; scale the table by measured/22 when the host is
@@ -71,12 +75,13 @@ def _world(t):
 def _time_cases(cases, ticks):
     cc = load_cell_config()
     ctrls, robots = {}, {}
-    for name, cfg, fn in cases:
+    for name, cfg, fn, reference in cases:
         fol, lea = load_robot(cc.follower), load_robot(cc.leader)
         robots[name] = fol
-        ctrls[name] = FollowerController(cfg, fol, lea, np.eye(4), distance_fn=fn)
+        ctrls[name] = FollowerController(cfg, fol, lea, np.eye(4), distance_fn=fn,
+                                         _reference=reference)
     T0 = next(iter(robots.values())).frame_pose(Q0)
-    times = {name: np.empty(ticks) for name, _, _ in cases}
+    times = {name: np.empty(ticks) for name, _, _, _ in cases}
     fol = next(iter(robots.values()))
     extra = {'reference: bare computed-torque step (NOTES.md: 22 us)': np.empty(ticks),
              'of which compose_offset (cell.core.sync_reference)': np.empty(ticks)}
@@ -84,7 +89,7 @@ def _time_cases(cases, ticks):
     lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
     lam2 = 1e-6 * np.eye(6)
     offset = load_cell_config().sync_offset
-    contacts = {name: 0 for name, _, _ in cases}
+    contacts = {name: 0 for name, _, _, _ in cases}
     q_l0 = np.array([0.4, -1.2, 1.3, 0.0, 0.6, 0.0])
     for k in range(ticks):
         t = k * 1e-3
@@ -113,7 +118,8 @@ def _time_cases(cases, ticks):
         t0 = time.perf_counter()
         compose_offset(ref, offset)
         extra['of which compose_offset (cell.core.sync_reference)'][k] = time.perf_counter() - t0
-        for name, _, _ in cases:
+        for i in range(len(cases)):
+            name = cases[(i + k) % len(cases)][0]
             inp = ControllerInput(t, q, v, ref, leader_q=q_l, leader_v=v_l, obstacles=frame,
                                   obstacle_fields={12: 'ttc', 13: 'ttc'})
             t0 = time.perf_counter()
@@ -130,11 +136,17 @@ def main() -> None:
     ap.add_argument('--ticks', type=int, default=3000)
     ticks = ap.parse_args().ticks
     base = dict(joint_limit_avoidance=True)
-    cases = [('free space (avoidance off)', ControllerConfig(avoidance='off', **base), None)]
+    free = ControllerConfig(avoidance='off', **base)
+    cases = [('free space (avoidance off)', free, None, False)]
     for bname in distance.BACKENDS:
         cases.append((f'full body, 10 obstacles + leader, {bname}',
                       ControllerConfig(avoidance='full_body', distance_backend=bname, **base),
-                      None))
+                      None, False))
+    ref = ', model update in Python (ref.)'
+    cases += [(f'free space{ref}', free, None, True),
+              (f'full body, steepest_descent{ref}',
+               ControllerConfig(avoidance='full_body', distance_backend='steepest_descent',
+                                **base), None, True)]
     times, contacts = _time_cases(cases, ticks)
     print(f'{ticks} ticks')
     print(f'{"case":58s} {"median us":>10s} {"p99 us":>10s} {"contact ticks":>14s}')

@@ -30,6 +30,13 @@
 // returns fresh arrays (position, rotation, J, dJdq, J v, M, nle, g): bitwise those of the
 // Python sequence but for J v (numpy's product goes through BLAS: ~1e-16 apart).
 //
+// Arm.task_model runs the model update that starts FollowerController.step
+// (follower_controller/core/controller.py): computeAllTerms, updateFramePlacement, the
+// LOCAL_WORLD_ALIGNED frame Jacobian and its time variation, and returns fresh arrays
+// (T, J, dJ, M, nle, data.J): bitwise those of the four Python calls and data's arrays
+// (~9.3 us from Python, ~5.6 us in this one call, of which computeAllTerms ~3.5 us; the
+// controller step ~7-9 us faster, bench/bench_controller.py).
+//
 // Inputs are validated here (ValueError naming the argument): q, v, tau must be n numbers
 // (float64 C-contiguous arrays are read in place, anything else is converted by numpy
 // first); P must be a float64 C-contiguous (8, n) array; dt_s finite and > 0.
@@ -172,6 +179,7 @@ class Arm {
     data_ = pinocchio::Data(model_);
     n_ = model_.nv;
     J_ = pinocchio::Data::Matrix6x::Zero(6, n_);
+    dJ_ = pinocchio::Data::Matrix6x::Zero(6, n_);
     zeros_ = Eigen::VectorXd::Zero(n_);
     last_q_ = Eigen::VectorXd::Zero(n_);
     last_v_ = Eigen::VectorXd::Zero(n_);
@@ -253,6 +261,47 @@ class Arm {
       gp[i] = data_.g[i];
     }
     return py::make_tuple(pos, rot, J, dJdq, twist, M, h, g);
+  }
+
+  // The model update of FollowerController.step at (q, v): computeAllTerms,
+  // updateFramePlacement of the end-effector frame, its LOCAL_WORLD_ALIGNED frame Jacobian
+  // and getFrameJacobianTimeVariation. Returns (T (4, 4) homogeneous pose of the frame,
+  // J (6, n), dJ (6, n) the Jacobian's time variation, M (n, n) mirrored, nle (n,),
+  // Jw (6, n) = data.J: the joint Jacobians in the world frame), fresh C-contiguous arrays
+  // holding the numbers that the Python calls leave (the Python computeAllTerms mirrors M,
+  // as symmetric_out does). Does not change last_state().
+  py::tuple task_model(const py::handle& q_in, const py::handle& v_in) {
+    const py::ssize_t n = n_;
+    py::object k1, k2;
+    const CMap q(vector_in(q_in, n, "q", k1), n), v(vector_in(v_in, n, "v", k2), n);
+    const CRef qr(q), vr(v);
+    pinocchio::computeAllTerms(model_, data_, qr, vr);
+    const pinocchio::SE3& T = pinocchio::updateFramePlacement(model_, data_, ee_);
+    py::array T_out = fresh({4, 4});
+    double* tp = data_of(T_out);
+    for (int i = 0; i < 3; ++i) {
+      for (int j = 0; j < 3; ++j) tp[4 * i + j] = T.rotation()(i, j);
+      tp[4 * i + 3] = T.translation()[i];
+    }
+    tp[12] = tp[13] = tp[14] = 0.0;
+    tp[15] = 1.0;
+    // (the Python bindings hand both functions a zero 6 x n matrix)
+    J_.setZero();
+    pinocchio::getFrameJacobian(model_, data_, ee_, pinocchio::LOCAL_WORLD_ALIGNED, J_);
+    dJ_.setZero();
+    pinocchio::getFrameJacobianTimeVariation(model_, data_, ee_, pinocchio::LOCAL_WORLD_ALIGNED,
+                                             dJ_);
+    py::array J = fresh({6, n}), dJ = fresh({6, n}), Jw = fresh({6, n}), h = fresh({n});
+    double *jp = data_of(J), *dp = data_of(dJ), *wp = data_of(Jw), *hp = data_of(h);
+    for (int i = 0; i < 6; ++i)
+      for (py::ssize_t j = 0; j < n; ++j) {
+        jp[i * n + j] = J_(i, j);
+        dp[i * n + j] = dJ_(i, j);
+        wp[i * n + j] = data_.J(i, j);
+      }
+    const py::array M = symmetric_out(data_.M);
+    for (py::ssize_t i = 0; i < n; ++i) hp[i] = data_.nle[i];
+    return py::make_tuple(T_out, J, dJ, M, h, Jw);
   }
 
   // (q, v) of the last kinematics() call (copies; zeros before the first).
@@ -389,7 +438,7 @@ class Arm {
   pinocchio::Data data_;
   pinocchio::FrameIndex ee_ = 0;
   py::ssize_t n_ = 0;
-  pinocchio::Data::Matrix6x J_;
+  pinocchio::Data::Matrix6x J_, dJ_;
   Eigen::VectorXd zeros_, last_q_, last_v_;
   Eigen::VectorXd q2_, v2_, t2_, q3_, v3_, t3_, q4_, v4_, t4_, a2_, a3_, a4_, total_;
 };
@@ -397,8 +446,9 @@ class Arm {
 }  // namespace
 
 PYBIND11_MODULE(_pin_dynamics, m) {
-  m.doc() = "RigidBodyDynamics.step and RobotModel.kinematics in one C++ call each "
-            "(see cell/core/dynamics.py and robot.py).";
+  m.doc() = "RigidBodyDynamics.step, RobotModel.kinematics and the model update of "
+            "FollowerController.step in one C++ call each (see cell/core/dynamics.py, "
+            "robot.py and follower_controller/core/controller.py).";
   m.attr("STEP_OK") = kStepOk;
   m.attr("STEP_BAD_TAU") = kStepBadTau;
   m.attr("STEP_DIVERGED") = kStepDiverged;
@@ -410,6 +460,7 @@ PYBIND11_MODULE(_pin_dynamics, m) {
       .def("step", &Arm::step, py::arg("tau"), py::arg("q"), py::arg("v"), py::arg("P"),
            py::arg("dt_s"), py::arg("rk4"))
       .def("kinematics", &Arm::kinematics, py::arg("q"), py::arg("v"))
+      .def("task_model", &Arm::task_model, py::arg("q"), py::arg("v"))
       .def("last_state", &Arm::last_state)
       .def("aba", &Arm::aba_py, py::arg("q"), py::arg("v"), py::arg("tau"))
       .def("crba", &Arm::crba_py, py::arg("q"))

@@ -3,7 +3,8 @@
 One `FollowerController.step` per control tick (1 kHz):
 
 1. model update at (q, q̇): M, h, J (LOCAL_WORLD_ALIGNED), J̇q̇, the spatial joint Jacobian
-   (one `computeAllTerms`); the capsule axes (forward kinematics in one kernel);
+   (one `computeAllTerms`, in C++: `cell.core._pin_dynamics.Arm.task_model`); the capsule
+   axes (forward kinematics in one kernel);
 2. desired tool state = leader tool state composed with the sync offset
    (`cell.core.sync_reference.compose_offset`), ramped in at start and after a stale
    reference resumes; a stale reference (None) holds the last desired pose;
@@ -394,18 +395,25 @@ class FollowerController:
 
     Args:
         config: the settings.
-        follower: the follower's RobotModel (its `data` is used for the model update).
+        follower: the follower's RobotModel. The model update of a step runs on a C++ twin
+            of its model (`RobotModel.native_arm`, rebuilt after an `add_payload`) with its
+            own Data; the follower's `data` is only written by the reference path (and
+            bound to the coal backend, whose compiled path does not read it).
         leader: the leader's RobotModel (for its capsules); None: the leader is no obstacle.
         sync_offset: 4x4 transform of the desired follower tool in the leader tool frame.
         distance_fn: obstacle distance function (see `DistanceFn`); default: the
             `distance_backend` of the config (`follower_controller.core.distance`), one
             instance whose `near` gives each obstacle its field's range (ρ₀, or
             ttc_influence_m for a TTC obstacle).
+        _reference: the model update by the four Pinocchio calls from Python on the
+            follower's `data` (`_reference_task_model`: the oracle of the tests and
+            benchmarks). Also taken when `fast_kernels.chain_rows` does not support the
+            capsule chain: the capsule axes are then read from that `data` (`data.oMi`).
     """
 
     def __init__(self, config: ControllerConfig, follower: RobotModel,
                  leader: RobotModel | None, sync_offset: np.ndarray, *,
-                 distance_fn: DistanceFn | None = None) -> None:
+                 distance_fn: DistanceFn | None = None, _reference: bool = False) -> None:
         self.config = config
         self.follower = follower
         self.leader = leader
@@ -417,6 +425,10 @@ class FollowerController:
         self._ee = follower.ee_id
         self._caps = _Capsules(follower)
         self._lcaps = _Capsules(leader) if leader is not None else None
+        # The C++ model update (None: the reference path) and the model_version it was built at.
+        native = not _reference and self._caps.chain is not None
+        self._native = follower.native_arm() if native else None
+        self._native_version = follower.model_version
         self._self_pairs = np.asarray(follower.self_pairs, dtype=int).reshape(-1, 2)
         self._tau_max = follower.limits.effort * config.torque_limit_scale
         self._friction = np.asarray(config.friction_viscous_nm_s_per_rad, dtype=float)
@@ -719,13 +731,16 @@ class FollowerController:
         nv = self._model.nv
         q = _finite_vec('q', inp.q, nv)
         v = _finite_vec('v', inp.v, nv)
-        model, data = self._model, self._data
 
-        # 1. model: M, h, J, J̇ and the joint Jacobians from one computeAllTerms
-        pin.computeAllTerms(model, data, q, v)
-        T_ee = pin.updateFramePlacement(model, data, self._ee).homogeneous
-        J = pin.getFrameJacobian(model, data, self._ee, LWA)
-        Jdot = pin.getFrameJacobianTimeVariation(model, data, self._ee, LWA)
+        # 1. model: M, h, J, J̇ and the joint Jacobians Jw from one computeAllTerms
+        native = self._native
+        if native is None:
+            T_ee, J, Jdot, M, nle, Jw = self._reference_task_model(q, v)
+        else:
+            if self._native_version != self.follower.model_version:  # add_payload since
+                native = self._native = self.follower.native_arm()
+                self._native_version = self.follower.model_version
+            T_ee, J, Jdot, M, nle, Jw = native.task_model(q, v)
 
         # 2. reference (ramped in, or held)
         des, sync, ramping = self._desired(inp, T_ee, J, v)
@@ -735,16 +750,16 @@ class FollowerController:
         out = np.empty(OUT_SIZE)
         s = self._task
         if cfg.avoidance != 'off':
-            normals, min_clear, sat_c = self._avoiding_step(inp, t, q, v, T_ee, J, Jdot, des,
-                                                            sync, out)
+            normals, min_clear, sat_c = self._avoiding_step(inp, t, q, v, T_ee, J, Jdot, M,
+                                                            nle, Jw, des, sync, out)
         else:
             normals, min_clear, sat_c = _NO_NORMALS, math.inf, False
             self._pos_filter.reset()
             self._ori_filter.reset()
             A_inv = self._A_inv
             task_terms(J, Jdot, v, T_ee, des, self._lam2, cfg.rpy_singularity_damping, A_inv, s)
-            torque(J, A_inv, s, des, sync, T_ee, data.M, data.nle, q, v, _NO_EXTRA, _EYE3,
-                   self._lim, self._prm, False, out)
+            torque(J, A_inv, s, des, sync, T_ee, M, nle, q, v, _NO_EXTRA, _EYE3, self._lim,
+                   self._prm, False, out)
         e_norm, ep_norm, ori_err, sat_t, fallback = out[OUT_FLAGS:].tolist()
         # tuple.__new__: the NamedTuples' own __new__ is Python code (twice the cost)
         status = _new_tuple(ControllerStatus, (
@@ -754,9 +769,24 @@ class FollowerController:
             fallback != 0.0))
         return _new_tuple(ControllerOutput, (out[:nv], status))
 
+    def _reference_task_model(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The model update by the Pinocchio calls from Python, on the follower's `data`.
+
+        (T_ee, J, J̇, M, nle, Jw) as `cell.core._pin_dynamics.Arm.task_model` returns them
+        (the oracle of it); M, nle, Jw are `data`'s own arrays (`data.J`: the joint
+        Jacobians in the world frame), which the next update overwrites.
+        """
+        model, data, ee = self._model, self._data, self._ee
+        pin.computeAllTerms(model, data, q, v)
+        T_ee = pin.updateFramePlacement(model, data, ee).homogeneous
+        J = pin.getFrameJacobian(model, data, ee, LWA)
+        Jdot = pin.getFrameJacobianTimeVariation(model, data, ee, LWA)
+        return T_ee, J, Jdot, data.M, data.nle, data.J
+
     def _avoiding_step(self, inp: ControllerInput, t: float, q: np.ndarray, v: np.ndarray,
-                       T_ee: np.ndarray, J: np.ndarray, Jdot: np.ndarray, des: np.ndarray,
-                       sync: np.ndarray, out: np.ndarray) -> tuple[np.ndarray, float, bool]:
+                       T_ee: np.ndarray, J: np.ndarray, Jdot: np.ndarray, M: np.ndarray,
+                       nle: np.ndarray, Jw: np.ndarray, des: np.ndarray, sync: np.ndarray,
+                       out: np.ndarray) -> tuple[np.ndarray, float, bool]:
         """Steps 3-5 with avoidance: the torques into out; (normals, min clearance, sat.).
 
         `fast_kernels.step_geometry`: the task terms, the capsule axes, the tracks (from
@@ -793,12 +823,13 @@ class FollowerController:
         lq = self._leader_q(inp)
         arm_in = arm.pair_inputs(lq, cfg.self_collision)
         fk = caps.chain is not None
+        # without the chain kernel: from data.oMi (then the reference path updated data)
         seg_a, seg_b = self._seg if fk else caps.axes(data)
         nh, arm_clear = step_geometry(
             J, Jdot, v, T_ee, des, self._lam2, cfg.rpy_singularity_damping, self._A_inv,
             self._task, q, caps.kernel_chain, caps.local, fk, seg_a, seg_b,
             st.T, st.v, st.w, st.stamp, st.motion, t, tracker.config.max_extrapolation_s,
-            poses, self._age, caps.support, data.J, oc.speeds, self._rprm, self._twists,
+            poses, self._age, caps.support, Jw, oc.speeds, self._rprm, self._twists,
             rng, _NO_Q if lq is None else lq, *arm_in)
         hit_buf, act = arm_in[-1], arm_in[-3]
         near, index, clear = _NO_NEAR_ROWS, _NO_INDEX, math.inf
@@ -825,9 +856,9 @@ class FollowerController:
         normals = np.empty((3, 3))
         active = step_forces(
             near, index, oc.ttc, oc.group, self._twists, hit_buf[:nh], act, ltw, self._fprm,
-            buf.body, buf.points, buf.forces, buf.group, data.J, caps.support, self._A_inv, J,
+            buf.body, buf.points, buf.forces, buf.group, Jw, caps.support, self._A_inv, J,
             T_ee, self._task, self._cprm, pos.x, pos.key, ori.x, ori.key, t, co, normals, des,
-            sync, data.M, data.nle, q, v, self._lim, self._prm, out)
+            sync, M, nle, q, v, self._lim, self._prm, out)
         normals = normals[:int(co[CO_NB])] if active else _NO_NORMALS
         return normals, min(clear, arm_clear), co[CO_SAT] != 0.0
 
