@@ -10,11 +10,10 @@ with an orientation wobble, and the twist teleop at 1 kHz (a tool-frame command 
 from __future__ import annotations
 
 import argparse
-import time
-from typing import Callable
 
 import numpy as np
 
+from bench_plant import timed  # (this directory is on sys.path when run as a script)
 from leader_sim.core.paths import paths_from_config
 
 WOBBLE = [{'axis': [0, 1, 1], 'amplitude_rad': 0.2, 'period_s': 5.0}]
@@ -33,19 +32,6 @@ PATHS = {
               'start_xyz_m': [0.95, 0.0, 1.1], 'radial_amplitude_m': 0.15},
     'figure_eight + wobble': {'type': 'figure_eight', 'wobble': WOBBLE},
 }
-
-
-def timed(fn: Callable[[int], object], n: int) -> np.ndarray:
-    """Time fn(k) for k = w..w+n-1 after w = n // 10 warm-up calls (k = 0..w-1) [us]."""
-    w = max(1, n // 10)
-    for k in range(w):
-        fn(k)
-    out = np.empty(n)
-    for i in range(n):
-        t0 = time.perf_counter_ns()
-        fn(w + i)
-        out[i] = time.perf_counter_ns() - t0
-    return out / 1e3
 
 
 def main() -> None:

@@ -373,12 +373,8 @@ class RigidBodyDynamics:
         arm = self._arm
         if arm is None:
             return self._reference_step(tau_nm, dt_s)
-        if not (dt_s > 0.0 and math.isfinite(dt_s)):
-            raise DynamicsError(f'dt_s must be > 0, got {dt_s!r}')
-        tau = np.asarray(tau_nm, dtype=float)
+        tau = self._step_torque(tau_nm, dt_s)
         n = self.robot.nq
-        if tau.shape != (n,):
-            raise DynamicsError(f'tau must be {n} finite numbers, got {tau_nm!r}')
         if self._arm_version != self.robot.model_version:  # add_payload since: rebuild
             arm = self._arm = self.robot.native_arm()
             self._arm_version = self.robot.model_version
@@ -392,6 +388,15 @@ class RigidBodyDynamics:
         self._q, self._v = q_new, v_new
         return DynamicsStep(q_out, v_out, qdd, tau_m, tf, ts, sat)
 
+    def _step_torque(self, tau_nm: np.ndarray, dt_s: float) -> np.ndarray:
+        """The torque of a step as a float array, after checking dt_s and its shape."""
+        if not (dt_s > 0.0 and math.isfinite(dt_s)):
+            raise DynamicsError(f'dt_s must be > 0, got {dt_s!r}')
+        tau = np.asarray(tau_nm, dtype=float)
+        if tau.shape != (self.robot.nq,):
+            raise DynamicsError(f'tau must be {self.robot.nq} finite numbers, got {tau_nm!r}')
+        return tau
+
     def _diverged(self, q: np.ndarray, v: np.ndarray, tau_m: np.ndarray,
                   dt_s: float) -> DynamicsError:
         """The error of a step from (q, v) that left the finite numbers."""
@@ -403,12 +408,8 @@ class RigidBodyDynamics:
 
         Same contract, errors and results as `step`, on the same state.
         """
-        if not (dt_s > 0.0 and math.isfinite(dt_s)):
-            raise DynamicsError(f'dt_s must be > 0, got {dt_s!r}')
-        tau = np.asarray(tau_nm, dtype=float)
+        tau = self._step_torque(tau_nm, dt_s)
         n = self.robot.nq
-        if tau.shape != (n,):
-            raise DynamicsError(f'tau must be {n} finite numbers, got {tau_nm!r}')
         q, v, P, total = self._q, self._v, self._P, self._total
         buf = np.empty((7, n))
         sat = np.empty(n, dtype=bool)

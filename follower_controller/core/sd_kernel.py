@@ -34,11 +34,10 @@ from __future__ import annotations
 
 import math
 
-from llvmlite import ir
 import numba
-from numba import types
-from numba.extending import intrinsic
 import numpy as np
+
+from cell.core.fast_blas import fma as _fma
 
 KAPPA_MAX_PER_M = 1e4
 KINK_COS = 0.9
@@ -128,20 +127,6 @@ _jit = numba.njit(cache=True, nogil=True, error_model='numpy', _nrt=False)
 def _dot(a0, a1, a2, b0, b1, b2):
     """Dot product summed as numpy's einsum sums a contiguous last axis: (0 + 2) + 1."""
     return (a0 * b0 + a2 * b2) + a1 * b1
-
-
-@intrinsic
-def _fma(typingctx, a, b, c):
-    """Fused multiply-add a * b + c (one rounding), as BLAS kernels compute."""
-    sig = types.float64(types.float64, types.float64, types.float64)
-
-    def codegen(context, builder, signature, args):
-        dbl = ir.DoubleType()
-        fn = builder.module.declare_intrinsic('llvm.fma', [dbl],
-                                              ir.FunctionType(dbl, [dbl, dbl, dbl]))
-        return builder.call(fn, args)
-
-    return sig, codegen
 
 
 @_jit

@@ -42,11 +42,11 @@ from __future__ import annotations
 
 import math
 
-from llvmlite import ir
 import numba
 from numba import float64, types, void
-from numba.extending import intrinsic
 import numpy as np
+
+from cell.core.fast_blas import fma as _fma, gemm3 as _gemm3
 
 PROFILE_SINES, PROFILE_ONCE, PROFILE_BACK_AND_FORTH, PROFILE_ARC = 0.0, 1.0, 2.0, 3.0
 CHAIN_CONSTANT, CHAIN_TURN = 0.0, 1.0
@@ -69,29 +69,7 @@ _JIT = dict(cache=True, error_model='numpy', nogil=True)
 _INLINE = dict(_JIT, inline='always')
 
 
-@intrinsic
-def _fma(typingctx, a, b, c):
-    """Fused multiply-add a * b + c (one rounding): llvm.fma, as the BLAS kernels compute."""
-    sig = types.float64(types.float64, types.float64, types.float64)
-
-    def codegen(context, builder, signature, args):
-        dbl = ir.DoubleType()
-        fn = builder.module.declare_intrinsic('llvm.fma', [dbl],
-                                              ir.FunctionType(dbl, [dbl, dbl, dbl]))
-        return builder.call(fn, args)
-
-    return sig, codegen
-
-
 # -- numpy's 3x3 products (module docstring) -------------------------------------------------
-
-
-@numba.njit(**_INLINE)
-def _gemm3(A, B, out):  # pragma: no cover (compiled)
-    """A.dot(B) of 3x3 A, B into out (which must not alias them)."""
-    for i in range(3):
-        for j in range(3):
-            out[i, j] = 0.0 + _fma(A[i, 2], B[2, j], _fma(A[i, 1], B[1, j], A[i, 0] * B[0, j]))
 
 
 @numba.njit(**_INLINE)

@@ -10,43 +10,21 @@
   p + σ_p n_p and Exp(σ_r n_r) R, from the frame's standard normal draws. Rodrigues is the
   camera's former Python float arithmetic; the product Exp R is numpy's 3x3 OpenBLAS gemm as
   its Haswell kernels (also Zen's) sum it, C_ij = 0 + fma(a_i2, b_2j, fma(a_i1, b_1j,
-  a_i0 b_0j)) (leader_sim.core.fast_paths explains it; node packages do not import each
-  other, so `_fma` and `_gemm3` are repeated here), so the poses are the same bits.
+  a_i0 b_0j)) (leader_sim.core.fast_paths explains it; `cell.core.fast_blas.gemm3`), so
+  the poses are the same bits.
 """
 
 from __future__ import annotations
 
 import math
 
-from llvmlite import ir
 import numba
 from numba import float64, int64, types, void
-from numba.extending import intrinsic
 import numpy as np
 
+from cell.core.fast_blas import gemm3 as _gemm3
+
 _JIT = dict(cache=True, error_model='numpy', nogil=True)
-
-
-@intrinsic
-def _fma(typingctx, a, b, c):
-    """Fused multiply-add a * b + c (one rounding): llvm.fma, as the BLAS kernels compute."""
-    sig = types.float64(types.float64, types.float64, types.float64)
-
-    def codegen(context, builder, signature, args):
-        dbl = ir.DoubleType()
-        fn = builder.module.declare_intrinsic('llvm.fma', [dbl],
-                                              ir.FunctionType(dbl, [dbl, dbl, dbl]))
-        return builder.call(fn, args)
-
-    return sig, codegen
-
-
-@numba.njit(inline='always', **_JIT)
-def _gemm3(A, B, out):  # pragma: no cover (compiled)
-    """A @ B of 3x3 A, B into out, as numpy's BLAS call sums it (out must not alias them)."""
-    for i in range(3):
-        for j in range(3):
-            out[i, j] = 0.0 + _fma(A[i, 2], B[2, j], _fma(A[i, 1], B[1, j], A[i, 0] * B[0, j]))
 
 
 _RO = types.Array(float64, 1, 'A', readonly=True)  # (also takes writable arrays)
