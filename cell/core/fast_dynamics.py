@@ -6,19 +6,21 @@ glue into one call each; the physics stays in the callers' modules and is unchan
 
 * RK4 of `cell.core.dynamics` (its module docstring): the joint torque of one stage,
   τ = τ_m + τ_f(q̇) + τ_s(q, q̇), with the stage state x + h k, and the RK4 combination
-  x + dt/6 (k1 + k4 + 2 (k2 + k3)). `pin.aba` stays the integrator's acceleration: it is
-  called by the caller between the kernels. Same operations in the same order as the numpy
-  version, so the results are bitwise equal (test_fast_dynamics.py).
+  x + dt/6 (k1 + k4 + 2 (k2 + k3)), with `pin.aba` called between the kernels. Same
+  operations in the same order as the numpy version, so the results are bitwise equal
+  (test_fast_dynamics.py). Since the step runs in C++ (`cell/core/_pin_dynamics.cpp`,
+  which repeats this arithmetic), these kernels are the reference path
+  (`RigidBodyDynamics(..., _reference=True)`) the C++ step is tested against.
 * The analytic obstacle motions of `cell.core.obstacles` (Linear, Circular, CableSwing,
   Falling; Static is constant and cached by the caller): pose, twist and acceleration of
   every moving obstacle of a World at t in one call (`motion_states`).
 * The leader's task-space control law (leader_sim/core/leader.py module docstring): the
   DLS solve y = (J Jᵀ + λ I)⁻¹ (U − J̇q̇) by a Cholesky factorisation and τ = M q̈ + h.
-* The leader paths' profiles (leader_sim.core.paths): sums of sinusoids, the warped-time
-  derivatives, and the scalar parts of the orientation chain R = C_0 Exp(a_1 θ_1) C_1 ...:
-  the angles and Exp factors (`chain_angles`) and the world angular velocity and
-  acceleration (`chain_rates`). The chain's 3x3 products stay numpy's (BLAS, whose fused
-  multiply-adds a compiled loop would not reproduce bit for bit).
+* The leader paths' former profile kernels: sums of sinusoids, the warped-time
+  derivatives, and the scalar parts of the orientation chain R = C_0 Exp(a_1 θ_1) C_1 ...
+  (`chain_angles`, `chain_rates`). The paths now evaluate in one call of
+  `leader_sim.core.fast_paths`; these stay as the reference its tests compare with
+  (test_paths.py, test_fast_dynamics.py).
 
 Parameter layout of the dynamics kernels, one (8, n) float array P:
 rows 0 −b, 1 τ_c, 2 q_min, 3 q_max, 4 k_stop, 5 c_stop, 6 effort limit,
