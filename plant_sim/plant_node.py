@@ -323,8 +323,8 @@ class PlantNode(Node):
     def _publish_state(self) -> None:
         self._t_ns = t_ns = self._epoch_ns + self.k * self._dt_ns
         st = self.plant.state
-        # the state first: it is what the controller waits for (a publish costs ~35 us per
-        # matched reader, and the clock has up to four)
+        # the state first: it is what the controller waits for (a publish costs 40-70 us
+        # with one to three matched readers, bench_publish.py)
         self._state_pub.publish(self._js_codec.encode(t_ns, st.q, st.v, st.effort_nm))
         now = time.monotonic()
         if self._clock_pub is not None:
