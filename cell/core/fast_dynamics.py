@@ -44,6 +44,7 @@ import math
 import numba
 import numpy as np
 
+from cell.core.fast_blas import rodrigues
 # the motion table's kinds (column 0), as `motion_row` writes them
 from cell.core.obstacles import MOTION_CABLE_SWING, MOTION_CIRCULAR, MOTION_LINEAR
 
@@ -202,18 +203,9 @@ def _rot_mul(r, b, out, o):  # pragma: no cover (compiled)
 @numba.njit(cache=True)
 def _axis_angle(x, y, z, ang, out):  # pragma: no cover (compiled)
     """Rodrigues rotation about the unit axis (x, y, z), row major into out[0:9]."""
-    s = math.sin(ang)
-    c = math.cos(ang)
-    t = 1.0 - c
-    out[0] = c + t * x * x
-    out[1] = t * x * y - s * z
-    out[2] = t * x * z + s * y
-    out[3] = t * x * y + s * z
-    out[4] = c + t * y * y
-    out[5] = t * y * z - s * x
-    out[6] = t * x * z - s * y
-    out[7] = t * y * z + s * x
-    out[8] = c + t * z * z
+    r = rodrigues(x, y, z, ang)
+    for k in range(9):
+        out[k] = r[k]
 
 
 @numba.njit(cache=True)

@@ -46,7 +46,7 @@ import numba
 from numba import float64, types, void
 import numpy as np
 
-from cell.core.fast_blas import fma as _fma, gemm3 as _gemm3
+from cell.core.fast_blas import fma as _fma, gemm3 as _gemm3, rodrigues
 
 PROFILE_SINES, PROFILE_ONCE, PROFILE_BACK_AND_FORTH, PROFILE_ARC = 0.0, 1.0, 2.0, 3.0
 CHAIN_CONSTANT, CHAIN_TURN = 0.0, 1.0
@@ -88,18 +88,9 @@ def _dot3(x0, x1, x2, y0, y1, y2):  # pragma: no cover (compiled)
 @numba.njit(**_INLINE)
 def _axis_angle(x, y, z, angle, out):  # pragma: no cover (compiled)
     """Rodrigues: out = rotation by `angle` about the unit axis (x, y, z) (paths._exp_so3)."""
-    s = math.sin(angle)
-    c = math.cos(angle)
-    t = 1.0 - c
-    out[0, 0] = c + t * x * x
-    out[0, 1] = t * x * y - s * z
-    out[0, 2] = t * x * z + s * y
-    out[1, 0] = t * x * y + s * z
-    out[1, 1] = c + t * y * y
-    out[1, 2] = t * y * z - s * x
-    out[2, 0] = t * x * z - s * y
-    out[2, 1] = t * y * z + s * x
-    out[2, 2] = c + t * z * z
+    r = rodrigues(x, y, z, angle)
+    for k in range(9):
+        out[k // 3, k % 3] = r[k]
 
 
 @numba.njit(**_INLINE)

@@ -22,7 +22,7 @@ import numba
 from numba import float64, int64, types, void
 import numpy as np
 
-from cell.core.fast_blas import gemm3 as _gemm3
+from cell.core.fast_blas import gemm3 as _gemm3, rodrigues
 
 _JIT = dict(cache=True, error_model='numpy', nogil=True)
 
@@ -83,17 +83,7 @@ def noisy_poses(T0, d, sigma_p, sigma_r, out):  # pragma: no cover (compiled)
                     for j in range(3):
                         E[i, j] = 1.0 if i == j else 0.0
             else:
-                x, y, z = w0 / th, w1 / th, w2 / th
-                s = math.sin(th)
-                c = math.cos(th)
-                t = 1.0 - c
-                E[0, 0] = c + t * x * x
-                E[0, 1] = t * x * y - s * z
-                E[0, 2] = t * x * z + s * y
-                E[1, 0] = t * x * y + s * z
-                E[1, 1] = c + t * y * y
-                E[1, 2] = t * y * z - s * x
-                E[2, 0] = t * x * z - s * y
-                E[2, 1] = t * y * z + s * x
-                E[2, 2] = c + t * z * z
+                r = rodrigues(w0 / th, w1 / th, w2 / th, th)
+                for m in range(9):
+                    E[m // 3, m % 3] = r[m]
             _gemm3(E, T0[k, :3, :3], out[k, :3, :3])
