@@ -267,11 +267,11 @@ def test_payload_after_construction_rebuilds_the_twin(cell):
     inp = _scripted_input(1, T0, np.zeros(6), dropouts=False)
     before = ctrl.step(inp)
     assert_same_output(before, ref.step(inp), 'before the payload')
-    stale = ctrl._native
+    stale = ctrl._native.arm()
     for r in (fol, fol_ref):
         r.add_payload(PAYLOAD_KG, PAYLOAD_COM_M)
     inp = inp._replace(t_s=2e-3)
     after = ctrl.step(inp)
-    assert ctrl._native is not stale
+    assert ctrl._native.arm() is not stale
     assert_same_output(after, ref.step(inp), 'after the payload')
     assert np.abs(after.tau - before.tau).max() > 1.0, 'the payload should change the torques'

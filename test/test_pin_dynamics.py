@@ -114,7 +114,7 @@ def test_step_equals_the_reference_bit_for_bit(robot, name):
     for q, v in random_states(robot, rng, 40):
         fast = RigidBodyDynamics(robot, cfg, q0=q, v0=v)
         ref = RigidBodyDynamics(robot, cfg, q0=q, v0=v, _reference=True)
-        assert fast._arm is not None and ref._arm is None
+        assert fast._twin is not None and ref._twin is None
         for _ in range(20):
             tau = robot.gravity(q) + rng.normal(0.0, 0.6, robot.nq) * eff
             a, b = fast.step(tau, 1e-3), ref.step(tau, 1e-3)

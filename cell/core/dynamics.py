@@ -65,7 +65,7 @@ import pinocchio as pin
 
 from cell.core import _pin_dynamics as _pd
 from cell.core import fast_dynamics as fd
-from cell.core.robot import RobotModel
+from cell.core.robot import NativeTwin, RobotModel
 
 INTEGRATORS = ('rk4', 'semi_implicit_euler')
 # RK4 stability bounds |λ dt| on the negative real axis and on the imaginary axis.
@@ -258,9 +258,8 @@ class RigidBodyDynamics:
         self._work = np.zeros((4, 3, n))
         self._total = self._work[0, 0]
         self._stages = [(w, w[0], w[1], w[2]) for w in self._work[1:]]
-        # The C++ step (None: the reference path) and the robot.model_version it was built at.
-        self._arm = None if _reference else robot.native_arm()
-        self._arm_version = robot.model_version
+        # The C++ step (None: the reference path).
+        self._twin = None if _reference else NativeTwin(robot)
         self.reset(q0, v0)
         self._warm_up()
 
@@ -370,14 +369,12 @@ class RigidBodyDynamics:
             DynamicsError: tau is not 6 finite numbers, dt_s is not > 0, or the state
                 became non-finite (a diverged integration is never returned silently).
         """
-        arm = self._arm
-        if arm is None:
+        twin = self._twin
+        if twin is None:
             return self._reference_step(tau_nm, dt_s)
         tau = self._step_torque(tau_nm, dt_s)
         n = self.robot.nq
-        if self._arm_version != self.robot.model_version:  # add_payload since: rebuild
-            arm = self._arm = self.robot.native_arm()
-            self._arm_version = self.robot.model_version
+        arm = twin.arm()
         q, v = self._q, self._v
         code, q_out, v_out, qdd, tau_m, tf, ts, sat, q_new, v_new = arm.step(
             tau, q, v, self._P, dt_s, self._rk4)
@@ -450,7 +447,7 @@ class RigidBodyDynamics:
         z = np.zeros(self.robot.nq)
         buf = np.empty((7, self.robot.nq))
         fd.saturate(z, self._g.effort)
-        if self._arm is not None:
+        if self._twin is not None:
             return
         fd.begin_step(z, self._q, self._v, self._P, buf, np.empty(self.robot.nq, dtype=bool),
                       self._total)

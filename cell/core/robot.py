@@ -125,6 +125,31 @@ class JointLimits:
     effort: np.ndarray
 
 
+class NativeTwin:
+    """A C++ twin (`cell.core._pin_dynamics.Arm`) of a RobotModel's model, kept current.
+
+    `arm()` returns it, built on first use and rebuilt when the model has changed since
+    (`RobotModel.model_version`: an `add_payload`). Each holder (the robot's own
+    kinematics, a RigidBodyDynamics, a FollowerController) has its own, so each has its own
+    Pinocchio Data.
+    """
+
+    __slots__ = ('_robot', '_arm', '_version')
+
+    def __init__(self, robot: RobotModel) -> None:
+        self._robot = robot
+        self._arm: _pin_dynamics.Arm | None = None
+        self._version = -1
+
+    def arm(self) -> _pin_dynamics.Arm:
+        """The twin of the model as it is now."""
+        robot = self._robot
+        if self._version != robot.model_version:
+            self._arm = robot.native_arm()
+            self._version = robot.model_version
+        return self._arm  # type: ignore[return-value]
+
+
 class RobotModel:
     """A KR16 placed in the world: FK, Jacobians, J̇q̇, M, h, g, capsules, thesis IK.
 
@@ -152,11 +177,11 @@ class RobotModel:
                 f.placement = base * f.placement
         self.model = model
         self._data = model.createData()
-        # The C++ twin of kinematics() (built on first use) and whether _data lags behind it.
-        self._arm: _pin_dynamics.Arm | None = None
-        self._data_behind = False
         # add_payload calls so far: a native_arm() twin built at another count is out of date
         self.model_version = 0
+        # The C++ twin of kinematics() and whether _data lags behind its last update.
+        self._twin = NativeTwin(self)
+        self._data_behind = False
         if not model.existFrame(ee_frame):
             raise RobotModelError(f'unknown ee_frame {ee_frame!r}')
         self.ee_frame = ee_frame
@@ -212,8 +237,7 @@ class RobotModel:
         self.model.inertias[jid] = self.model.inertias[jid] + extra
         self._data = self.model.createData()
         self._data_behind = False
-        self._arm = None  # rebuilt from the new model on the next kinematics()
-        self.model_version += 1
+        self.model_version += 1  # every NativeTwin rebuilds from the new model
 
     # -- the C++ twin ----------------------------------------------------------------------
 
@@ -226,14 +250,15 @@ class RobotModel:
         `segments()`, `point_jacobian()` and readers of `data` see that update.
         """
         if self._data_behind:
-            self._reference_kinematics(*self._arm.last_state())
+            self._reference_kinematics(*self._twin.arm().last_state())
         return self._data
 
     def native_arm(self) -> _pin_dynamics.Arm:
         """A new C++ twin of the model as it is now (`cell.core._pin_dynamics.Arm`).
 
         Rebuilt from `model.saveToString()`, so payloads included. `model_version` counts
-        the `add_payload` calls: a twin built at another version is out of date.
+        the `add_payload` calls: a twin built at another version is out of date
+        (`NativeTwin` keeps one current).
         """
         return _pin_dynamics.Arm(self.model.saveToString(), self.ee_frame)
 
@@ -258,10 +283,7 @@ class RobotModel:
         Raises:
             ValueError: q or v is not 6 numbers.
         """
-        arm = self._arm
-        if arm is None:
-            arm = self._arm = self.native_arm()
-        state = KinematicState._make(arm.kinematics(q, v))
+        state = KinematicState._make(self._twin.arm().kinematics(q, v))
         self._data_behind = True
         return state
 

@@ -30,7 +30,7 @@ import pinocchio as pin
 
 from cell.core.obstacles import bounding_sphere
 from cell.core.observation import ObstacleObservation
-from cell.core.robot import RobotModel
+from cell.core.robot import NativeTwin, RobotModel
 from cell.core.sync_reference import compose_offset_rows, tool_state_from_rows, ToolState
 from follower_controller.core.config import ControllerConfig
 from follower_controller.core.distance import (
@@ -396,7 +396,7 @@ class FollowerController:
     Args:
         config: the settings.
         follower: the follower's RobotModel. The model update of a step runs on a C++ twin
-            of its model (`RobotModel.native_arm`, rebuilt after an `add_payload`) with its
+            of its model (`cell.core.robot.NativeTwin`, rebuilt after an `add_payload`) with its
             own Data; the follower's `data` is only written by the reference path (and
             bound to the coal backend, whose compiled path does not read it).
         leader: the leader's RobotModel (for its capsules); None: the leader is no obstacle.
@@ -425,10 +425,9 @@ class FollowerController:
         self._ee = follower.ee_id
         self._caps = _Capsules(follower)
         self._lcaps = _Capsules(leader) if leader is not None else None
-        # The C++ model update (None: the reference path) and the model_version it was built at.
+        # The C++ model update (None: the reference path).
         native = not _reference and self._caps.chain is not None
-        self._native = follower.native_arm() if native else None
-        self._native_version = follower.model_version
+        self._native = NativeTwin(follower) if native else None
         self._self_pairs = np.asarray(follower.self_pairs, dtype=int).reshape(-1, 2)
         self._tau_max = follower.limits.effort * config.torque_limit_scale
         self._friction = np.asarray(config.friction_viscous_nm_s_per_rad, dtype=float)
@@ -737,10 +736,7 @@ class FollowerController:
         if native is None:
             T_ee, J, Jdot, M, nle, Jw = self._reference_task_model(q, v)
         else:
-            if self._native_version != self.follower.model_version:  # add_payload since
-                native = self._native = self.follower.native_arm()
-                self._native_version = self.follower.model_version
-            T_ee, J, Jdot, M, nle, Jw = native.task_model(q, v)
+            T_ee, J, Jdot, M, nle, Jw = native.arm().task_model(q, v)
 
         # 2. reference (ramped in, or held)
         des, sync, ramping = self._desired(inp, T_ee, J, v)
