@@ -421,6 +421,33 @@ class ArrayCodec:
 MARKER_ADD, MARKER_DELETE, MARKER_DELETEALL = 0, 2, 3
 
 
+def _layout(off: int, parts: Sequence[tuple[str, int, int]]) -> tuple[struct.Struct, int]:
+    """The struct of consecutive (code, size, alignment) items from payload ``off``; size."""
+    pos, fmt = off, ['<']
+    for code, size, align in parts:
+        p = _pad(pos, align)
+        if p:
+            fmt.append(f'{p}x')
+        fmt.append(code)
+        pos += p + size
+    return struct.Struct(''.join(fmt)), pos - off
+
+
+def _string_parts(n: int) -> tuple[tuple[str, int, int], ...]:
+    """A string of n bytes: its length (counting the NUL), then the bytes and the NUL."""
+    return (('I', 4, 4), (f'{n + 1}s', n + 1, 1))
+
+
+def _marker_mid(n_points: int) -> tuple[tuple[str, int, int], ...]:
+    """A marker from ``id`` to the length of ``text``: n points, the rest empty."""
+    points = ((f'{3 * n_points}d', 24 * n_points, 8),) if n_points else ()
+    return (('iii', 12, 4), ('7d', 56, 8), ('3d', 24, 8), ('4f', 16, 4), ('iI', 8, 4),
+            ('?', 1, 1), ('I', 4, 4), *points, ('I', 4, 4), *_string_parts(0), ('iI', 8, 4),
+            *_string_parts(0), *_string_parts(0), ('I', 4, 4), ('I', 4, 4), ('I', 4, 4))
+
+
+# After ``text``: mesh_resource, mesh_file (empty), mesh_use_embedded_materials
+_MARKER_TAIL = (*_string_parts(0), *_string_parts(0), ('I', 4, 4), ('?', 1, 1))
 _MARKER_LAYOUTS: dict[tuple[int, ...], tuple[struct.Struct, int]] = {}
 
 
@@ -432,51 +459,11 @@ def _marker_layout(off: int, n_frame: int, n_ns: int, n_text: int,
     """
     key = (off % 8, n_frame, n_ns, n_text, n_points)
     hit = _MARKER_LAYOUTS.get(key)
-    if hit is not None:
-        return hit[0], off - key[0] + hit[1]
-    base = off - key[0]
-    pos = off
-    fmt = ['<']
-
-    def put(code: str, size: int, align: int) -> None:
-        nonlocal pos
-        p = _pad(pos, align)
-        if p:
-            fmt.append(f'{p}x')
-        fmt.append(code)
-        pos += p + size
-
-    def string(n: int) -> None:
-        put('I', 4, 4)
-        put(f'{n + 1}s', n + 1, 1)
-
-    put('iI', 8, 4)            # header.stamp
-    string(n_frame)            # header.frame_id
-    string(n_ns)               # ns
-    put('iii', 12, 4)          # id, type, action
-    put('7d', 56, 8)           # pose
-    put('3d', 24, 8)           # scale
-    put('4f', 16, 4)           # color
-    put('iI', 8, 4)            # lifetime
-    put('?', 1, 1)             # frame_locked
-    put('I', 4, 4)             # points
-    if n_points:
-        put(f'{3 * n_points}d', 24 * n_points, 8)
-    put('I', 4, 4)             # colors (0)
-    string(0)                  # texture_resource
-    put('iI', 8, 4)            # texture.header.stamp
-    string(0)                  # texture.header.frame_id
-    string(0)                  # texture.format
-    put('I', 4, 4)             # texture.data (0)
-    put('I', 4, 4)             # uv_coordinates (0)
-    string(n_text)             # text
-    string(0)                  # mesh_resource
-    string(0)                  # mesh_file.filename
-    put('I', 4, 4)             # mesh_file.data (0)
-    put('?', 1, 1)             # mesh_use_embedded_materials
-    st = struct.Struct(''.join(fmt))
-    _MARKER_LAYOUTS[key] = (st, pos - base)
-    return st, pos
+    if hit is None:
+        hit = _MARKER_LAYOUTS[key] = _layout(off, (
+            ('iI', 8, 4), *_string_parts(n_frame), *_string_parts(n_ns),
+            *_marker_mid(n_points), (f'{n_text + 1}s', n_text + 1, 1), *_MARKER_TAIL))
+    return hit[0], off + hit[1]
 
 
 def encode_marker_array(markers: Sequence[MarkerFields]) -> bytes:
@@ -525,25 +512,8 @@ class _MarkerReader(_Reader):
         self._take('?', 1, 1)
 
 
-def _layout(off: int, parts: Sequence[tuple[str, int, int]]) -> tuple[struct.Struct, int]:
-    """The struct of consecutive (code, size, alignment) items from payload ``off``; size."""
-    pos, fmt = off, ['<']
-    for code, size, align in parts:
-        p = _pad(pos, align)
-        if p:
-            fmt.append(f'{p}x')
-        fmt.append(code)
-        pos += p + size
-    return struct.Struct(''.join(fmt)), pos - off
-
-
-_EMPTY_STRING = (('I', 4, 4), ('1s', 1, 1))
 # From ``id`` to the length of ``text``, every sequence and string between them empty
-_MARKER_MID = (('iii', 12, 4), ('7d', 56, 8), ('3d', 24, 8), ('4f', 16, 4), ('iI', 8, 4),
-               ('?', 1, 1), ('I', 4, 4), ('I', 4, 4), *_EMPTY_STRING, ('iI', 8, 4),
-               *_EMPTY_STRING, *_EMPTY_STRING, ('I', 4, 4), ('I', 4, 4), ('I', 4, 4))
-# After ``text``: mesh_resource, mesh_file (empty), mesh_use_embedded_materials
-_MARKER_TAIL = (*_EMPTY_STRING, *_EMPTY_STRING, ('I', 4, 4), ('?', 1, 1))
+_MARKER_MID = _marker_mid(0)
 _MIDS = [_layout(_HEAD + k, _MARKER_MID) for k in range(8)]
 _TAILS = [_layout(_HEAD + k, _MARKER_TAIL) for k in range(8)]
 _U32 = struct.Struct('<I')
