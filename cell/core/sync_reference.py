@@ -40,8 +40,11 @@ class ToolState(NamedTuple):
 
 
 def tool_state_from_rows(rows: np.ndarray) -> ToolState:
-    """The ToolState whose fields are views of a packed (8, 3) row block (module docstring)."""
-    return ToolState(rows[0], rows[1:4], rows[4], rows[5], rows[6], rows[7])
+    """The ToolState whose fields are views of a packed (8, 3) row block (module docstring).
+
+    Built by tuple.__new__: the NamedTuple's own __new__ is Python code (per-tick callers).
+    """
+    return tuple.__new__(ToolState, (rows[0], rows[1:4], rows[4], rows[5], rows[6], rows[7]))
 
 
 def tool_state_rows(ts: ToolState) -> np.ndarray:

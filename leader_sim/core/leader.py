@@ -40,7 +40,7 @@ from cell.core import fast_dynamics as fd
 from cell.core.dynamics import RigidBodyDynamics
 from cell.core.initial_pose import initial_configuration
 from cell.core.robot import RobotModel
-from cell.core.sync_reference import ToolState
+from cell.core.sync_reference import tool_state_from_rows, ToolState
 from cell.core.transforms import pose as make_pose
 from leader_sim.core.config import LeaderConfig
 from leader_sim.core.errors import LeaderSimError
@@ -170,7 +170,7 @@ class LeaderArm:
         self.steps += 1
         if True in res.saturated.tolist():
             self.saturated_steps += 1
-        tool = _new(ToolState, (rows[0], rows[1:4], rows[4], rows[5], rows[6], rows[7]))
+        tool = tool_state_from_rows(rows)
         return _new(LeaderStep, (t, q, v, res.tau_motor, tool, ref, res.saturated, n_p, n_o))
 
     def tool_state(self, q: np.ndarray, v: np.ndarray, qdd: np.ndarray) -> ToolState:

@@ -46,7 +46,7 @@ from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 
-from cell.core.sync_reference import ToolState
+from cell.core.sync_reference import tool_state_from_rows, ToolState
 from cell.core.transforms import pose as make_pose, rpy_to_matrix
 from leader_sim.core import fast_paths as fp
 from leader_sim.core.config import TeleopConfig
@@ -63,7 +63,6 @@ _EYE3 = np.eye(3)
 _path_state = fp.path_state  # (module globals: one lookup less per call)
 _teleop_advance = fp.teleop_advance
 Triple = tuple[np.ndarray, np.ndarray, np.ndarray]
-_new = tuple.__new__  # ToolState(...) without the NamedTuple's Python __new__
 
 
 def _exp_so3(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -77,11 +76,6 @@ def _exp_so3(axis: np.ndarray, angle: float) -> np.ndarray:
     return np.array([[c + t * x * x, t * x * y - s * z, t * x * z + s * y],
                      [t * x * y + s * z, c + t * y * y, t * y * z - s * x],
                      [t * x * z - s * y, t * y * z + s * x, c + t * z * z]])
-
-
-def _tool_state(rows: np.ndarray) -> ToolState:
-    """The ToolState viewing an (8, 3) row block (cell.core.sync_reference layout)."""
-    return _new(ToolState, (rows[0], rows[1:4], rows[4], rows[5], rows[6], rows[7]))
 
 
 # -- scalar and vector profiles -----------------------------------------------------------
@@ -269,7 +263,7 @@ class ToolPath:
             raise LeaderSimError(f't_s must be finite, got {t_s!r}')
         out = np.empty((8, 3))
         _path_state(self._profile, self._chain, self.ramp_s, t_s, out)
-        return _tool_state(out)
+        return tool_state_from_rows(out)
 
     def pose(self, t_s: float) -> np.ndarray:
         """4x4 world pose at t_s [s]."""
@@ -360,7 +354,7 @@ class TwistTeleop:
         if not math.isfinite(t_s):
             raise LeaderSimError(f't_s must be finite, got {t_s!r}')
         _teleop_advance(self._state, self._cmd, self._limits, self._clock, t_s)
-        return _tool_state(self._state.copy())
+        return tool_state_from_rows(self._state.copy())
 
     def pose(self, t_s: float) -> np.ndarray:
         """4x4 world pose at t_s [s] (integrates up to t_s)."""
