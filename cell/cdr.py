@@ -345,6 +345,9 @@ def stamp_of(buf: bytes) -> int:
     Raises:
         ConversionError: too short or an unknown encapsulation.
     """
+    if len(buf) >= _HEAD + 8 and buf[:4] == _LE:  # (per message of the leader: no reader)
+        sec, nsec = _STAMP.unpack_from(buf, _HEAD)
+        return sec * 1_000_000_000 + nsec
     r = _Reader(buf, 'message')
     return r.time_ns()
 
@@ -352,6 +355,7 @@ def stamp_of(buf: bytes) -> int:
 # -- rosgraph_msgs/Clock ----------------------------------------------------------------
 
 _CLOCK = struct.Struct('<4siI')
+_STAMP = struct.Struct('<iI')
 
 
 def encode_clock(t_ns: int) -> bytes:
