@@ -4,7 +4,8 @@ Run: .venv/bin/python bench/bench_plant.py [--n 5000]
 Rows: the shared integrator (RK4, the default, vs semi-implicit Euler), the arm's model
 update (RobotModel.kinematics), one plant step (each of these three, and the leader step, in
 C++ and, interleaved call by call with it so that both see the same load, through the
-Python reference path: `[ref]` rows), the
+Python reference path: `[ref]` rows; the leader step also through the separate calls that
+its one C++ call replaced, `[separate calls]`), the
 ground-truth clearance monitor (10 obstacles, 5 of them moving, + the leader arm + the
 follower's self pairs: with per-pair readout, minimum only, with the obstacle states
 already cached for that time (so the cost of the motions of cell.core.obstacles is left
@@ -89,20 +90,19 @@ def timed(fn: Callable[[int], object], n: int) -> np.ndarray:
     return out / 1e3
 
 
-def timed_pair(fa: Callable[[int], object], fb: Callable[[int], object],
-               n: int) -> tuple[np.ndarray, np.ndarray]:
-    """`timed` of two functions, interleaved call by call (the same load on both) [us]."""
+def timed_interleaved(fns: list[Callable[[int], object]], n: int) -> list[np.ndarray]:
+    """`timed` of several functions, interleaved call by call (the same load on all) [us]."""
     w = max(1, n // 10)
     for k in range(w):
-        fa(k)
-        fb(k)
-    out = np.empty((2, n))
+        for fn in fns:
+            fn(k)
+    out = np.empty((len(fns), n))
     for i in range(n):
-        for j, fn in enumerate((fa, fb)):
+        for j, fn in enumerate(fns):
             t0 = time.perf_counter_ns()
             fn(w + i)
             out[j, i] = time.perf_counter_ns() - t0
-    return out[0] / 1e3, out[1] / 1e3
+    return list(out / 1e3)
 
 
 def reference_plant(cell, q0: np.ndarray) -> FollowerPlant:
@@ -136,7 +136,7 @@ def main() -> None:
 
     def pair(label: str, fa: Callable[[int], object], fb: Callable[[int], object],
              m: int = n) -> None:
-        ta, tb = timed_pair(fa, fb, m)
+        ta, tb = timed_interleaved([fa, fb], m)
         rows.extend(((label, ta), (f'{label} [ref]', tb)))
 
     for integ in ('rk4', 'semi_implicit_euler'):
@@ -175,8 +175,11 @@ def main() -> None:
         lambda k: cam2.tick(k / 30.0), m)))
     path = paths_from_config({'type': 'figure_eight'})
     arm, arm_ref = LeaderArm(load_robot(cell.leader), path), reference_leader(cell, path)
-    pair('LeaderArm.step (figure_eight, RK4)', lambda k: arm.step(k * 1e-3),
-         lambda k: arm_ref.step(k * 1e-3))
+    arm_sep = LeaderArm(load_robot(cell.leader), path, _reference=True)
+    label = 'LeaderArm.step (figure_eight, RK4)'
+    times = timed_interleaved([lambda k: arm.step(k * 1e-3), lambda k: arm_sep.step(k * 1e-3),
+                               lambda k: arm_ref.step(k * 1e-3)], n)
+    rows.extend(zip((label, f'{label} [separate calls]', f'{label} [ref]'), times))
     print(f'{"what":52s} {"median us":>10s} {"p99 us":>10s}')
     for name, t in rows:
         print(f'{name:52s} {np.median(t):10.1f} {np.percentile(t, 99):10.1f}')

@@ -3,7 +3,10 @@
 Paths: the analytic twist and acceleration equal central finite differences of the pose
 (angular ones through log(R(t+h) R(t-h)ᵀ)). Leader: lags its path but tracks it with a
 bounded error, converges when the path holds, and its published tool ToolState is the
-finite difference of its own forward kinematics. Teleop: integration, clamps, timeout.
+finite difference of its own forward kinematics; its step in one C++ call equals the
+separate calls it replaced bit for bit (on every path, integrator, with and without
+friction compensation, saturating) and raises their errors. Teleop: integration, clamps,
+timeout.
 """
 
 from __future__ import annotations
@@ -15,11 +18,15 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from blas_order import gemm3_matches, gemv6_matches
+from cell.assembly import leader_config_for
 from cell.core.cell_config import load_cell_config
+from cell.core.dynamics import DynamicsError
 from cell.core.robot import load_robot
+from cell.core.scenario import list_scenarios, load_scenario
 from cell.core.transforms import pose, rot_y
 from leader_sim.core.config import LeaderConfig, TeleopConfig
-from leader_sim.core.errors import LeaderConfigError, PathError
+from leader_sim.core.errors import LeaderConfigError, LeaderSimError, PathError
 from leader_sim.core.leader import LeaderArm
 from leader_sim.core.paths import paths_from_config, TwistTeleop
 
@@ -222,6 +229,236 @@ def test_leader_effort_is_the_applied_torque(cell):
     assert np.all(np.abs(s.effort_nm) <= robot.limits.effort)
     assert s.t_s == pytest.approx(0.199)
     assert arm.t_s == pytest.approx(0.2)
+
+
+# -- the step in one C++ call vs the separate calls ----------------------------------------
+
+# High gains, a fifth of the effort: the motors saturate and U is clipped (from a start off
+# the path); feed-forward and joint damping on, so every term of the law acts.
+SATURATING = dict(kp_pos_1_s2=900.0, kd_pos_1_s=60.0, kp_rot_1_s2=900.0, kd_rot_1_s=60.0,
+                  max_accel_m_s2=30.0, max_angular_accel_rad_s2=60.0, effort_scale=0.2,
+                  accel_feedforward=0.5, joint_damping_1_s=0.5)
+COULOMB = (8.0, 8.0, 4.0, 1.0, 1.0, 0.2)
+FUSED_CONFIGS = {
+    'rk4': {},
+    'euler': {'integrator': 'semi_implicit_euler'},
+    'rk4, uncompensated': {'friction_compensation': False},
+    'rk4, saturating': SATURATING,
+    'euler, saturating, uncompensated': {**SATURATING, 'integrator': 'semi_implicit_euler',
+                                         'friction_compensation': False},
+    'rk4, Coulomb, uncompensated': {'coulomb_nm': COULOMB, 'friction_compensation': False},
+}
+START_OFFSET_RAD = np.array([0.3, -0.2, 0.25, 0.4, -0.3, 0.5])  # of the saturating runs
+TICKS = 1000
+# numpy's products round here as the C++ step's emulations of them (test/blas_order.py):
+# bitwise equality; on another CPU's OpenBLAS kernel, the closed loops within ROUNDING
+BITWISE = gemm3_matches() and gemv6_matches()
+ROUNDING = 1e-9
+
+
+def teleop_commands(k, paths):
+    """A varying world/tool twist command every 10th tick until 0.7 s, then none (timeout)."""
+    if k % 10 or k > 700:
+        return
+    t = k * 1e-3
+    lin = [0.2 * math.sin(2.0 * t), 0.15 * math.cos(1.3 * t), 0.1 * math.sin(3.0 * t)]
+    ang = [0.3 * math.cos(t), 0.2 * math.sin(2.5 * t), 0.4 * math.sin(0.7 * t)]
+    for path in paths:
+        path.command(t, lin, ang, frame='tool' if k % 20 else 'world')
+
+
+def fused_and_separate(cell, spec, config, *, offset=None, teleop_start=None):
+    """Two leaders on the same path from the same start: one C++ call a step, and the
+    separate calls (`_reference`); the fused one's robot.kinematics is never called."""
+    def path():
+        return TwistTeleop(teleop_start) if teleop_start is not None \
+            else paths_from_config(spec)
+
+    fused = LeaderArm(load_robot(cell.leader), path(), config)
+    q0 = fused.dynamics.q + (0.0 if offset is None else offset)
+    fused.dynamics.reset(q0)
+    separate = LeaderArm(load_robot(cell.leader), path(), config, q0=q0, _reference=True)
+
+    def forbidden(*_args):
+        raise AssertionError('the fused step calls robot.kinematics')
+
+    fused.robot.kinematics = forbidden
+    return fused, separate
+
+
+def run_both(fused, separate, ticks=TICKS, *, teleop=False, every=None):
+    """Step both over `ticks` (calling every(k) before tick k); the LeaderSteps of each."""
+    out = ([], [])
+    for k in range(ticks):
+        if every is not None:
+            every(k)
+        if teleop:
+            teleop_commands(k, (fused.path, separate.path))
+        out[0].append(fused.step(k * fused.config.dt_s))
+        out[1].append(separate.step(k * separate.config.dt_s))
+    return out
+
+
+def stacked(steps):
+    """Each LeaderStep field over the run as one array (the tool and reference as rows)."""
+    cols = {f: np.array([getattr(s, f) for s in steps])
+            for f in ('t_s', 'q', 'v', 'effort_nm', 'saturated', 'position_error_m',
+                      'rotation_error_rad')}
+    for name in ('tool', 'reference'):
+        cols[name] = np.array([np.concatenate([np.ravel(x) for x in getattr(s, name)])
+                               for s in steps])
+    return cols
+
+
+def assert_same_run(fused, separate, a, b, what, atol=None):
+    """The two runs are bitwise equal (atol: per-field tolerances instead), counters and
+    final states included."""
+    got, want = stacked(a), stacked(b)
+    if not BITWISE:
+        atol = {f: max(ROUNDING, (atol or {}).get(f, 0.0)) for f in got if f != 'saturated'}
+    for field in got:
+        x, y = got[field], want[field]
+        assert x.dtype == y.dtype, f'{what}: {field}'
+        if atol is None or field not in atol:
+            assert np.array_equal(x, y), \
+                f'{what}: {field} max |diff| {np.abs(x.astype(float) - y).max():.3e}'
+        else:
+            assert np.allclose(x, y, rtol=0.0, atol=atol[field]), \
+                f'{what}: {field} max |diff| {np.abs(x - y).max():.3e}'
+    assert (fused.steps, fused.t_s) == (separate.steps, separate.t_s), what
+    assert fused.saturated_steps == separate.saturated_steps or not BITWISE, what
+    if atol is None:
+        assert np.array_equal(fused.dynamics.q, separate.dynamics.q), what
+        assert np.array_equal(fused.dynamics.v, separate.dynamics.v), what
+
+
+PATHS = {_ids(spec): spec for spec in SPECS}
+PATHS['teleop'] = None
+# every path with the default config, every config on the figure eight with wobble
+CASES = ([(path, 'rk4') for path in PATHS]
+         + [('figure_eight+wobble', config) for config in FUSED_CONFIGS if config != 'rk4'])
+
+
+@pytest.mark.parametrize('path_name, config_name', CASES)
+def test_fused_step_equals_the_separate_calls(cell, path_name, config_name):
+    """Bit for bit over 1000 ticks: q, q̇, τ, saturation, errors, tool rows, counters."""
+    over = FUSED_CONFIGS[config_name]
+    saturating = over.get('effort_scale') == SATURATING['effort_scale']
+    teleop_start = None
+    if path_name == 'teleop':
+        tool = pose(np.array([1.0, 0.0, 0.7]), rot_y(math.pi / 2))
+        teleop_start = load_robot(cell.leader).base_pose @ tool
+    fused, separate = fused_and_separate(
+        cell, PATHS[path_name], LeaderConfig(**over),
+        offset=START_OFFSET_RAD if saturating else None, teleop_start=teleop_start)
+    a, b = run_both(fused, separate, teleop=teleop_start is not None)
+    assert_same_run(fused, separate, a, b, f'{path_name}, {config_name}')
+    if saturating:
+        assert fused.saturated_steps > 100
+    a[-1].q[:] = 99.0  # a caller scribbling on a result does not move the arm
+    assert np.all(fused.dynamics.q != 99.0)
+
+
+@pytest.mark.parametrize('name', list_scenarios())
+def test_fused_step_equals_the_separate_calls_on_the_scenarios(cell, name):
+    """The scenarios' leader paths and leader configs (cell.assembly), 1000 ticks."""
+    scenario = load_scenario(name)
+    fused, separate = fused_and_separate(cell, scenario.leader['path'],
+                                         leader_config_for(scenario))
+    a, b = run_both(fused, separate)
+    assert_same_run(fused, separate, a, b, name)
+
+
+def test_fused_step_follows_a_payload_added_on_the_way(cell):
+    """add_payload after 500 ticks: the fused step's C++ twin is rebuilt (still bitwise)."""
+    fused, separate = fused_and_separate(cell, {'type': 'figure_eight'}, LeaderConfig())
+    before = fused.dynamics.native_inputs(1e-3)[0]
+
+    def payload(k):
+        if k == 500:
+            for arm in (fused, separate):
+                arm.robot.add_payload(5.0, np.array([0.0, 0.0, 0.1]))
+
+    a, b = run_both(fused, separate, every=payload)
+    assert_same_run(fused, separate, a, b, 'payload')
+    assert fused.dynamics.native_inputs(1e-3)[0] is not before
+    # the payload changed the motion (from tick 500 on), so the check could tell
+    _, c = run_both(*fused_and_separate(cell, {'type': 'figure_eight'}, LeaderConfig()))
+    assert np.array_equal(stacked(a[:500])['q'], stacked(c[:500])['q'])
+    assert not np.array_equal(stacked(a[501:])['q'], stacked(c[501:])['q'])
+
+
+def test_fused_step_with_coulomb_compensation_differs_by_rounding_only(cell):
+    """Coulomb friction compensated: the C++ step takes libm's tanh where
+    RigidBodyDynamics.friction_torque takes numpy's (leader.py module docstring).
+
+    They differ in the last bit of τ_c tanh(q̇/v_s) (τ_c ≤ 8 N m: ~1e-15 N m) for about a
+    quarter of the states. From the same state, a step's τ and tool rows then agree to
+    1e-12 (measured ≤ 6e-14 N m, ≤ 3e-14 in the tool rows, saturating, |τ| up to 370 N m);
+    over a closed-loop run (soft default gains) the two runs stay within 1e-11 of each
+    other (measured ≤ 4e-13 N m, ≤ 2e-15 rad). Both do differ, so neither check is vacuous.
+    """
+    saturating = LeaderConfig(coulomb_nm=COULOMB, **SATURATING)
+    fused, separate = fused_and_separate(cell, {'type': 'figure_eight', 'wobble': WOBBLE},
+                                         saturating, offset=START_OFFSET_RAD)
+
+    def same_state(_k):
+        separate.dynamics.reset(fused.dynamics.q, fused.dynamics.v)
+
+    a, b = run_both(fused, separate, every=same_state)
+    tol = 1e-12
+    assert_same_run(fused, separate, a, b, 'Coulomb compensated, per step', atol={
+        'effort_nm': tol, 'position_error_m': tol, 'rotation_error_rad': tol, 'tool': tol})
+    assert not np.array_equal(stacked(a)['effort_nm'], stacked(b)['effort_nm'])
+    assert fused.saturated_steps > 100
+    fused, separate = fused_and_separate(cell, {'type': 'figure_eight', 'wobble': WOBBLE},
+                                         LeaderConfig(coulomb_nm=COULOMB))
+    a, b = run_both(fused, separate)
+    tol = 1e-11
+    assert_same_run(fused, separate, a, b, 'Coulomb compensated, closed loop', atol={
+        'q': tol, 'v': tol, 'effort_nm': tol, 'position_error_m': tol,
+        'rotation_error_rad': tol, 'tool': tol})
+    assert not np.array_equal(stacked(a)['q'], stacked(b)['q'])
+
+
+def _errors(arm, t, dt):
+    """(exception type, message) of arm.step(t, dt), or None if it stepped."""
+    try:
+        arm.step(t, dt)
+    except (LeaderSimError, DynamicsError) as exc:
+        return type(exc), str(exc)
+    return None
+
+
+def test_fused_step_raises_the_errors_of_the_separate_calls(cell):
+    """Non-finite t, dt ≤ 0 or not finite, a non-finite torque, a diverging state: the same
+    exception and message from both, and neither the state nor the counters move."""
+    fused, separate = fused_and_separate(cell, {'type': 'figure_eight'}, LeaderConfig())
+    run_both(fused, separate, 10)
+    cases = [(math.nan, 1e-3, LeaderSimError), (math.inf, 1e-3, LeaderSimError),
+             (0.01, 0.0, LeaderSimError), (0.01, -1e-3, LeaderSimError),
+             (0.01, math.nan, LeaderSimError), (0.01, math.inf, DynamicsError)]
+    for t, dt, kind in cases:
+        got = [_errors(arm, t, dt) for arm in (fused, separate)]
+        assert got[0] is not None and got[0][0] is kind, (t, dt, got)
+        assert got[0] == got[1], (t, dt)
+    # a non-finite torque: a NaN gain
+    for arm in (fused, separate):
+        arm._gains[0] = math.nan
+    got = [_errors(arm, 0.01, 1e-3) for arm in (fused, separate)]
+    assert got[0][0] is DynamicsError and 'tau must be 6 finite numbers' in got[0][1]
+    assert got[0] == got[1]
+    for arm in (fused, separate):
+        arm._gains[0] = arm.config.kp_pos_1_s2
+    # a diverging state: a finite torque held over a step so long that the state overflows
+    q, v = fused.dynamics.q, fused.dynamics.v
+    got = [_errors(arm, 0.01, 1e200) for arm in (fused, separate)]
+    assert got[0][0] is DynamicsError and 'integration diverged' in got[0][1]
+    assert got[0] == got[1]
+    assert fused.steps == separate.steps == 10
+    assert np.array_equal(fused.dynamics.q, q) and np.array_equal(fused.dynamics.v, v)
+    assert np.array_equal(separate.dynamics.q, q)
+    assert fused.t_s == separate.t_s == pytest.approx(0.01)
 
 
 # -- teleop --------------------------------------------------------------------------------

@@ -16,6 +16,7 @@ import math
 import numpy as np
 import pytest
 
+from blas_order import gemm3_matches
 from cell.core import fast_dynamics as fd
 from cell.core.transforms import cross3, pose, rpy_to_matrix
 from leader_sim.core import fast_paths as fp
@@ -28,23 +29,7 @@ def _bits(*arrays):
     return b''.join(np.ascontiguousarray(a, dtype=float).tobytes() for a in arrays)
 
 
-def _blas_order_matches() -> bool:
-    """True if numpy's 3x3 products round as the kernels' emulation here.
-
-    The emulation follows the OpenBLAS kernel measured when the kernels were written; on
-    another CPU OpenBLAS may pick a kernel that sums in another order.
-    """
-    rng = np.random.default_rng(0)
-    out = np.empty((3, 3))
-    for _ in range(200):
-        A, B = rng.normal(size=(3, 3)), rng.normal(size=(3, 3))
-        fp._gemm3(A, B, out)
-        if _bits(out) != _bits(A @ B):
-            return False
-    return True
-
-
-BITWISE = _blas_order_matches()
+BITWISE = gemm3_matches()
 
 
 def _same(ours, ref) -> None:

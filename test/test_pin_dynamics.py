@@ -6,7 +6,9 @@ kernels around `pin.aba`, `RigidBodyDynamics(..., _reference=True)`) and
 `_reference_kinematics` (the Pinocchio calls from Python). Both sides run the same
 Pinocchio code and the same operations in the same order, so the results are compared
 bit for bit; the one exception is the twist J q̇, a 6x6 product that numpy hands to BLAS
-(another order of operations: ~1e-16 apart, rounding only).
+(another order of operations: ~1e-16 apart, rounding only). `Arm.leader_step` (the whole
+LeaderArm.step) is checked against its separate calls in test_leader.py; here only its
+argument checks.
 """
 
 from __future__ import annotations
@@ -193,6 +195,51 @@ def test_arm_step_validates_its_arguments(robot):
         ({'P': P.tolist()}, 'P must be'),
         ({'dt': 0.0}, 'dt_s must be > 0'),
         ({'dt': math.nan}, 'dt_s must be > 0'),
+    ]
+    for kwargs, msg in cases:
+        with pytest.raises(ValueError, match=msg):
+            call(**kwargs)
+
+
+def test_arm_leader_step_validates_its_arguments():
+    """Arm.leader_step (LeaderArm.step in one call): ValueError naming the argument."""
+    cell = load_cell_config()
+    r = load_robot(cell.leader)
+    arm = r.native_arm()
+    P = RigidBodyDynamics(r, q0=np.zeros(6))._P
+    q = np.array([0.1, -1.2, 1.6, 0.2, 0.7, -0.3])
+    ref = (np.array([1.0, 0.0, 1.0]), np.eye(3), *(np.zeros(3),) * 4)
+    gains = np.zeros(pd.GAINS)
+
+    def call(ref=ref, gains=gains, q=q, v=np.zeros(6), P=P, dt=1e-3):
+        return arm.leader_step(ref, gains, q, v, P, dt, True)
+
+    res = call()
+    assert res[0] == pd.STEP_OK and len(res) == 8
+    assert [x.dtype for x in res[1:5]] == [np.float64, np.bool_, np.float64, np.float64]
+    # the tool state's fields: views of one (8, 3) block of rows
+    tool = res[5]
+    assert [x.shape for x in tool] == [(3,), (3, 3)] + [(3,)] * 4
+    rows = tool[0].base
+    assert rows.shape == (8, 3) and all(x.base is rows for x in tool)
+    assert all(x.flags.c_contiguous and x.flags.writeable for x in tool)
+    # inputs are converted when they can be, to the same numbers
+    converted = call(ref=([1, 0, 1], np.asfortranarray(np.eye(3)), *([0, 0, 0],) * 4),
+                     q=q.tolist())
+    for got, want in zip(converted[1:5] + converted[5], res[1:5] + res[5]):
+        assert_same(got, want, 'leader_step from converted inputs')
+    cases = [
+        ({'ref': ref[:5]}, r'ref must be a ToolState \(6 fields\)'),
+        ({'ref': list(ref)}, 'ref must be a ToolState'),
+        ({'ref': (np.zeros(2), *ref[1:])}, 'ref.position must be 3 numbers'),
+        ({'ref': (ref[0], np.eye(4), *ref[2:])}, 'ref.rotation must be a 3x3 matrix'),
+        ({'ref': (*ref[:5], 'up')}, 'ref.angular_acceleration must be 3 numbers'),
+        ({'gains': np.zeros(18)}, 'gains must be 19 numbers'),
+        ({'q': np.zeros(5)}, 'q must be 6 numbers'),
+        ({'v': None}, 'v must be 6 numbers'),
+        ({'P': P[:, :5]}, r'P must be a C-contiguous float64 array of shape \(8, 6\)'),
+        ({'dt': 0.0}, 'dt_s must be > 0'),
+        ({'dt': math.inf}, 'dt_s must be > 0'),
     ]
     for kwargs, msg in cases:
         with pytest.raises(ValueError, match=msg):

@@ -37,9 +37,19 @@
 // (~9.3 us from Python, ~5.6 us in this one call, of which computeAllTerms ~3.5 us; the
 // controller step ~7-9 us faster, bench/bench_controller.py).
 //
+// Arm.leader_step is LeaderArm.step (leader_sim/core/leader.py) in one call: the model
+// update of kinematics(), the pose errors, the leader's task-space PD
+// (cell.core.fast_dynamics.leader_control and its dls_torque, loop for loop), step() under
+// that torque and the tool rows, ~60 us of separate calls from Python in one. Its 3x3 and
+// 6x6 products are summed as numpy's OpenBLAS calls sum them on this machine
+// (rotation_error, gemv6) and pinocchio::log3 is what pin.log3 runs, so its results are
+// bitwise those of the separate calls (test/test_leader.py), but for the Coulomb term of
+// the friction compensation (see leader_step).
+//
 // Inputs are validated here (ValueError naming the argument): q, v, tau must be n numbers
 // (float64 C-contiguous arrays are read in place, anything else is converted by numpy
-// first); P must be a float64 C-contiguous (8, n) array; dt_s finite and > 0.
+// first), as the vectors of a ToolState must be 3 and its rotation 3x3; P must be a float64
+// C-contiguous (8, n) array; dt_s finite and > 0.
 
 #include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
@@ -64,6 +74,9 @@ namespace {
 // Result codes of Arm.step.
 constexpr int kStepOk = 0, kStepBadTau = 1, kStepDiverged = 2;
 constexpr py::ssize_t kParamRows = 8;
+// Length of the gain vector of leader_step (fast_dynamics.leader_control): k_p (6), k_d (6),
+// f, max linear accel, max angular accel, λ, k_j, friction compensation on (> 0), 0.
+constexpr py::ssize_t kGains = 19;
 
 // The arguments of the instantiations in libpinocchio_default (aba, crba, rnea,
 // computeAllTerms, forwardKinematics are declared `extern template` on these).
@@ -77,57 +90,93 @@ struct MatrixIn {
   double operator()(py::ssize_t i, py::ssize_t j) const { return p[i * n1 + j]; }
 };
 
+// The data of `a` if it is a float64 C-contiguous array of shape (n0,) (n1 < 0) or (n0, n1),
+// else null (the per-tick case: read in place, ~20 ns).
+const double* plain_data(const py::handle& a, py::ssize_t n0, py::ssize_t n1) {
+  using api = py::detail::npy_api;
+  if (!api::get().PyArray_Check_(a.ptr())) return nullptr;
+  auto* ap = py::detail::array_proxy(a.ptr());
+  auto* d = py::detail::array_descriptor_proxy(ap->descr);
+  const int nd = n1 < 0 ? 1 : 2;
+  if (ap->nd != nd || d->type_num != api::NPY_DOUBLE_ ||
+      !(ap->flags & api::NPY_ARRAY_C_CONTIGUOUS_) || ap->dimensions[0] != n0 ||
+      (nd == 2 && ap->dimensions[1] != n1))
+    return nullptr;
+  return reinterpret_cast<const double*>(ap->data);
+}
+
+// The data of `a` as plain_data, else of numpy's float64 C-contiguous conversion of it (kept
+// alive in `keep`); null when numpy cannot convert it to that shape.
+const double* converted_data(const py::handle& a, py::ssize_t n0, py::ssize_t n1,
+                             py::object& keep) {
+  if (const double* p = plain_data(a, n0, n1)) return p;
+  // (ensure returns a null array and clears the Python error when numpy cannot convert)
+  auto arr = py::array_t<double, py::array::c_style | py::array::forcecast>::ensure(a);
+  const int nd = n1 < 0 ? 1 : 2;
+  if (!arr || arr.ndim() != nd || arr.shape(0) != n0 || (nd == 2 && arr.shape(1) != n1))
+    return nullptr;
+  keep = arr;
+  return arr.data();
+}
+
 // A float64 C-contiguous 2-D array of shape (n0, n1), else ValueError naming it (the
 // parameter matrix: built once by the caller, so it is not converted).
 MatrixIn matrix_in(const py::handle& a, const char* what, py::ssize_t n0, py::ssize_t n1) {
-  using api = py::detail::npy_api;
-  if (api::get().PyArray_Check_(a.ptr())) {
-    auto* ap = py::detail::array_proxy(a.ptr());
-    auto* d = py::detail::array_descriptor_proxy(ap->descr);
-    if (ap->nd == 2 && d->type_num == api::NPY_DOUBLE_ &&
-        (ap->flags & api::NPY_ARRAY_C_CONTIGUOUS_) && ap->dimensions[0] == n0 &&
-        ap->dimensions[1] == n1)
-      return {reinterpret_cast<const double*>(ap->data), n1};
-  }
+  if (const double* p = plain_data(a, n0, n1)) return {p, n1};
   throw std::invalid_argument(std::string(what) + " must be a C-contiguous float64 array of "
                               "shape (" + std::to_string(n0) + ", " + std::to_string(n1) +
                               "), got " + py::repr(a).cast<std::string>());
 }
 
-// An input vector of n float64: read in place when it is a float64 C-contiguous 1-D array
-// (the per-tick case, ~20 ns), else converted by numpy into `keep`; ValueError otherwise.
+// An input vector of n float64 (converted by numpy when it is not one), else ValueError.
 const double* vector_in(const py::handle& a, py::ssize_t n, const char* what, py::object& keep) {
-  using api = py::detail::npy_api;
-  if (api::get().PyArray_Check_(a.ptr())) {
-    auto* ap = py::detail::array_proxy(a.ptr());
-    auto* d = py::detail::array_descriptor_proxy(ap->descr);
-    if (ap->nd == 1 && ap->dimensions[0] == n && d->type_num == api::NPY_DOUBLE_ &&
-        (ap->flags & api::NPY_ARRAY_C_CONTIGUOUS_))
-      return reinterpret_cast<const double*>(ap->data);
-  }
-  // (ensure returns a null array and clears the Python error when numpy cannot convert)
-  auto arr = py::array_t<double, py::array::c_style | py::array::forcecast>::ensure(a);
-  if (!arr || arr.ndim() != 1 || arr.shape(0) != n)
-    throw std::invalid_argument(std::string(what) + " must be " + std::to_string(n) +
-                                " numbers, got " + py::repr(a).cast<std::string>());
-  keep = arr;
-  return arr.data();
+  if (const double* p = converted_data(a, n, -1, keep)) return p;
+  throw std::invalid_argument(std::string(what) + " must be " + std::to_string(n) +
+                              " numbers, got " + py::repr(a).cast<std::string>());
+}
+
+// An input 3x3 matrix (converted by numpy when it is not a float64 C-contiguous one), else
+// ValueError.
+const double* matrix3_in(const py::handle& a, const char* what, py::object& keep) {
+  if (const double* p = converted_data(a, 3, 3, keep)) return p;
+  throw std::invalid_argument(std::string(what) + " must be a 3x3 matrix of numbers, got " +
+                              py::repr(a).cast<std::string>());
 }
 
 constexpr int kDouble = py::detail::npy_api::NPY_DOUBLE_, kBool = py::detail::npy_api::NPY_BOOL_;
 
-// A fresh C-contiguous array (float64 or bool) of the given shape (numpy's C API, ~0.1 us:
-// cheaper than handing out rows of one buffer, ~0.3 us per view from Python).
-py::array fresh(std::initializer_list<py::ssize_t> shape, int type_num = kDouble) {
+// A C-contiguous array (float64 or bool) of the given shape (numpy's C API, ~0.1 us:
+// cheaper than handing out rows of one buffer from Python, ~0.3 us per view): fresh, or with
+// `data` (and the flags of its memory) an array on that memory.
+py::array new_array(std::initializer_list<py::ssize_t> shape, int type_num = kDouble,
+                    void* data = nullptr, int flags = 0) {
   auto& api = py::detail::npy_api::get();
   Py_intptr_t dims[2];
   int nd = 0;
   for (py::ssize_t s : shape) dims[nd++] = s;
   PyObject* descr = api.PyArray_DescrFromType_(type_num);
-  PyObject* a = api.PyArray_NewFromDescr_(api.PyArray_Type_, descr, nd, dims, nullptr, nullptr,
-                                          0, nullptr);
+  PyObject* a = api.PyArray_NewFromDescr_(api.PyArray_Type_, descr, nd, dims, nullptr, data,
+                                          flags, nullptr);
   if (!a) throw py::error_already_set();
   return py::reinterpret_steal<py::array>(a);
+}
+
+py::array fresh(std::initializer_list<py::ssize_t> shape, int type_num = kDouble) {
+  return new_array(shape, type_num);
+}
+
+// A writeable C-contiguous float64 view of the given shape into `base` (a C-contiguous
+// float64 array), from its `offset`-th number on; the view keeps `base` alive.
+py::array view_of(const py::array& base, py::ssize_t offset,
+                  std::initializer_list<py::ssize_t> shape) {
+  using api = py::detail::npy_api;
+  double* p = reinterpret_cast<double*>(py::detail::array_proxy(base.ptr())->data) + offset;
+  py::array v = new_array(shape, kDouble, p, api::NPY_ARRAY_C_CONTIGUOUS_ |
+                                                 api::NPY_ARRAY_ALIGNED_ |
+                                                 api::NPY_ARRAY_WRITEABLE_);
+  if (api::get().PyArray_SetBaseObject_(v.ptr(), base.inc_ref().ptr()) != 0)
+    throw py::error_already_set();
+  return v;
 }
 
 template <typename T = double>
@@ -184,7 +233,7 @@ class Arm {
     last_q_ = Eigen::VectorXd::Zero(n_);
     last_v_ = Eigen::VectorXd::Zero(n_);
     for (auto* x : {&q2_, &v2_, &t2_, &q3_, &v3_, &t3_, &q4_, &v4_, &t4_, &a2_, &a3_, &a4_,
-                    &total_})
+                    &total_, &tf_, &qdd_des_, &tau_cmd_, &qdd_, &tf_step_, &ts_step_})
       x->setZero(n_);
   }
 
@@ -204,9 +253,7 @@ class Arm {
     const double* q = vector_in(q_in, n, "q", k2);
     const double* v = vector_in(v_in, n, "v", k3);
     const MatrixIn P = matrix_in(P_in, "P", kParamRows, n);
-    if (!(dt > 0.0 && std::isfinite(dt)))
-      throw std::invalid_argument("dt_s must be > 0, got " +
-                                  py::repr(py::float_(dt)).cast<std::string>());
+    check_dt(dt);
     py::array q_out = fresh({n}), v_out = fresh({n}), qdd_a = fresh({n}), tm = fresh({n}),
               tf_a = fresh({n}), ts_a = fresh({n}), sat_a = fresh({n}, kBool),
               q_st = fresh({n}), v_st = fresh({n});
@@ -225,33 +272,19 @@ class Arm {
     const py::ssize_t n = n_;
     py::object k1, k2;
     const CMap q(vector_in(q_in, n, "q", k1), n), v(vector_in(v_in, n, "v", k2), n);
-    const CRef qr(q), vr(v), zr(zeros_);
-    pinocchio::computeAllTerms(model_, data_, qr, vr);
-    pinocchio::updateFramePlacement(model_, data_, ee_);
-    J_.setZero();
-    pinocchio::getFrameJacobian(model_, data_, ee_, pinocchio::LOCAL_WORLD_ALIGNED, J_);
-    pinocchio::forwardKinematics(model_, data_, qr, vr, zr);
-    const pinocchio::Motion acc = pinocchio::getFrameClassicalAcceleration(
-        model_, data_, ee_, pinocchio::LOCAL_WORLD_ALIGNED);
+    double tw[6];
+    const pinocchio::Motion acc = update_kinematics(q, v, tw);
     last_q_ = q;
     last_v_ = v;
-    const pinocchio::SE3& T = data_.oMf[ee_];
     py::array pos = fresh({3}), rot = fresh({3, 3}), J = fresh({6, n}), dJdq = fresh({6}),
               twist = fresh({6}), h = fresh({n}), g = fresh({n});
-    double *pp = data_of(pos), *rp = data_of(rot), *jp = data_of(J), *ap = data_of(dJdq),
-           *tp = data_of(twist), *hp = data_of(h), *gp = data_of(g);
-    for (int i = 0; i < 3; ++i) {
-      pp[i] = T.translation()[i];
-      for (int j = 0; j < 3; ++j) rp[3 * i + j] = T.rotation()(i, j);
-    }
+    double *jp = data_of(J), *ap = data_of(dJdq), *tp = data_of(twist), *hp = data_of(h),
+           *gp = data_of(g);
+    pose_out(data_of(pos), data_of(rot));
     const auto& av = acc.toVector();
     for (int i = 0; i < 6; ++i) {
-      double s = 0.0;
-      for (py::ssize_t j = 0; j < n; ++j) {
-        jp[i * n + j] = J_(i, j);
-        s += J_(i, j) * v[j];
-      }
-      tp[i] = s;
+      for (py::ssize_t j = 0; j < n; ++j) jp[i * n + j] = J_(i, j);
+      tp[i] = tw[i];
       ap[i] = av[i];
     }
     // computeAllTerms fills the upper triangle of M; mirrored as pin.computeAllTerms does
@@ -261,6 +294,92 @@ class Arm {
       gp[i] = data_.g[i];
     }
     return py::make_tuple(pos, rot, J, dJdq, twist, M, h, g);
+  }
+
+  // LeaderArm.step (leader_sim/core/leader.py) in one call, from the state (q, v) and the
+  // path's ToolState `ref` at t (position, rotation, v, ω, a, α):
+  //  1. the model update of kinematics() at (q, v);
+  //  2. the errors of leader_sim.core.fast_paths.pose_error, e_p = p_d − p and R_d Rᵀ
+  //     (rotation_error), then e_o = pinocchio::log3 of it (the function pin.log3 runs);
+  //  3. the torque of cell.core.fast_dynamics.leader_control (leader_control below), gains G
+  //     (kGains) as there, compensating τ_f(q̇) of friction_i when G[17] > 0;
+  //  4. step() under that torque;
+  //  5. the tool rows (8, 3) of fast_paths.tool_rows: p, R, J q̇, J q̈ + J̇q̇, with q̈ the
+  //     step's acceleration at the start and J q̈ summed as numpy's J.dot(q̈) (gemv6).
+  // Returns (code, tau_m, saturated, q_new, v_new, tool, |e_p|, |e_o|), fresh arrays, code
+  // as step()'s; tool is the fields of the ToolState, (p, R, v, ω, a, α), views of the
+  // rows (as sync_reference.tool_state_from_rows makes them, ~1.5 us cheaper here). With
+  // kStepBadTau, tau_m holds the (non-finite) command, for the caller's message.
+  // Everything is the arithmetic of the Python step in the same order (bitwise equal) but
+  // τ_f's tanh: the Python step compensates RigidBodyDynamics.friction_torque, whose
+  // np.tanh is numpy's own vector code, where this uses libm's (that of the integrator's
+  // friction, step()); they differ in the last bit for about a quarter of the arguments,
+  // so with Coulomb friction and its compensation both on, τ differs from the Python
+  // step's by that rounding.
+  py::tuple leader_step(const py::handle& ref, const py::handle& gains_in,
+                        const py::handle& q_in, const py::handle& v_in, const py::handle& P_in,
+                        double dt, bool rk4) {
+    const py::ssize_t n = n_;
+    if (n != 6)
+      throw std::invalid_argument("leader_step: needs 6 joints (gemv6), the model has " +
+                                  std::to_string(n));
+    if (!PyTuple_Check(ref.ptr()) || PyTuple_GET_SIZE(ref.ptr()) != 6)
+      throw std::invalid_argument("ref must be a ToolState (6 fields), got " +
+                                  py::repr(ref).cast<std::string>());
+    py::object keep[9];
+    const auto field = [&](int i) { return py::handle(PyTuple_GET_ITEM(ref.ptr(), i)); };
+    const double* p_d = vector_in(field(0), 3, "ref.position", keep[0]);
+    const double* R_d = matrix3_in(field(1), "ref.rotation", keep[1]);
+    const double* ref_v = vector_in(field(2), 3, "ref.linear_velocity", keep[2]);
+    const double* ref_w = vector_in(field(3), 3, "ref.angular_velocity", keep[3]);
+    const double* ref_a = vector_in(field(4), 3, "ref.linear_acceleration", keep[4]);
+    const double* ref_al = vector_in(field(5), 3, "ref.angular_acceleration", keep[5]);
+    const double* G = vector_in(gains_in, kGains, "gains", keep[6]);
+    const CMap q(vector_in(q_in, n, "q", keep[7]), n), v(vector_in(v_in, n, "v", keep[8]), n);
+    const MatrixIn P = matrix_in(P_in, "P", kParamRows, n);
+    check_dt(dt);
+    double tw[6];
+    const pinocchio::Motion acc = update_kinematics(q, v, tw);
+    const auto& av = acc.toVector();
+    py::array rows = fresh({8, 3}), tm = fresh({n}), sat_a = fresh({n}, kBool),
+              q_new = fresh({n}), v_new = fresh({n});
+    double* rw = data_of(rows);
+    // rows p, R, J q̇ now (step() reuses data_), then e_p = p_d − p and e_o = log(R_d Rᵀ)
+    pose_out(rw, rw + 3);
+    for (int i = 0; i < 3; ++i) {
+      rw[12 + i] = tw[i];
+      rw[15 + i] = tw[3 + i];
+    }
+    double e_p[3];
+    for (int i = 0; i < 3; ++i) e_p[i] = p_d[i] - rw[i];
+    Eigen::Matrix3d Re;
+    rotation_error(R_d, rw + 3, Re);
+    const Eigen::Vector3d e_o = pinocchio::log3(Re);
+    if (G[17] > 0.0) {
+      const bool coulomb = P(7, 1) > 0.0;
+      for (py::ssize_t i = 0; i < n; ++i) tf_[i] = friction_i(P, i, v[i], coulomb, P(7, 0));
+    }
+    double n_p = 0.0, n_o = 0.0;
+    leader_control(G, e_p, e_o.data(), ref_v, ref_w, ref_a, ref_al, tw, av.data(), v.data(),
+                   tf_.data(), tau_cmd_.data(), n_p, n_o);
+    const int code = step_into(tau_cmd_.data(), q.data(), v.data(), P, dt, rk4, data_of(tm),
+                               tf_step_.data(), ts_step_.data(), data_of<bool>(sat_a),
+                               qdd_.data(), data_of(q_new), data_of(v_new));
+    if (code == kStepBadTau) {
+      std::copy(tau_cmd_.data(), tau_cmd_.data() + n, data_of(tm));
+    } else {
+      // J q̈ + J̇q̇ (fast_paths.tool_rows)
+      double jq[6];
+      gemv6(qdd_.data(), jq);
+      for (int i = 0; i < 3; ++i) {
+        rw[18 + i] = jq[i] + av[i];
+        rw[21 + i] = jq[3 + i] + av[3 + i];
+      }
+    }
+    const py::tuple tool = py::make_tuple(view_of(rows, 0, {3}), view_of(rows, 3, {3, 3}),
+                                          view_of(rows, 12, {3}), view_of(rows, 15, {3}),
+                                          view_of(rows, 18, {3}), view_of(rows, 21, {3}));
+    return py::make_tuple(code, tm, sat_a, q_new, v_new, tool, n_p, n_o);
   }
 
   // The model update of FollowerController.step at (q, v): computeAllTerms,
@@ -344,6 +463,158 @@ class Arm {
   std::string model_string() const { return model_.saveToString(); }
 
  private:
+  // ValueError unless the step dt [s] is finite and > 0.
+  static void check_dt(double dt) {
+    if (!(dt > 0.0 && std::isfinite(dt)))
+      throw std::invalid_argument("dt_s must be > 0, got " +
+                                  py::repr(py::float_(dt)).cast<std::string>());
+  }
+
+  // The model update of kinematics() at (q, v), on data_ and J_: computeAllTerms,
+  // updateFramePlacement of the end-effector frame (data_.oMf), its LOCAL_WORLD_ALIGNED
+  // Jacobian J_ and forwardKinematics(q, v, 0). Writes twist = J v (6, each row summed over
+  // the joints in order) and returns the frame's classical acceleration J̇q̇ (LOCAL_WORLD_
+  // ALIGNED).
+  pinocchio::Motion update_kinematics(const CMap& q, const CMap& v, double* twist) {
+    const CRef qr(q), vr(v), zr(zeros_);
+    pinocchio::computeAllTerms(model_, data_, qr, vr);
+    pinocchio::updateFramePlacement(model_, data_, ee_);
+    J_.setZero();
+    pinocchio::getFrameJacobian(model_, data_, ee_, pinocchio::LOCAL_WORLD_ALIGNED, J_);
+    for (int i = 0; i < 6; ++i) {
+      double s = 0.0;
+      for (py::ssize_t j = 0; j < n_; ++j) s += J_(i, j) * v[j];
+      twist[i] = s;
+    }
+    pinocchio::forwardKinematics(model_, data_, qr, vr, zr);
+    return pinocchio::getFrameClassicalAcceleration(model_, data_, ee_,
+                                                    pinocchio::LOCAL_WORLD_ALIGNED);
+  }
+
+  // The end-effector pose of the last update_kinematics(): position (3) and rotation (9,
+  // row major).
+  void pose_out(double* pos, double* rot) const {
+    const pinocchio::SE3& T = data_.oMf[ee_];
+    for (int i = 0; i < 3; ++i) {
+      pos[i] = T.translation()[i];
+      for (int j = 0; j < 3; ++j) rot[3 * i + j] = T.rotation()(i, j);
+    }
+  }
+
+  // out = R_d Rᵀ of row-major R_d, R as numpy's R_d @ R.T sums it through OpenBLAS dgemm
+  // (cell.core.fast_blas.gemm3, with its caveat): C_ij = 0 + fma(a_i2, b_2j, fma(a_i1, b_1j,
+  // a_i0 b_0j)), b_kj = R_jk.
+  static void rotation_error(const double* Rd, const double* R, Eigen::Matrix3d& out) {
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j)
+        out(i, j) = 0.0 + std::fma(Rd[3 * i + 2], R[3 * j + 2],
+                                   std::fma(Rd[3 * i + 1], R[3 * j + 1],
+                                            Rd[3 * i] * R[3 * j]));
+  }
+
+  // y = J_ x (6x6) as numpy's J.dot(x) sums it. numpy hands the row-major product to
+  // OpenBLAS dgemv, i.e. dgemv_t on the transpose; its Haswell kernels (also Zen's) sum
+  // the first 4 columns in a micro-kernel, the products in lanes 0-3, the upper half of
+  // the lanes added to the lower one and then the two, onto y = 0; the m & 3 = 2 columns
+  // left are C that the compiler contracts into a fused multiply-add:
+  //   y_i = (0 + ((a_i0 x_0 + a_i2 x_2) + (a_i1 x_1 + a_i3 x_3))) + fma(a_i4, x_4, a_i5 x_5)
+  // (measured bitwise against numpy on 600k random cases, zeros, signs of zero and
+  // underflowing products included; as with gemm3, another CPU's kernel may sum in another
+  // order).
+  void gemv6(const double* x, double* y) const {
+    for (int i = 0; i < 6; ++i) {
+      const double s =
+          (J_(i, 0) * x[0] + J_(i, 2) * x[2]) + (J_(i, 1) * x[1] + J_(i, 3) * x[3]);
+      y[i] = (0.0 + s) + std::fma(J_(i, 4), x[4], J_(i, 5) * x[5]);
+    }
+  }
+
+  // fast_dynamics.leader_control, loop for loop: U = k_p e + k_d (ẋ_d − ẋ) (+ f ẍ_d), each
+  // half clipped to its norm limit, r = U − J̇q̇, τ = dls_torque(r), minus τ_f when G[17] > 0;
+  // n_p = |e_p|, n_o = |e_o|.
+  void leader_control(const double* G, const double* e_p, const double* e_o,
+                      const double* ref_v, const double* ref_w, const double* ref_a,
+                      const double* ref_al, const double* twist, const double* dJdq,
+                      const double* v, const double* tau_f, double* tau, double& n_p,
+                      double& n_o) {
+    double U[6];
+    for (int i = 0; i < 3; ++i) {
+      U[i] = G[i] * e_p[i] + G[6 + i] * (ref_v[i] - twist[i]);
+      U[3 + i] = G[3 + i] * e_o[i] + G[9 + i] * (ref_w[i] - twist[3 + i]);
+    }
+    const double f = G[12];
+    if (f > 0.0) {
+      for (int i = 0; i < 3; ++i) {
+        U[i] += f * ref_a[i];
+        U[3 + i] += f * ref_al[i];
+      }
+    }
+    clip_norm3(U, G[13]);
+    clip_norm3(U + 3, G[14]);
+    for (int i = 0; i < 6; ++i) U[i] -= dJdq[i];
+    dls_torque(G[15], U, v, G[16], tau);
+    if (G[17] > 0.0)
+      for (py::ssize_t i = 0; i < n_; ++i) tau[i] -= tau_f[i];
+    n_p = std::sqrt(e_p[0] * e_p[0] + e_p[1] * e_p[1] + e_p[2] * e_p[2]);
+    n_o = std::sqrt(e_o[0] * e_o[0] + e_o[1] * e_o[1] + e_o[2] * e_o[2]);
+  }
+
+  // fast_dynamics._clip_norm3: scale the 3-vector u down to norm `limit` if it is longer.
+  static void clip_norm3(double* u, double limit) {
+    const double n = std::sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2]);
+    if (n > limit) {
+      const double k = limit / n;
+      for (int i = 0; i < 3; ++i) u[i] = u[i] * k;
+    }
+  }
+
+  // fast_dynamics.dls_torque, loop for loop, on the last update_kinematics():
+  // τ = M (Jᵀ y − k_j q̇) + h with (J Jᵀ + λ I) y = r solved by Cholesky (J Jᵀ + λ I = L Lᵀ,
+  // L y' = r forward, Lᵀ y = y' backward; M mirrored from its upper triangle).
+  void dls_torque(double lam, const double* r, const double* v, double kj, double* tau) {
+    const py::ssize_t n = n_;
+    double A[6][6], y[6];
+    for (int i = 0; i < 6; ++i)
+      for (int j = 0; j <= i; ++j) {
+        double s = 0.0;
+        for (py::ssize_t k = 0; k < n; ++k) s += J_(i, k) * J_(j, k);
+        if (i == j) s += lam;
+        A[i][j] = s;
+      }
+    for (int j = 0; j < 6; ++j) {
+      double s = A[j][j];
+      for (int k = 0; k < j; ++k) s -= A[j][k] * A[j][k];
+      const double d = std::sqrt(s);
+      A[j][j] = d;
+      for (int i = j + 1; i < 6; ++i) {
+        double t = A[i][j];
+        for (int k = 0; k < j; ++k) t -= A[i][k] * A[j][k];
+        A[i][j] = t / d;
+      }
+    }
+    for (int i = 0; i < 6; ++i) {
+      double s = r[i];
+      for (int k = 0; k < i; ++k) s -= A[i][k] * y[k];
+      y[i] = s / A[i][i];
+    }
+    for (int i = 5; i >= 0; --i) {
+      double s = y[i];
+      for (int k = i + 1; k < 6; ++k) s -= A[k][i] * y[k];
+      y[i] = s / A[i][i];
+    }
+    for (py::ssize_t k = 0; k < n; ++k) {
+      double s = 0.0;
+      for (int i = 0; i < 6; ++i) s += J_(i, k) * y[i];
+      qdd_des_[k] = s - kj * v[k];
+    }
+    const Eigen::MatrixXd& M = data_.M;
+    for (py::ssize_t i = 0; i < n; ++i) {
+      double s = 0.0;
+      for (py::ssize_t k = 0; k < n; ++k) s += (i <= k ? M(i, k) : M(k, i)) * qdd_des_[k];
+      tau[i] = s + data_.nle[i];
+    }
+  }
+
   // The arithmetic of step() into n-vectors: tau_m, tau_f, tau_s and sat at the start,
   // qdd there, q_new and v_new after the step.
   int step_into(const double* tc, const double* q, const double* v, const MatrixIn& P,
@@ -441,6 +712,9 @@ class Arm {
   pinocchio::Data::Matrix6x J_, dJ_;
   Eigen::VectorXd zeros_, last_q_, last_v_;
   Eigen::VectorXd q2_, v2_, t2_, q3_, v3_, t3_, q4_, v4_, t4_, a2_, a3_, a4_, total_;
+  // leader_step(): τ_f compensated, the PD's joint accelerations and torque, the step's q̈,
+  // τ_f and τ_s at the start
+  Eigen::VectorXd tf_, qdd_des_, tau_cmd_, qdd_, tf_step_, ts_step_;
 };
 
 }  // namespace
@@ -453,6 +727,7 @@ PYBIND11_MODULE(_pin_dynamics, m) {
   m.attr("STEP_BAD_TAU") = kStepBadTau;
   m.attr("STEP_DIVERGED") = kStepDiverged;
   m.attr("PARAM_ROWS") = kParamRows;
+  m.attr("GAINS") = kGains;
   py::class_<Arm>(m, "Arm")
       .def(py::init<const std::string&, const std::string&>(), py::arg("model_string"),
            py::arg("ee_frame"))
@@ -461,6 +736,8 @@ PYBIND11_MODULE(_pin_dynamics, m) {
            py::arg("dt_s"), py::arg("rk4"))
       .def("kinematics", &Arm::kinematics, py::arg("q"), py::arg("v"))
       .def("task_model", &Arm::task_model, py::arg("q"), py::arg("v"))
+      .def("leader_step", &Arm::leader_step, py::arg("ref"), py::arg("gains"), py::arg("q"),
+           py::arg("v"), py::arg("P"), py::arg("dt_s"), py::arg("rk4"))
       .def("last_state", &Arm::last_state)
       .def("aba", &Arm::aba_py, py::arg("q"), py::arg("v"), py::arg("tau"))
       .def("crba", &Arm::crba_py, py::arg("q"))

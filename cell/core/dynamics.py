@@ -373,22 +373,54 @@ class RigidBodyDynamics:
         if twin is None:
             return self._reference_step(tau_nm, dt_s)
         tau = self._step_torque(tau_nm, dt_s)
-        n = self.robot.nq
-        arm = twin.arm()
-        q, v = self._q, self._v
-        code, q_out, v_out, qdd, tau_m, tf, ts, sat, q_new, v_new = arm.step(
-            tau, q, v, self._P, dt_s, self._rk4)
+        code, q_out, v_out, qdd, tau_m, tf, ts, sat, q_new, v_new = twin.arm().step(
+            tau, self._q, self._v, self._P, dt_s, self._rk4)
+        self.end_native_step(code, tau_nm, tau_m, dt_s, q_new, v_new)
+        return DynamicsStep(q_out, v_out, qdd, tau_m, tf, ts, sat)
+
+    def native_inputs(self, dt_s: float) -> tuple[_pd.Arm, np.ndarray, np.ndarray, np.ndarray,
+                                                  bool] | None:
+        """(C++ twin, q, v, P, rk4) of a step that a caller fuses into its own C++ call.
+
+        For `_pin_dynamics.Arm.leader_step` (LeaderArm.step): the twin is current (rebuilt
+        after an `add_payload`); q and v are the state's own arrays, to be read only (a
+        step replaces them, never writes into them); P and rk4 are those of `step`. The
+        call's result goes to `end_native_step`. None when this integrator steps through
+        the reference path.
+
+        Raises:
+            DynamicsError: dt_s is not > 0 (as `step`).
+        """
+        self._check_dt(dt_s)
+        twin = self._twin
+        if twin is None:
+            return None
+        return twin.arm(), self._q, self._v, self._P, self._rk4
+
+    def end_native_step(self, code: int, tau_nm: object, tau_m: np.ndarray, dt_s: float,
+                        q_new: np.ndarray, v_new: np.ndarray) -> None:
+        """Make (q_new, v_new) the state after a C++ step with result `code`, or raise.
+
+        Raises:
+            DynamicsError: `code` is STEP_BAD_TAU (the message names tau_nm) or
+                STEP_DIVERGED (the state is left as it was), as `step` raises them.
+        """
         if code != _pd.STEP_OK:
             if code == _pd.STEP_BAD_TAU:
-                raise DynamicsError(f'tau must be {n} finite numbers, got {tau_nm!r}')
-            raise self._diverged(q, v, tau_m, dt_s)
+                raise DynamicsError(f'tau must be {self.robot.nq} finite numbers, '
+                                    f'got {tau_nm!r}')
+            raise self._diverged(self._q, self._v, tau_m, dt_s)
         self._q, self._v = q_new, v_new
-        return DynamicsStep(q_out, v_out, qdd, tau_m, tf, ts, sat)
+
+    @staticmethod
+    def _check_dt(dt_s: float) -> None:
+        """Raise DynamicsError unless the step dt_s [s] is finite and > 0."""
+        if not (dt_s > 0.0 and math.isfinite(dt_s)):
+            raise DynamicsError(f'dt_s must be > 0, got {dt_s!r}')
 
     def _step_torque(self, tau_nm: np.ndarray, dt_s: float) -> np.ndarray:
         """The torque of a step as a float array, after checking dt_s and its shape."""
-        if not (dt_s > 0.0 and math.isfinite(dt_s)):
-            raise DynamicsError(f'dt_s must be > 0, got {dt_s!r}')
+        self._check_dt(dt_s)
         tau = np.asarray(tau_nm, dtype=float)
         if tau.shape != (self.robot.nq,):
             raise DynamicsError(f'tau must be {self.robot.nq} finite numbers, got {tau_nm!r}')

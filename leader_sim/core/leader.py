@@ -26,6 +26,20 @@ path's initial pose, so the initial error is zero.
 applied over [t, t + dt] — and the actual tool ToolState at t: pose, twist J q̇ and
 acceleration J q̈ + J̇q̇ with q̈ the ABA acceleration under that torque; then it integrates
 to t + dt. This is what the leader publishes on leader/joint_states and leader/ee_*.
+
+A step is one call into C++ (`cell.core._pin_dynamics.Arm.leader_step`): the model update,
+the errors, the control law, the integrator step and the tool state, the arithmetic of the
+separate calls it replaced in the same order, so the results are bitwise equal
+(test/test_leader.py) but for the Coulomb part of a friction compensation (the C++ step
+compensates the integrator's own τ_f, with libm's tanh, where
+`RigidBodyDynamics.friction_torque` uses numpy's: a last-bit difference). A step costs
+~36 µs median where the separate calls take ~65 µs (bench/bench_plant.py, interleaved
+with them and the reference path on 2 shared cores; ~27 µs vs ~60 µs alone): ~19 µs in
+C++, most of it the integrator's 4 ABA evaluations and computeAllTerms, ~4 µs the path's
+state, the rest Python glue. The separate calls (RobotModel.kinematics, the compiled
+kernels of fast_paths and fast_dynamics, pin.log3, RigidBodyDynamics.step) stay as the
+reference path: `control()`, a dynamics without a C++ twin, and
+`LeaderArm(..., _reference=True)`.
 """
 
 from __future__ import annotations
@@ -93,10 +107,13 @@ class LeaderArm:
         config: gains, dynamics, initial elbow.
         t0_s: start time [s].
         q0: initial joint positions [rad] (default: thesis IK of the path pose at t0_s).
+        _reference: step through the separate calls instead of the one C++ call (module
+            docstring; tests and benchmarks).
     """
 
     def __init__(self, robot: RobotModel, path: PathLike, config: LeaderConfig | None = None,
-                 *, t0_s: float = 0.0, q0: np.ndarray | None = None) -> None:
+                 *, t0_s: float = 0.0, q0: np.ndarray | None = None,
+                 _reference: bool = False) -> None:
         self.config = config if config is not None else LeaderConfig()
         self.robot = robot
         self.path = path
@@ -111,11 +128,13 @@ class LeaderArm:
         self.t_s = float(t0_s)
         self.steps = 0
         self.saturated_steps = 0
+        self._reference = _reference
         n = robot.nq
         kp = np.array([cfg.kp_pos_1_s2] * 3 + [cfg.kp_rot_1_s2] * 3)
         kd = np.array([cfg.kd_pos_1_s] * 3 + [cfg.kd_rot_1_s] * 3)
         self._zeros = np.zeros(n)
-        # Gains of the compiled control law (cell.core.fast_dynamics.leader_control).
+        # Gains of the compiled control law (cell.core.fast_dynamics.leader_control, and
+        # Arm.leader_step).
         self._gains = np.concatenate((kp, kd, [
             cfg.accel_feedforward, cfg.max_accel_m_s2, cfg.max_angular_accel_rad_s2,
             cfg.dls_damping, cfg.joint_damping_1_s, float(bool(cfg.friction_compensation)),
@@ -126,18 +145,18 @@ class LeaderArm:
     def control(self, t_s: float, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, ToolState,
                                                                          tuple]:
         """Torque of the soft PD at (t, q, v): (τ [N m], reference, (kin, e_p, e_o))."""
-        tau, ref, kin, e_p, e_o, _, _ = self._control(t_s, q, v)
+        ref = self.path.state(t_s)
+        tau, kin, e_p, e_o, _, _ = self._control(ref, q, v)
         return tau, ref, (kin, e_p, e_o)
 
-    def _control(self, t_s: float, q: np.ndarray, v: np.ndarray) -> tuple:
-        """(τ, reference, kin, e_p, e_o, |e_p|, |e_o|) of the PD (module docstring).
+    def _control(self, ref: ToolState, q: np.ndarray, v: np.ndarray) -> tuple:
+        """(τ, kin, e_p, e_o, |e_p|, |e_o|) of the PD towards `ref` (module docstring).
 
         e_p and R_d Rᵀ in one compiled call (fast_paths.pose_error), e_o = log(R_d Rᵀ) by
         Pinocchio; U, its clipping, the DLS solve and τ = M q̈ + h in one compiled kernel
         (fast_dynamics.leader_control).
         """
         kin = self.robot.kinematics(q, v)
-        ref = self.path.state(t_s)
         err = np.empty((4, 3))  # e_p, then R_d Rᵀ
         _pose_error(ref.position, ref.rotation, kin.position, kin.rotation, err)
         e_p = err[0]
@@ -148,30 +167,47 @@ class LeaderArm:
             self._gains, e_p, e_o, ref.linear_velocity, ref.angular_velocity,
             ref.linear_acceleration, ref.angular_acceleration, kin.twist, kin.J, kin.dJdq,
             kin.M, kin.h, v, tau_f)
-        return tau, ref, kin, e_p, e_o, n_p, n_o
+        return tau, kin, e_p, e_o, n_p, n_o
 
     def step(self, t_s: float, dt_s: float | None = None) -> LeaderStep:
         """Control at t_s, return the state at t_s, integrate to t_s + dt_s (module doc).
 
         Raises:
             LeaderSimError: non-finite time or step.
+            DynamicsError: the torque or the integrated state is not finite
+                (`RigidBodyDynamics.step`).
         """
         dt = self.config.dt_s if dt_s is None else float(dt_s)
         if not (math.isfinite(t_s) and dt > 0.0):
             raise LeaderSimError(f'step needs a finite t_s and dt_s > 0, got {t_s!r}, {dt!r}')
-        q, v = self.dynamics.q, self.dynamics.v
-        tau, ref, kin, _, _, n_p, n_o = self._control(t_s, q, v)
-        res = self.dynamics.step(tau, dt)
-        # the tool state: copies of the pose and J q̇, and J q̈ + J̇q̇, in one compiled call
-        rows = np.empty((8, 3))
-        _tool_rows(kin.position, kin.rotation, kin.twist, kin.J.dot(res.qdd), kin.dJdq, rows)
+        ref = self.path.state(t_s)
+        dyn = self.dynamics
+        native = None if self._reference else dyn.native_inputs(dt)
+        if native is None:
+            q, v = dyn.q, dyn.v
+            tau, kin, _, _, n_p, n_o = self._control(ref, q, v)
+            res = dyn.step(tau, dt)
+            tau_m, sat = res.tau_motor, res.saturated
+            # the tool state: copies of the pose and J q̇, and J q̈ + J̇q̇, in one compiled call
+            rows = np.empty((8, 3))
+            _tool_rows(kin.position, kin.rotation, kin.twist, kin.J.dot(res.qdd), kin.dJdq,
+                       rows)
+            tool = tool_state_from_rows(rows)
+        else:
+            # all of the above in one C++ call (the tool state's fields: views of its rows,
+            # as tool_state_from_rows makes them); q and v are the state's arrays, which the
+            # step replaces (by q_new, v_new) and never writes into
+            arm, q, v, P, rk4 = native
+            code, tau_m, sat, q_new, v_new, fields, n_p, n_o = arm.leader_step(
+                ref, self._gains, q, v, P, dt, rk4)
+            dyn.end_native_step(code, tau_m, tau_m, dt, q_new, v_new)
+            tool = _new(ToolState, fields)
         t = float(t_s)
         self.t_s = t + dt
         self.steps += 1
-        if True in res.saturated.tolist():
+        if True in sat.tolist():
             self.saturated_steps += 1
-        tool = tool_state_from_rows(rows)
-        return _new(LeaderStep, (t, q, v, res.tau_motor, tool, ref, res.saturated, n_p, n_o))
+        return _new(LeaderStep, (t, q, v, tau_m, tool, ref, sat, n_p, n_o))
 
     def tool_state(self, q: np.ndarray, v: np.ndarray, qdd: np.ndarray) -> ToolState:
         """Tool state of the arm at (q, q̇, q̈): pose, J q̇, J q̈ + J̇q̇ (world frame)."""
