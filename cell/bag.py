@@ -7,10 +7,12 @@ RIHS01 type hash, both from rosbags' ``Stores.ROS2_JAZZY`` typestore; ``cdr`` ch
 ``offered_qos_profiles`` and ``topic_type_hash`` metadata; zstd-compressed chunks; the
 ``rosbag2`` metadata record with the serialized bag metadata).
 
-Crash safety. At least once per ``flush_period_s`` the writer closes the open chunk, flushes,
-``os.fsync``-s the ``.mcap`` and rewrites ``metadata.yaml`` atomically (temporary file +
-``os.replace``). A writer killed with SIGKILL therefore leaves a bag whose ``.mcap`` has no
-summary and no footer, but every chunk written before the kill is complete. Measured with the
+Crash safety. At least once per ``flush_period_s`` the writer closes the open chunk, waits
+until the background thread that compresses and writes chunks has written it and the ones
+before it, flushes, ``os.fsync``-s the ``.mcap`` and rewrites ``metadata.yaml`` atomically
+(temporary file + ``os.replace``). A writer killed with SIGKILL therefore leaves a bag whose
+``.mcap`` has no summary and no footer, but every chunk written before the kill is complete
+(and every message written before the last flush is in one). Measured with the
 pinned libraries: rosbags' ``Reader`` refuses such a file (``File end magic is invalid``);
 ``mcap.reader.make_reader`` (a ``SeekingReader``) fails looking for the footer
 (``RecordLengthLimitExceeded``); ``mcap``'s ``NonSeekingReader`` with ``log_time_order=False``
@@ -30,20 +32,23 @@ indexed ``SeekingReader``) or a bare sqlite3 ``.db3`` (rosbags), and yields
 from __future__ import annotations
 
 from dataclasses import dataclass
-from collections import defaultdict
+from collections import defaultdict, deque
 import heapq
 import io
 import itertools
 import os
 from pathlib import Path
 import struct
+import threading
 import time
 from typing import Any, BinaryIO, Iterable, Iterator, Mapping, NamedTuple, Sequence
+import zlib
 
 from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.reader import SeekingReader
 from mcap.records import Channel as McapChannel
 from mcap.records import Chunk as McapChunk
+from mcap.records import ChunkIndex
 from mcap.records import Message as McapMessage
 from mcap.records import MessageIndex as McapMessageIndex
 from mcap.records import Schema as McapSchema
@@ -52,6 +57,12 @@ from mcap.writer import CompressionType
 from mcap.writer import LIBRARY_IDENTIFIER as MCAP_LIBRARY
 from mcap.writer import Writer as McapWriter
 import yaml
+import zstandard
+
+try:
+    import lz4.frame
+except ImportError:  # (mcap's Writer then refuses lz4 chunks)
+    lz4 = None
 
 ROS_DISTRO = 'jazzy'
 METADATA_VERSION = 9
@@ -84,6 +95,14 @@ class BagError(Exception):
         super().__init__(f'{os.fspath(path)}: {reason}')
         self.path = os.fspath(path)
         self.reason = reason
+        self._init_args: tuple[Any, ...] = (self.path, reason)
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        """Pickle by the constructor's arguments (``args`` holds only the message).
+
+        So that the error crosses a process boundary (the simulator's recording stage).
+        """
+        return type(self), self._init_args, self.__dict__
 
 
 class BagConfigError(BagError, ValueError):
@@ -94,6 +113,7 @@ class BagConfigError(BagError, ValueError):
         BagError.__init__(self, '<config>', f'{field}={value!r}: {reason}')
         self.field = field
         self.value = value
+        self._init_args = (field, value, reason)
 
 
 # --------------------------------------------------------------------------------------------
@@ -256,34 +276,109 @@ class _MessageIndex(McapMessageIndex):
         stream.finish_record()
 
 
-class _McapWriter(McapWriter):
-    """mcap's ``Writer`` with a batched message path that writes the same bytes.
+_CHUNKS_IN_FLIGHT = 3  # closed chunks queued or being written; closing one more waits
 
-    ``add_message`` builds a record object and writes it field by field, and each chunk's
-    message index is written entry by entry: ~9 us per message, most of what a 1 kHz
+
+class _ChunkJob(NamedTuple):
+    """A closed chunk on its way to the file."""
+
+    records: bytes  # its records, uncompressed
+    start_ns: int  # earliest log time in it [ns]
+    end_ns: int  # latest log time in it [ns]
+    indexes: dict[int, McapMessageIndex]  # per channel: (log time, offset in records)
+
+
+def _reason(err: BaseException) -> str:
+    """An OS error's text (``No space left on device``), else the exception's repr."""
+    return (err.strerror if isinstance(err, OSError) else None) or repr(err)
+
+
+class _McapWriter(McapWriter):
+    """mcap's ``Writer`` with a batched message path and a background chunk writer.
+
+    Batching. ``add_message`` builds a record object and writes it field by field, and each
+    chunk's message index is written entry by entry: ~9 us per message, most of what a 1 kHz
     simulation spent on its bag. :meth:`add_messages` packs each record with one ``struct``
     call into the same chunk builder, with the same message indexes (:class:`_MessageIndex`),
-    statistics and chunk boundaries, so the file is byte-identical (test_bag.py). It uses
-    the writer's private (name-mangled) state: mcap is pinned in requirements.txt.
+    statistics and chunk boundaries, so the file is byte-identical (test_bag.py).
+
+    Chunk writer. Closing a full chunk (zstd of ~1 MiB, then the chunk record and its message
+    indexes) cost ~3.5 ms on every ~240th tick of the simulator, whose ``write_batch`` costs
+    ~20 us otherwise: ~12 of the ~38 us it cost per tick on average (bench/bench_bag.py). Now
+    the caller's thread only takes the chunk's records out of the builder (10-30 us)
+    in :meth:`_Writer__finalize_chunk` (the method every path of mcap's writer closes chunks
+    with), and one daemon thread compresses and writes the chunks in the order they were
+    closed (:meth:`_write_chunk`: mcap's ``__finalize_chunk``, the same bytes). That helps
+    because zstandard, lz4 and ``zlib.crc32`` release the GIL while they run (measured:
+    a thread sleeping 0.2 ms wakes 0.06 ms late while another compresses, 5 ms late while
+    another holds the GIL; bench/bench_bag.py). ``none`` chunks go the same way (their CRC
+    and 1 MiB write: ~1 ms). What the worker does with the GIL held (mostly packing the
+    message index records, ~0.4 ms a chunk) can still delay the caller by that much. Who
+    owns what, so that the queue's lock is the only one:
+
+    - the caller's thread: the open chunk, the statistics (message counts and times, chunk
+      count) and ``channel_bytes``, all current after each call, so reading them needs no
+      barrier (and the recorder's diagnostics never wait for a compression);
+    - the worker, while chunks are queued: the stream and the chunk indexes. Every other
+      stream write of mcap's writer (``flush``, ``add_metadata``, ``add_attachment``,
+      ``finish``) goes through its ``__flush``, which here first waits until the queue is
+      empty (:meth:`wait`).
+
+    At most ``_CHUNKS_IN_FLIGHT`` closed chunks are queued or being written; closing one
+    more waits for the worker (bounded memory when the disk is slow). An exception on the
+    worker is kept in ``error``, drops the queued chunks and ends the thread; from then on
+    every call that closes a chunk or writes to the stream raises :class:`BagError`, and
+    ``complete_bytes`` (end of the last record written whole) is where the file can be cut.
+    It uses the writer's private (name-mangled) state: mcap is pinned in requirements.txt,
+    and the constructor keeps mcap's defaults that :meth:`_write_chunk` mirrors (CRCs on,
+    every index, no data-section CRC).
+
+    Args:
+        stream: binary stream to write to.
+        chunk_size: uncompressed size that closes a chunk [bytes].
+        compression: chunk compression.
+        background: write closed chunks on the worker thread; False writes each on the
+            caller's thread when it closes (the tests' oracle).
+        name: what error messages name (the file's path).
     """
 
     _RECORD = struct.Struct('<BQHIQQ')  # opcode, length, channel, sequence, log, publish time
 
-    def __init__(self, stream: BinaryIO, *, chunk_size: int,
-                 compression: CompressionType) -> None:
+    def __init__(self, stream: BinaryIO, *, chunk_size: int, compression: CompressionType,
+                 background: bool = True, name: str | os.PathLike[str] = '<stream>') -> None:
         """Open a chunked writer on ``stream`` (see ``mcap.writer.Writer``)."""
         super().__init__(stream, chunk_size=chunk_size, compression=compression)
         self._stats = self._Writer__statistics  # type: ignore[attr-defined]
         self._chunk = self._Writer__chunk_builder  # type: ignore[attr-defined]
-        self._finalize_chunk = self._Writer__finalize_chunk  # type: ignore[attr-defined]
+        self._stream: BinaryIO = self._Writer__stream  # type: ignore[attr-defined]
+        self._chunk_indexes = self._Writer__chunk_indices  # type: ignore[attr-defined]
         self._chunk_limit = chunk_size
+        self._compression = compression
+        name_bytes = {CompressionType.ZSTD: b'zstd', CompressionType.LZ4: b'lz4'}.get(
+            compression, b'')
+        self._compression_name = name_bytes
+        # chunk record up to its records: opcode, length, start and end time, uncompressed
+        # size and CRC, compression name, records length (mcap's Chunk.write)
+        self._chunk_head = struct.Struct(f'<BQQQQII{len(name_bytes)}sQ')
         self.channel_bytes: defaultdict[int, int] = defaultdict(int)  # payload bytes written
+        self._name = name
+        self._background = background
+        self._jobs: deque[_ChunkJob] = deque()  # closed chunks; the first is being written
+        self._cv = threading.Condition()
+        self._thread: threading.Thread | None = None
+        self.error: BaseException | None = None
+        # end of the last record written whole [bytes]: the stream's position whenever the
+        # worker starts a chunk (so it needs no tell(), a syscall that releases the GIL)
+        self.complete_bytes = 0
 
     def add_messages(self, records: Iterable[tuple[int, bytes, int, int, int]]) -> None:
         """Add messages in order, each (channel id, data, log time, publish time, sequence).
 
         Same effect as one ``add_message(channel_id, log_time, data, publish_time,
         sequence)`` per record.
+
+        Raises:
+            BagError: writing a chunk failed (this one or an earlier one).
         """
         stats, chunk = self._stats, self._chunk
         out, indexes = chunk.record_writer, chunk.message_indices
@@ -308,7 +403,8 @@ class _McapWriter(McapWriter):
                 times.clear()
                 out.write(b''.join(pieces))
                 pieces.clear()
-                self._finalize_chunk()
+                self._Writer__finalize_chunk()
+                indexes = chunk.message_indices
                 offset = out.count
         if times:
             self._count(times)
@@ -328,6 +424,159 @@ class _McapWriter(McapWriter):
         if hi > chunk.message_end_time:
             chunk.message_end_time = hi
         chunk.num_messages += k
+
+    # -- the chunk writer -----------------------------------------------------------------
+
+    def _Writer__finalize_chunk(self) -> None:  # noqa: N802 - overrides mcap's private method
+        """Close the open chunk (if it has messages) and hand it to the chunk writer.
+
+        mcap's writer calls this when a chunk is full, on ``flush`` and on ``finish``; the
+        statistics are updated here, on the caller's thread, as mcap does.
+
+        Raises:
+            BagError: writing a chunk failed (this one or an earlier one; then nothing more
+                is written).
+        """
+        self.check()
+        chunk = self._chunk
+        if chunk.num_messages == 0:
+            return
+        self._stats.chunk_count += 1
+        job = _ChunkJob(chunk.end(), chunk.message_start_time, chunk.message_end_time,
+                        chunk.message_indices)
+        chunk.message_indices = {}  # (the job keeps the old one)
+        chunk.num_messages = chunk.message_start_time = chunk.message_end_time = 0
+        if self._background:
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._work, name='cell.bag chunk writer',
+                                                daemon=True)
+                self._thread.start()
+            with self._cv:
+                while len(self._jobs) >= _CHUNKS_IN_FLIGHT and self.error is None:
+                    self._cv.wait()
+                if self.error is None:
+                    self._jobs.append(job)
+                    self._cv.notify_all()
+        else:
+            try:
+                self._write_chunk(job)
+            except BaseException as err:  # noqa: B902 - as on the worker; Ctrl-C re-raised
+                self.error = err  # (close then cuts a half-written chunk off)
+                if not isinstance(err, Exception):
+                    raise
+        self.check()
+
+    def _Writer__flush(self) -> None:  # noqa: N802 - overrides mcap's private method
+        """Wait for the chunk writer, then write the pending records (mcap's ``__flush``).
+
+        Every write of mcap's writer to the stream that can precede a chunk ends here
+        (``start``, ``add_metadata``, ``add_attachment``, ``flush``), so this is where
+        ``complete_bytes`` catches up with them.
+        """
+        self.wait()
+        McapWriter._Writer__flush(self)  # type: ignore[attr-defined]
+        self.complete_bytes = self._stream.tell()
+
+    def _write_chunk(self, job: _ChunkJob) -> None:
+        """Compress a closed chunk and write it with its message indexes.
+
+        On the worker (or on the caller's thread when not ``background``). The bytes of
+        mcap's ``__finalize_chunk`` (test_bag.py), with the chunk header packed in one
+        ``struct`` call and the compressed records written as they are (no copy through a
+        record builder).
+        """
+        data = job.records
+        if self._compression is CompressionType.ZSTD:
+            packed = zstandard.compress(data)
+        elif self._compression is CompressionType.LZ4:
+            packed = lz4.frame.compress(data)
+        else:
+            packed = data
+        name = self._compression_name
+        head = self._chunk_head.pack(_OP_CHUNK, 40 + len(name) + len(packed), job.start_ns,
+                                     job.end_ns, len(data), zlib.crc32(data), len(name), name,
+                                     len(packed))
+        stream = self._stream
+        chunk_start = self.complete_bytes
+        stream.write(head)
+        stream.write(packed)
+        index_start = chunk_start + len(head) + len(packed)
+        builder = RecordBuilder()
+        offsets = {}
+        for cid, index in job.indexes.items():
+            offsets[cid] = index_start + builder.count
+            index.write(builder)
+        indexes = builder.end()
+        stream.write(indexes)
+        self._chunk_indexes.append(ChunkIndex(
+            message_start_time=job.start_ns, message_end_time=job.end_ns,
+            chunk_start_offset=chunk_start, chunk_length=len(head) + len(packed),
+            message_index_offsets=offsets, message_index_length=len(indexes),
+            compression=name.decode(), compressed_size=len(packed),
+            uncompressed_size=len(data)))
+        self.complete_bytes = index_start + len(indexes)
+
+    def _work(self) -> None:
+        """The worker: write queued chunks in order until :meth:`stop` or an error."""
+        cv, jobs = self._cv, self._jobs
+        try:
+            while True:
+                with cv:
+                    while not jobs and self._background:
+                        cv.wait()
+                    if not jobs:
+                        return
+                    job = jobs[0]  # (stays queued while it is written: wait() waits for it)
+                self._write_chunk(job)
+                with cv:
+                    jobs.popleft()
+                    cv.notify_all()
+        except BaseException as err:  # noqa: B902 - raised on the caller's thread instead
+            with cv:
+                self.error = err
+                jobs.clear()
+                cv.notify_all()
+
+    def wait(self) -> None:
+        """Return when every closed chunk is in the stream (the barrier).
+
+        Raises:
+            BagError: writing a chunk failed.
+        """
+        if self._jobs:  # (unlocked: only this thread queues chunks, so empty stays empty)
+            with self._cv:
+                while self._jobs:
+                    self._cv.wait()
+        self.check()
+
+    def check(self) -> None:
+        """Raise :class:`BagError` if writing a chunk has failed.
+
+        Raises:
+            BagError: the worker's (or the caller's own) exception as its cause.
+        """
+        if self.error is not None:
+            raise BagError(self._name, f'writing a chunk failed: {_reason(self.error)}') \
+                from self.error
+
+    def stop(self) -> None:
+        """Write the queued chunks, end the worker and write later chunks here. Idempotent."""
+        with self._cv:
+            self._background = False
+            self._cv.notify_all()
+        if self._thread is not None:
+            self._thread.join()
+
+    def finish(self) -> None:
+        """Write the last chunk, the summary and the footer, then end the worker.
+
+        Raises:
+            BagError: writing a chunk failed (then no summary is written).
+        """
+        try:
+            super().finish()
+        finally:
+            self.stop()
 
 
 @dataclass(frozen=True)
@@ -369,7 +618,15 @@ class TopicStats(NamedTuple):
 class BagWriter:
     """Write a rosbag2 (metadata version 9, MCAP storage) bag directory.
 
-    Not thread-safe: call every method from one thread (a single-threaded executor).
+    Not thread-safe: call every method from one thread (a single-threaded executor). Full
+    chunks are compressed and written on one background thread (:class:`_McapWriter`), so a
+    call that closes a chunk costs little more than any other; :meth:`flush` and
+    :meth:`close` wait for that thread, and the counts (:attr:`topics`,
+    :attr:`message_count`) are current after every call. If writing a chunk fails (disk
+    full), every later :meth:`write`, :meth:`write_batch`, :meth:`add_topic` and
+    :meth:`flush` raises :class:`BagError`, and :meth:`close` raises it after cutting the
+    ``.mcap`` after the last chunk written whole (a bag like a killed recorder's, which
+    :class:`BagReader` reads; ``metadata.yaml`` stays as the last flush wrote it).
 
     Args:
         path: bag directory to create; it must not exist or be empty.
@@ -381,11 +638,14 @@ class BagWriter:
             ``metadata.yaml`` rewritten) while messages arrive [s]. With no incoming messages
             call :meth:`maybe_flush` from a timer.
         custom_data: ``custom_data`` of ``metadata.yaml`` (string keys and values).
+        _background: False compresses and writes each chunk on the caller's thread when it
+            closes (the same file; the tests' and benchmark's reference).
     """
 
     def __init__(self, path: str | os.PathLike[str], *, compression: str = 'zstd',
                  chunk_size: int = 1 << 20, flush_period_s: float = 1.0,
-                 custom_data: Mapping[str, str] | None = None) -> None:
+                 custom_data: Mapping[str, str] | None = None,
+                 _background: bool = True) -> None:
         """Create the directory, the ``.mcap`` file (header written) and ``metadata.yaml``."""
         self.config = BagWriterConfig(compression, chunk_size, float(flush_period_s))
         self.path = Path(path)
@@ -399,7 +659,8 @@ class BagWriter:
             raise BagError(self.path, f'cannot create bag: {err.strerror or err}') from err
         self.custom_data = dict(custom_data or {})
         self._mcap: _McapWriter | None = _McapWriter(
-            self._file, chunk_size=chunk_size, compression=_COMPRESSION[compression])
+            self._file, chunk_size=chunk_size, compression=_COMPRESSION[compression],
+            background=_background, name=self.mcap_path)
         self._mcap.start(profile='ros2', library=_LIBRARY)
         self._file.flush()
         os.fsync(self._file.fileno())
@@ -432,10 +693,12 @@ class BagWriter:
             The MCAP channel id.
 
         Raises:
-            BagError: closed writer, type mismatch on a known topic, unknown type, bad QoS.
+            BagError: closed or failed writer, type mismatch on a known topic, unknown type,
+                bad QoS.
         """
         if self._mcap is None:
             raise BagError(self.path, 'writer is closed')
+        self._mcap.check()
         if name in self._channel_ids:
             cid = self._channel_ids[name]
             if self._topics[cid][1] != type_name:
@@ -491,7 +754,8 @@ class BagWriter:
             sequence: publisher sequence number (MCAP ``sequence``, taken mod 2**32).
 
         Raises:
-            BagError: unknown topic or closed writer.
+            BagError: unknown topic, closed writer, or writing a chunk failed (now or
+                earlier).
         """
         cid = self._channel_ids.get(topic)
         if cid is None or self._mcap is None:
@@ -512,7 +776,7 @@ class BagWriter:
 
         Raises:
             BagError: a channel id that was not added, or a closed writer (then nothing of
-                the batch is written).
+                the batch is written); writing a chunk failed (now or earlier).
         """
         if self._mcap is None:
             raise BagError(self.path, 'writer is closed')
@@ -526,8 +790,11 @@ class BagWriter:
 
     def _append(self, records: list[tuple[int, bytes, int, int, int]]) -> None:
         """Count and write validated records; flush when ``flush_period_s`` has passed."""
-        assert self._mcap is not None
-        self._mcap.add_messages(records)
+        mcap = self._mcap
+        assert mcap is not None
+        if mcap.error is not None:
+            mcap.check()
+        mcap.add_messages(records)
         if time.monotonic_ns() >= self._next_flush_ns:
             self.flush()
 
@@ -541,7 +808,14 @@ class BagWriter:
         return False
 
     def flush(self) -> None:
-        """Close the open chunk, write it, ``fsync`` the file and rewrite ``metadata.yaml``."""
+        """Close the open chunk, write it, ``fsync`` the file and rewrite ``metadata.yaml``.
+
+        Waits for the chunks still being compressed (so everything written before the call
+        is on disk when it returns).
+
+        Raises:
+            BagError: writing failed (then ``metadata.yaml`` is not rewritten).
+        """
         if self._mcap is None or self._file is None:
             return
         self._next_flush_ns = time.monotonic_ns() + self._period_ns
@@ -556,24 +830,55 @@ class BagWriter:
     def close(self) -> None:
         """Write the summary and footer, ``fsync``, and write the final ``metadata.yaml``.
 
-        Idempotent.
+        Idempotent. The chunk writer thread has ended when it returns, also when it raises.
+
+        Raises:
+            BagError: writing failed. If a chunk could not be written, the ``.mcap`` ends
+                after the last chunk written whole, without summary and footer.
         """
         if self._mcap is None or self._file is None:
             return
         mcap, self._mcap = self._mcap, None
+        file, self._file = self._file, None
+        closed = False
         try:
             mcap.add_metadata('rosbag2', {'serialized_metadata': _dump_yaml(
                 self._metadata()['rosbag2_bagfile_information'])})
             mcap.finish()
-            self._file.flush()
-            os.fsync(self._file.fileno())
+            file.flush()
+            os.fsync(file.fileno())
+            closed = True
         except OSError as err:
             raise BagError(self.mcap_path, f'close failed: {err.strerror or err}') from err
         finally:
-            self._file.close()
-            self._file = None
+            mcap.stop()
+            self._release(file, mcap, check=closed)
         self._write_metadata()
         _fsync_dir(self.path)
+
+    def _release(self, file: BinaryIO, mcap: _McapWriter, *, check: bool) -> None:
+        """Close the ``.mcap``; after a failed chunk, cut it after the last chunk written whole.
+
+        ``check``: raise if closing fails (False while another error is on its way).
+
+        What the file buffer still holds after a failure goes to disk if the disk takes it,
+        in order, so the file stays a prefix of what was written and the cut at
+        ``complete_bytes`` leaves only whole records.
+        """
+        try:
+            file.close()
+        except OSError as err:
+            if check:
+                raise BagError(self.mcap_path, f'close failed: {err.strerror or err}') from err
+        if mcap.error is None:
+            return
+        try:
+            with open(self.mcap_path, 'r+b') as cut:
+                if os.fstat(cut.fileno()).st_size > mcap.complete_bytes:
+                    cut.truncate(mcap.complete_bytes)
+                    os.fsync(cut.fileno())
+        except OSError:
+            pass  # (the bag then ends in a partial chunk, which BagReader also stops at)
 
     def __enter__(self) -> BagWriter:
         """Return self; :meth:`close` on exit."""

@@ -9,23 +9,30 @@ messages below fill every sequence.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import io
+import itertools
 import os
 from pathlib import Path
+import pickle
+import resource
 import shutil
 import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from typing import Any
 
 from builtin_interfaces.msg import Time
-from cell.bag import (_load_yaml, _McapWriter, BagConfigError, BagError, BagReader, BagWriter,
-                      jazzy_typestore, QosProfile, qos_profiles_to_yaml, recover_bag)
+from cell.bag import (_CHUNKS_IN_FLIGHT, _load_yaml, _McapWriter, BagConfigError, BagError,
+                      BagReader, BagWriter, jazzy_typestore, QosProfile, qos_profiles_to_yaml,
+                      recover_bag)
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TwistStamped
+from hypothesis import given, settings, strategies as st
 from mcap.reader import make_reader, NonSeekingReader
 from mcap.writer import CompressionType, Writer as McapWriter
 import numpy as np
@@ -349,6 +356,15 @@ def test_corrupt_chunk_in_complete_file_raises_while_reading(tmp_path: Path) -> 
     assert str(mcap) in str(err.value)
 
 
+def test_bag_errors_survive_pickling() -> None:
+    """A BagError crosses a process boundary (a multiprocessing pipe) unchanged."""
+    for err in (BagError('/a/b', 'disk full'), BagConfigError('chunk_size', 3, 'too small')):
+        copy = pickle.loads(pickle.dumps(err))
+        assert type(copy) is type(err) and str(copy) == str(err)
+        assert (copy.path, copy.reason) == (err.path, err.reason)
+    assert (copy.field, copy.value) == ('chunk_size', 3)
+
+
 def test_writer_config_is_validated(tmp_path: Path) -> None:
     with pytest.raises(BagConfigError) as err:
         BagWriter(tmp_path / 'a', compression='gzip')
@@ -370,6 +386,10 @@ def test_writer_config_is_validated(tmp_path: Path) -> None:
             bag.add_topic('/z', 'nope_msgs/msg/Nope')
 
 
+TYPES = ['sensor_msgs/msg/JointState', 'rosgraph_msgs/msg/Clock',
+         'std_msgs/msg/Float64MultiArray']  # of the channels of _random_messages
+
+
 def _random_messages(n: int) -> list[tuple[int, bytes, int]]:
     """(channel index 0-2, payload, log time [ns]): ~9 per 1 ms tick, sizes 0-300 bytes."""
     rng = np.random.default_rng(1)
@@ -378,39 +398,93 @@ def _random_messages(n: int) -> list[tuple[int, bytes, int]]:
              T0 + 1_000_000 * (k // 9) + int(rng.integers(0, 400_000))) for k in range(n)]
 
 
-def test_batched_mcap_path_writes_the_bytes_of_add_message() -> None:
-    """_McapWriter.add_messages against mcap's own Writer.add_message: the same file."""
-    events = _random_messages(3000)
-    files = []
-    for batched in (False, True):
-        stream = io.BytesIO()
-        writer = (_McapWriter if batched else McapWriter)(
-            stream, chunk_size=4096, compression=CompressionType.ZSTD)
-        writer.start(profile='ros2', library='test')
-        sid = writer.register_schema('std_msgs/msg/Empty', 'ros2msg', b'')
-        for i in range(3):
-            writer.register_channel(f'/t{i}', 'cdr', sid)
-        if batched:
-            for k in range(0, len(events), 9):
-                writer.add_messages([(i + 1, d, t, t + 5, k) for i, d, t in events[k:k + 9]])
+CHUNK_WRITER = 'cell.bag chunk writer'  # the worker thread's name
+
+
+def _chunk_writers() -> list[threading.Thread]:
+    """Live chunk writer threads (after giving any that is ending a moment to end)."""
+    threads = [t for t in threading.enumerate() if t.name == CHUNK_WRITER]
+    for thread in threads:
+        thread.join(timeout=5.0)
+    return [t for t in threads if t.is_alive()]
+
+
+def _mcap_file(events: list[tuple[int, bytes, int]], batches: list[int], flushes: set[int], *,
+               compression: CompressionType, writer: str) -> bytes:
+    """An MCAP file of ``events``: mcap's own ``add_message`` or ``_McapWriter``'s batches.
+
+    ``writer``: ``mcap`` (the reference), ``caller`` (batches, chunks written on the calling
+    thread) or ``worker`` (batches, chunks written on the background thread). ``batches``:
+    batch sizes; ``flushes``: flush after these batches.
+    """
+    stream = io.BytesIO()
+    if writer == 'mcap':
+        out: McapWriter = McapWriter(stream, chunk_size=4096, compression=compression)
+    else:
+        out = _McapWriter(stream, chunk_size=4096, compression=compression,
+                          background=writer == 'worker')
+    out.start(profile='ros2', library='test')
+    sid = out.register_schema('std_msgs/msg/Empty', 'ros2msg', b'')
+    for i in range(3):
+        out.register_channel(f'/t{i}', 'cdr', sid)
+    k = 0
+    for b, size in enumerate(batches):
+        batch = [(i + 1, d, t, t + 5, k + j) for j, (i, d, t) in enumerate(events[k:k + size])]
+        if writer == 'mcap':
+            for cid, data, log_time, publish_time, sequence in batch:
+                out.add_message(cid, log_time, data, publish_time, sequence)
         else:
-            for k, (i, d, t) in enumerate(events):
-                writer.add_message(i + 1, t, d, t + 5, k - k % 9)
-        writer.finish()
-        files.append(stream.getvalue())
-    assert files[1] == files[0]
-    summary = make_reader(io.BytesIO(files[1]), validate_crcs=True).get_summary()
-    assert summary is not None and len(summary.chunk_indexes) > 10
+            out.add_messages(batch)
+        k += size
+        if b in flushes:
+            out.flush()
+    out.finish()
+    assert not _chunk_writers()
+    return stream.getvalue()
+
+
+@pytest.mark.parametrize('compression', list(CompressionType), ids=lambda c: c.name.lower())
+def test_batched_mcap_path_writes_the_bytes_of_add_message(compression: CompressionType) -> None:
+    """_McapWriter.add_messages against mcap's own Writer.add_message: the same file.
+
+    Chunks written on the calling thread or on the worker; batches of 1 to 200 messages (a
+    chunk holds ~25, so chunks close inside batches, several per batch); flushes between.
+    """
+    events = _random_messages(3000)
+    rng = np.random.default_rng(2)
+    batches = []
+    while sum(batches) < len(events):
+        batches.append(int(rng.choice([1, 9, 9, 9, 40, 200])))
+    flushes = set(rng.choice(len(batches), 8, replace=False).tolist())
+    files = {w: _mcap_file(events, batches, flushes, compression=compression, writer=w)
+             for w in ('mcap', 'caller', 'worker')}
+    assert files['caller'] == files['mcap']
+    assert files['worker'] == files['mcap']
+    summary = make_reader(io.BytesIO(files['worker']), validate_crcs=True).get_summary()
+    assert summary is not None and len(summary.chunk_indexes) > 50
+    names = {CompressionType.NONE: '', CompressionType.LZ4: 'lz4', CompressionType.ZSTD: 'zstd'}
+    assert {c.compression for c in summary.chunk_indexes} == {names[compression]}
+
+
+@settings(max_examples=30, deadline=None)
+@given(sizes=st.lists(st.integers(1, 120), min_size=1, max_size=40),
+       flush_every=st.integers(1, 50), compression=st.sampled_from(list(CompressionType)))
+def test_worker_writes_the_bytes_of_add_message_for_any_batching(
+        sizes: list[int], flush_every: int, compression: CompressionType) -> None:
+    """Law: however the messages are batched and flushed, the worker writes mcap's file."""
+    events = _random_messages(sum(sizes))
+    flushes = set(range(flush_every - 1, len(sizes), flush_every))
+    reference = _mcap_file(events, sizes, flushes, compression=compression, writer='mcap')
+    assert _mcap_file(events, sizes, flushes, compression=compression,
+                      writer='worker') == reference
 
 
 def test_write_batch_equals_write_and_rejects_unknown_channels(tmp_path: Path) -> None:
     """One batch per tick or one write per message: the same bag; bad ids write nothing."""
     events = _random_messages(2000)
-    types = ['sensor_msgs/msg/JointState', 'rosgraph_msgs/msg/Clock',
-             'std_msgs/msg/Float64MultiArray']
     for name in ('single', 'batch'):
         with BagWriter(tmp_path / name / 'run', chunk_size=4096, flush_period_s=3600.0) as bag:
-            cids = [bag.add_topic(f'/t{i}', t) for i, t in enumerate(types)]
+            cids = [bag.add_topic(f'/t{i}', t) for i, t in enumerate(TYPES)]
             if name == 'single':
                 for i, d, t in events:
                     bag.write(f'/t{i}', d, t)
@@ -431,6 +505,201 @@ def test_write_batch_equals_write_and_rejects_unknown_channels(tmp_path: Path) -
     text = (tmp_path / 'single' / 'run' / 'metadata.yaml').read_text()
     assert text == yaml.safe_dump(yaml.safe_load(text), sort_keys=False)
     assert _load_yaml(text) == yaml.safe_load(text)
+
+
+def _write_ticks(path: Path, events: list[tuple[int, bytes, int]], *, background: bool,
+                 compression: str, flush_at: set[int]) -> None:
+    """Write ``events`` in batches of 1 to 60 messages; flush after the batches in flush_at."""
+    sizes = itertools.cycle([9, 9, 1, 60, 9, 23])
+    with BagWriter(path, compression=compression, chunk_size=4096, flush_period_s=3600.0,
+                   _background=background) as bag:
+        cids = [bag.add_topic(f'/t{i}', t) for i, t in enumerate(TYPES)]
+        k = 0
+        for b, size in enumerate(sizes):
+            if k >= len(events):
+                break
+            bag.write_batch([(cids[i], d, t) for i, d, t in events[k:k + size]])
+            k += size
+            if b in flush_at:
+                bag.flush()
+        assert bag.flush_count == len(flush_at)
+
+
+@pytest.mark.parametrize('compression', ['zstd', 'lz4', 'none'])
+def test_background_writer_writes_the_bag_of_the_caller_thread_writer(
+        tmp_path: Path, compression: str) -> None:
+    """The chunk writer thread changes no byte of the bag; rosbags and BagReader read it."""
+    events = _random_messages(3000)
+    flush_at = {3, 40, 41, 97, 150}
+    for name, background in (('caller', False), ('worker', True)):
+        _write_ticks(tmp_path / name / 'run', events, background=background,
+                     compression=compression, flush_at=flush_at)
+        assert not _chunk_writers()
+    for file in ('run_0.mcap', 'metadata.yaml'):
+        caller = (tmp_path / 'caller' / 'run' / file).read_bytes()
+        assert (tmp_path / 'worker' / 'run' / file).read_bytes() == caller, file
+    bag = tmp_path / 'worker' / 'run'
+    with open(bag / 'run_0.mcap', 'rb') as f:
+        chunks = make_reader(f, validate_crcs=True).get_summary().chunk_indexes
+    assert len(chunks) > 100
+    expected = sorted(((t, f'/t{i}', d) for i, d, t in events), key=lambda e: e[0])
+    with BagReader(bag) as reader:
+        assert not reader.truncated
+        assert [(m.log_time_ns, m.topic, m.data) for m in reader] == expected
+    with RosbagsReader(bag) as reader:
+        got = [(t, c.topic, bytes(d)) for c, t, d in reader.messages()]
+    assert sorted(got, key=lambda e: e[0]) == expected
+
+
+def _fail_writes(bag: BagWriter, how: str, stack: contextlib.ExitStack) -> None:
+    """Make the ``.mcap``'s writes fail from now on: disk full, or a file size limit."""
+    if how == 'disk full':  # the file descriptor now writes to /dev/full (ENOSPC)
+        full = os.open('/dev/full', os.O_WRONLY)
+        os.dup2(full, bag._file.fileno())
+        os.close(full)
+    else:  # the file may grow by 300 kB more (then EFBIG; Python ignores SIGXFSZ)
+        limits = resource.getrlimit(resource.RLIMIT_FSIZE)
+        resource.setrlimit(resource.RLIMIT_FSIZE,
+                           (bag.mcap_path.stat().st_size + 300_000, limits[1]))
+        stack.callback(resource.setrlimit, resource.RLIMIT_FSIZE, limits)
+
+
+@pytest.mark.parametrize('background', [True, False], ids=['worker', 'caller'])
+@pytest.mark.parametrize('how', ['disk full', 'file size limit'])
+def test_failed_chunk_write_raises_bag_error_and_leaves_the_flushed_bag(
+        tmp_path: Path, how: str, background: bool) -> None:
+    """A chunk that cannot be written: BagError on the next calls, the last flush's bag kept.
+
+    The error (raised on the worker or on the caller's thread) comes back as BagError from
+    write, and from every later write, flush and close; no thread is left; the ``.mcap`` is
+    cut after the last chunk written whole (the flush's) and reads back with every message
+    written before the flush.
+    """
+    rng = np.random.default_rng(3)  # (incompressible payloads: compressed chunks are full)
+    path = tmp_path / 'run'
+    bag = BagWriter(path, chunk_size=1_500_000, flush_period_s=3600.0,
+                    _background=background)
+    with contextlib.ExitStack() as stack:
+        stack.callback(_close_quietly, bag)
+        cid = bag.add_topic('/x', 'std_msgs/msg/Float64MultiArray')
+        ticks = ([(cid, rng.bytes(1000), T0 + k * 1_000_000) for _ in range(10)]
+                 for k in itertools.count())
+        written = []
+        for _ in range(100):
+            written += next(ticks)
+            bag.write_batch(written[-10:])
+        bag.flush()
+        size = bag.mcap_path.stat().st_size
+        meta = (path / 'metadata.yaml').read_bytes()
+        _fail_writes(bag, how, stack)
+        with pytest.raises(BagError, match='writing a chunk failed') as err:
+            for _ in range(1000):  # 10 MB: the first full chunk cannot be written
+                bag.write_batch(next(ticks))
+        assert isinstance(err.value.__cause__, OSError)
+        assert str(bag.mcap_path) in str(err.value)
+        assert not _chunk_writers()  # the worker ended with the error
+        for call in (lambda: bag.write_batch(next(ticks)), lambda: bag.write('/x', b'', T0),
+                     bag.flush, lambda: bag.add_topic('/y', 'rosgraph_msgs/msg/Clock'),
+                     bag.close):
+            with pytest.raises(BagError, match='writing a chunk failed'):
+                call()
+        bag.close()  # (closed now: a no-op)
+    assert not _chunk_writers()
+    assert bag.mcap_path.stat().st_size == size
+    assert (path / 'metadata.yaml').read_bytes() == meta
+    with BagReader(path) as reader:
+        assert reader.truncated
+        assert [m.data for m in reader] == [data for _cid, data, _t in written]
+
+
+def _close_quietly(bag: BagWriter) -> None:
+    """Close a writer whatever happened to it (a test that failed half-way)."""
+    with contextlib.suppress(BagError):
+        bag.close()
+
+
+def test_no_chunk_writer_outlives_its_writer(tmp_path: Path) -> None:
+    """The thread starts with the first full chunk and has ended after close, also on error."""
+    events = _random_messages(2000)
+    with BagWriter(tmp_path / 'a', chunk_size=4096) as bag:
+        cid = bag.add_topic('/x', 'std_msgs/msg/Float64MultiArray')
+        assert not _chunk_writers()
+        bag.write_batch([(cid, d, t) for _i, d, t in events])
+        assert len(_chunk_writers()) == 1
+    assert not _chunk_writers()
+    with pytest.raises(ZeroDivisionError):
+        with BagWriter(tmp_path / 'b', chunk_size=4096) as bag:
+            cid = bag.add_topic('/x', 'std_msgs/msg/Float64MultiArray')
+            bag.write_batch([(cid, d, t) for _i, d, t in events])
+            1 / 0
+    assert not _chunk_writers()
+    with BagReader(tmp_path / 'b') as reader:  # closed properly on the way out
+        assert not reader.truncated and reader.message_count == len(events)
+
+
+def test_interpreter_exits_with_an_unclosed_writer(tmp_path: Path) -> None:
+    """The worker is a daemon thread: a program that forgets close() still exits."""
+    script = textwrap.dedent('''
+        import sys
+        from cell.bag import BagWriter
+        bag = BagWriter(sys.argv[1], chunk_size=4096)
+        cid = bag.add_topic('/x', 'std_msgs/msg/Float64MultiArray')
+        bag.write_batch([(cid, bytes(1000), k) for k in range(100)])
+        print('written', flush=True)
+    ''')
+    proc = subprocess.run([sys.executable, '-c', script, str(tmp_path / 'bag')],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0 and proc.stdout == 'written\n', proc.stderr
+
+
+class _GatedStream(io.BytesIO):
+    """A stream whose writes wait while ``gate`` is clear (a stalled disk)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.gate = threading.Event()
+        self.gate.set()
+
+    def write(self, data: Any) -> int:
+        self.gate.wait()
+        return super().write(data)
+
+
+def test_chunks_in_flight_are_bounded() -> None:
+    """While the disk stalls, the caller waits once _CHUNKS_IN_FLIGHT chunks are queued."""
+    events = _random_messages(3000)
+    stream = _GatedStream()
+    writer = _McapWriter(stream, chunk_size=4096, compression=CompressionType.ZSTD)
+    writer.start(profile='ros2', library='test')
+    sid = writer.register_schema('std_msgs/msg/Empty', 'ros2msg', b'')
+    for i in range(3):
+        writer.register_channel(f'/t{i}', 'cdr', sid)
+    stream.gate.clear()
+    written = [0]
+
+    def produce() -> None:
+        for k in range(0, len(events), 9):
+            writer.add_messages([(i + 1, d, t, t + 5, k + j)
+                                 for j, (i, d, t) in enumerate(events[k:k + 9])])
+            written[0] = k + 9
+
+    producer = threading.Thread(target=produce)
+    producer.start()
+    try:
+        seen, deadline = -1, time.monotonic() + 10.0
+        while written[0] != seen and time.monotonic() < deadline:  # until it stops
+            seen = written[0]
+            time.sleep(0.2)
+        assert producer.is_alive() and 0 < written[0] < len(events)
+        # one chunk being written, two queued, the fourth waiting to be queued
+        assert writer._stats.chunk_count == _CHUNKS_IN_FLIGHT + 1
+    finally:
+        stream.gate.set()
+        producer.join()
+    writer.finish()
+    assert not _chunk_writers()
+    assert stream.getvalue() == _mcap_file(events, [9] * (len(events) // 9 + 1), set(),
+                                           compression=CompressionType.ZSTD, writer='mcap')
 
 
 KILL_SCRIPT = textwrap.dedent('''
