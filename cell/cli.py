@@ -61,7 +61,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     overrides = dict(kv.split('=', 1) for kv in args.set or [])
     overrides = {k: _yaml_value(v) for k, v in overrides.items()}
     simulate(args.scenario, out=out, duration_s=args.duration, overrides=overrides or None,
-             plots=not args.no_plots)
+             plots=not args.no_plots, jobs=args.jobs)
     return 0
 
 
@@ -123,6 +123,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--out', default=None, help='bag directory (default bags/runs/...)')
     p.add_argument('--set', action='append', metavar='FIELD=VALUE',
                    help='controller override, e.g. --set gamma_mode=off')
+    p.add_argument('--jobs', type=int, choices=(1, 2), default=None,
+                   help='processes: 2 records (monitor, encoding, bag) in a second one '
+                        '(default: 2 on two or more CPUs, for runs of 0.5 s or more)')
     p.add_argument('--no-plots', action='store_true')
     p.set_defaults(func=_cmd_simulate)
     p = sub.add_parser('report', help='metrics table and plots of a bag')

@@ -1,0 +1,136 @@
+"""`cell simulate`'s two stages: the recording stage in a second process (jobs=2) writes the
+messages the in-process stage (jobs=1) writes, and a failure on either side ends both with
+the error, a closed bag and no process left behind.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from pathlib import Path
+import signal
+import struct
+
+import pytest
+
+from cell import simulate as sim
+from cell.bag import BagError, BagReader
+from cell.core.records import CONTROLLER_STATE_FIELDS
+from follower_controller.core.controller import FollowerController
+
+SCENARIO = 'spheres_full_body_elbow_up'  # camera frames, a leader, moving obstacles
+DURATION_S = 0.6  # 601 ticks: 13 blocks, the last one short
+COMMAND_TIMED = {'/follower/effort_command', '/follower/controller/state',
+                 '/plant/clearance'}  # logged at t_k + the solve time (differs run to run)
+SOLVE = CONTROLLER_STATE_FIELDS.index('solve_time_s')
+
+
+def _messages(bag: Path) -> dict[str, list[tuple[int, bytes]]]:
+    """(log time, payload) per topic in log order; solve times taken out where they occur."""
+    out: dict[str, list[tuple[int, bytes]]] = {}
+    with BagReader(bag) as reader:
+        for m in reader.messages():
+            data, t = m.data, m.log_time_ns
+            if m.topic in COMMAND_TIMED:
+                t = -1
+            if m.topic == '/follower/controller/state':
+                # the doubles start 8-aligned after the layout; zero the solve time
+                off = len(data) - 8 * len(CONTROLLER_STATE_FIELDS) + 8 * SOLVE
+                data = data[:off] + struct.pack('<d', 0.0) + data[off + 8:]
+            out.setdefault(m.topic, []).append((t, data))
+    for topic in COMMAND_TIMED & set(out):  # (a slow solve moves a command past the next)
+        out[topic].sort()
+    return out
+
+
+def _no_children() -> bool:
+    return not multiprocessing.active_children()
+
+
+def test_both_stagings_write_the_same_messages(tmp_path: Path) -> None:
+    one = sim.simulate(SCENARIO, out=tmp_path / 'one', duration_s=DURATION_S, report=False,
+                       quiet=True, jobs=1)
+    two = sim.simulate(SCENARIO, out=tmp_path / 'two', duration_s=DURATION_S, report=False,
+                       quiet=True, jobs=2)
+    a, b = _messages(one.bag), _messages(two.bag)
+    assert one.steps == two.steps == 601
+    assert sorted(a) == sorted(b)
+    for topic in a:
+        assert a[topic] == b[topic], topic
+    assert len(a['/camera/obstacles']) >= 15 and len(a['/leader/reference_pose']) == 61
+    assert len(a['/plant/clearance']) == 601
+    assert _no_children()
+
+
+def test_a_failing_recording_stage_ends_the_run_with_its_error(tmp_path: Path,
+                                                               monkeypatch) -> None:
+    write = sim._Recording.write
+
+    def failing(self, k0, rows, camera):  # (runs in the forked process)
+        if k0 >= 3 * sim.BLOCK_TICKS:
+            raise BagError(self.bag.path, 'disk full (test)')
+        write(self, k0, rows, camera)
+
+    monkeypatch.setattr(sim._Recording, 'write', failing)
+    with pytest.raises(BagError, match='disk full'):
+        sim.simulate(SCENARIO, out=tmp_path / 'bag', duration_s=DURATION_S, report=False,
+                     quiet=True, jobs=2)
+    assert _no_children()
+    with BagReader(tmp_path / 'bag') as reader:  # closed: summary, footer, metadata
+        clock = [m for m in reader.messages(['/clock'])]
+    assert len(clock) == 3 * sim.BLOCK_TICKS
+
+
+def test_an_exception_that_cannot_cross_the_pipe_arrives_as_its_text(tmp_path: Path,
+                                                                     monkeypatch) -> None:
+    class Unpicklable(Exception):  # (a local class: pickle cannot find it)
+        pass
+
+    def failing(self, k0, rows, camera):
+        raise Unpicklable('the stage broke')
+
+    monkeypatch.setattr(sim._Recording, 'write', failing)
+    with pytest.raises(sim.RecordingStageError, match='Unpicklable: the stage broke'):
+        sim.simulate(SCENARIO, out=tmp_path / 'bag', duration_s=DURATION_S, report=False,
+                     quiet=True, jobs=2)
+    assert _no_children()
+
+
+def test_a_killed_recording_process_is_reported(tmp_path: Path, monkeypatch) -> None:
+    write = sim._Recording.write
+
+    def dying(self, k0, rows, camera):
+        if k0 >= 2 * sim.BLOCK_TICKS:
+            os.kill(os.getpid(), signal.SIGKILL)
+        write(self, k0, rows, camera)
+
+    monkeypatch.setattr(sim._Recording, 'write', dying)
+    with pytest.raises(sim.RecordingStageError, match='exited with code -9'):
+        sim.simulate(SCENARIO, out=tmp_path / 'bag', duration_s=DURATION_S, report=False,
+                     quiet=True, jobs=2)
+    assert _no_children()
+
+
+@pytest.mark.parametrize('jobs', [1, 2])
+def test_a_failing_loop_closes_the_bag_with_the_ticks_so_far(tmp_path: Path, monkeypatch,
+                                                             jobs: int) -> None:
+    step = FollowerController.step
+
+    def failing(self, inp):
+        if inp.t_s >= 0.27:
+            raise RuntimeError('controller failed (test)')
+        return step(self, inp)
+
+    monkeypatch.setattr(FollowerController, 'step', failing)
+    with pytest.raises(RuntimeError, match='controller failed'):
+        sim.simulate(SCENARIO, out=tmp_path / 'bag', duration_s=DURATION_S, report=False,
+                     quiet=True, jobs=jobs)
+    assert _no_children()
+    with BagReader(tmp_path / 'bag') as reader:
+        n = sum(1 for _ in reader.messages(['/clock']))
+    assert n == 270  # every tick completed before the failure (the open block's too)
+
+
+def test_jobs_must_be_one_or_two(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match='jobs must be 1 or 2'):
+        sim.simulate(SCENARIO, out=tmp_path / 'bag', duration_s=0.01, jobs=3)
