@@ -1,4 +1,4 @@
-"""`cell simulate`: the four cores stepped in one process, no DDS, recorded like the graph.
+"""`cell simulate`: the four cores stepped without DDS, recorded like the graph.
 
 The loop at tick k (t_k = k dt), in the order the lockstep graph uses:
   1. the camera releases the frames whose capture time + latency has come (t_k);
@@ -9,17 +9,25 @@ The loop at tick k (t_k = k dt), in the order the lockstep graph uses:
 The bag has the topics and types of the ROS graph (DESIGN.md section 1), so one report
 reads both; log times are sim times (a command is logged at t_k + its solve time).
 
-Two stages. The closed loop (camera, leader, controller, plant) is the part where every tick
-needs the previous one; the ground-truth monitor, the messages' encoding and the bag only
-read what the loop produced (no result flows back). The loop packs each tick into a row of
-floats (`_Row`: the follower and leader states, the leader's tool state and quaternion, the
-torque, the controller's state record, the path reference) and hands blocks of rows, with
-the camera's marker records of those ticks, to the recording stage (`_Recording`), which
-checks, encodes and writes them tick by tick in the graph's publish order. With ``jobs=2``
-the recording stage runs in a second process (forked after assembly, so it has the same
-monitor and world; rows cross a pipe as float64, exactly), so on two cores the loop no
-longer waits for it; with ``jobs=1`` it runs in the loop's process. Both give the same
-messages: the stage is the same code on the same numbers (test_simulate.py).
+Two stages. Only the controller and the plant form a closed loop (each tick needs the one
+before). The camera and the leader see neither (the world moves on its own, the leader
+follows its operator), and the ground-truth monitor, the messages' encoding and the bag only
+read what was computed. So the cell runs as two stages that exchange blocks of BLOCK_TICKS
+ticks as rows of float64 (exact):
+
+- the world side (`_WorldSide`): steps the camera and the leader a block ahead and hands the
+  loop each tick's leader row (`_Leader`: joint state, tool pose with the quaternion it is
+  sent with, twist, acceleration, path reference) and the camera's observations (as decoded
+  from their marker records); when the loop's rows of a block come back (`_Follower`: the
+  follower state, the torque, the controller's state record) it checks, encodes and writes
+  every tick of it in the graph's publish order;
+- the closed loop (`simulate`): controller and plant, the controller's leader input built
+  from the row as it decodes from the leader's messages.
+
+With ``jobs=2`` the world side runs in a second process (forked after assembly: the same
+cores, configs and state; `_Pipeline`), so on two cores the loop waits for neither the leader
+nor the bag; with ``jobs=1`` it runs in the loop's process. Both give the same messages: the
+same code on the same numbers (test_simulate.py).
 """
 
 from __future__ import annotations
@@ -41,31 +49,39 @@ from cell.assembly import assemble, CellParts
 from cell.bag import BagWriter
 from cell.core.metrics import Metrics
 from cell.core.records import CLEARANCE_PREFIX, CONTROLLER_STATE_FIELDS, layout_label
-from cell.core.transforms import matrix_to_quat
+from cell.core.sync_reference import ToolState
+from cell.core.transforms import matrix_to_quat, quat_to_matrix
 from cell.qos import offered_qos_yaml
 
 JOINTS = ('joint_a1', 'joint_a2', 'joint_a3', 'joint_a4', 'joint_a5', 'joint_a6')
 LEADER_REFERENCE = 'leader/reference_pose'
 REFERENCE_EVERY = 10  # ticks between two leader/reference_pose messages
-BLOCK_TICKS = 50  # ticks per block handed to the recording stage
+BLOCK_TICKS = 50  # ticks per block exchanged by the two stages
+LOOKAHEAD_BLOCKS = 2  # blocks the world side runs ahead of the loop
 MIN_PIPELINED_TICKS = 500  # shorter runs: a second process costs more than it saves
 _N_STATE = len(CONTROLLER_STATE_FIELDS)
 _SOLVE_TIME = CONTROLLER_STATE_FIELDS.index('solve_time_s')
+_new = tuple.__new__  # NamedTuples without their Python __new__
 
 
-class _Row:
-    """Offsets of one tick's row (float64): what the recording stage needs of the loop."""
+class _Leader:
+    """Offsets of a tick's leader row (float64), from the world side to the loop."""
 
-    FOLLOWER = 0  # q, v, effort of follower state k (18)
-    LEADER = 18  # q, v, effort of the leader at t_k (18)
-    POSE = 36  # leader tool position, quaternion (x, y, z, w) (7), as sent on leader/ee_pose
-    TWIST = 43  # J q̇: linear, angular (6)
-    ACCEL = 49  # J q̈ + J̇q̇: linear, angular (6)
-    TAU = 55  # the command (6)
-    STATE = 61  # follower/controller/state values (controller_state_values)
-    REFERENCE = STATE + _N_STATE  # path reference position (3) and rotation (9, row-major)
-    SIZE = REFERENCE + 12
-    LOOP = STATE  # the part packed from arrays in one concatenate
+    Q, V, EFFORT = 0, 6, 12  # joint state at t_k
+    POSE = 18  # tool position, quaternion (x, y, z, w) (7), as sent on leader/ee_pose
+    TWIST = 25  # J q̇: linear, angular (6)
+    ACCEL = 31  # J q̈ + J̇q̇: linear, angular (6)
+    REFERENCE = 37  # the path's reference position (3) and rotation (9, row major)
+    SIZE = 49
+
+
+class _Follower:
+    """Offsets of a tick's follower row (float64), from the loop to the world side."""
+
+    Q, V, EFFORT = 0, 6, 12  # follower state k
+    TAU = 18  # the command (6)
+    STATE = 24  # follower/controller/state values (controller_state_values)
+    SIZE = STATE + _N_STATE
 
 
 class SimResult(NamedTuple):
@@ -78,7 +94,7 @@ class SimResult(NamedTuple):
 
 
 class RecordingStageError(RuntimeError):
-    """The recording stage (second process) failed; the message has its traceback."""
+    """The world side's process failed without an error to pass on; the message says how."""
 
 
 def _progress(k: int, n: int, t0: float, stream: Any) -> None:
@@ -107,22 +123,46 @@ def _cpus() -> int:
         return os.cpu_count() or 1
 
 
-# -- the recording stage ----------------------------------------------------------------------
+def _portable(exc: BaseException) -> BaseException:
+    """The exception if it survives pickling (to cross the pipe), else a RecordingStageError."""
+    try:
+        pickle.loads(pickle.dumps(exc))
+        return exc
+    except Exception:
+        return RecordingStageError(f'{type(exc).__name__}: {exc}')
 
-class _Recording:
-    """Ground-truth monitor, message encoding and bag of the rows of the closed loop.
 
-    Args:
-        parts: the assembled cell (its monitor and scenario).
-        out: the bag directory (created by the caller, empty).
-        dt_ns: the tick [ns].
+class _LeaderBlock(NamedTuple):
+    """What the world side hands the loop for ticks k0, k0 + 1, ...
+
+    rows: (n, _Leader.SIZE); fewer than asked for if a core failed at tick k0 + n.
+    observations: the camera's observations released at a tick, by row index.
+    error: the failure that ended the block early, else None.
     """
 
-    def __init__(self, parts: CellParts, out: Path, dt_ns: int) -> None:
-        self.monitor = parts.monitor
-        self.dt_ns = dt_ns
-        sc = parts.scenario
-        self._obstacles = {o.id: o for o in sc.obstacles}
+    k0: int
+    rows: np.ndarray
+    observations: dict[int, list]
+    error: BaseException | None
+
+
+# -- the world side: camera, leader, monitor, messages, bag -----------------------------------
+
+class _WorldSide:
+    """The camera and the leader, a block at a time; the monitor, encoding and bag of a block.
+
+    Args:
+        parts: the assembled cell.
+        out: the bag directory (created by the caller, empty).
+        dt_ns: the tick [ns].
+        n_steps: the last tick.
+    """
+
+    def __init__(self, parts: CellParts, out: Path, dt_ns: int, n_steps: int) -> None:
+        self.parts = parts
+        self.dt_ns, self.n_steps = dt_ns, n_steps
+        self._obstacles = {o.id: o for o in parts.scenario.obstacles}
+        self._produced: dict[int, tuple[np.ndarray, dict[int, list]]] = {}  # k0: rows, marks
         self.bag = bag = BagWriter(out)
         channel: dict[str, int] = {}  # topic -> bag channel id
         for spec in topics.CONTRACT:
@@ -139,46 +179,86 @@ class _Recording:
             topics.LEADER_EE_ACCEL, LEADER_REFERENCE, topics.FOLLOWER_EFFORT_COMMAND,
             topics.CONTROLLER_STATE, topics.PLANT_CLEARANCE))
         # the per-tick topics through the nodes' CDR codecs (bytes out, as over DDS)
-        clearance_fields = CLEARANCE_PREFIX + tuple(self.monitor.pair_names)
+        clearance_fields = CLEARANCE_PREFIX + tuple(parts.monitor.pair_names)
         self._js = cdr.JointStateCodec(JOINTS)
         self._record = cdr.ArrayCodec(layout_label(CONTROLLER_STATE_FIELDS), _N_STATE)
         self._clearance = cdr.ArrayCodec(layout_label(clearance_fields),
                                          len(clearance_fields))
 
-    def write(self, k0: int, rows: np.ndarray, camera: dict[int, list]) -> None:
-        """Check, encode and write ticks k0, k0 + 1, ... (one row each) in publish order.
+    def produce(self, k0: int) -> _LeaderBlock:
+        """Step the camera and the leader over the block from tick k0 (module docstring)."""
+        from cell.conversions import obstacles_from_records, observation_record
 
-        ``camera``: the marker records (`cell.conversions.MarkerFields`) released at a tick,
-        by row index.
-        """
+        n = min(BLOCK_TICKS, self.n_steps + 1 - k0)
+        rows = np.empty((n, _Leader.SIZE))
+        marks: dict[int, list] = {}  # the camera's marker records, by row
+        observations: dict[int, list] = {}
+        camera, leader, obstacles = self.parts.camera, self.parts.leader, self._obstacles
+        dt = self.dt_ns * 1e-9
+        concatenate = np.concatenate
+        i, error = 0, None
+        try:
+            for i in range(n):
+                k = k0 + i
+                t = k * self.dt_ns * 1e-9
+                released = camera.tick(t)
+                if released is not None:
+                    records = [observation_record(obstacles[o.id], o) for o in released]
+                    marks[i] = records
+                    observations[i] = obstacles_from_records(records)  # (as decoded)
+                ls = leader.step(t, dt)
+                tool = ls.tool
+                row = rows[i]
+                concatenate((ls.q, ls.v, ls.effort_nm, tool.position,
+                             matrix_to_quat(tool.rotation), tool.linear_velocity,
+                             tool.angular_velocity, tool.linear_acceleration,
+                             tool.angular_acceleration), out=row[:_Leader.REFERENCE])
+                if k % REFERENCE_EVERY == 0:
+                    ref = ls.reference
+                    row[_Leader.REFERENCE:_Leader.REFERENCE + 3] = ref.position
+                    row[_Leader.REFERENCE + 3:] = ref.rotation.reshape(-1)
+            i = n
+        except Exception as exc:  # noqa: B902 (the loop runs the ticks before, then raises)
+            error = exc
+            observations.pop(i, None)
+        self._produced[k0] = (rows[:i], marks)
+        return _new(_LeaderBlock, (k0, rows[:i], observations, error))
+
+    def record(self, k0: int, follower: np.ndarray) -> None:
+        """Check, encode and write ticks k0, k0 + 1, ... of the loop's rows (publish order)."""
+        leader_rows, marks = self._produced.pop(k0)
         (c_clock, c_follower, c_camera, c_leader, c_pose, c_twist, c_accel, c_reference,
          c_command, c_record, c_clearance) = self._channels
         js, record, clearance = self._js.encode, self._record.encode, self._clearance.encode
-        check, write_batch, dt_ns = self.monitor.check, self.bag.write_batch, self.dt_ns
-        F, L, P, TW, AC, TAU, S, REF = (_Row.FOLLOWER, _Row.LEADER, _Row.POSE, _Row.TWIST,
-                                        _Row.ACCEL, _Row.TAU, _Row.STATE, _Row.REFERENCE)
-        for i, row in enumerate(rows):
+        check, write_batch, dt_ns = self.parts.monitor.check, self.bag.write_batch, self.dt_ns
+        L, F = _Leader, _Follower
+        for i, row in enumerate(follower):
             k = k0 + i
             t_ns = k * dt_ns
             t = t_ns * 1e-9
-            q = row[F:F + 6]
+            lrow = leader_rows[i]
+            q, v = row[F.Q:F.Q + 6], row[F.V:F.V + 6]
             tick = [(c_clock, cdr.encode_clock(t_ns), t_ns),
-                    (c_follower, js(t_ns, q, row[F + 6:F + 12], row[F + 12:F + 18]), t_ns)]
-            records = camera.get(i)
+                    (c_follower, js(t_ns, q, v, row[F.EFFORT:F.EFFORT + 6]), t_ns)]
+            records = marks.get(i)
             if records is not None:
                 tick.append((c_camera, cdr.encode_marker_array(records), t_ns))
-            lq = row[L:L + 6]
-            tick += ((c_leader, js(t_ns, lq, row[L + 6:L + 12], row[L + 12:L + 18]), t_ns),
-                     (c_pose, cdr.POSE.encode(t_ns, row[P:P + 7].tolist()), t_ns),
-                     (c_twist, cdr.TWIST.encode(t_ns, row[TW:TW + 6].tolist()), t_ns),
-                     (c_accel, cdr.ACCEL.encode(t_ns, row[AC:AC + 6].tolist()), t_ns))
+            lq = lrow[L.Q:L.Q + 6]
+            tick += ((c_leader, js(t_ns, lq, lrow[L.V:L.V + 6], lrow[L.EFFORT:L.EFFORT + 6]),
+                      t_ns),
+                     (c_pose, cdr.POSE.encode(t_ns, lrow[L.POSE:L.POSE + 7].tolist()), t_ns),
+                     (c_twist, cdr.TWIST.encode(t_ns, lrow[L.TWIST:L.TWIST + 6].tolist()),
+                      t_ns),
+                     (c_accel, cdr.ACCEL.encode(t_ns, lrow[L.ACCEL:L.ACCEL + 6].tolist()),
+                      t_ns))
             if k % REFERENCE_EVERY == 0:
+                R = L.REFERENCE
                 tick.append((c_reference, cdr.encode_pose(
-                    t_ns, row[REF:REF + 3], matrix_to_quat(row[REF + 3:REF + 12].reshape(3, 3))),
+                    t_ns, lrow[R:R + 3], matrix_to_quat(lrow[R + 3:R + 12].reshape(3, 3))),
                     t_ns))
-            state = row[S:S + _N_STATE]
+            state = row[F.STATE:F.STATE + _N_STATE]
             t_cmd = t_ns + int(state[_SOLVE_TIME] * 1e9)
-            tick += ((c_command, js(t_ns, q, row[F + 6:F + 12], row[TAU:TAU + 6]), t_cmd),
+            tick += ((c_command, js(t_ns, q, v, row[F.TAU:F.TAU + 6]), t_cmd),
                      (c_record, record(state), t_cmd))
             # ground truth at state k
             rep = check(t, q, lq)
@@ -192,39 +272,75 @@ class _Recording:
         self.bag.close()
 
     def abort(self) -> None:
-        """Close the bag after a failure of the stage (a second error is not raised)."""
+        """Close the bag after a failure of this stage (a second error is not raised)."""
         try:
             self.bag.close()
         except Exception:  # noqa: B902 (the caller raises the first error)
             pass
 
 
-def _portable(exc: BaseException) -> BaseException:
-    """The exception if it survives pickling (to cross the pipe), else a RecordingStageError."""
-    try:
-        pickle.loads(pickle.dumps(exc))
-        return exc
-    except Exception:
-        return RecordingStageError(f'{type(exc).__name__}: {exc}')
+class _InProcess:
+    """The world side in the loop's process (jobs=1): the same calls, in order."""
+
+    def __init__(self, side: _WorldSide) -> None:
+        self.side = side
+        self._k0 = 0
+
+    def next_block(self) -> _LeaderBlock:
+        """The leader block the loop runs next."""
+        block = self.side.produce(self._k0)
+        self._k0 += len(block.rows)
+        return block
+
+    def put(self, k0: int, follower: np.ndarray) -> None:
+        """The loop's rows of ticks k0, ... (to be checked, encoded and written)."""
+        self.side.record(k0, follower)
+
+    def close(self) -> None:
+        """Close the bag."""
+        self.side.close()
+
+    def abort(self) -> None:
+        """Close the bag after a failure here."""
+        self.side.abort()
 
 
-def _recording_process(conn: Any, parts: CellParts, out: Path, dt_ns: int) -> None:
-    """The recording stage in its own process: blocks in, ('done',) or ('error', ...) out.
+def _world_process(conn: Any, side_args: tuple) -> None:
+    """The world side in its own process: leader blocks out ahead, the loop's rows in.
 
-    Ctrl-C is the loop's to handle (it then sends 'abort'); a closed pipe (the loop's
-    process died) also ends the stage. The bag is closed in every case.
+    Messages in: ('rows', k0, follower rows), ('end',), ('abort',); out: ('ready',),
+    ('block', _LeaderBlock), ('done',), ('error', exception, traceback). Ctrl-C is the
+    loop's to handle (it then sends 'abort'); a closed pipe (the loop's process died) also
+    ends the stage. The bag is closed in every case.
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    rec = None
+    side = None
     try:
-        rec = _Recording(parts, out, dt_ns)
+        side = _WorldSide(*side_args)
         conn.send(('ready',))
+        k0, done = 0, False  # the next block to produce; a core has failed
+
+        def ahead() -> None:
+            nonlocal k0, done
+            block = side.produce(k0)
+            if block.error is not None:
+                done = True
+                block = block._replace(error=_portable(block.error))
+            conn.send(('block', block))
+            k0 += len(block.rows)
+            done = done or k0 > side.n_steps
+
+        for _ in range(LOOKAHEAD_BLOCKS):
+            if not done:
+                ahead()
         while True:
             msg = conn.recv()
-            if msg[0] == 'block':
-                rec.write(*msg[1:])
+            if msg[0] == 'rows':
+                side.record(msg[1], msg[2])
+                if not done:
+                    ahead()
             elif msg[0] == 'end':
-                rec.close()
+                side.close()
                 conn.send(('done',))
                 return
             else:  # 'abort'
@@ -234,23 +350,23 @@ def _recording_process(conn: Any, parts: CellParts, out: Path, dt_ns: int) -> No
     except BaseException as exc:  # noqa: B902 (everything goes back to the loop)
         conn.send(('error', _portable(exc), traceback.format_exc()))
     finally:
-        if rec is not None:
-            rec.close()
+        if side is not None:
+            side.abort()  # (after close: nothing to do)
 
 
 class _Pipeline:
-    """The recording stage in a second process (forked now), fed block by block.
+    """The world side in a second process (forked now), exchanging blocks with the loop.
 
     The constructor returns when the stage is ready (its bag open), as the in-process stage
-    is once constructed. The pipe's buffer bounds what is in flight: ``send`` waits while
-    the stage is behind.
+    is once constructed. The world side runs LOOKAHEAD_BLOCKS ahead; the pipe's buffers
+    bound what is in flight the other way (``send`` waits while the stage is behind).
     """
 
-    def __init__(self, parts: CellParts, out: Path, dt_ns: int) -> None:
+    def __init__(self, side_args: tuple) -> None:
         ctx = multiprocessing.get_context('fork')  # (the assembled cell, without pickling)
         self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_recording_process, args=(child, parts, out, dt_ns),
-                                 name='cell-simulate-recording', daemon=True)
+        self._proc = ctx.Process(target=_world_process, args=(child, side_args),
+                                 name='cell-simulate-world', daemon=True)
         self._proc.start()
         child.close()
         try:
@@ -261,12 +377,17 @@ class _Pipeline:
             self.abort()
             raise
 
-    def write(self, k0: int, rows: np.ndarray, camera: dict[int, list]) -> None:
-        """Hand a block to the stage (raises the stage's error if it has failed)."""
-        if self._conn.poll():  # (the stage only writes when it fails)
-            self._raise(self._receive())
+    def next_block(self) -> _LeaderBlock:
+        """The leader block the loop runs next (raises the stage's error if it failed)."""
+        msg = self._receive()
+        if msg[0] != 'block':
+            self._raise(msg)
+        return msg[1]
+
+    def put(self, k0: int, follower: np.ndarray) -> None:
+        """Hand the loop's rows of ticks k0, ... to the stage (its errors: at the next block)."""
         try:
-            self._conn.send(('block', k0, rows, camera))
+            self._conn.send(('rows', k0, follower))
         except (BrokenPipeError, ConnectionResetError):
             self._raise(self._receive())
 
@@ -276,10 +397,14 @@ class _Pipeline:
             self._conn.send(('end',))
         except (BrokenPipeError, ConnectionResetError):
             pass
-        msg = self._receive()
+        while True:  # (leader blocks produced ahead are not needed any more)
+            msg = self._receive()
+            if msg[0] != 'block':
+                break
         if msg[0] != 'done':
             self._raise(msg)
         self._proc.join(30.0)
+        self._conn.close()
 
     def abort(self) -> None:
         """Stop the stage now (it closes the bag with what it has); ends it by its PID."""
@@ -297,16 +422,16 @@ class _Pipeline:
     def _receive(self) -> tuple:
         try:
             return self._conn.recv()
-        except EOFError:  # it died without a word
+        except (EOFError, OSError):  # it died without a word
             self._proc.join(5.0)
             return ('error', RecordingStageError(
-                f'the recording process (pid {self._proc.pid}) exited with code '
+                f"the simulator's world process (pid {self._proc.pid}) exited with code "
                 f'{self._proc.exitcode}'), '')
 
     def _raise(self, msg: tuple) -> None:
         _, exc, tb = msg
         if tb:
-            sys.stderr.write(f'recording process (pid {self._proc.pid}):\n{tb}')
+            sys.stderr.write(f'world process (pid {self._proc.pid}):\n{tb}')
         raise exc
 
 
@@ -318,11 +443,10 @@ def simulate(scenario: str | Path, *, out: Path, duration_s: float | None = None
              jobs: int | None = None) -> SimResult:
     """Run a scenario offline and write its bag (and metrics/plots) into `out`.
 
-    ``jobs``: 2 runs the recording stage in a second process (module docstring), 1 in this
-    one; default 2 when this process may use two CPUs and the run has at least
+    ``jobs``: 2 runs the world side in a second process (module docstring), 1 in this one;
+    default 2 when this process may use two CPUs and the run has at least
     MIN_PIPELINED_TICKS ticks.
     """
-    from cell.conversions import obstacles_from_records, observation_record
     from follower_controller.core.controller import ControllerInput
 
     if jobs is not None and jobs not in (1, 2):
@@ -341,64 +465,56 @@ def simulate(scenario: str | Path, *, out: Path, duration_s: float | None = None
         raise FileExistsError(f'{out} exists and is not empty')
     out.mkdir(parents=True, exist_ok=True)
     fields = sc.obstacle_fields()
-    obstacles_by_id = {o.id: o for o in sc.obstacles}
-    plant, leader, camera, ctrl = parts.plant, parts.leader, parts.camera, parts.controller
-    stage: _Recording | _Pipeline = (_Pipeline(parts, out, dt_ns) if jobs == 2
-                                     else _Recording(parts, out, dt_ns))
+    plant, ctrl = parts.plant, parts.controller
+    side_args = (parts, out, dt_ns, n_steps)
+    stage: _InProcess | _Pipeline = (_Pipeline(side_args) if jobs == 2
+                                     else _InProcess(_WorldSide(*side_args)))
     concatenate = np.concatenate
+    L, F = _Leader, _Follower
+    rows = np.empty((BLOCK_TICKS, F.SIZE))  # (reused: each block is recorded or sent)
     wall0 = time.monotonic()
-    k0, filled = 0, 0  # the open block: its first tick, its completed rows
-    rows = np.empty((BLOCK_TICKS, _Row.SIZE))  # (reused: each block is written or sent)
-    marks: dict[int, list] = {}  # the open block's camera records, by row
+    k0, filled = 0, 0  # the block being run: its first tick, its completed rows
     try:
-        for k in range(n_steps + 1):
-            row = rows[filled]
-            t = k * dt_ns * 1e-9
-            st = plant.state
-            # camera
-            released = camera.tick(t)
-            obs = None
-            if released is not None:
-                records = [observation_record(obstacles_by_id[o.id], o) for o in released]
-                marks[filled] = records
-                obs = obstacles_from_records(records)  # (what decoding their bytes gives)
-            # leader
-            ls = leader.step(t, dt)
-            tool = ls.tool
-            quat = matrix_to_quat(tool.rotation)
-            # controller: its inputs as decoded from their messages (CDR carries float64
-            # exactly: the joint states as they are, the leader's rotation through its
-            # quaternion)
-            out_c = ctrl.step(ControllerInput(
-                t, st.q, st.v, cdr.tool_state_received(tool, quat), ls.q, ls.v, obs, fields))
-            concatenate((st.q, st.v, st.effort_nm, ls.q, ls.v, ls.effort_nm, tool.position,
-                         quat, tool.linear_velocity, tool.angular_velocity,
-                         tool.linear_acceleration, tool.angular_acceleration, out_c.tau),
-                        out=row[:_Row.LOOP])
-            row[_Row.STATE:_Row.REFERENCE] = controller_state_values(t, out_c.status)
-            if k % REFERENCE_EVERY == 0:
-                ref = ls.reference
-                row[_Row.REFERENCE:_Row.REFERENCE + 3] = ref.position
-                row[_Row.REFERENCE + 3:] = ref.rotation.reshape(-1)
-            filled += 1
-            if filled == BLOCK_TICKS or k == n_steps:
-                stage.write(k0, rows[:filled], marks)
-                k0, filled, marks = k + 1, 0, {}
-            # integrate to k + 1
-            if k < n_steps:
-                plant.step(out_c.tau)  # (the command's effort, exactly)
-            if progress and k % 200 == 0:
-                _progress(k, n_steps, wall0, sys.stderr)
+        while k0 <= n_steps:
+            block = stage.next_block()
+            observations = block.observations
+            for i, lrow in enumerate(block.rows):
+                k = k0 + i
+                t = k * dt_ns * 1e-9
+                st = plant.state
+                # the controller's inputs as decoded from their messages (CDR carries float64
+                # exactly: the joint states and vectors as they are, the leader's rotation
+                # through its quaternion)
+                tool = _new(ToolState, (
+                    lrow[L.POSE:L.POSE + 3],
+                    quat_to_matrix(tuple(lrow[L.POSE + 3:L.POSE + 7].tolist())),
+                    lrow[L.TWIST:L.TWIST + 3], lrow[L.TWIST + 3:L.TWIST + 6],
+                    lrow[L.ACCEL:L.ACCEL + 3], lrow[L.ACCEL + 3:L.ACCEL + 6]))
+                out_c = ctrl.step(ControllerInput(
+                    t, st.q, st.v, tool, lrow[L.Q:L.Q + 6], lrow[L.V:L.V + 6],
+                    observations.get(i), fields))
+                row = rows[i]
+                concatenate((st.q, st.v, st.effort_nm, out_c.tau), out=row[:F.STATE])
+                row[F.STATE:] = controller_state_values(t, out_c.status)
+                filled = i + 1
+                if k < n_steps:  # integrate to k + 1
+                    plant.step(out_c.tau)  # (the command's effort, exactly)
+                if progress and k % 200 == 0:
+                    _progress(k, n_steps, wall0, sys.stderr)
+            stage.put(k0, rows[:filled])
+            k0, filled = k0 + filled, 0
+            if block.error is not None:
+                raise block.error
+        stage.close()
     except BaseException:
-        # keep what was computed: the open block's completed ticks, then a closed bag
+        # keep what was computed: the block's completed ticks, then a closed bag
         try:
             if filled:
-                stage.write(k0, rows[:filled], marks)
+                stage.put(k0, rows[:filled])
             stage.close()
         except BaseException:  # noqa: B902 (the stage failed: the first error is raised)
             stage.abort()
         raise
-    stage.close()
     wall = time.monotonic() - wall0
     if progress:
         _progress(n_steps, n_steps, wall0, sys.stderr)

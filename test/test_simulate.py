@@ -1,6 +1,7 @@
-"""`cell simulate`'s two stages: the recording stage in a second process (jobs=2) writes the
-messages the in-process stage (jobs=1) writes, and a failure on either side ends both with
-the error, a closed bag and no process left behind.
+"""`cell simulate`'s two stages: the world side (camera, leader, monitor, bag) in a second
+process (jobs=2) gives the messages it gives in the loop's process (jobs=1), and a failure on
+either side ends both with the error, a closed bag with every tick computed before it, and
+no process left behind.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ from cell import simulate as sim
 from cell.bag import BagError, BagReader
 from cell.core.records import CONTROLLER_STATE_FIELDS
 from follower_controller.core.controller import FollowerController
+from leader_sim.core.errors import LeaderSimError
+from leader_sim.core.leader import LeaderArm
 
 SCENARIO = 'spheres_full_body_elbow_up'  # camera frames, a leader, moving obstacles
 DURATION_S = 0.6  # 601 ticks: 13 blocks, the last one short
@@ -64,14 +67,14 @@ def test_both_stagings_write_the_same_messages(tmp_path: Path) -> None:
 
 def test_a_failing_recording_stage_ends_the_run_with_its_error(tmp_path: Path,
                                                                monkeypatch) -> None:
-    write = sim._Recording.write
+    record = sim._WorldSide.record
 
-    def failing(self, k0, rows, camera):  # (runs in the forked process)
+    def failing(self, k0, rows):  # (runs in the forked process)
         if k0 >= 3 * sim.BLOCK_TICKS:
             raise BagError(self.bag.path, 'disk full (test)')
-        write(self, k0, rows, camera)
+        record(self, k0, rows)
 
-    monkeypatch.setattr(sim._Recording, 'write', failing)
+    monkeypatch.setattr(sim._WorldSide, 'record', failing)
     with pytest.raises(BagError, match='disk full'):
         sim.simulate(SCENARIO, out=tmp_path / 'bag', duration_s=DURATION_S, report=False,
                      quiet=True, jobs=2)
@@ -86,10 +89,10 @@ def test_an_exception_that_cannot_cross_the_pipe_arrives_as_its_text(tmp_path: P
     class Unpicklable(Exception):  # (a local class: pickle cannot find it)
         pass
 
-    def failing(self, k0, rows, camera):
+    def failing(self, k0, rows):
         raise Unpicklable('the stage broke')
 
-    monkeypatch.setattr(sim._Recording, 'write', failing)
+    monkeypatch.setattr(sim._WorldSide, 'record', failing)
     with pytest.raises(sim.RecordingStageError, match='Unpicklable: the stage broke'):
         sim.simulate(SCENARIO, out=tmp_path / 'bag', duration_s=DURATION_S, report=False,
                      quiet=True, jobs=2)
@@ -97,18 +100,40 @@ def test_an_exception_that_cannot_cross_the_pipe_arrives_as_its_text(tmp_path: P
 
 
 def test_a_killed_recording_process_is_reported(tmp_path: Path, monkeypatch) -> None:
-    write = sim._Recording.write
+    record = sim._WorldSide.record
 
-    def dying(self, k0, rows, camera):
+    def dying(self, k0, rows):
         if k0 >= 2 * sim.BLOCK_TICKS:
             os.kill(os.getpid(), signal.SIGKILL)
-        write(self, k0, rows, camera)
+        record(self, k0, rows)
 
-    monkeypatch.setattr(sim._Recording, 'write', dying)
+    monkeypatch.setattr(sim._WorldSide, 'record', dying)
     with pytest.raises(sim.RecordingStageError, match='exited with code -9'):
         sim.simulate(SCENARIO, out=tmp_path / 'bag', duration_s=DURATION_S, report=False,
                      quiet=True, jobs=2)
     assert _no_children()
+
+
+@pytest.mark.parametrize('jobs', [1, 2])
+def test_a_failing_leader_ends_the_run_after_the_ticks_before_it(tmp_path: Path, monkeypatch,
+                                                                 jobs: int) -> None:
+    step = LeaderArm.step
+
+    def failing(self, t_s, dt_s=None):  # (in the world side: forked, or not)
+        if t_s >= 0.333:
+            raise LeaderSimError('leader failed (test)')
+        return step(self, t_s, dt_s)
+
+    monkeypatch.setattr(LeaderArm, 'step', failing)
+    with pytest.raises(LeaderSimError, match='leader failed'):
+        sim.simulate(SCENARIO, out=tmp_path / 'bag', duration_s=DURATION_S, report=False,
+                     quiet=True, jobs=jobs)
+    assert _no_children()
+    with BagReader(tmp_path / 'bag') as reader:
+        counts = {}
+        for m in reader.messages():
+            counts[m.topic] = counts.get(m.topic, 0) + 1
+    assert counts['/clock'] == counts['/leader/ee_pose'] == counts['/plant/clearance'] == 333
 
 
 @pytest.mark.parametrize('jobs', [1, 2])
