@@ -22,7 +22,8 @@ ticks as rows of float64 (exact):
   follower state, the torque, the controller's state record) it checks, encodes and writes
   every tick of it in the graph's publish order;
 - the closed loop (`simulate`): controller and plant, the controller's leader input built
-  from the row as it decodes from the leader's messages.
+  from the row as it decodes from the leader's messages (the rotation from the quaternion
+  sent, decoded on the world side).
 
 With ``jobs=2`` the world side runs in a second process (forked after assembly: the same
 cores, configs and state; `_Pipeline`), so on two cores the loop waits for neither the leader
@@ -71,8 +72,9 @@ class _Leader:
     POSE = 18  # tool position, quaternion (x, y, z, w) (7), as sent on leader/ee_pose
     TWIST = 25  # J q̇: linear, angular (6)
     ACCEL = 31  # J q̈ + J̇q̇: linear, angular (6)
-    REFERENCE = 37  # the path's reference position (3) and rotation (9, row major)
-    SIZE = 49
+    ROTATION = 37  # the tool rotation as decoded from that quaternion (9, row major)
+    REFERENCE = 46  # the path's reference position (3) and rotation (9, row major)
+    SIZE = 58
 
 
 class _Follower:
@@ -209,10 +211,12 @@ class _WorldSide:
                 ls = leader.step(t, dt)
                 tool = ls.tool
                 row = rows[i]
-                concatenate((ls.q, ls.v, ls.effort_nm, tool.position,
-                             matrix_to_quat(tool.rotation), tool.linear_velocity,
-                             tool.angular_velocity, tool.linear_acceleration,
-                             tool.angular_acceleration), out=row[:_Leader.REFERENCE])
+                quat = matrix_to_quat(tool.rotation)
+                concatenate((ls.q, ls.v, ls.effort_nm, tool.position, quat,
+                             tool.linear_velocity, tool.angular_velocity,
+                             tool.linear_acceleration, tool.angular_acceleration,
+                             quat_to_matrix(tuple(quat.tolist())).reshape(-1)),
+                            out=row[:_Leader.REFERENCE])
                 if k % REFERENCE_EVERY == 0:
                     ref = ls.reference
                     row[_Leader.REFERENCE:_Leader.REFERENCE + 3] = ref.position
@@ -484,10 +488,9 @@ def simulate(scenario: str | Path, *, out: Path, duration_s: float | None = None
                 st = plant.state
                 # the controller's inputs as decoded from their messages (CDR carries float64
                 # exactly: the joint states and vectors as they are, the leader's rotation
-                # through its quaternion)
+                # through its quaternion: _Leader.ROTATION)
                 tool = _new(ToolState, (
-                    lrow[L.POSE:L.POSE + 3],
-                    quat_to_matrix(tuple(lrow[L.POSE + 3:L.POSE + 7].tolist())),
+                    lrow[L.POSE:L.POSE + 3], lrow[L.ROTATION:L.REFERENCE].reshape(3, 3),
                     lrow[L.TWIST:L.TWIST + 3], lrow[L.TWIST + 3:L.TWIST + 6],
                     lrow[L.ACCEL:L.ACCEL + 3], lrow[L.ACCEL + 3:L.ACCEL + 6]))
                 out_c = ctrl.step(ControllerInput(

@@ -50,6 +50,20 @@ def _no_children() -> bool:
     return not multiprocessing.active_children()
 
 
+def _failed_run(tmp_path: Path, jobs: int, error: type, match: str) -> dict[str, int]:
+    """Run SCENARIO into tmp_path/bag expecting `error`; no process is left; then the
+    number of messages per topic in that bag (closed: summary, footer, metadata)."""
+    with pytest.raises(error, match=match):
+        sim.simulate(SCENARIO, out=tmp_path / 'bag', duration_s=DURATION_S, report=False,
+                     quiet=True, jobs=jobs)
+    assert _no_children()
+    counts: dict[str, int] = {}
+    with BagReader(tmp_path / 'bag') as reader:
+        for m in reader.messages():
+            counts[m.topic] = counts.get(m.topic, 0) + 1
+    return counts
+
+
 def test_both_stagings_write_the_same_messages(tmp_path: Path) -> None:
     one = sim.simulate(SCENARIO, out=tmp_path / 'one', duration_s=DURATION_S, report=False,
                        quiet=True, jobs=1)
@@ -75,13 +89,8 @@ def test_a_failing_recording_stage_ends_the_run_with_its_error(tmp_path: Path,
         record(self, k0, rows)
 
     monkeypatch.setattr(sim._WorldSide, 'record', failing)
-    with pytest.raises(BagError, match='disk full'):
-        sim.simulate(SCENARIO, out=tmp_path / 'bag', duration_s=DURATION_S, report=False,
-                     quiet=True, jobs=2)
-    assert _no_children()
-    with BagReader(tmp_path / 'bag') as reader:  # closed: summary, footer, metadata
-        clock = [m for m in reader.messages(['/clock'])]
-    assert len(clock) == 3 * sim.BLOCK_TICKS
+    counts = _failed_run(tmp_path, 2, BagError, 'disk full')
+    assert counts['/clock'] == 3 * sim.BLOCK_TICKS
 
 
 def test_an_exception_that_cannot_cross_the_pipe_arrives_as_its_text(tmp_path: Path,
@@ -93,10 +102,8 @@ def test_an_exception_that_cannot_cross_the_pipe_arrives_as_its_text(tmp_path: P
         raise Unpicklable('the stage broke')
 
     monkeypatch.setattr(sim._WorldSide, 'record', failing)
-    with pytest.raises(sim.RecordingStageError, match='Unpicklable: the stage broke'):
-        sim.simulate(SCENARIO, out=tmp_path / 'bag', duration_s=DURATION_S, report=False,
-                     quiet=True, jobs=2)
-    assert _no_children()
+    counts = _failed_run(tmp_path, 2, sim.RecordingStageError, 'Unpicklable: the stage broke')
+    assert '/clock' not in counts
 
 
 def test_a_killed_recording_process_is_reported(tmp_path: Path, monkeypatch) -> None:
@@ -125,14 +132,7 @@ def test_a_failing_leader_ends_the_run_after_the_ticks_before_it(tmp_path: Path,
         return step(self, t_s, dt_s)
 
     monkeypatch.setattr(LeaderArm, 'step', failing)
-    with pytest.raises(LeaderSimError, match='leader failed'):
-        sim.simulate(SCENARIO, out=tmp_path / 'bag', duration_s=DURATION_S, report=False,
-                     quiet=True, jobs=jobs)
-    assert _no_children()
-    with BagReader(tmp_path / 'bag') as reader:
-        counts = {}
-        for m in reader.messages():
-            counts[m.topic] = counts.get(m.topic, 0) + 1
+    counts = _failed_run(tmp_path, jobs, LeaderSimError, 'leader failed')
     assert counts['/clock'] == counts['/leader/ee_pose'] == counts['/plant/clearance'] == 333
 
 
@@ -147,13 +147,9 @@ def test_a_failing_loop_closes_the_bag_with_the_ticks_so_far(tmp_path: Path, mon
         return step(self, inp)
 
     monkeypatch.setattr(FollowerController, 'step', failing)
-    with pytest.raises(RuntimeError, match='controller failed'):
-        sim.simulate(SCENARIO, out=tmp_path / 'bag', duration_s=DURATION_S, report=False,
-                     quiet=True, jobs=jobs)
-    assert _no_children()
-    with BagReader(tmp_path / 'bag') as reader:
-        n = sum(1 for _ in reader.messages(['/clock']))
-    assert n == 270  # every tick completed before the failure (the open block's too)
+    counts = _failed_run(tmp_path, jobs, RuntimeError, 'controller failed')
+    # every tick completed before the failure (those of the block it was in too)
+    assert counts['/clock'] == counts['/follower/effort_command'] == 270
 
 
 def test_jobs_must_be_one_or_two(tmp_path: Path) -> None:
