@@ -44,7 +44,9 @@ follower_controller:
     eta_ttc_m_s: 0.5
     ttc_guard_rho0_m: 0.04
     ttc_influence_m: 1.0
-    repulsion_max_mps2: 200.0
+    # Above the sync law's largest pull (kp e_max + kd v_max = 180 m/s²) with margin: at 200
+    # a sphere pushed the elbow-down forearm 28 mm deep (spheres_full_body_elbow_down, 15.4 s).
+    repulsion_max_mps2: 500.0
     repulsion_angular_max_radps2: 200.0
     # Self collision (6.11): non-adjacent capsule pairs and joint-limit repulsion (6.98).
     self_collision: true

@@ -19,7 +19,8 @@ from cell.report import extract
 from cell.simulate import simulate
 
 # Long enough to include each scenario's contact events (seconds of simulated time).
-DURATION_S = {'room_ee': 8.0, 'corner': 8.0, 'room_ball_ee': 7.5, 'swinging_box': 8.0}
+DURATION_S = {'room_ee': 8.0, 'corner': 8.0, 'room_ball_ee': 7.5, 'swinging_box': 8.0,
+              'spheres_full_body_elbow_down': 16.0}  # (a sphere meets the forearm at 15.4 s)
 DEFAULT_S = 5.0
 
 

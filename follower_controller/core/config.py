@@ -72,7 +72,11 @@ class ControllerConfig:
             TTC field close to the surface (noise in ḋ); 0 disables it [m].
         ttc_influence_m: broad-phase range of TTC obstacles (T₀ times the largest closing
             speed expected) [m].
-        repulsion_max_mps2: norm limit of one pair's repulsion and of W_p [m/s^2].
+        repulsion_max_mps2: norm limit of one pair's repulsion and of W_p [m/s^2]. It must
+            exceed the sync law's largest pull, kp position_error_max + kd
+            velocity_error_max (180 m/s² by default), with margin: mapped onto a link point
+            far from the tool, a clipped repulsion lost to it (200 m/s²: a moving sphere
+            pushed the forearm 28 mm deep in spheres_full_body_elbow_down; 500: 53 mm clear).
         repulsion_angular_max_radps2: norm limit of the mapped torque W_o [rad/s^2].
         self_collision: avoid non-adjacent capsule pairs (6.11, full-body mode).
         self_rho0_m: ρ₀ of the self-collision distance field [m].
@@ -125,7 +129,7 @@ class ControllerConfig:
     eta_ttc_m_s: float = 0.5
     ttc_guard_rho0_m: float = 0.04
     ttc_influence_m: float = 1.0
-    repulsion_max_mps2: float = 200.0
+    repulsion_max_mps2: float = 500.0
     repulsion_angular_max_radps2: float = 200.0
     self_collision: bool = True
     self_rho0_m: float = 0.08
