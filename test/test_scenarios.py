@@ -1,6 +1,8 @@
 """Every scenario offline (DESIGN.md section 4): safe, finite, within limits, and the
-thesis chapter 7 behaviour the issue names. Shortened runs (one simulation per scenario,
-shared by the tests); the full-length numbers come from bench/bench_scenarios.py.
+thesis chapter 7 behaviour the issue names, each over its whole run (the scenario's own
+duration_s: one simulation per scenario and configuration, shared by the tests; the same
+runs as bench/bench_scenarios.py, whose table gives the numbers). Shortened runs once missed
+a collision: a sphere meeting the elbow-down forearm at 15.4 s of 20.
 
 Ground truth only: clearances from the plant's coal monitor, sync errors recomputed from
 the recorded follower joint states by FK against the recorded leader tool pose.
@@ -18,11 +20,6 @@ from cell.core.scenario import list_scenarios
 from cell.report import extract
 from cell.simulate import simulate
 
-# Long enough to include each scenario's contact events (seconds of simulated time).
-DURATION_S = {'room_ee': 8.0, 'corner': 8.0, 'room_ball_ee': 7.5, 'swinging_box': 8.0,
-              'spheres_full_body_elbow_down': 16.0}  # (a sphere meets the forearm at 15.4 s)
-DEFAULT_S = 5.0
-
 
 @pytest.fixture(scope='module')
 def runs(tmp_path_factory):
@@ -32,8 +29,8 @@ def runs(tmp_path_factory):
         key = (name, tuple(sorted(overrides.items())))
         if key not in cache:
             out = Path(tmp_path_factory.mktemp(name)) / 'bag'
-            simulate(name, out=out, duration_s=DURATION_S.get(name, DEFAULT_S),
-                     overrides=overrides or None, report=False, progress=False, quiet=True)
+            simulate(name, out=out, overrides=overrides or None, report=False,
+                     progress=False, quiet=True)
             cache[key] = extract(out)
         return cache[key]
     return run
