@@ -124,8 +124,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--set', action='append', metavar='FIELD=VALUE',
                    help='controller override, e.g. --set gamma_mode=off')
     p.add_argument('--jobs', type=int, choices=(1, 2), default=None,
-                   help='processes: 2 records (monitor, encoding, bag) in a second one '
-                        '(default: 2 on two or more CPUs, for runs of 0.5 s or more)')
+                   help='processes: 2 runs the camera, leader, monitor and bag beside the '
+                        'controller and plant (default: 2 on two or more CPUs, for runs of '
+                        '0.5 s or more)')
     p.add_argument('--no-plots', action='store_true')
     p.set_defaults(func=_cmd_simulate)
     p = sub.add_parser('report', help='metrics table and plots of a bag')
