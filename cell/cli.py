@@ -54,14 +54,21 @@ def _default_out(scenario: str, kind: str) -> Path:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    """Run a scenario offline (no DDS) into a bag, print metrics, write plots."""
+    """Run a scenario offline (no DDS) into a bag, print metrics, write plots.
+
+    Ctrl-C stops the run with its bag closed, holding every tick computed (exit 130).
+    """
     from cell.simulate import simulate
 
     out = Path(args.out) if args.out else _default_out(args.scenario, 'sim')
     overrides = dict(kv.split('=', 1) for kv in args.set or [])
     overrides = {k: _yaml_value(v) for k, v in overrides.items()}
-    simulate(args.scenario, out=out, duration_s=args.duration, overrides=overrides or None,
-             plots=not args.no_plots, jobs=args.jobs)
+    try:
+        simulate(args.scenario, out=out, duration_s=args.duration,
+                 overrides=overrides or None, plots=not args.no_plots, jobs=args.jobs)
+    except KeyboardInterrupt:
+        print(f'\ninterrupted; the bag holds the ticks run so far: {out}', file=sys.stderr)
+        return 130
     return 0
 
 

@@ -155,3 +155,38 @@ def test_a_failing_loop_closes_the_bag_with_the_ticks_so_far(tmp_path: Path, mon
 def test_jobs_must_be_one_or_two(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match='jobs must be 1 or 2'):
         sim.simulate(SCENARIO, out=tmp_path / 'bag', duration_s=0.01, jobs=3)
+
+
+def test_ctrl_c_stops_cell_simulate_with_a_closed_bag(tmp_path: Path) -> None:
+    """SIGINT to `cell simulate` (both processes get it from a terminal; the world side
+    leaves it to the loop): exit 130 at once, the ticks so far in a closed bag, no process
+    left (by PID: the forked one carries the same command line)."""
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / 'bag'
+    proc = subprocess.Popen(
+        [sys.executable, '-m', 'cell.cli', 'simulate', '--scenario', 'free_space',
+         '--duration', '120', '--out', str(out), '--no-plots', '--jobs', '2'],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        deadline = time.monotonic() + 60.0
+        while not (out / 'metadata.yaml').exists():  # (the bag is open: the run starts)
+            assert time.monotonic() < deadline and proc.poll() is None, proc.poll()
+            time.sleep(0.1)
+        time.sleep(1.5)  # (a flush or two: the run is under way)
+        os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C: the process group
+        text, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, text
+    assert 'interrupted; the bag holds the ticks run so far' in text
+    with BagReader(out) as reader:
+        n = sum(1 for _ in reader.messages(['/clock']))
+    assert 1000 < n < 120_000
+    with pytest.raises(ProcessLookupError):
+        os.killpg(proc.pid, 0)  # the whole group is gone
