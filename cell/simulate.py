@@ -95,8 +95,8 @@ class SimResult(NamedTuple):
     metrics: Metrics | None
 
 
-class RecordingStageError(RuntimeError):
-    """The world side's process failed without an error to pass on; the message says how."""
+class WorldSideError(RuntimeError):
+    """The world side's process failed with no error it could pass on (the message says how)."""
 
 
 def _progress(k: int, n: int, t0: float, stream: Any) -> None:
@@ -126,12 +126,12 @@ def _cpus() -> int:
 
 
 def _portable(exc: BaseException) -> BaseException:
-    """The exception if it survives pickling (to cross the pipe), else a RecordingStageError."""
+    """The exception if it survives pickling (to cross the pipe), else a WorldSideError."""
     try:
         pickle.loads(pickle.dumps(exc))
         return exc
     except Exception:
-        return RecordingStageError(f'{type(exc).__name__}: {exc}')
+        return WorldSideError(f'{type(exc).__name__}: {exc}')
 
 
 class _LeaderBlock(NamedTuple):
@@ -428,7 +428,7 @@ class _Pipeline:
             return self._conn.recv()
         except (EOFError, OSError):  # it died without a word
             self._proc.join(5.0)
-            return ('error', RecordingStageError(
+            return ('error', WorldSideError(
                 f"the simulator's world process (pid {self._proc.pid}) exited with code "
                 f'{self._proc.exitcode}'), '')
 

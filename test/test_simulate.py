@@ -102,7 +102,7 @@ def test_an_exception_that_cannot_cross_the_pipe_arrives_as_its_text(tmp_path: P
         raise Unpicklable('the stage broke')
 
     monkeypatch.setattr(sim._WorldSide, 'record', failing)
-    counts = _failed_run(tmp_path, 2, sim.RecordingStageError, 'Unpicklable: the stage broke')
+    counts = _failed_run(tmp_path, 2, sim.WorldSideError, 'Unpicklable: the stage broke')
     assert '/clock' not in counts
 
 
@@ -115,7 +115,7 @@ def test_a_killed_recording_process_is_reported(tmp_path: Path, monkeypatch) -> 
         record(self, k0, rows)
 
     monkeypatch.setattr(sim._WorldSide, 'record', dying)
-    with pytest.raises(sim.RecordingStageError, match='exited with code -9'):
+    with pytest.raises(sim.WorldSideError, match='exited with code -9'):
         sim.simulate(SCENARIO, out=tmp_path / 'bag', duration_s=DURATION_S, report=False,
                      quiet=True, jobs=2)
     assert _no_children()
