@@ -649,8 +649,13 @@ class _Watcher:
                 subs = node.get_subscriptions_info_by_topic('/' + t)
                 if not any(s.node_name == who for s in subs):
                     out.append(f'{who} subscription {t}')
+        # a topic the nodes say they publish counts even before this node has discovered the
+        # publisher (else a topic only the recorder reads, leader/reference_pose, could start
+        # unrecorded: its first messages lost to the recorder's late subscription)
+        published = {key.partition(' ')[2] for counts in self.diagnostics.values()
+                     for key in counts if key.startswith('pub ')}
         for t in recorded_topics():
-            if not node.get_publishers_info_by_topic('/' + t):
+            if '/' + t not in published and not node.get_publishers_info_by_topic('/' + t):
                 continue
             subs = node.get_subscriptions_info_by_topic('/' + t)
             if not any(s.node_name == RECORDER for s in subs):

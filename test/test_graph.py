@@ -174,3 +174,23 @@ def test_cell_run_stops_everything_when_a_node_dies(tmp_path: Path) -> None:
     for name, pid in pids.items():
         assert not os.path.exists(f'/proc/{pid}') or \
             open(f'/proc/{pid}/stat').read().split()[2] == 'Z', name
+
+
+def test_nodes_get_the_cells_fast_dds_defaults(monkeypatch) -> None:
+    """`ros_env` hands every node config/fastdds_profiles.xml (a 50 ms writer heartbeat:
+    with Fast DDS's 3 s, a slow topic's tail waited for a repair past the run's end), and
+    keeps a profiles file the caller chose."""
+    import xml.etree.ElementTree as ET
+
+    from cell import procs
+
+    monkeypatch.delenv('FASTRTPS_DEFAULT_PROFILES_FILE', raising=False)
+    path = Path(procs.ros_env(7)['FASTRTPS_DEFAULT_PROFILES_FILE'])
+    ns = {'f': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
+    writer = ET.parse(path).getroot().find('f:data_writer', ns)
+    assert writer.get('is_default_profile') == 'true'
+    period = writer.find('f:times/f:heartbeatPeriod', ns)
+    assert (int(period.find('f:sec', ns).text), int(period.find('f:nanosec', ns).text)) == \
+        (0, 50_000_000)
+    monkeypatch.setenv('FASTRTPS_DEFAULT_PROFILES_FILE', '/elsewhere.xml')
+    assert procs.ros_env(7)['FASTRTPS_DEFAULT_PROFILES_FILE'] == '/elsewhere.xml'
