@@ -72,6 +72,31 @@ def _world(t):
     return obs
 
 
+def scripted_input(k: int, T0: np.ndarray, q_l0: np.ndarray) -> ControllerInput:
+    """Tick k (1 ms) of the scripted run (test_controller_native.py runs it too).
+
+    The follower and the leader (from q_l0) along sines, the tool reference swaying about
+    T0, a camera frame of `_world` every 33 ticks (20 ms old), spheres 12 and 13 on the TTC
+    field.
+    """
+    t = k * 1e-3
+    q = Q0 + np.array([0.25 * math.sin(0.7 * t), 0.15 * math.sin(1.1 * t),
+                       0.2 * math.sin(0.9 * t), 0.3 * math.sin(t), 0.3 * math.sin(1.3 * t),
+                       0.2 * math.sin(0.5 * t)])
+    v = np.array([0.175 * math.cos(0.7 * t), 0.165 * math.cos(1.1 * t),
+                  0.18 * math.cos(0.9 * t), 0.3 * math.cos(t), 0.39 * math.cos(1.3 * t),
+                  0.1 * math.cos(0.5 * t)])
+    q_l = q_l0 + np.array([0.2 * math.sin(t), 0.1 * math.sin(0.8 * t), 0.1, 0, 0, 0])
+    v_l = np.array([0.2 * math.cos(t), 0.08 * math.cos(0.8 * t), 0, 0, 0, 0])
+    ref = ToolState(T0[:3, 3] + [-0.1 * math.sin(t), 0.1 * math.sin(0.5 * t), 0.0],
+                    T0[:3, :3], np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
+    frame = None
+    if k % 33 == 0:
+        frame = [ObstacleObservation(i, s, T, t - 0.02) for i, s, T in _world(t - 0.02)]
+    return ControllerInput(t, q, v, ref, leader_q=q_l, leader_v=v_l, obstacles=frame,
+                           obstacle_fields={12: 'ttc', 13: 'ttc'})
+
+
 def _time_cases(cases, ticks):
     cc = load_cell_config()
     ctrls, robots = {}, {}
@@ -92,20 +117,8 @@ def _time_cases(cases, ticks):
     contacts = {name: 0 for name, _, _, _ in cases}
     q_l0 = np.array([0.4, -1.2, 1.3, 0.0, 0.6, 0.0])
     for k in range(ticks):
-        t = k * 1e-3
-        q = Q0 + np.array([0.25 * math.sin(0.7 * t), 0.15 * math.sin(1.1 * t),
-                           0.2 * math.sin(0.9 * t), 0.3 * math.sin(t), 0.3 * math.sin(1.3 * t),
-                           0.2 * math.sin(0.5 * t)])
-        v = np.array([0.175 * math.cos(0.7 * t), 0.165 * math.cos(1.1 * t),
-                      0.18 * math.cos(0.9 * t), 0.3 * math.cos(t), 0.39 * math.cos(1.3 * t),
-                      0.1 * math.cos(0.5 * t)])
-        q_l = q_l0 + np.array([0.2 * math.sin(t), 0.1 * math.sin(0.8 * t), 0.1, 0, 0, 0])
-        v_l = np.array([0.2 * math.cos(t), 0.08 * math.cos(0.8 * t), 0, 0, 0, 0])
-        ref = ToolState(T0[:3, 3] + [-0.1 * math.sin(t), 0.1 * math.sin(0.5 * t), 0.0],
-                        T0[:3, :3], np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
-        frame = None
-        if k % 33 == 0:
-            frame = [ObstacleObservation(i, s, T, t - 0.02) for i, s, T in _world(t - 0.02)]
+        inp = scripted_input(k, T0, q_l0)
+        q, v, ref = inp.q, inp.v, inp.leader_tool
         t0 = time.perf_counter()
         pin.computeAllTerms(m, d, q, v)
         pin.updateFramePlacement(m, d, fol.ee_id)
@@ -120,8 +133,6 @@ def _time_cases(cases, ticks):
         extra['of which compose_offset (cell.core.sync_reference)'][k] = time.perf_counter() - t0
         for i in range(len(cases)):
             name = cases[(i + k) % len(cases)][0]
-            inp = ControllerInput(t, q, v, ref, leader_q=q_l, leader_v=v_l, obstacles=frame,
-                                  obstacle_fields={12: 'ttc', 13: 'ttc'})
             t0 = time.perf_counter()
             out = ctrls[name].step(inp)
             times[name][k] = time.perf_counter() - t0

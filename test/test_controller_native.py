@@ -13,7 +13,8 @@ references, leader dropouts, TTC fields, both distance backends).
 
 from __future__ import annotations
 
-import math
+from pathlib import Path
+import sys
 
 import numpy as np
 import pinocchio as pin
@@ -22,17 +23,16 @@ import pytest
 from cell.assembly import assemble
 from cell.conversions import obstacles_from_records, observation_record
 from cell.core.cell_config import load_cell_config
-from cell.core.observation import ObstacleObservation
-from cell.core.obstacles import HalfSpace, Sphere
 from cell.core.robot import load_robot, RobotModel
-from cell.core.sync_reference import ToolState
-from cell.core.transforms import rot_x, rot_y
 from follower_controller.core.config import ControllerConfig
 from follower_controller.core.controller import ControllerInput, FollowerController
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'bench'))
+import bench_controller  # noqa: E402 (the benchmark's scripted run, from bench/)
+
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 PAYLOAD_KG, PAYLOAD_COM_M = 16.0, np.array([0.258, 0.0, 0.0])
-Q0 = np.array([0.0, -1.3, 1.6, 0.3, 0.8, 0.2])
+Q0 = bench_controller.Q0
 
 
 @pytest.fixture(scope='module')
@@ -174,48 +174,15 @@ def test_closed_loop_scenarios_equal_the_reference(name, ticks, overrides):
         assert contacts > 0, 'the run should reach the obstacles'
 
 
-def _pose(p, R=None):
-    T = np.eye(4)
-    T[:3, :3] = np.eye(3) if R is None else R
-    T[:3, 3] = p
-    return T
-
-
-def _world(t):
-    """bench_controller's room: floor, 4 walls (normals inward), 5 moving spheres."""
-    obs = [(0, HalfSpace(), _pose([0.0, 0.0, 0.0])),
-           (1, HalfSpace(), _pose([1.05, 0.0, 0.0], rot_y(math.pi / 2))),
-           (2, HalfSpace(), _pose([3.4, 0.0, 0.0], rot_y(-math.pi / 2))),
-           (3, HalfSpace(), _pose([0.0, -0.9, 0.0], rot_x(-math.pi / 2))),
-           (4, HalfSpace(), _pose([0.0, 0.9, 0.0], rot_x(math.pi / 2)))]
-    for i in range(5):
-        c = [1.5 + 0.15 * i, -0.4 + 0.2 * i + 0.1 * math.sin(2 * t + i),
-             0.9 + 0.25 * math.cos(1.5 * t + i)]
-        obs.append((10 + i, Sphere(0.08 + 0.01 * i), _pose(c)))
-    return obs
-
-
 def _scripted_input(k, T0, q_l0, dropouts):
-    """Tick k of bench_controller's trajectory, with a stale reference over ticks 300-400."""
-    t = k * 1e-3
-    q = Q0 + np.array([0.25 * math.sin(0.7 * t), 0.15 * math.sin(1.1 * t),
-                       0.2 * math.sin(0.9 * t), 0.3 * math.sin(t), 0.3 * math.sin(1.3 * t),
-                       0.2 * math.sin(0.5 * t)])
-    v = np.array([0.175 * math.cos(0.7 * t), 0.165 * math.cos(1.1 * t),
-                  0.18 * math.cos(0.9 * t), 0.3 * math.cos(t), 0.39 * math.cos(1.3 * t),
-                  0.1 * math.cos(0.5 * t)])
-    q_l = q_l0 + np.array([0.2 * math.sin(t), 0.1 * math.sin(0.8 * t), 0.1, 0, 0, 0])
-    v_l = np.array([0.2 * math.cos(t), 0.08 * math.cos(0.8 * t), 0, 0, 0, 0])
-    ref = ToolState(T0[:3, 3] + [-0.1 * math.sin(t), 0.1 * math.sin(0.5 * t), 0.0],
-                    T0[:3, :3], np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
+    """Tick k of bench_controller's run, with a stale reference over ticks 300-400 (and with
+    `dropouts` no leader state every 50th tick)."""
+    inp = bench_controller.scripted_input(k, T0, q_l0)
     if 300 <= k < 400:
-        ref = None  # stale: hold, then ramp back in
-    frame = None
-    if k % 33 == 0:
-        frame = [ObstacleObservation(i, s, T, t - 0.02) for i, s, T in _world(t - 0.02)]
-    return ControllerInput(t, q, v, ref, leader_q=None if dropouts and k % 50 == 7 else q_l,
-                           leader_v=v_l, obstacles=frame,
-                           obstacle_fields={12: 'ttc', 13: 'ttc'})
+        inp = inp._replace(leader_tool=None)  # stale: hold, then ramp back in
+    if dropouts and k % 50 == 7:
+        inp = inp._replace(leader_q=None)
+    return inp
 
 
 _NEAR_LEADER = [0.548, -0.921, -1.836, -1.934, 1.253, 1.651]
