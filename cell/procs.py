@@ -43,6 +43,16 @@ class Proc:
         return '\n'.join(lines[-n:])
 
 
+FASTDDS_PROFILES_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'
+
+
+def fastdds_profiles() -> Path:
+    """The cell's Fast DDS XML defaults (config/fastdds_profiles.xml: a 50 ms heartbeat)."""
+    from cell.core.cell_config import config_dir
+
+    return config_dir() / 'fastdds_profiles.xml'
+
+
 def ros_env(domain_id: int, extra: dict[str, str] | None = None) -> dict[str, str]:
     """Environment for a child ROS process on its own domain, localhost discovery only.
 
@@ -50,13 +60,11 @@ def ros_env(domain_id: int, extra: dict[str, str] | None = None) -> dict[str, st
     that a sample lost on the transport is repaired within the run) unless the caller's
     environment names its own profiles file.
     """
-    from cell.core.cell_config import config_dir
-
     env = dict(os.environ)
     env['ROS_DOMAIN_ID'] = str(domain_id)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     env.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
-    env.setdefault('FASTRTPS_DEFAULT_PROFILES_FILE', str(config_dir() / 'fastdds_profiles.xml'))
+    env.setdefault(FASTDDS_PROFILES_ENV, str(fastdds_profiles()))
     env['PYTHONUNBUFFERED'] = '1'
     env['RCUTILS_LOGGING_BUFFERED_STREAM'] = '0'
     env.update(extra or {})

@@ -13,8 +13,7 @@ import os
 
 from hypothesis import settings
 
-from cell.core.cell_config import config_dir
+from cell.procs import FASTDDS_PROFILES_ENV, fastdds_profiles
 
 settings.register_profile('ci', derandomize=True, database=None, print_blob=True)
-os.environ.setdefault('FASTRTPS_DEFAULT_PROFILES_FILE',
-                      str(config_dir() / 'fastdds_profiles.xml'))
+os.environ.setdefault(FASTDDS_PROFILES_ENV, str(fastdds_profiles()))
