@@ -73,7 +73,7 @@ def extract(path: Path, cell: CellConfig | None = None,
     follower = follower or load_robot(cell.follower)
     wanted = {topics.FOLLOWER_JOINT_STATES, topics.LEADER_EE_POSE,
               topics.FOLLOWER_EFFORT_COMMAND, topics.CONTROLLER_STATE,
-              topics.PLANT_CLEARANCE, 'leader/reference_pose'}
+              topics.PLANT_CLEARANCE, topics.LEADER_REFERENCE}
     msgs = read_bag(path, wanted)
     fj = msgs.get(topics.FOLLOWER_JOINT_STATES, [])
     lp = msgs.get(topics.LEADER_EE_POSE, [])
@@ -138,7 +138,7 @@ def extract(path: Path, cell: CellConfig | None = None,
     else:
         cl_t, cl_min, cl_col = np.zeros(0), np.zeros(0), np.zeros(0, bool)
 
-    ref = msgs.get('leader/reference_pose', [])
+    ref = msgs.get(topics.LEADER_REFERENCE, [])
     ref_pos = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z]
                         for _, m in ref]) if ref else np.zeros((0, 3))
     series = RunSeries(

@@ -69,7 +69,6 @@ EXIT_FAULT = 3
 MODES = ('lockstep', 'realtime')
 NODES = ('leader_teleop', 'obstacle_camera', 'follower_controller', 'plant_sim')
 RECORDER = 'cell_record'
-LEADER_REFERENCE = 'leader/reference_pose'
 MODULES = {
     'leader_teleop': 'leader_sim.teleop_node',
     'obstacle_camera': 'plant_sim.camera_node',
@@ -579,7 +578,7 @@ def recorded_topics() -> tuple[str, ...]:
     """Topics the recorder must have subscribed (when they have a publisher)."""
     from cell import topics as tp
 
-    return tuple(t.name for t in tp.CONTRACT) + (LEADER_REFERENCE,)
+    return tuple(t.name for t in tp.CONTRACT) + (tp.LEADER_REFERENCE,)
 
 
 class _Watcher:

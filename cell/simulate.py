@@ -55,8 +55,6 @@ from cell.core.transforms import matrix_to_quat, quat_to_matrix
 from cell.qos import offered_qos_yaml
 
 JOINTS = ('joint_a1', 'joint_a2', 'joint_a3', 'joint_a4', 'joint_a5', 'joint_a6')
-LEADER_REFERENCE = 'leader/reference_pose'
-REFERENCE_EVERY = 10  # ticks between two leader/reference_pose messages
 BLOCK_TICKS = 50  # ticks per block exchanged by the two stages
 LOOKAHEAD_BLOCKS = 2  # blocks the world side runs ahead of the loop
 MIN_PIPELINED_TICKS = 500  # shorter runs: a second process costs more than it saves
@@ -172,13 +170,13 @@ class _WorldSide:
                 continue
             channel[spec.name] = bag.add_topic('/' + spec.name, spec.type_name,
                                                qos_yaml=offered_qos_yaml(spec.qos))
-        channel[LEADER_REFERENCE] = bag.add_topic('/' + LEADER_REFERENCE,
-                                                  'geometry_msgs/msg/PoseStamped',
-                                                  qos_yaml=offered_qos_yaml('stream'))
+        ref = topics.LEADER_REFERENCE
+        channel[ref] = bag.add_topic('/' + ref, 'geometry_msgs/msg/PoseStamped',
+                                     qos_yaml=offered_qos_yaml('stream'))
         self._channels = tuple(channel[name] for name in (
             topics.CLOCK, topics.FOLLOWER_JOINT_STATES, topics.CAMERA_OBSTACLES,
             topics.LEADER_JOINT_STATES, topics.LEADER_EE_POSE, topics.LEADER_EE_TWIST,
-            topics.LEADER_EE_ACCEL, LEADER_REFERENCE, topics.FOLLOWER_EFFORT_COMMAND,
+            topics.LEADER_EE_ACCEL, topics.LEADER_REFERENCE, topics.FOLLOWER_EFFORT_COMMAND,
             topics.CONTROLLER_STATE, topics.PLANT_CLEARANCE))
         # the per-tick topics through the nodes' CDR codecs (bytes out, as over DDS)
         clearance_fields = CLEARANCE_PREFIX + tuple(parts.monitor.pair_names)
@@ -217,7 +215,7 @@ class _WorldSide:
                              tool.linear_acceleration, tool.angular_acceleration,
                              quat_to_matrix(tuple(quat.tolist())).reshape(-1)),
                             out=row[:_Leader.REFERENCE])
-                if k % REFERENCE_EVERY == 0:
+                if k % topics.REFERENCE_EVERY == 0:
                     ref = ls.reference
                     row[_Leader.REFERENCE:_Leader.REFERENCE + 3] = ref.position
                     row[_Leader.REFERENCE + 3:] = ref.rotation.reshape(-1)
@@ -255,7 +253,7 @@ class _WorldSide:
                       t_ns),
                      (c_accel, cdr.ACCEL.encode(t_ns, lrow[L.ACCEL:L.ACCEL + 6].tolist()),
                       t_ns))
-            if k % REFERENCE_EVERY == 0:
+            if k % topics.REFERENCE_EVERY == 0:
                 R = L.REFERENCE
                 tick.append((c_reference, cdr.encode_pose(
                     t_ns, lrow[R:R + 3], matrix_to_quat(lrow[R + 3:R + 12].reshape(3, 3))),

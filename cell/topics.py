@@ -22,6 +22,10 @@ CONTROLLER_STATE = 'follower/controller/state'
 CONTROLLER_MARKERS = 'follower/controller/markers'
 PLANT_CLEARANCE = 'plant/clearance'
 DIAGNOSTICS = 'diagnostics'
+# the operator path's pose (for plots; not in CONTRACT: only the recorder reads it), sent
+# with every REFERENCE_EVERY-th leader tick
+LEADER_REFERENCE = 'leader/reference_pose'
+REFERENCE_EVERY = 10
 
 
 class TopicSpec(NamedTuple):

@@ -48,7 +48,7 @@ from cell.core.transforms import matrix_to_quat
 from cell.params import declare_config
 from cell.qos import qos_for
 from cell.runner import (declare_diagnostics_period, declare_mode, declare_scenario,
-                         endpoint_counts, LEADER_REFERENCE, LockstepTicks, lookahead_until_ns,
+                         endpoint_counts, LockstepTicks, lookahead_until_ns,
                          node_time_ns, NodeStartError, run_node, StartGate, steady_timer,
                          Throttle)
 from diagnostic_msgs.msg import DiagnosticArray
@@ -60,7 +60,6 @@ from sensor_msgs.msg import JointState
 
 NODE_NAME = 'leader_teleop'
 JOINTS = ('joint_a1', 'joint_a2', 'joint_a3', 'joint_a4', 'joint_a5', 'joint_a6')
-REFERENCE_EVERY = 10
 TOOL_FRAMES = ('tool', 'tool0')
 
 
@@ -135,7 +134,7 @@ class LeaderTeleopNode(Node):
         self._pose_pub = pub(PoseStamped, topics.LEADER_EE_POSE)
         self._twist_pub = pub(TwistStamped, topics.LEADER_EE_TWIST)
         self._accel_pub = pub(AccelStamped, topics.LEADER_EE_ACCEL)
-        self._ref_pub = self.create_publisher(PoseStamped, LEADER_REFERENCE,
+        self._ref_pub = self.create_publisher(PoseStamped, topics.LEADER_REFERENCE,
                                               qos_for(topics.LEADER_EE_POSE))
         self._diag_pub = pub(DiagnosticArray, topics.DIAGNOSTICS)
         self._pubs = [self._js_pub, self._pose_pub, self._twist_pub, self._accel_pub,
@@ -181,7 +180,7 @@ class LeaderTeleopNode(Node):
         self._pose_pub.publish(pose)
         self._twist_pub.publish(twist)
         self._accel_pub.publish(accel)
-        if k % REFERENCE_EVERY == 0:
+        if k % topics.REFERENCE_EVERY == 0:
             self._ref_pub.publish(cdr.encode_pose(t_ns, ls.reference.position,
                                                   matrix_to_quat(ls.reference.rotation)))
         self.published += 1
