@@ -11,8 +11,9 @@ follower_controller:
     # Orientation (5.18): Φ̈_e = -k_do Φ̇_e - k_po Φ_e (5.17/6.21 print the gains swapped).
     kpo_per_s2: 400.0
     kdo_per_s: 40.0
-    # Damped least-squares J⁺ = Jᵀ(JJᵀ + λ²I)⁻¹, λ = 1e-3 as in thesis ch. 7.
-    jacobian_damping: 0.001
+    # Damped least-squares J⁺ = Jᵀ(JJᵀ + k I)⁻¹, the thesis's "damping constant 10⁻³" (ch. 7)
+    # read as k, as the leader reads it (leader_sim.yaml dls_damping): one convention.
+    dls_damping: 0.001
     # B(Φ_e)⁻¹ near θ_e = ±90°: 1/cos θ -> cos θ / max(cos² θ, λ²): exact for |θ_e| < 88.3°.
     rpy_singularity_damping: 0.03
     # -- dyssynchrony (2.1): saturated feedback, bounded task accelerations, ramp-in.
@@ -29,7 +30,9 @@ follower_controller:
     torque_limit_scale: 1.0
     # identified viscous joint friction, fed forward (tau += b qdot) [N m s/rad]
     friction_viscous_nm_s_per_rad: [4.0, 4.0, 2.0, 0.2, 0.2, 0.02]
-    # -- avoidance: full_body (5.33) | end_effector (thesis 7.2/7.3) | off
+    # -- avoidance: full_body (5.33, thesis 7.4/7.5) | full_body_position (every capsule, the
+    #    mapped force on the position only) | end_effector (thesis 7.2/7.3: the tool body's
+    #    capsules only, W_p = Σ F) | off
     avoidance: full_body
     distance_backend: steepest_descent   # steepest_descent (4.15/4.32) | coal
     field_default: distance              # distance (5.1) | ttc (5.3-5.4), per obstacle id
@@ -70,3 +73,14 @@ follower_controller:
     tracker_max_speed_mps: 10.0
     # The node declares the leader reference stale after this (then the controller holds).
     leader_timeout_s: 0.05
+    # -- the robot's own limits on q̈ (follower_controller/core/joint_limits.py): beyond
+    #    them the sync part is scaled down first, then the avoidance part (toward a brake).
+    joint_safety: true
+    # [rad/s²] ~4x KUKA's path-planning values (312/312/312/660/660/1230 °/s², kr16.md) on
+    # A1-A3, where the torque limits allow ~20-40 rad/s² at typical poses; the wrist less.
+    joint_accel_max_radps2: [20.0, 20.0, 25.0, 40.0, 40.0, 60.0]
+    joint_speed_fraction: 0.9        # of the URDF limits; the plant stops the robot above 1.0
+    joint_velocity_horizon_s: 0.02
+    joint_limit_margin_rad: 0.02     # stop this far before the URDF position limits
+    joint_brake_fraction: 0.5        # deceleration kept in reserve to stop before a limit
+    joint_brake_time_s: 0.1

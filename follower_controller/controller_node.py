@@ -65,6 +65,7 @@ from cell.simulate import controller_state_values
 from diagnostic_msgs.msg import DiagnosticArray
 from follower_controller.core.controller import ControllerInput
 from follower_controller.core.errors import ControllerError
+from follower_controller.core.joint_limits import describe_limit
 from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped
 import numpy as np
 from rclpy.node import Node
@@ -239,6 +240,13 @@ class FollowerControllerNode(Node):
         self.controller_errors = 0
         self.stale_leader_ticks = 0
         self.holding_ticks = 0
+        # the robot's limits (joint_limits): ticks that slowed the sync part / the avoidance
+        # part, the binding limit seen most recently and the smallest sync scale
+        self.sync_scaled_ticks = 0
+        self.avoid_scaled_ticks = 0
+        self.last_limit = ''
+        self.min_sync_scale = 1.0
+        self._held_at_last_diag = 0
         self.camera_frames = 0
         self.pairing_errors = 0
         self.untagged_camera = 0
@@ -487,9 +495,20 @@ class FollowerControllerNode(Node):
         self._solve_s.append(st.solve_time_s)
         if st.holding:
             self.holding_ticks += 1
+        if st.limit_code >= 0:
+            self._note_limit(st)
         if self._marker_rate > 0.0 and t - self._last_marker_t >= 1.0 / self._marker_rate:
             self._last_marker_t = t
             self._publish_markers(s, t, fs.position, st)
+
+    def _note_limit(self, st: Any) -> None:
+        """A tick on which the robot's limits scaled the commanded acceleration."""
+        if st.avoid_scale < 1.0:
+            self.avoid_scaled_ticks += 1
+        else:
+            self.sync_scaled_ticks += 1
+        self.min_sync_scale = min(self.min_sync_scale, st.sync_scale)
+        self.last_limit = describe_limit(st.limit_code)
 
     def _publish_markers(self, s: int, t: float, q: np.ndarray, status: Any) -> None:
         lines = self.controller.closest_lines()  # the witness points the step used
@@ -519,14 +538,26 @@ class FollowerControllerNode(Node):
             'barrier_wait_p50_ms': f'{wait["p50"]:.4f}',
             'barrier_wait_p99_ms': f'{wait["p99"]:.4f}',
             'queued_states': len(self._states), 'queued_camera': len(self._camera),
+            'sync_scaled_ticks': self.sync_scaled_ticks,
+            'avoid_scaled_ticks': self.avoid_scaled_ticks,
+            'min_sync_scale': f'{self.min_sync_scale:.3f}', 'last_limit': self.last_limit,
             **endpoint_counts(self._pubs, self._subs)}
         bad = (self.rejected_states + sum(self.rejected_leader.values()) + self.rejected_camera
                + self.controller_errors + self.pairing_errors)
-        level = 2 if self.controller_errors or self.pairing_errors else 1 if bad else 0
+        # the message says when the robot's limits bind (the follower slowed: sync scaled;
+        # or held: avoidance scaled toward a brake); WARN while it held since the last report
+        limited = self.sync_scaled_ticks + self.avoid_scaled_ticks
+        held_now = self.avoid_scaled_ticks > self._held_at_last_diag
+        self._held_at_last_diag = self.avoid_scaled_ticks
+        level = (2 if self.controller_errors or self.pairing_errors
+                 else 1 if bad or held_now else 0)
+        message = f'{self.commands} commands'
+        if limited:
+            message += (f'; limits bound on {limited} ticks (slowed {self.sync_scaled_ticks}, '
+                        f'held {self.avoid_scaled_ticks}; last: {self.last_limit})')
         self._diag_pub.publish(diagnostic_msg(
             node_time_ns(self, self._last_done_ns if self.lockstep else None),
-            f'{NODE_NAME}: controller', self.get_name(), level, f'{self.commands} commands',
-            values))
+            f'{NODE_NAME}: controller', self.get_name(), level, message, values))
 
     def close(self) -> None:
         """Nothing to flush."""

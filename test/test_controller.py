@@ -136,8 +136,9 @@ def tool_state(p, R, v=None, w=None, a=None, al=None):
 
 
 def make(follower, leader=None, **over):
-    # The test plants integrate the frictionless model: no friction to feed forward.
-    base = dict(ramp_time_s=0.0, joint_limit_avoidance=False,
+    # The test plants integrate the frictionless model: no friction to feed forward. These
+    # tests check the thesis law itself: the joint-limit layer (test_joint_limits.py) off.
+    base = dict(ramp_time_s=0.0, joint_limit_avoidance=False, joint_safety=False,
                 friction_viscous_nm_s_per_rad=(0.0,) * 6)
     base.update(over)
     return FollowerController(ControllerConfig(**base), follower, leader, np.eye(4),
@@ -197,8 +198,8 @@ def _independent_torque(follower, cfg, q, v, ref):
     U_o = (ref.angular_acceleration - (pin.skew(tw[3:]) @ R @ B + R @ Bdot) @ dPhi
            + R @ B @ (cfg.kpo_per_s2 * Phi + cfg.kdo_per_s * dPhi))
     U = np.concatenate((U_p, U_o))
-    lam = cfg.jacobian_damping
-    Jp = J.T @ np.linalg.solve(J @ J.T + lam * lam * np.eye(6), np.eye(6))
+    k = cfg.dls_damping  # (J Jᵀ + k I), the leader's convention
+    Jp = J.T @ np.linalg.solve(J @ J.T + k * np.eye(6), np.eye(6))
     # identified viscous friction fed forward: tau = M J+ (U - J̇q̇) + h + b q̇
     return M @ Jp @ (U - dJdq) + h + np.asarray(cfg.friction_viscous_nm_s_per_rad) * v
 

@@ -17,6 +17,7 @@ from cell.core.transforms import cross3
 from follower_controller.core import fast_kernels as fk
 from follower_controller.core import sync_law as sl
 from follower_controller.core.config import ControllerConfig
+from follower_controller.core.joint_limits import safety_parameters
 from follower_controller.core.projection import (
     constrained_basis_rows, free_projector_rows, gamma_rows, ProjectorFilter)
 from follower_controller.core.repulsion import joint_limit_repulsion
@@ -179,8 +180,8 @@ def _torque_reference(cfg, J, A_inv, s, des, sync, T, M, nle, q, v, extra, P, li
 
 def test_torque_matches_sync_law():
     rng = np.random.default_rng(5)
-    cfg = ControllerConfig()
-    prm = fk.law_parameters(cfg)
+    cfg = ControllerConfig(joint_safety=False)  # the thesis law as is (test_joint_limits.py)
+    prm, sp = fk.law_parameters(cfg), safety_parameters(cfg)
     for k in range(60):
         J, Jd, v, T, des = _task_state(rng)
         A_inv, s = np.empty((6, 6)), np.empty(fk.TASK_SIZE)
@@ -192,12 +193,12 @@ def test_torque_matches_sync_law():
         M = Mq @ Mq.T + np.eye(6)
         nle, q = rng.normal(size=6), rng.uniform(-3.0, 3.0, size=6)
         lim = np.array([np.full(6, -3.1), np.full(6, 3.1), rng.uniform(0, 4, 6),
-                        np.full(6, 1e9 if k % 2 else 50.0)])
+                        np.full(6, 1e9 if k % 2 else 50.0), np.full(6, 20.0), np.full(6, 3.0)])
         extra = rng.normal(size=12) if k % 3 else np.zeros(12)
         n = rng.normal(size=3)
         P = np.eye(3) - np.outer(n, n) / (n @ n)
         out = np.empty(fk.OUT_SIZE)
-        fk.torque(J, A_inv, s, des, sync, T, M, nle, q, v, extra, P, lim, prm, True, out)
+        fk.torque(J, A_inv, s, des, sync, T, M, nle, q, v, extra, P, lim, prm, True, sp, out)
         tau, e_sync, e_n, ep_n, ang, sat = _torque_reference(cfg, J, A_inv, s, des, sync, T,
                                                              M, nle, q, v, extra, P, lim)
         _close(out[:6], tau, 1e-11)
@@ -207,9 +208,10 @@ def test_torque_matches_sync_law():
         assert f[1] == pytest.approx(ep_n, rel=1e-12)
         assert f[2] == pytest.approx(ang, rel=1e-12, abs=1e-14)
         assert bool(f[3]) == sat and f[4] == 0.0
+        assert f[5:].tolist() == [1.0, 1.0, -1.0]  # (layer off: no scaling)
     nle[0] = math.nan
     M[0, 0] = math.inf
-    fk.torque(J, A_inv, s, des, sync, T, M, nle, q, v, extra, P, lim, prm, False, out)
+    fk.torque(J, A_inv, s, des, sync, T, M, nle, q, v, extra, P, lim, prm, False, sp, out)
     assert out[fk.OUT_FLAGS + 4] == 1.0 and out[0] == 0.0
     _close(out[1:6], np.clip(nle[1:], -lim[3, 1:], lim[3, 1:]))
 
@@ -227,7 +229,12 @@ def _contacts_reference(cfg, body, points, forces, group, Jw, support, A_inv, J,
     if not full:
         Wg[:, 3:] = 0.0
     Wgl = Wg.tolist()
-    e, de, phi, dphi = (s[fk.TS_E + 3 * i:fk.TS_E + 3 * i + 3].tolist() for i in range(4))
+    # γ and β see the errors the PD sees: saturated as in `torque`
+    e, de, phi, dphi = (sat3(s[fk.TS_E + 3 * i:fk.TS_E + 3 * i + 3].tolist(), bound)[0]
+                        for i, bound in enumerate((cfg.position_error_max_m,
+                                                   cfg.velocity_error_max_mps,
+                                                   cfg.orientation_error_max_rad,
+                                                   cfg.angular_velocity_error_max_radps)))
     W = [sum(col) for col in zip(*Wgl)]
     wp, _ = sat3(W[:3], cfg.repulsion_max_mps2)
     wo, _ = sat3(W[3:], cfg.repulsion_angular_max_radps2)
@@ -246,7 +253,9 @@ def _contacts_reference(cfg, body, points, forces, group, Jw, support, A_inv, J,
     else:
         pos.reset()
     if full:
-        Binv = sl.rate_inverse_rows(phi[0], phi[1], cfg.rpy_singularity_damping)
+        # the rate inverse is the map of the actual angles (not a feedback term): raw Φ
+        phi_raw = s[fk.TS_PHI:fk.TS_PHI + 3]
+        Binv = sl.rate_inverse_rows(phi_raw[0], phi_raw[1], cfg.rpy_singularity_damping)
         Rl = T[:3, :3].tolist()
         Fo = [sl.matvec3(Binv, sl.matvec3_t(Rl, w[3:])) for w in Wgl]
         o_s = [f[0] ** 2 + f[1] ** 2 + f[2] ** 2 for f in Fo]
@@ -262,7 +271,7 @@ def _contacts_reference(cfg, body, points, forces, group, Jw, support, A_inv, J,
     return np.array(wp + wo + gamma + beta), P, nb
 
 
-@pytest.mark.parametrize('avoidance', ['full_body', 'end_effector'])
+@pytest.mark.parametrize('avoidance', ['full_body', 'full_body_position', 'end_effector'])
 @pytest.mark.parametrize('gamma_mode', ['velocity', 'full'])
 def test_contacts_match_the_python_contacts(avoidance, gamma_mode):
     rng = np.random.default_rng(6)
@@ -574,7 +583,8 @@ def test_obstacle_forces_match_the_python_loop():
         tw = rng.normal(size=(6, 6))
         body, pts, frc, grp = (np.zeros(k, np.int64), np.zeros((k, 3)), np.zeros((k, 3)),
                                np.zeros(k, np.int64))
-        m = fk.obstacle_forces(near, index, ttc, gid, tw, fp, body, pts, frc, grp)
+        m = fk.obstacle_forces(near, index, ttc, gid, tw, fp, np.ones(6, np.int64), body, pts,
+                               frc, grp)
         want = _obstacle_forces_python(near, index, ttc, gid, tw, cfg)
         assert _rows(m, body, pts, frc, grp) == want
 
@@ -787,7 +797,7 @@ def test_step_geometry_is_the_kernels_in_sequence(arms, leader_on):
             assert la.tolist() == la_ref.tolist() and lb.tolist() == lb_ref.tolist()
 
 
-@pytest.mark.parametrize('avoidance', ['full_body', 'end_effector'])
+@pytest.mark.parametrize('avoidance', ['full_body', 'full_body_position', 'end_effector'])
 def test_step_forces_is_the_kernels_in_sequence(avoidance):
     """`step_forces` gives what `obstacle_forces`, `arm_forces`, `contacts` and `torque` give
     one after the other (with the controller's filter resets), bit for bit."""
@@ -801,7 +811,10 @@ def test_step_forces_is_the_kernels_in_sequence(avoidance):
     J, Jd, v, T, des = _task_state(rng)
     Mq = rng.normal(size=(6, 6))
     M, nle, q = Mq @ Mq.T + np.eye(6), rng.normal(size=6), rng.uniform(-3.0, 3.0, 6)
-    lim = np.array([np.full(6, -3.1), np.full(6, 3.1), rng.uniform(0, 4, 6), np.full(6, 80.0)])
+    lim = np.array([np.full(6, -3.1), np.full(6, 3.1), rng.uniform(0, 4, 6), np.full(6, 80.0),
+                    np.full(6, 20.0), np.full(6, 3.0)])
+    sp = safety_parameters(cfg)  # (the layer on: both paths run it)
+    seen = (np.arange(6) >= (5 if avoidance == 'end_effector' else 0)).astype(np.int64)
     sync = des.copy()
     filt = [[np.zeros(fk.FILTER_SIZE), np.zeros(40, np.int64), np.zeros(fk.FILTER_SIZE),
              np.zeros(40, np.int64)] for _ in range(2)]   # reference, merged
@@ -833,7 +846,7 @@ def test_step_forces_is_the_kernels_in_sequence(avoidance):
         # reference: the kernels one after the other, as the controller called them
         fpos, kpos, fori, kori = filt[0]
         co, normals, out = outs[0]
-        n = fk.obstacle_forces(near, index, ttc, gid, tw, fp, *bufs[0])
+        n = fk.obstacle_forces(near, index, ttc, gid, tw, fp, seen, *bufs[0])
         n = fk.arm_forces(hits, pairs, tw, ltw, fp, n, *bufs[0])
         extra, P, active = np.zeros(12), np.eye(3), 0.0
         if n:
@@ -848,11 +861,11 @@ def test_step_forces_is_the_kernels_in_sequence(avoidance):
         else:
             kpos[0] = kori[0] = 0
         fk.torque(J, A_inv, s, des, sync, T, M, nle, q, v, extra, P, lim, prm, bool(active),
-                  out)
+                  sp, out)
         co2, normals2, out2 = outs[1]
-        got = fk.step_forces(near, index, ttc, gid, tw, hits, pairs, ltw, fp, *bufs[1], Jw,
+        got = fk.step_forces(near, index, ttc, gid, tw, seen, hits, pairs, ltw, fp, *bufs[1], Jw,
                              support, A_inv, J, T, s, cp, *filt[1][:4], t, co2, normals2,
-                             des, sync, M, nle, q, v, lim, prm, out2)
+                             des, sync, M, nle, q, v, lim, prm, sp, out2)
         assert got == active and out2.tolist() == out.tolist()
         assert [x[:n].tolist() for x in bufs[1]] == [x[:n].tolist() for x in bufs[0]]
         assert [x.tolist() for x in filt[1]] == [x.tolist() for x in filt[0]]

@@ -20,7 +20,7 @@ import yaml
 from follower_controller.core.errors import ControllerConfigError
 
 NODE_NAME = 'follower_controller'
-AVOIDANCE_MODES = ('full_body', 'end_effector', 'off')
+AVOIDANCE_MODES = ('full_body', 'full_body_position', 'end_effector', 'off')
 DISTANCE_BACKENDS = ('steepest_descent', 'coal')
 FIELDS = ('distance', 'ttc')
 GAMMA_MODES = ('off', 'velocity', 'full')
@@ -37,8 +37,11 @@ class ControllerConfig:
         kd_per_s: position damping k_d [1/s].
         kpo_per_s2: orientation stiffness k_po [1/s^2] (5.18).
         kdo_per_s: orientation damping k_do [1/s].
-        jacobian_damping: λ of the damped least-squares inverse J⁺ = Jᵀ(JJᵀ + λ²I)⁻¹
-            (thesis ch. 7: 1e-3).
+        dls_damping: the damping constant k of the damped least-squares inverse
+            J⁺ = Jᵀ(JJᵀ + k I)⁻¹ (thesis ch. 7: "damping constant 10⁻³"), the same name and
+            meaning as the leader's (`leader_sim.core.config.LeaderConfig.dls_damping`):
+            k = λ² of the usual (JJᵀ + λ²I), λ ≈ 0.032; the largest gain of J⁺ along a
+            vanishing singular value is 1/(2√k) ≈ 16 [units of JJᵀ].
         rpy_singularity_damping: λ_B of the damped B⁻¹(Φ_e) near θ_e = ±π/2: 1/cos θ is
             replaced by cos θ / max(cos² θ, λ_B²) (6.28), exact for |cos θ_e| ≥ λ_B.
         position_error_max_m: the PD feedback sees e saturated to this norm [m].
@@ -56,9 +59,14 @@ class ControllerConfig:
         friction_viscous_nm_s_per_rad: identified viscous joint friction b, fed forward as
             tau += b q̇ (a computed-torque controller carries its friction model; without it
             the plant's wrist friction alone costs ~7 mrad of orientation error) [N m s/rad].
-        avoidance: 'full_body' (every capsule, forces mapped by 5.33), 'end_effector'
-            (every capsule, but the mapped force acts on the position only, W = [W_p; 0]:
-            thesis 6.2/7.2/7.3, orientation unaffected) or 'off'.
+        avoidance: which capsules the obstacles of the camera push, and how:
+            'full_body' (every capsule, forces mapped by 5.33 onto position and
+            orientation, thesis 6.9/7.4/7.5); 'full_body_position' (every capsule, but the
+            mapped force acts on the tool position only, W = [W_p; 0], orientation
+            unaffected); 'end_effector' (thesis 6.2-6.5, 7.2/7.3: only the capsules of the
+            tool body, the links after the last joint, see the obstacles, W_p = Σ F
+            (5.19), W_o = 0); 'off'. The leader arm and the self pairs act on every
+            capsule in every mode but 'off' (robot-robot safety is not the camera's).
         distance_backend: obstacle distance backend: 'steepest_descent' (thesis 4.15/4.32)
             or 'coal' (GJK/EPA).
         field_default: repulsion field of obstacles without an explicit choice: 'distance'
@@ -100,13 +108,28 @@ class ControllerConfig:
         tracker_max_extrapolation_s: latency compensation extrapolates at most this [s].
         tracker_max_speed_mps: estimated obstacle speeds are clipped to this [m/s].
         leader_timeout_s: the node declares the leader reference stale after this [s].
+        joint_safety: keep the commanded joint accelerations within the robot's limits
+            (`follower_controller.core.joint_limits`): when the thesis law asks for more,
+            the sync part of q̈ is scaled down first, then the avoidance part, toward a
+            joint-space brake; the follower slows or holds instead of diverging.
+        joint_accel_max_radps2: the joint accelerations the controller commands at most
+            [rad/s^2] (A1..A6).
+        joint_speed_fraction: the controller keeps |q̇| below this fraction of the URDF
+            velocity limits (the plant stops the robot above them, as a KRC does).
+        joint_velocity_horizon_s: time over which the speed bound is approached [s].
+        joint_limit_margin_rad: the controller stops this far before the URDF position
+            limits [rad].
+        joint_brake_fraction: fraction of joint_accel_max_radps2 the position bound keeps in
+            reserve to brake before a position limit (the joint can always stop in time).
+        joint_brake_time_s: time constant of the joint-space brake the scaling falls back
+            to [s].
     """
 
     kp_per_s2: float = 400.0
     kd_per_s: float = 40.0
     kpo_per_s2: float = 400.0
     kdo_per_s: float = 40.0
-    jacobian_damping: float = 1.0e-3
+    dls_damping: float = 1.0e-3
     rpy_singularity_damping: float = 0.03
     position_error_max_m: float = 0.25
     velocity_error_max_mps: float = 2.0
@@ -149,6 +172,13 @@ class ControllerConfig:
     tracker_max_extrapolation_s: float = 0.15
     tracker_max_speed_mps: float = 10.0
     leader_timeout_s: float = 0.05
+    joint_safety: bool = True
+    joint_accel_max_radps2: tuple[float, ...] = (20.0, 20.0, 25.0, 40.0, 40.0, 60.0)
+    joint_speed_fraction: float = 0.9
+    joint_velocity_horizon_s: float = 0.02
+    joint_limit_margin_rad: float = 0.02
+    joint_brake_fraction: float = 0.5
+    joint_brake_time_s: float = 0.1
 
     def __post_init__(self) -> None:
         """Check every field; the error names the first bad one."""
@@ -165,7 +195,7 @@ class ControllerConfig:
                     raise ControllerConfigError(f.name, value, 'must be true or false')
             elif f.type in ('str', str) and not isinstance(value, str):
                 raise ControllerConfigError(f.name, value, 'must be a string')
-        positive = ('kp_per_s2', 'kd_per_s', 'kpo_per_s2', 'kdo_per_s', 'jacobian_damping',
+        positive = ('kp_per_s2', 'kd_per_s', 'kpo_per_s2', 'kdo_per_s', 'dls_damping',
                     'rpy_singularity_damping', 'position_error_max_m',
                     'velocity_error_max_mps', 'orientation_error_max_rad',
                     'angular_velocity_error_max_radps', 'linear_accel_max_mps2',
@@ -176,11 +206,13 @@ class ControllerConfig:
                     'self_eta_m4ps2', 'joint_limit_rho0_rad', 'joint_limit_eta_rad3ps2',
                     'joint_limit_accel_max_radps2', 'normal_filter_tau_s', 'gamma_max_mps2',
                     'contact_force_min_mps2', 'tracker_velocity_tau_s', 'tracker_timeout_s',
-                    'leader_timeout_s', 'tracker_max_speed_mps')
+                    'leader_timeout_s', 'tracker_max_speed_mps', 'joint_speed_fraction',
+                    'joint_velocity_horizon_s', 'joint_brake_fraction', 'joint_brake_time_s')
         for name in positive:
             if not getattr(self, name) > 0.0:
                 raise ControllerConfigError(name, getattr(self, name), 'must be > 0')
-        for name in ('ramp_time_s', 'ttc_guard_rho0_m', 'tracker_max_extrapolation_s'):
+        for name in ('ramp_time_s', 'ttc_guard_rho0_m', 'tracker_max_extrapolation_s',
+                     'joint_limit_margin_rad'):
             if getattr(self, name) < 0.0:
                 raise ControllerConfigError(name, getattr(self, name), 'must be >= 0')
         try:
@@ -192,6 +224,17 @@ class ControllerConfig:
                                         self.friction_viscous_nm_s_per_rad,
                                         'must be 6 finite numbers >= 0')
         object.__setattr__(self, 'friction_viscous_nm_s_per_rad', fr)
+        try:
+            am = tuple(float(x) for x in self.joint_accel_max_radps2)
+        except (TypeError, ValueError):
+            am = ()
+        if len(am) != 6 or not all(math.isfinite(x) and x > 0.0 for x in am):
+            raise ControllerConfigError('joint_accel_max_radps2', self.joint_accel_max_radps2,
+                                        'must be 6 finite numbers > 0')
+        object.__setattr__(self, 'joint_accel_max_radps2', am)
+        for name in ('joint_speed_fraction', 'joint_brake_fraction'):
+            if getattr(self, name) > 1.0:
+                raise ControllerConfigError(name, getattr(self, name), 'must be in (0, 1]')
         if self.torque_limit_scale > 1.0:
             raise ControllerConfigError('torque_limit_scale', self.torque_limit_scale,
                                         'must be in (0, 1] (fraction of the URDF limits)')

@@ -37,6 +37,7 @@ from follower_controller.core.distance import (
     _near_empty, _near_packed, capsule_placement, DistanceConfig, make_distance_backend,
     NEAR_COLS, NEAR_D, NEAR_P_OBSTACLE, NEAR_P_ROBOT, NearPairs)
 from follower_controller.core.errors import ControllerConfigError, ControllerInputError
+from follower_controller.core.joint_limits import safety_parameters, SP_PERIOD
 from follower_controller.core.fast_kernels import (
     capsule_axes, capsule_pairs, CHAIN_SIZE, chain_rows, CO_NB, CO_SAT, contact_parameters,
     CONTACT_OUT_SIZE, field_parameters, FILTER_SIZE, GROUP_LEADER, GROUP_SELF, law_parameters,
@@ -113,6 +114,13 @@ class ControllerStatus(NamedTuple):
         holding: the leader reference is stale and the last desired pose is held.
         ramping: the desired pose is ramping in toward the reference.
         fallback: a non-finite torque was replaced by the safe fallback (h, clipped).
+        avoid_scale: the scale of the avoidance part of q̈ within the robot's limits
+            (`joint_limits`): 1 unless even avoidance alone exceeds them (then the sync
+            part is dropped and the arm brakes toward rest as far as needed) [-].
+        sync_scale: the scale of the synchronization part of q̈ (1: the thesis law as is;
+            below 1: the follower slows along its path; 0 when avoid_scale < 1) [-].
+        limit_code: the binding limit (`joint_limits.limit_code`: kind * 8 + joint,
+            `describe_limit` names it), -1 when none binds.
     """
 
     desired_position: np.ndarray
@@ -130,6 +138,9 @@ class ControllerStatus(NamedTuple):
     holding: bool
     ramping: bool
     fallback: bool
+    avoid_scale: float = 1.0
+    sync_scale: float = 1.0
+    limit_code: int = -1
 
 
 class ControllerOutput(NamedTuple):
@@ -433,14 +444,21 @@ class FollowerController:
         self._friction = np.asarray(config.friction_viscous_nm_s_per_rad, dtype=float)
         self._q_lo = follower.limits.lower
         self._q_hi = follower.limits.upper
-        self._lam2 = float(config.jacobian_damping ** 2)
+        self._lam2 = float(config.dls_damping)  # k of (J Jᵀ + k I), thesis ch. 7
         # kernel buffers and packed constants (`fast_kernels`)
         self._task = np.zeros(TASK_SIZE)
         self._A_inv = np.zeros((6, 6))
         self._prm = law_parameters(config)
         self._lim = np.array([self._q_lo, self._q_hi,
                               np.broadcast_to(self._friction, self._q_lo.shape),
-                              self._tau_max], dtype=float)
+                              self._tau_max, config.joint_accel_max_radps2,
+                              follower.limits.velocity * config.joint_speed_fraction],
+                             dtype=float)
+        self._sp = safety_parameters(config)
+        # capsules the camera's obstacles push: all, or (end_effector) the tool body's
+        last = self._model.njoints - 1
+        self._seen = np.array([1 if (config.avoidance != 'end_effector' or j == last) else 0
+                               for j in self._caps.joint], dtype=np.int64)
         self._distance_fn = distance_fn
         self._backend: Any = None
         self._obs_cache: tuple | None = None   # per camera frame, see `_obstacle_fields`
@@ -475,6 +493,7 @@ class FollowerController:
 
     def reset(self) -> None:
         """Forget the reference history, ramps, holds, obstacle tracks and filters."""
+        self._t_prev: float | None = None
         self._started = False
         self._holding = False
         self._hold: ToolState | None = None
@@ -730,6 +749,11 @@ class FollowerController:
         nv = self._model.nv
         q = _finite_vec('q', inp.q, nv)
         v = _finite_vec('v', inp.v, nv)
+        # the period the command is held: the time since the last step (1 ms at first)
+        t_prev = self._t_prev
+        self._sp[SP_PERIOD] = (min(max(t - t_prev, 1e-4), 0.02) if t_prev is not None
+                               else 1e-3)
+        self._t_prev = t
 
         # 1. model: M, h, J, J̇ and the joint Jacobians Jw from one computeAllTerms
         native = self._native
@@ -755,14 +779,14 @@ class FollowerController:
             A_inv = self._A_inv
             task_terms(J, Jdot, v, T_ee, des, self._lam2, cfg.rpy_singularity_damping, A_inv, s)
             torque(J, A_inv, s, des, sync, T_ee, M, nle, q, v, _NO_EXTRA, _EYE3, self._lim,
-                   self._prm, False, out)
-        e_norm, ep_norm, ori_err, sat_t, fallback = out[OUT_FLAGS:].tolist()
+                   self._prm, False, self._sp, out)
+        e_norm, ep_norm, ori_err, sat_t, fallback, s_a, s_s, code = out[OUT_FLAGS:].tolist()
         # tuple.__new__: the NamedTuples' own __new__ is Python code (twice the cost)
         status = _new_tuple(ControllerStatus, (
             des[0], des[1:4], out[OUT_FLAGS - 3:OUT_FLAGS], e_norm, ori_err, ep_norm,
             min_clear, len(normals), normals, sat_c or sat_t != 0.0,
             time.perf_counter() - t_start, float(s[TS_DET]), self._holding, ramping,
-            fallback != 0.0))
+            fallback != 0.0, s_a, s_s, int(code)))
         return _new_tuple(ControllerOutput, (out[:nv], status))
 
     def _reference_task_model(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -851,10 +875,11 @@ class FollowerController:
         co = self._contact_out   # read within the tick only
         normals = np.empty((3, 3))
         active = step_forces(
-            near, index, oc.ttc, oc.group, self._twists, hit_buf[:nh], act, ltw, self._fprm,
+            near, index, oc.ttc, oc.group, self._twists, self._seen, hit_buf[:nh], act, ltw,
+            self._fprm,
             buf.body, buf.points, buf.forces, buf.group, Jw, caps.support, self._A_inv, J,
             T_ee, self._task, self._cprm, pos.x, pos.key, ori.x, ori.key, t, co, normals, des,
-            sync, M, nle, q, v, self._lim, self._prm, out)
+            sync, M, nle, q, v, self._lim, self._prm, self._sp, out)
         normals = normals[:int(co[CO_NB])] if active else _NO_NORMALS
         return normals, min(clear, arm_clear), co[CO_SAT] != 0.0
 

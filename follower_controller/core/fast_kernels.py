@@ -25,6 +25,7 @@ from numba import boolean, float64, int64, void
 from numba.types import UniTuple
 import numpy as np
 
+from follower_controller.core.joint_limits import shape_acceleration
 from follower_controller.core.repulsion import distance_field_scalar, ttc_field_scalar
 from follower_controller.core.sd_kernel import OUT_D, OUT_NORMAL, OUT_P_ROBOT, OUT_VELOCITY
 
@@ -36,9 +37,10 @@ _JIT = dict(cache=True, error_model='numpy', nogil=True)
 # task state s: twist J q̇, J̇ q̇, e, ė, Φ_e, Φ̇_e, det J
 TS_TWIST, TS_DJDQ, TS_E, TS_DE, TS_PHI, TS_DPHI, TS_DET = 0, 6, 12, 15, 18, 21, 24
 TASK_SIZE = 25
-# torque kernel output: τ (6), e_sync (3), |e_sync|, |P e_sync|, angle, saturated, fallback
+# torque kernel output: τ (6), e_sync (3), |e_sync|, |P e_sync|, angle, saturated, fallback,
+# the joint-limit scales s_avoid, s_sync and the binding limit's code (`joint_limits`)
 OUT_TAU, OUT_ESYNC, OUT_FLAGS = 0, 6, 9
-OUT_SIZE = 14
+OUT_SIZE = 17
 PRM_SIZE = 15
 
 
@@ -290,16 +292,20 @@ def _orientation_command(R, omega, alpha_d, phi, dphi, pd):  # pragma: no cover 
             a[2] - (w[0] * c[1] - w[1] * c[0]) + rr[2])
 
 
-@numba.njit(void(_M, _M, _V, _M, _M, _M, _M, _V, _V, _V, _V, _M, _M, _V, boolean, _V),
+@numba.njit(void(_M, _M, _V, _M, _M, _M, _M, _V, _V, _V, _V, _M, _M, _V, boolean, _V, _V),
             **_JIT)
-def torque(J, A_inv, s, des, sync, T, M, nle, q, v, extra, P, lim, prm, has_p,
+def torque(J, A_inv, s, des, sync, T, M, nle, q, v, extra, P, lim, prm, has_p, sp,
            out):  # pragma: no cover (compiled)
-    """U (6.91) with saturated feedback, τ = M (J⁺ (U - J̇q̇) + u_c) + h (6.80, 6.97), status.
+    """U (6.91) with saturated feedback, τ = M q̈ + h (6.80, 6.97) within limits, status.
 
-    extra (12,): W (5.33, saturated), γ, β (zeros when absent); P: the free projector (6.10)
-    when has_p; lim (4, nv): q_min, q_max, viscous friction, effort limit; prm:
-    `law_parameters`. out (OUT_SIZE,): τ (clipped), e_sync = x - x_sync, |e_sync|,
-    |P e_sync|, angle of R_syncᵀ R, saturated (0/1), fallback (0/1).
+    q̈ is the thesis's J⁺ (U - J̇q̇) + u_c moved into the robot's limits by
+    `joint_limits.shape_acceleration` (its avoidance part J⁺ (W - J̇q̇) + u_c first, then
+    the sync part J⁺ U_sync; unchanged while both fit). extra (12,): W (5.33, saturated),
+    γ, β (zeros when absent); P: the free projector (6.10) when has_p; lim (LIM_ROWS, nv):
+    q_min, q_max, viscous friction, effort limit, acceleration limit, speed bound
+    (`joint_limits.LIM_*`); prm: `law_parameters`; sp: `joint_limits.safety_parameters`.
+    out (OUT_SIZE,): τ (clipped), e_sync = x - x_sync, |e_sync|, |P e_sync|, angle of
+    R_syncᵀ R, saturated (0/1), fallback (0/1), s_avoid, s_sync, limit code.
     """
     kp, kd, kpo, kdo = prm[0], prm[1], prm[2], prm[3]
     sat = False
@@ -319,34 +325,46 @@ def torque(J, A_inv, s, des, sync, T, M, nle, q, v, extra, P, lim, prm, has_p,
                              s[TS_DPHI:TS_DPHI + 3], pd)
     o0, o1, o2, s6 = _sat3(o[0], o[1], o[2], prm[9])
     sat = s1 or s2 or s3 or s4 or s5 or s6
-    U = (u0 + extra[0], u1 + extra[1], u2 + extra[2], o0 + extra[3], o1 + extra[4],
-         o2 + extra[5])
-    y = np.empty(6)  # A⁻¹ (U - J̇q̇)
+    U_sync = (u0, u1, u2, o0, o1, o2)
+    ya = np.empty(6)  # A⁻¹ (W - J̇q̇): avoidance, and zero task acceleration
+    ys = np.empty(6)  # A⁻¹ U_sync
     for i in range(6):
         a = 0.0
+        b = 0.0
         for k in range(6):
-            a += A_inv[i, k] * (U[k] - s[TS_DJDQ + k])
-        y[i] = a
+            a += A_inv[i, k] * (extra[k] - s[TS_DJDQ + k])
+            b += A_inv[i, k] * U_sync[k]
+        ya[i] = a
+        ys[i] = b
     n = J.shape[1]
-    qdd = np.empty(n)
+    qdd_a = np.empty(n)
+    qdd_s = np.empty(n)
     rho, eta, jmax = prm[11], prm[12], prm[13]
     for j in range(n):
         a = 0.0
+        b = 0.0
         for k in range(6):
-            a += J[k, j] * y[k]
+            a += J[k, j] * ya[k]
+            b += J[k, j] * ys[k]
         if prm[10] != 0.0:  # joint limits (6.98), only inside the band (else exactly 0)
             lo, hi, qj = lim[0, j], lim[1, j], q[j]
             if qj - lo < rho or hi - qj < rho:
                 f_lo = 0.0 if qj >= lo + rho else _field(qj - lo, rho, eta, jmax)
                 f_hi = 0.0 if qj <= hi - rho else _field(hi - qj, rho, eta, jmax)
                 a = a + (f_lo - f_hi)
-        qdd[j] = a
+        qdd_a[j] = a
+        qdd_s[j] = b
+    c = np.empty(n)  # the torque at q̈ = 0
+    for i in range(n):
+        c[i] = nle[i] + lim[2, i] * v[i]
+    qdd = np.empty(n)
+    s_a, s_s, code = shape_acceleration(qdd_a, qdd_s, q, v, M, c, lim, sp, qdd)
     ss = 0.0
     for i in range(n):
         a = 0.0
         for k in range(n):
             a += M[i, k] * qdd[k]
-        t = a + nle[i] + lim[2, i] * v[i]
+        t = a + c[i]
         out[OUT_TAU + i] = t
         ss += t * t
     fallback = not np.isfinite(ss)
@@ -381,6 +399,9 @@ def torque(J, A_inv, s, des, sync, T, M, nle, q, v, extra, P, lim, prm, has_p,
                                     min(1.0, max(-1.0, c)))
     out[OUT_FLAGS + 3] = 1.0 if sat else 0.0
     out[OUT_FLAGS + 4] = 1.0 if fallback else 0.0
+    out[OUT_FLAGS + 5] = s_a
+    out[OUT_FLAGS + 6] = s_s
+    out[OUT_FLAGS + 7] = code
 
 
 # -- contacts -------------------------------------------------------------------------------
@@ -438,7 +459,10 @@ def contact_parameters(cfg) -> np.ndarray:
                      cfg.repulsion_max_mps2, cfg.repulsion_angular_max_radps2,
                      cfg.contact_force_min_mps2 ** 2, math.sin(cfg.contact_merge_angle_rad) ** 2,
                      cfg.kd_per_s, cfg.kdo_per_s, cfg.gamma_max_mps2,
-                     cfg.rpy_singularity_damping, cfg.normal_filter_tau_s], dtype=float)
+                     cfg.rpy_singularity_damping, cfg.normal_filter_tau_s,
+                     cfg.position_error_max_m, cfg.velocity_error_max_mps,
+                     cfg.orientation_error_max_rad, cfg.angular_velocity_error_max_radps],
+                    dtype=float)
 
 
 @numba.njit(**_JIT)
@@ -584,8 +608,13 @@ def contacts(body, points, forces, group, Jw, support, A_inv, J, T, s, cp, fpos,
     for g in range(ng):
         strength[g] = Wg[g, 0] * Wg[g, 0] + Wg[g, 1] * Wg[g, 1] + Wg[g, 2] * Wg[g, 2]
     act = _active(strength, cp[4])
-    e = s[TS_E:TS_E + 3]
-    de = s[TS_DE:TS_DE + 3]
+    # γ and β see the errors the PD sees (saturated as in `torque`), so that the projected
+    # error dynamics (6.19, 6.49) are those of the saturated PD: exact while |e| <= e_max,
+    # |ė| <= ė_max (and |Φ_e|, |Φ̇_e| likewise), a saturated PD (still convergent) beyond
+    e = np.empty(3)
+    de = np.empty(3)
+    e[0], e[1], e[2], _ = _sat3(s[TS_E], s[TS_E + 1], s[TS_E + 2], cp[11])
+    de[0], de[1], de[2], _ = _sat3(s[TS_DE], s[TS_DE + 1], s[TS_DE + 2], cp[12])
     nb = 0
     if act.shape[0]:
         nb = _basis(Wg, act, cp[5], normals)
@@ -598,6 +627,10 @@ def contacts(body, points, forces, group, Jw, support, A_inv, J, T, s, cp, fpos,
             sat = sat or s3
     if full and mode != 0:
         phi, dphi = s[TS_PHI:TS_PHI + 3], s[TS_DPHI:TS_DPHI + 3]
+        phi_fb = np.empty(3)
+        dphi_fb = np.empty(3)
+        phi_fb[0], phi_fb[1], phi_fb[2], _ = _sat3(phi[0], phi[1], phi[2], cp[13])
+        dphi_fb[0], dphi_fb[1], dphi_fb[2], _ = _sat3(dphi[0], dphi[1], dphi[2], cp[14])
         sf, cf = math.sin(phi[0]), math.cos(phi[0])
         st, ct = math.sin(phi[1]), math.cos(phi[1])
         dmp = cp[9]
@@ -618,7 +651,7 @@ def contacts(body, points, forces, group, Jw, support, A_inv, J, T, s, cp, fpos,
             o_nb = _basis(Fo, o_act, cp[5], o_basis)
             Po = _projector(o_basis, o_nb)
             dPo, ddPo = _filter(fori, kori, t, Po, o_act, gkeys, o_nb, cp[10])
-            b0, b1, b2 = _gamma(Po, dPo, ddPo, phi, dphi, cp[7], mode)
+            b0, b1, b2 = _gamma(Po, dPo, ddPo, phi_fb, dphi_fb, cp[7], mode)
             out[9], out[10], out[11], s4 = _sat3(-b0, -b1, -b2, cp[8])
             sat = sat or s4
         else:
@@ -950,12 +983,15 @@ def _pair_force(mag, n, k, b, p, body, pts, frc, grp, g, sign):  # pragma: no co
 NEAR_D, NEAR_P, NEAR_N, NEAR_V = OUT_D, OUT_P_ROBOT, OUT_NORMAL, OUT_VELOCITY
 
 
-@numba.njit(int64(_M, int64[:, :], _I, _I, _M, _V, _I, _M, _M, _I), **_JIT)
-def obstacle_forces(near, index, ttc, gid, tw, fp, body, pts, frc, grp):  # pragma: no cover
+@numba.njit(int64(_M, int64[:, :], _I, _I, _M, _V, _I, _I, _M, _M, _I), **_JIT)
+def obstacle_forces(near, index, ttc, gid, tw, fp, seen, body, pts, frc,
+                    grp):  # pragma: no cover
     """Repulsions of the obstacle pairs within range (the distance backend's near rows).
 
     Pair k: near[k] (NEAR_* columns: clearance, point on the axis, unit normal from the
-    obstacle, velocity of the obstacle's surface point), index[k] (segment, obstacle).
+    obstacle, velocity of the obstacle's surface point), index[k] (segment, obstacle);
+    pairs of a segment s with seen[s] == 0 are skipped (the 'end_effector' mode: only the
+    tool body's capsules see the obstacles).
     F = f n with f the distance field (5.1) or, for an obstacle with ttc[obs] set, the TTC
     field (5.3-5.4, with the distance guard) of ḋ = n·(v_robot - v_obstacle), v_robot from
     the body twists tw (B, 6) (`body_twists`; read only for TTC pairs). Writes the pairs
@@ -965,6 +1001,8 @@ def obstacle_forces(near, index, ttc, gid, tw, fp, body, pts, frc, grp):  # prag
     for k in range(near.shape[0]):
         row = near[k]
         s, j = index[k, 0], index[k, 1]
+        if seen[s] == 0:
+            continue
         nk = row[NEAR_N:NEAR_N + 3]
         p = row[NEAR_P:NEAR_P + 3]
         if ttc[j]:
@@ -1063,15 +1101,15 @@ def step_geometry(J, Jdot, v, T, des, lam2, damping, A_inv, s,
 
 
 _FORCES_SIG = float64(
-    _M, int64[:, :], _I, _I, _M, _M, int64[:, :], _M, _V, _I, _M, _M, _I,   # forces
+    _M, int64[:, :], _I, _I, _M, _I, _M, int64[:, :], _M, _V, _I, _M, _M, _I,   # forces
     _M, _M, _M, _M, _M, _V, _V, _V, _I, _V, _I, float64, _V, _M,         # contacts
-    _M, _M, _M, _V, _V, _V, _M, _V, _V)                                    # torque
+    _M, _M, _M, _V, _V, _V, _M, _V, _V, _V)                                # torque
 
 
 @numba.njit(_FORCES_SIG, **_JIT)
-def step_forces(near, index, ttc, gid, tw, hits, pairs, ltw, fp, body, pts, frc, grp,
+def step_forces(near, index, ttc, gid, tw, seen, hits, pairs, ltw, fp, body, pts, frc, grp,
                 Jw, support, A_inv, J, T, s, cp, fpos, kpos, fori, kori, t, cout, normals,
-                des, sync, M, nle, q, v, lim, prm, out):  # pragma: no cover (compiled)
+                des, sync, M, nle, q, v, lim, prm, sp, out):  # pragma: no cover (compiled)
     """The avoidance tick from the pairs within range to the torques, in one call.
 
     `obstacle_forces` of the near rows, then `arm_forces` of the hit rows (into body,
@@ -1080,7 +1118,7 @@ def step_forces(near, index, ttc, gid, tw, hits, pairs, ltw, fp, body, pts, frc,
     no saturation and no normal; then `torque` (the free projector of cout when a
     position contact is active). Returns 1.0 with an active position contact, else 0.0.
     """
-    n = obstacle_forces(near, index, ttc, gid, tw, fp, body, pts, frc, grp)
+    n = obstacle_forces(near, index, ttc, gid, tw, fp, seen, body, pts, frc, grp)
     n = arm_forces(hits, pairs, tw, ltw, fp, n, body, pts, frc, grp)
     active = 0.0
     if n:
@@ -1097,5 +1135,5 @@ def step_forces(near, index, ttc, gid, tw, hits, pairs, ltw, fp, body, pts, frc,
         for j in range(3):
             P[i, j] = cout[CO_P + 3 * i + j]
     torque(J, A_inv, s, des, sync, T, M, nle, q, v, cout[:CO_SAT], P, lim, prm, active != 0.0,
-           out)
+           sp, out)
     return active
