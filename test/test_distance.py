@@ -167,6 +167,57 @@ def test_penetration_depth_of_a_sphere_is_exact():
                                atol=1e-3)
 
 
+def _deepest_depth(box_half: np.ndarray | None, cyl: tuple[float, float] | None,
+                   a: np.ndarray, b: np.ndarray) -> float:
+    """Largest Euclidean depth of a segment's points in a box or cylinder at the origin
+    (dense sampling + local refinement; the second method of the test below)."""
+    def depth(t: np.ndarray) -> np.ndarray:
+        p = a[None, :] + t[:, None] * (b - a)[None, :]
+        if box_half is not None:
+            return (box_half[None, :] - np.abs(p)).min(axis=1)
+        r, h = cyl
+        return np.minimum(r - np.hypot(p[:, 0], p[:, 1]), h - np.abs(p[:, 2]))
+
+    t = np.linspace(0.0, 1.0, 20001)
+    j = int(depth(t).argmax())
+    fine = np.linspace(t[max(j - 1, 0)], t[min(j + 1, t.size - 1)], 20001)
+    return float(depth(fine).max())
+
+
+@pytest.mark.parametrize('shape', ['box', 'cylinder'])
+def test_penetration_depth_of_boxes_and_cylinders_is_euclidean(shape):
+    """A segment through a box or a cylinder: the reported depth is the largest Euclidean
+    depth of its points, max_t min_i(h_i - |p_i(t)|), not the minimiser of the unequally
+    scaled Z (a flat box read -26.6 mm where the truth was -42.5 mm), on both the kernel and
+    the numpy reference."""
+    rng = np.random.default_rng(41)
+    if shape == 'box':
+        half = np.array([0.3, 0.05, 0.2])
+        body, cyl = Box(tuple(2 * half)), None
+    else:
+        half, cyl = None, (0.2, 0.06)
+        body = Cylinder(0.2, 0.12)
+    r = np.array([0.02])
+    checked = 0
+    for case in range(80):
+        centre = rng.uniform(-0.45, 0.45, 3) * (half if half is not None else [0.2, 0.2, 0.06])
+        u = rng.normal(size=3)
+        u /= np.linalg.norm(u)
+        a, b = centre - 0.5 * u, centre + 0.5 * u
+        true = _deepest_depth(half, cyl, a, b)
+        if true < 0.005:   # only segments well inside somewhere
+            continue
+        obs = [PosedObstacle(0, body, np.eye(4))]
+        for est in (SteepestDescentDistance(), SteepestDescentDistance(_reference=True)):
+            d = _run(est, a[None, :], b[None, :], r, obs)
+            assert d.penetrating[0], case
+            # the deepest point is found to the golden section's resolution (0.618^12 of
+            # an eighth of the segment: 0.4 mm of a 1 m segment)
+            assert d.distance[0] == pytest.approx(-true - r[0], abs=5e-4), case
+        checked += 1
+    assert checked >= 20
+
+
 def test_half_space_is_exact_and_signed():
     """Half-spaces use the closed form: min height of the end points minus the radius."""
     plane = pose_matrix([0, 0, 0.1], rpy_to_rotation([0.1, 0.0, 0.0]))

@@ -45,6 +45,45 @@ def _compare(k, ref, tol, where):
         assert abs(k.min_distance_m - ref.min_distance_m) <= tol, where
 
 
+def _pow_is_bitwise() -> bool:
+    """numba's pow (the platform libm) and numpy's (its own SIMD loops) agree bit for bit?
+
+    On CPUs where numpy dispatches pow to AVX-512 loops they differ by one ulp on ~5 % of
+    arguments; the superellipsoid's p-norms then differ by an ulp, and the warm-started
+    descent (one iteration per tick) amplifies that into transient differences of mm.
+    """
+    import numba
+
+    @numba.njit(cache=False)
+    def _pow(a, p):
+        out = np.empty_like(a)
+        for i in range(a.size):
+            out[i] = a[i] ** p[i]
+        return out
+
+    rng = np.random.default_rng(0)
+    a, p = rng.uniform(0.0, 1.0, 20000), rng.uniform(0.5, 3.0, 20000)
+    return bool((_pow(a, p) == a ** p).all())
+
+
+POW_BITWISE = _pow_is_bitwise()
+
+
+def _has_superellipsoid(shape) -> bool:
+    children = getattr(shape, 'children', None) or getattr(shape, 'parts', None) or ()
+    return isinstance(shape, Superellipsoid) or any(
+        _has_superellipsoid(c[0] if isinstance(c, tuple) else c) for c in children)
+
+
+def bitwise(shapes):
+    """The shapes compared bit for bit here: all where pow agrees, else no superellipsoids
+    (those are compared at convergence, test_superellipsoid_converges_to_the_reference)."""
+    return list(shapes) if POW_BITWISE else [s for s in shapes if not _has_superellipsoid(s)]
+
+
+BITWISE_PRIMITIVES = bitwise(PRIMITIVES)
+
+
 def _pair(config=None):
     cfg = config or DistanceConfig()
     return SteepestDescentDistance(cfg), SteepestDescentDistance(cfg, _reference=True)
@@ -59,7 +98,7 @@ def test_update_matches_reference_on_moving_primitives(seed):
     """All pairs, 8 segments x 11 obstacles, 400 ticks: bit-for-bit agreement (<= 1e-9)."""
     rng = np.random.default_rng(seed)
     seg = segments(rng, 8, 0.0)
-    scene = make_scene(rng, PRIMITIVES)
+    scene = make_scene(rng, BITWISE_PRIMITIVES)
     ker, ref = _pair()
     pen = 0
     for tick in range(400):
@@ -73,12 +112,28 @@ def test_update_matches_reference_on_moving_primitives(seed):
     assert pen > 0  # the scene exercises the penetration path
 
 
+def test_superellipsoid_converges_to_the_reference():
+    """Static superellipsoids: after enough ticks kernel and reference reach the same
+    distance within the estimator's tolerance (whatever pow's last ulp)."""
+    rng = np.random.default_rng(3)
+    seg = segments(rng, 8, 0.0)
+    scene = make_scene(rng, [s for s in PRIMITIVES if isinstance(s, Superellipsoid)])
+    cfg = DistanceConfig()
+    ker, ref = _pair(cfg)
+    a, b, r = segments_at(seg, 0.0)
+    obs = obstacles_at(scene, 0.0)
+    for _ in range(400):
+        rk, rr = ker.update(a, b, r, obs), ref.update(a, b, r, obs)
+    assert rr.converged.all() and rk.converged.all()
+    np.testing.assert_allclose(rk.distance, rr.distance, rtol=0, atol=2 * cfg.tolerance_m)
+
+
 @pytest.mark.parametrize('rho', [0.15, 'per_obstacle'])
 def test_broad_phase_and_near_match_reference(rho):
     """Broad phase (one range, or one per obstacle with inf entries) and the sparse near()."""
     rng = np.random.default_rng(5)
     seg = segments(rng, 6, 0.0)
-    scene = make_scene(rng, PRIMITIVES[:7])
+    scene = make_scene(rng, BITWISE_PRIMITIVES[:7])
     n_obs = len(scene)
     rng_m = (0.15 if rho == 0.15 else
              np.where(np.arange(n_obs) % 3 == 0, np.inf, rng.uniform(0.05, 0.3, n_obs)))
@@ -100,7 +155,7 @@ def test_relayout_keeps_warm_starts_like_the_reference():
     """Reordering, adding and removing obstacles, changing the segment count."""
     rng = np.random.default_rng(11)
     seg = segments(rng, 5, 0.0)
-    scene = make_scene(rng, PRIMITIVES[:6])
+    scene = make_scene(rng, BITWISE_PRIMITIVES[:6])
     ids = [7, 3, 9, 1, 4, 8, 2]
     ker, ref = _pair()
     orders = [list(range(7)), [3, 0, 5, 1, 4, 2, 6], [0, 1, 2], list(range(7)), [6, 5, 4]]
@@ -142,7 +197,7 @@ def test_composites_match_reference():
     """
     rng = np.random.default_rng(21)
     seg = segments(rng, 6, 0.0)
-    scene = make_scene(rng, COMPOSITES + PRIMITIVES[:3])
+    scene = make_scene(rng, bitwise(COMPOSITES + PRIMITIVES[:3]))
     ker, ref = _pair()
     errs = []
     for tick in range(300):
@@ -183,8 +238,8 @@ def test_input_errors_match_reference():
 def test_link_through_obstacles_and_out_again_matches_reference():
     """Links sweeping through a box, a cylinder and a superellipsoid: penetration, far-side
     restarts and recovery (the arm of test_distance.test_link_through_a_box_and_out_again)."""
-    shapes = [Box((0.32, 0.5, 0.26)), Cylinder(0.15, 0.3), Superellipsoid((0.15, 0.25, 0.13),
-                                                                          0.5, 0.8)]
+    shapes = bitwise([Box((0.32, 0.5, 0.26)), Cylinder(0.15, 0.3),
+                      Superellipsoid((0.15, 0.25, 0.13), 0.5, 0.8)])
     obs = [PosedObstacle(i, s, pose_matrix([0.78, 0.05 * i, 0.32],
                                            rpy_to_rotation([0.0, 0.45, 0.2 * i])))
            for i, s in enumerate(shapes)]
@@ -204,8 +259,8 @@ def test_link_through_obstacles_and_out_again_matches_reference():
 
 def test_far_side_restarts_match_reference():
     """Segments jumping to the far side of the obstacles (the far-side equilibrium, 4.15)."""
-    shapes = [Box((0.3, 0.4, 0.2)), Cylinder(0.15, 0.3), Sphere(0.2), Ellipsoid((0.3, 0.2, 0.1)),
-              Superellipsoid((0.2, 0.25, 0.15), 0.5, 0.8)]
+    shapes = bitwise([Box((0.3, 0.4, 0.2)), Cylinder(0.15, 0.3), Sphere(0.2),
+                      Ellipsoid((0.3, 0.2, 0.1)), Superellipsoid((0.2, 0.25, 0.15), 0.5, 0.8)])
     obs = [PosedObstacle(i, s, pose_matrix([2.0 * i, 0.0, 0.0], rpy_to_rotation([0.1, 0.2, 0])))
            for i, s in enumerate(shapes)]
     ker, ref = _pair()
@@ -231,7 +286,7 @@ def test_near_arrays_and_rows_match_near():
     kernel and reference path alike."""
     rng = np.random.default_rng(11)
     seg = segments(rng, 6, 0.0)
-    scene = make_scene(rng, PRIMITIVES[:7])
+    scene = make_scene(rng, BITWISE_PRIMITIVES[:7])
     n_obs = len(scene)
     rng_m = rng.uniform(0.05, 0.3, n_obs)
     est = {name: SteepestDescentDistance(_reference=name == 'reference')

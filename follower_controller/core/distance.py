@@ -737,19 +737,35 @@ def _descend(batch, st: _DescentState, rows: np.ndarray | None, a: np.ndarray, d
     return ev  # type: ignore[return-value]
 
 
-def _deepest_points(evaluate_rep, a: np.ndarray, d: np.ndarray, n_samples: int = 9,
-                    n_golden: int = 12) -> tuple[np.ndarray, np.ndarray]:
-    """Deepest point of each segment: (c (M, 3), Z(c) (M,)).
+def _quadric_depth_value(batch: QuadricBatch, x: np.ndarray) -> np.ndarray:
+    """Minus the Euclidean depth of points in quadric shapes: (M,), negative exactly inside.
 
-    Z is convex along the segment (every convex part's Z is a max of convex terms), so the
-    minimum of ``n_samples`` samples brackets the minimiser between its two neighbours; a
-    golden-section search in that bracket then narrows it to 0.618^n_golden of the bracket
-    (a kink of a box edge poking a few mm into a long link is not missed).
+    max over the used terms of ``size_k (sqrt q_k - 1)``: for boxes max_i(|x_i| - h_i), for
+    cylinders max(rho - r, |z| - h), for spheres |x| - r, i.e. minus the distance to the
+    nearest face of an interior point (exact; a lower bound of the distance outside). Z
+    itself scales the terms unequally (a box's (x_i / h_i)^2 - 1), so its minimiser along a
+    segment is not the deepest point (thesis 4.2's penetration depth is Euclidean). Convex
+    along a segment (a max of norms minus constants).
+    """
+    qt = batch.evaluate_terms(x)
+    used = batch.coef > 0.0
+    return np.where(used, batch.size * (np.sqrt(qt.term_q) - 1.0), -np.inf).max(axis=1)
+
+
+def _deepest_points(value_rep, a: np.ndarray, d: np.ndarray, n_samples: int = 9,
+                    n_golden: int = 12) -> tuple[np.ndarray, np.ndarray]:
+    """Deepest point of each segment: (c (M, 3), f(c) (M,)).
+
+    ``value_rep(points, reps)`` is a function convex along the segment and negative exactly
+    inside (Z, or minus the Euclidean depth for quadrics), so the minimum of ``n_samples``
+    samples brackets the minimiser between its two neighbours; a golden-section search in
+    that bracket then narrows it to 0.618^n_golden of the bracket (a kink of a box edge
+    poking a few mm into a long link is not missed).
     """
     m = a.shape[0]
     grid = np.linspace(0.0, 1.0, n_samples)
     pts = a[:, None, :] + grid[None, :, None] * d[:, None, :]
-    z = evaluate_rep(pts.reshape(-1, 3), n_samples).value.reshape(m, n_samples)
+    z = value_rep(pts.reshape(-1, 3), n_samples).reshape(m, n_samples)
     j = z.argmin(axis=1)
     lo = grid[np.maximum(j - 1, 0)]
     hi = grid[np.minimum(j + 1, n_samples - 1)]
@@ -758,15 +774,15 @@ def _deepest_points(evaluate_rep, a: np.ndarray, d: np.ndarray, n_samples: int =
     g = (math.sqrt(5.0) - 1.0) / 2.0
     x1 = hi - g * (hi - lo)
     x2 = lo + g * (hi - lo)
-    pair = evaluate_rep(np.stack([a + x1[:, None] * d, a + x2[:, None] * d], axis=1)
-                        .reshape(-1, 3), 2).value.reshape(m, 2)
+    pair = value_rep(np.stack([a + x1[:, None] * d, a + x2[:, None] * d], axis=1)
+                     .reshape(-1, 3), 2).reshape(m, 2)
     f1, f2 = pair[:, 0], pair[:, 1]
     for _ in range(n_golden):
         left = f1 < f2  # minimiser in [lo, x2]
         hi = np.where(left, x2, hi)
         lo = np.where(left, lo, x1)
         new_x = np.where(left, hi - g * (hi - lo), lo + g * (hi - lo))
-        fn = evaluate_rep(a + new_x[:, None] * d, 1).value
+        fn = value_rep(a + new_x[:, None] * d, 1)
         x2_new = np.where(left, x1, new_x)
         f2_new = np.where(left, f1, fn)
         x1 = np.where(left, new_x, x2)
@@ -1430,12 +1446,13 @@ class SteepestDescentDistance(_PackedBackend):
             self.last_penetration_checks += int(check.size)
             sub = batch.take(check)
 
-            def evaluate_rep(points: np.ndarray, reps: int) -> ImplicitValue:
-                if reps == 1:
-                    return sub.evaluate(points)
-                return sub.take(np.repeat(np.arange(check.size), reps)).evaluate(points)
+            quadric = isinstance(sub, QuadricBatch)
 
-            c_deep, z_deep = _deepest_points(evaluate_rep, a[check], d[check])
+            def value_rep(points: np.ndarray, reps: int) -> np.ndarray:
+                rep = sub if reps == 1 else sub.take(np.repeat(np.arange(check.size), reps))
+                return _quadric_depth_value(rep, points) if quadric else rep.evaluate(points).value
+
+            c_deep, z_deep = _deepest_points(value_rep, a[check], d[check])
             inside = z_deep < 0.0
             st.penetrating[sel[check]] = inside
             if inside.any():

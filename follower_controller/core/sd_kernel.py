@@ -609,6 +609,31 @@ def _cold_setup(st, row, lf, k, ax, ay, az, dx, dy, dz, inv_l2, step):
 
 
 @_jit
+def _quad_depth_value(lf, k, x, y, z):
+    """Minus the Euclidean depth of a point in quadric part k (distance._quadric_depth_value).
+
+    max over the used terms of size_k (sqrt q_k - 1): exact for boxes, cylinders and spheres
+    (minus the distance to the nearest face inside, a lower bound of the distance outside),
+    negative exactly inside, convex along a segment.
+    """
+    q0, q1, q2, t0, t1, t2 = _quad_terms(lf, k, x, y, z)
+    v = -_INF
+    for i in range(3):
+        if lf[k, _C_QC + i] > 0.0:
+            qi = q0 if i == 0 else (q1 if i == 1 else q2)
+            v = max(v, lf[k, _C_QS + i] * (math.sqrt(qi) - 1.0))
+    return v
+
+
+@_jit
+def _depth_value(lf, li, k, kind, x, y, z, scratch):
+    """The function the penetration check minimises: the Euclidean depth for quadrics, Z else."""
+    if kind == KIND_QUAD:
+        return _quad_depth_value(lf, k, x, y, z)
+    return _value(lf, li, k, kind, x, y, z, scratch)
+
+
+@_jit
 def _deepest(lf, li, k, kind, ax, ay, az, dx, dy, dz, scratch):
     """Deepest point of a segment (distance._deepest_points): 9 samples + 12 golden steps.
 
@@ -638,7 +663,7 @@ def _deepest(lf, li, k, kind, ax, ay, az, dx, dy, dz, scratch):
             else:
                 lo = x1
                 x = lo + _GOLDEN * (hi - lo)
-        fv = _value(lf, li, k, kind, ax + x * dx, ay + x * dy, az + x * dz, scratch)
+        fv = _depth_value(lf, li, k, kind, ax + x * dx, ay + x * dy, az + x * dz, scratch)
         if e < 9:
             if fv < zbest:
                 zbest = fv
