@@ -72,7 +72,7 @@ def read_stl(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         bvh = coal.MeshLoader().load(str(p), np.ones(3))
     except Exception as exc:  # coal raises its own (unregistered) exception types
         raise RobotShapeError(f'cannot read mesh {p}: {exc}') from exc
-    V = np.array([bvh.vertices(i) for i in range(bvh.num_vertices)], dtype=float)
+    V = np.array(bvh.vertices(), dtype=float).reshape(-1, 3)  # (the whole array: one call)
     T = np.array([[bvh.tri_indices(i)[j] for j in range(3)] for i in range(bvh.num_tris)],
                  dtype=np.int64).reshape(-1, 3)
     if len(V) < 4 or len(T) < 4:

@@ -12,7 +12,7 @@ leader:
          travel_s: 4.0, mode: back_and_forth}
 follower:
   initial: elbow_up
-controller: {avoidance: end_effector, field_default: distance}
+controller: {avoidance: end_effector, field_default: distance, gamma_mode: 'off'}
 camera: {rate_hz: 30.0, latency_s: 0.02, position_noise_m: 0.0005, dropout_prob: 0.02, seed: 1}
 obstacles:
   # The follower's room (thesis 7.2): floor, back and side walls, and towards the leader

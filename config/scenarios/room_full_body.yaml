@@ -9,7 +9,7 @@ leader:
          period_s: 8.0, axes: [[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]}
 follower:
   initial: elbow_up
-controller: {avoidance: full_body}
+controller: {avoidance: full_body, gamma_mode: 'off'}
 camera: {rate_hz: 30.0, latency_s: 0.02, position_noise_m: 0.0005, dropout_prob: 0.02, seed: 1}
 obstacles:
   # The follower's room (thesis 7.2): floor, back and side walls, and towards the leader
