@@ -134,6 +134,7 @@ class ObstacleCameraNode(Node):
         self.ticks = 0
         self.published = 0
         self.errors = 0
+        self.superseded = 0  # observations of frames released together, not the newest
         # lockstep ticks, one ahead, not past lookahead_until_s (the run's end) [s]
         self._ticks = LockstepTicks(
             self, self._gate, self._lockstep_tick, self._pub.publish,
@@ -190,6 +191,10 @@ class ObstacleCameraNode(Node):
             released = self.camera.tick(t_s)
             if released is None and not publish_empty:
                 return None  # realtime: nothing captured this tick, nothing to build
+            if released:
+                from plant_sim.core.camera import newest_per_obstacle  # (loaded in __init__)
+                released, superseded = newest_per_obstacle(released)
+                self.superseded += superseded
             arr = frame_bytes(released, self._by_id, tick_ns, epoch_ns)
         except (ValueError, KeyError) as exc:
             self.errors += 1
@@ -221,6 +226,7 @@ class ObstacleCameraNode(Node):
         values = {'ticks': self.ticks, 'published': self.published,
                   'frames_captured': c.frames_captured, 'frames_released': c.frames_released,
                   'frames_lost': c.frames_lost, 'observations_dropped': c.observations_dropped,
+                  'observations_superseded': self.superseded,
                   'errors': self.errors + self._ticks.gaps,
                   'clock_out_of_order': self._ticks.out_of_order,
                   'republished': self._ticks.republished,

@@ -14,7 +14,7 @@ import pinocchio as pin
 import pytest
 
 from cell.core.obstacles import Obstacle, Sphere, Static
-from plant_sim.core.camera import CameraModel
+from plant_sim.core.camera import CameraModel, newest_per_obstacle
 from plant_sim.core.config import CameraConfig
 from plant_sim.core.errors import PlantConfigError, PlantSimError, WorldError
 from plant_sim.core.world import World
@@ -156,6 +156,23 @@ def test_jitter_never_reorders_frames(world):
     assert np.all(np.diff(stamps) > 0)
     delays = [t - obs[0].stamp_s for t, obs in ticks if obs]
     assert min(delays) >= 0.005 - 1e-9 and max(delays) > 0.03
+
+
+def test_frames_released_together_hold_each_obstacle_once_per_message(world):
+    """A jitter larger than the frame period releases several frames in one tick; the
+    message built from them holds each obstacle once (marker ids are unique): its newest."""
+    cfg = CameraConfig(rate_hz=100.0, latency_s=0.005, latency_jitter_s=0.05, seed=8)
+    cam = CameraModel(world, cfg)
+    dropped_total = 0
+    for _, obs in run(cam, 3.0):
+        if not obs:
+            continue
+        kept, dropped = newest_per_obstacle(obs)
+        dropped_total += dropped
+        assert sorted(o.id for o in kept) == sorted({o.id for o in obs})
+        for o in kept:
+            assert o.stamp_s == max(p.stamp_s for p in obs if p.id == o.id)
+    assert dropped_total > 0   # frames were released together (the test can fail)
 
 
 def test_tick_errors(world):

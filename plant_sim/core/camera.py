@@ -39,6 +39,21 @@ class _Frame(NamedTuple):
     observations: list[ObstacleObservation]
 
 
+def newest_per_obstacle(observations: list[ObstacleObservation]
+                        ) -> tuple[list[ObstacleObservation], int]:
+    """The observations of one message: each obstacle once, its newest (and the dropped count).
+
+    Frames released together (a latency jitter longer than the frame period) observe an
+    obstacle several times; a MarkerArray holds each marker id once, and the newest capture
+    is the one a tracker would keep. Order: by each kept observation's last position.
+    """
+    newest: dict[int, ObstacleObservation] = {}
+    for o in observations:
+        newest.pop(o.id, None)
+        newest[o.id] = o
+    return list(newest.values()), len(observations) - len(newest)
+
+
 class CameraModel:
     """Camera over a World (module docstring).
 
