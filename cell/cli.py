@@ -98,6 +98,13 @@ def _cmd_warmup(_args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_stress(args: argparse.Namespace) -> int:
+    """The seeded stress suite (cell.stress): exit code 1 if any seed fails."""
+    from cell.stress import stress_cmd
+
+    return stress_cmd(args)
+
+
 def _yaml_value(text: str) -> object:
     """A --set value: YAML scalars, but only true/false are booleans (not on/off/yes/no)."""
     import yaml
@@ -142,6 +149,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_report)
     p = sub.add_parser('scenarios', help='list the scenarios')
     p.set_defaults(func=_cmd_scenarios)
+    p = sub.add_parser('stress', help='seeded stress suite: generated scenarios, judged on '
+                                      'the meshes (exit 1 if a seed fails)')
+    p.add_argument('--seeds', type=int, default=100, help='number of seeds (default 100)')
+    p.add_argument('--first-seed', type=int, default=0, help='first seed (default 0)')
+    p.add_argument('--seed', type=int, action='append', metavar='K',
+                   help='run just this seed (repeatable; overrides --seeds)')
+    p.add_argument('--duration', type=float, default=10.0,
+                   help='simulated time per seed [s] (default 10)')
+    p.add_argument('--jobs', type=int, default=None,
+                   help='worker processes (default: the CPUs this process may use)')
+    p.add_argument('--dask', default=None, metavar='ADDRESS',
+                   help='run on the Dask scheduler at ADDRESS (its concurrent.futures '
+                        'executor) instead of local processes')
+    p.add_argument('--out', default=None, metavar='DIR',
+                   help='write stress.csv and stress.json into DIR')
+    p.add_argument('--write-scenario', default=None, metavar='PATH',
+                   help='write the generated scenario YAML (a file for one seed, else a '
+                        'directory) for `cell simulate --scenario`, and run nothing')
+    p.set_defaults(func=_cmd_stress)
     p = sub.add_parser('warmup', help='compile (or load) the numba kernels once')
     p.set_defaults(func=_cmd_warmup)
     from cell.runner import add_run_parser
