@@ -127,6 +127,7 @@ def assemble(scenario_name: str | Path, *, overrides: dict[str, Any] | None = No
     controller = FollowerController(ccfg, load_robot(cell.follower), load_robot(cell.leader),
                                     cell.sync_offset)
     plant = FollowerPlant(load_robot(cell.follower), pcfg, q0=q_f0)
-    monitor = ClearanceMonitor(load_robot(cell.follower), world, load_robot(cell.leader))
+    monitor = ClearanceMonitor.for_cell(cell, world, leader=pcfg.monitor_leader,
+                                        self_pairs=pcfg.monitor_self)
     return CellParts(scenario, cell, leader, camera, world, controller, plant, monitor,
                      q_l0, q_f0, ccfg, lcfg, pcfg, camcfg)

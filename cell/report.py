@@ -17,7 +17,7 @@ import numpy as np
 from cell import topics
 from cell.core.cell_config import CellConfig, load_cell_config
 from cell.core.metrics import compute_metrics, format_metrics, Metrics, RunSeries
-from cell.core.records import CLEARANCE_PREFIX, parse_label
+from cell.core.records import clearance_pair_fields, parse_label
 from cell.core.robot import load_robot, RobotModel
 from cell.core.transforms import quat_to_matrix, rotation_angle
 
@@ -85,6 +85,8 @@ def extract(path: Path, cell: CellConfig | None = None,
     f_stamp = np.array([_ns(m.header.stamp) for _, m in fj])
     f_log = np.array([t for t, _ in fj])
     q = np.array([np.asarray(m.position)[order] for _, m in fj])
+    v = np.array([np.asarray(m.velocity)[order] if len(m.velocity) == len(m.name)
+                  else np.full(len(order), np.nan) for _, m in fj])
     l_stamp = np.array([_ns(m.header.stamp) for _, m in lp])
     l_pos = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z]
                       for _, m in lp])
@@ -131,12 +133,18 @@ def extract(path: Path, cell: CellConfig | None = None,
     if cl:
         fields = parse_label(cl[0][1].layout.dim[0].label)
         arr = np.array([np.asarray(m.data) for _, m in cl])
-        cl_t = (arr[:, 0] * 1e9 - f_stamp[0]) * 1e-9
-        cl_min, cl_col = arr[:, 1], arr[:, 2] > 0.5
-        for i, f in enumerate(fields[len(CLEARANCE_PREFIX):], start=len(CLEARANCE_PREFIX)):
+        column = {f: i for i, f in enumerate(fields)}
+        cl_t = (arr[:, column['stamp_s']] * 1e9 - f_stamp[0]) * 1e-9
+        cl_min, cl_col = arr[:, column['min_clearance_m']], arr[:, column['collision']] > 0.5
+        # (a bag from before the capsule clearance was recorded: none)
+        cl_caps = (arr[:, column['capsule_min_clearance_m']]
+                   if 'capsule_min_clearance_m' in column else np.zeros(0))
+        first, names = clearance_pair_fields(fields)
+        for i, f in enumerate(names, start=first):
             pairs[f] = arr[:, i]
     else:
         cl_t, cl_min, cl_col = np.zeros(0), np.zeros(0), np.zeros(0, bool)
+        cl_caps = np.zeros(0)
 
     ref = msgs.get(topics.LEADER_REFERENCE, [])
     ref_pos = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z]
@@ -148,7 +156,11 @@ def extract(path: Path, cell: CellConfig | None = None,
         projected_error_m=np.asarray(col['projected_error_m']),
         active_contacts=np.asarray(col['active_contacts']),
         solve_time_s=np.asarray(col['solve_time_s']), latency_s=lat, missed_cycles=missed,
-        det_j=np.asarray(col['det_j']))
+        det_j=np.asarray(col['det_j']), capsule_min_clearance_m=cl_caps,
+        joint_position_rad=q, joint_velocity_radps=v,
+        velocity_limit_radps=follower.limits.velocity.copy(),
+        position_lower_rad=follower.limits.lower.copy(),
+        position_upper_rad=follower.limits.upper.copy())
     return Extracted(series, x_f, x_d, l_pos[li], ref_pos, q, pairs,
                      np.asarray(col['sync_error_m']))
 
@@ -181,13 +193,22 @@ def plot(ex: Extracted, out_dir: Path, title: str = '') -> list[Path]:
     ax[1].set_ylabel('error [mm] / [mrad]')
     ax[1].legend(fontsize=7)
     if len(s.min_clearance_m):
-        ax[2].plot(s.clearance_t_s, s.min_clearance_m * 1e3, 'k', lw=1.4, label='min (truth)')
-        for name, d in list(ex.clearance_pairs.items())[:12]:
-            if np.nanmin(d) < 0.5:
-                ax[2].plot(s.clearance_t_s, d * 1e3, lw=0.8, label=name)
+        ax[2].plot(s.clearance_t_s, s.min_clearance_m * 1e3, 'k', lw=1.4,
+                   label='min, real shape (truth)')
+        low = min(-5.0, float(np.nanmin(s.min_clearance_m)) * 1e3 - 5)
+        if len(s.capsule_min_clearance_m):
+            ax[2].plot(s.clearance_t_s, s.capsule_min_clearance_m * 1e3, '--', color='0.35',
+                       lw=1.2, label="min, controller's capsules")
+            caps = s.capsule_min_clearance_m[np.isfinite(s.capsule_min_clearance_m)]
+            if len(caps):
+                low = min(low, float(caps.min()) * 1e3 - 5)
+        # the closest 12 pairs of the real shape (each pair's smallest distance)
+        close = sorted(((float(np.nanmin(d)), name) for name, d in ex.clearance_pairs.items()
+                        if len(d) and np.nanmin(d) < 0.5))[:12]
+        for _, name in close:
+            ax[2].plot(s.clearance_t_s, ex.clearance_pairs[name] * 1e3, lw=0.8, label=name)
         ax[2].axhline(0.0, color='r', lw=0.8)
-        ax[2].set_ylim(bottom=min(-5.0, float(np.nanmin(s.min_clearance_m)) * 1e3 - 5),
-                       top=500)
+        ax[2].set_ylim(bottom=low, top=500)
         ax[2].legend(fontsize=6, ncol=2)
     ax[2].set_ylabel('clearance [mm]')
     if len(s.det_j):

@@ -113,7 +113,8 @@ def controller_state_values(t_s: float, st: Any) -> np.ndarray:
     return np.array([t_s, st.position_error_norm_m, e[0], e[1], e[2], st.orientation_error_rad,
                      st.projected_error_norm_m, st.min_clearance_m, float(st.active_contacts),
                      st.solve_time_s, st.det_j, float(st.saturated), float(st.holding),
-                     0.0 if st.ramping else 1.0, d[0], d[1], d[2]])
+                     0.0 if st.ramping else 1.0, d[0], d[1], d[2], st.avoid_scale,
+                     st.sync_scale, float(st.limit_code)])
 
 
 def _cpus() -> int:
@@ -188,6 +189,7 @@ class _WorldSide:
     def produce(self, k0: int) -> _LeaderBlock:
         """Step the camera and the leader over the block from tick k0 (module docstring)."""
         from cell.conversions import obstacles_from_records, observation_record
+        from plant_sim.core.camera import newest_per_obstacle
 
         n = min(BLOCK_TICKS, self.n_steps + 1 - k0)
         rows = np.empty((n, _Leader.SIZE))
@@ -203,7 +205,9 @@ class _WorldSide:
                 t = k * self.dt_ns * 1e-9
                 released = camera.tick(t)
                 if released is not None:
-                    records = [observation_record(obstacles[o.id], o) for o in released]
+                    # (frames released together: each obstacle once, as the camera node)
+                    records = [observation_record(obstacles[o.id], o)
+                               for o in newest_per_obstacle(released)[0]]
                     marks[i] = records
                     observations[i] = obstacles_from_records(records)  # (as decoded)
                 ls = leader.step(t, dt)
@@ -265,8 +269,8 @@ class _WorldSide:
             # ground truth at state k
             rep = check(t, q, lq)
             tick.append((c_clearance, clearance(
-                [t, rep.min_distance_m, float(rep.collision),
-                 *np.asarray(rep.distances_m, float).tolist()]), t_cmd))
+                [t, rep.min_distance_m, float(rep.collision), rep.capsule_min_distance_m,
+                 *rep.distances_m.tolist()]), t_cmd))
             write_batch(tick)
 
     def close(self) -> None:

@@ -9,7 +9,8 @@ command -v "$PY" >/dev/null 2>&1 || PY=python3
 VENV=.venv
 STAMP=$VENV/.bootstrap-stamp
 # the C++ extensions (setup.py): the coal pair batch, the Pinocchio step and kinematics
-EXT=(follower_controller/core/_coal_pairs.cpp cell/core/_pin_dynamics.cpp)
+EXT=(follower_controller/core/_coal_pairs.cpp cell/core/_pin_dynamics.cpp
+     plant_sim/core/_mesh_clearance.cpp)
 want=$(cat requirements.txt constraints.txt setup.py setup.cfg package.xml "${EXT[@]}" \
   | sha256sum | cut -d' ' -f1)
 # each is built in place (next to its source) by the editable install

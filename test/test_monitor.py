@@ -1,9 +1,11 @@
-"""Ground-truth clearance monitor (plant_sim/core/monitor.py) vs independent closed forms.
+"""Ground-truth clearance monitor (plant_sim/core/monitor.py): the controller's capsule
+view against independent closed forms, and the monitor's interface.
 
-Capsule endpoints come from RobotModel.segments (batched homogeneous transforms), not from
-the monitor's own Pinocchio geometry model. Capsule vs half-space and vs sphere distances
-are computed by hand (signed, penetration included); capsule vs capsule (leader and self
-pairs) by brute-force sampling of both segments, within the sampling bound.
+(The real-shape pairs are checked against coal on independent placements in
+test_mesh_monitor.py.) Capsule endpoints come from RobotModel.segments (batched homogeneous
+transforms), not from the monitor's Pinocchio twin. Capsule vs half-space and vs sphere
+distances are computed by hand (signed, penetration included); capsule vs capsule (leader
+and self pairs) by brute-force sampling of both segments, within the sampling bound.
 """
 
 from __future__ import annotations
@@ -11,12 +13,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from cell.core.cell_config import load_cell_config
 from cell.core.robot import load_robot
 from plant_sim.core.errors import WorldError
-from plant_sim.core.monitor import ClearanceMonitor, KIND_LEADER, KIND_OBSTACLE, KIND_SELF
+from plant_sim.core.monitor import bounding_capsule, ClearanceMonitor, KIND_LEADER, KIND_SELF
 from plant_sim.core.world import World
 
 FLOOR_Z = 0.05
@@ -70,103 +73,117 @@ def random_qs(rng, robot, n):
     return [rng.uniform(0.8 * lo, 0.8 * hi) for _ in range(n)]
 
 
-def test_obstacle_pairs_match_closed_forms(robots, world):
+def capsule_view(follower, leader, world, t, qf, ql, *, self_pairs=True):
+    """(lower, upper) bounds of the smallest capsule distance and the pair names that attain
+    a lower bound within 1e-6 of the minimum: obstacles by closed form (exact), capsule
+    pairs by sampling (within its bound)."""
+    seg = follower.segments(qf)
+    names = [c.name for c in follower.capsules]
+    states = world.states(t)
+    vals = []  # (lower, upper, name)
+    for i, c in enumerate(names):
+        a, b, r = seg.a[i], seg.b[i], seg.radius[i]
+        for w in states:
+            if w.obstacle.name in ('floor', 'wall'):
+                n, p0 = w.pose[:3, 2], w.pose[:3, 3]
+                d = min(n @ (a - p0), n @ (b - p0)) - r
+            else:
+                d = point_segment(w.pose[:3, 3], a, b) - r - w.obstacle.shape.radius_m
+            vals.append((d, d, f'follower/{c}~{w.obstacle.name}'))
+        if leader is not None:
+            sl = leader.segments(ql)
+            for j, lc in enumerate(names):
+                d, bound = segment_segment_sampled(a, b, sl.a[j], sl.b[j])
+                d -= r + sl.radius[j]
+                vals.append((d - bound, d, f'follower/{c}~leader/{lc}'))
+    if self_pairs:
+        for i, j in follower.self_pairs:
+            d, bound = segment_segment_sampled(seg.a[i], seg.b[i], seg.a[j], seg.b[j])
+            d -= seg.radius[i] + seg.radius[j]
+            vals.append((d - bound, d, f'follower/{names[i]}~follower/{names[j]}'))
+    lo = min(v[0] for v in vals)
+    hi = min(v[1] for v in vals)
+    return lo, hi, {v[2] for v in vals if v[0] <= hi + 1e-9}
+
+
+def test_capsule_view_matches_closed_forms(robots, world):
     follower, leader = robots
     mon = ClearanceMonitor(follower, world, leader)
     rng = np.random.default_rng(0)
     n_neg = 0
-    for i, (qf, ql) in enumerate(zip(random_qs(rng, follower, 6), random_qs(rng, leader, 6))):
+    for i, (qf, ql) in enumerate(zip(random_qs(rng, follower, 12), random_qs(rng, leader, 12))):
+        if i % 2:  # the arms reaching towards each other: their capsules meet
+            qf[0], ql[0] = rng.uniform(-0.2, 0.2, 2)
+            qf[1], ql[1] = -0.1, -0.1
+            qf[2], ql[2] = rng.uniform(-0.3, 0.3, 2)
         t = 0.37 * i
         rep = mon.check(t, qf, ql)
-        seg = follower.segments(qf)
-        states = {w.obstacle.name: w for w in world.states(t)}
-        for k, name in enumerate(mon.pair_names):
-            if mon.pair_kinds[k] != KIND_OBSTACLE:
-                continue
-            cap, obst = name.split('~')
-            c = [x.name for x in follower.capsules].index(cap.split('/')[1])
-            a, b, r = seg.a[c], seg.b[c], seg.radius[c]
-            w = states[obst]
-            if obst in ('floor', 'wall'):
-                n = w.pose[:3, 2]
-                p0 = w.pose[:3, 3]
-                expected = min(n @ (a - p0), n @ (b - p0)) - r
-            else:
-                expected = point_segment(w.pose[:3, 3], a, b) - r - w.obstacle.shape.radius_m
-            assert rep.distances_m[k] == pytest.approx(expected, abs=1e-6), name
-            n_neg += expected < 0.0
-        assert rep.min_distance_m == pytest.approx(rep.distances_m.min())
-        assert rep.collision == (rep.distances_m.min() < 0.0)
-    assert n_neg > 0, 'no penetrating case was exercised'
+        lo, hi, names = capsule_view(follower, leader, world, t, qf, ql)
+        assert lo - 1e-6 <= rep.capsule_min_distance_m <= hi + 1e-6
+        assert rep.capsule_min_pair in names
+        n_neg += hi < 0.0
+    assert n_neg > 2, 'no penetrating capsule case was exercised'
 
 
-def test_capsule_pairs_match_brute_force_sampling(robots, world):
-    """Leader and self pairs: segment distance by sampling both axes, minus the radii."""
-    follower, leader = robots
-    mon = ClearanceMonitor(follower, world, leader)
-    rng = np.random.default_rng(1)
-    names_f = [c.name for c in follower.capsules]
-    n_neg = 0
-    for qf, ql in zip(random_qs(rng, follower, 4), random_qs(rng, leader, 4)):
-        # bring the arms together: both reach out horizontally towards each other (the
-        # bases are 2.5 m apart, the reach is 1.6 m), so forearms and wrists overlap
-        qf[0], ql[0] = rng.uniform(-0.2, 0.2, 2)
-        qf[1], ql[1] = -0.1, -0.1
-        qf[2], ql[2] = rng.uniform(-0.3, 0.3, 2)
-        rep = mon.check(0.0, qf, ql)
-        sf, sl = follower.segments(qf), leader.segments(ql)
-        for k, name in enumerate(mon.pair_names):
-            if mon.pair_kinds[k] == KIND_OBSTACLE:
-                continue
-            a_name, b_name = (x.split('/')[1] for x in name.split('~'))
-            i = names_f.index(a_name)
-            other = sl if mon.pair_kinds[k] == KIND_LEADER else sf
-            j = names_f.index(b_name)
-            d, bound = segment_segment_sampled(sf.a[i], sf.b[i], other.a[j], other.b[j])
-            expected = d - sf.radius[i] - other.radius[j]
-            got = rep.distances_m[k]
-            assert expected - bound - 1e-6 <= got <= expected + 1e-6, name
-            n_neg += got < 0.0
-    assert n_neg > 0, 'no penetrating capsule pair was exercised'
+def test_capsule_view_without_leader_and_self_pairs(robots, world):
+    follower, _ = robots
+    mon = ClearanceMonitor(follower, world, None, self_pairs=False)
+    q = np.array([0.1, -1.2, 1.3, 0.2, 0.5, 0.1])
+    rep = mon.check(0.3, q)
+    lo, hi, names = capsule_view(follower, None, world, 0.3, q, None, self_pairs=False)
+    assert rep.capsule_min_distance_m == pytest.approx(hi, abs=1e-9) and lo == hi
+    assert rep.capsule_min_pair in names
+    assert not any('~leader/' in n or '~follower/' in n for n in mon.capsule_pair_names)
 
 
 def test_collision_flag_and_min_pair(robots):
-    follower, leader = robots
+    """A ball on the camera tool's axis, 30 mm beyond its end face: the real tool (a
+    cylinder r = 50 mm) is cut 20 mm deep, the tool capsule (its own radius) deeper."""
+    follower, _ = robots
     q = np.array([0.0, -1.2, 1.6, 0.0, 0.5, 0.0])
-    seg = follower.segments(q)
-    tool = [c.name for c in follower.capsules].index('tool')
-    axis = (seg.b[tool] - seg.a[tool]) / np.linalg.norm(seg.b[tool] - seg.a[tool])
-    centre = seg.b[tool] + 0.03 * axis  # 3 cm beyond the tool tip, on its axis
+    data = follower.model.createData()
+    pin.framesForwardKinematics(follower.model, data, q)
+    T = data.oMf[follower.model.getFrameId('camera_tool')]
+    axis = T.rotation[:, 0]  # the tool's cylinder runs 0.15 m along the frame's x
+    end = T.translation + 0.15 * axis
+    centre = end + 0.03 * axis
     ball = {'id': 9, 'name': 'ball', 'shape': {'type': 'sphere', 'radius_m': 0.05},
             'motion': {'type': 'static', 'position_m': centre.tolist()}}
     world = World.from_config([ball])
     mon = ClearanceMonitor(follower, world, None, self_pairs=False)
     rep = mon.check(0.0, q)
-    assert rep.collision and rep.min_pair == 'follower/tool~ball'
-    assert rep.min_distance_m == pytest.approx(0.03 - 0.06 - 0.05, abs=1e-9)
+    assert rep.collision and rep.min_pair == 'follower/camera_tool~ball'
+    assert rep.min_distance_m == pytest.approx(0.03 - 0.05, abs=1e-7)
+    seg = follower.segments(q)
+    tool = [c.name for c in follower.capsules].index('tool')
+    expected_caps = point_segment(centre, seg.a[tool], seg.b[tool]) - seg.radius[tool] - 0.05
+    assert rep.capsule_min_distance_m <= expected_caps + 1e-9
     slim = mon.check(0.0, q, per_pair=False)
-    assert slim.distances_m is None and slim.min_distance_m == rep.min_distance_m
-    # away from the ball: no collision; nearest points are |d| apart, on the surfaces
+    assert slim.distances_m is None
+    assert slim.min_distance_m == pytest.approx(rep.min_distance_m, abs=1e-9)
+    # away from the ball: no collision; nearest points are |d| apart, on the ball's surface
     q2 = q.copy()
     q2[0] = 0.5
     rep2 = mon.check(0.0, q2)
     assert not rep2.collision
-    k = mon.pair_names.index('follower/tool~ball')
+    k = mon.pair_names.index('follower/camera_tool~ball')
     p1, p2 = mon.nearest_points(k)
-    assert np.linalg.norm(p1 - p2) == pytest.approx(rep2.distances_m[k], abs=1e-9)
-    assert np.linalg.norm(p2 - centre) == pytest.approx(0.05, abs=1e-9)
-    seg2 = follower.segments(q2)
-    assert point_segment(p1, seg2.a[tool], seg2.b[tool]) == pytest.approx(0.06, abs=1e-9)
+    assert np.linalg.norm(p1 - p2) == pytest.approx(rep2.distances_m[k], abs=1e-7)
+    assert np.linalg.norm(p2 - centre) == pytest.approx(0.05, abs=1e-7)
 
 
 def test_pair_bookkeeping(robots, world):
     follower, leader = robots
-    n_caps, n_self = len(follower.capsules), len(follower.self_pairs)
     full = ClearanceMonitor(follower, world, leader)
-    assert full.n_pairs == n_caps * (len(world) + len(leader.capsules)) + n_self
-    assert (full.pair_kinds == KIND_SELF).sum() == n_self
+    shapes = sorted({n.split('~')[0] for n in full.pair_names})
+    n_self = int((full.pair_kinds == KIND_SELF).sum())
+    assert full.n_pairs == len(shapes) * (len(world) + len(shapes)) + n_self
+    assert n_self > 0 and (full.pair_kinds == KIND_LEADER).sum() == len(shapes) ** 2
+    n_caps = len(follower.capsules)
+    assert len(full.capsule_pair_names) == (n_caps * (len(world) + n_caps)
+                                            + len(follower.self_pairs))
     no_self = ClearanceMonitor(follower, world, None, self_pairs=False)
-    assert no_self.n_pairs == n_caps * len(world)
+    assert no_self.n_pairs == len(shapes) * len(world)
     with pytest.raises(WorldError, match='q_leader'):
         full.check(0.0, np.zeros(6))
     rep = full.check(0.0, np.zeros(6), np.zeros(6))
@@ -174,6 +191,8 @@ def test_pair_bookkeeping(robots, world):
     assert set(per) == {1, 2, 3, 4}
     assert per[1] == pytest.approx(min(d for d, n in zip(rep.distances_m, full.pair_names)
                                        if n.endswith('~floor')))
+    with pytest.raises(WorldError, match='exact_below_m'):
+        ClearanceMonitor(follower, world, None, exact_below_m=-1.0)
 
 
 def test_union_parts_and_unsupported_shapes(robots):
@@ -184,15 +203,14 @@ def test_union_parts_and_unsupported_shapes(robots):
              'shape': {'type': 'composite', 'op': 'union', 'children': parts},
              'motion': {'type': 'static', 'position_m': [1.6, 0.0, 1.0]}}
     mon = ClearanceMonitor(follower, World.from_config([union]), None, self_pairs=False)
-    assert 'follower/tool~pair#1' in mon.pair_names
+    assert 'follower/camera_tool~pair#1' in mon.pair_names
     q = np.array([0.0, -1.2, 1.6, 0.0, 0.5, 0.0])
     rep = mon.check(0.0, q)
     seg = follower.segments(q)
-    for k, name in enumerate(mon.pair_names):
-        c = [x.name for x in follower.capsules].index(name.split('~')[0].split('/')[1])
-        centre = np.array([1.6, 0.4 if name.endswith('#1') else 0.0, 1.0])
-        expected = point_segment(centre, seg.a[c], seg.b[c]) - seg.radius[c] - 0.1
-        assert rep.distances_m[k] == pytest.approx(expected, abs=1e-6)
+    # the capsule view: closed forms over both parts
+    expected = min(point_segment(np.array([1.6, y, 1.0]), a, b) - r - 0.1
+                   for y in (0.0, 0.4) for a, b, r in zip(seg.a, seg.b, seg.radius))
+    assert rep.capsule_min_distance_m == pytest.approx(expected, abs=1e-7)
     children = [{'shape': {'type': 'half_space'}},
                 {'shape': {'type': 'half_space'}, 'rpy_rad': [math.pi, 0.0, 0.0],
                  'xyz_m': [0.0, 0.0, -0.1]}]  # an unbounded slab: no convex hull
@@ -202,9 +220,9 @@ def test_union_parts_and_unsupported_shapes(robots):
         ClearanceMonitor(follower, World.from_config([slab]), None)
 
 
-def test_views_give_the_numbers_of_the_bindings(robots, monkeypatch):
-    """The placement and distance views vs pin.SE3 placements and DistanceResult proxies."""
-    import plant_sim.core.monitor as monitor_module
+def test_checks_depend_on_their_inputs_only(robots):
+    """Moving obstacles of every motion: the same (t, q) gives the same numbers whatever was
+    checked before, within GJK's tolerance, and bit for bit for the same sequence."""
     follower, leader = robots
     swing = {'id': 8, 'name': 'pair', 'shape': {'type': 'composite', 'op': 'union', 'children': [
         {'shape': {'type': 'sphere', 'radius_m': 0.1}},
@@ -215,29 +233,35 @@ def test_views_give_the_numbers_of_the_bindings(robots, monkeypatch):
     falling = {'id': 9, 'name': 'drop', 'shape': {'type': 'sphere', 'radius_m': 0.1},
                'motion': {'type': 'falling', 'start_m': [1.7, 0.0, 2.5], 'period_s': 2.0}}
     world = World.from_config(OBSTACLES + [swing, falling])
-    fast = ClearanceMonitor(follower, world, leader)
-    assert not fast._plain_parts and fast._distances is not None  # (views on this build)
-    monkeypatch.setattr(monitor_module, '_placement_view', lambda gm: None)
-    monkeypatch.setattr(monitor_module, '_distance_view', lambda results: None)
-    slow = ClearanceMonitor(follower, world, leader)
-    assert slow._plain_parts and slow._distances is None
+    a = ClearanceMonitor(follower, world, leader)
+    b = ClearanceMonitor(follower, world, leader)
     rng = np.random.default_rng(3)
-    objs_f, objs_s = fast.geom_model.geometryObjects, slow.geom_model.geometryObjects
-    for i, (qf, ql) in enumerate(zip(random_qs(rng, follower, 40), random_qs(rng, leader, 40))):
-        t = 0.13 * i
-        per_pair = i % 5 > 0
-        a, b = fast.check(t, qf, ql, per_pair=per_pair), slow.check(t, qf, ql, per_pair=per_pair)
-        assert (a.min_distance_m, a.min_pair, a.collision) == (
-            b.min_distance_m, b.min_pair, b.collision)
-        assert (a.distances_m is None) == (b.distances_m is None)
-        if a.distances_m is not None:
-            assert a.distances_m.tobytes() == b.distances_m.tobytes()
-            assert a.distances_m.tobytes() == np.array(
-                [r.min_distance for r in fast.geom_data.distanceResults]).tobytes()
-        for g in range(fast.geom_model.ngeoms):
-            pa, pb = objs_f[g].placement, objs_s[g].placement
-            assert pa.rotation.tobytes() == pb.rotation.tobytes()
-            assert pa.translation.tobytes() == pb.translation.tobytes()
+    qs = list(zip(random_qs(rng, follower, 20), random_qs(rng, leader, 20)))
+    seq_a = [a.check(0.13 * i, qf, ql) for i, (qf, ql) in enumerate(qs)]
+    seq_b = [b.check(0.13 * i, qf, ql) for i, (qf, ql) in enumerate(qs)]
+    for x, y in zip(seq_a, seq_b):
+        assert x.distances_m.tobytes() == y.distances_m.tobytes()
+        assert (x.min_pair, x.capsule_min_distance_m) == (y.min_pair, y.capsule_min_distance_m)
+    for i in reversed(range(len(qs))):  # the other order
+        rep = a.check(0.13 * i, *qs[i])
+        assert rep.distances_m == pytest.approx(seq_a[i].distances_m, abs=1e-8)
+        assert rep.min_pair == seq_a[i].min_pair
+
+
+def test_bounding_capsule_contains_the_points():
+    rng = np.random.default_rng(4)
+    for shape in ((0.3, 0.1, 0.05), (0.1, 0.1, 0.1), (1.0, 0.01, 0.01)):
+        P = rng.normal(size=(300, 3)) * shape @ np.linalg.qr(rng.normal(size=(3, 3)))[0]
+        a, b, r = bounding_capsule(P)
+        assert point_segment_all(P, a, b).max() <= r
+        # not much larger than needed: the radius is at most the points' spread about the axis
+        assert r <= np.linalg.norm(P - P.mean(axis=0), axis=1).max() + 1e-9
+
+
+def point_segment_all(P, a, b):
+    d = b - a
+    t = np.clip(((P - a) @ d) / max(d @ d, 1e-300), 0.0, 1.0)
+    return np.linalg.norm(P - (a + t[:, None] * d), axis=1)
 
 
 def test_joint_positions_of_any_array_type(robots, world):

@@ -13,14 +13,26 @@ from typing import NamedTuple
 import numpy as np
 
 
+_NONE = np.zeros(0)
+_NONE.flags.writeable = False
+_NONE6 = np.zeros((0, 6))
+_NONE6.flags.writeable = False
+# the window of max_orientation_jump_rad [s]
+ORIENTATION_JUMP_WINDOW_S = 0.1
+
+
 class RunSeries(NamedTuple):
     """Time series of one run, on the follower-state time base where noted.
 
     t_s (N,), sync_error_m (N, 3) follower tool minus desired [m], orientation_error_rad
     (N,), torque_nm (N, 6) commanded, effort_limit_nm (6,), clearance_t_s (K,),
-    min_clearance_m (K,), collision (K,) bool, ctrl_t_s (C,), projected_error_m (C,),
-    active_contacts (C,), solve_time_s (C,), latency_s (L,) state -> command,
-    missed_cycles int, det_j (C,).
+    min_clearance_m (K,) of the robot's real shape (the plant's mesh monitor), collision
+    (K,) bool (of the real shape), ctrl_t_s (C,), projected_error_m (C,), active_contacts
+    (C,), solve_time_s (C,), latency_s (L,) state -> command, missed_cycles int, det_j (C,);
+    optional (empty: their metrics are NaN, or 0 for counts): capsule_min_clearance_m (K,)
+    the controller capsules' clearance, joint_position_rad (N, 6) and joint_velocity_radps
+    (N, 6) of the follower states, velocity_limit_radps (6,), position_lower_rad (6,) and
+    position_upper_rad (6,) the follower's joint limits.
     """
 
     t_s: np.ndarray
@@ -38,10 +50,27 @@ class RunSeries(NamedTuple):
     latency_s: np.ndarray
     missed_cycles: int
     det_j: np.ndarray
+    capsule_min_clearance_m: np.ndarray = _NONE
+    joint_position_rad: np.ndarray = _NONE6
+    joint_velocity_radps: np.ndarray = _NONE6
+    velocity_limit_radps: np.ndarray = _NONE
+    position_lower_rad: np.ndarray = _NONE
+    position_upper_rad: np.ndarray = _NONE
 
 
 class Metrics(NamedTuple):
-    """The metrics table of a run (units in the names)."""
+    """The metrics table of a run (units in the names).
+
+    min_clearance_m, collision_steps and collision_episodes are of the robot's real shape
+    (the plant's mesh monitor); min_capsule_clearance_m is the controller capsules' view of
+    the same scene. Of the follower states: peak_joint_speed_ratio = max over time and joints
+    of |q̇_j| / q̇_max,j; overspeed_steps = states with any |q̇_j| > q̇_max,j;
+    peak_joint_accel_radps2 = max |Δq̇_j / Δt| between consecutive states;
+    min_joint_limit_margin_rad = min over time and joints of the distance to the nearer
+    position limit (negative beyond it); max_orientation_jump_rad = the largest change of the
+    (ground-truth) orientation error angle between two states at most
+    ORIENTATION_JUMP_WINDOW_S apart. `saturated_fraction` is torque_saturation_fraction.
+    """
 
     duration_s: float
     min_clearance_m: float
@@ -63,6 +92,18 @@ class Metrics(NamedTuple):
     latency_max_s: float
     missed_cycles: int
     nan_count: int
+    min_capsule_clearance_m: float = float('nan')
+    peak_joint_speed_ratio: float = float('nan')
+    overspeed_steps: int = 0
+    peak_joint_accel_radps2: float = float('nan')
+    min_joint_limit_margin_rad: float = float('nan')
+    max_orientation_jump_rad: float = float('nan')
+
+    @property
+    def saturated_fraction(self) -> float:
+        """Fraction of commands with any joint torque at its limit [-] (the same number as
+        torque_saturation_fraction)."""
+        return self.torque_saturation_fraction
 
 
 def _rms(x: np.ndarray) -> float:
@@ -94,6 +135,61 @@ def recovery_times(t_s: np.ndarray, err_m: np.ndarray, contact_t_s: np.ndarray,
             continue
         ok = np.flatnonzero(after & (err_m < threshold_m))
         out.append(float((t_s[ok[0]] if len(ok) else t_s[-1]) - t_end))
+    return out
+
+
+def max_change_within(t_s: np.ndarray, x: np.ndarray, window_s: float) -> float:
+    """Largest |x_j - x_i| over sample pairs with 0 <= t_j - t_i <= window_s (NaN if empty).
+
+    The max minus the min of x over every window [t_i, t_i + window_s] (t ascending), by a
+    sparse table of range maxima and minima (O(N log N)).
+    """
+    t = np.asarray(t_s, dtype=float)
+    v = np.asarray(x, dtype=float)
+    n = len(v)
+    if n == 0:
+        return float('nan')
+    end = np.searchsorted(t, t + window_s, side='right')  # window i: samples [i, end_i)
+    length = end - np.arange(n)  # >= 1
+    hi, lo = [v], [v]
+    span = 1
+    while 2 * span <= length.max():
+        hi.append(np.maximum(hi[-1][:-span], hi[-1][span:]))
+        lo.append(np.minimum(lo[-1][:-span], lo[-1][span:]))
+        span *= 2
+    level = np.floor(np.log2(length)).astype(int)
+    out = 0.0
+    for k in range(len(hi)):  # windows whose largest power-of-two cover is 2^k
+        i = np.flatnonzero(level == k)
+        if len(i) == 0:
+            continue
+        j = end[i] - (1 << k)
+        w_hi = np.maximum(hi[k][i], hi[k][j])
+        w_lo = np.minimum(lo[k][i], lo[k][j])
+        out = max(out, float(np.max(w_hi - w_lo)))
+    return out
+
+
+def _joint_metrics(s: RunSeries) -> dict[str, float | int]:
+    """The joint-space metrics of the follower states (Metrics docstring)."""
+    v = np.asarray(s.joint_velocity_radps, dtype=float).reshape(-1, 6)
+    q = np.asarray(s.joint_position_rad, dtype=float).reshape(-1, 6)
+    out: dict[str, float | int] = {}
+    vlim = np.asarray(s.velocity_limit_radps, dtype=float)
+    if len(v) and vlim.shape == (6,):
+        ratio = np.abs(v) / vlim
+        out['peak_joint_speed_ratio'] = float(np.max(ratio))
+        out['overspeed_steps'] = int(np.count_nonzero(np.any(ratio > 1.0, axis=1)))
+    if len(v) > 1 and len(s.t_s) == len(v):
+        dt = np.diff(np.asarray(s.t_s, dtype=float))
+        ok = dt > 0.0
+        if ok.any():
+            acc = np.abs(np.diff(v, axis=0)[ok]) / dt[ok, None]
+            out['peak_joint_accel_radps2'] = float(np.max(acc))
+    lo = np.asarray(s.position_lower_rad, dtype=float)
+    hi = np.asarray(s.position_upper_rad, dtype=float)
+    if len(q) and lo.shape == (6,) and hi.shape == (6,):
+        out['min_joint_limit_margin_rad'] = float(np.min(np.minimum(q - lo, hi - q)))
     return out
 
 
@@ -131,6 +227,11 @@ def compute_metrics(s: RunSeries) -> Metrics:
         latency_max_s=float(np.max(s.latency_s)) if len(s.latency_s) else float('nan'),
         missed_cycles=int(s.missed_cycles),
         nan_count=nan_count,
+        min_capsule_clearance_m=float(np.min(s.capsule_min_clearance_m))
+        if len(s.capsule_min_clearance_m) else float('nan'),
+        max_orientation_jump_rad=max_change_within(s.t_s, s.orientation_error_rad,
+                                                   ORIENTATION_JUMP_WINDOW_S),
+        **_joint_metrics(s),
     )
 
 

@@ -26,10 +26,36 @@ CONTROLLER_STATE_FIELDS: tuple[str, ...] = (
     'holding',              # 1 if the leader reference is stale (holding last safe pose)
     'ramp',                 # ramp-in factor 0..1
     'desired_x_m', 'desired_y_m', 'desired_z_m',
+    # the robot's limits on q̈ (follower_controller/core/joint_limits.py):
+    'avoid_scale',          # scale of the avoidance part (< 1: sync dropped, braking) [-]
+    'sync_scale',           # scale of the synchronization part (< 1: slowed) [-]
+    'limit_code',           # binding limit: kind * 8 + joint (describe_limit), -1 none
 )
 
 # plant/clearance: prefix fields, then one distance per monitored pair (names in the label).
-CLEARANCE_PREFIX: tuple[str, ...] = ('stamp_s', 'min_clearance_m', 'collision')
+# The ground truth is of the robot's real shape (plant_sim/core/monitor.py: the URDF's
+# collision meshes): min_clearance_m, collision and the pairs; capsule_min_clearance_m is
+# the controller's own view (its capsules against the same obstacles, the leader's capsules
+# and the capsule self pairs), for comparison.
+CLEARANCE_PREFIX: tuple[str, ...] = (
+    'stamp_s',                  # stamp of the follower state checked [s]
+    'min_clearance_m',          # smallest signed distance of the real shapes [m]
+    'collision',                # 1 if a real-shape pair is below zero (penetration)
+    'capsule_min_clearance_m',  # smallest signed distance of the controller's capsules [m]
+)
+
+
+def clearance_pair_fields(fields: Sequence[str]) -> tuple[int, list[str]]:
+    """(index of the first pair, pair names) of a plant/clearance layout.
+
+    The prefix is the leading fields that are CLEARANCE_PREFIX names, so a bag written
+    before capsule_min_clearance_m joined the prefix reads too.
+    """
+    n = 0
+    known = set(CLEARANCE_PREFIX)
+    while n < len(fields) and fields[n] in known:
+        n += 1
+    return n, list(fields[n:])
 
 
 def layout_label(fields: Sequence[str]) -> str:
