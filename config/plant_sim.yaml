@@ -19,6 +19,11 @@ plant_sim:
     limit_stop_omega_rad_s: 1000.0
     limit_stop_damping_ratio: 1.0
     effort_scale: 1.0            # saturation at this fraction of the URDF effort limits
+    overspeed_stop: true         # a joint above tolerance x its URDF velocity limit: stop
+    overspeed_tolerance: 1.1     # (ramp to rest at the decelerations below, then brakes)
+    # the KR 16-2 axis accelerations 312, 312, 312, 660, 660, 1230 deg/s^2 [rad/s^2]
+    overspeed_decel_radps2: [5.445427266222308, 5.445427266222308, 5.445427266222308,
+                             11.519173063162574, 11.519173063162574, 21.467549799530254]
     monitor_self: true
     monitor_leader: true
     clearance_decimation: 1      # per-pair distances every n-th step (min: every step)

@@ -24,7 +24,9 @@ scenario, as ``cell.assembly.initial_configurations`` computes it), plus
 
 Topics: publishes ``clock`` (lockstep), ``follower/joint_states`` (position, velocity,
 effort = applied torque; stamped t_k), ``plant/clearance`` (``cell.core.records`` layout:
-stamp, min, collision, then one distance per monitored pair) and ``diagnostics`` (1 Hz);
+stamp, min, collision and the capsule min, then one distance per monitored pair; the
+monitor measures the robot's real shape, its URDF collision meshes) and ``diagnostics``
+(1 Hz; level ERROR with the joint and its speed once the plant's overspeed stop latched);
 subscribes ``follower/effort_command`` and ``leader/joint_states`` (the leader arm is
 monitored).
 
@@ -142,10 +144,8 @@ class PlantNode(Node):
                                  f'be >= 1, got {self._max_timeouts}')
 
         self.world = World(scenario.obstacles)
-        self.monitor = ClearanceMonitor(
-            load_robot(cell.follower), self.world,
-            load_robot(cell.leader) if cfg.monitor_leader else None,
-            self_pairs=cfg.monitor_self)
+        self.monitor = ClearanceMonitor.for_cell(cell, self.world, leader=cfg.monitor_leader,
+                                                 self_pairs=cfg.monitor_self)
         self.plant = FollowerPlant(load_robot(cell.follower), cfg,
                                    q0=np.array(cfg.initial_q_rad, dtype=float))
         self._clearance_fields = CLEARANCE_PREFIX + tuple(self.monitor.pair_names)
@@ -197,6 +197,7 @@ class PlantNode(Node):
         self._leader_q: dict[int, np.ndarray] = {}   # lockstep: leader q by stamp
         self._last_leader_q: np.ndarray | None = None
         self._clearance_done = False
+        self._overspeed_logged = False
         self._wait_start = 0.0
         self._rt_cmd: tuple[np.ndarray, int, float] | None = None  # tau, stamp, receive mono
         self._pub_mono: dict[int, float] = {}        # stamp -> publication time (latency)
@@ -338,6 +339,10 @@ class PlantNode(Node):
         self._cmd = None
         self._cmd_bad = False
         self._clearance_done = False
+        if st.mode == 'overspeed_stop' and not self._overspeed_logged:
+            self._overspeed_logged = True
+            self.get_logger().error(f'{self.plant.overspeed.message()}: stopping (every '
+                                    f'joint ramps to rest, then the brakes hold)')
         if self.lockstep:
             for key in [key for key in self._leader_q if key < t_ns]:
                 del self._leader_q[key]
@@ -362,7 +367,7 @@ class PlantNode(Node):
         t_stamp = self._t_ns * 1e-9
         dist = rep.distances_m if rep.distances_m is not None else self._nan_pairs
         self._clear_pub.publish(self._clearance_codec.encode(
-            [t_stamp, rep.min_distance_m, float(rep.collision),
+            [t_stamp, rep.min_distance_m, float(rep.collision), rep.capsule_min_distance_m,
              *np.asarray(dist, float).tolist()]))
 
     def _at_end(self) -> bool:
@@ -497,6 +502,8 @@ class PlantNode(Node):
             'leader_missing': self.leader_missing, 'rejected_leader': self.rejected_leader,
             'hold_steps': p.hold_steps, 'brake_steps': p.brake_steps,
             'saturated_steps': p.saturated_steps, 'overspeed_steps': p.overspeed_steps,
+            'overspeed_stop': p.overspeed.message() if p.overspeed is not None else '',
+            'stop_steps': p.stop_steps,
             'latency_ms': percentiles_ms(list(self.latency_s)[-window:] if window
                                          else list(self.latency_s)),
             'latency_samples': len(self.latency_s), 'mode_last': p.state.mode,
@@ -525,6 +532,9 @@ class PlantNode(Node):
         phase = ('done' if self.finished else 'running' if self.started
                  else 'waiting for start')
         msg = f'{phase}, step {s["steps"]}, mode {s["mode_last"]}'
+        if s['overspeed_stop']:  # the robot's speed monitoring stopped it: an error
+            level = 2
+            msg += f'; {s["overspeed_stop"]}'
         values = {k: v for k, v in s.items() if k not in ('latency_ms', 'rejected')}
         values.update({f'rejected_{k}': v for k, v in self.rejected.items()})
         values.update(endpoint_counts(self._pubs, self._subs))

@@ -12,7 +12,7 @@ from cell.core.cell_config import load_cell_config
 from cell.core.robot import load_robot
 from plant_sim.core.config import CameraConfig, PlantConfig
 from plant_sim.core.errors import PlantConfigError, PlantSimError
-from plant_sim.core.plant import FollowerPlant, MODE_BRAKE, MODE_COMMAND, MODE_HOLD
+from plant_sim.core.plant import FollowerPlant, MODE_BRAKE, MODE_COMMAND, MODE_HOLD, MODE_STOP
 
 ROOT = Path(__file__).resolve().parents[1]
 Q0 = np.array([0.1, -1.2, 1.6, 0.2, 0.7, -0.3])
@@ -126,6 +126,82 @@ def test_overspeed_is_counted(robot):
     assert plant.overspeed_steps == 1
 
 
+def _drive_a1(plant, robot, steps):
+    """Gravity compensation on A2-A6, a huge torque on A1 (saturated at 1844 N m)."""
+    states = []
+    for _ in range(steps):
+        tau = robot.gravity(plant.state.q)
+        tau[0] = 1e5
+        states.append(plant.step(tau))
+    return states
+
+
+def test_overspeed_stop_ramps_to_rest_then_brakes(robot):
+    """A1 driven by a huge torque: the first joint past 1.1 x its speed limit (the whipped
+    wrist may be first) trips the stop; from then on no speed grows, each joint's speed
+    falls at its deceleration (|v| - a t, closed form) and it travels v²/2a to rest, then
+    the brakes hold the arm; the commands are ignored until release_brake()."""
+    cfg = PlantConfig()
+    plant = FollowerPlant(robot, cfg, q0=Q0)
+    vmax = robot.limits.velocity
+    trip = cfg.overspeed_tolerance * vmax
+    states = _drive_a1(plant, robot, 1200)
+    speeds = np.array([np.abs(s.v) for s in states])
+    past = speeds > trip
+    k_trip = int(np.flatnonzero(past.any(axis=1))[0])  # the first state past a trip speed
+    j = int(np.flatnonzero(past[k_trip])[0])
+    assert k_trip > 10  # (a ramp up, not a jump in one step)
+    ev = plant.overspeed
+    assert ev is not None and ev.joint == j and ev.joint_name == robot.JOINT_NAMES[j]
+    assert ev.speed_radps == states[k_trip].v[j] and ev.threshold_radps == pytest.approx(trip[j])
+    assert ev.t_s == pytest.approx(states[k_trip].t_s)
+    assert ev.joint_name in ev.message() and f'{ev.speed_radps:+.3f}' in ev.message()
+    assert all(s.mode == MODE_COMMAND for s in states[:k_trip + 1])
+    v0, q0 = states[k_trip].v, states[k_trip].q
+    a = np.array(cfg.overspeed_decel_radps2)
+    n_ramp = int(math.ceil(np.max(np.abs(v0) / (a * cfg.dt_s))))  # steps until all rest
+    assert k_trip + n_ramp + 50 < len(states)
+    for i, s in enumerate(states[k_trip + 1:k_trip + 1 + n_ramp], start=1):
+        assert s.mode == MODE_STOP
+        expected = np.maximum(np.abs(v0) - a * i * cfg.dt_s, 0.0)
+        assert np.abs(s.v) == pytest.approx(expected, abs=1e-9)
+    assert (speeds[k_trip + 1:] <= speeds[k_trip]).all()  # no joint speeds up
+    rest = states[k_trip + n_ramp]
+    assert np.all(rest.v == 0.0)
+    assert rest.q - q0 == pytest.approx(v0 * np.abs(v0) / (2 * a), abs=1e-9)
+    for s in states[k_trip + n_ramp + 1:]:
+        assert s.mode == MODE_BRAKE and np.array_equal(s.q, rest.q) and not s.v.any()
+    # counted: the states beyond the URDF limit (not the trip), from the speeds published
+    assert plant.overspeed_steps == int(np.count_nonzero((speeds > vmax).any(axis=1)))
+    assert plant.stop_steps == n_ramp and plant.stopping
+    # the stop is latched: commands stay ignored until release_brake()
+    assert _drive_a1(plant, robot, 5)[-1].mode == MODE_BRAKE
+    plant.release_brake()
+    assert not plant.stopping and plant.step(robot.gravity(plant.state.q)).mode == MODE_COMMAND
+
+
+def test_overspeed_stop_halts_at_a_position_limit(robot):
+    """A joint whose stopping distance passes its limit stops on the limit."""
+    q0 = Q0.copy()
+    q0[4] = robot.limits.upper[4] - 0.05  # A5 0.05 rad below its limit
+    v0 = np.zeros(6)
+    v0[4] = 1.2 * robot.limits.velocity[4]  # past the trip, towards the limit
+    plant = FollowerPlant(robot, q0=q0, v0=v0)
+    plant.step(robot.gravity(q0))
+    assert plant.overspeed is not None and plant.overspeed.joint == 4
+    for _ in range(400):
+        s = plant.step(robot.gravity(q0))
+    assert s.mode == MODE_BRAKE
+    assert s.q[4] == robot.limits.upper[4]
+
+
+def test_overspeed_stop_can_be_switched_off(robot):
+    plant = FollowerPlant(robot, PlantConfig(overspeed_stop=False), q0=Q0)
+    states = _drive_a1(plant, robot, 300)
+    assert plant.overspeed is None and {s.mode for s in states} == {MODE_COMMAND}
+    assert max(abs(s.v[0]) for s in states) > 1.5 * robot.limits.velocity[0]
+
+
 def test_initial_q_from_config_and_errors(robot):
     plant = FollowerPlant(robot, PlantConfig(initial_q_rad=tuple(Q0)))
     assert np.array_equal(plant.state.q, Q0)
@@ -162,6 +238,10 @@ def test_params_file_shared_section(tmp_path):
     ({'coulomb_nm': (-1.0,) * 6}, 'coulomb_nm'), ({'integrator': 'euler'}, 'integrator'),
     ({'clearance_decimation': 0}, 'clearance_decimation'),
     ({'limit_stop_omega_rad_s': -5.0}, 'limit_stop_omega_rad_s'),
+    ({'overspeed_stop': 'yes'}, 'overspeed_stop'),
+    ({'overspeed_tolerance': 0.9}, 'overspeed_tolerance'),
+    ({'overspeed_decel_radps2': (1.0,) * 5}, 'overspeed_decel_radps2'),
+    ({'overspeed_decel_radps2': (1.0, 1.0, 1.0, 1.0, 1.0, 0.0)}, 'overspeed_decel_radps2'),
 ])
 def test_plant_config_errors_name_the_field(kwargs, field):
     with pytest.raises(PlantConfigError, match=field):

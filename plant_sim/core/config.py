@@ -18,6 +18,10 @@ from cell.core.params_file import read_params_file as _read_params_file
 from plant_sim.core.errors import PlantConfigError
 
 MODES = ('lockstep', 'realtime')
+# KR 16-2 axis accelerations (../shared/kr16.md, Limits: 312, 312, 312, 660, 660, 1230
+# deg/s²) [rad/s²]: the overspeed stop's deceleration
+KR16_ACCEL_RADPS2: tuple[float, ...] = tuple(
+    math.radians(a) for a in (312.0, 312.0, 312.0, 660.0, 660.0, 1230.0))
 
 
 def _num(obj: object, name: str, *, positive: bool = False, nonneg: bool = False,
@@ -92,8 +96,17 @@ class PlantConfig:
         integrator, viscous_nm_s_per_rad, coulomb_nm, coulomb_smoothing_rad_s,
             limit_stop_omega_rad_s, limit_stop_damping_ratio, effort_scale: the
             cell.core.dynamics.DynamicsConfig of the follower.
-        monitor_self: the clearance monitor checks the non-adjacent self pairs.
-        monitor_leader: the clearance monitor checks the leader arm's capsules.
+        overspeed_stop: the robot's own speed monitoring: when a joint exceeds
+            overspeed_tolerance times its URDF velocity limit, the plant latches an overspeed
+            stop (`FollowerPlant`: every joint decelerates to rest at
+            overspeed_decel_radps2, then the brakes hold; the commands are ignored until
+            `release_brake()`).
+        overspeed_tolerance: the speed that trips the stop, as a multiple of the URDF
+            velocity limit [-] (>= 1).
+        overspeed_decel_radps2: per-joint deceleration of the overspeed stop [rad/s²]
+            (default: the KR 16-2's axis accelerations, KR16_ACCEL_RADPS2).
+        monitor_self: the clearance monitor checks the follower's self pairs.
+        monitor_leader: the clearance monitor checks the leader arm.
         clearance_decimation: per-pair distances every n-th step (the minimum and the
             collision flag are computed every step) [-].
     """
@@ -113,6 +126,9 @@ class PlantConfig:
     limit_stop_omega_rad_s: float = DynamicsConfig.limit_stop_omega_rad_s
     limit_stop_damping_ratio: float = DynamicsConfig.limit_stop_damping_ratio
     effort_scale: float = DynamicsConfig.effort_scale
+    overspeed_stop: bool = True
+    overspeed_tolerance: float = 1.1
+    overspeed_decel_radps2: tuple[float, ...] = KR16_ACCEL_RADPS2
     monitor_self: bool = True
     monitor_leader: bool = True
     clearance_decimation: int = 1
@@ -127,7 +143,7 @@ class PlantConfig:
         _num(self, 'hold_damping_1_s', nonneg=True)
         _num(self, 'payload_kg', nonneg=True)
         _tuple(self, 'initial_q_rad', 6, allow_empty=True)
-        for name in ('brake_latch', 'monitor_self', 'monitor_leader'):
+        for name in ('brake_latch', 'overspeed_stop', 'monitor_self', 'monitor_leader'):
             if not isinstance(getattr(self, name), bool):
                 raise PlantConfigError(f'{name} must be a bool, got {getattr(self, name)!r}')
         if self.integrator not in INTEGRATORS:
@@ -135,6 +151,14 @@ class PlantConfig:
                                    f'{self.integrator!r}')
         _tuple(self, 'viscous_nm_s_per_rad', 6, nonneg=True)
         _tuple(self, 'coulomb_nm', 6, nonneg=True)
+        _num(self, 'overspeed_tolerance')
+        if not self.overspeed_tolerance >= 1.0:
+            raise PlantConfigError(f'overspeed_tolerance must be >= 1 (a multiple of the '
+                                   f'velocity limit), got {self.overspeed_tolerance!r}')
+        _tuple(self, 'overspeed_decel_radps2', 6)
+        if not min(self.overspeed_decel_radps2) > 0.0:
+            raise PlantConfigError(f'overspeed_decel_radps2 must be > 0, got '
+                                   f'{self.overspeed_decel_radps2!r}')
         d = self.clearance_decimation
         if isinstance(d, bool) or not isinstance(d, int) or d < 1:
             raise PlantConfigError(f'clearance_decimation must be an integer >= 1, got {d!r}')

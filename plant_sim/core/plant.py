@@ -12,6 +12,19 @@ gravity compensation plus damping, τ = g(q) − k M(q) q̇ (the joint velocitie
 rate k [1/s], up to Coriolis terms and saturation) — and after brake_after_s without a fresh
 command it brakes: q̇ = 0 and q frozen (KR16 holding brakes). A fresh valid command releases
 the brakes unless brake_latch is set (then `release_brake()` does).
+
+Overspeed stop (config.overspeed_stop, on by default): a KR16's safety controller stops the
+robot when an axis runs faster than allowed. When a step ends with a joint faster than
+overspeed_tolerance times its URDF velocity limit, the plant latches an overspeed stop
+(`overspeed`: which joint, how fast, when): from the next step on it ignores the commands,
+every joint's speed ramps down to zero at its overspeed_decel_radps2 (the KR 16-2's axis
+accelerations). A braking ramp, not an instant halt, so that the stopping distance v²/2a is
+part of the motion the monitor checks (A1 from 3 rad/s travels 0.83 rad; KUKA's published
+stop distances of the KR 16 at full speed are of that order, tens of degrees). A joint that
+reaches a position limit on the way stops there; once every joint is at rest the brakes hold
+(mode 'brake', q frozen). The state is published as always; only `release_brake()` ends the
+stop (a real robot needs the operator's acknowledgement). Modelled kinematically: the
+drives' braking torque is not simulated (effort_nm reads zero while stopping).
 """
 
 from __future__ import annotations
@@ -30,6 +43,30 @@ from plant_sim.core.errors import PlantSimError
 MODE_COMMAND = 'command'
 MODE_HOLD = 'hold'
 MODE_BRAKE = 'brake'
+MODE_STOP = 'overspeed_stop'
+
+
+class OverspeedEvent(NamedTuple):
+    """What tripped the overspeed stop.
+
+    Attributes:
+        joint: index of the (first) joint above its threshold.
+        joint_name: its name (e.g. 'joint_a6').
+        speed_radps: its speed at the end of that step [rad/s].
+        threshold_radps: overspeed_tolerance x its URDF velocity limit [rad/s].
+        t_s: plant time at the end of that step [s].
+    """
+
+    joint: int
+    joint_name: str
+    speed_radps: float
+    threshold_radps: float
+    t_s: float
+
+    def message(self) -> str:
+        """One line naming the joint and its speed."""
+        return (f'overspeed stop: {self.joint_name} at {self.speed_radps:+.3f} rad/s exceeded '
+                f'{self.threshold_radps:.3f} rad/s at t = {self.t_s:.3f} s')
 
 
 class PlantState(NamedTuple):
@@ -43,7 +80,8 @@ class PlantState(NamedTuple):
         effort_nm: motor torque applied over the last step (saturated) [N m].
         qdd: joint acceleration at the start of the last step [rad/s^2].
         saturated: (6,) bool, joints clipped at their effort limit in the last step.
-        mode: what the last step applied: 'command', 'hold' or 'brake'.
+        mode: what the last step applied: 'command', 'hold', 'brake' or 'overspeed_stop'
+            (decelerating after an overspeed; 'brake' once at rest).
     """
 
     step: int
@@ -86,6 +124,12 @@ class FollowerPlant:
                                 f'limit-stop settings')
         self._gdata = robot.model.createData()
         self._vlim_l = robot.limits.velocity.tolist()
+        self._trip_l = [cfg.overspeed_tolerance * v for v in self._vlim_l]
+        self._decel = np.array(cfg.overspeed_decel_radps2, dtype=float)
+        self._q_lo = robot.limits.lower.copy()
+        self._q_hi = robot.limits.upper.copy()
+        self.overspeed: OverspeedEvent | None = None  # latched until release_brake()
+        self.stop_steps = 0
         n = robot.nq
         self.t0_s = float(t0_s)
         self.steps = 0
@@ -122,10 +166,16 @@ class FollowerPlant:
         """Fraction of steps with at least one joint saturated [-]."""
         return self.saturated_steps / self.steps if self.steps else 0.0
 
+    @property
+    def stopping(self) -> bool:
+        """True from an overspeed until `release_brake()` (decelerating, then braked)."""
+        return self.overspeed is not None
+
     def release_brake(self) -> None:
-        """Open the brakes (needed after a latched brake)."""
+        """Open the brakes (needed after a latched brake) and clear an overspeed stop."""
         self._braked = False
         self._stale_s = 0.0
+        self.overspeed = None
 
     def valid_command(self, tau_nm: object) -> bool:
         """True if tau_nm is 6 finite numbers."""
@@ -166,14 +216,22 @@ class FollowerPlant:
                 self.rejected_commands += 1
         if fresh:
             self._stale_s = 0.0
-            if not cfg.brake_latch:
+            if not cfg.brake_latch and self.overspeed is None:
                 self._braked = False
         else:
             self._stale_s += dt
             if self._stale_s > cfg.brake_after_s + 1e-12:
                 self._braked = True
         n = self.robot.nq
-        if self._braked:
+        if self.overspeed is not None and not self._braked:
+            q_new, v_new, res_qdd = self._stop_ramp(dt)
+            if not v_new.any():
+                self._braked = True  # at rest: the brakes hold from the next step on
+            mode = MODE_STOP
+            self.stop_steps += 1
+            self.dynamics.reset(q_new, v_new)
+            res_tau, sat = np.zeros(n), np.zeros(n, dtype=bool)
+        elif self._braked:
             q = self.dynamics.q
             mode = MODE_BRAKE
             self.brake_steps += 1
@@ -195,10 +253,38 @@ class FollowerPlant:
         if True in sat.tolist():  # (Python scans of 6 entries: cheaper than numpy calls)
             self.saturated_steps += 1
             self.saturated_joint_steps += sat
-        if any(abs(x) > lim for x, lim in zip(v_new.tolist(), self._vlim_l)):
+        speeds = v_new.tolist()
+        if any(abs(x) > lim for x, lim in zip(speeds, self._vlim_l)):
             self.overspeed_steps += 1
         t = self.t0_s + self.steps * dt
         if not math.isfinite(t):
             raise PlantSimError('plant time overflowed')
+        if cfg.overspeed_stop and self.overspeed is None:
+            for j, (x, trip) in enumerate(zip(speeds, self._trip_l)):
+                if abs(x) > trip:
+                    self.overspeed = OverspeedEvent(j, self.robot.JOINT_NAMES[j], float(x),
+                                                    float(trip), t)
+                    break
         self._last = PlantState(self.steps, t, q_new, v_new, res_tau, res_qdd, sat, mode)
         return self._last
+
+    def _stop_ramp(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One step of the overspeed stop: (q, q̇, q̈) after dt of constant deceleration.
+
+        Each joint's speed falls by its deceleration a_j times dt, to zero at most (a joint
+        that comes to rest within the step travels v²/2a); a joint that would pass a position
+        limit stops on it.
+        """
+        q = np.asarray(self.dynamics.q, dtype=float)
+        v = np.asarray(self.dynamics.v, dtype=float)
+        a = self._decel
+        speed = np.abs(v)
+        dv = np.minimum(speed, a * dt)  # speed lost this step
+        v_new = np.sign(v) * (speed - dv)
+        # distance: the mean speed (|v| + |v_new|) / 2 over the time moving, dv / a
+        q_new = q + np.sign(v) * (speed - 0.5 * dv) * (dv / a)
+        at_limit = (q_new < self._q_lo) | (q_new > self._q_hi)
+        if at_limit.any():
+            q_new = np.clip(q_new, self._q_lo, self._q_hi)
+            v_new = np.where(at_limit, 0.0, v_new)
+        return q_new, v_new, (v_new - v) / dt
