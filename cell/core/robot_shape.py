@@ -164,7 +164,10 @@ def _resolve_uri(uri: str, urdf: Path) -> Path:
         if pkg != PACKAGE:
             raise RobotShapeError(f'{urdf}: mesh {uri!r} is in package {pkg!r}; only '
                                   f'{PACKAGE!r} meshes resolve without a ROS install')
-        return config_dir().parent / rest
+        # the package's share holds config/ (a colcon install, the source tree); the
+        # config in use may sit elsewhere (LFC_CONFIG_DIR): config/... resolves under it
+        head, _, tail = rest.partition('/')
+        return config_dir() / tail if head == 'config' else config_dir().parent / rest
     if uri.startswith('file://'):
         uri = uri[len('file://'):]
     p = Path(uri)

@@ -1,4 +1,4 @@
-"""The robot's own limits on the commanded joint acceleration: the follower degrades, never diverges.
+"""The robot's own limits on the commanded joint acceleration: degrade, never diverge.
 
 The thesis law (6.80) asks for q̈* = J⁺(U - J̇q̇) + u_c whatever the arm can do. Near a
 joint limit, a wrist singularity (J⁺ large), the torque limits, or with an obstacle
@@ -97,14 +97,14 @@ def joint_bounds(q, v, lim, sp, lo, hi, klo, khi):  # pragma: no cover (compiled
     for j in range(q.shape[0]):
         a = lim[LIM_ACCEL, j]
         vc = lim[LIM_SPEED, j]
-        u, l = a, -a
+        u, lw = a, -a
         ku, kl = KIND_ACCEL, KIND_ACCEL
         x = (vc - v[j]) / hv
         if x < u:
             u, ku = x, KIND_SPEED
         x = (-vc - v[j]) / hv
-        if x > l:
-            l, kl = x, KIND_SPEED
+        if x > lw:
+            lw, kl = x, KIND_SPEED
         q_next = q[j] + h * v[j]
         room = lim[LIM_QMAX, j] - m - q_next
         x = (math.sqrt(2.0 * b * a * room) if room > 0.0 else 0.0)
@@ -114,14 +114,14 @@ def joint_bounds(q, v, lim, sp, lo, hi, klo, khi):  # pragma: no cover (compiled
         room = q_next - (lim[LIM_QMIN, j] + m)
         x = -(math.sqrt(2.0 * b * a * room) if room > 0.0 else 0.0)
         x = (x - v[j]) / h
-        if x > l:
-            l, kl = x, KIND_POSITION
+        if x > lw:
+            lw, kl = x, KIND_POSITION
         # never ask for more than the acceleration limit, even to brake
         u = max(u, -a)
-        l = min(l, a)
-        if l > u:  # contradicting bounds (a state far outside): meet halfway
-            u = l = 0.5 * (l + u)
-        lo[j], hi[j] = l, u
+        lw = min(lw, a)
+        if lw > u:  # contradicting bounds (a state far outside): meet halfway
+            u = lw = 0.5 * (lw + u)
+        lo[j], hi[j] = lw, u
         klo[j], khi[j] = kl, ku
 
 
