@@ -88,6 +88,7 @@ def test_with_the_layer_off_it_adds_the_parts():
 def test_shaped_acceleration_is_feasible_and_the_scale_is_the_largest(tmax):
     lim, sp = _setup(tmax=tmax)
     rng = np.random.default_rng(2)
+    infeasible_avoidance = 0
     for it in range(400):
         q = rng.uniform(QMIN, QMAX)
         v = rng.uniform(-1, 1, 6) * VLIM * 0.95
@@ -99,10 +100,13 @@ def test_shaped_acceleration_is_feasible_and_the_scale_is_the_largest(tmax):
         out, s_a, s_s, code = _shape(qa, qs, q, v, M, c, lim, sp)
         lo, hi = _bounds_py(q, v, lim, sp)
         brake = np.clip(-v / sp[jl.SP_BRAKE_TIME], lo, hi)
-        if s_a < 1.0:   # avoidance alone does not fit: toward the brake point, sync dropped
-            assert s_s == 0.0 and code >= 0
-            base, d, s = brake, qa - brake, s_a
+        if not _feasible(qa, lo, hi, M, c, lim[jl.LIM_EFFORT], brake, tol=0.0):
+            # avoidance alone does not fit: the whole law toward the brake point
+            assert s_s == s_a
+            base, d, s = brake, qa + qs - brake, s_a
+            infeasible_avoidance += 1
         else:
+            assert s_a == 1.0
             base, d, s = qa, qs, s_s
         np.testing.assert_allclose(out, base + s * d, rtol=0, atol=1e-9 * (1 + abs(out).max()))
         assert _feasible(out, lo, hi, M, c, lim[jl.LIM_EFFORT], base)
@@ -113,6 +117,7 @@ def test_shaped_acceleration_is_feasible_and_the_scale_is_the_largest(tmax):
             assert jl.describe_limit(code).startswith(f'A{int(code) % 8 + 1} ')
         else:
             assert code == -1.0
+    assert infeasible_avoidance > 20   # both branches ran (the test can fail)
 
 
 def _closed_loop(q0, v0, qdd_wanted, steps, cfg=ControllerConfig(), period=1e-3):

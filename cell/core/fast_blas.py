@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 
+from cell.core import numba_cache  # noqa: F401 (first: drops stale kernel caches)
 from llvmlite import ir
 import numba
 from numba import types

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+from cell.core import numba_cache  # noqa: F401 (first: drops stale kernel caches)
 import numba
 from numba import float64
 import numpy as np

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 
+from cell.core import numba_cache  # noqa: F401 (first: drops stale kernel caches)
 import numba
 from numba import boolean, float64, int64, void
 from numba.types import UniTuple

@@ -25,10 +25,12 @@ motion is kept and the follower slows down along its path instead of swerving:
 3. two scalings, avoidance first (`scale_into`): with q̈_a = J⁺(W - J̇q̇) + u_c (the
    repulsions W of 5.33, the joint-limit repulsion u_c of 6.98, and what keeps the task
    acceleration at zero) and q̈_s = J⁺ U_sync (the synchronization PD, feed-forward, γ, β):
-   s_a = the largest s in [0, 1] with q̈_b + s (q̈_a - q̈_b) in the set; if s_a = 1,
-   s_s = the largest s in [0, 1] with q̈_a + s q̈_s in the set, and
-   q̈ = q̈_a + s_s q̈_s; else q̈ = q̈_b + s_a (q̈_a - q̈_b) (sync dropped, the arm holds
-   while the avoidance still acts as far as the limits let it).
+   if q̈_a is in the set, s_s = the largest s in [0, 1] with q̈_a + s q̈_s in the set and
+   q̈ = q̈_a + s_s q̈_s (the avoidance as asked, the synchronization slowed); else the whole
+   law toward the brake point: s = the largest s in [0, 1] with q̈_b + s (q̈* - q̈_b) in
+   the set, q̈ = q̈_b + s (q̈* - q̈_b), reported as s_a = s_s = s (the arm slows down as a
+   whole; the two parts often cancel in part, a repulsion against the PD pulling toward a
+   reference behind the obstacle, so q̈* may fit where q̈_a alone does not).
 
 Within the set nothing changes (s_s = 1: q̈ = q̈*, the thesis law exactly), so the
 thesis's proofs hold wherever the robot can follow them; when the set binds the task
@@ -47,6 +49,7 @@ from __future__ import annotations
 
 import math
 
+from cell.core import numba_cache  # noqa: F401 (first: drops stale kernel caches)
 import numba
 import numpy as np
 
@@ -190,9 +193,15 @@ def shape_acceleration(qdd_a, qdd_s, q, v, M, c, lim, sp, out):  # pragma: no co
         d[j] = qdd_a[j] - brake[j]
     s_a, kind, joint = scale_into(brake, d, lo, hi, klo, khi, M, c, tmax)
     if s_a < 1.0:
+        # avoidance alone does not fit: the whole law toward the brake point (its parts may
+        # cancel, then it fits as is; dropping the sync part here switched the motion on
+        # and off every few ticks)
         for j in range(n):
-            out[j] = brake[j] + s_a * d[j]
-        return s_a, 0.0, float(kind * 8 + joint)
+            d[j] = qdd_a[j] + qdd_s[j] - brake[j]
+        s_t, kind, joint = scale_into(brake, d, lo, hi, klo, khi, M, c, tmax)
+        for j in range(n):
+            out[j] = brake[j] + s_t * d[j]
+        return s_t, s_t, float(kind * 8 + joint) if kind != KIND_NONE else -1.0
     s_s, kind, joint = scale_into(qdd_a, qdd_s, lo, hi, klo, khi, M, c, tmax)
     for j in range(n):
         out[j] = qdd_a[j] + s_s * qdd_s[j]

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 
+from cell.core import numba_cache  # noqa: F401 (first: drops stale kernel caches)
 import numba
 import numpy as np
 

@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import math
 
+from cell.core import numba_cache  # noqa: F401 (first: drops stale kernel caches)
 import numba
 from numba import float64, types, void
 import numpy as np
