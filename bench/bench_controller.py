@@ -112,7 +112,7 @@ def _time_cases(cases, ticks):
              'of which compose_offset (cell.core.sync_reference)': np.empty(ticks)}
     m, d = fol.model, fol.model.createData()
     lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-    lam2 = 1e-6 * np.eye(6)
+    lam2 = cases[0][1].dls_damping * np.eye(6)  # k of (J Jᵀ + k I), as the controller
     offset = load_cell_config().sync_offset
     contacts = {name: 0 for name, _, _, _ in cases}
     q_l0 = np.array([0.4, -1.2, 1.3, 0.0, 0.6, 0.0])

@@ -31,6 +31,9 @@ ROOT = Path(__file__).resolve().parents[1]
 DT = 1e-3
 Q0 = np.array([0.0, -1.3, 1.6, 0.3, 0.8, 0.2])
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+# the camera tool's capsule (by name: the file's order is the fit's, self_only ones last)
+TOOL = [c['name'] for c in yaml.safe_load(
+    (ROOT / 'config/robots/kr16_capsules.yaml').read_text())['capsules']].index('tool')
 
 
 # -- fixtures and helpers ---------------------------------------------------------------------
@@ -313,7 +316,7 @@ def test_wall_is_not_crossed_and_the_tangential_error_converges(follower, mode):
     T0 = follower.frame_pose(Q0)
     seg = follower.segments(Q0)
     n = np.array([1.0, 0.0, 0.0])
-    x_tool = min(seg.a[-1] @ n, seg.b[-1] @ n) - seg.radius[-1]
+    x_tool = min(seg.a[TOOL] @ n, seg.b[TOOL] @ n) - seg.radius[TOOL]
     o = np.array([x_tool - 0.08, 0.0, 0.0])
     depth = (T0[:3, 3] @ n) - o @ n + 0.10
     rec = _wall_run(follower, [n], [o], -depth * n, 2.5, mode, [_wall_pose(n, o)])
@@ -333,7 +336,7 @@ def test_corner_free_axis_error_converges(follower):
     """Two walls (6.10): the reference goes into the corner; sync on the remaining free axis."""
     seg = follower.segments(Q0)
     n1, n2 = np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])
-    tool = -1
+    tool = TOOL
     x_tool = min(seg.a[tool] @ n1, seg.b[tool] @ n1) - seg.radius[tool]
     z_tool = min(seg.a[tool] @ n2, seg.b[tool] @ n2) - seg.radius[tool]
     o1 = np.array([x_tool - 0.08, 0.0, 0.0])
@@ -354,7 +357,7 @@ def test_gamma_keeps_the_projected_error_on_a_rotating_wall(follower):
     T0 = follower.frame_pose(Q0)
     seg = follower.segments(Q0)
     n0 = np.array([1.0, 0.0, 0.0])
-    x_tool = min(seg.a[-1] @ n0, seg.b[-1] @ n0) - seg.radius[-1]
+    x_tool = min(seg.a[TOOL] @ n0, seg.b[TOOL] @ n0) - seg.radius[TOOL]
     o = np.array([x_tool - 0.06, T0[1, 3], T0[2, 3]])
     w = np.array([0.0, 0.0, 0.5])
 
@@ -502,7 +505,7 @@ def test_orientation_error_at_ninety_degrees_is_finite(follower, theta):
 def test_obstacle_at_zero_distance_or_inside_is_finite(follower, where):
     ctrl = make(follower, avoidance='full_body')
     seg = follower.segments(Q0)
-    tip = seg.b[-1]
+    tip = seg.b[TOOL]
     radius = {'on_axis': 0.05, 'inside': 0.02, 'touching': 0.05}[where]
     centre = tip if where != 'touching' else tip + np.array([0.0, 0.0, 0.06 + 0.05])
     obs = [ObstacleObservation(3, Sphere(radius), _wall_pose(np.array([0, 0, 1.0]), centre),
@@ -555,7 +558,8 @@ def test_leader_arm_is_an_obstacle(follower, leader):
     for _ in range(4000):
         q_l = rng.uniform(leader.limits.lower * 0.7, leader.limits.upper * 0.7)
         seg_l = leader.segments(q_l)
-        ia, ib = np.meshgrid(range(5), range(5), indexing='ij')
+        ia, ib = np.meshgrid(range(len(follower.capsules)), range(len(leader.capsules)),
+                             indexing='ij')
         ia, ib = ia.ravel(), ib.ravel()
         r = segment_pairs(seg_f.a[ia], seg_f.b[ia], seg_f.radius[ia], seg_l.a[ib], seg_l.b[ib],
                           seg_l.radius[ib])
@@ -614,7 +618,7 @@ def test_ttc_field_uses_the_tracked_obstacle_velocity(follower):
     """A ball flying at the tool, seen by a 30 Hz camera with 20 ms latency: the TTC field
     pushes before the ball is within ρ₀ of a distance field; a receding ball does not."""
     T = follower.frame_pose(Q0)
-    tip = follower.segments(Q0).b[-1]
+    tip = follower.segments(Q0).b[TOOL]
     ref = tool_state(T[:3, 3], T[:3, :3])
     u = np.array([0.0, 1.0, 0.0])
 
@@ -635,7 +639,7 @@ def test_ttc_field_uses_the_tracked_obstacle_velocity(follower):
     out, ctrl = run(2.0, 0.8)
     tracked = ctrl.tracker.predict(0.199)[0]
     np.testing.assert_allclose(tracked.linear_velocity, 2.0 * u, atol=1e-6)
-    gap = 0.8 - 2.0 * 0.199 - 0.05 - follower.capsules[-1].radius_m
+    gap = 0.8 - 2.0 * 0.199 - 0.05 - follower.capsules[TOOL].radius_m
     assert gap > ControllerConfig().rho0_m        # beyond a distance field's reach
     assert out.status.active_contacts == 1
     out_r, _ = run(-2.0, 0.3)                      # receding
@@ -650,7 +654,7 @@ def test_distance_backends_in_the_loop(follower, backend):
                                                avoidance='full_body'),
                               follower, None, np.eye(4))
     seg = follower.segments(Q0)
-    tip = seg.b[-1]
+    tip = seg.b[TOOL]
     centre = tip + np.array([0.0, 0.12 + 0.06 + 0.05, 0.0])
     wall = _wall_pose(np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, 0.0]))
     obs = [ObstacleObservation(4, Sphere(0.05), _wall_pose(np.array([0, 0, 1.0]), centre), 0.0),
@@ -671,7 +675,7 @@ def test_distance_backends_in_the_loop(follower, backend):
     lines = ctrl.closest_lines()
     on_sphere = [(pr, po) for pr, po in lines if abs(np.linalg.norm(po - centre) - 0.05) < 1e-3]
     assert on_sphere
-    gaps = [np.linalg.norm(pr - po) - seg.radius[-1] for pr, po in on_sphere]
+    gaps = [np.linalg.norm(pr - po) - seg.radius[TOOL] for pr, po in on_sphere]
     sphere = closed_form_distance(seg.a, seg.b, seg.radius, [obs[0]]).distance.min()
     assert min(gaps) == pytest.approx(sphere, abs=tol)
 

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pinocchio as pin
 import pytest
+import yaml
 
 from cell.core.cell_config import config_dir, load_cell_config
 from cell.core.robot import load_robot, RobotModel
@@ -280,4 +281,60 @@ def test_capsule_segments_rigid_and_point_jacobian():
             pm = 0.3 * seg_m.a[i] + 0.7 * seg_m.b[i]
             assert np.abs(Jp @ v - (pp - pm) / (2 * h)).max() < 1e-6
             robot.kinematics(q, v)
-    assert len(robot.self_pairs) == 5
+    # the pairs are the capsule file's (its names resolved to indices)
+    names = [c.name for c in robot.capsules]
+    listed = yaml.safe_load(cell.follower.capsules.read_text())['self_pairs']
+    assert [(names[i], names[j]) for i, j in robot.self_pairs] == [tuple(p) for p in listed]
+
+
+def test_base_capsule_is_fixed_in_the_world_with_a_zero_jacobian():
+    """A capsule on base_link (parent joint 0): its segment is the base pose applied to its
+    YAML points at every q, its point Jacobian is zero (finite differences agree), and a
+    moving capsule's point Jacobian beside it is not."""
+    from cell.core.robot import CapsuleSpec
+    cell = load_cell_config()
+    T = cell.follower.base_pose
+    base = CapsuleSpec('base', 'base_link', np.array([0.1, -0.05, 0.2]), 'base_link',
+                       np.array([-0.2, 0.03, 0.15]), 0.3, True)
+    arm = CapsuleSpec('upper', 'link_2', np.array([0.0, -0.1, 0.0]), 'link_2',
+                      np.array([0.6, -0.1, 0.0]), 0.1)
+    robot = RobotModel(URDF, base_pose=T, capsules=[arm, base],
+                       self_pairs=[('upper', 'base')])
+    assert [c.self_only for c in robot.capsules] == [False, True]
+    want_a = T[:3, :3] @ base.point_a + T[:3, 3]
+    want_b = T[:3, :3] @ base.point_b + T[:3, 3]
+    rng = np.random.default_rng(21)
+    for q in random_q(robot, rng, 10):
+        v = rng.uniform(-1, 1, 6)
+        robot.kinematics(q, v)
+        seg = robot.segments()
+        assert np.allclose(seg.a[1], want_a, atol=1e-12)
+        assert np.allclose(seg.b[1], want_b, atol=1e-12)
+        p = 0.5 * (seg.a[1] + seg.b[1])
+        assert np.array_equal(robot.point_jacobian(1, p), np.zeros((3, 6)))
+        h = 1e-6
+        sp, sm = robot.segments(q + h * v), robot.segments(q - h * v)
+        assert np.abs((sp.a[1] - sm.a[1]) / (2 * h)).max() < 1e-9
+        robot.kinematics(q, v)
+        assert np.abs(robot.point_jacobian(0, 0.5 * (seg.a[0] + seg.b[0])) @ v).max() > 1e-3
+    assert robot.self_pairs.tolist() == [[0, 1]]
+
+
+def test_capsule_file_self_only_is_parsed_and_validated(tmp_path):
+    from cell.core.robot import load_capsules, RobotModelError
+    entry = {'name': 'base', 'link_a': 'base_link', 'point_a': [0, 0, 0.2],
+             'link_b': 'base_link', 'point_b': [0.1, 0, 0.2], 'radius_m': 0.3}
+    path = tmp_path / 'caps.yaml'
+    for value, want in ((None, False), (True, True), (False, False)):
+        e = dict(entry) if value is None else {**entry, 'self_only': value}
+        path.write_text(yaml.safe_dump({'capsules': [e]}))
+        caps, _ = load_capsules(path)
+        assert caps[0].self_only is want
+    for bad in ('yes', 1, 'true'):
+        path.write_text(yaml.safe_dump({'capsules': [{**entry, 'self_only': bad}]}))
+        with pytest.raises(RobotModelError, match='self_only'):
+            load_capsules(path)
+    # the committed file: the base's capsules are self_only, the arm's not
+    caps, _ = load_capsules(config_dir() / 'robots' / 'kr16_capsules.yaml')
+    assert [c.self_only for c in caps] == [c.link_a == 'base_link' for c in caps]
+    assert any(c.self_only for c in caps)

@@ -41,7 +41,11 @@ class RobotModelError(ValueError):
 class CapsuleSpec(NamedTuple):
     """A link capsule: segment between two points fixed in link frames, swept by a ball.
 
-    Both points must be fixed on the body of `link_a` (the segment is rigid on one body).
+    Both points must be fixed on the body of `link_a` (the segment is rigid on one body),
+    coordinates in their link frames [m], radius [m]. `self_only`: the capsule takes part
+    only in the robot's self pairs, never against obstacles or the other arm (the fixed
+    base's: it stands on the floor and cannot move away from anything; YAML key
+    ``self_only``, a bool, default false).
     """
 
     name: str
@@ -50,6 +54,7 @@ class CapsuleSpec(NamedTuple):
     link_b: str
     point_b: np.ndarray
     radius_m: float
+    self_only: bool = False
 
 
 class KinematicState(NamedTuple):
@@ -92,7 +97,15 @@ class IKResult(NamedTuple):
 
 
 def load_capsules(path: str | Path) -> tuple[list[CapsuleSpec], list[tuple[str, str]]]:
-    """Read a capsule YAML (config/robots/kr16_capsules.yaml): capsules and self pairs."""
+    """Read a capsule YAML (config/robots/kr16_capsules.yaml): capsules and self pairs.
+
+    Each entry of ``capsules``: name, link_a, point_a [m], link_b, point_b [m], radius_m
+    [m] and optionally self_only (true/false, default false: see `CapsuleSpec`).
+
+    Raises:
+        RobotModelError: a capsule is malformed (its index and field named) or a self pair
+            names an unknown capsule.
+    """
     with open(path, encoding='utf-8') as f:
         d = yaml.safe_load(f)
     caps = []
@@ -105,7 +118,12 @@ def load_capsules(path: str | Path) -> tuple[list[CapsuleSpec], list[tuple[str, 
             raise RobotModelError(f'{path}: capsules[{i}] is malformed: {exc}') from exc
         if not r > 0.0 or pa.shape != (3,) or pb.shape != (3,):
             raise RobotModelError(f'{path}: capsules[{i}] needs radius_m > 0 and 3-vectors')
-        caps.append(CapsuleSpec(str(c['name']), str(c['link_a']), pa, str(c['link_b']), pb, r))
+        self_only = c.get('self_only', False)
+        if not isinstance(self_only, bool):
+            raise RobotModelError(f'{path}: capsules[{i}] ({c.get("name")!r}): self_only must '
+                                  f'be true or false, got {self_only!r}')
+        caps.append(CapsuleSpec(str(c['name']), str(c['link_a']), pa, str(c['link_b']), pb, r,
+                                self_only))
     names = {c.name for c in caps}
     pairs = []
     for i, p in enumerate(d.get('self_pairs', [])):
@@ -157,7 +175,10 @@ class RobotModel:
         urdf_path: URDF file.
         base_pose: 4x4 pose of base_link in the world.
         ee_frame: frame whose pose/Jacobian `kinematics()` reports (e.g. tool0, camera).
-        capsules: collision capsules (see `load_capsules`).
+        capsules: collision capsules (see `load_capsules`), kept as `capsules` (a list of
+            `CapsuleSpec`: `capsules[i].self_only` tells a self-pair-only capsule); a
+            capsule may sit on the fixed base (base_link: parent joint 0, its segment fixed
+            in the world, its point Jacobian zero).
         self_pairs: names of non-adjacent capsule pairs checked for self collision.
     """
 
@@ -346,9 +367,12 @@ class RobotModel:
         """3x6 linear Jacobian of a point fixed on a capsule's body, after kinematics().
 
         J_p = J_v - [p - o]x J_w with J of the body's joint (LOCAL_WORLD_ALIGNED), the
-        mapping used for full-body avoidance (5.33).
+        mapping used for full-body avoidance (5.33). Zero for a capsule on the fixed base
+        (joint 0: no joint moves it).
         """
         jid = int(self._cap_joint[capsule])
+        if jid == 0:
+            return np.zeros((3, self.nq))
         Jj = pin.getJointJacobian(self.model, self.data, jid, LWA)
         r = point_world - self.data.oMi[jid].translation
         return Jj[:3] - skew(r) @ Jj[3:]

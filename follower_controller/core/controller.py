@@ -234,6 +234,14 @@ class _Capsules:
                     support[i, model.joints[j].idx_v] = 1.0
         self.support = support
         self.count = len(jids)
+        # capsules that meet obstacles and the other arm: all but the `self_only` ones (a
+        # fixed base's, for the arm's self pairs), which come last in the capsule file
+        self_only = [bool(getattr(c, 'self_only', False)) for c in robot.capsules]
+        self.n_env = self_only.index(True) if True in self_only else len(self_only)
+        if any(not x for x in self_only[self.n_env:]):
+            raise ControllerConfigError(
+                'capsules', [c.name for c in robot.capsules], 'the self_only capsules must '
+                'come after all the others (the obstacle and leader pairs leave them out)')
         self.model = model
         self._data = data   # for the Pinocchio fallback of `axes_at`
         self.chain = chain_rows(model)
@@ -303,8 +311,8 @@ class _ArmScene:
         self.caps, self.lcaps = caps, lcaps
         pairs = []  # (kind, i, j, range)
         if lcaps is not None:
-            for i in range(caps.count):
-                for j in range(lcaps.count):
+            for i in range(caps.n_env):   # (no self_only capsule meets the other arm)
+                for j in range(lcaps.n_env):
                     pairs.append((PAIR_LEADER, i, j, leader_range_m))
         for i, j in np.asarray(self_pairs, dtype=int).reshape(-1, 2).tolist():
             pairs.append((PAIR_SELF, i, j, self_range_m))
@@ -533,10 +541,11 @@ class FollowerController:
                     rho_max_m=max(cfg.rho0_m, cfg.ttc_influence_m)))
                 if hasattr(backend, 'bind_robot'):
                     caps = self._caps
+                    n = caps.n_env   # the capsules that meet obstacles
                     placed = [capsule_placement(caps.pab[k, :3, 0], caps.pab[k, :3, 1])
-                              for k in range(caps.count)]
-                    backend.bind_robot(self._model, self._data, caps.joint,
-                                       [p for p, _ in placed], caps.radius,
+                              for k in range(n)]
+                    backend.bind_robot(self._model, self._data, caps.joint[:n],
+                                       [p for p, _ in placed], caps.radius[:n],
                                        np.array([length for _, length in placed]))
                 self._backend = backend
         return self._backend
@@ -704,7 +713,8 @@ class FollowerController:
 
         A `DistanceFn` gives all pairs; they are filtered here.
         """
-        radius = self._caps.radius
+        n = self._caps.n_env   # the capsules that meet obstacles (a prefix)
+        radius, seg_a, seg_b = self._caps.radius[:n], seg_a[:n], seg_b[:n]
         near_fn = getattr(backend, 'near', None)
         if near_fn is not None:
             return near_fn(seg_a, seg_b, radius, tracked, rng, velocities=wide)
@@ -838,7 +848,8 @@ class FollowerController:
         backend = self._obstacle_backend() if n_obs else None
         packed = getattr(backend, 'packed', None)
         # the built-in backends: the kernel writes the poses and ranges into their inputs
-        kl = None if packed is None else packed(caps.count, st.key)
+        n_env = caps.n_env   # the capsules that meet obstacles (a prefix)
+        kl = None if packed is None else packed(n_env, st.key)
         poses, rng = (self._poses, self._rng) if kl is None else (kl.poses4, kl.rho)
         lq = self._leader_q(inp)
         arm_in = arm.pair_inputs(lq, cfg.self_collision)
@@ -856,7 +867,8 @@ class FollowerController:
         if kl is not None:
             if oc.wide:
                 kl.twist2[...] = st.twist
-            near, index, clear = backend.tick_packed(kl, seg_a, seg_b, caps.radius, oc.wide)
+            near, index, clear = backend.tick_packed(kl, seg_a[:n_env], seg_b[:n_env],
+                                                     caps.radius[:n_env], oc.wide)
         elif n_obs:
             near, index, clear = _near_packed(self._near_objects(
                 backend, tracker.predict(t), seg_a, seg_b, rng, oc.wide))
