@@ -456,7 +456,9 @@ def test_mesh_and_capsule_views_are_told_apart(cell, robots, package_dir):
         cases += 1
     # B: points 3 mm inside a capsule's surface (on its axis' perpendiculars), far from meshes
     seg = follower.segments(q)
-    for a, b, rad in zip(seg.a, seg.b, seg.radius):
+    for a, b, rad, spec in zip(seg.a, seg.b, seg.radius, follower.capsules):
+        if spec.self_only:   # (a base capsule meets no obstacle, in either view)
+            continue
         axis = (b - a) / np.linalg.norm(b - a)
         perp = np.cross(axis, [0.0, 0.0, 1.0] if abs(axis[2]) < 0.9 else [1.0, 0.0, 0.0])
         perp /= np.linalg.norm(perp)

@@ -179,9 +179,15 @@ def test_pair_bookkeeping(robots, world):
     n_self = int((full.pair_kinds == KIND_SELF).sum())
     assert full.n_pairs == len(shapes) * (len(world) + len(shapes)) + n_self
     assert n_self > 0 and (full.pair_kinds == KIND_LEADER).sum() == len(shapes) ** 2
-    n_caps = len(follower.capsules)
-    assert len(full.capsule_pair_names) == (n_caps * (len(world) + n_caps)
+    # the self_only capsules (the base's) meet only the arm's own capsules
+    n_env = sum(not c.self_only for c in follower.capsules)
+    n_lead = sum(not c.self_only for c in leader.capsules)
+    assert n_env < len(follower.capsules)   # (the file has one: the test can fail)
+    assert len(full.capsule_pair_names) == (n_env * (len(world) + n_lead)
                                             + len(follower.self_pairs))
+    base = [c.name for c in follower.capsules if c.self_only]
+    assert not any(n.split('~')[0] == f'follower/{b}' and 'follower/' not in n.split('~')[1]
+                   for n in full.capsule_pair_names for b in base)
     no_self = ClearanceMonitor(follower, world, None, self_pairs=False)
     assert no_self.n_pairs == len(shapes) * len(world)
     with pytest.raises(WorldError, match='q_leader'):

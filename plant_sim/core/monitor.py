@@ -383,12 +383,16 @@ class ClearanceMonitor:
                                      f'not have (shapes: {sorted(index)})')
                 add(index[a], index[b], f'follower/{a}~follower/{b}', KIND_SELF, -1)
         # capsule pairs (the controller's view)
+        # (self_only capsules, a fixed base's, meet only the arm's own: as in the controller)
         cap_names, cap_pairs = [], []
-        for cname, cb in f_caps:
+        f_env = [c for c, spec in zip(f_caps, follower.capsules) if not spec.self_only]
+        l_env = ([] if leader is None else
+                 [c for c, spec in zip(l_caps, leader.capsules) if not spec.self_only])
+        for cname, cb in f_env:
             for label, _oid, ob in obstacle_bodies:
                 cap_pairs.append((cb, ob))
                 cap_names.append(f'follower/{cname}~{label}')
-            for lname, lb in l_caps:
+            for lname, lb in l_env:
                 cap_pairs.append((cb, lb))
                 cap_names.append(f'follower/{cname}~leader/{lname}')
         if self_pairs:
