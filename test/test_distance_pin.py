@@ -182,8 +182,9 @@ def test_arm_scene_matches_closed_form_segment_pairs():
         hits, clear = scene.update(q, ql, True)
         sf, sl = fol.segments(q), lea.segments(ql)
         expect = {}
-        for (i, j), kind in [((i, j), ctl._LEADER) for i in range(len(sf.a))
-                             for j in range(len(sl.a))] + [
+        env_f = [i for i, c in enumerate(fol.capsules) if not c.self_only]
+        env_l = [j for j, c in enumerate(lea.capsules) if not c.self_only]
+        for (i, j), kind in [((i, j), ctl._LEADER) for i in env_f for j in env_l] + [
                 ((int(i), int(j)), ctl._SELF) for i, j in fol.self_pairs]:
             o = sl if kind == ctl._LEADER else sf
             sp = segment_pairs(sf.a[i:i + 1], sf.b[i:i + 1], sf.radius[i:i + 1],

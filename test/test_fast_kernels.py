@@ -399,8 +399,8 @@ class _CoalArmScene:
                     f'g{off}_{k}', c.joint[k] + off, pl,
                     coal.Capsule(float(c.radius[k]), length))))
         self.pairs = []
-        for i in range(caps.count):
-            for j in range(lcaps.count):
+        for i in range(caps.n_env):   # (self_only capsules meet no leader capsule)
+            for j in range(lcaps.n_env):
                 gm.addCollisionPair(pin.CollisionPair(ids[0][i], ids[1][j]))
                 self.pairs.append((-1, i, j, caps.radius[i], lcaps.radius[j]))
         for i, j in self_pairs.tolist():
@@ -466,7 +466,9 @@ def test_capsule_pairs_match_coal(arms):
                 eb = (lb[h.j] - la[h.j]) if h.kind == -1 else (b[h.j] - a[h.j])
                 assert np.linalg.norm(h.normal) == pytest.approx(1.0, abs=1e-12)
                 assert abs(np.dot(h.normal, ea)) < 1e-9 and abs(np.dot(h.normal, eb)) < 1e-9
-    assert n_overlap > 10 and n_cross > 0
+    # (crossing axes occur only with capsules sharing an end point; the fitted ones do not:
+    # test_segment_closest_degenerate_cases covers that branch)
+    assert n_overlap > 10
     # the leader off, ranges: only the self pairs within range
     scene = _ArmScene(follower, caps, leader, lcaps, self_pairs, 0.2, 0.3)
     q = rng.uniform(-math.pi, math.pi, 6)
@@ -496,6 +498,7 @@ def test_segment_closest_degenerate_cases():
                              np.array([0.5]), out)
     assert (nh, d) == (1.0, -0.2)
     assert np.linalg.norm(out[0, 8:11]) == pytest.approx(1.0)
+    assert abs(out[0, 8]) < 1e-12 and abs(out[0, 9]) < 1e-12   # the common perpendicular
 
 
 # -- repulsion pairs ------------------------------------------------------------------------
