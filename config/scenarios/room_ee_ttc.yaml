@@ -1,14 +1,17 @@
 name: room_ee_ttc
 description: >
   Thesis fig. 7.5: the room of room_ee with the time-to-collision field; the reference
-  moves down through the floor and back up.
+  moves down through the floor and back up. The thesis avoided with the end effector
+  only; the real KR 16-2's wrist (link_4/link_5 meshes) then reaches the floor 35 mm
+  deep while the camera stays 47 mm above it, so here every capsule avoids (position
+  part of the mapped force: full_body_position).
 duration_s: 16.0
 leader:
   path: {type: line, start_xyz_m: [0.9, 0.1, 1.2], end_xyz_m: [0.9, 0.1, -0.1],
          travel_s: 4.0, mode: back_and_forth}
 follower:
   initial: elbow_up
-controller: {avoidance: end_effector, field_default: ttc}
+controller: {avoidance: full_body_position, field_default: ttc}
 camera: {rate_hz: 30.0, latency_s: 0.02, position_noise_m: 0.0005, dropout_prob: 0.02, seed: 1}
 obstacles:
   # The follower's room (thesis 7.2): floor, back and side walls, and towards the leader
