@@ -48,10 +48,31 @@ def _bounds_py(q, v, lim, sp):
     return np.where(bad, mid, lo), np.where(bad, mid, hi)
 
 
-def _shape(qdd_a, qdd_s, q, v, M, c, lim, sp):
+def _shape(qdd_a, qdd_s, q, v, M, c, lim, sp, J=None):
     out = np.empty(6)
-    s_a, s_s, code = jl.shape_acceleration(qdd_a, qdd_s, q, v, M, c, lim, sp, out)
+    J = np.eye(6) if J is None else J
+    s_a, s_s, code = jl.shape_acceleration(qdd_a, qdd_s, q, v, M, c, lim, sp, J, out)
     return out, s_a, s_s, code
+
+
+def _redistribute_py(target, J, lo, hi):
+    """The redistribution written with numpy (lstsq on the free columns, damped)."""
+    x, fixed = target.copy(), np.zeros(len(target), bool)
+    a = J @ target
+    for _ in range(len(target)):
+        viol = np.where(fixed, 0.0, np.maximum(x - hi, lo - x))
+        if viol.max() <= 0.0:
+            break
+        fixed[int(viol.argmax())] = True
+        x = np.where(fixed, np.clip(x, lo, hi), target)
+        Jf = J[:, ~fixed]
+        k = jl.REDISTRIBUTE_DAMPING
+        # min |Jf d - r|^2 + k |d|^2 by the stacked least squares
+        r = a - J @ x
+        stack = np.vstack((Jf, math.sqrt(k) * np.eye(Jf.shape[1])))
+        d = np.linalg.lstsq(stack, np.concatenate((r, np.zeros(Jf.shape[1]))), rcond=None)[0]
+        x[~fixed] += d
+    return x, fixed
 
 
 def _feasible(x, lo, hi, M, c, tmax, base, tol=1e-9):
@@ -97,13 +118,15 @@ def test_shaped_acceleration_is_feasible_and_the_scale_is_the_largest(tmax):
         c = rng.normal(size=6) * 5.0
         qa = rng.normal(size=6) * (3.0 if it % 2 else 30.0)
         qs = rng.normal(size=6) * 100.0
-        out, s_a, s_s, code = _shape(qa, qs, q, v, M, c, lim, sp)
+        J = rng.normal(size=(6, 6))
+        out, s_a, s_s, code = _shape(qa, qs, q, v, M, c, lim, sp, J)
         lo, hi = _bounds_py(q, v, lim, sp)
         brake = np.clip(-v / sp[jl.SP_BRAKE_TIME], lo, hi)
         if not _feasible(qa, lo, hi, M, c, lim[jl.LIM_EFFORT], brake, tol=0.0):
-            # avoidance alone does not fit: the whole law toward the brake point
+            # avoidance alone does not fit: the whole law, redistributed, toward the brake
             assert s_s == s_a
-            base, d, s = brake, qa + qs - brake, s_a
+            x, _ = _redistribute_py(qa + qs, J, lo, hi)
+            base, d, s = brake, x - brake, s_a
             infeasible_avoidance += 1
         else:
             assert s_a == 1.0
@@ -115,7 +138,7 @@ def test_shaped_acceleration_is_feasible_and_the_scale_is_the_largest(tmax):
             assert not _feasible(base + s_up * d, lo, hi, M, c, lim[jl.LIM_EFFORT], base,
                                  tol=0.0)
             assert jl.describe_limit(code).startswith(f'A{int(code) % 8 + 1} ')
-        else:
+        elif base is qa:
             assert code == -1.0
     assert infeasible_avoidance > 20   # both branches ran (the test can fail)
 
@@ -133,6 +156,29 @@ def _closed_loop(q0, v0, qdd_wanted, steps, cfg=ControllerConfig(), period=1e-3)
         qs.append(q)
         vs.append(v)
     return np.array(qs), np.array(vs), lim
+
+
+def test_a_joint_at_its_bound_leaves_the_task_to_the_others():
+    """Redistribution: the joint the bounds cut is fixed there and the other joints give the
+    task acceleration it no longer gives (exactly, when they can: a 3-D task, 6 joints)."""
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        J = rng.normal(size=(3, 6))
+        target = rng.normal(size=6)
+        j = int(rng.integers(6))
+        lo, hi = np.full(6, -1e3), np.full(6, 1e3)
+        lo[j], hi[j] = -10.0, 10.0
+        target[j] = 25.0                       # only joint j is out, by 15
+        fixed = np.empty(6)
+        x = jl.redistribute(target, J, lo, hi, fixed)
+        assert fixed.tolist() == [1.0 if i == j else 0.0 for i in range(6)]
+        assert x[j] == 10.0
+        # the task acceleration is kept to the damping's bias (k / sigma^2 of the residual)
+        np.testing.assert_allclose(J @ x, J @ target, atol=1e-2 * np.abs(J @ target).max())
+        x_ref, fixed_ref = _redistribute_py(target, J, lo, hi)
+        np.testing.assert_allclose(x, x_ref, rtol=0, atol=1e-9)
+        # plain clipping would lose it
+        assert np.abs(J @ np.clip(target, lo, hi) - J @ target).max() > 1.0
 
 
 @pytest.mark.parametrize('period', [1e-3, 4e-3])

@@ -359,7 +359,7 @@ def torque(J, A_inv, s, des, sync, T, M, nle, q, v, extra, P, lim, prm, has_p, s
     for i in range(n):
         c[i] = nle[i] + lim[2, i] * v[i]
     qdd = np.empty(n)
-    s_a, s_s, code = shape_acceleration(qdd_a, qdd_s, q, v, M, c, lim, sp, qdd)
+    s_a, s_s, code = shape_acceleration(qdd_a, qdd_s, q, v, M, c, lim, sp, J, qdd)
     ss = 0.0
     for i in range(n):
         a = 0.0

@@ -27,10 +27,13 @@ motion is kept and the follower slows down along its path instead of swerving:
    acceleration at zero) and q̈_s = J⁺ U_sync (the synchronization PD, feed-forward, γ, β):
    if q̈_a is in the set, s_s = the largest s in [0, 1] with q̈_a + s q̈_s in the set and
    q̈ = q̈_a + s_s q̈_s (the avoidance as asked, the synchronization slowed); else the whole
-   law toward the brake point: s = the largest s in [0, 1] with q̈_b + s (q̈* - q̈_b) in
-   the set, q̈ = q̈_b + s (q̈* - q̈_b), reported as s_a = s_s = s (the arm slows down as a
-   whole; the two parts often cancel in part, a repulsion against the PD pulling toward a
-   reference behind the obstacle, so q̈* may fit where q̈_a alone does not).
+   law, with the joints its bounds cut fixed at them and the others taking over their
+   share of the task acceleration J q̈* (`redistribute`: saturation in the null space,
+   Flacco et al. 2015), toward the brake point: s = the largest s in [0, 1] with
+   q̈_b + s (q̈_r - q̈_b) in the set, q̈ = q̈_b + s (q̈_r - q̈_b), reported as
+   s_a = s_s = s (the two parts often cancel in part, a repulsion against the PD pulling
+   toward a reference behind the obstacle, so q̈* may fit where q̈_a alone does not; and
+   an arm with A1 at its limit still moves its tool away with A2-A6).
 
 Within the set nothing changes (s_s = 1: q̈ = q̈*, the thesis law exactly), so the
 thesis's proofs hold wherever the robot can follow them; when the set binds the task
@@ -167,11 +170,99 @@ def scale_into(p, d, lo, hi, klo, khi, M, c, tmax):  # pragma: no cover (compile
     return max(s, 0.0), kind, joint
 
 
+# damping of the redistribution's least squares (k of J_F J_Fᵀ + k I, as dls_damping)
+REDISTRIBUTE_DAMPING = 1e-3
+
+
 @numba.njit(**_JIT)
-def shape_acceleration(qdd_a, qdd_s, q, v, M, c, lim, sp, out):  # pragma: no cover (compiled)
+def _solve_spd(A, r, y):  # pragma: no cover (compiled)
+    """y = A⁻¹ r for a symmetric positive definite A (Cholesky, in place on a copy)."""
+    m = A.shape[0]
+    L = np.zeros((m, m))
+    for i in range(m):
+        for j in range(i + 1):
+            acc = A[i, j]
+            for k in range(j):
+                acc -= L[i, k] * L[j, k]
+            if i == j:
+                L[i, i] = math.sqrt(max(acc, 1e-300))
+            else:
+                L[i, j] = acc / L[j, j]
+    for i in range(m):   # L z = r
+        acc = r[i]
+        for k in range(i):
+            acc -= L[i, k] * y[k]
+        y[i] = acc / L[i, i]
+    for i in range(m - 1, -1, -1):   # Lᵀ y = z
+        acc = y[i]
+        for k in range(i + 1, m):
+            acc -= L[k, i] * y[k]
+        y[i] = acc / L[i, i]
+
+
+@numba.njit(**_JIT)
+def redistribute(target, J, lo, hi, fixed):  # pragma: no cover (compiled)
+    """Joints cut by their bounds are fixed there; the others take over their share of the task.
+
+    Saturation in the null space at the acceleration level (Flacco, De Luca and Khatib,
+    "Control of redundant robots under hard joint constraints", 2015), for one task: the
+    task acceleration asked, a = J q̈*, is kept as far as the free joints can give it. The
+    most violated joint is fixed at its bound, the free joints restart from q̈* and move by
+    the damped least squares of the task residual, Δ = J_Fᵀ (J_F J_Fᵀ + k I)⁻¹ (a - J q̈),
+    until no free joint is outside its bounds (at most n rounds). Returns the new q̈;
+    fixed (n,) marks the fixed joints (1.0).
+    """
+    n = target.shape[0]
+    m = J.shape[0]
+    x = target.copy()
+    a = np.zeros(m)
+    for i in range(m):
+        for j in range(n):
+            a[i] += J[i, j] * target[j]
+    for j in range(n):
+        fixed[j] = 0.0
+    A = np.empty((m, m))
+    r = np.empty(m)
+    y = np.empty(m)
+    for _ in range(n):
+        jw, worst = -1, 0.0
+        for j in range(n):
+            if fixed[j] == 0.0:
+                viol = max(x[j] - hi[j], lo[j] - x[j])
+                if viol > worst:
+                    jw, worst = j, viol
+        if jw < 0:
+            break
+        fixed[jw] = 1.0
+        for j in range(n):
+            x[j] = min(max(x[j], lo[j]), hi[j]) if fixed[j] != 0.0 else target[j]
+        for i in range(m):
+            acc = a[i]
+            for j in range(n):
+                acc -= J[i, j] * x[j]
+            r[i] = acc
+            for k in range(m):
+                acc = 0.0
+                for j in range(n):
+                    if fixed[j] == 0.0:
+                        acc += J[i, j] * J[k, j]
+                A[i, k] = acc + (REDISTRIBUTE_DAMPING if i == k else 0.0)
+        _solve_spd(A, r, y)
+        for j in range(n):
+            if fixed[j] == 0.0:
+                acc = 0.0
+                for i in range(m):
+                    acc += J[i, j] * y[i]
+                x[j] += acc
+    return x
+
+
+@numba.njit(**_JIT)
+def shape_acceleration(qdd_a, qdd_s, q, v, M, c, lim, sp, J, out):  # pragma: no cover
     """q̈ within the robot's limits from its avoidance and sync parts (module docstring).
 
-    qdd_a: J⁺(W - J̇q̇) + u_c; qdd_s: J⁺ U_sync; c = h + b_f q̇ (the torque at q̈ = 0).
+    qdd_a: J⁺(W - J̇q̇) + u_c; qdd_s: J⁺ U_sync; c = h + b_f q̇ (the torque at q̈ = 0);
+    J: the task Jacobian (for `redistribute`).
     Writes q̈ into out; returns (s_avoid, s_sync, limit code). With the layer off
     (sp[SP_ON] == 0): q̈ = qdd_a + qdd_s, (1, 1, -1).
     """
@@ -196,11 +287,22 @@ def shape_acceleration(qdd_a, qdd_s, q, v, M, c, lim, sp, out):  # pragma: no co
         # avoidance alone does not fit: the whole law toward the brake point (its parts may
         # cancel, then it fits as is; dropping the sync part here switched the motion on
         # and off every few ticks)
+        # (the joints its bounds cut are fixed there, the others keep the task: redistribute)
         for j in range(n):
-            d[j] = qdd_a[j] + qdd_s[j] - brake[j]
+            d[j] = qdd_a[j] + qdd_s[j]
+        fixed = np.empty(n)
+        x = redistribute(d, J, lo, hi, fixed)
+        for j in range(n):
+            d[j] = x[j] - brake[j]
         s_t, kind, joint = scale_into(brake, d, lo, hi, klo, khi, M, c, tmax)
         for j in range(n):
             out[j] = brake[j] + s_t * d[j]
+        if kind == KIND_NONE:   # it fits once redistributed: name the first joint fixed
+            for j in range(n):
+                if fixed[j] != 0.0:
+                    kind = klo[j] if x[j] <= lo[j] else khi[j]
+                    joint = j
+                    break
         return s_t, s_t, float(kind * 8 + joint) if kind != KIND_NONE else -1.0
     s_s, kind, joint = scale_into(qdd_a, qdd_s, lo, hi, klo, khi, M, c, tmax)
     for j in range(n):
