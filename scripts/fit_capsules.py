@@ -6,9 +6,14 @@ Writes config/robots/kr16_capsules.yaml (the file `cell.core.robot.load_capsules
 - ``capsules``: a cover of every body's `<collision>` shapes (the convex KR 16-2 meshes and
   the camera-tool cylinder, `cell.core.robot_shape.load_robot_shape`), both ends of each
   capsule on one link: every shape point lies at least ``--margin-m`` inside the union of
-  its body's capsules (`cell.core.capsule_fit`: one least-volume capsule per body, then
-  plane cuts into convex pieces while a cut saves at least ``--min-gain-l`` and the total
-  of the moving bodies stays <= ``--max-capsules``). The fixed base gets
+  its body's capsules (`cell.core.capsule_fit`: one capsule per body, then plane cuts
+  (and, for the gap, crosses of two planes) into convex pieces while the total of the
+  moving bodies stays <= ``--max-capsules``). ``--objective gap`` (the default): each
+  capsule and cut minimise the largest distance of a capsule point from its piece (the
+  capsule's bulge beyond the mesh, which the controller reads as a contact), a cut is made
+  while it lowers its body's largest gap by ``--min-gap-gain-mm``; ``--objective volume``:
+  least volume, a cut while it saves ``--min-gain-l``. The per-body largest gap on the
+  meshes (coal, sampled) is logged and written in the header. The fixed base gets
   ``--base-capsules`` of its own, marked ``self_only: true`` and written last: they serve
   only the arm's self pairs (the base stands on the floor; it is no obstacle the
   controller could move away from, and the leader is not checked against it).
@@ -32,13 +37,14 @@ shape_self_pairs, no capsule pair whose meshes come within ``touch_m`` missing f
 self_pairs, and no listed capsule pair whose meshes stay beyond ``never_m``; exit status 1
 if not.
 
-Run: nice -n 10 .venv/bin/python scripts/fit_capsules.py   (about 3-5 min on one core)
+Run: nice -n 10 .venv/bin/python scripts/fit_capsules.py   (about 10-15 min on one core)
      .venv/bin/python scripts/fit_capsules.py --check     (a few seconds)
 """
 
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import datetime
 import math
 from pathlib import Path
@@ -125,8 +131,9 @@ def _pair_note(rule: cf.PairRule, capsule_min_m: float) -> str:
 
 def _write_yaml(path: Path, *, command: str, margin_m: float, pair_cfg: cf.SelfPairConfig,
                 n_samples: int, caps: list[cf.NamedCapsule], depth: dict[str, float],
-                shape_study: cf.PairStudy, cap_study: cf.CapsulePairStudy,
-                shape_volume_m3: float) -> None:
+                gap: dict[str, float], shape_study: cf.PairStudy,
+                cap_study: cf.CapsulePairStudy, shape_volume_m3: float,
+                objective: str) -> None:
     today = datetime.date.today().isoformat()
     cs, ss = cap_study.study, shape_study
     moving = [c for c in caps if not c.self_only]
@@ -140,6 +147,12 @@ def _write_yaml(path: Path, *, command: str, margin_m: float, pair_cfg: cf.SelfP
         "its body's capsules.",
         f'#   Capsule volume {total * 1e3:.1f} l for {shape_volume_m3 * 1e3:.1f} l of shapes '
         'on the moving bodies.',
+        *(['# Objective: gap (each capsule and each cut minimise the largest distance of a',
+            "#   capsule point from its piece's hull, capsule_fit.HullGap)."]
+          if objective == 'gap' else
+          ['# Objective: volume (each capsule and each cut minimise the capsule volume).']),
+        "#   Largest gap of a body's capsules from its shapes (coal, sampled):",
+        '#   ' + ', '.join(f'{link} {g * 1e3:.0f} mm' for link, g in gap.items()) + '.',
         '#   The fixed base has self_only capsules (last): they serve only the self pairs',
         '#   (the arm against its own base), never obstacles or the leader.',
         f'# Self pairs: {n_samples} joint-space samples within the limits ({pair_cfg.samples} '
@@ -173,7 +186,8 @@ def _write_yaml(path: Path, *, command: str, margin_m: float, pair_cfg: cf.SelfP
                               else nc.name, nc.link)
         L += [f'  - name: {nc.name}          # {role}: r {c.radius_m * 1e3:.1f} mm, length '
               f'{c.length_m * 1e3:.1f} mm, {c.volume_m3 * 1e3:.2f} l; '
-              f'smallest vertex depth of the body {depth[nc.link] * 1e3:.2f} mm',
+              f'smallest vertex depth of the body {depth[nc.link] * 1e3:.2f} mm, largest '
+              f'gap {gap[nc.link] * 1e3:.0f} mm',
               f'    link_a: {nc.link}',
               f'    point_a: {_vec(c.a)}',
               f'    link_b: {nc.link}',
@@ -253,15 +267,27 @@ def fit(args: argparse.Namespace) -> int:
                                f'{len(groups)} moving bodies, each needs a capsule')
     if args.base_capsules < 1:
         raise FitCapsulesError(f'--base-capsules must be >= 1, got {args.base_capsules}')
-    fit_cfg = cf.FitConfig(margin_m=args.margin_m, seed=args.seed)
-    covers_by = cf.fit_covers(groups, [args.max_capsules], fit_cfg,
-                              min_gain_m3=args.min_gain_l * 1e-3, log=_log)
-    caps = _name_capsules(covers_by[args.max_capsules])
-    if fixed:
-        n_base = args.base_capsules * len(fixed)
-        base_by = cf.fit_covers(fixed, [n_base], fit_cfg, min_gain_m3=args.min_gain_l * 1e-3,
-                                log=_log)
-        caps += _name_capsules(base_by[n_base], self_only=True)  # last: self_only suffix
+    fit_cfg = cf.FitConfig(margin_m=args.margin_m, seed=args.seed, objective=args.objective)
+    gains = dict(min_gain_m3=args.min_gain_l * 1e-3, min_gap_gain_m=args.min_gap_gain_mm * 1e-3)
+    n_base = args.base_capsules * len(fixed)
+    # the moving bodies and the base are independent fits: two processes
+    with concurrent.futures.ProcessPoolExecutor(max_workers=2 if fixed else 1) as pool:
+        moving_job = pool.submit(cf.fit_covers, groups, [args.max_capsules], fit_cfg,
+                                 log=_log, **gains)
+        base_job = (pool.submit(cf.fit_covers, fixed, [n_base], fit_cfg, log=_log, **gains)
+                    if fixed else None)
+        covers = moving_job.result()[args.max_capsules]
+        caps = _name_capsules(covers)
+        if base_job is not None:
+            base = base_job.result()[n_base]
+            covers += base
+            caps += _name_capsules(base, self_only=True)  # last: self_only suffix
+    gap = {}
+    for cover in covers:  # the exact gap on the meshes (coal), not the fit's hull bound
+        st = cf.cover_stats(cover, shapes, model, samples=20_000)
+        gap[cover.group.link] = st.max_gap_m
+        _log(f'{cover.group.name}: {len(cover.capsules)} capsule(s), largest gap from the '
+             f'shapes {st.max_gap_m * 1e3:.1f} mm, {st.capsule_volume_m3 * 1e3:.1f} l')
     depth = _body_depths(model, shapes, caps)
     worst = min(depth.values())
     if worst < args.margin_m - 1e-9:
@@ -291,8 +317,8 @@ def fit(args: argparse.Namespace) -> int:
     vol = sum(g.volume_m3 for g in groups)
     command = 'scripts/fit_capsules.py ' + ' '.join(shlex.quote(a) for a in args.argv)
     _write_yaml(out, command=command.strip(), margin_m=args.margin_m, pair_cfg=pair_cfg,
-                n_samples=len(Q), caps=caps, depth=depth, shape_study=shape_study,
-                cap_study=cap_study, shape_volume_m3=vol)
+                n_samples=len(Q), caps=caps, depth=depth, gap=gap, shape_study=shape_study,
+                cap_study=cap_study, shape_volume_m3=vol, objective=args.objective)
     _log(f'wrote {out} ({time.monotonic() - t0:.0f} s)')
     return 0
 
@@ -387,12 +413,19 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument('--out', default=str(DEFAULT_OUT), help='capsule YAML to write / check')
     ap.add_argument('--margin-m', type=float, default=0.01,
                     help='depth of every shape point inside the capsules [m] (0.01)')
-    ap.add_argument('--max-capsules', type=int, default=8,
-                    help='capsules of the moving bodies at most (8)')
-    ap.add_argument('--base-capsules', type=int, default=1,
-                    help='self_only capsules of the fixed base (1)')
+    ap.add_argument('--max-capsules', type=int, default=10,
+                    help='capsules of the moving bodies at most (10)')
+    ap.add_argument('--base-capsules', type=int, default=2,
+                    help='self_only capsules of the fixed base (2)')
+    ap.add_argument('--objective', choices=cf.OBJECTIVES, default='gap',
+                    help="what each capsule and cut minimise: 'gap' (the largest distance "
+                    "of a capsule point from its piece's hull) or 'volume' (gap)")
     ap.add_argument('--min-gain-l', type=float, default=2.0,
-                    help='split a capsule only if that saves this volume [l] (2.0)')
+                    help='objective volume: split a capsule only if that saves this volume '
+                    '[l] (2.0)')
+    ap.add_argument('--min-gap-gain-mm', type=float, default=5.0,
+                    help="objective gap: split a capsule only if that lowers its body's "
+                    'largest gap by this [mm] per capsule added (5)')
     ap.add_argument('--samples', type=int, default=20_000,
                     help='uniform joint-space samples of the pair study (20000)')
     ap.add_argument('--corner-samples', type=int, default=150,

@@ -9,7 +9,9 @@ base's self_only capsules too), and its self pairs follow the mesh rule: every c
 whose bodies' meshes come within touch_m at sampled configurations (coal called directly on
 meshes placed by `RobotModel.frame_pose`, not the study's `pin.GeometryModel`) is listed,
 and a pair whose meshes never come that close is not, though its capsules overlap
-(closed-form segment distances).
+(closed-form segment distances). The gap objective (`HullGap`, support functions) against
+closed-form box distances and coal distances of dense capsule surface points; the
+committed cover against one least-volume capsule per body, on coal's distances.
 """
 
 from __future__ import annotations
@@ -186,6 +188,112 @@ def test_fit_covers_split_a_plate_and_still_cover():
         cf.fit_covers([group], [0])
 
 
+# -- the gap objective ---------------------------------------------------------------------
+
+
+def _box_distance(X: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Exact distances of points to an axis-aligned box (closed form) [m]."""
+    return np.linalg.norm(np.maximum(np.maximum(lo - X, X - hi), 0.0), axis=1)
+
+
+def _sampled_gap(c: cf.Capsule, dist) -> float:
+    """Largest distance of dense capsule surface points (2 mm) from a shape, by dist(X)."""
+    return float(dist(cf.capsule_surface_points(c, 0.002)).max())
+
+
+def test_hull_gap_is_the_largest_distance_of_the_capsule_from_a_box():
+    """HullGap (support functions) against the closed-form box distance of dense surface
+    points, for capsules along, across and oblique to a box (the gap is then on a face,
+    an edge or a corner region)."""
+    lo, hi = np.array([-0.3, -0.2, -0.1]), np.array([0.3, 0.2, 0.1])
+    V = np.array(list(itertools.product(*zip(lo, hi))))
+    rng = np.random.default_rng(11)
+    gap = cf.HullGap(V, 4000)
+    for u in (np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0]),
+              rng.normal(size=3), rng.normal(size=3)):
+        u = u / np.linalg.norm(u)
+        a, b, rho = cf.axis_capsule(V, rng.normal(size=3) * 0.02, u, 0.0)
+        for extra in (0.0, 0.05):
+            c = cf.Capsule(a, b, rho + extra)
+            ref = _sampled_gap(c, lambda X: _box_distance(X, lo, hi))
+            # the sampled value is below the true sup by at most the sampling's reach
+            assert gap.of(c) == pytest.approx(ref, abs=2e-3)
+    with pytest.raises(cf.CapsuleFitError):
+        cf.HullGap(np.zeros((0, 3)))
+
+
+def test_hull_gap_of_a_mesh_matches_coal_distances(shapes):
+    """On a real convex mesh (link_1), against coal's distances of surface points."""
+    s = next(s for s in shapes if s.link == 'link_1')
+    c = cf.fit_capsule(s.points, cf.FitConfig(directions=60, rho_steps=10, refine=1,
+                                              nm_iterations=80))
+    sphere = coal.Sphere(1e-9)
+    req, res = coal.DistanceRequest(), coal.DistanceResult()
+    I3 = coal.Transform3s.Identity()
+    T = s.placement  # shape points are in the link frame; its geometry in its own
+    Ti = np.linalg.inv(T)
+
+    def dist(X):
+        out = np.empty(len(X))
+        for i, p in enumerate(X @ Ti[:3, :3].T + Ti[:3, 3]):
+            res.clear()
+            out[i] = coal.distance(s.geometry, I3, sphere, coal.Transform3s(np.eye(3), p),
+                                   req, res)
+        return out
+
+    B = cf.capsule_surface_points(c, 0.006)
+    ref = float(dist(B).max())
+    assert cf.capsule_gap(s.points, c) == pytest.approx(ref, abs=3e-3)
+
+
+def test_gap_objective_bulges_less_than_least_volume_and_keeps_the_cover(shapes):
+    """One capsule on the boxy column (link_1): the gap fit's largest distance from the
+    mesh (coal, cover_stats) is well below the least-volume capsule's, and every vertex
+    stays the margin inside."""
+    model = pin.buildModelFromUrdf(str(URDF))
+    g = next(g for g in cf.shape_groups(model, shapes) if g.link == 'link_1')
+    quick = dict(directions=60, rho_steps=12, refine=2, nm_iterations=150)
+    vol = cf.fit_capsule(g.points, cf.FitConfig(**quick))
+    gap = cf.fit_capsule(g.points, cf.FitConfig(objective='gap', gap_directions=1000,
+                                                gap_starts=2, **quick))
+    gv = cf.cover_stats(cf.LinkCover(g, (g.points,), (vol,)), shapes, model, samples=2000)
+    gg = cf.cover_stats(cf.LinkCover(g, (g.points,), (gap,)), shapes, model, samples=2000)
+    assert gg.min_depth_m >= 0.01 - 1e-12 and gv.min_depth_m >= 0.01 - 1e-12
+    assert gg.max_gap_m < gv.max_gap_m - 0.03
+    assert gap.volume_m3 >= vol.volume_m3 * (1 - 1e-6)  # volume was not what it minimised
+    with pytest.raises(cf.CapsuleFitError):
+        cf.FitConfig(objective='area')
+
+
+def test_gap_splitting_of_a_box_tiles_its_cross_section():
+    """A square bar: one capsule bulges by about (sqrt 2 - 1) h beyond the faces and more at
+    its ends; cutting by the gap (slabs, then a 2 x 2 tiling) lowers the largest gap
+    (closed-form box distance of dense surface points) and the cover holds."""
+    lo, hi = np.array([0.0, 0.0, 0.0]), np.array([1.0, 0.4, 0.4])
+    V = np.array(list(itertools.product(*zip(lo, hi))))
+    group = cf.ShapeGroup('bar', 'link_1', ('bar',), V, 0.16)
+    quick = cf.FitConfig(margin_m=0.005, directions=40, rho_steps=10, refine=1,
+                         nm_iterations=60, cut_offsets=3, cut_refine=1, objective='gap',
+                         gap_directions=300, gap_starts=2)
+    out = cf.fit_covers([group], [1, 4], quick)
+
+    def gap(cover):
+        return max(_sampled_gap(c, lambda X: _box_distance(X, lo, hi))
+                   for c in cover.capsules)
+
+    one, four = out[1][0], out[4][0]
+    assert len(four.capsules) == 4
+    assert gap(one) > 0.2 * (math.sqrt(2) - 1)  # a capsule round a square bulges
+    assert gap(four) < gap(one) - 0.03
+    # the 2 x 2 tiling: every piece spans the bar's length, a quarter of its section
+    for q in four.pieces:
+        ext = q.max(axis=0) - q.min(axis=0)
+        assert ext == pytest.approx([1.0, 0.2, 0.2], abs=1e-9)
+    for cover in (one, four):
+        assert cf.union_depth(V, cover.capsules).min() >= 0.005 - 1e-12
+        assert sum(_hull_volume(p) for p in cover.pieces) == pytest.approx(0.16, rel=1e-6)
+
+
 def test_self_pair_study_finds_a_pair_that_can_touch(shapes):
     """link_4~link_6 meshes come within about 16 mm at |A5| = 130 deg (refined minimum
     below the sampled one, both well inside never_m), far link pairs are 'never'."""
@@ -250,6 +358,28 @@ def test_committed_capsules_cover_the_meshes_as_the_controller_places_them(
             caps = [cf.Capsule(seg.a[i], seg.b[i], float(seg.radius[i])) for i in mine]
             worst = min(worst, float(cf.union_depth(P, caps).min()))
     assert worst >= margin - 1e-6, f'a mesh vertex is only {worst * 1e3:.4f} mm inside'
+
+
+def test_committed_capsules_bulge_less_than_least_volume_ones(shapes):
+    """The committed cover's largest gap from the meshes (coal distances of its union's
+    boundary points, `cover_stats`) is no worse than one least-volume capsule's on any
+    body, and clearly better on the boxy base and column (the false contacts of the
+    volume fit came from there)."""
+    model = pin.buildModelFromUrdf(str(URDF))
+    spec = yaml.safe_load(CAPSULES.read_text())['capsules']
+    quick = cf.FitConfig(directions=60, rho_steps=12, refine=2, nm_iterations=150)
+    for g in cf.shape_groups(model, shapes):
+        mine = tuple(cf.Capsule(np.array(c['point_a'], float), np.array(c['point_b'], float),
+                                float(c['radius_m'])) for c in spec if c['link_a'] == g.link)
+        assert mine, g.link
+        ours = cf.cover_stats(cf.LinkCover(g, (g.points,), mine), shapes, model, samples=1000)
+        one = cf.fit_capsule(g.points, quick)
+        ref = cf.cover_stats(cf.LinkCover(g, (g.points,), (one,)), shapes, model,
+                             samples=1000)
+        assert ours.min_depth_m >= 0.01 - 1e-9
+        assert ours.max_gap_m <= ref.max_gap_m + 1e-3, g.link
+        if g.link in ('base_link', 'link_1'):
+            assert ours.max_gap_m < ref.max_gap_m - 0.04, g.link
 
 
 def _mesh_pair_minima(follower, shapes, Q):

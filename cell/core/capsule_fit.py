@@ -14,7 +14,8 @@ whole solid. With several, the shape is cut by planes into convex pieces (a piec
 are the shape's vertices on its side of the plane and the plane's intersections with the
 shape's edges, `cut_convex`), and each piece gets the capsule that covers its vertices.
 
-Fit of one capsule (`fit_capsule`), minimising its volume pi R^2 L + 4/3 pi R^3: for an axis
+Fit of one capsule (`fit_capsule`), minimising its volume pi R^2 L + 4/3 pi R^3 (objective
+'volume') or its gap from the shape (objective 'gap', below): for an axis
 line (point o, unit direction u) and a core radius rho at least the largest distance rho_p of
 a point from the line, the shortest segment on that line follows in closed form: with t_p the
 points' coordinates along u and s_p = sqrt(rho^2 - rho_p^2), b = max(t_p - s_p) and
@@ -24,10 +25,26 @@ points projected on the plane normal to it (Welzl) and the best rho on a grid; t
 are refined by Nelder-Mead over (direction, line position, rho). The result is rounded to
 0.1 mm with the radius rounded up so that the cover holds for the rounded numbers.
 
+Least volume is not least bulge: a capsule round a boxy shape reaches far beyond its faces
+(about (sqrt 2 - 1) h beside a square section of half side h, more past its ends), and that
+gap is what makes the controller see contacts the meshes do not have. The objective 'gap'
+(`FitConfig.objective`) minimises instead the largest distance of a capsule point from the
+piece it covers: for convex K inside a capsule C that is their Hausdorff distance,
+sup over unit n of h_C(n) - h_K(n) with the support functions h_K(n) = max_p n.p and
+h_C(n) = max(n.a, n.b) + R (`HullGap`: dense sphere directions plus the hull's face
+normals; h_K once per piece, so an evaluation is two small products). The same search
+(lines from the least-volume fit and the principal / frame axes, Nelder-Mead over
+direction, line position and rho) minimises it, the volume breaking ties.
+
 Several capsules per link (`fit_covers`): greedy splitting. Every piece keeps its best cut
 (plane normals: the link axes, the piece's principal axes and its capsule's axis, offsets on
 a grid of the points' projections); the split that saves the most volume over all links is
-made next, until the number of capsules asked for is reached.
+made next, until the number of capsules asked for is reached. Objective 'gap': a piece's
+candidates are its best plane cut and its best cross (`best_cross`: two near-orthogonal
+planes through its middle, 4 pieces, the 2 x 2 tiling of a boxy section that one cut alone
+cannot reach: two slabs of a square bulge nearly as much as the square); the step made is
+the one that lowers its body's largest piece gap the most per capsule added (its body's
+gap being the largest of its pieces': an upper bound of the sampled gap of the union).
 
 Self pairs (`study_self_pairs`): the minimum signed mesh distance of every pair of shapes on
 non-adjacent bodies (`robot_shape.non_adjacent_pairs`) over uniform samples of the joint
@@ -62,6 +79,7 @@ import pinocchio as pin
 from cell.core.robot_shape import adjacent_joints, BodyShape, body_joints, non_adjacent_pairs
 
 ROUND_M = 1e-4  # the YAML's resolution of capsule ends and radii [m]
+OBJECTIVES = ('volume', 'gap')  # what `fit_capsule` minimises (`FitConfig.objective`)
 
 
 class CapsuleFitError(ValueError):
@@ -81,6 +99,12 @@ class FitConfig:
         cut_offsets: plane offsets tried per cut normal (a grid over the points' extent).
         cut_refine: best cuts (by a quick fit) fitted in full before one is chosen.
         seed: seed of the random point order of the minimum enclosing circle (Welzl).
+        objective: 'volume' (least capsule volume) or 'gap' (least Hausdorff distance of
+            the capsule from its piece's convex hull, `HullGap`: how far the capsule bulges
+            beyond the shape at worst; the volume breaks ties).
+        gap_directions: unit directions on which the gap's support functions are compared
+            (Fibonacci sphere; the piece's face normals are added).
+        gap_starts: volume-fit starts (and principal / link axes) refined for the gap.
     """
 
     margin_m: float = 0.01
@@ -91,12 +115,18 @@ class FitConfig:
     cut_offsets: int = 13
     cut_refine: int = 4
     seed: int = 0
+    objective: str = 'volume'
+    gap_directions: int = 2000
+    gap_starts: int = 4
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.margin_m) and self.margin_m >= 0.0):
             raise CapsuleFitError(f'margin_m must be >= 0, got {self.margin_m}')
+        if self.objective not in OBJECTIVES:
+            raise CapsuleFitError(f'objective must be one of {OBJECTIVES}, got '
+                                  f'{self.objective!r}')
         for name in ('directions', 'rho_steps', 'refine', 'nm_iterations', 'cut_offsets',
-                     'cut_refine'):
+                     'cut_refine', 'gap_directions', 'gap_starts'):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise CapsuleFitError(f'{name} must be an integer >= 1, got {v!r}')
@@ -105,7 +135,8 @@ class FitConfig:
         """A coarser search for ranking cut candidates."""
         return FitConfig(margin_m=self.margin_m, directions=60, rho_steps=16, refine=1,
                          nm_iterations=120, cut_offsets=self.cut_offsets,
-                         cut_refine=self.cut_refine, seed=self.seed)
+                         cut_refine=self.cut_refine, seed=self.seed, objective=self.objective,
+                         gap_directions=min(self.gap_directions, 600), gap_starts=1)
 
 
 class Capsule(NamedTuple):
@@ -364,6 +395,97 @@ def _refine(P: np.ndarray, start: _LineFit, margin: float, iterations: int) -> _
     return _LineFit(v, o, u, rho) if v < start.volume else start
 
 
+def sphere_directions(n: int) -> np.ndarray:
+    """n unit vectors spread over the whole sphere (golden-angle spiral) (n, 3)."""
+    k = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * k / n
+    phi = k * math.pi * (3.0 - math.sqrt(5.0))
+    r = np.sqrt(np.maximum(1.0 - z * z, 0.0))
+    return np.column_stack((r * np.cos(phi), r * np.sin(phi), z))
+
+
+def hull_face_normals(points: np.ndarray) -> np.ndarray:
+    """Outward unit normals (F, 3) of the faces of hull(points) (qhull via coal).
+
+    Empty (0, 3) if the points span no solid (a plane, a line, a point).
+    """
+    P = np.asarray(points, dtype=float)
+    if len(P) < 4 or np.linalg.matrix_rank(P - P.mean(axis=0), tol=1e-9) < 3:
+        return np.zeros((0, 3))
+    pts = coal.StdVec_Vec3s()
+    pts.extend([np.ascontiguousarray(p, dtype=float) for p in P])
+    try:
+        hull = coal.Convex.convexHull(pts, True, None)
+    except Exception:  # qhull refuses a degenerate input: no face normals  # noqa: BLE001
+        return np.zeros((0, 3))
+    n = int(hull.num_normals_and_offsets)
+    return np.array([hull.normal(i) for i in range(n)], dtype=float).reshape(-1, 3)
+
+
+class HullGap:
+    """How far a capsule bulges beyond a convex piece: their Hausdorff distance.
+
+    For convex sets K inside C the largest distance of a point of C from K is the
+    Hausdorff distance, sup over unit n of h_C(n) - h_K(n), with the support functions
+    h_K(n) = max_p n.p (the piece's points p) and, for the capsule (a, b, R),
+    h_C(n) = max(n.a, n.b) + R. The sup is taken over `directions` sphere directions and
+    the hull's face normals (where h_K has its kinks): a lower bound of the exact value
+    that converges as the directions get denser (an angular spacing delta misses at most
+    about diam(C) delta^2 / 2 where the difference is smooth). h_K is computed once per
+    piece, so one evaluation costs two (D, 3) products.
+    """
+
+    def __init__(self, points: np.ndarray, directions: int = 2000) -> None:
+        P = np.asarray(points, dtype=float)
+        if P.ndim != 2 or P.shape[1] != 3 or len(P) < 1:
+            raise CapsuleFitError(f'HullGap needs (n, 3) points, got shape {P.shape}')
+        if not (isinstance(directions, int) and directions >= 1):
+            raise CapsuleFitError(f'directions must be an integer >= 1, got {directions!r}')
+        self.N = np.vstack((sphere_directions(directions), hull_face_normals(P)))
+        self.h = (P @ self.N.T).max(axis=0)  # support function of the piece (D,)
+
+    def __call__(self, a: np.ndarray, b: np.ndarray, radius_m: float) -> float:
+        """The gap [m] of the capsule (a, b, radius_m) that holds the piece."""
+        return float((np.maximum(self.N @ a, self.N @ b) + radius_m - self.h).max())
+
+    def of(self, c: Capsule) -> float:
+        """The gap [m] of a capsule that holds the piece."""
+        return self(c.a, c.b, c.radius_m)
+
+
+def _gap_refine(P: np.ndarray, gap: HullGap, start: _LineFit, margin: float,
+                iterations: int) -> tuple[float, _LineFit]:
+    """Nelder-Mead over (direction, line position, rho) minimising the gap (+ volume tie)."""
+    u0, o0 = start.u, start.origin
+    e1, e2 = _basis(u0)
+
+    def unpack(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        u = u0 + x[0] * e1 + x[1] * e2
+        return o0 + x[2] * e1 + x[3] * e2, u / np.linalg.norm(u), float(x[4])
+
+    def score(x: np.ndarray) -> float:
+        o, u, rho = unpack(x)
+        a, b, rho = axis_capsule(P, o, u, rho)
+        R = rho + margin
+        return gap(a, b, R) + GAP_VOLUME_TIE * capsule_volume(R, float(np.linalg.norm(b - a)))
+
+    x0 = np.array([0.0, 0.0, 0.0, 0.0, start.rho])
+    steps = np.array([0.05, 0.05, 0.01, 0.01, 0.01])
+    x, v = _nelder_mead(score, x0, steps, iterations)
+    x, v = _nelder_mead(score, x, 0.3 * steps, iterations)
+    o, u, rho = unpack(x)
+    return v, _LineFit(v, o, u, rho)
+
+
+# the volume's weight in the gap objective [m / m^3]: 1 l counts as 0.1 mm (a tie-break)
+GAP_VOLUME_TIE = 0.1
+
+
+def capsule_gap(points: np.ndarray, c: Capsule, directions: int = 2000) -> float:
+    """Hausdorff gap [m] of a capsule from the hull of the points it holds (`HullGap`)."""
+    return HullGap(points, directions).of(c)
+
+
 def round_capsule(P: np.ndarray, a: np.ndarray, b: np.ndarray, margin_m: float,
                   step_m: float = ROUND_M) -> Capsule:
     """The capsule with ends rounded to step_m and the radius rounded up to keep the cover."""
@@ -377,7 +499,11 @@ def round_capsule(P: np.ndarray, a: np.ndarray, b: np.ndarray, margin_m: float,
 
 
 def fit_capsule(points: np.ndarray, config: FitConfig = FitConfig()) -> Capsule:
-    """The capsule of least volume holding every point at least margin_m inside (rounded).
+    """The capsule of least volume (or least gap) holding every point >= margin_m inside.
+
+    config.objective 'volume': least volume; 'gap': least `HullGap` (the capsule's largest
+    distance from the points' hull), searched by Nelder-Mead from the least-volume lines
+    and the principal / frame axes; ends rounded, radius rounded up (`round_capsule`).
 
     points (n, 3) [m]: their convex hull is what the capsule covers. Deterministic for a
     config (its seed orders the enclosing-circle algorithm).
@@ -399,8 +525,18 @@ def fit_capsule(points: np.ndarray, config: FitConfig = FitConfig()) -> Capsule:
             break
     # each start also from the exact enclosing circle's centre along its direction
     starts += [_welzl_line(P, s.u, m, config.rho_steps, extent, rng) for s in starts]
-    best = min((_refine(P, s, m, config.nm_iterations) for s in starts),
-               key=lambda g: g.volume)
+    refined = sorted((_refine(P, s, m, config.nm_iterations) for s in starts),
+                     key=lambda g: g.volume)
+    best = refined[0]
+    if config.objective == 'gap':
+        gap = HullGap(P, config.gap_directions)
+        # the least-volume lines, and the principal and frame axes through the enclosing
+        # circle's centre (a boxy piece's least gap is often along an edge direction)
+        axes = (list(Vt) + list(np.eye(3))) if config.gap_starts > 1 else []
+        seeds = refined[:config.gap_starts] + [
+            _welzl_line(P, u, m, config.rho_steps, extent, rng) for u in axes]
+        best = min((_gap_refine(P, gap, s, m, config.nm_iterations) for s in seeds),
+                   key=lambda r: r[0])[1]
     a, b, _ = axis_capsule(P, best.origin, best.u, best.rho)
     return round_capsule(P, a, b, m)
 
@@ -464,37 +600,47 @@ def cut_convex(points: np.ndarray, normal: np.ndarray, offset: float,
 
 
 class Cut(NamedTuple):
-    """A plane n.x = offset splitting a piece, and the capsules of its two sides."""
+    """A plane n.x = offset splitting a piece, and the capsules of its two sides; or a
+    cross (`second` = (normal, offset) of a second plane cutting both sides): 4 pieces."""
 
     normal: np.ndarray
     offset: float
-    pieces: tuple[np.ndarray, np.ndarray]
-    capsules: tuple[Capsule, Capsule]
+    pieces: tuple[np.ndarray, ...]
+    capsules: tuple[Capsule, ...]
+    second: tuple[np.ndarray, float] | None = None
+
+    @property
+    def added(self) -> int:
+        """Capsules the cut adds to the cover (1 for a plane, 3 for a cross)."""
+        return len(self.capsules) - 1
 
     @property
     def volume_m3(self) -> float:
-        """Sum of the two capsules' volumes [m^3]."""
-        return self.capsules[0].volume_m3 + self.capsules[1].volume_m3
+        """Sum of the capsules' volumes [m^3]."""
+        return sum(c.volume_m3 for c in self.capsules)
+
+    def gap_m(self, directions: int = 2000) -> float:
+        """The largest of the capsules' gaps from their pieces (`HullGap`) [m]."""
+        return max(capsule_gap(p, c, directions) for p, c in zip(self.pieces, self.capsules))
+
+    def score(self, config: FitConfig) -> float:
+        """What the cut search minimises: the volume [m^3] or the gap [m] (+ volume tie)."""
+        if config.objective == 'gap':
+            return self.gap_m(config.gap_directions) + GAP_VOLUME_TIE * self.volume_m3
+        return self.volume_m3
 
 
 def best_cut(points: np.ndarray, capsule: Capsule, config: FitConfig = FitConfig()
              ) -> Cut | None:
-    """The plane cut of a piece whose two capsules have the least total volume.
+    """The plane cut of a piece whose two capsules have the least total volume (objective
+    'volume') or the least larger gap of the two (objective 'gap', `Cut.score`).
 
     Normals: the link frame's axes, the piece's principal axes and its capsule's axis;
     offsets on a grid over the points' projections (5 % to 95 %). Ranked by a quick fit
     (`FitConfig.quick`), the best `cut_refine` fitted in full.
     """
     P = np.asarray(points, dtype=float)
-    _, _, Vt = np.linalg.svd(P - P.mean(axis=0), full_matrices=False)
-    normals = list(np.eye(3)) + list(Vt)
-    if capsule.length_m > 1e-6:
-        normals.append((capsule.b - capsule.a) / capsule.length_m)
-    uniq: list[np.ndarray] = []
-    for n in normals:
-        n = n / np.linalg.norm(n)
-        if all(abs(float(n @ m)) < 0.999 for m in uniq):
-            uniq.append(n)
+    uniq = _cut_normals(P, capsule)
     quick = config.quick()
     ranked = []
     for n in uniq:
@@ -505,8 +651,8 @@ def best_cut(points: np.ndarray, capsule: Capsule, config: FitConfig = FitConfig
             pieces = cut_convex(P, n, d)
             if pieces is None:
                 continue
-            vol = sum(fit_capsule(p, quick).volume_m3 for p in pieces)
-            ranked.append((vol, n, d, pieces))
+            caps = (fit_capsule(pieces[0], quick), fit_capsule(pieces[1], quick))
+            ranked.append((Cut(n, float(d), pieces, caps).score(quick), n, d, pieces))
     if not ranked:
         return None
     ranked.sort(key=lambda r: r[0])
@@ -514,7 +660,64 @@ def best_cut(points: np.ndarray, capsule: Capsule, config: FitConfig = FitConfig
     for _, n, d, pieces in ranked[:config.cut_refine]:
         caps = (fit_capsule(pieces[0], config), fit_capsule(pieces[1], config))
         cut = Cut(n, float(d), pieces, caps)
-        if best is None or cut.volume_m3 < best.volume_m3:
+        if best is None or cut.score(config) < best.score(config):
+            best = cut
+    return best
+
+
+def _cut_normals(P: np.ndarray, capsule: Capsule) -> list[np.ndarray]:
+    """Distinct cut normals: the frame axes, the principal axes, the capsule's axis."""
+    _, _, Vt = np.linalg.svd(P - P.mean(axis=0), full_matrices=False)
+    normals = list(np.eye(3)) + list(Vt)
+    if capsule.length_m > 1e-6:
+        normals.append((capsule.b - capsule.a) / capsule.length_m)
+    uniq: list[np.ndarray] = []
+    for n in normals:
+        n = n / np.linalg.norm(n)
+        if all(abs(float(n @ m)) < 0.999 for m in uniq):
+            uniq.append(n)
+    return uniq
+
+
+def best_cross(points: np.ndarray, capsule: Capsule, config: FitConfig = FitConfig()
+               ) -> Cut | None:
+    """The cross of two near-orthogonal planes (|n1.n2| < 0.3) through the middle of the
+    piece's extent along each, whose 4 capsules have the least score (`Cut.score`).
+
+    What a greedy single cut cannot see: a box of square section bulges from one capsule by
+    about (sqrt 2 - 1) h; halving one side leaves two slabs that bulge nearly as much, a
+    2 x 2 tiling of the section halves the bulge. Ranked by a quick fit, the best
+    `cut_refine` fitted in full. None if no pair of normals cuts the piece in 4.
+    """
+    P = np.asarray(points, dtype=float)
+    uniq = _cut_normals(P, capsule)
+    quick = config.quick()
+    ranked = []
+    for i, n1 in enumerate(uniq):
+        for n2 in uniq[i + 1:]:
+            if abs(float(n1 @ n2)) >= 0.3:
+                continue
+            p1 = P @ n1
+            d1 = 0.5 * float(p1.min() + p1.max())
+            halves = cut_convex(P, n1, d1)
+            if halves is None:
+                continue
+            p2 = P @ n2
+            d2 = 0.5 * float(p2.min() + p2.max())
+            quarters = [cut_convex(h, n2, d2) for h in halves]
+            if any(q is None for q in quarters):
+                continue
+            pieces = tuple(q for pair in quarters for q in pair)
+            caps = tuple(fit_capsule(q, quick) for q in pieces)
+            cut = Cut(n1, d1, pieces, caps, (n2, d2))
+            ranked.append((cut.score(quick), cut))
+    if not ranked:
+        return None
+    ranked.sort(key=lambda r: r[0])
+    best: Cut | None = None
+    for _, c in ranked[:config.cut_refine]:
+        cut = c._replace(capsules=tuple(fit_capsule(q, config) for q in c.pieces))
+        if best is None or cut.score(config) < best.score(config):
             best = cut
     return best
 
@@ -588,28 +791,95 @@ class _Piece:
     def __init__(self, g: int, points: np.ndarray, capsule: Capsule, order: float) -> None:
         self.g, self.points, self.capsule, self.order = g, points, capsule, order
         self.cut: Cut | None = None
+        self.cross: Cut | None = None
         self.searched = False
 
-    def gain(self, config: FitConfig) -> float:
+    def search(self, config: FitConfig) -> Cut | None:
         if not self.searched:
             self.cut = best_cut(self.points, self.capsule, config)
+            self.cross = (best_cross(self.points, self.capsule, config)
+                          if config.objective == 'gap' else None)
             self.searched = True
-        if self.cut is None:
+        return self.cut
+
+    def cuts(self, config: FitConfig, room: int) -> list[Cut]:
+        """The best plane cut and (objective gap) the best cross, that add <= room."""
+        self.search(config)
+        return [c for c in (self.cut, self.cross) if c is not None and c.added <= room]
+
+    def gain(self, config: FitConfig) -> float:
+        """Volume saved by the best cut [m^3] (-inf: no cut)."""
+        cut = self.search(config)
+        if cut is None:
             return -math.inf
-        return self.capsule.volume_m3 - self.cut.volume_m3
+        return self.capsule.volume_m3 - cut.volume_m3
+
+    def gap(self, config: FitConfig) -> float:
+        """The capsule's gap from the piece's hull [m] (`HullGap`)."""
+        if not hasattr(self, '_gap'):
+            self._gap = capsule_gap(self.points, self.capsule, config.gap_directions)
+        return self._gap
+
+
+# the piece's own gap reduction's weight in the gap gain (a tie-break where two pieces
+# share a body's largest gap, so that cutting either alone leaves the body's gap as it is)
+PIECE_GAIN_WEIGHT = 0.25
+
+
+def _gap_gains(pieces: list[_Piece], config: FitConfig, room: int
+               ) -> list[tuple[float, Cut | None]]:
+    """Per piece: (gain, cut) of its best cut or cross adding <= room capsules; the gain:
+    its body's gap reduction + PIECE_GAIN_WEIGHT x its own [m], per capsule added.
+
+    The cut searches are lazy: a piece whose gain cannot exceed the best found so far (its
+    bound: body gap - the other pieces' largest + PIECE_GAIN_WEIGHT x its own gap) is not
+    searched and gets -inf.
+    """
+    body: dict[int, list[float]] = {}
+    for p in pieces:
+        body.setdefault(p.g, []).append(p.gap(config))
+
+    def others(p: _Piece) -> list[float]:
+        rest = list(body[p.g])
+        rest.remove(p.gap(config))
+        return rest
+
+    def bound(p: _Piece) -> float:
+        return (max(body[p.g]) - max(others(p) + [0.0])
+                + PIECE_GAIN_WEIGHT * p.gap(config))
+
+    out: list[tuple[float, Cut | None]] = [(-math.inf, None)] * len(pieces)
+    best = -math.inf
+    for k in sorted(range(len(pieces)), key=lambda k: -bound(pieces[k])):
+        p = pieces[k]
+        if bound(p) <= best and not p.searched:
+            continue
+        for cut in p.cuts(config, room):
+            new = cut.gap_m(config.gap_directions)
+            after = max(others(p) + [new])
+            gain = (max(body[p.g]) - after
+                    + PIECE_GAIN_WEIGHT * (p.gap(config) - new)) / cut.added
+            if gain > out[k][0]:
+                out[k] = (gain, cut)
+        best = max(best, out[k][0])
+    return out
 
 
 def fit_covers(groups: Sequence[ShapeGroup], counts: Sequence[int],
                config: FitConfig = FitConfig(), *, min_gain_m3: float = 0.0,
-               log=None) -> dict[int, list[LinkCover]]:
+               min_gap_gain_m: float = 0.0, log=None) -> dict[int, list[LinkCover]]:
     """Covers of the groups with a total of each count of capsules (greedy splitting).
 
-    One capsule per group to start; then, until the count is reached, the cut that saves the
-    most volume among all pieces of all groups, as long as it saves at least min_gain_m3
-    [m^3] (a capsule costs the controller time: one saving less is not worth it; the
-    covers of the larger counts are then those of the last cut made). Returns
-    {count: covers in group order}. Pieces within a group are ordered along their first
-    capsule's axis (a stable order).
+    One capsule per group to start; then, until the count is reached, the best cut among
+    all pieces of all groups. Objective 'volume': the cut that saves the most volume, as
+    long as it saves at least min_gain_m3 [m^3]. Objective 'gap': the cut that lowers its
+    body's largest piece gap (`HullGap`, an upper bound of the body's gap: every point of
+    a piece's capsule lies that close to the piece, which is part of the body) the most
+    (plus `PIECE_GAIN_WEIGHT` times the piece's own reduction), as long as that gain is at
+    least min_gap_gain_m [m]. A capsule costs the controller time: a cut gaining less is
+    not worth it; the covers of the larger counts are then those of the last cut made.
+    Returns {count: covers in group order}. Pieces within a group are ordered along their
+    first capsule's axis (a stable order).
     """
     if not groups:
         raise CapsuleFitError('no shape groups to cover')
@@ -623,7 +893,8 @@ def fit_covers(groups: Sequence[ShapeGroup], counts: Sequence[int],
         pieces.append(_Piece(g, grp.points, cap, 0.0))
         if log:
             log(f'{grp.name}: one capsule r={cap.radius_m:.4f} L={cap.length_m:.4f} '
-                f'V={cap.volume_m3 * 1e3:.2f} l (shape {grp.volume_m3 * 1e3:.2f} l)')
+                f'V={cap.volume_m3 * 1e3:.2f} l (shape {grp.volume_m3 * 1e3:.2f} l), gap '
+                f'{pieces[-1].gap(config) * 1e3:.1f} mm')
     axes = {}
     for p in pieces:
         c = p.capsule
@@ -632,26 +903,42 @@ def fit_covers(groups: Sequence[ShapeGroup], counts: Sequence[int],
     n = len(pieces)
     for target in counts:
         while n < target:
-            gains = [p.gain(config) for p in pieces]
+            by_gap = config.objective == 'gap'
+            if by_gap:
+                gc = _gap_gains(pieces, config, target - n)
+                gains = [g for g, _ in gc]
+            else:
+                gains = [p.gain(config) for p in pieces]
             k = int(np.argmax(gains))
             if not math.isfinite(gains[k]):
                 raise CapsuleFitError(f'no piece can be cut further at {n} capsules')
-            if gains[k] < min_gain_m3:
+            if by_gap and gains[k] < min_gap_gain_m:
+                if log:
+                    log(f'{n} capsules: the best cut ({groups[pieces[k].g].name}) gains '
+                        f'{gains[k] * 1e3:.1f} mm of gap < {min_gap_gain_m * 1e3:.1f} mm: '
+                        'no more cuts')
+                break
+            if not by_gap and gains[k] < min_gain_m3:
                 if log:
                     log(f'{n} capsules: the best cut ({groups[pieces[k].g].name}) saves '
                         f'{gains[k] * 1e3:.2f} l < {min_gain_m3 * 1e3:.2f} l: no more cuts')
                 break
             p = pieces.pop(k)
-            cut = p.cut
+            cut = gc[k][1] if by_gap else p.cut
             assert cut is not None
             u, a0 = axes[p.g]
-            new = [_Piece(p.g, cut.pieces[i], cut.capsules[i],
-                          float((cut.pieces[i].mean(axis=0) - a0) @ u)) for i in (0, 1)]
+            new = [_Piece(p.g, q, c, float((q.mean(axis=0) - a0) @ u))
+                   for q, c in zip(cut.pieces, cut.capsules)]
             pieces[k:k] = new
-            n += 1
+            n += cut.added
             if log:
+                what = (f'gap of the pieces {p.gap(config) * 1e3:.1f} -> '
+                        f'{cut.gap_m(config.gap_directions) * 1e3:.1f} mm' if by_gap
+                        else f'saves {gains[k] * 1e3:.2f} l')
+                cross = ('' if cut.second is None else
+                         f' x (n={np.round(cut.second[0], 3)}, d={cut.second[1]:.4f})')
                 log(f'{n} capsules: cut {groups[p.g].name} (n={np.round(cut.normal, 3)}, '
-                    f'd={cut.offset:.4f}) saves {gains[k] * 1e3:.2f} l')
+                    f'd={cut.offset:.4f}){cross} {what}')
         covers = []
         for g, grp in enumerate(groups):
             mine = sorted((p for p in pieces if p.g == g), key=lambda p: p.order)

@@ -3,7 +3,11 @@
 # Date: 2026-12-23
 # Margin: every vertex of the URDF's <collision> shapes (hence, the shapes being
 #   convex, every point of them) lies >= 10.0 mm inside the union of its body's capsules.
-#   Capsule volume 317.4 l for 136.5 l of shapes on the moving bodies.
+#   Capsule volume 409.6 l for 136.5 l of shapes on the moving bodies.
+# Objective: gap (each capsule and each cut minimise the largest distance of a
+#   capsule point from its piece's hull, capsule_fit.HullGap).
+#   Largest gap of a body's capsules from its shapes (coal, sampled):
+#   link_1 148 mm, link_2 87 mm, link_3 89 mm, link_4 49 mm, link_5 46 mm, link_6 31 mm, base_link 134 mm.
 #   The fixed base has self_only capsules (last): they serve only the self pairs
 #   (the arm against its own base), never obstacles or the leader.
 # Self pairs: 24800 joint-space samples within the limits (20000 uniform, 4800 at the
@@ -13,7 +17,7 @@
 #   touch_m = 10 mm anywhere; capsule overlaps where the meshes never come
 #   that close are false contacts, not checked. shape_self_pairs (the ground-truth
 #   monitor): the mesh pairs within never_m = 100 mm.
-#   capsule pairs: {'apart': 10, 'always': 0, 'checked': 9}; mesh pairs: {'never': 4, 'always': 0, 'checked': 16}.
+#   capsule pairs: {'apart': 21, 'always': 0, 'checked': 23}; mesh pairs: {'never': 4, 'always': 0, 'checked': 16}.
 # Each capsule is the segment point_a-point_b, both fixed in the frame of link_a =
 # link_b (coordinates [m]), swept by a ball of radius_m. The controller avoids with
 # them (thesis 4.2); the plant's ground-truth monitor measures on the meshes and
@@ -26,76 +30,126 @@ fit:
   seed: 0
   date: "2026-12-23"
 capsules:
-  - name: column          # A1 turret and A2 drive (link_1): r 283.1 mm, length 263.7 mm, 161.44 l; smallest vertex depth of the body 10.04 mm
+  - name: column_2          # A1 turret and A2 drive (link_1): r 218.1 mm, length 233.3 mm, 78.32 l; smallest vertex depth of the body 10.07 mm, largest gap 148 mm
     link_a: link_1
-    point_a: [-0.0019, -0.0005, -0.2396]
+    point_a: [-0.0483, -0.1325, -0.2086]
     link_b: link_1
-    point_b: [0.1732, 0.0494, -0.0488]
-    radius_m: 0.2831
-  - name: upper_arm          # A2 axis -> A3 axis (link_2): r 132.4 mm, length 666.8 mm, 46.44 l; smallest vertex depth of the body 10.04 mm
+    point_b: [-0.0918, 0.0967, -0.2127]
+    radius_m: 0.2181
+  - name: column          # A1 turret and A2 drive (link_1): r 313.6 mm, length 80.6 mm, 154.10 l; smallest vertex depth of the body 10.07 mm, largest gap 148 mm
+    link_a: link_1
+    point_a: [0.1763, -0.0034, -0.107]
+    link_b: link_1
+    point_b: [0.1589, 0.0753, -0.1049]
+    radius_m: 0.3136
+  - name: upper_arm          # A2 axis -> A3 axis (link_2): r 152.0 mm, length 595.5 mm, 57.94 l; smallest vertex depth of the body 10.05 mm, largest gap 87 mm
     link_a: link_2
-    point_a: [0.0, -0.1648, 0.0]
+    point_a: [0.0356, -0.1472, -0.0002]
     link_b: link_2
-    point_b: [0.6661, -0.1954, 0.0]
-    radius_m: 0.1324
-  - name: forearm_2          # A3 housing, A4-A6 drives (link_3): r 107.9 mm, length 212.3 mm, 13.03 l; smallest vertex depth of the body 10.02 mm
+    point_b: [0.631, -0.16, 0.0006]
+    radius_m: 0.152
+  - name: forearm_3          # A3 housing, A4-A6 drives (link_3): r 99.0 mm, length 147.6 mm, 8.61 l; smallest vertex depth of the body 10.06 mm, largest gap 89 mm
     link_a: link_3
-    point_a: [-0.1065, 0.1529, -0.0057]
+    point_a: [-0.305, 0.0103, -0.0984]
     link_b: link_3
-    point_b: [0.1053, 0.1667, -0.0069]
-    radius_m: 0.1079
-  - name: forearm          # A3 housing, A4-A6 drives (link_3): r 179.2 mm, length 509.1 mm, 75.47 l; smallest vertex depth of the body 10.02 mm
+    point_b: [-0.3061, 0.0119, 0.0492]
+    radius_m: 0.099
+  - name: forearm          # A3 housing, A4-A6 drives (link_3): r 186.1 mm, length 412.7 mm, 71.90 l; smallest vertex depth of the body 10.06 mm, largest gap 89 mm
     link_a: link_3
-    point_a: [-0.2376, 0.019, -0.0274]
+    point_a: [0.2486, 0.0028, -0.0288]
     link_b: link_3
-    point_b: [0.271, 0.0072, -0.0082]
-    radius_m: 0.1792
-  - name: forearm_a4          # the arm tube A4 turns, up to the wrist fork (link_4): r 90.1 mm, length 239.6 mm, 9.17 l; smallest vertex depth of the body 10.07 mm
+    point_b: [-0.1638, 0.0181, -0.0246]
+    radius_m: 0.1861
+  - name: forearm_2          # A3 housing, A4-A6 drives (link_3): r 110.3 mm, length 209.7 mm, 13.64 l; smallest vertex depth of the body 10.06 mm, largest gap 89 mm
+    link_a: link_3
+    point_a: [-0.1052, 0.169, -0.0032]
+    link_b: link_3
+    point_b: [0.1043, 0.1783, -0.0072]
+    radius_m: 0.1103
+  - name: forearm_a4          # the arm tube A4 turns, up to the wrist fork (link_4): r 105.7 mm, length 189.3 mm, 11.59 l; smallest vertex depth of the body 10.02 mm, largest gap 49 mm
     link_a: link_4
-    point_a: [-0.0075, 0.0205, 0.0]
+    point_a: [-0.0225, 0.0152, 0.0]
     link_b: link_4
-    point_b: [-0.2462, 0.0, 0.0]
-    radius_m: 0.0901
-  - name: wrist          # A5 wrist body (link_5): r 118.8 mm, length 51.7 mm, 9.32 l; smallest vertex depth of the body 10.04 mm
+    point_b: [-0.2112, 0.0, 0.0]
+    radius_m: 0.1057
+  - name: wrist_2          # A5 wrist body (link_5): r 67.8 mm, length 100.3 mm, 2.75 l; smallest vertex depth of the body 10.07 mm, largest gap 46 mm
     link_a: link_5
-    point_a: [-0.0026, 0.0076, 0.0]
+    point_a: [0.0978, -0.0674, 0.0]
     link_b: link_5
-    point_b: [0.0478, -0.004, 0.0004]
-    radius_m: 0.1188
-  - name: tool          # flange and camera tool (link_6, camera_tool): r 62.7 mm, length 123.4 mm, 2.56 l; smallest vertex depth of the body 10.01 mm
+    point_b: [0.1209, 0.0302, 0.0025]
+    radius_m: 0.0678
+  - name: wrist          # A5 wrist body (link_5): r 105.9 mm, length 69.5 mm, 7.42 l; smallest vertex depth of the body 10.07 mm, largest gap 46 mm
+    link_a: link_5
+    point_a: [0.0217, 0.0458, 0.0001]
+    link_b: link_5
+    point_b: [0.0165, -0.0235, 0.0]
+    radius_m: 0.1059
+  - name: tool          # flange and camera tool (link_6, camera_tool): r 81.5 mm, length 52.2 mm, 3.36 l; smallest vertex depth of the body 10.09 mm, largest gap 31 mm
     link_a: link_6
-    point_a: [0.1713, 0.0, 0.0]
+    point_a: [0.2058, 0.0, 0.0]
     link_b: link_6
-    point_b: [0.2947, 0.0, 0.0]
-    radius_m: 0.0627
-  - name: base          # the fixed base (base_link), self pairs only: r 333.1 mm, length 140.3 mm, 203.71 l; smallest vertex depth of the body 10.05 mm
+    point_b: [0.258, 0.0, 0.0]
+    radius_m: 0.0815
+  - name: base          # the fixed base (base_link), self pairs only: r 331.1 mm, length 178.4 mm, 213.48 l; smallest vertex depth of the body 10.00 mm, largest gap 134 mm
     link_a: base_link
-    point_a: [-0.126, 0.0361, 0.1913]
+    point_a: [0.0337, 0.0071, 0.1967]
     link_b: base_link
-    point_b: [0.0044, -0.0025, 0.1569]
-    radius_m: 0.3331
+    point_b: [-0.1446, 0.0128, 0.1967]
+    radius_m: 0.3311
+    self_only: true
+  - name: base_2          # the fixed base (base_link), self pairs only: r 121.7 mm, length 125.2 mm, 13.38 l; smallest vertex depth of the body 10.00 mm, largest gap 134 mm
+    link_a: base_link
+    point_a: [-0.0201, -0.2478, 0.1121]
+    link_b: base_link
+    point_b: [-0.1453, -0.2478, 0.1104]
+    radius_m: 0.1217
     self_only: true
 self_pairs:            # min distance over the samples: capsules, governing meshes
-  - [column, forearm_a4]    # capsules -249.3 mm, meshes -117.2 mm (link_1~link_4)
-  - [column, wrist]    # capsules -321.2 mm, meshes -183.2 mm (link_1~link_5)
-  - [column, tool]    # capsules -345.8 mm, meshes -260.9 mm (link_1~camera_tool)
-  - [upper_arm, tool]    # capsules -178.6 mm, meshes -119.6 mm (link_2~camera_tool)
-  - [forearm_2, base]    # capsules 164.9 mm, meshes -44.7 mm (base_link~link_3)
-  - [forearm, base]    # capsules -91.1 mm, meshes -44.7 mm (base_link~link_3)
-  - [forearm_a4, base]    # capsules -395.7 mm, meshes -271.8 mm (base_link~link_4)
-  - [wrist, base]    # capsules -451.9 mm, meshes -311.7 mm (base_link~link_5)
-  - [tool, base]    # capsules -395.8 mm, meshes -288.5 mm (base_link~camera_tool)
+  - [column_2, forearm_a4]    # capsules -150.4 mm, meshes -117.2 mm (link_1~link_4)
+  - [column_2, wrist_2]    # capsules -204.9 mm, meshes -183.2 mm (link_1~link_5)
+  - [column_2, wrist]    # capsules -169.2 mm, meshes -183.2 mm (link_1~link_5)
+  - [column_2, tool]    # capsules -299.6 mm, meshes -260.9 mm (link_1~camera_tool)
+  - [column, forearm_a4]    # capsules -286.8 mm, meshes -117.2 mm (link_1~link_4)
+  - [column, wrist_2]    # capsules -361.5 mm, meshes -183.2 mm (link_1~link_5)
+  - [column, wrist]    # capsules -325.7 mm, meshes -183.2 mm (link_1~link_5)
+  - [column, tool]    # capsules -395.1 mm, meshes -260.9 mm (link_1~camera_tool)
+  - [upper_arm, tool]    # capsules -190.6 mm, meshes -119.6 mm (link_2~camera_tool)
+  - [forearm_3, base]    # capsules -72.8 mm, meshes -44.7 mm (base_link~link_3)
+  - [forearm_3, base_2]    # capsules 16.7 mm, meshes -44.7 mm (base_link~link_3)
+  - [forearm, base]    # capsules -89.8 mm, meshes -44.7 mm (base_link~link_3)
+  - [forearm, base_2]    # capsules -0.3 mm, meshes -44.7 mm (base_link~link_3)
+  - [forearm_2, base]    # capsules 153.4 mm, meshes -44.7 mm (base_link~link_3)
+  - [forearm_2, base_2]    # capsules 258.3 mm, meshes -44.7 mm (base_link~link_3)
+  - [forearm_a4, base]    # capsules -408.6 mm, meshes -271.8 mm (base_link~link_4)
+  - [forearm_a4, base_2]    # capsules -227.4 mm, meshes -271.8 mm (base_link~link_4)
+  - [wrist_2, base]    # capsules -398.9 mm, meshes -311.7 mm (base_link~link_5)
+  - [wrist_2, base_2]    # capsules -189.5 mm, meshes -311.7 mm (base_link~link_5)
+  - [wrist, base]    # capsules -437.0 mm, meshes -311.7 mm (base_link~link_5)
+  - [wrist, base_2]    # capsules -227.6 mm, meshes -311.7 mm (base_link~link_5)
+  - [tool, base]    # capsules -412.6 mm, meshes -288.5 mm (base_link~camera_tool)
+  - [tool, base_2]    # capsules -203.2 mm, meshes -288.5 mm (base_link~camera_tool)
 # capsule pairs not checked (meshes never within touch_m = 10 mm):
-#   column~forearm_2: capsules 134.1 mm, meshes 54.7 mm (link_1~link_3)
-#   column~forearm: capsules -84.0 mm, meshes 54.7 mm (link_1~link_3)
-#   upper_arm~forearm_a4: capsules 12.8 mm, meshes 36.9 mm (link_2~link_4)
-#   upper_arm~wrist: capsules 12.0 mm, meshes 39.5 mm (link_2~link_5)
-#   upper_arm~base: capsules 25.8 mm, meshes 154.1 mm (base_link~link_2)
-#   forearm_2~wrist: capsules 323.3 mm, meshes 143.8 mm (link_3~link_5)
-#   forearm_2~tool: capsules 210.3 mm, meshes 104.4 mm (link_3~camera_tool)
-#   forearm~wrist: capsules 70.1 mm, meshes 143.8 mm (link_3~link_5)
-#   forearm~tool: capsules 45.9 mm, meshes 104.4 mm (link_3~camera_tool)
-#   forearm_a4~tool: capsules -21.1 mm, meshes 15.9 mm (link_4~link_6)
+#   column_2~forearm_3: capsules -66.1 mm, meshes 54.7 mm (link_1~link_3)
+#   column_2~forearm: capsules -55.5 mm, meshes 54.7 mm (link_1~link_3)
+#   column_2~forearm_2: capsules 137.7 mm, meshes 54.7 mm (link_1~link_3)
+#   column~forearm_3: capsules -79.2 mm, meshes 54.7 mm (link_1~link_3)
+#   column~forearm: capsules -45.5 mm, meshes 54.7 mm (link_1~link_3)
+#   column~forearm_2: capsules 126.4 mm, meshes 54.7 mm (link_1~link_3)
+#   upper_arm~forearm_a4: capsules -30.0 mm, meshes 36.9 mm (link_2~link_4)
+#   upper_arm~wrist_2: capsules -43.6 mm, meshes 39.5 mm (link_2~link_5)
+#   upper_arm~wrist: capsules -7.5 mm, meshes 39.5 mm (link_2~link_5)
+#   upper_arm~base: capsules -9.7 mm, meshes 154.1 mm (base_link~link_2)
+#   upper_arm~base_2: capsules 185.8 mm, meshes 154.1 mm (base_link~link_2)
+#   forearm_3~wrist_2: capsules 729.4 mm, meshes 143.8 mm (link_3~link_5)
+#   forearm_3~wrist: capsules 756.2 mm, meshes 143.8 mm (link_3~link_5)
+#   forearm_3~tool: capsules 637.6 mm, meshes 104.4 mm (link_3~camera_tool)
+#   forearm~wrist_2: capsules 99.3 mm, meshes 143.8 mm (link_3~link_5)
+#   forearm~wrist: capsules 117.1 mm, meshes 143.8 mm (link_3~link_5)
+#   forearm~tool: capsules 51.4 mm, meshes 104.4 mm (link_3~camera_tool)
+#   forearm_2~wrist_2: capsules 315.4 mm, meshes 143.8 mm (link_3~link_5)
+#   forearm_2~wrist: capsules 351.0 mm, meshes 143.8 mm (link_3~link_5)
+#   forearm_2~tool: capsules 209.6 mm, meshes 104.4 mm (link_3~camera_tool)
+#   forearm_a4~tool: capsules -29.4 mm, meshes 15.9 mm (link_4~link_6)
 shape_self_pairs:      # mesh pairs: min distance over the samples [mm]
   - [base_link, link_3]    # -44.7
   - [base_link, link_4]    # -271.8
