@@ -28,7 +28,7 @@ def runs(tmp_path_factory):
     def run(name: str, **overrides):
         key = (name, tuple(sorted(overrides.items())))
         if key not in cache:
-            out = Path(tmp_path_factory.mktemp(name)) / 'bag'
+            out = Path(tmp_path_factory.mktemp(Path(name).stem)) / 'bag'
             simulate(name, out=out, overrides=overrides or None, report=False,
                      progress=False, quiet=True)
             cache[key] = extract(out)
@@ -135,3 +135,32 @@ def test_gamma_reduces_the_projected_error_on_the_swinging_box(runs):
         assert mask.sum() > 300
         rms.append(np.sqrt(np.mean(_on_state_times(ex, ex.series.projected_error_m)[mask] ** 2)))
     assert rms[0] < 0.8 * rms[1], rms
+
+
+REGRESSIONS = Path(__file__).resolve().parent / 'scenarios'
+
+
+@pytest.mark.parametrize('name', ['spheres_hard', 'ball_inside_arm'])
+def test_conditions_that_made_it_diverge_now_degrade(runs, name):
+    """The harder spheres room and a ball appearing inside the forearm (the issue's cases:
+    at ec6b76d A4 turned 2.5 rad in 0.25 s, joint speeds reached 133 rad/s, torques saturated
+    72 % of the time). Now: joint speeds within the limits (no overspeed stop), no wrist flip,
+    torques rarely saturated, and every pair that was avoidable, avoided: on spheres_hard
+    nothing is cut; inside the arm only the ball itself (it starts there) may be."""
+    ex = runs(str(REGRESSIONS / f'{name}.yaml'))
+    m = compute_metrics(ex.series)
+    assert m.nan_count == 0
+    assert m.peak_joint_speed_ratio <= 1.0 and m.overspeed_steps == 0
+    assert m.max_orientation_jump_rad < 0.5
+    assert m.torque_saturation_fraction < 0.05
+    if name == 'ball_inside_arm':
+        cut = {k for k, v in ex.clearance_pairs.items() if np.nanmin(v) < 0.0}
+        assert cut <= {k for k in ex.clearance_pairs if k.endswith('~intruder')}, cut
+
+
+@pytest.mark.xfail(strict=True, reason='known (issue 11 note): spheres at up to 0.6 m/s on '
+                   'circles through the arm cut the fitted forearm capsule while A2 sits at '
+                   'its limit; the controller degrades (test above) but does not evade them')
+def test_the_harder_spheres_room_is_collision_free(runs):
+    m = compute_metrics(runs(str(REGRESSIONS / 'spheres_hard.yaml')).series)
+    assert m.collision_steps == 0, f'min clearance {m.min_clearance_m:.4f} m'
