@@ -275,7 +275,7 @@ def axis_capsule(P: np.ndarray, origin: np.ndarray, u: np.ndarray, rho: float
 
 
 def _fibonacci_half_sphere(n: int) -> np.ndarray:
-    """n unit vectors spread over the half sphere z >= 0 (golden-angle spiral)."""
+    """Unit vectors (n) spread over the half sphere z >= 0 (golden-angle spiral)."""
     k = np.arange(n) + 0.5
     z = 1.0 - k / n
     phi = k * math.pi * (3.0 - math.sqrt(5.0))
@@ -396,7 +396,7 @@ def _refine(P: np.ndarray, start: _LineFit, margin: float, iterations: int) -> _
 
 
 def sphere_directions(n: int) -> np.ndarray:
-    """n unit vectors spread over the whole sphere (golden-angle spiral) (n, 3)."""
+    """Unit vectors (n, 3) spread over the whole sphere (golden-angle spiral)."""
     k = np.arange(n) + 0.5
     z = 1.0 - 2.0 * k / n
     phi = k * math.pi * (3.0 - math.sqrt(5.0))
@@ -600,8 +600,10 @@ def cut_convex(points: np.ndarray, normal: np.ndarray, offset: float,
 
 
 class Cut(NamedTuple):
-    """A plane n.x = offset splitting a piece, and the capsules of its two sides; or a
-    cross (`second` = (normal, offset) of a second plane cutting both sides): 4 pieces."""
+    """A plane n.x = offset splitting a piece, and the capsules of its two sides.
+
+    Or a cross (`second` = (normal, offset) of a second plane cutting both sides): 4 pieces.
+    """
 
     normal: np.ndarray
     offset: float
@@ -632,8 +634,9 @@ class Cut(NamedTuple):
 
 def best_cut(points: np.ndarray, capsule: Capsule, config: FitConfig = FitConfig()
              ) -> Cut | None:
-    """The plane cut of a piece whose two capsules have the least total volume (objective
-    'volume') or the least larger gap of the two (objective 'gap', `Cut.score`).
+    """The plane cut of a piece whose two capsules score best (`Cut.score`).
+
+    Objective 'volume': the least total volume; 'gap': the least larger gap of the two.
 
     Normals: the link frame's axes, the piece's principal axes and its capsule's axis;
     offsets on a grid over the points' projections (5 % to 95 %). Ranked by a quick fit
@@ -681,8 +684,10 @@ def _cut_normals(P: np.ndarray, capsule: Capsule) -> list[np.ndarray]:
 
 def best_cross(points: np.ndarray, capsule: Capsule, config: FitConfig = FitConfig()
                ) -> Cut | None:
-    """The cross of two near-orthogonal planes (|n1.n2| < 0.3) through the middle of the
-    piece's extent along each, whose 4 capsules have the least score (`Cut.score`).
+    """The cross of two planes whose 4 capsules have the least score (`Cut.score`).
+
+    The planes are near-orthogonal (|n1.n2| < 0.3), through the middle of the piece's extent
+    along each.
 
     What a greedy single cut cannot see: a box of square section bulges from one capsule by
     about (sqrt 2 - 1) h; halving one side leaves two slabs that bulge nearly as much, a
@@ -828,8 +833,9 @@ PIECE_GAIN_WEIGHT = 0.25
 
 def _gap_gains(pieces: list[_Piece], config: FitConfig, room: int
                ) -> list[tuple[float, Cut | None]]:
-    """Per piece: (gain, cut) of its best cut or cross adding <= room capsules; the gain:
-    its body's gap reduction + PIECE_GAIN_WEIGHT x its own [m], per capsule added.
+    """Per piece: (gain, cut) of its best cut or cross adding <= room capsules.
+
+    The gain: its body's gap reduction + PIECE_GAIN_WEIGHT x its own [m], per capsule added.
 
     The cut searches are lazy: a piece whose gain cannot exceed the best found so far (its
     bound: body gap - the other pieces' largest + PIECE_GAIN_WEIGHT x its own gap) is not
@@ -1240,9 +1246,12 @@ def study_self_pairs(model: pin.Model, shapes: Sequence[BodyShape], Q: np.ndarra
 
 
 class NamedCapsule(NamedTuple):
-    """A controller capsule: name, the link its ends are fixed on, the capsule in that
-    link's frame [m], the names of the shapes of its body, and whether it is only for
-    self pairs (`self_only`: the fixed base's, never against obstacles or the leader)."""
+    """A controller capsule, named, on one link.
+
+    The link its ends are fixed on, the capsule in that link's frame [m], the names of the
+    shapes of its body, and whether it is only for self pairs (`self_only`: the fixed
+    base's, never against obstacles or the leader).
+    """
 
     name: str
     link: str
@@ -1300,8 +1309,7 @@ def capsule_pair_rule(shape_pairs: Sequence[tuple[str, str]], shape_study: PairS
 
 
 class CapsulePairStudy(NamedTuple):
-    """The controller's capsule self pairs, judged on the meshes, and the capsules' own
-    sampled distances.
+    """The controller's capsule self pairs judged on the meshes, and their own distances.
 
     study: the capsule pairs (all on non-adjacent bodies) and their sampled (refined)
     distances; its `kind` is the capsule distances' own classification by never_m, for the

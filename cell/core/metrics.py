@@ -101,8 +101,10 @@ class Metrics(NamedTuple):
 
     @property
     def saturated_fraction(self) -> float:
-        """Fraction of commands with any joint torque at its limit [-] (the same number as
-        torque_saturation_fraction)."""
+        """Fraction of commands with any joint torque at its limit [-].
+
+        The same number as torque_saturation_fraction (the name `cell stress` reads).
+        """
         return self.torque_saturation_fraction
 
 

@@ -176,7 +176,7 @@ REDISTRIBUTE_DAMPING = 1e-3
 
 @numba.njit(**_JIT)
 def _solve_spd(A, r, y):  # pragma: no cover (compiled)
-    """y = A⁻¹ r for a symmetric positive definite A (Cholesky, in place on a copy)."""
+    """Solve A y = r for a symmetric positive definite A (Cholesky) into y."""
     m = A.shape[0]
     L = np.zeros((m, m))
     for i in range(m):

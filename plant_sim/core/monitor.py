@@ -184,8 +184,11 @@ def _point_segment_distance(P: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.n
 
 def _primitive_bound(kind: int, params: Sequence[float]) -> tuple[np.ndarray, np.ndarray,
                                                                   float]:
-    """Bounding capsule of a primitive in its own frame (exact for spheres, capsules,
-    cylinders; for a box and an ellipsoid: the longest axis, the other two's extent)."""
+    """Bounding capsule of a primitive in its own frame.
+
+    Exact for spheres, capsules and cylinders; for a box and an ellipsoid: the longest axis,
+    the other two's extent.
+    """
     p = [float(x) for x in params]
     z = np.zeros(3)
     if kind == _KIND_SPHERE:
