@@ -51,3 +51,18 @@ def gemv6_matches(cases: int = 200) -> bool:
         if y.tobytes() != J.dot(x).tobytes():
             return False
     return True
+
+
+def dot3_matches(cases: int = 2000) -> bool:
+    """True if numpy's 3-vector ``x @ y`` sums left to right, ((x0 y0 + x1 y1) + x2 y2).
+
+    That order is what `leader_sim.core.fast_paths._dot3` writes out; numpy's dot may take
+    an FMA (SIMD) kernel that rounds once less on some CPUs.
+    """
+    rng = np.random.default_rng(0)
+    for _ in range(cases):
+        x, y = rng.normal(size=3), rng.normal(size=3)
+        ref = ((0.0 + x[0] * y[0]) + x[1] * y[1]) + x[2] * y[2]
+        if np.float64(ref).tobytes() != np.float64(x @ y).tobytes():
+            return False
+    return True

@@ -106,7 +106,13 @@ def test_graph_in_one_process_converges_on_a_static_reference(hold_scenario: Pat
         assert _spin(ex, nodes, lambda: len(ctrl) == 1601, 5.0)
         ex.shutdown()
     assert plant.exit_code == 0
-    assert [s for s, _ in states] == [k * 1_000_000 for k in range(1601)]
+    # every tick once, in order; a state unanswered for resend_after_s (a stall of the loaded
+    # machine) is published again with its stamp (the contract), and counted
+    stamps = [s for s, _ in states]
+    unique = [s for i, s in enumerate(stamps) if i == 0 or s != stamps[i - 1]]
+    assert unique == [k * 1_000_000 for k in range(1601)]
+    assert len(stamps) - len(unique) == plant.resends
+    states = [x for i, x in enumerate(states) if i == 0 or x[0] != states[i - 1][0]]
     assert plant.summary()['timeouts'] == 0 and plant.plant.hold_steps == 0
     cell = load_cell_config()
     robot = load_robot(cell.follower)

@@ -4,9 +4,9 @@ The kernels repeat the arithmetic of the numpy/Python path code they replaced: e
 here runs that code (kept below as the reference: numpy's BLAS products, Python's `**`,
 cell.core.transforms.cross3, fast_dynamics.sinusoids) on the same inputs and asserts the
 very same bits, for the products alone, every profile, whole path states and the teleop
-integrator -- where numpy's 3x3 products round as the kernels emulate them (the OpenBLAS
-kernel of this machine: `BITWISE`); on a CPU whose OpenBLAS sums in another order, within
-1e-14.
+integrator -- where numpy's 3x3 products and 3-vector dots round as the kernels emulate
+them (`BITWISE`); on a CPU whose OpenBLAS or numpy SIMD kernels sum in another order,
+within the rounding the integrator carries (`_same`).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import math
 import numpy as np
 import pytest
 
-from blas_order import gemm3_matches
+from blas_order import dot3_matches, gemm3_matches
 from cell.core import fast_dynamics as fd
 from cell.core.transforms import cross3, pose, rpy_to_matrix
 from leader_sim.core import fast_paths as fp
@@ -29,17 +29,23 @@ def _bits(*arrays):
     return b''.join(np.ascontiguousarray(a, dtype=float).tobytes() for a in arrays)
 
 
-BITWISE = gemm3_matches()
+# (both numpy's 3x3 products and its 3-vector dots must round as the kernels' emulations)
+BITWISE = gemm3_matches() and dot3_matches()
 
 
 def _same(ours, ref) -> None:
-    """The very same bits where numpy's products round as measured, else within 1e-14."""
+    """The very same bits where numpy's products round as measured, else close.
+
+    (One rounding of difference per product, carried by the teleop integrator over its 3000
+    steps: a few 1e-14 in poses and speeds; its accelerations divide such differences by a
+    0.3 ms substep: ~1e-12 m/s^2. rtol 1e-12, atol 1e-9, far below anything physical.)
+    """
     if BITWISE:
         assert _bits(*ours) == _bits(*ref)
     else:
         flat = [np.concatenate([np.ravel(np.asarray(x, dtype=float)) for x in xs])
                 for xs in (ours, ref)]
-        np.testing.assert_allclose(*flat, rtol=1e-14, atol=1e-14)
+        np.testing.assert_allclose(*flat, rtol=1e-12, atol=1e-9)
 
 
 def _unit(rng):
@@ -56,7 +62,7 @@ def _sparse(rng, shape):
 
 
 @pytest.mark.skipif(not BITWISE, reason="this CPU's OpenBLAS kernel rounds 3x3 products "
-                    'in another order (the path tests then compare within 1e-14)')
+                    'in another order (the path tests then compare within 1e-12)')
 def test_products_equal_numpy_bitwise():
     rng = np.random.default_rng(1)
     out, v = np.empty((3, 3)), np.empty(3)
