@@ -147,6 +147,86 @@ def declare_diagnostics_period(node: Any) -> float:
     return period
 
 
+STAMP_TOLERANCE_S = 0.1
+
+
+def declare_stamp_tolerance(node: Any) -> int:
+    """Declare ``stamp_tolerance_s`` (default 0.1 s) and return it in [ns].
+
+    A message stamped more than this ahead of the node's clock (sim time: the newest tick the
+    node knows; realtime: the node's ROS clock) is rejected, named and counted: it answers no
+    tick the graph has reached (a stamp +1000 s once froze the plant and crashed the
+    controller). 0.1 s is 100 ticks at 1 kHz: far beyond the one tick the leader and the
+    camera publish ahead in lockstep and the clock offsets of one machine.
+
+    Raises:
+        NodeStartError: not in [0, 10] s.
+    """
+    tol = float(node.declare_parameter('stamp_tolerance_s', STAMP_TOLERANCE_S).value)
+    if not (math.isfinite(tol) and 0.0 <= tol <= 10.0):
+        raise NodeStartError(f'{node.get_name()}: bad parameter stamp_tolerance_s: must be '
+                             f'in [0, 10] s, got {tol}')
+    return int(round(tol * 1e9))
+
+
+class StampBuffer:
+    """Pending items keyed by stamp [ns], at most ``capacity`` of them.
+
+    Bounded without pruning itself: creating an item beyond the capacity evicts the oldest
+    *other* stamp (counted in ``evicted``), never the one just created. The owner drops what
+    it consumed with :meth:`drop_through`.
+    """
+
+    def __init__(self, capacity: int) -> None:
+        """Keep at most ``capacity`` (>= 1) stamps."""
+        self.capacity = max(1, int(capacity))
+        self.items: dict[int, Any] = {}
+        self.evicted = 0
+
+    def __len__(self) -> int:
+        """Number of pending stamps."""
+        return len(self.items)
+
+    def __contains__(self, stamp_ns: int) -> bool:
+        """Whether ``stamp_ns`` is pending."""
+        return stamp_ns in self.items
+
+    def get(self, stamp_ns: int) -> Any:
+        """The item of ``stamp_ns`` (None if not pending)."""
+        return self.items.get(stamp_ns)
+
+    def pop(self, stamp_ns: int, default: Any = None) -> Any:
+        """Remove and return the item of ``stamp_ns``."""
+        return self.items.pop(stamp_ns, default)
+
+    def setdefault(self, stamp_ns: int, factory: Callable[[], Any]) -> Any:
+        """The item of ``stamp_ns``, created by ``factory()`` if new (evicting the oldest)."""
+        item = self.items.get(stamp_ns)
+        if item is None:
+            if len(self.items) >= self.capacity:
+                del self.items[min(self.items)]
+                self.evicted += 1
+            item = self.items[stamp_ns] = factory()
+        return item
+
+    def put(self, stamp_ns: int, item: Any) -> None:
+        """Set the item of ``stamp_ns`` (evicting the oldest other stamp when full)."""
+        if stamp_ns not in self.items and len(self.items) >= self.capacity:
+            del self.items[min(self.items)]
+            self.evicted += 1
+        self.items[stamp_ns] = item
+
+    def drop_through(self, stamp_ns: int) -> None:
+        """Remove every stamp <= ``stamp_ns``."""
+        if self.items and min(self.items) <= stamp_ns:
+            for key in [key for key in self.items if key <= stamp_ns]:
+                del self.items[key]
+
+    def drop_before(self, stamp_ns: int) -> None:
+        """Remove every stamp < ``stamp_ns``."""
+        self.drop_through(stamp_ns - 1)
+
+
 def lookahead_until_ns(node: Any, value: Any) -> float:
     """``lookahead_until_s`` [s] as ns (inf allowed): no tick is published ahead past it.
 

@@ -40,8 +40,14 @@ value resolved the way ``cell simulate`` resolves it (scenario over config/*.yam
 
 Rejected with counters (and a log line at most once per second): follower states and leader
 joint states with wrong names or sizes or non-finite values, leader poses with NaN or
-unnormalised quaternions, non-finite twists/accelerations, camera markers that fail to decode.
-A rejected leader part makes that tick's leader tool (or joint state) None.
+unnormalised quaternions, non-finite twists/accelerations, camera markers that fail to decode,
+and any of these stamped more than ``stamp_tolerance_s`` (0.1 s) ahead of the node's clock
+(lockstep: the last tick computed; realtime: the ROS clock), which answer no tick the graph
+has reached (``rejected_stamps_*``). A rejected leader part makes that tick's leader tool (or
+joint state) None. Pending leader parts and camera ticks are kept by stamp in bounded buffers
+(``PENDING_CAPACITY``; the oldest other stamp is evicted and counted), so a backlog -- a
+stopped and resumed process, a burst of odd stamps -- can neither grow them nor evict the
+stamp just received.
 """
 
 from __future__ import annotations
@@ -59,8 +65,9 @@ from cell.core.records import CONTROLLER_STATE_FIELDS, layout_label
 from cell.params import declare_config
 from cell.qos import qos_for
 from cell.runner import (declare_diagnostics_period, declare_mode, declare_scenario,
-                         endpoint_counts, latest_only_qos, node_time_ns, NodeStartError,
-                         percentiles_ms, run_node, StartGate, steady_timer, Throttle)
+                         declare_stamp_tolerance, endpoint_counts, latest_only_qos,
+                         node_time_ns, NodeStartError, percentiles_ms, run_node, StampBuffer,
+                         StartGate, steady_timer, Throttle)
 from cell.simulate import controller_state_values
 from diagnostic_msgs.msg import DiagnosticArray
 from follower_controller.core.controller import ControllerInput
@@ -78,6 +85,9 @@ JOINTS = ('joint_a1', 'joint_a2', 'joint_a3', 'joint_a4', 'joint_a5', 'joint_a6'
 TICK_NS = 'camera_tick'  # the camera's tick tag (plant_sim.camera_node.tick_marker)
 _BAD = object()
 _PARTS = ('js', 'pose', 'twist', 'accel')
+# Pending stamps kept at most (2 s at 1 kHz, twice a keep-last-1000 subscription's backlog);
+# beyond, the oldest other stamp is evicted and counted (cell.runner.StampBuffer)
+PENDING_CAPACITY = 2000
 
 
 class LeaderInput(NamedTuple):
@@ -168,6 +178,7 @@ class FollowerControllerNode(Node):
         scenario = declare_scenario(self)
         self.mode = declare_mode(self)
         self.lockstep = self.mode == 'lockstep'
+        self._stamp_tol_ns = declare_stamp_tolerance(self)
         ControllerConfig.from_dict(scenario.controller)  # unknown keys / bad values: named
         self.config = cfg = declare_config(self, ControllerConfig,
                                            overrides=dict(scenario.controller))
@@ -222,10 +233,10 @@ class FollowerControllerNode(Node):
 
         # lockstep barrier
         self._states: deque[tuple[int, Any, float]] = deque()  # (stamp, arrays | None, recv)
-        self._camera: dict[int, list | None] = {}              # tick stamp -> observations
+        self._camera = StampBuffer(PENDING_CAPACITY)            # tick stamp -> observations
         self._last_done_ns = -1                                 # last state computed
         self._last_cmd: bytes | None = None
-        self._leader: dict[int, _LeaderParts] = {}
+        self._leader = StampBuffer(PENDING_CAPACITY)            # stamp -> _LeaderParts
         # realtime
         self._latest_leader: tuple[_LeaderParts, float] | None = None
         self._rt_obs: list = []
@@ -237,6 +248,8 @@ class FollowerControllerNode(Node):
         self.rejected_states = 0
         self.rejected_leader = {'js': 0, 'tool': 0}
         self.rejected_camera = 0
+        self.rejected_stamps = {'state': 0, 'leader': 0, 'camera': 0}  # ahead of the clock
+        self.dropped_states = 0
         self.controller_errors = 0
         self.stale_leader_ticks = 0
         self.holding_ticks = 0
@@ -298,6 +311,25 @@ class FollowerControllerNode(Node):
                 self.get_logger().warning(f'rejected {what} stamped {s} ns: {exc}')
             return s, None
 
+    def _now_ns(self) -> int:
+        """The node's clock [ns]: lockstep the last tick computed (sim time), else ROS time."""
+        if self.lockstep:
+            return max(self._last_done_ns, 0)
+        return self.get_clock().now().nanoseconds
+
+    def _stamp_ok(self, s: int, what: str, kind: str) -> bool:
+        """False (counted, logged at 1 Hz) for a stamp beyond the clock + stamp_tolerance_s."""
+        now = self._now_ns()
+        if s <= now + self._stamp_tol_ns:
+            return True
+        self.rejected_stamps[kind] += 1
+        if self._throttle(f'stamp_{kind}'):
+            self.get_logger().warning(
+                f'rejected {what} stamped {s * 1e-9:.6f} s: {(s - now) * 1e-9:.3f} s ahead of '
+                f'the node clock ({now * 1e-9:.6f} s, tolerance {self._stamp_tol_ns * 1e-9:g} '
+                f's; {self.rejected_stamps[kind]} so far)')
+        return False
+
     def _count_rejected_state(self) -> None:
         self.rejected_states += 1
 
@@ -308,7 +340,7 @@ class FollowerControllerNode(Node):
         recv = time.monotonic()
         self.states += 1
         s, fs = self._joint_state(raw, 'follower state', self._count_rejected_state)
-        if s is None:
+        if s is None or not self._stamp_ok(s, 'follower state', 'state'):
             return
         if self._epoch_ns is None:
             self._epoch_ns = s
@@ -319,6 +351,13 @@ class FollowerControllerNode(Node):
                     self.republished += 1
                 return
             if any(q[0] == s for q in self._states):
+                return
+            if len(self._states) >= PENDING_CAPACITY:
+                self.dropped_states += 1
+                if self._throttle('dropped_state'):
+                    self.get_logger().error(
+                        f'{len(self._states)} states wait for their leader state or camera '
+                        f'frame: dropped the state stamped {s * 1e-9:.6f} s')
                 return
             self._states.append((s, fs, recv))
             self._drain()
@@ -341,21 +380,23 @@ class FollowerControllerNode(Node):
         if self._gate.ready():
             self._compute(s, fs, leader, obs, recv)
 
-    def _parts(self, s: int) -> _LeaderParts:
-        parts = self._leader.get(s)
-        if parts is None:
-            parts = self._leader[s] = _LeaderParts()
-            if len(self._leader) > 200:
-                for key in sorted(self._leader)[:100]:
-                    del self._leader[key]
-        return parts
+    def _parts(self, s: int, what: str) -> _LeaderParts | None:
+        """The pending leader parts of stamp s; None: stamp ahead of the clock or done."""
+        if not self._stamp_ok(s, what, 'leader'):
+            return None
+        if self.lockstep and s <= self._last_done_ns:
+            return None  # that tick is computed (a resent or late message)
+        return self._leader.setdefault(s, _LeaderParts)
 
     def _on_leader_js(self, raw: bytes) -> None:
         s, value = self._joint_state(raw, 'leader joint state', self._count_rejected_leader_js)
         if s is None:
             return
-        self._parts(s).js = _BAD if value is None else value
-        self._leader_part_done(s)
+        parts = self._parts(s, 'leader joint state')
+        if parts is None:
+            return
+        parts.js = _BAD if value is None else value
+        self._leader_part_done(s, parts)
 
     def _on_leader(self, raw: bytes, part: str) -> None:
         try:
@@ -365,19 +406,20 @@ class FollowerControllerNode(Node):
             if self._throttle('leader_tool'):
                 self.get_logger().warning(f'rejected leader {part}: {exc}')
             return
-        setattr(self._parts(s), part, raw)
-        self._leader_part_done(s)
+        parts = self._parts(s, f'leader {part}')
+        if parts is None:
+            return
+        setattr(parts, part, raw)
+        self._leader_part_done(s, parts)
 
-    def _leader_part_done(self, s: int) -> None:
-        parts = self._leader[s]
+    def _leader_part_done(self, s: int, parts: _LeaderParts) -> None:
         if not parts.complete():
             return
         if self.lockstep:
             self._drain()
             return
         self._latest_leader = (parts, time.monotonic())  # converted when a state uses it
-        for key in [key for key in self._leader if key <= s]:
-            del self._leader[key]
+        self._leader.drop_through(s)
 
     def _leader_input(self, parts: _LeaderParts) -> LeaderInput:
         tool = None
@@ -403,6 +445,9 @@ class FollowerControllerNode(Node):
             if self._throttle('camera'):
                 self.get_logger().warning(f'rejected camera message: {exc}')
             return
+        if markers and not self._stamp_ok(max(m.sec * 1_000_000_000 + m.nanosec
+                                              for m in markers), 'camera message', 'camera'):
+            return
         if markers and markers[0].ns == TICK_NS:
             tick = markers[0].sec * 1_000_000_000 + markers[0].nanosec
         if any(m.action == Marker.ADD for m in markers):
@@ -422,7 +467,7 @@ class FollowerControllerNode(Node):
                     self._rt_obs.extend(obs)
                 return
             if tick > self._last_done_ns:
-                self._camera[tick] = obs
+                self._camera.put(tick, obs)
                 self._drain()
             return
         if obs and self._epoch_ns is not None:
@@ -446,10 +491,8 @@ class FollowerControllerNode(Node):
             self._states.popleft()
             self._last_done_ns = s
             obs = self._camera.pop(s, None)
-            for key in [key for key in self._camera if key < s]:
-                del self._camera[key]
-            for key in [key for key in self._leader if key <= s]:
-                del self._leader[key]
+            self._camera.drop_through(s)
+            self._leader.drop_through(s)
             if self._rt_obs:
                 obs = (obs or []) + self._rt_obs
                 self._rt_obs = []
@@ -534,6 +577,9 @@ class FollowerControllerNode(Node):
             'stale_leader_ticks': self.stale_leader_ticks, 'holding_ticks': self.holding_ticks,
             'pairing_errors': self.pairing_errors, 'untagged_camera': self.untagged_camera,
             'republished_commands': self.republished,
+            **{f'rejected_stamps_{k}': v for k, v in self.rejected_stamps.items()},
+            'evicted_leader_stamps': self._leader.evicted,
+            'evicted_camera_ticks': self._camera.evicted, 'dropped_states': self.dropped_states,
             'solve_p50_ms': f'{solve["p50"]:.4f}', 'solve_p99_ms': f'{solve["p99"]:.4f}',
             'barrier_wait_p50_ms': f'{wait["p50"]:.4f}',
             'barrier_wait_p99_ms': f'{wait["p99"]:.4f}',
@@ -543,6 +589,8 @@ class FollowerControllerNode(Node):
             'min_sync_scale': f'{self.min_sync_scale:.3f}', 'last_limit': self.last_limit,
             **endpoint_counts(self._pubs, self._subs)}
         bad = (self.rejected_states + sum(self.rejected_leader.values()) + self.rejected_camera
+               + sum(self.rejected_stamps.values()) + self._leader.evicted
+               + self._camera.evicted + self.dropped_states
                + self.controller_errors + self.pairing_errors)
         # the message says when the robot's limits bind (the follower slowed: sync scaled;
         # or held: avoidance scaled toward a brake); WARN while it held since the last report

@@ -14,13 +14,27 @@ scenario, as ``cell.assembly.initial_configurations`` computes it), plus
 - ``scenario`` (name or file), ``duration_s`` (sim time; 0 = run until stopped; default the
   scenario's), ``start`` (the runner sets it through the parameter service) / ``autostart``;
 - ``lockstep_timeout_s`` (1.0): wall time a lockstep state waits for its command before that
-  is a fault; ``max_consecutive_timeouts`` (3): then exit code 3; ``resend_after_s`` (0.2):
+  is a fault; ``max_consecutive_timeouts`` (3): then the arm brakes to a stop and the node
+  exits with code 3; ``resend_after_s`` (0.2):
   a state still unanswered after this is published again with its clock (every node handles
   the tick by stamp, so a repeat is idempotent and a message lost to DDS -- e.g. a volatile
   reader not yet matched at tick 0 -- costs a delay, not a different trajectory);
 - ``start_timeout_s`` (10.0): the start gate opens anyway after this; it is also tick 0's
   command timeout (the first tick may wait for DDS discovery to complete, resending);
-- ``summary_path``: a JSON file written at exit (counters, latency percentiles).
+- ``summary_path``: a JSON file written at exit (counters, latency percentiles);
+- ``stop`` (the runner sets it when a node of the graph died): brake the arm to a stop, then
+  exit 0;
+- ``stamp_tolerance_s`` (0.1): a leader joint state stamped further ahead of the plant's clock
+  (lockstep: the tick k; realtime: the ROS clock) is rejected and counted
+  (``rejected_leader_stamps``); a command must answer a published state: one stamped after the
+  newest state is rejected (``rejected_stamp``), whatever the tolerance.
+
+Stopping (a persistent lockstep fault, or ``stop``): commands are no longer applied; the core's
+fault behaviour holds the arm (gravity compensation + damping) for ``brake_after_s``, then the
+brakes close; states, clock and clearance are still published -- in lockstep one tick per
+executor round, without waiting for commands -- so the bag records the stop; once every
+joint is at rest under the brakes the node exits. Diagnostics say ``stop_reason`` and
+``at_rest`` (level ERROR).
 
 Topics: publishes ``clock`` (lockstep), ``follower/joint_states`` (position, velocity,
 effort = applied torque; stamped t_k), ``plant/clearance`` (``cell.core.records`` layout:
@@ -36,10 +50,10 @@ the command stamped t_k arrives, step (then tick k+1). A command that fails vali
 (non-finite, wrong size, wrong names) is rejected and counted, and the state is stepped at
 once with the plant core's fault behaviour (gravity-compensated damped hold, brake after
 ``brake_after_s``). A missing command past ``lockstep_timeout_s`` of wall time is a fault:
-logged, counted, stepped with the hold; ``max_consecutive_timeouts`` of them in a row end
-the run with exit code 3. (``command_timeout_s`` -- 50 ms -- is the realtime staleness limit;
-in lockstep it would turn an ordinary preemption of a loaded machine into a different
-trajectory, so lockstep has its own, longer limit.)
+logged, counted, stepped with the hold; after ``max_consecutive_timeouts`` of them in a row
+the arm brakes to a stop and the run ends with exit code 3. (``command_timeout_s`` -- 50 ms --
+is the realtime staleness limit; in lockstep it would turn an ordinary preemption of a loaded
+machine into a different trajectory, so lockstep has its own, longer limit.)
 
 ``substeps`` (1): plant steps of ``dt_s`` per tick (a tick = one published state and one
 command), so the control rate can be below the stable integration rate (the runner uses it for
@@ -72,9 +86,10 @@ from cell.conversions import ConversionError, diagnostic_msg
 from cell.core.records import layout_label
 from cell.params import declare_config
 from cell.qos import qos_for
-from cell.runner import (declare_diagnostics_period, declare_scenario, endpoint_counts,
-                         EXIT_FAULT, latest_only_qos, NodeStartError, percentiles_ms,
-                         run_node, StartGate, steady_timer, Throttle)
+from cell.runner import (declare_diagnostics_period, declare_scenario,
+                         declare_stamp_tolerance, endpoint_counts, EXIT_FAULT, latest_only_qos,
+                         NodeStartError, percentiles_ms, run_node, StampBuffer, StartGate,
+                         steady_timer, Throttle)
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 from rclpy.node import Node
@@ -85,6 +100,7 @@ from std_msgs.msg import Float64MultiArray
 NODE_NAME = 'plant_sim'
 JOINTS = ('joint_a1', 'joint_a2', 'joint_a3', 'joint_a4', 'joint_a5', 'joint_a6')
 LATENCY_WINDOW = 200_000
+LEADER_CAPACITY = 2000  # lockstep: leader states kept by stamp (cell.runner.StampBuffer)
 
 
 class PlantNode(Node):
@@ -123,6 +139,8 @@ class PlantNode(Node):
         p = self.declare_parameter
         self.duration_s = float(p('duration_s', float(scenario.duration_s)).value)
         p('start', False)
+        p('stop', False)
+        self._stamp_tol_ns = declare_stamp_tolerance(self)
         self._autostart = bool(p('autostart', False).value)
         self._lockstep_timeout_s = float(p('lockstep_timeout_s', 1.0).value)
         self._resend_s = float(p('resend_after_s', 0.2).value)
@@ -194,7 +212,7 @@ class PlantNode(Node):
         self._t_ns = 0
         self._cmd: np.ndarray | None = None          # lockstep: answer to state k
         self._cmd_bad = False                        # lockstep: state k got a rejected answer
-        self._leader_q: dict[int, np.ndarray] = {}   # lockstep: leader q by stamp
+        self._leader_q = StampBuffer(LEADER_CAPACITY)  # lockstep: leader q by stamp
         self._last_leader_q: np.ndarray | None = None
         self._clearance_done = False
         self._overspeed_logged = False
@@ -202,9 +220,11 @@ class PlantNode(Node):
         self._rt_cmd: tuple[np.ndarray, int, float] | None = None  # tau, stamp, receive mono
         self._pub_mono: dict[int, float] = {}        # stamp -> publication time (latency)
         self._answered: set[int] = set()
+        self._stop_code: int | None = None           # braking to a stop, then exit with it
+        self.stop_reason = ''
         # counters
         self.commands = 0
-        self.rejected = {'nonfinite': 0, 'size': 0, 'names': 0}
+        self.rejected = {'nonfinite': 0, 'size': 0, 'names': 0, 'stamp': 0}
         self.stale_commands = 0
         self.late_commands = 0
         self.timeouts = 0
@@ -213,6 +233,7 @@ class PlantNode(Node):
         self._consecutive_timeouts = 0
         self.leader_missing = 0
         self.rejected_leader = 0
+        self.rejected_leader_stamps = 0
         self.latency_s: deque[float] = deque(maxlen=LATENCY_WINDOW)
         self._throttle = Throttle(1.0)
         self._wall_start = 0.0
@@ -252,10 +273,20 @@ class PlantNode(Node):
 
     def _on_command(self, raw: bytes) -> None:
         recv = time.monotonic()
-        if not self.started or self.finished:
+        if not self.started or self.finished or self._stop_code is not None:
             return
         s, tau = self._parse_command(raw)
         if s is None:
+            return
+        if s > self._t_ns:
+            # it answers no state this plant published: never applied (a command stamped
+            # +1000 s once made a realtime plant ignore every later one)
+            self.rejected['stamp'] += 1
+            if self._throttle('reject_stamp'):
+                self.get_logger().warning(
+                    f'rejected effort command stamped {s * 1e-9:.6f} s: no state with that '
+                    f'stamp was published (newest {self._t_ns * 1e-9:.6f} s; rejected so '
+                    f'far: {self.rejected})')
             return
         if tau is not None:
             self.commands += 1
@@ -293,13 +324,23 @@ class PlantNode(Node):
             if self._throttle('leader'):
                 self.get_logger().warning(f'rejected leader joint state: {exc}')
             return
+        s = ls.stamp_ns
+        now = self._t_ns if self.lockstep else self.get_clock().now().nanoseconds
+        if s > now + self._stamp_tol_ns:
+            self.rejected_leader_stamps += 1
+            if self._throttle('leader_stamp'):
+                self.get_logger().warning(
+                    f'rejected leader joint state stamped {s * 1e-9:.6f} s: '
+                    f'{(s - now) * 1e-9:.3f} s ahead of the plant clock ({now * 1e-9:.6f} s, '
+                    f'tolerance {self._stamp_tol_ns * 1e-9:g} s; '
+                    f'{self.rejected_leader_stamps} so far)')
+            return
         self._last_leader_q = q
         if not self.lockstep or not self.started or self.finished:
             return
-        s = ls.stamp_ns
         if s < self._t_ns:
             return
-        self._leader_q[s] = q
+        self._leader_q.put(s, q)
         if s == self._t_ns:
             self._check_clearance()
             self._try_advance()
@@ -344,8 +385,7 @@ class PlantNode(Node):
             self.get_logger().error(f'{self.plant.overspeed.message()}: stopping (every '
                                     f'joint ramps to rest, then the brakes hold)')
         if self.lockstep:
-            for key in [key for key in self._leader_q if key < t_ns]:
-                del self._leader_q[key]
+            self._leader_q.drop_before(t_ns)
             if t_ns in self._leader_q:
                 self._check_clearance()
 
@@ -399,9 +439,9 @@ class PlantNode(Node):
         if self.finished:
             return
         now = time.monotonic()
-        if self._t_ns not in self._answered:
+        if self._t_ns not in self._answered and self._stop_code is None:
             self.late_commands += 1
-        cmd = self._rt_cmd
+        cmd = self._rt_cmd if self._stop_code is None else None
         for i in range(self._substeps):
             if cmd is None:
                 self.plant.step(None)
@@ -412,7 +452,7 @@ class PlantNode(Node):
         self._check_clearance()
         if len(self._answered) > 2000:
             self._answered = {s for s in self._answered if s >= self._t_ns - 1000 * self._dt_ns}
-        if self._at_end():
+        if self._at_end() or (self._stop_code is not None and self.at_rest()):
             self._finish()
 
     def _timeout(self) -> None:
@@ -425,9 +465,7 @@ class PlantNode(Node):
                 self.get_logger().warning(
                     f'no leader state stamped {self._t_ns * 1e-9:.3f} s within '
                     f'{self._lockstep_timeout_s} s; monitoring with the latest one')
-            if self._last_leader_q is not None:
-                self._leader_q[self._t_ns] = self._last_leader_q
-            self._check_clearance()
+            self._check_clearance_with_latest_leader()
             self._clearance_done = True
             self._advance(self._cmd)
             return
@@ -439,17 +477,49 @@ class PlantNode(Node):
             f'compensation + damping, brake after {self.config.brake_after_s} s) '
             f'[{self._consecutive_timeouts} in a row, {self.timeouts} in total]')
         if self._consecutive_timeouts >= self._max_timeouts:
-            self.get_logger().error(
-                f'FAULT persists: {self._consecutive_timeouts} states without a command; '
-                'stopping with exit code 3')
-            self._finish(code=EXIT_FAULT)
+            self._begin_stop(f'FAULT persists: {self._consecutive_timeouts} states without a '
+                             'command', EXIT_FAULT)
             return
-        if not self._clearance_done:
-            if self.monitor.nq_leader and self._t_ns not in self._leader_q:
-                if self._last_leader_q is not None:
-                    self._leader_q[self._t_ns] = self._last_leader_q
-            self._check_clearance()
+        self._check_clearance_with_latest_leader()
         self._advance(None)
+
+    def _check_clearance_with_latest_leader(self) -> None:
+        """Lockstep: ground truth at state k without waiting, with the newest leader q."""
+        if (not self._clearance_done and self.monitor.nq_leader
+                and self._t_ns not in self._leader_q and self._last_leader_q is not None):
+            self._leader_q.put(self._t_ns, self._last_leader_q)
+        self._check_clearance()
+
+    # -- stopping -------------------------------------------------------------------------
+
+    def at_rest(self) -> bool:
+        """True when the brakes hold the arm and no joint moves."""
+        return self.plant.braked and not np.any(self.plant.state.v)
+
+    def _begin_stop(self, reason: str, code: int) -> None:
+        """Brake the arm to a stop as a robot controller does, then exit with ``code``.
+
+        Commands are no longer applied: the core holds (gravity compensation + damping) for
+        ``brake_after_s``, then the brakes close; states, clock and clearance go on being
+        published (in lockstep without waiting for commands), so the bag shows the stop.
+        """
+        if self._stop_code is not None or self.finished:
+            return
+        self._stop_code = code
+        self.stop_reason = reason
+        self.spin_timeout_s = 0.0  # lockstep: one tick per executor round, no idle wait
+        self.get_logger().error(
+            f'{reason}: braking the arm to a stop (hold {self.config.brake_after_s} s, then '
+            f'the brakes), then exit {code}')
+        if self.at_rest():
+            self._finish()
+
+    def _stop_tick(self) -> None:
+        """Lockstep, stopping: step state k with the fault behaviour at once."""
+        self._check_clearance_with_latest_leader()
+        self._advance(None)
+        if not self.finished and self.at_rest():
+            self._finish()
 
     def poll(self) -> None:
         """Between executor events: the start gate and the lockstep command watchdog."""
@@ -460,7 +530,12 @@ class PlantNode(Node):
                     and self._gate.ready()):
                 self._start()
             return
-        if not self.lockstep:
+        if self._stop_code is None and self.get_parameter('stop').value:
+            self._begin_stop('stop requested', 0)
+        if not self.lockstep or self.finished:
+            return
+        if self._stop_code is not None:
+            self._stop_tick()
             return
         waited = time.monotonic() - self._wait_start
         # tick 0 may wait for DDS discovery to finish (resending): the start timeout applies
@@ -507,9 +582,14 @@ class PlantNode(Node):
             'latency_ms': percentiles_ms(list(self.latency_s)[-window:] if window
                                          else list(self.latency_s)),
             'latency_samples': len(self.latency_s), 'mode_last': p.state.mode,
+            'rejected_leader_stamps': self.rejected_leader_stamps,
+            'stop_reason': self.stop_reason, 'at_rest': self.at_rest(),
         }
 
-    def _finish(self, code: int = 0) -> None:
+    def _finish(self, code: int | None = None) -> None:
+        """End the run (exit code ``code``; default 0, or the stop's code while stopping)."""
+        if code is None:
+            code = self._stop_code or 0
         self.finished = True
         if self._rt_timer is not None:
             self._rt_timer.cancel()
@@ -527,7 +607,8 @@ class PlantNode(Node):
     def _publish_diagnostics(self) -> None:
         s = self.summary(window=None if self.finished else 2000)
         lat = s['latency_ms']
-        faults = s['timeouts'] + s['rejected_commands']
+        faults = (s['timeouts'] + s['rejected_commands'] + s['rejected_leader']
+                  + s['rejected_leader_stamps'] + s['overspeed_steps'])
         level = 0 if not faults and s['mode_last'] == 'command' else 1
         phase = ('done' if self.finished else 'running' if self.started
                  else 'waiting for start')
@@ -535,6 +616,11 @@ class PlantNode(Node):
         if s['overspeed_stop']:  # the robot's speed monitoring stopped it: an error
             level = 2
             msg += f'; {s["overspeed_stop"]}'
+        elif s['overspeed_steps']:  # above a joint's limit, below the stop's threshold
+            msg += f'; {s["overspeed_steps"]} steps above a joint speed limit'
+        if self.stop_reason:
+            level = 2
+            msg += f'; {self.stop_reason}: {"at rest" if s["at_rest"] else "braking"}'
         values = {k: v for k, v in s.items() if k not in ('latency_ms', 'rejected')}
         values.update({f'rejected_{k}': v for k, v in self.rejected.items()})
         values.update(endpoint_counts(self._pubs, self._subs))

@@ -183,7 +183,7 @@ def test_bad_commands_are_rejected_counted_and_the_plant_holds(tmp_path: Path) -
         assert _spin(ex, [plant], lambda: 12 in states and bool(diags), 5.0)
         ex.shutdown()
     assert plant.exit_code == 0
-    assert plant.rejected == {'nonfinite': 1, 'size': 1, 'names': 1}
+    assert plant.rejected == {'nonfinite': 1, 'size': 1, 'names': 1, 'stamp': 0}
     assert plant.plant.hold_steps == 3 and plant.timeouts == 0
     values = {kv.key: kv.value for kv in diags[-1].status[0].values}
     assert values['rejected_commands'] == '3' and values['rejected_names'] == '1'
@@ -198,27 +198,30 @@ def test_bad_commands_are_rejected_counted_and_the_plant_holds(tmp_path: Path) -
     assert np.allclose(good, gravity(np.array(states[1].position)), atol=1e-9)
 
 
-def test_lockstep_watchdog_holds_then_stops_with_exit_code_3(tmp_path: Path) -> None:
+def test_lockstep_watchdog_holds_then_brakes_to_a_stop_with_exit_code_3(tmp_path: Path) -> None:
     """Nobody answers: tick 0 waits start_timeout_s (resending), each next tick
     lockstep_timeout_s; every timeout is a counted fault stepped with the hold, and after
-    max_consecutive_timeouts the plant stops with exit code 3 (never a silent wait)."""
+    max_consecutive_timeouts the plant brakes the arm to a stop without waiting any longer
+    (hold brake_after_s, then the brakes) and exits with code 3 (never a silent wait)."""
     resent: list[int] = []
     with ros_env() as ros:
         plant = _plant(ros, tmp_path, lockstep_timeout_s=0.15, start_timeout_s=0.5,
-                       resend_after_s=0.1, max_consecutive_timeouts=3)
+                       resend_after_s=0.1, max_consecutive_timeouts=3, duration_s=5.0,
+                       brake_after_s=0.1)
         node = ros.node('listener')
         node.create_subscription(JointState, 'follower/joint_states',
                                  lambda m: resent.append(_ns(m.header.stamp)), STREAM)
         ex = EventsExecutor(context=ros.context)
         ex.add_node(plant)
         ex.add_node(node)
-        t0 = time.monotonic()
-        assert _spin(ex, [plant], lambda: plant.exit_code is not None, 10.0)
-        elapsed = time.monotonic() - t0
+        assert _spin(ex, [plant], lambda: plant.exit_code is not None, 30.0)
         ex.shutdown()
+    p = plant.plant
     assert plant.exit_code == EXIT_FAULT
-    assert plant.timeouts == 3 and plant.plant.hold_steps == 2 and plant.k == 2
-    assert 0.5 + 2 * 0.15 <= elapsed < 5.0
+    assert plant.timeouts == 3 and plant.stop_reason.startswith('FAULT persists')
+    # hold for brake_after_s (100 steps of 1 ms, the two timed-out ticks included), then brake
+    assert p.hold_steps == 100 and p.brake_steps >= 1 and plant.k < 5000
+    assert plant.at_rest() and p.state.mode == 'brake' and not np.any(p.state.v)
     assert resent.count(0) >= 3          # state 0 resent while waiting (every 0.1 s)
     assert (tmp_path / 'summary.json').exists()
 
