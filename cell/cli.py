@@ -53,19 +53,44 @@ def _default_out(scenario: str, kind: str) -> Path:
     return Path('bags') / 'runs' / f'{stamp}-{kind}-{name}'
 
 
+def _overrides(pairs: list[str]) -> dict[str, object]:
+    """``--set FIELD=VALUE`` items as a dict (ValueError naming the bad item)."""
+    out: dict[str, object] = {}
+    for kv in pairs:
+        key, eq, text = kv.partition('=')
+        key = key.strip()
+        if not eq or not key:
+            raise ValueError(f'--set {kv!r}: expected FIELD=VALUE')
+        try:
+            out[key] = _yaml_value(text)
+        except ValueError as exc:  # yaml.YAMLError is one
+            reason = ' '.join(str(exc).split())
+            raise ValueError(f'--set {key}: cannot parse {text!r} ({reason})') from None
+    return out
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     """Run a scenario offline (no DDS) into a bag, print metrics, write plots.
 
+    A bad argument, scenario, override or output directory: one line naming it, exit 2.
     Ctrl-C stops the run with its bag closed, holding every tick computed (exit 130).
     """
-    from cell.simulate import simulate
+    from cell.runner import check_output_dir
+    from cell.simulate import simulate, SimulateConfigError
 
     out = Path(args.out) if args.out else _default_out(args.scenario, 'sim')
-    overrides = dict(kv.split('=', 1) for kv in args.set or [])
-    overrides = {k: _yaml_value(v) for k, v in overrides.items()}
+    try:
+        overrides = _overrides(args.set or [])
+        check_output_dir(out)
+    except (ValueError, FileExistsError) as exc:
+        print(f'cell simulate: {exc}', file=sys.stderr)
+        return 2
     try:
         simulate(args.scenario, out=out, duration_s=args.duration,
                  overrides=overrides or None, plots=not args.no_plots, jobs=args.jobs)
+    except (SimulateConfigError, FileExistsError) as exc:
+        print(f'cell simulate: {exc}', file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f'\ninterrupted; the bag holds the ticks run so far: {out}', file=sys.stderr)
         return 130
@@ -73,10 +98,14 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    """Metrics table and plots of a recorded bag."""
-    from cell.report import report
+    """Metrics table and plots of a recorded bag (one line and exit 1 if it cannot)."""
+    from cell.report import report, ReportError
 
-    report(Path(args.bag), plots=not args.no_plots)
+    try:
+        report(Path(args.bag), plots=not args.no_plots)
+    except ReportError as exc:
+        print(f'cell report: {exc}', file=sys.stderr)
+        return 1
     return 0
 
 
@@ -109,7 +138,10 @@ def _yaml_value(text: str) -> object:
     """A --set value: YAML scalars, but only true/false are booleans (not on/off/yes/no)."""
     import yaml
 
-    value = yaml.safe_load(text)
+    try:
+        value = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ValueError(str(exc)) from None
     if isinstance(value, bool) and text.strip().lower() not in ('true', 'false'):
         return text
     return value
@@ -127,13 +159,16 @@ def _cmd_main(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of `cell`."""
+    from cell.runner import seconds
+
     ap = argparse.ArgumentParser(prog='cell', description=__doc__)
     sub = ap.add_subparsers(dest='cmd', required=True)
     p = sub.add_parser('model', help='robot summary and an IK/FK round trip')
     p.set_defaults(func=_cmd_model)
     p = sub.add_parser('simulate', help='run a scenario offline (no DDS) into an MCAP bag')
     p.add_argument('--scenario', required=True, help='scenario name or YAML file')
-    p.add_argument('--duration', type=float, default=None, help='override duration [s]')
+    p.add_argument('--duration', type=seconds, default=None,
+                   help='override duration [s] (finite, > 0)')
     p.add_argument('--out', default=None, help='bag directory (default bags/runs/...)')
     p.add_argument('--set', action='append', metavar='FIELD=VALUE',
                    help='controller override, e.g. --set gamma_mode=off')
@@ -155,7 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--first-seed', type=int, default=0, help='first seed (default 0)')
     p.add_argument('--seed', type=int, action='append', metavar='K',
                    help='run just this seed (repeatable; overrides --seeds)')
-    p.add_argument('--duration', type=float, default=10.0,
+    p.add_argument('--duration', type=seconds, default=10.0,
                    help='simulated time per seed [s] (default 10)')
     p.add_argument('--jobs', type=int, default=None,
                    help='worker processes (default: the CPUs this process may use)')
@@ -174,7 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_run_parser(sub)
     p = sub.add_parser('main', help="the README's main job: `cell run` of a scenario")
     p.add_argument('--scenario', default='spheres_full_body_elbow_up')
-    p.add_argument('--duration', type=float, default=None)
+    p.add_argument('--duration', type=seconds, default=None)
     p.set_defaults(func=_cmd_main)
     return ap
 

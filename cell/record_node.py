@@ -439,11 +439,18 @@ def make_executor(kind: str, context: Any = None) -> Any:
 
 
 def main(args: list[str] | None = None) -> None:
-    """Run the recorder until SIGINT/SIGTERM; exit code 2 when it cannot start."""
+    """Run the recorder until SIGINT/SIGTERM; exit code 2 when it cannot start.
+
+    ``-h`` / ``--help`` prints the usage and records nothing.
+    """
+    from cell.runner import help_requested, print_node_help, StopFlag
+
+    if help_requested(args):
+        print_node_help(NODE_NAME, __doc__)
+        return
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     # Only a flag: rclpy's own handler raises KeyboardInterrupt wherever the main thread
     # is, which can be inside the MCAP writer's chunk finalization and lose that chunk.
-    from cell.runner import StopFlag
     stop = StopFlag()
     node: CellRecordNode | None = None
     try:

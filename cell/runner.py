@@ -8,8 +8,10 @@ Runner (``cell run --scenario NAME|FILE [--mode lockstep|realtime] [--duration S
    ``config/*.yaml`` + scenario overrides, initial configurations of both arms) and writes one
    ROS params file per node with every resolved setting (``<bag>/logs/params/<node>.yaml``,
    passed after ``config/<x>.yaml``, so it wins: rcl lets a params file beat ``-p``);
-2. reserves a free DDS domain (``domain_coordinator``) unless one is given; every child gets
-   ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` (:func:`cell.procs.ros_env`);
+2. reserves a free DDS domain (``domain_coordinator``) unless one is given (a given one must
+   hold no cell node: two graphs on one domain would answer each other's ticks); every child
+   gets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` (:func:`cell.procs.ros_env`); the bag
+   directory must be creatable and writable (checked first, one line if not);
 3. starts ``cell_record`` (``python -m cell.record_node``) into the bag directory, then
    ``leader_teleop``, ``obstacle_camera``, ``follower_controller`` and ``plant_sim``
    (``python -m <module> --ros-args --params-file ...``), each in its own session with its log
@@ -21,8 +23,10 @@ Runner (``cell run --scenario NAME|FILE [--mode lockstep|realtime] [--duration S
    shows; then sets the plant's ``start`` parameter through the parameter service
    (``AsyncParameterClient``);
 5. waits for the plant to exit (it stops itself after ``duration_s``) while watching the others:
-   if a node dies, everything is stopped (SIGINT, SIGKILL after a grace period, by PID) and the
-   dead node's log tail is printed (exit code 1);
+   if a node dies, the plant is told to brake the arm to a stop (its ``stop`` parameter) and
+   the runner waits for it to exit (at most ``STOP_WAIT_S``), then everything is stopped
+   (SIGINT, SIGKILL after a grace period, by PID; the recorder last, so the stop is in the bag)
+   and the dead node's log tail is printed (exit code 1);
 6. stops the leader, camera and controller, waits until the recorder's message count stops
    growing (its diagnostics), stops the recorder last, prints the run summary (wall time,
    real-time factor, the plant's late commands and latency, the recorder's losses), then the
@@ -497,12 +501,30 @@ def _realtime_priority(name: str) -> None:
               file=sys.stderr, flush=True)
 
 
+def help_requested(args: Sequence[str] | None) -> bool:
+    """True when ``-h`` / ``--help`` comes before ``--ros-args`` (default: ``sys.argv``)."""
+    argv = list(sys.argv[1:] if args is None else args)
+    if '--ros-args' in argv:
+        argv = argv[:argv.index('--ros-args')]
+    return '-h' in argv or '--help' in argv
+
+
+def print_node_help(name: str, doc: str | None) -> None:
+    """Print a node's usage (its module docstring): help never starts a node."""
+    print(f'{name}: ROS 2 node; every setting is a ROS parameter (--ros-args -p NAME:=VALUE, '
+          f'--params-file FILE).\n\n{(doc or "").strip()}')
+
+
 def run_node(factory: Callable[[], Any], name: str, args: list[str] | None = None) -> int:
     """Init rclpy, build the node, spin an EventsExecutor until stopped; the exit code.
 
     The node provides ``poll()`` (called after every ``spin_once``), ``spin_timeout_s``,
     ``exit_code`` (None while running) and ``close()`` (called before ``destroy_node``).
+    ``-h`` / ``--help`` prints the node module's docstring and returns 0 without starting.
     """
+    if help_requested(args):
+        print_node_help(name, sys.modules[factory.__module__].__doc__)
+        return EXIT_OK
     import rclpy
     from rclpy.exceptions import ParameterException
     from rclpy.executors import ExternalShutdownException
@@ -549,6 +571,27 @@ def run_node(factory: Callable[[], Any], name: str, args: list[str] | None = Non
 def default_record_dir(scenario: str) -> Path:
     """``bags/runs/<stamp>-run-<scenario>``."""
     return Path('bags') / 'runs' / f'{time.strftime("%Y%m%d-%H%M%S")}-run-{Path(scenario).stem}'
+
+
+def check_output_dir(out: Path) -> None:
+    """Fail early, in one line, unless the bag directory ``out`` can be created and written.
+
+    Raises:
+        FileExistsError: ``out`` exists and is not an empty directory.
+        ValueError: it cannot be created or written (the reason and the directory named).
+    """
+    out = Path(out)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise FileExistsError(f'{out} exists and is not empty')
+    parent = out.absolute()
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ValueError(f'cannot create {out}: {parent} is not a directory')
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix='.cell-probe-', dir=parent))
+    except OSError as exc:
+        raise ValueError(f'cannot write {out}: {exc.strerror} in {parent}') from None
 
 
 def _plain(value: Any) -> Any:
@@ -671,6 +714,7 @@ class _Watcher:
         from rclpy.experimental import EventsExecutor
         from rclpy.node import Node
 
+        self.domain_id = domain_id
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id,
                    signal_handler_options=_no_signals())
@@ -704,7 +748,12 @@ class _Watcher:
     def missing(self, mode: str) -> list[str]:
         """What the graph still lacks before the plant may start (empty: ready)."""
         node = self.node
-        names = set(node.get_node_names())
+        found = self.cell_nodes()
+        twice = sorted({n for n in found if found.count(n) > 1})
+        if twice:
+            raise RuntimeError(f'two cell graphs on domain {self.domain_id} (two of '
+                               f'{", ".join(twice)}): another run uses it')
+        names = set(found)
         out = [f'node {n}' for n in (*NODES, RECORDER) if n not in names]
         if out:
             return out
@@ -741,8 +790,30 @@ class _Watcher:
                 out.append(f'{RECORDER} subscription {t}')
         return out
 
-    def start_plant(self, timeout_s: float = 10.0) -> None:
-        """Set plant_sim's ``start`` parameter to true (parameter service, with timeouts)."""
+    def cell_nodes(self) -> list[str]:
+        """The cell's node names on this domain, one entry per node (duplicates kept)."""
+        return [n for n in self.node.get_node_names() if n in (*NODES, RECORDER)]
+
+    def check_alone(self, wait_s: float) -> None:
+        """Before the run's nodes start: the domain must hold no cell node (discovery wait).
+
+        Raises:
+            RuntimeError: another graph uses the domain (its nodes named).
+        """
+        end = time.monotonic() + wait_s
+        while True:
+            found = self.cell_nodes()
+            if found:
+                raise RuntimeError(
+                    f'domain {self.domain_id} is in use by another cell graph (nodes '
+                    f'{", ".join(sorted(set(found)))}): pick another --domain-id, or omit it '
+                    'for a free one')
+            if time.monotonic() > end:
+                return
+            self.spin(0.05)
+
+    def set_plant_parameter(self, name: str, value: bool, timeout_s: float = 10.0) -> None:
+        """Set a bool parameter of plant_sim (parameter service, with timeouts)."""
         from rclpy.parameter import Parameter
         from rclpy.parameter_client import AsyncParameterClient
 
@@ -752,14 +823,18 @@ class _Watcher:
             if time.monotonic() > deadline:
                 raise RuntimeError('plant_sim parameter service not available')
             self.spin(0.05)
-        fut = client.set_parameters([Parameter('start', value=True)])
+        fut = client.set_parameters([Parameter(name, value=value)])
         while not fut.done():
             if time.monotonic() > deadline:
-                raise RuntimeError('plant_sim did not answer the start request')
+                raise RuntimeError(f'plant_sim did not answer the {name} request')
             self.executor.spin_once(timeout_sec=0.05)
         res = fut.result()
         if res is None or not all(r.successful for r in res.results):
-            raise RuntimeError(f'plant_sim refused start: {res}')
+            raise RuntimeError(f'plant_sim refused {name}: {res}')
+
+    def start_plant(self, timeout_s: float = 10.0) -> None:
+        """Set plant_sim's ``start`` parameter to true."""
+        self.set_plant_parameter('start', True, timeout_s)
 
     def close(self) -> None:
         self.executor.shutdown()
@@ -804,8 +879,7 @@ def run(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = Non
     sc = load_scenario(scenario)
     duration = sc.duration_s if duration_s is None else float(duration_s)
     out = Path(record) if record is not None else default_record_dir(scenario)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise FileExistsError(f'{out} exists and is not empty')
+    check_output_dir(out)
     scratch = Path(tempfile.mkdtemp(prefix='cell-run-'))
     summary_file = scratch / 'plant_summary.json'
     params = node_parameters(scenario, mode=mode, duration_s=duration, rate_hz=rate_hz,
@@ -827,6 +901,9 @@ def run(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = Non
     code = EXIT_OK
     try:
         say(f'cell run: {sc.name}, {mode}, {duration:g} s, domain {did}, bag {out}')
+        watcher = _Watcher(int(did))
+        if domain_id is not None:  # (a reserved domain is free by construction)
+            watcher.check_alone(1.0)
         rec = procs.start(RECORDER, MODULES[RECORDER], [
             '--ros-args', '-p', f'output:={out.resolve()}', '-p', 'discovery_period_s:=0.1',
             '-p', 'diagnostics_period_s:=0.5'], env=_node_env(env, RECORDER, mode, rt_priority),
@@ -847,7 +924,6 @@ def run(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = Non
                                        log_dir=logs))
         say('started ' + ', '.join(f'{p.name} (pid {p.pid})' for p in started))
         by_name = {p.name: p for p in started}
-        watcher = _Watcher(int(did))
         t_ready = time.monotonic()
         while True:
             dead = [p for p in started if not p.alive()]
@@ -866,6 +942,7 @@ def run(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = Non
         while plant.alive():
             dead = [p for p in started if p is not plant and not p.alive()]
             if dead:
+                _brake_to_stop(watcher, plant, dead)
                 raise _Dead(dead)
             if time.monotonic() - t0 > timeout_s:
                 raise RuntimeError(f'the run did not end within {timeout_s:.0f} s')
@@ -936,6 +1013,35 @@ def run(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = Non
     return code, summary
 
 
+STOP_WAIT_S = 30.0
+
+
+def _brake_to_stop(watcher: _Watcher, plant: Any, dead: list[Any]) -> None:
+    """A node died mid-run: have the plant brake the arm to a stop, wait until it exits.
+
+    A real cell's robot brakes to rest when its controller, camera or leader goes; ending
+    the graph at once would leave the arm moving in the last state of the bag. The plant's
+    ``stop`` parameter starts that stop (:class:`plant_sim.plant_node.PlantNode`); the
+    recorder, stopped last, keeps it in the bag.
+    """
+    names = ', '.join(p.name for p in dead)
+    print(f'cell run: {names} died; braking the arm to a stop before ending the graph',
+          file=sys.stderr, flush=True)
+    try:
+        watcher.set_plant_parameter('stop', True, timeout_s=5.0)
+    except RuntimeError as exc:
+        print(f'cell run: could not ask plant_sim to stop: {exc}', file=sys.stderr)
+        return
+    end = time.monotonic() + STOP_WAIT_S
+    while plant.alive() and time.monotonic() < end:
+        watcher.spin(0.1)
+    if plant.alive():
+        print(f'cell run: plant_sim did not stop within {STOP_WAIT_S:g} s', file=sys.stderr)
+    else:
+        print(f'cell run: plant_sim stopped the arm (exit {plant.popen.returncode})',
+              file=sys.stderr, flush=True)
+
+
 class _Dead(Exception):
     def __init__(self, procs: list[Any]) -> None:
         super().__init__(', '.join(p.name for p in procs))
@@ -960,13 +1066,25 @@ def format_summary(s: dict[str, Any]) -> str:
     return '\n'.join(lines)
 
 
+def seconds(text: str) -> float:
+    """An argparse type: a finite time > 0 [s] (nan, inf, 0 and negatives are refused)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f'must be a finite time > 0 s, got {text!r}')
+    return value
+
+
 def add_run_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Add the ``run`` subcommand to the ``cell`` CLI's subparsers."""
     p = subparsers.add_parser('run', help='start the ROS graph of a scenario (launch-free), '
                               'record it, print the metrics')
     p.add_argument('--scenario', required=True, help='scenario name or YAML file')
     p.add_argument('--mode', choices=MODES, default='lockstep')
-    p.add_argument('--duration', type=float, default=None, help='run length [s] (sim time)')
+    p.add_argument('--duration', type=seconds, default=None,
+                   help='run length [s] (sim time; finite, > 0)')
     p.add_argument('--record', default=None, metavar='DIR',
                    help='bag directory (default bags/runs/<stamp>-run-<scenario>)')
     p.add_argument('--domain-id', type=int, default=None,

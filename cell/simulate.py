@@ -33,6 +33,7 @@ same code on the same numbers (test_simulate.py).
 
 from __future__ import annotations
 
+import math
 import multiprocessing
 import os
 from pathlib import Path
@@ -91,6 +92,10 @@ class SimResult(NamedTuple):
     steps: int
     wall_s: float
     metrics: Metrics | None
+
+
+class SimulateConfigError(ValueError):
+    """The run cannot start: a bad scenario, override, duration or output (named)."""
 
 
 class WorldSideError(RuntimeError):
@@ -457,12 +462,21 @@ def simulate(scenario: str | Path, *, out: Path, duration_s: float | None = None
 
     if jobs is not None and jobs not in (1, 2):
         raise ValueError(f'jobs must be 1 or 2, got {jobs!r}')
-    parts: CellParts = assemble(scenario, overrides=overrides)
+    if duration_s is not None and not (math.isfinite(float(duration_s))
+                                       and float(duration_s) > 0.0):
+        raise SimulateConfigError(f'duration must be a finite time > 0 s, got {duration_s}')
+    try:
+        parts: CellParts = assemble(scenario, overrides=overrides)
+    except (ValueError, TypeError, KeyError) as exc:
+        raise SimulateConfigError(str(exc).strip('"\'')) from exc
     sc = parts.scenario
     dt = parts.plant_config.dt_s
     dt_ns = int(round(dt * 1e9))
     duration = sc.duration_s if duration_s is None else float(duration_s)
     n_steps = int(round(duration / dt))
+    if n_steps < 1:
+        raise SimulateConfigError(f'duration {duration:g} s is shorter than one step '
+                                  f'({dt:g} s)')
     progress = (duration > 3.0 and sys.stderr.isatty()) if progress is None else progress
     if jobs is None:
         jobs = 2 if _cpus() >= 2 and n_steps >= MIN_PIPELINED_TICKS else 1

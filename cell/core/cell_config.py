@@ -55,7 +55,11 @@ def load_yaml(path: str | Path) -> Any:
 def _vec(d: dict, key: str, where: str, n: int = 3) -> np.ndarray:
     if key not in d:
         raise CellConfigError(f'{where}.{key} is missing')
-    v = np.asarray(d[key], dtype=float)
+    try:
+        v = np.asarray(d[key], dtype=float)
+    except (TypeError, ValueError):
+        raise CellConfigError(f'{where}.{key} must be {n} finite numbers, got '
+                              f'{d[key]!r}') from None
     if v.shape != (n,) or not np.all(np.isfinite(v)):
         raise CellConfigError(f'{where}.{key} must be {n} finite numbers, got {d[key]!r}')
     return v

@@ -9,6 +9,7 @@ names the bad field.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+import math
 from pathlib import Path
 from typing import Any
 
@@ -89,13 +90,16 @@ def load_scenario(name_or_file: str | Path) -> Scenario:
     name = d.get('name', path.stem)
     if not isinstance(name, str) or not name:
         raise ScenarioError(f'{where}: name must be a non-empty string')
+    if name != path.stem:  # runs, bags and reports are named by one or the other
+        raise ScenarioError(f'{where}: name {name!r} differs from the file name '
+                            f'{path.stem!r} (rename one of them)')
     try:
         duration = float(d.get('duration_s', 20.0))
     except (TypeError, ValueError):
         raise ScenarioError(f'{where}: duration_s must be a number, got '
                             f'{d.get("duration_s")!r}') from None
-    if not duration > 0.0:
-        raise ScenarioError(f'{where}: duration_s must be > 0, got {duration}')
+    if not (math.isfinite(duration) and duration > 0.0):
+        raise ScenarioError(f'{where}: duration_s must be a finite time > 0 s, got {duration}')
     leader = _mapping(d, 'leader', where)
     if 'path' not in leader:
         raise ScenarioError(f'{where}: leader.path is missing')
