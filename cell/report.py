@@ -1,14 +1,23 @@
 """`cell report BAG`: metrics table and plots of a recorded run (DESIGN.md section 5).
 
-The bag is read with rosbags (independently of our own writer) and the sync error is
-recomputed from ground truth: follower joint states through FK against the leader's
-recorded tool pose composed with the synchronization offset.
+The bag is read through :class:`cell.bag.BagReader` -- a rosbag2 directory (with or without
+``metadata.yaml``), a bare ``.mcap``, or what a killed recorder or a truncated copy leaves:
+every complete chunk -- and its messages are deserialized with rosbags' typestore
+(independently of our own writer). The sync error is recomputed from ground truth: follower
+joint states through FK against the leader's recorded tool pose composed with the
+synchronization offset.
+
+A bag of a run with faults also holds what the nodes rejected (the recorder records every
+message): wrong names or sizes, NaN/inf, unnormalised quaternions, malformed records. The
+report skips them, as the nodes did, and says how many per topic (``Extracted.skipped``); it
+keeps one message per stamp (a lockstep state resent), in stamp order.
 """
 
 from __future__ import annotations
 
 from collections import defaultdict
 import json
+import math
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -19,7 +28,7 @@ from cell.core.cell_config import CellConfig, load_cell_config
 from cell.core.metrics import compute_metrics, format_metrics, Metrics, RunSeries
 from cell.core.records import clearance_pair_fields, parse_label
 from cell.core.robot import load_robot, RobotModel
-from cell.core.transforms import quat_to_matrix, rotation_angle
+from cell.core.transforms import quat_to_matrix, rotation_angle, TransformError
 
 
 class ReportError(RuntimeError):
@@ -37,28 +46,98 @@ class Extracted(NamedTuple):
     follower_q: np.ndarray          # (N, 6)
     clearance_pairs: dict[str, np.ndarray]
     ctrl_sync_error_m: np.ndarray
+    skipped: dict[str, int] = {}    # topic -> messages left out (invalid, undecodable)
+    warnings: tuple[str, ...] = ()  # the reader's notes (truncated bag, no metadata.yaml)
 
 
 def _ns(stamp: Any) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
-def read_bag(path: Path, wanted: set[str]) -> dict[str, list[tuple[int, Any]]]:
-    """Deserialize the wanted topics of a bag with rosbags: topic -> [(log_ns, msg)]."""
-    from rosbags.rosbag2 import Reader
+def read_bag(path: Path, wanted: set[str], *, skipped: dict[str, int] | None = None,
+             warnings: list[str] | None = None) -> dict[str, list[tuple[int, Any]]]:
+    """Deserialize the wanted topics of a bag: topic -> [(log_ns, msg)].
+
+    Read by :class:`cell.bag.BagReader` (every complete chunk of a truncated bag), decoded by
+    rosbags. A message that does not decode is counted in ``skipped`` (by topic); the
+    reader's notes go to ``warnings``.
+
+    Raises:
+        ReportError: no bag, or nothing readable.
+    """
     from rosbags.typesys import get_typestore, Stores
+
+    from cell.bag import BagError, BagReader
 
     store = get_typestore(Stores.ROS2_JAZZY)
     out: dict[str, list[tuple[int, Any]]] = defaultdict(list)
     try:
-        with Reader(path) as reader:
-            conns = [c for c in reader.connections if c.topic.lstrip('/') in wanted]
-            for conn, t_ns, raw in reader.messages(connections=conns):
-                out[conn.topic.lstrip('/')].append((t_ns, store.deserialize_cdr(raw,
-                                                                                conn.msgtype)))
-    except Exception as exc:  # rosbags raises several unrelated types on bad bags
+        with BagReader(path) as reader:
+            if warnings is not None:
+                warnings.extend(reader.warnings)
+            for m in reader.messages(wanted):
+                topic = m.topic.lstrip('/')
+                try:
+                    msg = store.deserialize_cdr(m.data, m.type_name)
+                except Exception:  # noqa: B902 - rosbags raises several types on bad CDR
+                    if skipped is not None:
+                        skipped[topic] = skipped.get(topic, 0) + 1
+                    continue
+                out[topic].append((m.log_time_ns, msg))
+    except BagError as exc:
         raise ReportError(f'cannot read bag {path}: {exc}') from exc
     return out
+
+
+def _finite(values: Any) -> bool:
+    return bool(np.all(np.isfinite(np.asarray(values, dtype=float))))
+
+
+def _valid_joint_state(m: Any, names: list[str], field: str) -> bool:
+    """Every joint named once, ``field`` one finite value per name (velocity may be empty)."""
+    got = list(m.name)
+    if len(set(got)) != len(got) or not set(names) <= set(got):
+        return False
+    if len(m.position) != len(got) or not _finite(m.position):
+        return False
+    if len(m.velocity) not in (0, len(got)) or not _finite(m.velocity):
+        return False
+    values = getattr(m, field)
+    return len(values) == len(got) and _finite(values)
+
+
+def _valid_pose(m: Any) -> bool:
+    p, o = m.pose.position, m.pose.orientation
+    if not _finite([p.x, p.y, p.z]):
+        return False
+    try:
+        quat_to_matrix(np.array([o.x, o.y, o.z, o.w], dtype=float))
+    except TransformError:
+        return False
+    return True
+
+
+def _valid_record(m: Any, label: str) -> bool:
+    """A Float64MultiArray of the layout ``label`` (its field count of values, stamp finite)."""
+    dims = m.layout.dim
+    return (len(dims) > 0 and dims[0].label == label
+            and len(m.data) == len(parse_label(label)) and len(m.data) > 0
+            and math.isfinite(float(m.data[0])))
+
+
+def _keep(items: list[tuple[int, Any]], valid: Any, stamp_of: Any, topic: str,
+          skipped: dict[str, int]) -> list[tuple[int, Any]]:
+    """The valid messages, one per stamp (the first received), in stamp order."""
+    seen: dict[Any, tuple[int, Any]] = {}
+    bad = 0
+    for item in items:
+        if not valid(item[1]):
+            bad += 1
+            continue
+        seen.setdefault(stamp_of(item[1]), item)
+    if bad:
+        skipped[topic] = skipped.get(topic, 0) + bad
+    return [seen[k] for k in sorted(seen)]
 
 
 def _latest_index(t_query: np.ndarray, t_src: np.ndarray) -> np.ndarray:
@@ -74,13 +153,28 @@ def extract(path: Path, cell: CellConfig | None = None,
     wanted = {topics.FOLLOWER_JOINT_STATES, topics.LEADER_EE_POSE,
               topics.FOLLOWER_EFFORT_COMMAND, topics.CONTROLLER_STATE,
               topics.PLANT_CLEARANCE, topics.LEADER_REFERENCE}
-    msgs = read_bag(path, wanted)
-    fj = msgs.get(topics.FOLLOWER_JOINT_STATES, [])
-    lp = msgs.get(topics.LEADER_EE_POSE, [])
-    if not fj or not lp:
-        raise ReportError(f'{path}: needs {topics.FOLLOWER_JOINT_STATES} and '
-                          f'{topics.LEADER_EE_POSE} (got {sorted(msgs)})')
+    skipped: dict[str, int] = {}
+    warnings: list[str] = []
+    msgs = read_bag(path, wanted, skipped=skipped, warnings=warnings)
     names = list(follower.JOINT_NAMES)
+
+    def stamp(m: Any) -> int:
+        return _ns(m.header.stamp)
+
+    def keep(topic: str, valid: Any, stamp_of: Any = stamp) -> list[tuple[int, Any]]:
+        return _keep(msgs.get(topic, []), valid, stamp_of, topic, skipped)
+
+    def records(topic: str) -> list[tuple[int, Any]]:
+        items = msgs.get(topic, [])
+        label = next((m.layout.dim[0].label for _, m in items if len(m.layout.dim)), '')
+        return keep(topic, lambda m: _valid_record(m, label), lambda m: float(m.data[0]))
+
+    fj = keep(topics.FOLLOWER_JOINT_STATES, lambda m: _valid_joint_state(m, names, 'position'))
+    lp = keep(topics.LEADER_EE_POSE, _valid_pose)
+    if not fj or not lp:
+        raise ReportError(f'{path}: needs valid {topics.FOLLOWER_JOINT_STATES} and '
+                          f'{topics.LEADER_EE_POSE} messages (got {sorted(msgs)}, skipped '
+                          f'{skipped})')
     order = [list(fj[0][1].name).index(j) for j in names]
     f_stamp = np.array([_ns(m.header.stamp) for _, m in fj])
     f_log = np.array([t for t, _ in fj])
@@ -105,11 +199,9 @@ def extract(path: Path, cell: CellConfig | None = None,
         e_rot[k] = rotation_angle(T[:3, :3].T @ R_d[k])
     t_s = (f_stamp - f_stamp[0]) * 1e-9
 
-    # Log times are receive times: sort the per-step records by the stamp they answer.
-    def by_stamp(items: list, stamp_of) -> list:
-        return sorted(items, key=lambda it: stamp_of(it[1]))
-
-    cmd = by_stamp(msgs.get(topics.FOLLOWER_EFFORT_COMMAND, []), lambda m: _ns(m.header.stamp))
+    # Log times are receive times: the per-step records are kept in the order of the stamp
+    # they answer.
+    cmd = keep(topics.FOLLOWER_EFFORT_COMMAND, lambda m: _valid_joint_state(m, names, 'effort'))
     cmd_stamp = np.array([_ns(m.header.stamp) for _, m in cmd], dtype=np.int64)
     cmd_log = np.array([t for t, _ in cmd], dtype=np.int64)
     tau = np.array([np.asarray(m.effort)[order] for _, m in cmd]) if cmd else np.zeros((0, 6))
@@ -119,7 +211,7 @@ def extract(path: Path, cell: CellConfig | None = None,
     answered = set(cmd_stamp.tolist())
     missed = int(sum(1 for s in f_stamp[:-1] if int(s) not in answered))
 
-    cs = by_stamp(msgs.get(topics.CONTROLLER_STATE, []), lambda m: m.data[0])
+    cs = records(topics.CONTROLLER_STATE)
     if cs:
         fields = parse_label(cs[0][1].layout.dim[0].label)
         arr = np.array([np.asarray(m.data) for _, m in cs])
@@ -128,7 +220,7 @@ def extract(path: Path, cell: CellConfig | None = None,
     else:
         col, ctrl_t = defaultdict(lambda: np.zeros(0)), np.zeros(0)
 
-    cl = by_stamp(msgs.get(topics.PLANT_CLEARANCE, []), lambda m: m.data[0])
+    cl = records(topics.PLANT_CLEARANCE)
     pairs: dict[str, np.ndarray] = {}
     if cl:
         fields = parse_label(cl[0][1].layout.dim[0].label)
@@ -146,7 +238,7 @@ def extract(path: Path, cell: CellConfig | None = None,
         cl_t, cl_min, cl_col = np.zeros(0), np.zeros(0), np.zeros(0, bool)
         cl_caps = np.zeros(0)
 
-    ref = msgs.get(topics.LEADER_REFERENCE, [])
+    ref = keep(topics.LEADER_REFERENCE, _valid_pose)
     ref_pos = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z]
                         for _, m in ref]) if ref else np.zeros((0, 3))
     series = RunSeries(
@@ -162,7 +254,7 @@ def extract(path: Path, cell: CellConfig | None = None,
         position_lower_rad=follower.limits.lower.copy(),
         position_upper_rad=follower.limits.upper.copy())
     return Extracted(series, x_f, x_d, l_pos[li], ref_pos, q, pairs,
-                     np.asarray(col['sync_error_m']))
+                     np.asarray(col['sync_error_m']), skipped, tuple(warnings))
 
 
 def plot(ex: Extracted, out_dir: Path, title: str = '') -> list[Path]:
@@ -259,9 +351,17 @@ def report(path: Path, *, plots: bool = True, quiet: bool = False) -> Metrics:
     ex = extract(path)
     m = compute_metrics(ex.series)
     out_dir = path if path.is_dir() else path.parent
-    (out_dir / 'metrics.json').write_text(json.dumps(m._asdict(), indent=1) + '\n')
-    if plots:
-        plot(ex, out_dir, title=path.name)
+    try:
+        (out_dir / 'metrics.json').write_text(json.dumps(m._asdict(), indent=1) + '\n')
+        if plots:
+            plot(ex, out_dir, title=path.name)
+    except OSError as exc:
+        raise ReportError(f'cannot write the report into {out_dir}: {exc.strerror}') from exc
     if not quiet:
+        for note in ex.warnings:
+            print(f'note: {note}')
+        if ex.skipped:
+            print('skipped (rejected by the nodes too, or undecodable): '
+                  + ', '.join(f'{t} {n}' for t, n in sorted(ex.skipped.items())))
         print(format_metrics(m, title=f'metrics of {path}'))
     return m
