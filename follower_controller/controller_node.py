@@ -52,6 +52,7 @@ stamp just received.
 
 from __future__ import annotations
 
+import bisect
 from collections import deque
 import math
 import sys
@@ -232,7 +233,7 @@ class FollowerControllerNode(Node):
         sub(MarkerArray, topics.CAMERA_OBSTACLES, self._on_camera, raw=True)
 
         # lockstep barrier
-        self._states: deque[tuple[int, Any, float]] = deque()  # (stamp, arrays | None, recv)
+        self._states: list[tuple[int, Any, float]] = []  # (stamp, arrays, recv), stamp order
         self._camera = StampBuffer(PENDING_CAPACITY)            # tick stamp -> observations
         self._last_done_ns = -1                                 # last state computed
         self._last_cmd: bytes | None = None
@@ -350,6 +351,11 @@ class FollowerControllerNode(Node):
                     self._cmd_pub.publish(self._last_cmd)  # the plant resent the state
                     self.republished += 1
                 return
+            if fs is None:
+                # rejected (counted): not queued, so it neither takes the tick of a valid
+                # state with its stamp nor holds back the queue; the plant, unanswered,
+                # resends and then treats the missing command as its fault
+                return
             if any(q[0] == s for q in self._states):
                 return
             if len(self._states) >= PENDING_CAPACITY:
@@ -359,7 +365,9 @@ class FollowerControllerNode(Node):
                         f'{len(self._states)} states wait for their leader state or camera '
                         f'frame: dropped the state stamped {s * 1e-9:.6f} s')
                 return
-            self._states.append((s, fs, recv))
+            # in stamp order: a state stamped ahead (within the tolerance) waits behind the
+            # ticks before it instead of blocking them
+            bisect.insort(self._states, (s, fs, recv), key=lambda item: item[0])
             self._drain()
             return
         if fs is None:
@@ -488,7 +496,7 @@ class FollowerControllerNode(Node):
             parts = self._leader.get(s)
             if parts is None or not parts.complete():
                 return
-            self._states.popleft()
+            del self._states[0]
             self._last_done_ns = s
             obs = self._camera.pop(s, None)
             self._camera.drop_through(s)
@@ -506,8 +514,6 @@ class FollowerControllerNode(Node):
                             f'at {s * 1e-9:.3f} s: the camera and state streams are out of '
                             'step (a lost message?)')
             self._last_cmd = None
-            if fs is None:
-                continue
             self._wait_s.append(time.monotonic() - recv)
             self._compute(s, fs, self._leader_input(parts), obs, recv)
 

@@ -6,7 +6,8 @@
   they join the same domain.
 - :func:`spin_until` spins an executor until a predicate holds or a deadline passes, and returns
   whether the predicate held: it really evaluates the predicate (a well-known helper in rosbag2's
-  tests returns True without checking).
+  tests returns True without checking); :func:`spin_nodes_until` also calls the graph nodes'
+  ``poll`` (their start gate and watchdogs), :func:`parameter_list` builds their overrides.
 - :class:`ManagedProcess` starts a subprocess with its output in a log file and ends it by PID:
   SIGINT, then SIGKILL after a grace period.
 """
@@ -108,6 +109,23 @@ def spin_until(executor: Executor, predicate: Callable[[], bool], timeout_s: flo
 def spin_for(executor: Executor, duration_s: float, *, step_s: float = 0.01) -> None:
     """Spin ``executor`` for ``duration_s`` [s]."""
     spin_until(executor, lambda: False, duration_s, step_s=step_s)
+
+
+def spin_nodes_until(executor: Executor, nodes: Sequence[object],
+                     predicate: Callable[[], bool], timeout_s: float) -> bool:
+    """:func:`spin_until`, calling each graph node's ``poll()`` first (as ``run_node`` does)."""
+    def check() -> bool:
+        for n in nodes:
+            n.poll()
+        return predicate()
+    return spin_until(executor, check, timeout_s, step_s=0.005)
+
+
+def parameter_list(params: dict[str, object], **extra: object) -> list:
+    """``parameter_overrides`` for a node: ``params`` (e.g. ``node_parameters``) + ``extra``."""
+    from rclpy.parameter import Parameter
+
+    return [Parameter(k, value=v) for k, v in {**params, **extra}.items()]
 
 
 class ManagedProcess:

@@ -26,9 +26,9 @@ from plant_sim.camera_node import ObstacleCameraNode
 from plant_sim.plant_node import PlantNode
 import pytest
 from rclpy.experimental import EventsExecutor
-from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
-from ros_helpers import ManagedProcess, python_module, ros_env, spin_until
+from ros_helpers import (ManagedProcess, parameter_list, python_module, ros_env,
+                         spin_nodes_until, spin_until)
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
@@ -51,16 +51,8 @@ def _ns(stamp: Any) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
-def _overrides(params: dict[str, Any], **extra: Any) -> list[Parameter]:
-    return [Parameter(k, value=v) for k, v in {**params, **extra}.items()]
-
-
-def _spin(ex: Any, nodes: list[Any], predicate: Any, timeout_s: float) -> bool:
-    def check() -> bool:
-        for n in nodes:
-            n.poll()
-        return predicate()
-    return spin_until(ex, check, timeout_s, step_s=0.005)
+_overrides = parameter_list
+_spin = spin_nodes_until
 
 
 @pytest.fixture
