@@ -1,45 +1,53 @@
-"""Drop the compiled-kernel caches when any kernel source changed (numba tracks only its own).
+"""Compiled-kernel caches keyed by the kernel sources' content (numba tracks only its own file).
 
 numba's on-disk cache (``cache=True``) keys a function by the modification stamp of the file
 that defines it, not of the files whose functions it calls and compiles in: after an edit of
 ``joint_limits.py`` the cached ``fast_kernels.torque`` still ran the old
-``shape_acceleration``. Here the sources of every package's ``core`` modules are hashed at
-the first kernel import; when the hash differs from the one stored beside the caches, every
-cache file (``*.nbi``, ``*.nbc``) of the package is removed, so each kernel compiles afresh
-once (``cell warmup``). Costs ~1 ms per process.
+``shape_acceleration``. Deleting the caches when the sources change is not enough either: a
+process that compiled the old sources and is still running (a test session, a stress
+worker) saves its machine code later, under a file stamp that is still valid, and every
+later process loads the old kernel (seen: a reverted edit of ``joint_limits.py`` kept
+running for the next runs).
+
+So the cache lives in a directory named by a hash of every package's ``core`` sources,
+``.numba_cache/<digest>/`` at the repository root: a process compiled from other sources
+writes into its own digest's directory, which no process with these sources reads. Other
+digests' directories untouched for a day are removed when the sources change. Set here, at the first kernel
+import and before any kernel is declared (``numba.config.CACHE_DIR``); a ``NUMBA_CACHE_DIR``
+the user set is left alone, and so is a read-only install (numba's default locations).
+Costs ~1 ms per process.
 """
 
 from __future__ import annotations
 
 import hashlib
+import os
 from pathlib import Path
+import shutil
+import time
 
 _ROOT = Path(__file__).resolve().parents[2]
 _PACKAGES = ('cell', 'follower_controller', 'plant_sim', 'leader_sim')
-_STAMP = Path(__file__).resolve().parent / '__pycache__' / 'numba_sources.sha256'
+CACHE_ROOT = _ROOT / '.numba_cache'
+STALE_AFTER_S = 86400.0
 _done = False
 
 
-def _sources() -> list[Path]:
-    return sorted(p for pkg in _PACKAGES for p in (_ROOT / pkg / 'core').glob('*.py'))
+def _sources(root: Path) -> list[Path]:
+    return sorted(p for pkg in _PACKAGES for p in (root / pkg / 'core').glob('*.py'))
 
 
-def refresh() -> bool:
-    """Remove stale kernel caches once per process; True if they were removed."""
-    global _done
-    if _done:
-        return False
-    _done = True
+def sources_digest(root: Path = _ROOT) -> str:
+    """A hash of the kernel sources (the ``core`` modules of every package under root)."""
     h = hashlib.sha256()
-    for p in _sources():
+    for p in _sources(root):
         h.update(p.name.encode())
         h.update(p.read_bytes())
-    digest = h.hexdigest()
-    try:
-        if _STAMP.read_text().strip() == digest:
-            return False
-    except OSError:
-        pass
+    return h.hexdigest()[:20]
+
+
+def _drop_legacy_caches() -> None:
+    # caches written beside the modules before the cache moved (their stamps may be valid)
     for pkg in _PACKAGES:
         for pattern in ('*.nbi', '*.nbc'):
             for f in (_ROOT / pkg).rglob(pattern):
@@ -47,12 +55,36 @@ def refresh() -> bool:
                     f.unlink()
                 except OSError:   # (another process removed it first)
                     pass
+
+
+def refresh() -> Path | None:
+    """Point numba's cache at this digest's directory, once per process; returns it.
+
+    None when the user chose NUMBA_CACHE_DIR or the repository is not writable.
+    """
+    global _done
+    if _done:
+        return None
+    _done = True
+    if os.environ.get('NUMBA_CACHE_DIR'):
+        return None
+    here = CACHE_ROOT / sources_digest()
     try:
-        _STAMP.parent.mkdir(exist_ok=True)
-        _STAMP.write_text(digest + '\n')
+        fresh = not here.is_dir()
+        here.mkdir(parents=True, exist_ok=True)
     except OSError:   # a read-only install: its caches were built with it
-        pass
-    return True
+        return None
+    if fresh:
+        # other digests' directories untouched for a day (a process of other sources that
+        # still runs keeps writing into its own)
+        now = time.time()
+        for old in CACHE_ROOT.iterdir():
+            if old != here and now - old.stat().st_mtime > STALE_AFTER_S:
+                shutil.rmtree(old, ignore_errors=True)
+        _drop_legacy_caches()
+    import numba   # (after the directory is chosen: kernels are declared after this import)
+    numba.config.CACHE_DIR = str(here)
+    return here
 
 
 refresh()
