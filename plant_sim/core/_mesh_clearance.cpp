@@ -281,6 +281,8 @@ class MeshClearance {
   int n_capsule_pairs() const { return static_cast<int>(capsule_pairs_.size()); }
   int n_bodies() const { return static_cast<int>(bodies_.size()); }
   int motion_rows() const { return n_rows_; }
+  int64_t epa_fallbacks() const { return epa_fallbacks_; }
+  int64_t directional_depths() const { return directional_depths_; }
 
   // (min, its pair, capsule min, its capsule pair, per-pair distances or None) at the arms'
   // q and the obstacles' motion rows (World.motion_rows: p (0-2), R row major (3-11), ...).
@@ -468,9 +470,59 @@ class MeshClearance {
     return segment_distance(x.wa, x.wb, y.wa, y.wb) - x.bound_r - y.bound_r;
   }
 
+  // The signed distance of a pair. For a deep penetration coal's EPA can fail and return
+  // -DBL_MAX ("in collision, depth unknown"); then EPA once more with 8x its iterations and
+  // the default GJK guess, and if that fails too the directional depth along the line of the
+  // two bounds' centres (`directional_depth`): never -inf.
   double exact(const Pair& p) {
     result_.clear();
-    return (*p.distance)(bodies_[p.a].world, bodies_[p.b].world, request_, result_);
+    const Body& a = bodies_[p.a];
+    const Body& b = bodies_[p.b];
+    double d = (*p.distance)(a.world, b.world, request_, result_);
+    if (known(d)) return d;
+    coal::DistanceRequest retry = request_;
+    retry.epa_max_iterations = 8 * request_.epa_max_iterations;
+    retry.gjk_initial_guess = coal::GJKInitialGuess::DefaultGuess;
+    result_.clear();
+    d = (*p.distance)(a.world, b.world, retry, result_);
+    ++epa_fallbacks_;
+    return known(d) ? d : directional_depth(p);
+  }
+
+  static bool known(double d) { return std::isfinite(d) && d > -1e6; }
+
+  // Minus the shortest translation of b along u (a's bound centre to b's; a half-space's
+  // normal) that separates the pair: bisection on GJK's sign, which is reliable where the
+  // shapes are apart. It is >= the penetration depth (the shortest translation in any
+  // direction), so the monitor overstates a collision it cannot size, never understates it.
+  double directional_depth(const Pair& p) {
+    const Body& a = bodies_[p.a];
+    const Body& b = bodies_[p.b];
+    const auto centre = [](const Body& x) { return x.half ? x.wa : Vec3(0.5 * (x.wa + x.wb)); };
+    // (a half-space's solid is n.x <= 0 of its frame: b moves out of a's along +n; a
+    // half-space b moves away from a along -n)
+    Vec3 u = a.half ? Vec3(a.wb) : b.half ? Vec3(-b.wb) : Vec3(centre(b) - centre(a));
+    const double n = u.norm();
+    u = n > 1e-12 ? Vec3(u / n) : Vec3(0.0, 0.0, 1.0);
+    // far enough to separate the two bounding capsules along u
+    const double reach = (a.half ? 0.0 : (a.wb - a.wa).norm() + 2.0 * a.bound_r) +
+                         (b.half ? 0.0 : (b.wb - b.wa).norm() + 2.0 * b.bound_r) + 1e-3;
+    coal::DistanceRequest gjk = request_;
+    gjk.enable_signed_distance = false;
+    const auto apart = [&](double t) {
+      coal::Transform3s moved = b.world;
+      moved.setTranslation(b.world.getTranslation() + t * u);
+      result_.clear();
+      const double d = (*p.distance)(a.world, moved, gjk, result_);
+      return std::isfinite(d) && d > 0.0;
+    };
+    double lo = 0.0, hi = reach;
+    for (int i = 0; i < 40 && hi - lo > 1e-5; ++i) {
+      const double mid = 0.5 * (lo + hi);
+      (apart(mid) ? hi : lo) = mid;
+    }
+    ++directional_depths_;
+    return -hi;
   }
 
   double exact_below_;
@@ -484,6 +536,8 @@ class MeshClearance {
   std::vector<char> exact_;
   std::vector<int> order_, mesh_order_;
   int n_rows_ = 0;
+  int64_t epa_fallbacks_ = 0, directional_depths_ = 0;  // failed EPA calls, and of those the
+                                                       // ones sized along a direction
   coal::DistanceRequest request_;
   coal::DistanceResult result_;
 };
@@ -507,6 +561,8 @@ PYBIND11_MODULE(_mesh_clearance, m) {
       .def_property_readonly("n_pairs", &MeshClearance::n_pairs)
       .def_property_readonly("n_capsule_pairs", &MeshClearance::n_capsule_pairs)
       .def_property_readonly("n_bodies", &MeshClearance::n_bodies)
+      .def_property_readonly("epa_fallbacks", &MeshClearance::epa_fallbacks)
+      .def_property_readonly("directional_depths", &MeshClearance::directional_depths)
       .def("check", &MeshClearance::check, py::arg("q_follower"), py::arg("q_leader"),
            py::arg("rows"), py::arg("per_pair"))
       .def("nearest_points", &MeshClearance::nearest_points, py::arg("pair"))
