@@ -903,7 +903,7 @@ def run(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = Non
         say(f'cell run: {sc.name}, {mode}, {duration:g} s, domain {did}, bag {out}')
         watcher = _Watcher(int(did))
         if domain_id is not None:  # (a reserved domain is free by construction)
-            watcher.check_alone(1.0)
+            watcher.check_alone(DOMAIN_CHECK_S)
         rec = procs.start(RECORDER, MODULES[RECORDER], [
             '--ros-args', '-p', f'output:={out.resolve()}', '-p', 'discovery_period_s:=0.1',
             '-p', 'diagnostics_period_s:=0.5'], env=_node_env(env, RECORDER, mode, rt_priority),
@@ -1014,6 +1014,10 @@ def run(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = Non
 
 
 STOP_WAIT_S = 30.0
+# How long a given --domain-id is watched for another graph's nodes before the run starts
+# (the ROS graph of a participant already there showed up after 0-0.7 s here); one found
+# later, while the graph gets ready, also stops the run before the plant starts.
+DOMAIN_CHECK_S = 2.5
 
 
 def _brake_to_stop(watcher: _Watcher, plant: Any, dead: list[Any]) -> None:

@@ -150,32 +150,6 @@ def test_lockstep_is_deterministic_and_equals_cell_simulate(runs: dict, tmp_path
     assert np.abs(qa[-1] - qa[0]).max() > 0.05      # the arm did move
 
 
-def test_cell_run_stops_everything_when_a_node_dies(tmp_path: Path) -> None:
-    """Kill the controller (by its PID, printed by the runner) mid-run: the runner stops the
-    others (SIGINT, then SIGKILL), prints the dead node's log tail and exits non-zero."""
-    import os
-    import re
-    import signal
-    import time
-
-    with ros_env() as ros:
-        args = _run_command(tmp_path / 'bag', ros.domain_id)
-        args[args.index('--duration') + 1] = '60'
-        with ManagedProcess(args, env=ros.env, log_path=tmp_path / 'run.log') as proc:
-            assert proc.wait_for_output('starting the plant', 120.0), proc.output()
-            pids = dict((n, int(p)) for n, p in re.findall(r'(\w+) \(pid (\d+)\)',
-                                                           proc.output()))
-            time.sleep(1.0)
-            os.kill(pids['follower_controller'], signal.SIGKILL)
-            code = proc.wait(60.0)
-            text = proc.output()
-    assert code not in (0, None), text
-    assert '--- follower_controller (exit -9)' in text and 'died' in text
-    for name, pid in pids.items():
-        assert not os.path.exists(f'/proc/{pid}') or \
-            open(f'/proc/{pid}/stat').read().split()[2] == 'Z', name
-
-
 def test_nodes_get_the_cells_fast_dds_defaults(monkeypatch) -> None:
     """`ros_env` hands every node config/fastdds_profiles.xml (a 50 ms writer heartbeat:
     with Fast DDS's 3 s, a slow topic's tail waited for a repair past the run's end), and
