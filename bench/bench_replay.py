@@ -48,28 +48,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--duration-ms', type=float, default=1500.0)
     args = ap.parse_args()
-    from geometry_msgs.msg import PoseStamped
-    from rclpy.executors import SingleThreadedExecutor
-    from ros_helpers import ManagedProcess, python_module, ros_env, spin_until
-    from sensor_msgs.msg import JointState
-    from test_replay import _Collector, _write_leader_bag, JS, POSE
+    from test_replay import replay_leader_bag
 
     with tempfile.TemporaryDirectory() as tmp:
-        bag = Path(tmp) / 'leader'
-        events = _write_leader_bag(bag, js_period_ms=1.0, pose_period_ms=4.0,
-                                   duration_ms=args.duration_ms, gap_ms=(600.0, 700.0))
-        with ros_env() as ros:
-            node = ros.node('bench_replay_listener')
-            sink = _Collector(node, {JS: JointState, POSE: PoseStamped})
-            ex = SingleThreadedExecutor(context=ros.context)
-            ex.add_node(node)
-            cmd = python_module('leader_sim.replay_node', str(bag), '--clock',
-                                '--wait-for-subscribers', '1', '--delay', '0.3')
-            with ManagedProcess(cmd, env=ros.env, log_path=Path(tmp) / 'replay.log',
-                                nice=-10) as proc:
-                done = spin_until(ex, lambda: len(sink.got) >= len(events), 60.0)
-                proc.wait(10.0)
-            ex.shutdown()
+        events, sink, done, _code, _out = replay_leader_bag(
+            Path(tmp), duration_ms=args.duration_ms, timeout_s=60.0)
     if not done:
         print(f'incomplete: {len(sink.got)} of {len(events)} messages received')
     print(json.dumps({'messages': len(events), 'received': timing_errors(events, sink.got, 3),

@@ -144,10 +144,16 @@ class _Collector:
                            info['received_timestamp']))
 
 
-def test_replay_every_message_once_in_order_with_clock(tmp_path: Path) -> None:
-    bag = tmp_path / 'leader'
-    events = _write_leader_bag(bag, js_period_ms=1.0, pose_period_ms=4.0, duration_ms=1500.0,
-                               gap_ms=(600.0, 700.0))
+def replay_leader_bag(tmp: Path, *, duration_ms: float = 1500.0, timeout_s: float = 20.0
+                      ) -> tuple[list[tuple[int, str, int]], _Collector, bool, int | None, str]:
+    """A 1 kHz / 250 Hz leader bag with a 100 ms gap, replayed with ``--clock`` to this process.
+
+    Also the run that ``bench/bench_replay.py`` times. Returns (the bag's events, what the
+    collector received, whether all arrived, the replay's exit code, its output).
+    """
+    bag = tmp / 'leader'
+    events = _write_leader_bag(bag, js_period_ms=1.0, pose_period_ms=4.0,
+                               duration_ms=duration_ms, gap_ms=(600.0, 700.0))
     with ros_env() as ros:
         node = ros.node('replay_listener')
         sink = _Collector(node, {JS: JointState, POSE: PoseStamped})
@@ -158,14 +164,19 @@ def test_replay_every_message_once_in_order_with_clock(tmp_path: Path) -> None:
         # nice -10 (when permitted): the scheduler is under test, not the other load of a
         # shared 2-core machine (at nice 0 next to a busy process, 1 run in 10 saw 5-30 ms
         # preemptions).
-        with ManagedProcess(args, env=ros.env, log_path=tmp_path / 'replay.log',
+        with ManagedProcess(args, env=ros.env, log_path=tmp / 'replay.log',
                             nice=-10) as proc:
-            done = spin_until(ex, lambda: len(sink.got) >= len(events), 20.0)
-            assert done, proc.output()
-            assert proc.wait(10.0) == 0, proc.output()
+            done = spin_until(ex, lambda: len(sink.got) >= len(events), timeout_s)
+            code = proc.wait(10.0)
             spin_for(ex, 0.2)
             output = proc.output()
         ex.shutdown()
+    return events, sink, done, code, output
+
+
+def test_replay_every_message_once_in_order_with_clock(tmp_path: Path) -> None:
+    events, sink, done, code, output = replay_leader_bag(tmp_path)
+    assert done and code == 0, output
     for topic in (JS, POSE):
         indices = [g[1] for g in sink.got if g[0] == topic]
         expected = [i for _t, tp, i in events if tp == topic]
