@@ -140,6 +140,7 @@ def _extensions() -> list[Extension]:
 CONSOLE_SCRIPTS: list[str] = [
     'cell = cell.cli:main',
     'cell_record = cell.record_node:main',
+    'cell_state_publisher = cell.state_publisher_node:main',
     'leader_replay = leader_sim.replay_node:main',
     'leader_teleop = leader_sim.teleop_node:main',
     'keyboard_teleop = leader_sim.keyboard_teleop:main',

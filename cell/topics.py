@@ -26,6 +26,13 @@ DIAGNOSTICS = 'diagnostics'
 # with every REFERENCE_EVERY-th leader tick
 LEADER_REFERENCE = 'leader/reference_pose'
 REFERENCE_EVERY = 10
+# what a viewer (Foxglove, RViz) needs to show the arms: tf2's two topics and one
+# robot_description per arm (robot_state_publisher's, with prefixed link names), published by
+# cell_state_publisher (cell/state_publisher_node.py) and written by cell simulate
+TF = 'tf'
+TF_STATIC = 'tf_static'
+LEADER_ROBOT_DESCRIPTION = 'leader/robot_description'
+FOLLOWER_ROBOT_DESCRIPTION = 'follower/robot_description'
 
 
 class TopicSpec(NamedTuple):
@@ -58,3 +65,14 @@ CONTRACT: tuple[TopicSpec, ...] = (
 )
 
 BY_NAME: dict[str, TopicSpec] = {t.name: t for t in CONTRACT}
+
+# The viewer topics (not in CONTRACT: no control node reads them). QoS keys, profiles in
+# cell.state_publisher_node (tf2's and robot_state_publisher's): 'tf' = reliable, keep-last
+# 100, volatile; 'latched' = reliable, keep-last 1, transient-local (a late subscriber, a
+# viewer or the recorder, still gets the one message).
+VIEWER: tuple[TopicSpec, ...] = (
+    TopicSpec(TF, 'tf2_msgs/msg/TFMessage', 'tf'),
+    TopicSpec(TF_STATIC, 'tf2_msgs/msg/TFMessage', 'latched'),
+    TopicSpec(LEADER_ROBOT_DESCRIPTION, 'std_msgs/msg/String', 'latched'),
+    TopicSpec(FOLLOWER_ROBOT_DESCRIPTION, 'std_msgs/msg/String', 'latched'),
+)
