@@ -13,17 +13,28 @@ Behaviour:
   non-hidden topic; otherwise a topic is recorded when it is listed in ``topics`` (relative
   names resolve against the node's namespace) or matches ``regex``; ``exclude_regex`` removes.
 - QoS: the subscription adapts to the offers (``get_publishers_info_by_topic``) like rosbag2:
-  reliable only when every publisher is reliable, transient-local only when every publisher is;
-  keep-last with depth ``qos_depth`` (1000: one second at 1 kHz survives a stalled recorder).
+  reliable only when every publisher is reliable, transient-local only when every publisher is
+  (so the latched ``robot_description`` and ``tf_static`` of ``cell_state_publisher`` arrive
+  even when the recorder subscribes after they were published); keep-last with depth
+  ``qos_depth`` (1000: one second at 1 kHz survives a stalled recorder).
   The publishers' offered profiles go into the bag (``offered_qos_profiles``).
 - Hot path: the ``raw=True`` callback receives the CDR bytes and the message info and appends
   them to the :class:`cell.bag.BagWriter`; nothing else.
-- Time: the log time is the wall-clock receive time [ns], also when ``use_sim_time`` is set
-  (sim time is in the recorded ``/clock`` and in the message headers). With the
-  ``single_threaded`` executor it is the DDS reception time (message info
-  ``received_timestamp``) and the publish time is the DDS source timestamp; with ``events``
-  (rclpy 7.1.6's EventsExecutor cannot deliver message info) both are ``time.time_ns()`` at
-  the callback.
+- Time: the log time is the receive time [ns] on the node's clock, as ``ros2 bag record
+  --use-sim-time`` stamps it. With ``use_sim_time`` (``cell run`` in lockstep sets it) that is
+  the sim time of the newest ``/clock`` the node has received when the message arrives, so a
+  lockstep bag spans the simulated time (a 4 s run is a 4 s bag, whatever the wall clock
+  did) and lines up with the header stamps; what arrives before the first ``/clock`` (the
+  latched ``robot_description`` and ``tf_static``) is logged at 0. The receive time is chosen
+  over the header stamp because every type has one (MarkerArray and the Float64MultiArray
+  records have no header) and a recorder must not parse what it records. Without
+  ``use_sim_time`` (realtime) it is wall-clock time: with the ``single_threaded`` executor the
+  DDS reception time (message info ``received_timestamp``) and the publish time the DDS
+  source timestamp; with ``events`` (rclpy 7.1.6's EventsExecutor cannot deliver message
+  info) both are ``time.time_ns()`` at the callback. On sim time the publish time is the log
+  time (``events``) or the DDS source timestamp (``single_threaded``, as rosbag2). The node's
+  timers (discovery, flush, diagnostics) run on the steady clock, so they fire before the
+  first ``/clock`` too.
 - Loss accounting, reported in ``diagnostics`` (1 Hz ``diagnostic_msgs/DiagnosticArray``) and at
   exit: DDS ``message_lost`` events per subscription; with ``single_threaded`` also gaps in the
   publisher sequence number (``publication_sequence_number``) on single-publisher topics.
@@ -231,9 +242,12 @@ class CellRecordNode(Node):
         self._skipped: dict[str, str] = {}
         self._write_errors = 0
         self._diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
-        self.create_timer(self.config.discovery_period_s, self._discover)
-        self.create_timer(min(0.25, self.config.flush_period_s / 2.0), self._flush)
-        self.create_timer(self.config.diagnostics_period_s, self._publish_diagnostics)
+        # log times on the node's clock when it is sim time (module docstring)
+        self.sim_time = bool(self.get_parameter('use_sim_time').value)
+        from cell.runner import steady_timer
+        steady_timer(self, self.config.discovery_period_s, self._discover)
+        steady_timer(self, min(0.25, self.config.flush_period_s / 2.0), self._flush)
+        steady_timer(self, self.config.diagnostics_period_s, self._publish_diagnostics)
         self.get_logger().info(f'recording to {self.output}')
         self._discover()
 
@@ -319,7 +333,13 @@ class CellRecordNode(Node):
         assert self._writer is not None
         write = self._writer.write
         topic = state.name
-        clock = time.time_ns
+        if self.sim_time:
+            now = self.get_clock().now
+
+            def clock() -> int:
+                return now().nanoseconds
+        else:
+            clock = time.time_ns
 
         if self.config.executor == 'events':
             # rclpy 7.1.6's EventsExecutor fails (SystemError) on callbacks that take the
@@ -332,11 +352,13 @@ class CellRecordNode(Node):
 
             return on_bytes
 
+        sim = clock if self.sim_time else None
+
         def on_message(data: bytes, info: dict[str, Any]) -> None:
             seq = info['publication_sequence_number'] or 0
             try:
-                write(topic, data, info['received_timestamp'] or clock(),
-                      info['source_timestamp'], seq)
+                write(topic, data, sim() if sim is not None else
+                      info['received_timestamp'] or clock(), info['source_timestamp'], seq)
             except BagError:
                 self._write_errors += 1
                 return

@@ -71,13 +71,15 @@ EXIT_ERROR = 1
 EXIT_BAD_PARAMETER = 2
 EXIT_FAULT = 3
 MODES = ('lockstep', 'realtime')
-NODES = ('leader_teleop', 'obstacle_camera', 'follower_controller', 'plant_sim')
+NODES = ('leader_teleop', 'obstacle_camera', 'follower_controller', 'plant_sim',
+         'cell_state_publisher')
 RECORDER = 'cell_record'
 MODULES = {
     'leader_teleop': 'leader_sim.teleop_node',
     'obstacle_camera': 'plant_sim.camera_node',
     'follower_controller': 'follower_controller.controller_node',
     'plant_sim': 'plant_sim.plant_node',
+    'cell_state_publisher': 'cell.state_publisher_node',
     RECORDER: 'cell.record_node',
 }
 # The config/*.yaml each node reads (before the generated params file of the run).
@@ -86,6 +88,7 @@ CONFIG_FILES = {
     'obstacle_camera': 'plant_sim.yaml',
     'follower_controller': 'follower_controller.yaml',
     'plant_sim': 'plant_sim.yaml',
+    'cell_state_publisher': 'state_publisher.yaml',
 }
 
 
@@ -669,8 +672,10 @@ def node_parameters(scenario_name: str, *, mode: str, duration_s: float | None =
               'initial_q_rad': [float(x) for x in np.asarray(q_l0)]}
     camera = {**_fields(camcfg), **common, **sim, **ahead, 'dt_s': float(dt * substeps)}
     controller = {**_fields(ccfg), **common, **sim, 'publish_forward_command': True}
+    # the viewer's tf: sim-time stamps in lockstep (tf_static at 0, diagnostics)
+    state_publisher = {'use_sim_time': lockstep, 'diagnostics_period_s': 0.25}
     return {'plant_sim': plant, 'leader_teleop': leader, 'obstacle_camera': camera,
-            'follower_controller': controller}
+            'follower_controller': controller, 'cell_state_publisher': state_publisher}
 
 
 def write_params_file(path: Path, node: str, params: dict[str, Any]) -> Path:
@@ -694,6 +699,7 @@ def expected_subscriptions(mode: str) -> dict[str, tuple[str, ...]]:
         'plant_sim': (tp.FOLLOWER_EFFORT_COMMAND, tp.LEADER_JOINT_STATES),
         'leader_teleop': (ticks,),
         'obstacle_camera': (ticks,),
+        'cell_state_publisher': (tp.LEADER_JOINT_STATES, tp.FOLLOWER_JOINT_STATES),
     }
 
 
@@ -701,7 +707,8 @@ def recorded_topics() -> tuple[str, ...]:
     """Topics the recorder must have subscribed (when they have a publisher)."""
     from cell import topics as tp
 
-    return tuple(t.name for t in tp.CONTRACT) + (tp.LEADER_REFERENCE,)
+    return (tuple(t.name for t in tp.CONTRACT) + (tp.LEADER_REFERENCE,)
+            + tuple(t.name for t in tp.VIEWER))
 
 
 class _Watcher:
@@ -906,8 +913,9 @@ def run(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = Non
             watcher.check_alone(DOMAIN_CHECK_S)
         rec = procs.start(RECORDER, MODULES[RECORDER], [
             '--ros-args', '-p', f'output:={out.resolve()}', '-p', 'discovery_period_s:=0.1',
-            '-p', 'diagnostics_period_s:=0.5'], env=_node_env(env, RECORDER, mode, rt_priority),
-            log_dir=scratch)
+            '-p', 'diagnostics_period_s:=0.5',
+            '-p', f'use_sim_time:={str(mode == "lockstep").lower()}'],  # log time = sim time
+            env=_node_env(env, RECORDER, mode, rt_priority), log_dir=scratch)
         started.append(rec)
         deadline = time.monotonic() + 30.0
         while not out.exists():
@@ -972,6 +980,12 @@ def run(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = Non
         procs.stop([rec], grace_s=15.0)
         lost = _recorder_lost(rec.tail(20))
         summary['recorder_lost'] = lost
+        from cell.bag import BagError
+        from cell.viewer_bag import add_viewer_topics  # tf where DDS had none (no tf2_msgs)
+        try:
+            summary['tf_added'] = add_viewer_topics(out)
+        except BagError as exc:
+            say(f'cell run: no tf added to the bag: {exc}')
     except _Dead as dead:
         for p in dead.procs:
             print(_tail(p), file=sys.stderr)

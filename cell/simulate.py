@@ -7,7 +7,10 @@ The loop at tick k (t_k = k dt), in the order the lockstep graph uses:
      and the camera only through their messages (pose quaternions, marker encodings);
   4. the ground-truth monitor checks state k; the plant integrates to t_{k+1}.
 The bag has the topics and types of the ROS graph (DESIGN.md section 1), so one report
-reads both; log times are sim times (a command is logged at t_k + its solve time).
+reads both; log times are sim times (a command is logged at t_k + its solve time). It also has
+what ``cell_state_publisher`` publishes for a viewer (:mod:`cell.viewer_bag`): both arms'
+``robot_description`` and ``/tf_static`` at t = 0, and ``/tf`` for the joint states of both
+arms at the publisher's rate, logged at their sim time.
 
 Two stages. Only the controller and the plant form a closed loop (each tick needs the one
 before). The camera and the leader see neither (the world moves on its own, the leader
@@ -179,6 +182,11 @@ class _WorldSide:
         ref = topics.LEADER_REFERENCE
         channel[ref] = bag.add_topic('/' + ref, 'geometry_msgs/msg/PoseStamped',
                                      qos_yaml=offered_qos_yaml('stream'))
+        # what cell_state_publisher publishes: the descriptions and tf_static once, at t = 0
+        # (before every tick), /tf for the joint states its throttle lets through
+        from cell.viewer_bag import ViewerTopics
+        self._viewer = ViewerTopics(bag)
+        bag.write_batch(self._viewer.start(0))
         self._channels = tuple(channel[name] for name in (
             topics.CLOCK, topics.FOLLOWER_JOINT_STATES, topics.CAMERA_OBSTACLES,
             topics.LEADER_JOINT_STATES, topics.LEADER_EE_POSE, topics.LEADER_EE_TWIST,
@@ -242,6 +250,7 @@ class _WorldSide:
          c_command, c_record, c_clearance) = self._channels
         js, record, clearance = self._js.encode, self._record.encode, self._clearance.encode
         check, write_batch, dt_ns = self.parts.monitor.check, self.bag.write_batch, self.dt_ns
+        tf = self._viewer.joint_state
         L, F = _Leader, _Follower
         for i, row in enumerate(follower):
             k = k0 + i
@@ -262,6 +271,9 @@ class _WorldSide:
                       t_ns),
                      (c_accel, cdr.ACCEL.encode(t_ns, lrow[L.ACCEL:L.ACCEL + 6].tolist()),
                       t_ns))
+            for rec in (tf('leader', t_ns, lq, t_ns), tf('follower', t_ns, q, t_ns)):
+                if rec is not None:
+                    tick.append(rec)
             if k % topics.REFERENCE_EVERY == 0:
                 R = L.REFERENCE
                 tick.append((c_reference, cdr.encode_pose(
