@@ -48,8 +48,9 @@ def _transform_parts(off: int, sec: int, nsec: int, e: Edge) -> Iterable[bytes]:
     yield child
     off += len(child)
     t, q = e.translation, e.quaternion
-    yield b'\x00' * _pad(off, 8) + _POSE.pack(float(t[0]), float(t[1]), float(t[2]),
-                                             float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+    pose = (float(t[0]), float(t[1]), float(t[2]), float(q[0]), float(q[1]), float(q[2]),
+            float(q[3]))
+    yield b'\x00' * _pad(off, 8) + _POSE.pack(*pose)
 
 
 def encode_string(text: str) -> bytes:

@@ -93,8 +93,8 @@ def edge_matrices(transforms: list) -> dict[tuple[str, str], np.ndarray]:
     for ts in transforms:
         t, r = ts.transform.translation, ts.transform.rotation
         assert abs(r.x ** 2 + r.y ** 2 + r.z ** 2 + r.w ** 2 - 1.0) < 1e-12
-        out[(ts.header.frame_id, ts.child_frame_id)] = _hom(_quat_matrix(r.x, r.y, r.z, r.w),
-                                                             np.array([t.x, t.y, t.z]))
+        R = _quat_matrix(r.x, r.y, r.z, r.w)
+        out[(ts.header.frame_id, ts.child_frame_id)] = _hom(R, np.array([t.x, t.y, t.z]))
     return out
 
 

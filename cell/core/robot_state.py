@@ -192,7 +192,7 @@ class ArmTransforms:
         return out
 
     def static(self) -> list[Edge]:
-        """world -> root link, then one edge per fixed joint (for ``/tf_static``)."""
+        """The edge world -> root link, then one per fixed joint (for ``/tf_static``)."""
         base = pin.SE3(self.base_pose[:3, :3].copy(), self.base_pose[:3, 3].copy())
         return [_edge(self.world_frame, self.prefix + self.root_link, base),
                 *self._edges(self._fixed, pin.neutral(self.model))]
