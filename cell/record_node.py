@@ -31,8 +31,10 @@ Behaviour:
   ``use_sim_time`` (realtime) it is wall-clock time: with the ``single_threaded`` executor the
   DDS reception time (message info ``received_timestamp``) and the publish time the DDS
   source timestamp; with ``events`` (rclpy 7.1.6's EventsExecutor cannot deliver message
-  info) both are ``time.time_ns()`` at the callback. On sim time the publish time is the log
-  time (``events``) or the DDS source timestamp (``single_threaded``, as rosbag2). The node's
+  info) both are ``time.time_ns()`` at the callback. On sim time the MCAP publish time keeps
+  the wall clock: ``time.time_ns()`` at the callback (``events``) or the DDS source timestamp
+  (``single_threaded``, as rosbag2's send time), so wall-clock latencies stay in the bag
+  (the sim-time log times quantize them to ticks). The node's
   timers (discovery, flush, diagnostics) run on the steady clock, so they fire before the
   first ``/clock`` too.
 - Loss accounting, reported in ``diagnostics`` (1 Hz ``diagnostic_msgs/DiagnosticArray``) and at
@@ -344,6 +346,17 @@ class CellRecordNode(Node):
         if self.config.executor == 'events':
             # rclpy 7.1.6's EventsExecutor fails (SystemError) on callbacks that take the
             # message info, so this path stamps the callback time and has no sequence numbers.
+            if self.sim_time:  # sim log time, the wall-clock receive time as publish time
+                wall = time.time_ns
+
+                def on_sim_bytes(data: bytes) -> None:
+                    try:
+                        write(topic, data, clock(), wall())
+                    except BagError:
+                        self._write_errors += 1
+
+                return on_sim_bytes
+
             def on_bytes(data: bytes) -> None:
                 try:
                     write(topic, data, clock())

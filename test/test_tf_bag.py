@@ -184,13 +184,15 @@ def test_recorder_on_sim_time_logs_the_sim_clock(tmp_path: Path) -> None:
     from cell.record_node import CellRecordNode
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
-    from rclpy.qos import QoSProfile
+    from rclpy.qos import DurabilityPolicy, QoSProfile
     from rosgraph_msgs.msg import Clock
     from std_msgs.msg import String
 
+    import time
+
     bag = tmp_path / 'bag'
-    latched = QoSProfile(depth=1)
-    latched.durability = 1  # TRANSIENT_LOCAL
+    t0 = time.time_ns()
+    latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     with ros_env() as ros:
         node = ros.node('sim_source')
         desc = node.create_publisher(String, 'leader/robot_description', latched)
@@ -221,6 +223,10 @@ def test_recorder_on_sim_time_logs_the_sim_clock(tmp_path: Path) -> None:
     assert [t for t, _, _ in msgs['leader/robot_description']] == [0]  # before any /clock
     assert [(t, m.data) for t, m, _ in msgs['data']] == [
         ((1000 + k) * 10**9, str(k)) for k in range(1, 6)]
+    from mcap.reader import make_reader  # the publish time keeps the wall clock
+    with open(bag / 'bag_0.mcap', 'rb') as f:
+        pub = [m.publish_time for _, c, m in make_reader(f).iter_messages() if c.topic == '/data']
+    assert len(pub) == 5 and all(abs(t - t0) < 3600 * 10**9 for t in pub)
 
 
 def test_foxglove_layout_is_current_and_names_the_recorded_fields(sim_bag: Path) -> None:
