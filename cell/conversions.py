@@ -277,28 +277,41 @@ def joint_state_arrays(msg: JointState, names: Sequence[str], *,
                        require: Sequence[str] = ('position', 'velocity')) -> JointArrays:
     """Validate a JointState against the expected joint names and return arrays.
 
-    Joints may come in any order (reordered by name). Each field in `require` must have
-    one finite value per joint; other fields may be empty (then zeros).
+    Joints are matched by name: they may come in any order and among other joints (a
+    superset: one ``joint_state_broadcaster`` for two arms publishes both arms' joints in one
+    message; the extra joints are ignored, their values unchecked). Each field in `require`
+    must have one value per name in the message, finite for the expected joints; other
+    fields may be empty (then zeros).
 
     Raises:
-        ConversionError: wrong or missing names, wrong sizes, NaN/inf values.
+        ConversionError: an expected name missing, a name repeated, wrong sizes, NaN/inf.
     """
     n = len(names)
     got = list(msg.name)
-    if sorted(got) != sorted(names) or len(got) != n:
-        raise ConversionError(f'joint names {got} do not match the expected {list(names)}')
-    order = [got.index(j) for j in names]
+    index: dict[str, int] = {}
+    for i, name in enumerate(got):
+        if name in index:
+            raise ConversionError(f'JointState joint names list {name!r} twice: {got}')
+        index[name] = i
+    missing = [j for j in names if j not in index]
+    if missing:
+        raise ConversionError(f'JointState joint names lack {missing} (has {got}, '
+                              f'expected {list(names)})')
+    m = len(got)
+    order = [index[j] for j in names]
     out = []
     for field in ('position', 'velocity', 'effort'):
         values = np.asarray(getattr(msg, field), dtype=float)
         if len(values) == 0 and field not in require:
             out.append(np.zeros(n))
             continue
-        if len(values) != n:
-            raise ConversionError(f'JointState.{field} has {len(values)} values, expected {n}')
-        if not np.all(np.isfinite(values)):
-            raise ConversionError(f'JointState.{field} has non-finite values: {values}')
-        out.append(values[order])
+        if len(values) != m:
+            raise ConversionError(f'JointState.{field} has {len(values)} values, expected {m} '
+                                  f'(one per name)')
+        picked = values[order]
+        if not np.all(np.isfinite(picked)):
+            raise ConversionError(f'JointState.{field} has non-finite values: {picked}')
+        out.append(picked)
     return JointArrays(stamp_ns(msg.header.stamp), *out)
 
 

@@ -8,8 +8,10 @@ Runner (``cell run --scenario NAME|FILE [--mode lockstep|realtime] [--duration S
    ``config/*.yaml`` + scenario overrides, initial configurations of both arms) and writes one
    ROS params file per node with every resolved setting (``<bag>/logs/params/<node>.yaml``,
    passed after ``config/<x>.yaml``, so it wins: rcl lets a params file beat ``-p``);
-2. reserves a free DDS domain (``domain_coordinator``) unless one is given (a given one must
-   hold no cell node: two graphs on one domain would answer each other's ticks); every child
+2. takes the DDS domain from ``--domain-id``, else from ``ROS_DOMAIN_ID`` when set, else
+   reserves a free one (``domain_coordinator``), and says which in its first line
+   (:func:`choose_domain`; a given one must hold no cell node: two graphs on one domain
+   would answer each other's ticks); every child
    gets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` (:func:`cell.procs.ros_env`); the bag
    directory must be creatable and writable (checked first, one line if not);
 3. starts ``cell_record`` (``python -m cell.record_node``) into the bag directory, then
@@ -22,7 +24,9 @@ Runner (``cell run --scenario NAME|FILE [--mode lockstep|realtime] [--duration S
    each of its publishers and subscriptions matched with every peer the runner's graph view
    shows; then sets the plant's ``start`` parameter through the parameter service
    (``AsyncParameterClient``);
-5. waits for the plant to exit (it stops itself after ``duration_s``) while watching the others:
+5. waits for the plant to exit (it stops itself after ``duration_s``), printing a progress line
+   every second (sim time, ticks, the smallest ground-truth clearance so far: the plant's
+   diagnostics), while watching the others:
    if a node dies, the plant is told to brake the arm to a stop (its ``stop`` parameter) and
    the runner waits for it to exit (at most ``STOP_WAIT_S``), then everything is stopped
    (SIGINT, SIGKILL after a grace period, by PID; the recorder last, so the stop is in the bag)
@@ -30,7 +34,8 @@ Runner (``cell run --scenario NAME|FILE [--mode lockstep|realtime] [--duration S
 6. stops the leader, camera and controller, waits until the recorder's message count stops
    growing (its diagnostics), stops the recorder last, prints the run summary (wall time,
    real-time factor, the plant's late commands and latency, the recorder's losses), then the
-   metrics table, and writes the plots into the bag directory (``cell.report.report``).
+   metrics table, writes the plots into the bag directory (``cell.report.report``) and
+   prints where the bag, the report (``metrics.json``), the plots and the logs are.
 
 Node side (used by every node of the graph):
 
@@ -171,6 +176,33 @@ def declare_stamp_tolerance(node: Any) -> int:
         raise NodeStartError(f'{node.get_name()}: bad parameter stamp_tolerance_s: must be '
                              f'in [0, 10] s, got {tol}')
     return int(round(tol * 1e9))
+
+
+# The KR16's joints, as the URDF names them (a prefix per arm is a parameter)
+JOINT_NAMES = ('joint_a1', 'joint_a2', 'joint_a3', 'joint_a4', 'joint_a5', 'joint_a6')
+ARMS = ('leader', 'follower')
+
+
+def declare_joint_names(node: Any, arm: str) -> tuple[str, ...]:
+    """Declare ``<arm>_joint_prefix`` (default '') and return the arm's joint names.
+
+    A JointState of that arm is matched by name: its joints are ``<prefix>joint_a1`` ...
+    ``<prefix>joint_a6`` in any order, among any other joints (one
+    ``joint_state_broadcaster`` for both arms publishes ``leader_joint_a1`` ...
+    ``follower_joint_a6`` in one message: the extra joints are ignored); a message lacking
+    one of the six is rejected. What the node publishes for that arm carries the same names.
+
+    Raises:
+        NodeStartError: ``arm`` unknown, or the prefix holds whitespace.
+    """
+    if arm not in ARMS:
+        raise NodeStartError(f'{node.get_name()}: unknown arm {arm!r} (one of {ARMS})')
+    name = f'{arm}_joint_prefix'
+    prefix = str(node.declare_parameter(name, '').value)
+    if any(c.isspace() for c in prefix):
+        raise NodeStartError(f'{node.get_name()}: bad parameter {name}: must hold no '
+                             f'whitespace, got {prefix!r}')
+    return tuple(prefix + j for j in JOINT_NAMES)
 
 
 class StampBuffer:
@@ -887,6 +919,7 @@ def run(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = Non
     say = (lambda *a: None) if quiet else (lambda *a: print(*a, flush=True))
     if timeout_s is None:
         timeout_s = 120.0 + 20.0 * duration
+    domain_id, domain_source = choose_domain(domain_id, os.environ)
     reservation = contextlib.nullcontext(domain_id) if domain_id is not None else None
     if reservation is None:
         import domain_coordinator
@@ -900,7 +933,8 @@ def run(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = Non
     watcher: _Watcher | None = None
     code = EXIT_OK
     try:
-        say(f'cell run: {sc.name}, {mode}, {duration:g} s, domain {did}, bag {out}')
+        say(f'cell run: {sc.name}, {mode}, {duration:g} s, domain {did} ({domain_source}), '
+            f'bag {out}')
         watcher = _Watcher(int(did))
         if domain_id is not None:  # (a reserved domain is free by construction)
             watcher.check_alone(DOMAIN_CHECK_S)
@@ -939,7 +973,12 @@ def run(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = Non
         watcher.start_plant()
         t0 = time.monotonic()
         plant = by_name['plant_sim']
+        next_progress = t0 + PROGRESS_PERIOD_S
         while plant.alive():
+            if time.monotonic() >= next_progress:
+                next_progress += PROGRESS_PERIOD_S
+                say(format_progress(watcher.diagnostics.get('plant_sim', {}), duration,
+                                    time.monotonic() - t0))
             dead = [p for p in started if p is not plant and not p.alive()]
             if dead:
                 _brake_to_stop(watcher, plant, dead)
@@ -1001,16 +1040,78 @@ def run(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = Non
         plant_summary = json.loads((out / 'logs' / summary_file.name).read_text())
     summary['plant'] = plant_summary
     summary['exit'] = code
+    if plant_summary:  # the last progress line: the plant's own final counts
+        say(format_progress(plant_summary, duration, summary.get('wall_s', math.nan))
+            + ' (end)')
     if 'plant_exit' in summary:  # the run happened (maybe with a fault): summary and metrics
         say(format_summary(summary))
         if report:
             from cell.report import report as do_report, ReportError
             try:
-                summary['metrics'] = do_report(out, plots=plots, quiet=quiet)._asdict()
+                m = do_report(out, plots=plots, quiet=quiet, scenario=sc.name)
+                summary['metrics'] = m if isinstance(m, dict) else m._asdict()
             except ReportError as exc:
                 print(f'cell run: no report: {exc}', file=sys.stderr)
                 code = code or EXIT_ERROR
+    if out.exists():
+        say(format_outputs(out))
     return code, summary
+
+
+PROGRESS_PERIOD_S = 1.0
+# ROS 2's domain ids (rmw: 0-232; above 101 collides with ephemeral ports on Linux)
+MAX_DOMAIN_ID = 232
+
+
+def choose_domain(domain_id: int | None, environ: Any) -> tuple[int | None, str]:
+    """(domain, where it comes from): --domain-id, else ROS_DOMAIN_ID, else None (reserve).
+
+    Raises:
+        ValueError: a domain id outside 0-232, or ROS_DOMAIN_ID not an integer (named).
+    """
+    if domain_id is not None:
+        if not 0 <= int(domain_id) <= MAX_DOMAIN_ID:
+            raise ValueError(f'--domain-id must be in 0-{MAX_DOMAIN_ID}, got {domain_id}')
+        return int(domain_id), '--domain-id'
+    text = str(environ.get('ROS_DOMAIN_ID', '')).strip()
+    if not text:
+        return None, 'free, reserved by domain_coordinator'
+    try:
+        value = int(text)
+    except ValueError:
+        raise ValueError(f'ROS_DOMAIN_ID must be an integer domain id, got {text!r}') from None
+    if not 0 <= value <= MAX_DOMAIN_ID:
+        raise ValueError(f'ROS_DOMAIN_ID must be in 0-{MAX_DOMAIN_ID}, got {value}')
+    return value, 'ROS_DOMAIN_ID'
+
+
+def _float(values: dict[str, str], key: str) -> float:
+    try:
+        return float(values[key])
+    except (KeyError, ValueError):
+        return math.nan
+
+
+def format_progress(plant: dict[str, str], duration_s: float, wall_s: float) -> str:
+    """One progress line from the plant's latest diagnostics values (strings)."""
+    if not plant:
+        return f'  {wall_s:5.1f} s wall: no plant diagnostics yet'
+    t, clear = _float(plant, 'sim_time_s'), _float(plant, 'min_clearance_m')
+    ticks = plant.get('ticks', '?')
+    clear_text = (f'{clear * 1e3:.1f} mm' if math.isfinite(clear)
+                  else 'none yet' if math.isnan(clear) or clear > 0 else '-inf')
+    return (f'  sim {t:6.2f} / {duration_s:g} s, {ticks} ticks, min clearance {clear_text} '
+            f'({wall_s:.1f} s wall)')
+
+
+def format_outputs(out: Path) -> str:
+    """Where the run's files are: the bag, the report, the plots, the logs."""
+    lines = [f'cell run: outputs in {out}', f'  bag:     {out} (metadata.yaml + MCAP)']
+    for label, names in (('report', ('metrics.json',)), ('plots', ('sync.png', 'paths.png')),
+                         ('logs', ('logs',))):
+        found = [str(out / n) for n in names if (out / n).exists()]
+        lines.append(f'  {label + ":":8s} {", ".join(found) if found else "(none)"}')
+    return '\n'.join(lines)
 
 
 STOP_WAIT_S = 30.0
@@ -1092,7 +1193,8 @@ def add_run_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument('--record', default=None, metavar='DIR',
                    help='bag directory (default bags/runs/<stamp>-run-<scenario>)')
     p.add_argument('--domain-id', type=int, default=None,
-                   help='DDS domain (default: a free one, domain_coordinator)')
+                   help='DDS domain (default: $ROS_DOMAIN_ID when set, else a free one '
+                        'reserved with domain_coordinator; the startup line says which)')
     p.add_argument('--rate-hz', type=float, default=None,
                    help='realtime tick rate [Hz], a divisor of the plant rate (default: the '
                    'plant rate, 1 kHz)')

@@ -50,7 +50,7 @@ from cell import cdr, topics
 from cell.assembly import assemble, CellParts
 from cell.bag import BagWriter
 from cell.core.metrics import Metrics
-from cell.core.records import CLEARANCE_PREFIX, CONTROLLER_STATE_FIELDS, layout_label
+from cell.core.records import CLEARANCE_PREFIX, CONTROLLER_STATE_FIELDS
 from cell.core.sync_reference import ToolState
 from cell.core.transforms import matrix_to_quat, quat_to_matrix
 from cell.qos import offered_qos_yaml
@@ -187,9 +187,9 @@ class _WorldSide:
         # the per-tick topics through the nodes' CDR codecs (bytes out, as over DDS)
         clearance_fields = CLEARANCE_PREFIX + tuple(parts.monitor.pair_names)
         self._js = cdr.JointStateCodec(JOINTS)
-        self._record = cdr.ArrayCodec(layout_label(CONTROLLER_STATE_FIELDS), _N_STATE)
-        self._clearance = cdr.ArrayCodec(layout_label(clearance_fields),
-                                         len(clearance_fields))
+        # the records as named values (JointState: name = fields, position = values)
+        self._record = cdr.JointStateCodec(CONTROLLER_STATE_FIELDS)
+        self._clearance = cdr.JointStateCodec(clearance_fields)
 
     def produce(self, k0: int) -> _LeaderBlock:
         """Step the camera and the leader over the block from tick k0 (module docstring)."""
@@ -270,12 +270,12 @@ class _WorldSide:
             state = row[F.STATE:F.STATE + _N_STATE]
             t_cmd = t_ns + int(state[_SOLVE_TIME] * 1e9)
             tick += ((c_command, js(t_ns, q, v, row[F.TAU:F.TAU + 6]), t_cmd),
-                     (c_record, record(state), t_cmd))
+                     (c_record, record(t_ns, state), t_cmd))
             # ground truth at state k
             rep = check(t, q, lq)
-            tick.append((c_clearance, clearance(
-                [t, rep.min_distance_m, float(rep.collision), rep.capsule_min_distance_m,
-                 *rep.distances_m.tolist()]), t_cmd))
+            tick.append((c_clearance, clearance(t_ns, [
+                t, rep.min_distance_m, float(rep.collision), rep.capsule_min_distance_m,
+                *rep.distances_m.tolist()]), t_cmd))
             write_batch(tick)
 
     def close(self) -> None:
@@ -541,7 +541,7 @@ def simulate(scenario: str | Path, *, out: Path, duration_s: float | None = None
     metrics = None
     if report:
         from cell.report import report as do_report
-        metrics = do_report(out, plots=plots, quiet=quiet)
+        metrics = do_report(out, plots=plots, quiet=quiet, scenario=sc.name)
     if not quiet:
         print(f'simulated {duration:.2f} s in {wall:.2f} s wall '
               f'({duration / wall:.1f}x real time), bag: {out}')

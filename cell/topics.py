@@ -51,9 +51,11 @@ CONTRACT: tuple[TopicSpec, ...] = (
     TopicSpec(FOLLOWER_JOINT_STATES, 'sensor_msgs/msg/JointState', 'stream'),
     TopicSpec(FOLLOWER_EFFORT_COMMAND, 'sensor_msgs/msg/JointState', 'stream'),
     TopicSpec(FOLLOWER_EFFORT_FORWARD, 'std_msgs/msg/Float64MultiArray', 'stream'),
-    TopicSpec(CONTROLLER_STATE, 'std_msgs/msg/Float64MultiArray', 'stream'),
+    # the records: sensor_msgs/JointState as named values (name = field names, position =
+    # values, cell.core.records, docs/records.md), which Foxglove and PlotJuggler show by name
+    TopicSpec(CONTROLLER_STATE, 'sensor_msgs/msg/JointState', 'stream'),
     TopicSpec(CONTROLLER_MARKERS, 'visualization_msgs/msg/MarkerArray', 'latest'),
-    TopicSpec(PLANT_CLEARANCE, 'std_msgs/msg/Float64MultiArray', 'stream'),
+    TopicSpec(PLANT_CLEARANCE, 'sensor_msgs/msg/JointState', 'stream'),
     TopicSpec(DIAGNOSTICS, 'diagnostic_msgs/msg/DiagnosticArray', 'latest'),
 )
 

@@ -10,8 +10,9 @@ A :class:`~follower_controller.core.controller.FollowerController` (one paramete
 ``field`` choices are read from the scenario) answers every ``follower/joint_states`` message
 with a torque on ``follower/effort_command`` (``sensor_msgs/JointState``: names, position and
 velocity echo the state, effort = τ; stamp = the state it answers). Also published:
-``follower/controller/state`` (``cell.core.records`` layout, ``cell.simulate.
-controller_state_values``), optionally ``follower/effort_controller/commands``
+``follower/controller/state`` (sensor_msgs/JointState as named values: ``name`` = the
+``cell.core.records`` fields, ``position`` = ``cell.simulate.controller_state_values``;
+docs/records.md), optionally ``follower/effort_controller/commands``
 (``publish_forward_command``; Float64MultiArray of τ for a ros2_control forward command
 controller), ``follower/controller/markers`` (link capsules, closest-point lines of the
 obstacle pairs within ρ₀, the desired tool pose; at most ``markers_rate_hz``, 0 = off) and
@@ -62,11 +63,12 @@ from typing import Any, NamedTuple, Sequence
 from cell import cdr, topics
 from cell.conversions import (ConversionError, diagnostic_msg, MarkerFields,
                               obstacles_from_records)
-from cell.core.records import CONTROLLER_STATE_FIELDS, layout_label
+from cell.core.records import CONTROLLER_STATE_FIELDS
 from cell.params import declare_config
 from cell.qos import qos_for
-from cell.runner import (declare_diagnostics_period, declare_mode, declare_scenario,
-                         declare_stamp_tolerance, endpoint_counts, latest_only_qos,
+from cell.runner import (declare_diagnostics_period, declare_joint_names, declare_mode,
+                         declare_scenario, declare_stamp_tolerance, endpoint_counts,
+                         latest_only_qos,
                          node_time_ns, NodeStartError, percentiles_ms, run_node, StampBuffer,
                          StartGate, steady_timer, Throttle)
 from cell.simulate import controller_state_values
@@ -187,6 +189,8 @@ class FollowerControllerNode(Node):
         self._forward = bool(p('publish_forward_command', False).value)
         self._marker_rate = float(p('markers_rate_hz', 30.0).value)
         self._wait_camera = bool(p('wait_for_camera', True).value)
+        self._follower_joints = declare_joint_names(self, 'follower')
+        self._leader_joints = declare_joint_names(self, 'leader')
         if not (math.isfinite(self._marker_rate) and 0.0 <= self._marker_rate <= 1000.0):
             raise NodeStartError(f'{NODE_NAME}: bad parameter markers_rate_hz: must be in '
                                  f'[0, 1000], got {self._marker_rate}')
@@ -203,7 +207,7 @@ class FollowerControllerNode(Node):
         self._cmd_pub = pub(JointState, topics.FOLLOWER_EFFORT_COMMAND)
         self._fwd_pub = pub(Float64MultiArray, topics.FOLLOWER_EFFORT_FORWARD) \
             if self._forward else None
-        self._state_pub = pub(Float64MultiArray, topics.CONTROLLER_STATE)
+        self._state_pub = pub(JointState, topics.CONTROLLER_STATE)
         self._marker_pub = pub(MarkerArray, topics.CONTROLLER_MARKERS)
         self._diag_pub = pub(DiagnosticArray, topics.DIAGNOSTICS)
         gated = [self._cmd_pub, self._state_pub]
@@ -219,9 +223,11 @@ class FollowerControllerNode(Node):
 
         # The per-tick topics arrive and leave as CDR bytes (cell.cdr: ~10x cheaper than
         # message objects). Realtime: answer the newest state, never a backlog.
-        self._js_codec = cdr.JointStateCodec(JOINTS)
-        self._record_codec = cdr.ArrayCodec(layout_label(CONTROLLER_STATE_FIELDS),
-                                            len(CONTROLLER_STATE_FIELDS))
+        # joints matched by name (a superset accepted), each arm's names with its prefix
+        self._js_codec = cdr.JointStateCodec(self._follower_joints)
+        self._leader_codec = cdr.JointStateCodec(self._leader_joints)
+        # the record: named values (name = the fields, position = the values; records.py)
+        self._record_codec = cdr.JointStateCodec(CONTROLLER_STATE_FIELDS)
         sub(JointState, topics.FOLLOWER_JOINT_STATES, self._on_state,
             None if self.lockstep else latest_only_qos(topics.FOLLOWER_JOINT_STATES), raw=True)
         sub(JointState, topics.LEADER_JOINT_STATES, self._on_leader_js, raw=True)
@@ -297,10 +303,11 @@ class FollowerControllerNode(Node):
 
     # -- inputs ---------------------------------------------------------------------------
 
-    def _joint_state(self, raw: bytes, what: str, counter: Any) -> tuple[int | None, Any]:
+    def _joint_state(self, raw: bytes, what: str, counter: Any,
+                     codec: Any = None) -> tuple[int | None, Any]:
         """(stamp, arrays) of JointState bytes; arrays None (counted, logged) if rejected."""
         try:
-            fs = self._js_codec.decode(raw)
+            fs = (codec or self._js_codec).decode(raw)
             return fs.stamp_ns, fs
         except ConversionError as exc:
             counter()
@@ -397,7 +404,8 @@ class FollowerControllerNode(Node):
         return self._leader.setdefault(s, _LeaderParts)
 
     def _on_leader_js(self, raw: bytes) -> None:
-        s, value = self._joint_state(raw, 'leader joint state', self._count_rejected_leader_js)
+        s, value = self._joint_state(raw, 'leader joint state', self._count_rejected_leader_js,
+                                     self._leader_codec)
         if s is None:
             return
         parts = self._parts(s, 'leader joint state')
@@ -539,7 +547,7 @@ class FollowerControllerNode(Node):
             self._fwd_pub.publish(cdr.encode_float64_array(tau))
         st = out.status
         self._state_pub.publish(self._record_codec.encode(
-            controller_state_values(s * 1e-9, st)))
+            s, controller_state_values(s * 1e-9, st)))
         self.commands += 1
         self._solve_s.append(st.solve_time_s)
         if st.holding:

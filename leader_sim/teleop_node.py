@@ -10,8 +10,12 @@ A :class:`~leader_sim.core.leader.LeaderArm` (one parameter per ``LeaderConfig``
 scenario's ``leader.pd`` / ``leader.config`` as defaults, like ``cell.assembly``) follows the
 scenario's ``leader.path``, or -- with ``teleop:=true`` or a ``teleop`` path -- a
 :class:`~leader_sim.core.paths.TwistTeleop` fed by ``leader/cmd_twist``
-(``geometry_msgs/TwistStamped``; ``header.frame_id`` 'tool' / 'tool0' = tool frame, anything
-else world; commands older than ``teleop_timeout_s`` decay to rest). ``initial_q_rad``
+(``geometry_msgs/TwistStamped``; ``header.frame_id`` 'tool' / 'tool0' (or the same with
+``leader_joint_prefix``) = tool frame, 'world' or empty = world; any other frame is rejected,
+logged and counted, ``twist_rejected_frames`` in diagnostics; commands older than
+``teleop_timeout_s`` decay to rest). ``leader_joint_prefix`` (default '') prefixes the joint
+names of ``leader/joint_states`` (e.g. ``leader_``, as one ``joint_state_broadcaster`` for
+both arms names them). ``initial_q_rad``
 (default: the thesis IK of the path's start pose) sets the start configuration.
 
 Per tick k it publishes, stamped t_k: ``leader/joint_states`` (position, velocity, effort =
@@ -47,7 +51,8 @@ from cell.conversions import diagnostic_msg, stamp_ns
 from cell.core.transforms import matrix_to_quat
 from cell.params import declare_config
 from cell.qos import qos_for
-from cell.runner import (declare_diagnostics_period, declare_mode, declare_scenario,
+from cell.runner import (declare_diagnostics_period, declare_joint_names, declare_mode,
+                         declare_scenario,
                          endpoint_counts, LockstepTicks, lookahead_until_ns,
                          node_time_ns, NodeStartError, run_node, StartGate, steady_timer,
                          Throttle)
@@ -61,6 +66,16 @@ from sensor_msgs.msg import JointState
 NODE_NAME = 'leader_teleop'
 JOINTS = ('joint_a1', 'joint_a2', 'joint_a3', 'joint_a4', 'joint_a5', 'joint_a6')
 TOOL_FRAMES = ('tool', 'tool0')
+WORLD_FRAMES = ('world', '')
+
+
+def twist_frame(frame_id: str, tool_frames: Any = TOOL_FRAMES) -> str | None:
+    """'tool' or 'world' for a cmd_twist's ``header.frame_id``; None: neither (rejected)."""
+    if frame_id in tool_frames:
+        return 'tool'
+    if frame_id in WORLD_FRAMES:
+        return 'world'
+    return None
 
 
 def leader_overrides(scenario: Any) -> dict[str, Any]:
@@ -130,7 +145,11 @@ class LeaderTeleopNode(Node):
             return self.create_publisher(cls, topic, qos_for(topic))
 
         self._js_pub = pub(JointState, topics.LEADER_JOINT_STATES)
-        self._js_codec = cdr.JointStateCodec(JOINTS)
+        joints = declare_joint_names(self, 'leader')  # published with the arm's prefix
+        self._js_codec = cdr.JointStateCodec(joints)
+        prefix = joints[0][:-len(JOINTS[0])]
+        self._tool_frames = frozenset(TOOL_FRAMES) | {prefix + f for f in TOOL_FRAMES}
+        self.rejected_twist_frames = 0
         self._pose_pub = pub(PoseStamped, topics.LEADER_EE_POSE)
         self._twist_pub = pub(TwistStamped, topics.LEADER_EE_TWIST)
         self._accel_pub = pub(AccelStamped, topics.LEADER_EE_ACCEL)
@@ -234,7 +253,16 @@ class LeaderTeleopNode(Node):
 
         lin = msg.twist.linear
         ang = msg.twist.angular
-        frame = 'tool' if msg.header.frame_id in TOOL_FRAMES else 'world'
+        frame = twist_frame(msg.header.frame_id, self._tool_frames)
+        if frame is None:
+            self.rejected_twist_frames += 1
+            if self._throttle('twist_frame'):
+                self.get_logger().warning(
+                    f'rejected cmd_twist: header.frame_id {msg.header.frame_id!r} is neither '
+                    f'a tool frame ({", ".join(sorted(self._tool_frames))}) nor the world '
+                    f'({", ".join(repr(f) for f in WORLD_FRAMES)}); '
+                    f'{self.rejected_twist_frames} rejected')
+            return
         try:
             self.path.command(self._t_now, (lin.x, lin.y, lin.z), (ang.x, ang.y, ang.z), frame)
         except LeaderSimError as exc:
@@ -262,9 +290,11 @@ class LeaderTeleopNode(Node):
         if self.teleop:
             values.update({'twist_commands': self.path.commands,
                            'twist_rejected': self.path.rejected,
+                           'twist_rejected_frames': self.rejected_twist_frames,
                            'twist_timeouts': self.path.timeouts,
                            'twist_timed_out': self.path.timed_out(self._t_now)})
-        level = 1 if (self.teleop and self.path.rejected) or self._ticks.gaps else 0
+        level = 1 if (self.teleop and (self.path.rejected or self.rejected_twist_frames)
+                      ) or self._ticks.gaps else 0
         self._diag_pub.publish(diagnostic_msg(
             node_time_ns(self, self._ticks.last_clock_ns), f'{NODE_NAME}: leader',
             self.get_name(), level,

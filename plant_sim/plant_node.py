@@ -37,9 +37,10 @@ joint is at rest under the brakes the node exits. Diagnostics say ``stop_reason`
 ``at_rest`` (level ERROR).
 
 Topics: publishes ``clock`` (lockstep), ``follower/joint_states`` (position, velocity,
-effort = applied torque; stamped t_k), ``plant/clearance`` (``cell.core.records`` layout:
-stamp, min, collision and the capsule min, then one distance per monitored pair; the
-monitor measures the robot's real shape, its URDF collision meshes) and ``diagnostics``
+effort = applied torque; stamped t_k), ``plant/clearance`` (sensor_msgs/JointState as named
+values: ``name`` = the ``cell.core.records`` fields, ``position`` = the values,
+docs/records.md: stamp, min, collision and the capsule min, then one distance per monitored
+pair; the monitor measures the robot's real shape, its URDF collision meshes) and ``diagnostics``
 (1 Hz; level ERROR with the joint and its speed once the plant's overspeed stop latched);
 subscribes ``follower/effort_command`` and ``leader/joint_states`` (the leader arm is
 monitored).
@@ -83,10 +84,9 @@ from typing import Any
 
 from cell import cdr, topics
 from cell.conversions import ConversionError, diagnostic_msg
-from cell.core.records import layout_label
 from cell.params import declare_config
 from cell.qos import qos_for
-from cell.runner import (declare_diagnostics_period, declare_scenario,
+from cell.runner import (declare_diagnostics_period, declare_joint_names, declare_scenario,
                          declare_stamp_tolerance, endpoint_counts, EXIT_FAULT, latest_only_qos,
                          NodeStartError, percentiles_ms, run_node, StampBuffer, StartGate,
                          steady_timer, Throttle)
@@ -95,7 +95,6 @@ import numpy as np
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
 
 NODE_NAME = 'plant_sim'
 JOINTS = ('joint_a1', 'joint_a2', 'joint_a3', 'joint_a4', 'joint_a5', 'joint_a6')
@@ -169,9 +168,11 @@ class PlantNode(Node):
         self._clearance_fields = CLEARANCE_PREFIX + tuple(self.monitor.pair_names)
         self._nan_pairs = np.full(len(self.monitor.pair_names), np.nan)
         # the per-tick topics leave and arrive as CDR bytes (cell.cdr)
-        self._js_codec = cdr.JointStateCodec(JOINTS)
-        self._clearance_codec = cdr.ArrayCodec(layout_label(self._clearance_fields),
-                                               len(self._clearance_fields))
+        # joints matched by name (a superset accepted); each arm's names carry its prefix
+        self._js_codec = cdr.JointStateCodec(declare_joint_names(self, 'follower'))
+        self._leader_codec = cdr.JointStateCodec(declare_joint_names(self, 'leader'))
+        # named values (name = the fields, position = the values; cell.core.records)
+        self._clearance_codec = cdr.JointStateCodec(self._clearance_fields)
         self._substeps = int(p('substeps', 1).value)
         if self._substeps < 1:
             raise NodeStartError(f'{NODE_NAME}: bad parameter substeps: must be >= 1, got '
@@ -183,7 +184,7 @@ class PlantNode(Node):
 
         self._state_pub = self.create_publisher(JointState, topics.FOLLOWER_JOINT_STATES,
                                                 qos_for(topics.FOLLOWER_JOINT_STATES))
-        self._clear_pub = self.create_publisher(Float64MultiArray, topics.PLANT_CLEARANCE,
+        self._clear_pub = self.create_publisher(JointState, topics.PLANT_CLEARANCE,
                                                 qos_for(topics.PLANT_CLEARANCE))
         self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
                                                qos_for(topics.DIAGNOSTICS))
@@ -215,6 +216,7 @@ class PlantNode(Node):
         self._leader_q = StampBuffer(LEADER_CAPACITY)  # lockstep: leader q by stamp
         self._last_leader_q: np.ndarray | None = None
         self._clearance_done = False
+        self.min_clearance_m = math.inf               # smallest ground truth so far (progress)
         self._overspeed_logged = False
         self._wait_start = 0.0
         self._rt_cmd: tuple[np.ndarray, int, float] | None = None  # tau, stamp, receive mono
@@ -317,7 +319,7 @@ class PlantNode(Node):
 
     def _on_leader(self, raw: bytes) -> None:
         try:
-            ls = self._js_codec.decode(raw)
+            ls = self._leader_codec.decode(raw)
             q = ls.position
         except ConversionError as exc:
             self.rejected_leader += 1
@@ -406,9 +408,11 @@ class PlantNode(Node):
         rep = self.monitor.check(t_rel, st.q, q_l, per_pair=per_pair)
         t_stamp = self._t_ns * 1e-9
         dist = rep.distances_m if rep.distances_m is not None else self._nan_pairs
-        self._clear_pub.publish(self._clearance_codec.encode(
-            [t_stamp, rep.min_distance_m, float(rep.collision), rep.capsule_min_distance_m,
-             *np.asarray(dist, float).tolist()]))
+        if rep.min_distance_m < self.min_clearance_m:
+            self.min_clearance_m = float(rep.min_distance_m)
+        self._clear_pub.publish(self._clearance_codec.encode(self._t_ns, [
+            t_stamp, rep.min_distance_m, float(rep.collision), rep.capsule_min_distance_m,
+            *np.asarray(dist, float).tolist()]))
 
     def _at_end(self) -> bool:
         return self._n_steps is not None and self.k >= self._n_steps
@@ -584,6 +588,7 @@ class PlantNode(Node):
             'latency_samples': len(self.latency_s), 'mode_last': p.state.mode,
             'rejected_leader_stamps': self.rejected_leader_stamps,
             'stop_reason': self.stop_reason, 'at_rest': self.at_rest(),
+            'min_clearance_m': self.min_clearance_m,
         }
 
     def _finish(self, code: int | None = None) -> None:

@@ -84,7 +84,7 @@ def _tick_of(topic: str, msg: Any) -> int | None:
     if topic == 'camera/obstacles':
         return _stamp(msg.markers[0])                       # the camera's tick tag
     if topic in ('follower/controller/state', 'plant/clearance'):
-        return int(round(msg.data[0] * 1e9))                # 'stamp_s' (cell.core.records)
+        return int(round(msg.position[0] * 1e9))            # 'stamp_s' (cell.core.records)
     if topic == 'follower/effort_controller/commands':
         return None
     return _stamp(msg)

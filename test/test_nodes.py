@@ -30,7 +30,6 @@ from rclpy.qos import QoSProfile
 from ros_helpers import (ManagedProcess, parameter_list, python_module, ros_env,
                          spin_nodes_until, spin_until)
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
 
 JOINTS = ('joint_a1', 'joint_a2', 'joint_a3', 'joint_a4', 'joint_a5', 'joint_a6')
 STREAM = QoSProfile(depth=100)
@@ -87,8 +86,8 @@ def test_graph_in_one_process_converges_on_a_static_reference(hold_scenario: Pat
         probe = ros.node('probe')
         probe.create_subscription(JointState, 'follower/joint_states', lambda m: states.append(
             (_ns(m.header.stamp), np.array(m.position))), STREAM)
-        probe.create_subscription(Float64MultiArray, 'follower/controller/state',
-                                  lambda m: ctrl.append(np.array(m.data)), STREAM)
+        probe.create_subscription(JointState, 'follower/controller/state',
+                                  lambda m: ctrl.append(np.array(m.position)), STREAM)
         probe.create_subscription(PoseStamped, 'leader/ee_pose',
                                   lambda m: poses.__setitem__(_ns(m.header.stamp), m), STREAM)
         ex = EventsExecutor(context=c)
@@ -275,8 +274,8 @@ def test_controller_rejects_bad_states_and_leader_messages() -> None:
             ('leader/ee_pose', PoseStamped), ('leader/ee_twist', TwistStamped),
             ('leader/ee_accel', AccelStamped))}
         node.create_subscription(JointState, 'follower/effort_command', cmds.append, STREAM)
-        node.create_subscription(Float64MultiArray, 'follower/controller/state',
-                                 lambda m: status.append(np.array(m.data)), STREAM)
+        node.create_subscription(JointState, 'follower/controller/state',
+                                 lambda m: status.append(np.array(m.position)), STREAM)
         ex = EventsExecutor(context=ros.context)
         ex.add_node(ctrl)
         ex.add_node(node)

@@ -37,8 +37,9 @@ def _messages(bag: Path) -> dict[str, list[tuple[int, bytes]]]:
             if m.topic in COMMAND_TIMED:
                 t = -1
             if m.topic == '/follower/controller/state':
-                # the doubles start 8-aligned after the layout; zero the solve time
-                off = len(data) - 8 * len(CONTROLLER_STATE_FIELDS) + 8 * SOLVE
+                # a JointState of named values: the position doubles, then the (empty)
+                # velocity and effort counts (4 bytes each); zero the solve time
+                off = len(data) - 8 - 8 * len(CONTROLLER_STATE_FIELDS) + 8 * SOLVE
                 data = data[:off] + struct.pack('<d', 0.0) + data[off + 8:]
             out.setdefault(m.topic, []).append((t, data))
     for topic in COMMAND_TIMED & set(out):  # (a slow solve moves a command past the next)

@@ -1,8 +1,13 @@
-"""Field layouts of the cell's array-valued topics (std_msgs/Float64MultiArray).
+"""Field layouts of the cell's record topics (named values, docs/records.md).
 
-`follower/controller/state` and `plant/clearance` are Float64MultiArray messages with one
-dimension whose `label` lists the field names joined by '|' (size = number of fields),
-so a bag is self-describing. These tuples are the one definition of those layouts.
+`follower/controller/state` and `plant/clearance` are sensor_msgs/JointState messages used
+as named values: `name` lists the fields below, `position` holds their values (velocity and
+effort empty), `header.stamp` is the follower state's stamp. PlotJuggler lists a JointState's
+values by name (`/plant/clearance/min_clearance_m/position`); Foxglove shows the names beside
+the values and plots `position[i]`, i fixed by these tuples (the table in docs/records.md).
+So a bag is self-describing and plottable without this file. These tuples are the one
+definition of those layouts. Bags written before held std_msgs/Float64MultiArray with the names
+'|'-joined in `layout.dim[0].label` (`layout_label`, `parse_label`: for reading them).
 """
 
 from __future__ import annotations
