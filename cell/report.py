@@ -35,6 +35,25 @@ class ReportError(RuntimeError):
     """The bag cannot be reported on (missing, unreadable, lacks the needed topics)."""
 
 
+class MissingTopicsError(ReportError):
+    """The bag lacks the follower's (or the leader's) topics; what it has is kept."""
+
+    def __init__(self, message: str, *, missing: list[str], leader_pose: list,
+                 reference: list, present: list[str], skipped: dict[str, int],
+                 warnings: tuple[str, ...]) -> None:
+        super().__init__(message)
+        self.missing = missing
+        self.leader_pose = leader_pose
+        self.reference = reference
+        self.present = present
+        self.skipped = skipped
+        self.warnings = warnings
+
+
+# Obstacle frames kept for the plots (evenly spaced over the run)
+OBSTACLE_FRAMES = 200
+
+
 class Extracted(NamedTuple):
     """Raw arrays pulled out of a bag, keyed by what they are."""
 
@@ -48,6 +67,7 @@ class Extracted(NamedTuple):
     ctrl_sync_error_m: np.ndarray
     skipped: dict[str, int] = {}    # topic -> messages left out (invalid, undecodable)
     warnings: tuple[str, ...] = ()  # the reader's notes (truncated bag, no metadata.yaml)
+    obstacles: dict[str, np.ndarray] = {}  # obstacle 'ns/id' -> (F, 4) centre xyz, radius [m]
 
 
 def _ns(stamp: Any) -> int:
@@ -55,12 +75,13 @@ def _ns(stamp: Any) -> int:
 
 
 def read_bag(path: Path, wanted: set[str], *, skipped: dict[str, int] | None = None,
-             warnings: list[str] | None = None) -> dict[str, list[tuple[int, Any]]]:
+             warnings: list[str] | None = None, topics_seen: list[str] | None = None
+             ) -> dict[str, list[tuple[int, Any]]]:
     """Deserialize the wanted topics of a bag: topic -> [(log_ns, msg)].
 
     Read by :class:`cell.bag.BagReader` (every complete chunk of a truncated bag), decoded by
     rosbags. A message that does not decode is counted in ``skipped`` (by topic); the
-    reader's notes go to ``warnings``.
+    reader's notes go to ``warnings``; every topic of the bag to ``topics_seen``.
 
     Raises:
         ReportError: no bag, or nothing readable.
@@ -75,6 +96,8 @@ def read_bag(path: Path, wanted: set[str], *, skipped: dict[str, int] | None = N
         with BagReader(path) as reader:
             if warnings is not None:
                 warnings.extend(reader.warnings)
+            if topics_seen is not None:
+                topics_seen.extend(sorted(t.lstrip('/') for t in reader.topics))
             for m in reader.messages(wanted):
                 topic = m.topic.lstrip('/')
                 try:
@@ -87,6 +110,26 @@ def read_bag(path: Path, wanted: set[str], *, skipped: dict[str, int] | None = N
     except BagError as exc:
         raise ReportError(f'cannot read bag {path}: {exc}') from exc
     return out
+
+
+def arm_joint_names(got: list[str], joints: Any, arm: str) -> list[str]:
+    """The arm's joint names as a bag's JointState names them: plain, or with a prefix.
+
+    ``joints`` are the URDF names (joint_a1 ...); a message may carry them with the arm's
+    ``<arm>_joint_prefix`` among other joints. The plain names win; else the one prefix
+    under which all six are present (with several, the one naming the arm). Nothing found:
+    the plain names (the messages are then skipped as invalid, and counted).
+    """
+    have = set(got)
+    joints = list(joints)
+    if all(j in have for j in joints):
+        return joints
+    prefixes = sorted({n[:-len(joints[0])] for n in got if n.endswith(joints[0])})
+    full = [p for p in prefixes if all(p + j in have for j in joints)]
+    if not full:
+        return joints
+    best = next((p for p in full if arm in p), full[0])
+    return [best + j for j in joints]
 
 
 def _finite(values: Any) -> bool:
@@ -117,12 +160,25 @@ def _valid_pose(m: Any) -> bool:
     return True
 
 
-def _valid_record(m: Any, label: str) -> bool:
-    """A Float64MultiArray of the layout ``label`` (its field count of values, stamp finite)."""
-    dims = m.layout.dim
-    return (len(dims) > 0 and dims[0].label == label
-            and len(m.data) == len(parse_label(label)) and len(m.data) > 0
-            and math.isfinite(float(m.data[0])))
+def record_fields(m: Any) -> tuple[list[str], Any]:
+    """(field names, values) of a record message: the named-vector layout or the old array.
+
+    ``follower/controller/state`` and ``plant/clearance`` are sensor_msgs/JointState
+    messages: ``name`` = the field names, ``position`` = their values (docs/records.md).
+    Bags written before that hold std_msgs/Float64MultiArray with the names '|'-joined in
+    ``layout.dim[0].label``; both read alike.
+    """
+    if hasattr(m, 'layout'):
+        dims = m.layout.dim
+        return (parse_label(dims[0].label) if len(dims) else []), m.data
+    return list(m.name), m.position
+
+
+def _valid_record(m: Any, fields: list[str]) -> bool:
+    """A record of the field names ``fields`` (one value each, its stamp_s finite)."""
+    names, values = record_fields(m)
+    return (len(names) > 0 and names == fields and len(values) == len(fields)
+            and math.isfinite(float(values[0])))
 
 
 def _keep(items: list[tuple[int, Any]], valid: Any, stamp_of: Any, topic: str,
@@ -155,8 +211,11 @@ def extract(path: Path, cell: CellConfig | None = None,
               topics.PLANT_CLEARANCE, topics.LEADER_REFERENCE}
     skipped: dict[str, int] = {}
     warnings: list[str] = []
-    msgs = read_bag(path, wanted, skipped=skipped, warnings=warnings)
-    names = list(follower.JOINT_NAMES)
+    seen: list[str] = []
+    msgs = read_bag(path, wanted, skipped=skipped, warnings=warnings, topics_seen=seen)
+    names = arm_joint_names(
+        next((list(m.name) for _, m in msgs.get(topics.FOLLOWER_JOINT_STATES, [])), []),
+        follower.JOINT_NAMES, 'follower')
 
     def stamp(m: Any) -> int:
         return _ns(m.header.stamp)
@@ -164,17 +223,27 @@ def extract(path: Path, cell: CellConfig | None = None,
     def keep(topic: str, valid: Any, stamp_of: Any = stamp) -> list[tuple[int, Any]]:
         return _keep(msgs.get(topic, []), valid, stamp_of, topic, skipped)
 
-    def records(topic: str) -> list[tuple[int, Any]]:
+    def records(topic: str) -> tuple[list[str], np.ndarray]:
+        """(fields, (n, fields) values) of a record topic: one layout, one per stamp."""
         items = msgs.get(topic, [])
-        label = next((m.layout.dim[0].label for _, m in items if len(m.layout.dim)), '')
-        return keep(topic, lambda m: _valid_record(m, label), lambda m: float(m.data[0]))
+        fields = next((record_fields(m)[0] for _, m in items if record_fields(m)[0]), [])
+        kept = keep(topic, lambda m: _valid_record(m, fields),
+                    lambda m: float(record_fields(m)[1][0]))
+        if not kept:
+            return [], np.zeros((0, 0))
+        return fields, np.array([np.asarray(record_fields(m)[1], dtype=float)
+                                 for _, m in kept])
 
     fj = keep(topics.FOLLOWER_JOINT_STATES, lambda m: _valid_joint_state(m, names, 'position'))
     lp = keep(topics.LEADER_EE_POSE, _valid_pose)
     if not fj or not lp:
-        raise ReportError(f'{path}: needs valid {topics.FOLLOWER_JOINT_STATES} and '
-                          f'{topics.LEADER_EE_POSE} messages (got {sorted(msgs)}, skipped '
-                          f'{skipped})')
+        raise MissingTopicsError(
+            f'{path}: needs valid {topics.FOLLOWER_JOINT_STATES} and {topics.LEADER_EE_POSE} '
+            f'messages (got {sorted(msgs)}, skipped {skipped})',
+            missing=[t for t, got in ((topics.FOLLOWER_JOINT_STATES, fj),
+                                      (topics.LEADER_EE_POSE, lp)) if not got],
+            leader_pose=lp, reference=keep(topics.LEADER_REFERENCE, _valid_pose),
+            present=seen, skipped=skipped, warnings=tuple(warnings))
     order = [list(fj[0][1].name).index(j) for j in names]
     f_stamp = np.array([_ns(m.header.stamp) for _, m in fj])
     f_log = np.array([t for t, _ in fj])
@@ -211,20 +280,16 @@ def extract(path: Path, cell: CellConfig | None = None,
     answered = set(cmd_stamp.tolist())
     missed = int(sum(1 for s in f_stamp[:-1] if int(s) not in answered))
 
-    cs = records(topics.CONTROLLER_STATE)
-    if cs:
-        fields = parse_label(cs[0][1].layout.dim[0].label)
-        arr = np.array([np.asarray(m.data) for _, m in cs])
+    fields, arr = records(topics.CONTROLLER_STATE)
+    if fields:
         col = {f: arr[:, i] for i, f in enumerate(fields)}
         ctrl_t = (col['stamp_s'] * 1e9 - f_stamp[0]) * 1e-9
     else:
         col, ctrl_t = defaultdict(lambda: np.zeros(0)), np.zeros(0)
 
-    cl = records(topics.PLANT_CLEARANCE)
+    fields, arr = records(topics.PLANT_CLEARANCE)
     pairs: dict[str, np.ndarray] = {}
-    if cl:
-        fields = parse_label(cl[0][1].layout.dim[0].label)
-        arr = np.array([np.asarray(m.data) for _, m in cl])
+    if fields:
         column = {f: i for i, f in enumerate(fields)}
         cl_t = (arr[:, column['stamp_s']] * 1e9 - f_stamp[0]) * 1e-9
         cl_min, cl_col = arr[:, column['min_clearance_m']], arr[:, column['collision']] > 0.5
@@ -254,11 +319,201 @@ def extract(path: Path, cell: CellConfig | None = None,
         position_lower_rad=follower.limits.lower.copy(),
         position_upper_rad=follower.limits.upper.copy())
     return Extracted(series, x_f, x_d, l_pos[li], ref_pos, q, pairs,
-                     np.asarray(col['sync_error_m']), skipped, tuple(warnings))
+                     np.asarray(col['sync_error_m']), skipped, tuple(warnings),
+                     read_obstacles(path))
 
 
-def plot(ex: Extracted, out_dir: Path, title: str = '') -> list[Path]:
-    """Plots in the style of the thesis figs. 7.1-7.13; returns the PNG paths."""
+def read_obstacles(path: Path) -> dict[str, np.ndarray]:
+    """Obstacle centres and sizes from ``camera/obstacles``: 'ns/id' -> (F, 4) x, y, z, r [m].
+
+    r is half the marker's largest scale (a sphere's radius, a box's half diagonal bound);
+    half-spaces (``ns`` starting with ``plane``), deletions and the tick tags are left out.
+    At most OBSTACLE_FRAMES frames are kept, evenly spaced. Decoded by
+    :func:`cell.cdr.decode_marker_array`; an array that does not decode is skipped.
+    """
+    from cell import cdr
+    from cell.bag import BagError, BagReader
+
+    frames: list[list[Any]] = []
+    try:
+        with BagReader(path) as reader:
+            for m in reader.messages({topics.CAMERA_OBSTACLES}):
+                try:
+                    markers = cdr.decode_marker_array(m.data)
+                except Exception:  # noqa: B902 - a rejected array: skipped, as the nodes do
+                    continue
+                adds = [mk for mk in markers if mk.action == cdr.MARKER_ADD
+                        and not mk.ns.startswith('plane')]
+                if adds:
+                    frames.append(adds)
+    except BagError:
+        return {}
+    if len(frames) > OBSTACLE_FRAMES:
+        frames = [frames[int(k)] for k in np.linspace(0, len(frames) - 1, OBSTACLE_FRAMES)]
+    out: dict[str, list[list[float]]] = defaultdict(list)
+    for frame in frames:
+        for mk in frame:
+            out[f'{mk.ns}/{mk.id}'].append([*mk.position, 0.5 * max(mk.scale)])
+    return {k: np.array(v, dtype=float) for k, v in out.items()}
+
+
+def pair_group(name: str) -> str:
+    """What a clearance pair is measured against: the obstacle, 'leader' or 'self'.
+
+    Pair names are ``follower/<body>~<other>`` (plant_sim/core/monitor.py): <other> is an
+    obstacle name (a composite's parts ``name#j`` are one obstacle), ``leader/<body>`` or
+    ``follower/<body>`` (a self pair).
+    """
+    other = name.partition('~')[2]
+    if other.startswith('leader/'):
+        return 'leader'
+    if other.startswith('follower/'):
+        return 'self'
+    return other.partition('#')[0] or name
+
+
+def closest_pairs(pairs: dict[str, np.ndarray], limit: int = 12) -> list[tuple[str, float]]:
+    """The closest pair of each obstacle (and of the leader, and of the self pairs).
+
+    Returns (pair name, its smallest distance [m]) per group (:func:`pair_group`), closest
+    first, at most ``limit`` groups: the closest pair of the run always comes first. Pairs
+    never measured (all NaN) are left out.
+    """
+    best: dict[str, tuple[float, str]] = {}
+    for name, d in pairs.items():
+        d = np.asarray(d, dtype=float)
+        if not len(d) or not np.any(np.isfinite(d) | np.isneginf(d)):
+            continue
+        lo = float(np.nanmin(d))
+        g = pair_group(name)
+        if g not in best or lo < best[g][0]:
+            best[g] = (lo, name)
+    ranked = sorted(best.values())
+    return [(name, lo) for lo, name in ranked[:limit]]
+
+
+def contact_intervals(t_s: np.ndarray, clearance_m: np.ndarray) -> list[tuple[float, float]]:
+    """The time intervals [t0, t1] where the clearance is below zero (a contact)."""
+    t_s = np.asarray(t_s, dtype=float)
+    inside = np.asarray(clearance_m, dtype=float) < 0.0
+    out = []
+    k, n = 0, len(inside)
+    while k < n:
+        if inside[k]:
+            j = k
+            while j + 1 < n and inside[j + 1]:
+                j += 1
+            out.append((float(t_s[k]), float(t_s[j])))
+            k = j + 1
+        else:
+            k += 1
+    return out
+
+
+def principal_planes(points: np.ndarray) -> tuple[tuple[int, int], tuple[int, int]]:
+    """The two coordinate planes in which the points spread the most, best first.
+
+    A plane's spread is the sum of the variances of its two axes; the best is the plane of
+    the two axes with the largest variances, the second pairs the largest with the third.
+    Each plane is given as (horizontal axis, vertical axis), the lower index first.
+    """
+    p = np.asarray(points, dtype=float).reshape(-1, 3)
+    p = p[np.all(np.isfinite(p), axis=1)]
+    var = p.var(axis=0) if len(p) > 1 else np.zeros(3)
+    a, b, c = (int(i) for i in np.argsort(-var, kind='stable'))
+    return tuple(sorted((a, b))), tuple(sorted((a, c)))
+
+
+def _scenario_of(path: Path, scenario: str | None) -> str | None:
+    """The run's scenario: given, else the one the run's params files name (cell run)."""
+    if scenario:
+        return str(scenario)
+    base = path if path.is_dir() else path.parent
+    pfile = base / 'logs' / 'params' / 'follower_controller.yaml'
+    if pfile.exists():
+        import yaml
+        try:
+            doc = yaml.safe_load(pfile.read_text()) or {}
+            for section in doc.values():
+                name = ((section or {}).get('ros__parameters') or {}).get('scenario')
+                if name:
+                    return str(name)
+        except (yaml.YAMLError, AttributeError, OSError):
+            return None
+    return None
+
+
+def influence_distance_m(path: Path, scenario: str | None) -> float | None:
+    """ρ₀ of the run: its params file's rho0_m (cell run), else the scenario's resolved one."""
+    base = path if path.is_dir() else path.parent
+    pfile = base / 'logs' / 'params' / 'follower_controller.yaml'
+    if pfile.exists():
+        import yaml
+        try:
+            doc = yaml.safe_load(pfile.read_text()) or {}
+            for section in doc.values():
+                value = ((section or {}).get('ros__parameters') or {}).get('rho0_m')
+                if value is not None:
+                    return float(value)
+        except (yaml.YAMLError, AttributeError, OSError, TypeError, ValueError):
+            pass
+    if scenario:
+        try:
+            from cell.assembly import controller_config_for
+            from cell.core.scenario import load_scenario
+            return float(controller_config_for(load_scenario(scenario)).rho0_m)
+        except Exception:  # noqa: B902 - a bag of an unknown scenario: no band
+            return None
+    return None
+
+
+def _draw_obstacles(a: Any, obstacles: dict[str, np.ndarray], i: int, j: int) -> None:
+    """Obstacles in plane (i, j): the centre's track, its first and last bounding circle."""
+    import matplotlib.patches as mpatches
+
+    for k, (name, track) in enumerate(sorted(obstacles.items())):
+        label = 'obstacles (bounding circles)' if k == 0 else None
+        a.plot(track[:, i], track[:, j], '-', color='0.55', lw=0.6)
+        for row, alpha in ((track[0], 0.25), (track[-1], 0.12)):
+            a.add_patch(mpatches.Circle((row[i], row[j]), row[3], color='C3', alpha=alpha,
+                                        lw=0, label=label))
+            label = None
+
+
+def _plot_paths(out_dir: Path, title: str, curves: list[tuple[str, np.ndarray, dict]],
+                obstacles: dict[str, np.ndarray]) -> Path:
+    """paths.png: the tool paths in the motion's two principal planes."""
+    import matplotlib.pyplot as plt
+
+    pts = np.concatenate([c for _, c, _ in curves if len(c)] or [np.zeros((0, 3))])
+    planes = principal_planes(pts)
+    fig, ax = plt.subplots(1, 2, figsize=(11, 5))
+    for a, (i, j) in zip(ax, planes):
+        _draw_obstacles(a, obstacles, i, j)
+        for label, c, style in curves:
+            if len(c):
+                a.plot(c[:, i], c[:, j], label=label, **style)
+        a.set_xlabel(f'{"xyz"[i]} [m]')
+        a.set_ylabel(f'{"xyz"[j]} [m]')
+        a.set_title(f'{"xyz"[i]}-{"xyz"[j]} plane', fontsize=9)
+        a.axis('equal')
+    ax[0].legend(fontsize=7)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    p2 = out_dir / 'paths.png'
+    fig.savefig(p2, dpi=90)
+    plt.close(fig)
+    return p2
+
+
+def plot(ex: Extracted, out_dir: Path, title: str = '', rho0_m: float | None = None
+         ) -> list[Path]:
+    """Plots in the style of the thesis figs. 7.1-7.13; returns the PNG paths.
+
+    ``title``: the scenario's name (the figures' title); ``rho0_m``: the influence distance
+    ρ₀ of the controller, drawn as a band on the clearance panel.
+    """
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -266,6 +521,8 @@ def plot(ex: Extracted, out_dir: Path, title: str = '') -> list[Path]:
     s = ex.series
     out_dir.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(5, 1, figsize=(10, 13), sharex=True)
+    if title:
+        fig.suptitle(title)
     axis_names = 'xyz'
     for i in range(3):
         ax[0].plot(s.t_s, ex.desired_position[:, i], '--', lw=1.0, color=f'C{i}',
@@ -274,7 +531,7 @@ def plot(ex: Extracted, out_dir: Path, title: str = '') -> list[Path]:
                    label=f'follower {axis_names[i]}')
     ax[0].set_ylabel('camera position [m]')
     ax[0].legend(ncol=3, fontsize=7, loc='upper right')
-    ax[0].set_title(title or 'synchronization: desired (leader tool + offset) vs follower')
+    ax[0].set_title('synchronization: desired (leader tool + offset) vs follower', fontsize=9)
     e = np.linalg.norm(s.sync_error_m, axis=1)
     ax[1].semilogy(s.t_s, np.maximum(e, 1e-7) * 1e3, label='|position error| (FK, truth)')
     if len(s.projected_error_m):
@@ -285,22 +542,29 @@ def plot(ex: Extracted, out_dir: Path, title: str = '') -> list[Path]:
     ax[1].set_ylabel('error [mm] / [mrad]')
     ax[1].legend(fontsize=7)
     if len(s.min_clearance_m):
+        top = 500.0
+        if rho0_m is not None and math.isfinite(rho0_m) and rho0_m > 0:
+            ax[2].axhspan(0.0, rho0_m * 1e3, color='C2', alpha=0.12,
+                          label=f'within ρ₀ = {rho0_m * 1e3:.0f} mm (repulsion active)')
+            top = max(top, 1.5 * rho0_m * 1e3)
+        for k, (t0, t1) in enumerate(contact_intervals(s.clearance_t_s, s.min_clearance_m)):
+            ax[2].axvspan(t0, max(t1, t0 + 1e-3), color='r', alpha=0.2,
+                          label='contact (clearance < 0)' if k == 0 else None)
         ax[2].plot(s.clearance_t_s, s.min_clearance_m * 1e3, 'k', lw=1.4,
                    label='min, real shape (truth)')
-        low = min(-5.0, float(np.nanmin(s.min_clearance_m)) * 1e3 - 5)
+        finite = s.min_clearance_m[np.isfinite(s.min_clearance_m)]
+        low = min(-5.0, (float(finite.min()) * 1e3 - 5) if len(finite) else -5.0)
         if len(s.capsule_min_clearance_m):
             ax[2].plot(s.clearance_t_s, s.capsule_min_clearance_m * 1e3, '--', color='0.35',
                        lw=1.2, label="min, controller's capsules")
             caps = s.capsule_min_clearance_m[np.isfinite(s.capsule_min_clearance_m)]
             if len(caps):
                 low = min(low, float(caps.min()) * 1e3 - 5)
-        # the closest 12 pairs of the real shape (each pair's smallest distance)
-        close = sorted(((float(np.nanmin(d)), name) for name, d in ex.clearance_pairs.items()
-                        if len(d) and np.nanmin(d) < 0.5))[:12]
-        for _, name in close:
+        # the closest pair of each obstacle (and of the leader, and of the self pairs)
+        for name, _ in closest_pairs(ex.clearance_pairs):
             ax[2].plot(s.clearance_t_s, ex.clearance_pairs[name] * 1e3, lw=0.8, label=name)
         ax[2].axhline(0.0, color='r', lw=0.8)
-        ax[2].set_ylim(bottom=low, top=500)
+        ax[2].set_ylim(bottom=low, top=top)
         ax[2].legend(fontsize=6, ncol=2)
     ax[2].set_ylabel('clearance [mm]')
     if len(s.det_j):
@@ -320,41 +584,91 @@ def plot(ex: Extracted, out_dir: Path, title: str = '') -> list[Path]:
     p1 = out_dir / 'sync.png'
     fig.savefig(p1, dpi=90)
     plt.close(fig)
-    paths = [p1]
-    fig, ax = plt.subplots(1, 2, figsize=(11, 5))
-    for a, (i, j) in zip(ax, ((0, 1), (1, 2))):
-        if len(ex.reference_position):
-            ref = ex.reference_position
-            a.plot(ref[:, i], ref[:, j], ':', color='0.5', label='operator path (leader ref)')
-        a.plot(ex.leader_position[:, i], ex.leader_position[:, j], lw=1.0, label='leader tool')
-        a.plot(ex.desired_position[:, i], ex.desired_position[:, j], '--', lw=1.0,
-               label='follower reference')
-        a.plot(ex.follower_position[:, i], ex.follower_position[:, j], lw=1.4,
-               label='follower camera')
-        a.set_xlabel(f'{"xyz"[i]} [m]')
-        a.set_ylabel(f'{"xyz"[j]} [m]')
-        a.axis('equal')
-    ax[0].legend(fontsize=7)
-    fig.tight_layout()
-    p2 = out_dir / 'paths.png'
-    fig.savefig(p2, dpi=90)
-    plt.close(fig)
-    paths.append(p2)
-    return paths
+    curves = [('operator path (leader ref)', ex.reference_position,
+               {'ls': ':', 'color': '0.5'}),
+              ('leader tool', ex.leader_position, {'lw': 1.0}),
+              ('follower reference', ex.desired_position, {'ls': '--', 'lw': 1.0}),
+              ('follower camera', ex.follower_position, {'lw': 1.4})]
+    return [p1, _plot_paths(out_dir, title, curves, ex.obstacles)]
 
 
-def report(path: Path, *, plots: bool = True, quiet: bool = False) -> Metrics:
-    """Compute (and print) the metrics of a bag, write plots and metrics.json beside it."""
+def leader_report(path: Path, err: MissingTopicsError, *, plots: bool, quiet: bool,
+                  title: str) -> dict[str, Any]:
+    """What a bag without the follower's topics holds: the leader's tool path.
+
+    Returns a summary dict (written as metrics.json): duration, samples, the path's extent
+    and peak speed, and which topics the full report needs and did not find.
+    """
+    lp = err.leader_pose
+    t = np.array([_ns(m.header.stamp) for _, m in lp], dtype=float) * 1e-9
+    pos = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z]
+                    for _, m in lp])
+    ref = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z]
+                    for _, m in err.reference]) if err.reference else np.zeros((0, 3))
+    speed = (np.linalg.norm(np.diff(pos, axis=0), axis=1) / np.maximum(np.diff(t), 1e-9)
+             if len(pos) > 1 else np.zeros(0))
+    out = {'part': 'leader only', 'missing': list(err.missing),
+           'duration_s': float(t[-1] - t[0]) if len(t) else 0.0, 'leader_samples': len(lp),
+           'leader_path_min_m': pos.min(axis=0).tolist(),
+           'leader_path_max_m': pos.max(axis=0).tolist(),
+           'leader_peak_speed_mps': float(speed.max()) if len(speed) else 0.0}
+    out_dir = path if path.is_dir() else path.parent
+    written = []
+    try:
+        (out_dir / 'metrics.json').write_text(json.dumps(out, indent=1) + '\n')
+        written.append(out_dir / 'metrics.json')
+        if plots:
+            import matplotlib
+            matplotlib.use('Agg')
+            curves = [('operator path (leader ref)', ref, {'ls': ':', 'color': '0.5'}),
+                      ('leader tool', pos, {'lw': 1.2})]
+            written.append(_plot_paths(out_dir, title, curves, read_obstacles(path)))
+    except OSError as exc:
+        raise ReportError(f'cannot write the report into {out_dir}: {exc.strerror}') from exc
+    if not quiet:
+        for note in err.warnings:
+            print(f'note: {note}')
+        present = ', '.join(err.present) or 'none'
+        print(f'{path}: a leader-only bag: no {", ".join(err.missing)}; the follower part '
+              f'(sync error, clearance, torques, latency) is missing (the bag holds: '
+              f'{present})')
+        lo, hi = out['leader_path_min_m'], out['leader_path_max_m']
+        print(f'leader: {out["leader_samples"]} tool poses over {out["duration_s"]:.2f} s, '
+              f'path x {lo[0]:.3f}..{hi[0]:.3f}, y {lo[1]:.3f}..{hi[1]:.3f}, '
+              f'z {lo[2]:.3f}..{hi[2]:.3f} m, peak speed {out["leader_peak_speed_mps"]:.3f} m/s')
+        print('wrote ' + ', '.join(str(p) for p in written))
+    return out
+
+
+def report(path: Path, *, plots: bool = True, quiet: bool = False,
+           scenario: str | None = None) -> Metrics | dict[str, Any]:
+    """Compute (and print) the metrics of a bag, write plots and metrics.json beside it.
+
+    ``scenario``: the run's scenario (the plots' title, ρ₀); default: the one the bag's
+    params files name (``cell run``), else the bag's folder name as the title. A bag without
+    the follower's topics (a leader bag) gives the leader part (:func:`leader_report`, a
+    dict) and says what is missing.
+    """
     path = Path(path)
     if not path.exists():
         raise ReportError(f'no bag at {path}')
-    ex = extract(path)
+    name = _scenario_of(path, scenario)
+    title = name or path.name
+    try:
+        ex = extract(path)
+    except MissingTopicsError as err:
+        if err.leader_pose:
+            return leader_report(path, err, plots=plots, quiet=quiet, title=title)
+        raise
     m = compute_metrics(ex.series)
     out_dir = path if path.is_dir() else path.parent
+    written = []
     try:
         (out_dir / 'metrics.json').write_text(json.dumps(m._asdict(), indent=1) + '\n')
+        written.append(out_dir / 'metrics.json')
         if plots:
-            plot(ex, out_dir, title=path.name)
+            written += plot(ex, out_dir, title=title,
+                            rho0_m=influence_distance_m(path, name))
     except OSError as exc:
         raise ReportError(f'cannot write the report into {out_dir}: {exc.strerror}') from exc
     if not quiet:
@@ -364,4 +678,5 @@ def report(path: Path, *, plots: bool = True, quiet: bool = False) -> Metrics:
             print('skipped (rejected by the nodes too, or undecodable): '
                   + ', '.join(f'{t} {n}' for t, n in sorted(ex.skipped.items())))
         print(format_metrics(m, title=f'metrics of {path}'))
+        print('wrote ' + ', '.join(str(p) for p in written))
     return m
