@@ -115,8 +115,20 @@ def _cmd_scenarios(_args: argparse.Namespace) -> int:
 
     for name in list_scenarios():
         sc = load_scenario(name)
-        print(f'{name:30s} {sc.duration_s:5.1f} s  {sc.description[:70]}')
+        print(format_scenario_line(name, sc.duration_s, sc.description))
     return 0
+
+
+def format_scenario_line(name: str, duration_s: float, description: str,
+                         width: int = 99) -> str:
+    """One scenario of `cell scenarios`: name, duration, the description wrapped at words."""
+    import textwrap
+
+    head = f'{name:30s} {duration_s:5.1f} s  '
+    text = ' '.join(description.split()) or '(no description)'
+    return textwrap.fill(text, width=width, initial_indent=head,
+                         subsequent_indent=' ' * len(head), break_long_words=False,
+                         break_on_hyphens=False)
 
 
 def _cmd_warmup(_args: argparse.Namespace) -> int:
@@ -152,8 +164,11 @@ def _cmd_main(args: argparse.Namespace) -> int:
     from cell.runner import run_cmd
 
     run_args = build_parser().parse_args(
-        ['run', '--scenario', args.scenario, '--mode', 'lockstep']
-        + (['--duration', str(args.duration)] if args.duration else []))
+        ['run', '--scenario', args.scenario, '--mode', args.mode]
+        + (['--duration', repr(args.duration)] if args.duration else [])
+        + (['--record', args.record] if args.record else [])
+        + (['--domain-id', str(args.domain_id)] if args.domain_id is not None else [])
+        + (['--no-plots'] if args.no_plots else []))
     return run_cmd(run_args)
 
 
@@ -207,9 +222,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_warmup)
     from cell.runner import add_run_parser
     add_run_parser(sub)
-    p = sub.add_parser('main', help="the README's main job: `cell run` of a scenario")
-    p.add_argument('--scenario', default='spheres_full_body_elbow_up')
-    p.add_argument('--duration', type=seconds, default=None)
+    p = sub.add_parser('main', help="the README's main job: `cell run` of a scenario "
+                                    '(lockstep, recorded, reported)')
+    p.add_argument('--scenario', default='spheres_full_body_elbow_up',
+                   help='scenario name or YAML file (default spheres_full_body_elbow_up)')
+    p.add_argument('--duration', type=seconds, default=None,
+                   help='run length [s] (sim time; finite, > 0)')
+    p.add_argument('--record', default=None, metavar='DIR',
+                   help='bag directory (default bags/runs/<stamp>-run-<scenario>)')
+    p.add_argument('--mode', choices=('lockstep', 'realtime'), default='lockstep')
+    p.add_argument('--domain-id', type=int, default=None,
+                   help='DDS domain (default: $ROS_DOMAIN_ID when set, else a free one)')
+    p.add_argument('--no-plots', action='store_true')
     p.set_defaults(func=_cmd_main)
     return ap
 
