@@ -436,8 +436,9 @@ def _scenario_of(path: Path, scenario: str | None) -> str | None:
             doc = yaml.safe_load(pfile.read_text()) or {}
             for section in doc.values():
                 name = ((section or {}).get('ros__parameters') or {}).get('scenario')
-                if name:
-                    return str(name)
+                if name:  # a name, or a scenario file (whose stem is its name)
+                    name = str(name)
+                    return Path(name).stem if name.endswith(('.yaml', '.yml')) else name
         except (yaml.YAMLError, AttributeError, OSError):
             return None
     return None
