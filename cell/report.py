@@ -40,11 +40,15 @@ class MissingTopicsError(ReportError):
 
     def __init__(self, message: str, *, missing: list[str], leader_pose: list,
                  reference: list, present: list[str], skipped: dict[str, int],
-                 warnings: tuple[str, ...]) -> None:
+                 warnings: tuple[str, ...],
+                 clearance: tuple[list[str], np.ndarray] = ([], np.zeros((0, 0))),
+                 follower_states: int = 0) -> None:
         super().__init__(message)
         self.missing = missing
         self.leader_pose = leader_pose
         self.reference = reference
+        self.clearance = clearance
+        self.follower_states = follower_states
         self.present = present
         self.skipped = skipped
         self.warnings = warnings
@@ -243,6 +247,7 @@ def extract(path: Path, cell: CellConfig | None = None,
             missing=[t for t, got in ((topics.FOLLOWER_JOINT_STATES, fj),
                                       (topics.LEADER_EE_POSE, lp)) if not got],
             leader_pose=lp, reference=keep(topics.LEADER_REFERENCE, _valid_pose),
+            clearance=records(topics.PLANT_CLEARANCE), follower_states=len(fj),
             present=seen, skipped=skipped, warnings=tuple(warnings))
     order = [list(fj[0][1].name).index(j) for j in names]
     f_stamp = np.array([_ns(m.header.stamp) for _, m in fj])
@@ -593,32 +598,64 @@ def plot(ex: Extracted, out_dir: Path, title: str = '', rho0_m: float | None = N
     return [p1, _plot_paths(out_dir, title, curves, ex.obstacles)]
 
 
-def leader_report(path: Path, err: MissingTopicsError, *, plots: bool, quiet: bool,
-                  title: str) -> dict[str, Any]:
-    """What a bag without the follower's topics holds: the leader's tool path.
+def partial_report(path: Path, err: MissingTopicsError, *, plots: bool, quiet: bool,
+                   title: str) -> dict[str, Any]:
+    """What a bag without the follower's or the leader's topics holds, reported.
 
-    Returns a summary dict (written as metrics.json): duration, samples, the path's extent
-    and peak speed, and which topics the full report needs and did not find.
+    The leader part (``leader/ee_pose``: the tool path's extent and peak speed, paths.png)
+    and the ground-truth part (``plant/clearance``: min clearance, collision ticks), each
+    when present. Returns the summary dict written as metrics.json, with ``missing``: the
+    topics the full report needs and did not find.
+
+    Raises:
+        ReportError: neither part is in the bag (the message names what it holds), or the
+            report cannot be written.
     """
-    lp = err.leader_pose
-    t = np.array([_ns(m.header.stamp) for _, m in lp], dtype=float) * 1e-9
-    pos = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z]
-                    for _, m in lp])
-    ref = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z]
-                    for _, m in err.reference]) if err.reference else np.zeros((0, 3))
-    speed = (np.linalg.norm(np.diff(pos, axis=0), axis=1) / np.maximum(np.diff(t), 1e-9)
-             if len(pos) > 1 else np.zeros(0))
-    out = {'part': 'leader only', 'missing': list(err.missing),
-           'duration_s': float(t[-1] - t[0]) if len(t) else 0.0, 'leader_samples': len(lp),
-           'leader_path_min_m': pos.min(axis=0).tolist(),
-           'leader_path_max_m': pos.max(axis=0).tolist(),
-           'leader_peak_speed_mps': float(speed.max()) if len(speed) else 0.0}
+    fields, arr = err.clearance
+    if not err.leader_pose and not fields:
+        raise ReportError(f'{path}: nothing to report: needs {topics.FOLLOWER_JOINT_STATES} '
+                          f'and {topics.LEADER_EE_POSE} (or at least one of '
+                          f'{topics.LEADER_EE_POSE}, {topics.PLANT_CLEARANCE}); the bag holds '
+                          f'{", ".join(err.present) or "no topics"}')
+    out: dict[str, Any] = {'part': 'leader only' if err.leader_pose and not fields else
+                           'partial', 'missing': list(err.missing),
+                           'follower_states': err.follower_states}
+    lines = []
+    pos = ref = np.zeros((0, 3))
+    if err.leader_pose:
+        lp = err.leader_pose
+        t = np.array([_ns(m.header.stamp) for _, m in lp], dtype=float) * 1e-9
+        pos = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z]
+                        for _, m in lp])
+        ref = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z]
+                        for _, m in err.reference]) if err.reference else np.zeros((0, 3))
+        speed = (np.linalg.norm(np.diff(pos, axis=0), axis=1) / np.maximum(np.diff(t), 1e-9)
+                 if len(pos) > 1 else np.zeros(0))
+        out.update({'duration_s': float(t[-1] - t[0]) if len(t) else 0.0,
+                    'leader_samples': len(lp), 'leader_path_min_m': pos.min(axis=0).tolist(),
+                    'leader_path_max_m': pos.max(axis=0).tolist(),
+                    'leader_peak_speed_mps': float(speed.max()) if len(speed) else 0.0})
+        lo, hi = out['leader_path_min_m'], out['leader_path_max_m']
+        lines.append(f'leader: {len(lp)} tool poses over {out["duration_s"]:.2f} s, path x '
+                     f'{lo[0]:.3f}..{hi[0]:.3f}, y {lo[1]:.3f}..{hi[1]:.3f}, z '
+                     f'{lo[2]:.3f}..{hi[2]:.3f} m, peak speed '
+                     f'{out["leader_peak_speed_mps"]:.3f} m/s')
+    if fields:
+        col = {f: arr[:, i] for i, f in enumerate(fields)}
+        d = col.get('min_clearance_m', np.zeros(0))
+        hit = col.get('collision', np.zeros(0)) > 0.5
+        out.update({'clearance_samples': int(len(d)),
+                    'min_clearance_m': float(np.nanmin(d)) if len(d) else math.nan,
+                    'collision_steps': int(hit.sum())})
+        lines.append(f'ground truth: {len(d)} clearance checks, min clearance '
+                     f'{out["min_clearance_m"] * 1e3:.1f} mm, {out["collision_steps"]} '
+                     f'collision ticks')
     out_dir = path if path.is_dir() else path.parent
     written = []
     try:
         (out_dir / 'metrics.json').write_text(json.dumps(out, indent=1) + '\n')
         written.append(out_dir / 'metrics.json')
-        if plots:
+        if plots and len(pos):
             import matplotlib
             matplotlib.use('Agg')
             curves = [('operator path (leader ref)', ref, {'ls': ':', 'color': '0.5'}),
@@ -629,14 +666,13 @@ def leader_report(path: Path, err: MissingTopicsError, *, plots: bool, quiet: bo
     if not quiet:
         for note in err.warnings:
             print(f'note: {note}')
+        kind = 'a leader-only bag' if out['part'] == 'leader only' else 'a partial bag'
         present = ', '.join(err.present) or 'none'
-        print(f'{path}: a leader-only bag: no {", ".join(err.missing)}; the follower part '
-              f'(sync error, clearance, torques, latency) is missing (the bag holds: '
-              f'{present})')
-        lo, hi = out['leader_path_min_m'], out['leader_path_max_m']
-        print(f'leader: {out["leader_samples"]} tool poses over {out["duration_s"]:.2f} s, '
-              f'path x {lo[0]:.3f}..{hi[0]:.3f}, y {lo[1]:.3f}..{hi[1]:.3f}, '
-              f'z {lo[2]:.3f}..{hi[2]:.3f} m, peak speed {out["leader_peak_speed_mps"]:.3f} m/s')
+        lacking = 'sync error, torques, latency' + ('' if fields else ', clearance')
+        print(f'{path}: {kind}: no {", ".join(err.missing)}; the follower part '
+              f'({lacking}) is missing (the bag holds: {present})')
+        for line in lines:
+            print(line)
         print('wrote ' + ', '.join(str(p) for p in written))
     return out
 
@@ -647,8 +683,8 @@ def report(path: Path, *, plots: bool = True, quiet: bool = False,
 
     ``scenario``: the run's scenario (the plots' title, ρ₀); default: the one the bag's
     params files name (``cell run``), else the bag's folder name as the title. A bag without
-    the follower's topics (a leader bag) gives the leader part (:func:`leader_report`, a
-    dict) and says what is missing.
+    the follower's or the leader's topics (a leader bag, a recording of some topics) gives
+    the parts it holds (:func:`partial_report`, a dict) and says what is missing.
     """
     path = Path(path)
     if not path.exists():
@@ -658,9 +694,7 @@ def report(path: Path, *, plots: bool = True, quiet: bool = False,
     try:
         ex = extract(path)
     except MissingTopicsError as err:
-        if err.leader_pose:
-            return leader_report(path, err, plots=plots, quiet=quiet, title=title)
-        raise
+        return partial_report(path, err, plots=plots, quiet=quiet, title=title)
     m = compute_metrics(ex.series)
     out_dir = path if path.is_dir() else path.parent
     written = []

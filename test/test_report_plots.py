@@ -175,7 +175,7 @@ def test_leader_only_bag_reports_the_leader_part(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert 'Traceback' not in proc.stderr
     assert 'leader-only bag: no follower/joint_states' in proc.stdout
-    assert 'the follower part' in proc.stdout and 'is missing' in proc.stdout
+    assert 'the follower part (sync error, torques, latency, clearance) is missing' in proc.stdout
     summary = json.loads((dst / 'metrics.json').read_text())
     assert summary['part'] == 'leader only'
     assert summary['missing'] == ['follower/joint_states']
@@ -187,3 +187,29 @@ def test_leader_only_bag_reports_the_leader_part(tmp_path):
     poses = read_bag(dst, {'leader/ee_pose'})['leader/ee_pose']
     p = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z] for _, m in poses])
     assert principal_planes(p) == ((1, 2), (0, 1))
+
+
+def test_partial_bags_report_what_they_hold(bag, tmp_path):
+    """A bag cut to plant/clearance: the ground-truth part (rc 0, the same minimum as the
+    full report); a bag of /clock only: one line naming what it holds, rc 1."""
+    cut = tmp_path / 'clearance_only'
+    subprocess.run([sys.executable, 'scripts/extract_topics.py', str(bag), str(cut),
+                    '^/plant/clearance$'], check=True, cwd=REPO, capture_output=True,
+                   timeout=300)
+    proc = subprocess.run([sys.executable, '-m', 'cell.cli', 'report', str(cut)],
+                          capture_output=True, text=True, cwd=REPO, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert 'a partial bag: no follower/joint_states, leader/ee_pose' in proc.stdout
+    summary = json.loads((cut / 'metrics.json').read_text())
+    full = extract(bag).series
+    assert summary['min_clearance_m'] == float(np.nanmin(full.min_clearance_m))
+    assert summary['clearance_samples'] == 301
+    assert summary['collision_steps'] == int(full.collision.sum())
+    clock = tmp_path / 'clock_only'
+    subprocess.run([sys.executable, 'scripts/extract_topics.py', str(bag), str(clock),
+                    '^/clock$'], check=True, cwd=REPO, capture_output=True, timeout=300)
+    proc = subprocess.run([sys.executable, '-m', 'cell.cli', 'report', str(clock)],
+                          capture_output=True, text=True, cwd=REPO, timeout=300)
+    assert proc.returncode == 1 and 'Traceback' not in proc.stderr
+    assert proc.stderr.strip().count('\n') == 0
+    assert 'nothing to report' in proc.stderr and 'the bag holds clock' in proc.stderr
