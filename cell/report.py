@@ -19,6 +19,7 @@ from collections import defaultdict
 import json
 import math
 from pathlib import Path
+import re
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -430,10 +431,15 @@ def principal_planes(points: np.ndarray) -> tuple[tuple[int, int], tuple[int, in
 
 
 def _scenario_of(path: Path, scenario: str | None) -> str | None:
-    """The run's scenario: given, else the one the run's params files name (cell run)."""
+    """The run's scenario: given, from the run's params files, or from the bag's name.
+
+    The params files are those ``cell run`` writes; the default bag names are
+    ``<stamp>-run-<scenario>`` and ``<stamp>-sim-<scenario>``.
+    """
     if scenario:
         return str(scenario)
-    base = path if path.is_dir() else path.parent
+    base = path.parent if path.is_file() else path  # a bare .mcap: its directory
+    named = re.fullmatch(r'\d{8}-\d{6}-(?:run|sim)-(.+)', base.name)
     pfile = base / 'logs' / 'params' / 'follower_controller.yaml'
     if pfile.exists():
         import yaml
@@ -445,8 +451,8 @@ def _scenario_of(path: Path, scenario: str | None) -> str | None:
                     name = str(name)
                     return Path(name).stem if name.endswith(('.yaml', '.yml')) else name
         except (yaml.YAMLError, AttributeError, OSError):
-            return None
-    return None
+            pass
+    return named.group(1) if named else None
 
 
 def influence_distance_m(path: Path, scenario: str | None) -> float | None:

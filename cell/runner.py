@@ -1088,7 +1088,7 @@ def choose_domain(domain_id: int | None, environ: Any) -> tuple[int | None, str]
 def _float(values: dict[str, str], key: str) -> float:
     try:
         return float(values[key])
-    except (KeyError, ValueError):
+    except (KeyError, TypeError, ValueError):  # absent, None (not yet), 'None'
         return math.nan
 
 

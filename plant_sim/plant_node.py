@@ -588,7 +588,9 @@ class PlantNode(Node):
             'latency_samples': len(self.latency_s), 'mode_last': p.state.mode,
             'rejected_leader_stamps': self.rejected_leader_stamps,
             'stop_reason': self.stop_reason, 'at_rest': self.at_rest(),
-            'min_clearance_m': self.min_clearance_m,
+            # (None until the first check; -inf: a collision of unknown depth)
+            'min_clearance_m': None if self.min_clearance_m == math.inf
+            else self.min_clearance_m,
         }
 
     def _finish(self, code: int | None = None) -> None:

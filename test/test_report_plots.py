@@ -213,3 +213,12 @@ def test_partial_bags_report_what_they_hold(bag, tmp_path):
     assert proc.returncode == 1 and 'Traceback' not in proc.stderr
     assert proc.stderr.strip().count('\n') == 0
     assert 'nothing to report' in proc.stderr and 'the bag holds clock' in proc.stderr
+
+
+def test_title_from_the_default_bag_name(tmp_path):
+    from cell.report import _scenario_of
+
+    assert _scenario_of(tmp_path / '20261225-021500-sim-room_ee', None) == 'room_ee'
+    assert _scenario_of(tmp_path / '20261225-021500-run-corner', None) == 'corner'
+    assert _scenario_of(tmp_path / 'my_bag', None) is None
+    assert _scenario_of(tmp_path / 'my_bag', 'corner') == 'corner'
