@@ -448,8 +448,7 @@ def _scenario_of(path: Path, scenario: str | None) -> str | None:
             for section in doc.values():
                 name = ((section or {}).get('ros__parameters') or {}).get('scenario')
                 if name:  # a name, or a scenario file (whose stem is its name)
-                    name = str(name)
-                    return Path(name).stem if name.endswith(('.yaml', '.yml')) else name
+                    return str(name)
         except (yaml.YAMLError, AttributeError, OSError):
             pass
     return named.group(1) if named else None
@@ -562,13 +561,13 @@ def plot(ex: Extracted, out_dir: Path, title: str = '', rho0_m: float | None = N
         for k, (t0, t1) in enumerate(contact_intervals(s.clearance_t_s, s.min_clearance_m)):
             ax[2].axvspan(t0, max(t1, t0 + 1e-3), color='r', alpha=0.2,
                           label='contact (clearance < 0)' if k == 0 else None)
-        ax[2].plot(s.clearance_t_s, s.min_clearance_m * 1e3, 'k', lw=1.4,
+        ax[2].plot(s.clearance_t_s, s.min_clearance_m * 1e3, 'k', lw=1.4, zorder=5,
                    label='min, real shape (truth)')
         finite = s.min_clearance_m[np.isfinite(s.min_clearance_m)]
         low = min(-5.0, (float(finite.min()) * 1e3 - 5) if len(finite) else -5.0)
         if len(s.capsule_min_clearance_m):
             ax[2].plot(s.clearance_t_s, s.capsule_min_clearance_m * 1e3, '--', color='0.35',
-                       lw=1.2, label="min, controller's capsules")
+                       lw=1.2, zorder=4, label="min, controller's capsules")
             caps = s.capsule_min_clearance_m[np.isfinite(s.capsule_min_clearance_m)]
             if len(caps):
                 low = min(low, float(caps.min()) * 1e3 - 5)
@@ -577,7 +576,7 @@ def plot(ex: Extracted, out_dir: Path, title: str = '', rho0_m: float | None = N
             ax[2].plot(s.clearance_t_s, ex.clearance_pairs[name] * 1e3, lw=0.8, label=name)
         ax[2].axhline(0.0, color='r', lw=0.8)
         ax[2].set_ylim(bottom=low, top=top)
-        ax[2].legend(fontsize=6, ncol=2)
+        ax[2].legend(fontsize=6, ncol=2, framealpha=0.5)
     ax[2].set_ylabel('clearance [mm]')
     if len(s.det_j):
         ax[3].plot(s.ctrl_t_s, s.det_j, label='det J')
@@ -687,7 +686,8 @@ def report(path: Path, *, plots: bool = True, quiet: bool = False,
            scenario: str | None = None) -> Metrics | dict[str, Any]:
     """Compute (and print) the metrics of a bag, write plots and metrics.json beside it.
 
-    ``scenario``: the run's scenario (the plots' title, ρ₀); default: the one the bag's
+    ``scenario``: the run's scenario, a name or a file (the plots' title: its name, and
+    ρ₀); default: the one the bag's
     params files name (``cell run``), else the bag's folder name as the title. A bag without
     the follower's or the leader's topics (a leader bag, a recording of some topics) gives
     the parts it holds (:func:`partial_report`, a dict) and says what is missing.
@@ -695,8 +695,9 @@ def report(path: Path, *, plots: bool = True, quiet: bool = False,
     path = Path(path)
     if not path.exists():
         raise ReportError(f'no bag at {path}')
-    name = _scenario_of(path, scenario)
-    title = name or path.name
+    name = _scenario_of(path, scenario)  # a name or a scenario file
+    title = (Path(name).stem if name and name.endswith(('.yaml', '.yml')) else name) \
+        or path.name
     try:
         ex = extract(path)
     except MissingTopicsError as err:

@@ -1048,7 +1048,7 @@ def run(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = Non
         if report:
             from cell.report import report as do_report, ReportError
             try:
-                m = do_report(out, plots=plots, quiet=quiet, scenario=sc.name)
+                m = do_report(out, plots=plots, quiet=quiet, scenario=str(sc.path))
                 summary['metrics'] = m if isinstance(m, dict) else m._asdict()
             except ReportError as exc:
                 print(f'cell run: no report: {exc}', file=sys.stderr)

@@ -541,7 +541,7 @@ def simulate(scenario: str | Path, *, out: Path, duration_s: float | None = None
     metrics = None
     if report:
         from cell.report import report as do_report
-        metrics = do_report(out, plots=plots, quiet=quiet, scenario=sc.name)
+        metrics = do_report(out, plots=plots, quiet=quiet, scenario=str(sc.path))
     if not quiet:
         print(f'simulated {duration:.2f} s in {wall:.2f} s wall '
               f'({duration / wall:.1f}x real time), bag: {out}')

@@ -104,4 +104,4 @@ def test_cell_main_on_ros_domain_id_prints_progress_and_outputs(tmp_path: Path):
     assert f'outputs in {out}' in text
     for name in ('metrics.json', 'sync.png', 'paths.png'):
         assert str(out / name) in text and (out / name).exists()
-    assert _scenario_of(out, None) == 'free_space'   # the plots' title
+    assert Path(_scenario_of(out, None)).stem == 'free_space'   # the plots' title

@@ -156,6 +156,9 @@ def test_rho0_band_is_the_scenarios(bag):
     rho0 = controller_config_for(load_scenario(SCENARIO)).rho0_m
     assert influence_distance_m(bag, SCENARIO) == rho0
     assert influence_distance_m(bag, None) is None               # unknown scenario: no band
+    hard = REPO / 'test' / 'scenarios' / 'spheres_hard.yaml'      # a scenario file
+    assert influence_distance_m(bag, str(hard)) == controller_config_for(
+        load_scenario(hard)).rho0_m
 
 
 def test_report_titles_with_the_scenario(bag, capsys):
