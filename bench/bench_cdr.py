@@ -24,11 +24,11 @@ from visualization_msgs.msg import MarkerArray  # noqa: E402
 
 from cell import cdr  # noqa: E402
 from cell.conversions import (  # noqa: E402
-    accel_msg, array_msg, joint_state_arrays, joint_state_msg, markers_to_obstacles,
+    accel_msg, joint_state_arrays, joint_state_msg, markers_to_obstacles,
     obstacles_from_records, observation_record, observation_to_marker, pose_msg,
     tool_state_from_msgs, twist_msg)
 from cell.core.observation import ObstacleObservation  # noqa: E402
-from cell.core.records import CONTROLLER_STATE_FIELDS, layout_label  # noqa: E402
+from cell.core.records import CONTROLLER_STATE_FIELDS  # noqa: E402
 from cell.core.scenario import load_scenario  # noqa: E402
 from cell.core.transforms import matrix_to_quat  # noqa: E402
 
@@ -46,7 +46,7 @@ def main() -> None:
     tool = [serialize_message(pose_msg(1, p, R)), serialize_message(twist_msg(1, v[:3], v[3:])),
             serialize_message(accel_msg(1, v[:3], v[3:]))]
     codec = cdr.JointStateCodec(JOINTS)
-    rec = cdr.ArrayCodec(layout_label(CONTROLLER_STATE_FIELDS), len(CONTROLLER_STATE_FIELDS))
+    rec = cdr.JointStateCodec(CONTROLLER_STATE_FIELDS)  # the record: named values
     vals = np.arange(len(CONTROLLER_STATE_FIELDS), dtype=float)
     quat = matrix_to_quat(R)
     # one camera frame of the 8-obstacle full-body scenario (its obstacles at their poses)
@@ -85,9 +85,9 @@ def main() -> None:
         'leader tool state out (cdr encoders)':
             lambda: [cdr.encode_pose(1, p, quat), cdr.encode_vectors(cdr.TWIST, 1, v[:3], v[3:]),
                      cdr.encode_vectors(cdr.ACCEL, 1, v[:3], v[3:])],
-        'controller record out (array_msg + serialize)':
-            lambda: serialize_message(array_msg(CONTROLLER_STATE_FIELDS, vals)),
-        'controller record out (cdr.ArrayCodec.encode)': lambda: rec.encode(vals),
+        'controller record out (joint_state_msg + serialize)':
+            lambda: serialize_message(joint_state_msg(5, CONTROLLER_STATE_FIELDS, vals)),
+        'controller record out (cdr.JointStateCodec.encode)': lambda: rec.encode(5, vals),
     }
     times = {k: np.empty(n) for k in cases}
     for i in range(n):
