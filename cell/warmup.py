@@ -3,10 +3,10 @@
 The hot loops (distance estimator, controller, dynamics, obstacle motions) are numba
 kernels cached under ``.numba_cache/<digest of their sources>/`` (`cell.core.numba_cache`).
 A cold cache costs tens of seconds of compilation in the first process that calls them; five
-nodes starting at once on a cold cache would each pay it. ``cell warmup`` (run by ``scripts/bootstrap.sh``
-after an install) steps every shipped scenario for a few ticks through :func:`cell.simulate
-.simulate` (the same cores, configs and call paths as the nodes), so later processes only
-load: about a second per process.
+nodes starting at once on a cold cache would each pay it. ``cell warmup`` (run by
+``scripts/bootstrap.sh`` after an install) steps every shipped scenario for a few ticks
+through :func:`cell.simulate.simulate` (the same cores, configs and call paths as the
+nodes), so later processes only load: about a second per process.
 """
 
 from __future__ import annotations

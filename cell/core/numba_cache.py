@@ -12,9 +12,10 @@ running for the next runs).
 So the cache lives in a directory named by a hash of every package's ``core`` sources,
 ``.numba_cache/<digest>/`` at the repository root: a process compiled from other sources
 writes into its own digest's directory, which no process with these sources reads. Other
-digests' directories untouched for a day are removed when the sources change. Set here, at the first kernel
-import and before any kernel is declared (``numba.config.CACHE_DIR``); a ``NUMBA_CACHE_DIR``
-the user set is left alone, and so is a read-only install (numba's default locations).
+digests' directories untouched for a day are removed when the sources change. Set here, at
+the first kernel import and before any kernel is declared (``numba.config.CACHE_DIR``); a
+``NUMBA_CACHE_DIR`` the user set is left alone, and so is a read-only install (numba's
+default locations).
 Costs ~1 ms per process.
 """
 
