@@ -27,7 +27,7 @@ Behaviour:
   did) and lines up with the header stamps; what arrives before the first ``/clock`` (the
   latched ``robot_description`` and ``tf_static``) is logged at 0. The receive time is chosen
   over the header stamp because every type has one (MarkerArray and the Float64MultiArray
-  records have no header) and a recorder must not parse what it records. Without
+  effort forward have no header) and a recorder must not parse what it records. Without
   ``use_sim_time`` (realtime) it is wall-clock time: with the ``single_threaded`` executor the
   DDS reception time (message info ``received_timestamp``) and the publish time the DDS
   source timestamp; with ``events`` (rclpy 7.1.6's EventsExecutor cannot deliver message

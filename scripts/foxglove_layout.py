@@ -14,9 +14,11 @@ link names carry the ``leader/`` and ``follower/`` prefixes, so the layers' own
 controller's capsules and contact lines (``/follower/controller/markers``), and two plots:
 the synchronization error and the clearance.
 
-The plotted values are elements of Float64MultiArray records whose field order is defined
-once, in ``cell/core/records.py`` (``CONTROLLER_STATE_FIELDS``, ``CLEARANCE_PREFIX``). The
-paths here are built from those tuples by name (``.data[i]`` with i = the field's index),
+The plotted values are elements of the named-value records (sensor_msgs/JointState: the
+field names in ``name``, their values in ``position``, docs/records.md) whose field order is
+defined once, in ``cell/core/records.py`` (``CONTROLLER_STATE_FIELDS``, ``CLEARANCE_PREFIX``).
+Foxglove's message paths cannot select an element of ``position`` by the matching ``name``, so
+the paths here are built from those tuples by name (``.position[i]``, i = the field's index),
 so after a layout change rerun this script; ``test/test_tf_bag.py`` fails while the
 committed file differs from what it writes.
 """
@@ -52,8 +54,8 @@ COLORS = ('#4e98e2', '#f5774d', '#a0d468')
 
 
 def field_path(topic: str, field: str) -> str:
-    """Foxglove message path of a named field of an array record: ``/topic.data[i]``."""
-    return f'/{topic}.data[{FIELDS[topic].index(field)}]'
+    """Foxglove message path of a named field of a record: ``/topic.position[i]``."""
+    return f'/{topic}.position[{FIELDS[topic].index(field)}]'
 
 
 def plot(title: str, series: tuple[tuple[str, str, str], ...]) -> dict:

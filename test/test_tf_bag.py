@@ -24,7 +24,6 @@ from typing import Any
 
 from cell import topics
 from cell.bag import BagReader, BagWriter, qos_profiles_to_yaml
-from cell.core.records import parse_label
 from cell.core.robot_state import cell_arms, StatePublisherConfig
 from cell.viewer_bag import add_viewer_topics
 import numpy as np
@@ -249,7 +248,7 @@ def test_foxglove_layout_is_current_and_names_the_recorded_fields(sim_bag: Path)
         paths = [p['value'] for p in layout['configById'][panel]['paths']]
         assert len(paths) == len(wanted)
         for path, (topic, field, _) in zip(paths, wanted):
-            name, _, index = path.partition('.data[')
+            name, _, index = path.partition('.position[')
             assert name == '/' + topic
-            record = msgs[topic][0][1]  # the bag's own layout label names the fields
-            assert parse_label(record.layout.dim[0].label)[int(index.rstrip(']'))] == field
+            record = msgs[topic][0][1]  # the record's own names say which value is which
+            assert list(record.name)[int(index.rstrip(']'))] == field
