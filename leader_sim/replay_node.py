@@ -242,17 +242,28 @@ class LeaderReplayNode(Node):
             if missing:
                 raise ReplayStartError(f'{config.bag}: topics not in the bag: {missing}; '
                                        f'it has {sorted(reader.topics)}')
+        types: dict[str, Any] = {}
+        for name in self._selected:
+            info = reader.topics[name]
+            try:
+                types[name] = import_message_type(info.type_name)
+            except ImportError as err:
+                if config.topics:   # asked for by name: the user must hear why not
+                    raise ReplayStartError(f'{config.bag}: topic {name}: cannot import '
+                                           f'{info.type_name}: {err}') from err
+                # a whole run bag holds types this install may lack (tf2_msgs has no PyPI
+                # wheel, but cell run writes /tf into its bags): skipped, and said so
+                self.get_logger().warning(
+                    f'{config.bag}: skipping topic {name} ({info.message_count} messages): '
+                    f'cannot import {info.type_name} ({err}); --topics names it to insist')
+        self._selected = [name for name in self._selected if name in types]
         if not self._selected:
             raise ReplayStartError(f'{config.bag}: no topic to replay (bag has '
                                    f'{sorted(reader.topics)})')
         self._replay_pubs: dict[str, Any] = {}
         for name in self._selected:
             info = reader.topics[name]
-            try:
-                msg_type = import_message_type(info.type_name)
-            except ImportError as err:
-                raise ReplayStartError(f'{config.bag}: topic {name}: cannot import '
-                                       f'{info.type_name}: {err}') from err
+            msg_type = types[name]
             out = config.output_name(name)
             self._replay_pubs[out] = self.create_publisher(
                 msg_type, out, _publisher_qos(info.offered_qos, config.qos_depth))

@@ -292,3 +292,35 @@ def test_committed_leader_bags_replay_in_order_each_once(tmp_path: Path, name: s
             proc.stop()
         ex.shutdown()
     assert [g[0] for g in got[:len(stamps)]] == stamps   # in order, each exactly once
+
+
+def test_a_type_this_install_lacks_is_skipped_unless_asked_for(tmp_path: Path) -> None:
+    """A run bag holds /tf (cell run writes it; tf2_msgs has no PyPI wheel): replaying the
+    whole bag skips that topic with a warning and replays the rest; naming it with --topics
+    fails with the reason."""
+    import importlib.util
+
+    from cell.core.robot_state import Edge
+    from cell.tf_messages import encode_tf_message
+
+    if importlib.util.find_spec('tf2_msgs') is not None:
+        pytest.skip('tf2_msgs imports here: nothing to skip')
+    extra = tmp_path / 'with_tf'
+    with BagWriter(extra) as bag:
+        bag.add_topic(JS, 'sensor_msgs/msg/JointState', qos_yaml=STREAM)
+        bag.add_topic('/tf', 'tf2_msgs/msg/TFMessage', qos_yaml=STREAM)
+        edge = Edge('world', 'leader/base_link', np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]))
+        for i in range(50):
+            bag.write(JS, serialize_message(_joint_state(i)), T0 + i * MS)
+            bag.write('/tf', encode_tf_message(T0 + i * MS, [edge]), T0 + i * MS)
+    with ros_env() as ros:
+        with ManagedProcess(python_module('leader_sim.replay_node', str(extra), '--rate', '20'),
+                            env=ros.env, log_path=tmp_path / 'all.log') as proc:
+            assert proc.wait(30.0) == 0, proc.output()
+            out = proc.output()
+        assert 'skipping topic /tf (50 messages)' in out and 'tf2_msgs/msg/TFMessage' in out, out
+        assert 'replaying' in out and '1 topics, 50 messages' in out, out
+        with ManagedProcess(python_module('leader_sim.replay_node', str(extra), '--topics', '/tf'),
+                            env=ros.env, log_path=tmp_path / 'tf.log') as proc:
+            assert proc.wait(30.0) == 2, proc.output()
+            assert 'cannot import tf2_msgs/msg/TFMessage' in proc.output(), proc.output()
