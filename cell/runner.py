@@ -1003,7 +1003,9 @@ def run(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = Non
             say(_tail(plant))
             code = EXIT_ERROR
         others = [by_name[n] for n in NODES if n != 'plant_sim']
-        codes = procs.stop(others, grace_s=5.0)
+        # SIGINT, then SIGKILL after the grace (an error): 5 s was too short on a loaded
+        # machine, where a node's rclpy shutdown took longer and a complete run ended rc 1
+        codes = procs.stop(others, grace_s=STOP_GRACE_S)
         for p in others:
             if codes[p.name] not in (0, -signal.SIGINT):
                 say(_tail(p))
@@ -1073,6 +1075,8 @@ def run(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = Non
 
 
 PROGRESS_PERIOD_S = 1.0
+# how long a node has to exit on SIGINT at the end of a run before it is killed [s]
+STOP_GRACE_S = 15.0
 # ROS 2's domain ids (rmw: 0-232; above 101 collides with ephemeral ports on Linux)
 MAX_DOMAIN_ID = 232
 
