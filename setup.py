@@ -5,6 +5,7 @@ import os
 import re
 import shlex
 import subprocess
+import sys
 import sysconfig
 
 from setuptools import Extension, find_packages, setup
@@ -12,17 +13,55 @@ from setuptools import Extension, find_packages, setup
 PACKAGE = 'leader_follower_cell'
 
 
-def _tree(src: str, dst_root: str) -> list[tuple[str, list[str]]]:
-    """Map every file below `src` to `share/<pkg>/<src>/...` for data_files."""
+def _tree(src: str, dst_root: str, skip: tuple[str, ...] = ()) -> list[tuple[str, list[str]]]:
+    """Map every file below `src` to `<dst_root>/<src>/...` for data_files.
+
+    Directories named in `skip` (paths as walked, e.g. 'bags/runs') and __pycache__ are left
+    out, so run outputs and byte code are never installed.
+    """
     out = []
-    for dirpath, _dirs, files in os.walk(src):
-        paths = [os.path.join(dirpath, f) for f in files]
+    for dirpath, dirs, files in os.walk(src):
+        dirs[:] = sorted(d for d in dirs
+                         if d != '__pycache__' and os.path.join(dirpath, d) not in skip)
+        paths = sorted(os.path.join(dirpath, f) for f in files if not f.endswith('.pyc'))
         if paths:
             out.append((os.path.join(dst_root, dirpath), paths))
     return out
 
 
-_PREFIX = os.path.join(sysconfig.get_paths()['purelib'], 'cmeel.prefix')
+def data_files() -> list[tuple[str, list[str]]]:
+    """What a colcon / pip install puts into `share/` (cell.core.cell_config.share_dir).
+
+    The ament resource marker (`ros2 pkg` and `get_package_share_directory` find the package
+    by it), package.xml, config/ (cell layout, node parameter files, robots with their
+    meshes, scenarios, the Fast DDS profile), the committed leader bags (not bags/runs/, the
+    run outputs) and launch/.
+    """
+    share = 'share/' + PACKAGE
+    return [
+        ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
+        (share, ['package.xml']),
+        *_tree('config', share),
+        *_tree('bags', share, skip=('bags/runs',)),
+        (share + '/launch', sorted(glob('launch/*.launch.py'))),
+    ]
+
+
+def _cmeel_prefix() -> str:
+    """The cmeel prefix of the coal / pin / cmeel-eigen wheels (`<site-packages>/cmeel.prefix`).
+
+    Looked up on sys.path, not at sysconfig's purelib: colcon runs setup.py with sys.prefix
+    overridden to the install base (its prefix_override sitecustomize), so purelib would
+    name the install space, where no wheel is.
+    """
+    for entry in [sysconfig.get_paths()['purelib'], *sys.path]:
+        cand = os.path.join(entry or '.', 'cmeel.prefix')
+        if os.path.isdir(os.path.join(cand, 'include')):
+            return cand
+    return os.path.join(sysconfig.get_paths()['purelib'], 'cmeel.prefix')
+
+
+_PREFIX = _cmeel_prefix()
 # The generator expression by which a CMake target exports another one's definitions.
 _TARGET_DEFS = re.compile(r'\\?\$<TARGET_PROPERTY:([^,>]+),INTERFACE_COMPILE_DEFINITIONS>')
 
@@ -148,23 +187,22 @@ CONSOLE_SCRIPTS: list[str] = [
     'follower_controller = follower_controller.controller_node:main',
 ]
 
-setup(
-    name=PACKAGE,
-    version='0.1.0',
-    packages=find_packages(include=['cell*', 'follower_controller*', 'leader_sim*', 'plant_sim*']),
-    data_files=[
-        ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
-        ('share/' + PACKAGE, ['package.xml']),
-        *_tree('config', 'share/' + PACKAGE),
-        ('share/' + PACKAGE + '/bags', glob('bags/*.md')),
-    ],
-    ext_modules=_extensions(),
-    install_requires=['setuptools'],
-    zip_safe=False,
-    maintainer='leader_follower_cell developers',
-    maintainer_email='cell@example.com',
-    description='Leader-follower KR16 cell: synchronization with obstacle avoidance.',
-    license='Apache-2.0',
-    entry_points={'console_scripts': CONSOLE_SCRIPTS},
-    python_requires='>=3.11',
-)
+# pip, colcon and setuptools run this file as __main__; test/test_install.py imports it for
+# data_files() and CONSOLE_SCRIPTS without building anything.
+if __name__ == '__main__':
+    setup(
+        name=PACKAGE,
+        version='0.1.0',
+        packages=find_packages(include=['cell*', 'follower_controller*', 'leader_sim*',
+                                        'plant_sim*']),
+        data_files=data_files(),
+        ext_modules=_extensions(),
+        install_requires=['setuptools'],
+        zip_safe=False,
+        maintainer='leader_follower_cell developers',
+        maintainer_email='cell@example.com',
+        description='Leader-follower KR16 cell: synchronization with obstacle avoidance.',
+        license='Apache-2.0',
+        entry_points={'console_scripts': CONSOLE_SCRIPTS},
+        python_requires='>=3.11',
+    )

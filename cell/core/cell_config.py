@@ -19,19 +19,60 @@ class CellConfigError(ValueError):
     """A cell configuration file is missing or has a bad field (named in the message)."""
 
 
+PACKAGE = 'leader_follower_cell'
+
+
+def share_dir() -> Path:
+    """The package's data directory: the one holding config/, bags/ and launch/.
+
+    In order: the parent of `LFC_CONFIG_DIR` when it is set; the source tree (this module
+    imported from a checkout or an editable / `--symlink-install` build: the tree that
+    holds `package.xml` and `config/`); else the ament share directory of an installed
+    package (`ament_index_python.get_package_share_directory`, found through
+    `AMENT_PREFIX_PATH`, i.e. a sourced colcon install), else `<sys.prefix>/share/<pkg>`
+    (a plain `pip install` of the package, which puts the data_files there).
+
+    Raises:
+        CellConfigError: neither a source tree, an ament index entry nor a share directory
+            holding config/ was found (the message says where it looked).
+    """
+    env = os.environ.get('LFC_CONFIG_DIR')
+    if env:
+        return Path(env).parent
+    src = Path(__file__).resolve().parents[2]
+    if (src / 'package.xml').is_file() and (src / 'config').is_dir():
+        return src
+    looked = [str(src)]
+    try:
+        from ament_index_python.packages import (PackageNotFoundError,
+                                                 get_package_share_directory)
+    except ImportError:  # no ament_index_python: a plain pip install
+        pass
+    else:
+        try:
+            return Path(get_package_share_directory(PACKAGE))
+        except PackageNotFoundError:
+            looked.append(f'the ament index (AMENT_PREFIX_PATH='
+                          f'{os.environ.get("AMENT_PREFIX_PATH", "")!r})')
+    pip = Path(sys.prefix) / 'share' / PACKAGE
+    if (pip / 'config').is_dir():
+        return pip
+    looked.append(str(pip))
+    raise CellConfigError(f'{PACKAGE}: no config/ found (looked in {", ".join(looked)}); '
+                          f'source the colcon install (install/setup.bash) or set '
+                          f'LFC_CONFIG_DIR')
+
+
 def config_dir() -> Path:
     """Directory of the package's config/ data.
 
-    The source tree's config/ (editable install) wins; else the ament share directory
-    `<prefix>/share/leader_follower_cell/config`. `LFC_CONFIG_DIR` overrides both.
+    `LFC_CONFIG_DIR` when set; else `share_dir() / 'config'` (the source tree's config/,
+    or `share/leader_follower_cell/config` of a colcon or pip install).
     """
     env = os.environ.get('LFC_CONFIG_DIR')
     if env:
         return Path(env)
-    src = Path(__file__).resolve().parents[2] / 'config'
-    if src.is_dir():
-        return src
-    return Path(sys.prefix) / 'share' / 'leader_follower_cell' / 'config'
+    return share_dir() / 'config'
 
 
 def resolve(path: str | Path) -> Path:
