@@ -107,7 +107,7 @@ def test_step_acceleration_satisfies_the_equation_of_motion(robot, x):
     assert np.allclose(lhs, rhs, rtol=1e-9, atol=1e-6 * (1.0 + np.abs(rhs).max()))
     b = np.array(cfg.viscous_nm_s_per_rad)
     tc = np.array(cfg.coulomb_nm)
-    assert np.allclose(res.tau_friction, -b * v - tc * np.tanh(v / cfg.coulomb_smoothing_rad_s))
+    assert np.allclose(res.tau_friction, -b * v - tc * np.tanh(v / cfg.coulomb_smoothing_radps))
 
 
 def test_stop_torque_law(robot):
@@ -126,7 +126,7 @@ def test_stop_torque_law(robot):
     q = lo - 0.02
     assert np.allclose(dyn.stop_torque(q, np.zeros(6)), k * 0.02)
     # frequency scaling: k = I_min w^2 and c = 2 zeta I_min w
-    w = dyn.config.limit_stop_omega_rad_s
+    w = dyn.config.limit_stop_omega_radps
     assert np.allclose(k, dyn.inertia_min * w * w)
     assert np.allclose(c, 2.0 * dyn.config.limit_stop_damping_ratio * dyn.inertia_min * w)
 
@@ -212,7 +212,7 @@ def test_bad_inputs_raise(robot):
     ({'integrator': 'euler'}, 'integrator'),
     ({'viscous_nm_s_per_rad': (1.0, 2.0)}, 'viscous_nm_s_per_rad'),
     ({'coulomb_nm': (-1.0,) * 6}, 'coulomb_nm'),
-    ({'limit_stop_omega_rad_s': 0.0}, 'limit_stop_omega_rad_s'),
+    ({'limit_stop_omega_radps': 0.0}, 'limit_stop_omega_radps'),
     ({'limit_stop_damping_ratio': -1.0}, 'limit_stop_damping_ratio'),
     ({'saturate': 'yes'}, 'saturate'),
 ])
@@ -226,5 +226,5 @@ def test_config_errors_name_the_field(kwargs, field):
 def test_stability_bound(robot):
     """The default stops and friction allow the 1 ms plant step; a stiffer stop does not."""
     assert RigidBodyDynamics(robot, q0=Q_SWING).max_stable_dt_s() > 1e-3
-    stiff = RigidBodyDynamics(robot, DynamicsConfig(limit_stop_omega_rad_s=5000.0), q0=Q_SWING)
+    stiff = RigidBodyDynamics(robot, DynamicsConfig(limit_stop_omega_radps=5000.0), q0=Q_SWING)
     assert stiff.max_stable_dt_s() < 1e-3

@@ -235,9 +235,9 @@ def test_leader_effort_is_the_applied_torque(cell):
 
 # High gains, a fifth of the effort: the motors saturate and U is clipped (from a start off
 # the path); feed-forward and joint damping on, so every term of the law acts.
-SATURATING = dict(kp_pos_1_s2=900.0, kd_pos_1_s=60.0, kp_rot_1_s2=900.0, kd_rot_1_s=60.0,
-                  max_accel_m_s2=30.0, max_angular_accel_rad_s2=60.0, effort_scale=0.2,
-                  accel_feedforward=0.5, joint_damping_1_s=0.5)
+SATURATING = dict(kp_pos_per_s2=900.0, kd_pos_per_s=60.0, kp_rot_per_s2=900.0, kd_rot_per_s=60.0,
+                  max_accel_mps2=30.0, max_angular_accel_radps2=60.0, effort_scale=0.2,
+                  accel_feedforward=0.5, joint_damping_per_s=0.5)
 COULOMB = (8.0, 8.0, 4.0, 1.0, 1.0, 0.2)
 FUSED_CONFIGS = {
     'rk4': {},
@@ -449,7 +449,7 @@ def test_fused_step_raises_the_errors_of_the_separate_calls(cell):
     assert got[0][0] is DynamicsError and 'tau must be 6 finite numbers' in got[0][1]
     assert got[0] == got[1]
     for arm in (fused, separate):
-        arm._gains[0] = arm.config.kp_pos_1_s2
+        arm._gains[0] = arm.config.kp_pos_per_s2
     # a diverging state: a finite torque held over a step so long that the state overflows
     q, v = fused.dynamics.q, fused.dynamics.v
     got = [_errors(arm, 0.01, 1e200) for arm in (fused, separate)]
@@ -479,7 +479,7 @@ def test_teleop_integrates_a_world_twist_and_times_out():
         if t <= 1.0 and k % 10 == 0:
             tel.command(t, [0.1, 0.0, 0.0], [0.0, 0.0, 0.0])
         states.append(tel.state(t))
-    ramp = 0.1 / cfg.max_linear_accel_m_s2
+    ramp = 0.1 / cfg.max_linear_accel_mps2
     # at t = 1 s: the first command (stamp 0.01 s) acts from the interval [0.009, 0.01] on,
     # at 0.1 m/s, minus the acceleration ramp v^2 / (2 a)
     s1 = states[999]
@@ -499,17 +499,17 @@ def test_teleop_integrates_a_world_twist_and_times_out():
 
 
 def test_teleop_tool_frame_and_clamps():
-    tel = teleop(max_angular_accel_rad_s2=1000.0, max_linear_accel_m_s2=1000.0)
+    tel = teleop(max_angular_accel_radps2=1000.0, max_linear_accel_mps2=1000.0)
     tel.command(0.0, [0.0, 0.0, 0.0], [0.0, 0.0, 10.0], frame='tool')
     for k in range(1, 51):
         s = tel.state(k * 0.001)
         tel.command(k * 0.001, [0.0, 0.0, 0.0], [0.0, 0.0, 10.0], frame='tool')
     # clamped at 1 rad/s about the tool z axis, expressed in the world
-    assert np.linalg.norm(s.angular_velocity) == pytest.approx(tel.config.max_angular_rad_s)
+    assert np.linalg.norm(s.angular_velocity) == pytest.approx(tel.config.max_angular_radps)
     assert np.allclose(s.angular_velocity, s.rotation[:, 2] * 1.0, atol=1e-9)
     tel.command(0.05, [10.0, 10.0, 0.0], [0.0, 0.0, 0.0], frame='world')
     s = tel.state(0.1)
-    assert np.linalg.norm(s.linear_velocity) == pytest.approx(tel.config.max_linear_m_s)
+    assert np.linalg.norm(s.linear_velocity) == pytest.approx(tel.config.max_linear_mps)
 
 
 def test_teleop_workspace_clamp_and_bad_commands():
@@ -548,8 +548,8 @@ def test_leader_follows_teleop(cell):
 def test_leader_config_file_and_errors():
     cfg = LeaderConfig.from_params_file(ROOT / 'config' / 'leader_sim.yaml')
     assert cfg == LeaderConfig()
-    with pytest.raises(LeaderConfigError, match='kp_pos_1_s2'):
-        LeaderConfig(kp_pos_1_s2=-1.0)
+    with pytest.raises(LeaderConfigError, match='kp_pos_per_s2'):
+        LeaderConfig(kp_pos_per_s2=-1.0)
     with pytest.raises(LeaderConfigError, match='elbow'):
         LeaderConfig(elbow='left')
     with pytest.raises(LeaderConfigError, match='accel_feedforward'):
@@ -564,12 +564,12 @@ def test_leader_config_file_and_errors():
 
 def test_leader_config_with_scenario():
     cfg = LeaderConfig().with_scenario({'path': {'type': 'hold'}, 'initial': 'elbow_down',
-                                        'config': {'kp_pos_1_s2': 30.0}})
-    assert cfg.elbow == 'down' and cfg.kp_pos_1_s2 == 30.0
+                                        'config': {'kp_pos_per_s2': 30.0}})
+    assert cfg.elbow == 'down' and cfg.kp_pos_per_s2 == 30.0
     with pytest.raises(LeaderConfigError, match='leader.config.kp'):
         LeaderConfig().with_scenario({'config': {'kp': 30.0}})
-    with pytest.raises(LeaderConfigError, match='leader.config.kd_pos_1_s'):
-        LeaderConfig().with_scenario({'config': {'kd_pos_1_s': -1.0}})
+    with pytest.raises(LeaderConfigError, match='leader.config.kd_pos_per_s'):
+        LeaderConfig().with_scenario({'config': {'kd_pos_per_s': -1.0}})
     with pytest.raises(LeaderConfigError, match='leader.pd'):
         LeaderConfig().with_scenario({'pd': {'kp': 30.0}})
     with pytest.raises(LeaderConfigError, match='leader.initial'):

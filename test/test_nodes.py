@@ -179,7 +179,7 @@ def test_bad_commands_are_rejected_counted_and_the_plant_holds(tmp_path: Path) -
     assert plant.plant.hold_steps == 3 and plant.timeouts == 0
     values = {kv.key: kv.value for kv in diags[-1].status[0].values}
     assert values['rejected_commands'] == '3' and values['rejected_names'] == '1'
-    k_hold = plant.config.hold_damping_1_s
+    k_hold = plant.config.hold_damping_per_s
     for k in bad:
         s = states[k]
         q, v = np.array(s.position), np.array(s.velocity)

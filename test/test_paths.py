@@ -259,8 +259,8 @@ class _NumpyTeleop:
         lin, ang = c[1], c[2]
         if c[3] == 'tool':
             lin, ang = self.x[1] @ lin, self.x[1] @ ang
-        return (_clip_norm(lin, self.cfg.max_linear_m_s),
-                _clip_norm(ang, self.cfg.max_angular_rad_s))
+        return (_clip_norm(lin, self.cfg.max_linear_mps),
+                _clip_norm(ang, self.cfg.max_angular_radps))
 
     def state(self, t_s):
         cfg = self.cfg
@@ -268,8 +268,8 @@ class _NumpyTeleop:
             dt = min(cfg.substep_s, t_s - self.t)
             p, R, v, w = self.x[:4]
             v_t, w_t = self._target(self.t)
-            v_new = v + _clip_norm(v_t - v, cfg.max_linear_accel_m_s2 * dt)
-            w_new = w + _clip_norm(w_t - w, cfg.max_angular_accel_rad_s2 * dt)
+            v_new = v + _clip_norm(v_t - v, cfg.max_linear_accel_mps2 * dt)
+            w_new = w + _clip_norm(w_t - w, cfg.max_angular_accel_radps2 * dt)
             p_new = p + 0.5 * (v + v_new) * dt
             clipped = np.clip(p_new, cfg.workspace_min_m, cfg.workspace_max_m)
             out = clipped != p_new
@@ -284,8 +284,8 @@ class _NumpyTeleop:
         return self.x
 
 
-@pytest.mark.parametrize('kw', [{}, {'max_linear_accel_m_s2': 500.0, 'substep_s': 0.0003,
-                                     'max_angular_accel_rad_s2': 800.0,
+@pytest.mark.parametrize('kw', [{}, {'max_linear_accel_mps2': 500.0, 'substep_s': 0.0003,
+                                     'max_angular_accel_radps2': 800.0,
                                      'workspace_max_m': (1.05, 0.9, 1.8)}])
 def test_teleop_equals_the_numpy_integrator_bitwise(kw):
     rng = np.random.default_rng(5)

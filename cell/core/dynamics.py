@@ -100,8 +100,8 @@ class DynamicsConfig:
         viscous_nm_s_per_rad: viscous friction b per joint [N m s/rad] (a scalar is
             broadcast to all six joints).
         coulomb_nm: Coulomb friction τ_c per joint [N m] (0 = off).
-        coulomb_smoothing_rad_s: velocity scale v_s of the tanh smoothing [rad/s].
-        limit_stop_omega_rad_s: natural frequency ω_s of the joint-limit stops [rad/s].
+        coulomb_smoothing_radps: velocity scale v_s of the tanh smoothing [rad/s].
+        limit_stop_omega_radps: natural frequency ω_s of the joint-limit stops [rad/s].
         limit_stop_damping_ratio: damping ratio ζ_s of the stops [-].
         saturate: clip commanded torques at the URDF effort limits.
         effort_scale: fraction of the URDF effort limits used as the saturation level.
@@ -110,8 +110,8 @@ class DynamicsConfig:
     integrator: str = 'rk4'
     viscous_nm_s_per_rad: tuple[float, ...] = (4.0, 4.0, 2.0, 0.2, 0.2, 0.02)
     coulomb_nm: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    coulomb_smoothing_rad_s: float = 0.5
-    limit_stop_omega_rad_s: float = 1000.0
+    coulomb_smoothing_radps: float = 0.5
+    limit_stop_omega_radps: float = 1000.0
     limit_stop_damping_ratio: float = 1.0
     saturate: bool = True
     effort_scale: float = 1.0
@@ -124,7 +124,7 @@ class DynamicsConfig:
         object.__setattr__(self, 'viscous_nm_s_per_rad',
                            _six('viscous_nm_s_per_rad', self.viscous_nm_s_per_rad))
         object.__setattr__(self, 'coulomb_nm', _six('coulomb_nm', self.coulomb_nm))
-        for name in ('coulomb_smoothing_rad_s', 'limit_stop_omega_rad_s', 'effort_scale'):
+        for name in ('coulomb_smoothing_radps', 'limit_stop_omega_radps', 'effort_scale'):
             val = getattr(self, name)
             if not (isinstance(val, (int, float)) and math.isfinite(val) and val > 0.0):
                 raise DynamicsError(f'{name} must be a finite number > 0, got {val!r}')
@@ -234,10 +234,10 @@ class RigidBodyDynamics:
         self._data = robot.model.createData()
         self.inertia_min = min_effective_inertia(robot)
         cfg = self.config
-        w, z = cfg.limit_stop_omega_rad_s, cfg.limit_stop_damping_ratio
+        w, z = cfg.limit_stop_omega_radps, cfg.limit_stop_damping_ratio
         self._g = _Gains(
             b=np.array(cfg.viscous_nm_s_per_rad), tc=np.array(cfg.coulomb_nm),
-            inv_vs=1.0 / cfg.coulomb_smoothing_rad_s,
+            inv_vs=1.0 / cfg.coulomb_smoothing_radps,
             k=self.inertia_min * w * w, c=2.0 * z * self.inertia_min * w,
             lower=robot.limits.lower.copy(), upper=robot.limits.upper.copy(),
             effort=robot.limits.effort * cfg.effort_scale,

@@ -49,28 +49,28 @@ class TeleopConfig:
 
     Attributes:
         timeout_s: a command older than this is replaced by a zero twist [s].
-        max_linear_m_s: clamp on the commanded linear speed [m/s].
-        max_angular_rad_s: clamp on the commanded angular speed [rad/s].
-        max_linear_accel_m_s2: tool linear acceleration limit [m/s^2].
-        max_angular_accel_rad_s2: tool angular acceleration limit [rad/s^2].
+        max_linear_mps: clamp on the commanded linear speed [m/s].
+        max_angular_radps: clamp on the commanded angular speed [rad/s].
+        max_linear_accel_mps2: tool linear acceleration limit [m/s^2].
+        max_angular_accel_radps2: tool angular acceleration limit [rad/s^2].
         workspace_min_m: lower corner of the workspace box (world) [m].
         workspace_max_m: upper corner of the workspace box (world) [m].
         substep_s: integration sub-step [s].
     """
 
     timeout_s: float = 0.1
-    max_linear_m_s: float = 0.5
-    max_angular_rad_s: float = 1.0
-    max_linear_accel_m_s2: float = 2.0
-    max_angular_accel_rad_s2: float = 4.0
+    max_linear_mps: float = 0.5
+    max_angular_radps: float = 1.0
+    max_linear_accel_mps2: float = 2.0
+    max_angular_accel_radps2: float = 4.0
     workspace_min_m: tuple[float, ...] = (0.5, -0.9, 0.3)
     workspace_max_m: tuple[float, ...] = (1.6, 0.9, 1.8)
     substep_s: float = 0.001
 
     def __post_init__(self) -> None:
         """Validate every field, naming the bad one."""
-        for name in ('timeout_s', 'max_linear_m_s', 'max_angular_rad_s',
-                     'max_linear_accel_m_s2', 'max_angular_accel_rad_s2', 'substep_s'):
+        for name in ('timeout_s', 'max_linear_mps', 'max_angular_radps',
+                     'max_linear_accel_mps2', 'max_angular_accel_radps2', 'substep_s'):
             _check_num(self, name, positive=True)
         _check_vec(self, 'workspace_min_m')
         _check_vec(self, 'workspace_max_m')
@@ -90,58 +90,58 @@ class LeaderConfig:
 
     Attributes:
         dt_s: integration step [s].
-        kp_pos_1_s2, kd_pos_1_s: position gains [1/s^2], [1/s].
-        kp_rot_1_s2, kd_rot_1_s: orientation gains [1/s^2], [1/s].
+        kp_pos_per_s2, kd_pos_per_s: position gains [1/s^2], [1/s].
+        kp_rot_per_s2, kd_rot_per_s: orientation gains [1/s^2], [1/s].
         accel_feedforward: fraction f of the path acceleration fed forward [-] (0 = none,
             the "badly tuned" default; 1 = the ideal computed-torque tracker).
-        max_accel_m_s2: clamp on |U_p| [m/s^2] (a large error never produces a spike).
-        max_angular_accel_rad_s2: clamp on |U_o| [rad/s^2].
+        max_accel_mps2: clamp on |U_p| [m/s^2] (a large error never produces a spike).
+        max_angular_accel_radps2: clamp on |U_o| [rad/s^2].
         dls_damping: damping λ of J⁺ = Jᵀ (J Jᵀ + λ I)⁻¹ (thesis ch. 7: 1e-3).
-        joint_damping_1_s: extra joint-space damping −M k q̇ [1/s] (singularities).
+        joint_damping_per_s: extra joint-space damping −M k q̇ [1/s] (singularities).
         friction_compensation: add the arm's own viscous friction b q̇ to τ (the leader
             knows its model; without it the wrist friction, large against the wrist's
             small inertia, dominates the soft PD and the orientation lags by ~0.5 rad).
         elbow: initial IK branch 'up' | 'down' | 'any'.
         payload_kg: point mass on the flange (0 = none) [kg].
-        integrator, viscous_nm_s_per_rad, coulomb_nm, coulomb_smoothing_rad_s,
-            limit_stop_omega_rad_s, limit_stop_damping_ratio, effort_scale: the arm's
+        integrator, viscous_nm_s_per_rad, coulomb_nm, coulomb_smoothing_radps,
+            limit_stop_omega_radps, limit_stop_damping_ratio, effort_scale: the arm's
             `cell.core.dynamics.DynamicsConfig`.
         publish_decimation: publish every n-th step (topics 250-1000 Hz) [-].
         teleop_*: see TeleopConfig (used when the path type is teleop and no override).
     """
 
     dt_s: float = 0.001
-    kp_pos_1_s2: float = 16.0
-    kd_pos_1_s: float = 5.0
-    kp_rot_1_s2: float = 16.0
-    kd_rot_1_s: float = 5.0
+    kp_pos_per_s2: float = 16.0
+    kd_pos_per_s: float = 5.0
+    kp_rot_per_s2: float = 16.0
+    kd_rot_per_s: float = 5.0
     accel_feedforward: float = 0.0
-    max_accel_m_s2: float = 8.0
-    max_angular_accel_rad_s2: float = 16.0
+    max_accel_mps2: float = 8.0
+    max_angular_accel_radps2: float = 16.0
     dls_damping: float = 1e-3
-    joint_damping_1_s: float = 0.0
+    joint_damping_per_s: float = 0.0
     friction_compensation: bool = True
     elbow: str = 'up'
     payload_kg: float = 0.0
     integrator: str = 'rk4'
     viscous_nm_s_per_rad: tuple[float, ...] = (4.0, 4.0, 2.0, 0.2, 0.2, 0.02)
     coulomb_nm: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    coulomb_smoothing_rad_s: float = 0.5
-    limit_stop_omega_rad_s: float = 1000.0
+    coulomb_smoothing_radps: float = 0.5
+    limit_stop_omega_radps: float = 1000.0
     limit_stop_damping_ratio: float = 1.0
     effort_scale: float = 1.0
     publish_decimation: int = 1
     teleop_timeout_s: float = 0.1
-    teleop_max_linear_m_s: float = 0.5
-    teleop_max_angular_rad_s: float = 1.0
+    teleop_max_linear_mps: float = 0.5
+    teleop_max_angular_radps: float = 1.0
 
     def __post_init__(self) -> None:
         """Validate every field, naming the bad one."""
         _check_num(self, 'dt_s', positive=True, upper=0.01)
-        for name in ('kp_pos_1_s2', 'kd_pos_1_s', 'kp_rot_1_s2', 'kd_rot_1_s',
-                     'max_accel_m_s2', 'max_angular_accel_rad_s2', 'dls_damping'):
+        for name in ('kp_pos_per_s2', 'kd_pos_per_s', 'kp_rot_per_s2', 'kd_rot_per_s',
+                     'max_accel_mps2', 'max_angular_accel_radps2', 'dls_damping'):
             _check_num(self, name, positive=True)
-        for name in ('joint_damping_1_s', 'payload_kg'):
+        for name in ('joint_damping_per_s', 'payload_kg'):
             _check_num(self, name, nonneg=True)
         _check_num(self, 'accel_feedforward', nonneg=True, upper=1.0)
         if not isinstance(self.friction_compensation, bool):
@@ -155,7 +155,7 @@ class LeaderConfig:
         d = self.publish_decimation
         if isinstance(d, bool) or not isinstance(d, int) or d < 1:
             raise LeaderConfigError(f'publish_decimation must be an integer >= 1, got {d!r}')
-        for name in ('teleop_timeout_s', 'teleop_max_linear_m_s', 'teleop_max_angular_rad_s'):
+        for name in ('teleop_timeout_s', 'teleop_max_linear_mps', 'teleop_max_angular_radps'):
             _check_num(self, name, positive=True)
         try:
             self.dynamics_config()
@@ -169,16 +169,16 @@ class LeaderConfig:
         return DynamicsConfig(
             integrator=self.integrator, viscous_nm_s_per_rad=tuple(self.viscous_nm_s_per_rad),
             coulomb_nm=tuple(self.coulomb_nm),
-            coulomb_smoothing_rad_s=self.coulomb_smoothing_rad_s,
-            limit_stop_omega_rad_s=self.limit_stop_omega_rad_s,
+            coulomb_smoothing_radps=self.coulomb_smoothing_radps,
+            limit_stop_omega_radps=self.limit_stop_omega_radps,
             limit_stop_damping_ratio=self.limit_stop_damping_ratio,
             effort_scale=self.effort_scale)
 
     def teleop_config(self) -> TeleopConfig:
         """The teleop limits, with this config's teleop_* overrides."""
         return TeleopConfig(timeout_s=self.teleop_timeout_s,
-                            max_linear_m_s=self.teleop_max_linear_m_s,
-                            max_angular_rad_s=self.teleop_max_angular_rad_s)
+                            max_linear_mps=self.teleop_max_linear_mps,
+                            max_angular_radps=self.teleop_max_angular_radps)
 
     @classmethod
     def from_dict(cls, d: dict | None, where: str = 'leader') -> LeaderConfig:

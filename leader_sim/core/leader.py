@@ -130,14 +130,14 @@ class LeaderArm:
         self.saturated_steps = 0
         self._reference = _reference
         n = robot.nq
-        kp = np.array([cfg.kp_pos_1_s2] * 3 + [cfg.kp_rot_1_s2] * 3)
-        kd = np.array([cfg.kd_pos_1_s] * 3 + [cfg.kd_rot_1_s] * 3)
+        kp = np.array([cfg.kp_pos_per_s2] * 3 + [cfg.kp_rot_per_s2] * 3)
+        kd = np.array([cfg.kd_pos_per_s] * 3 + [cfg.kd_rot_per_s] * 3)
         self._zeros = np.zeros(n)
         # Gains of the compiled control law (cell.core.fast_dynamics.leader_control, and
         # Arm.leader_step).
         self._gains = np.concatenate((kp, kd, [
-            cfg.accel_feedforward, cfg.max_accel_m_s2, cfg.max_angular_accel_rad_s2,
-            cfg.dls_damping, cfg.joint_damping_1_s, float(bool(cfg.friction_compensation)),
+            cfg.accel_feedforward, cfg.max_accel_mps2, cfg.max_angular_accel_radps2,
+            cfg.dls_damping, cfg.joint_damping_per_s, float(bool(cfg.friction_compensation)),
             0.0]))
         z3, z6, eye = np.zeros(3), np.zeros(6), np.eye(6)  # compile (or load) the kernel now
         fd.leader_control(self._gains, z3, z3, z3, z3, z3, z3, z6, eye, z6, eye, z6, z6, z6)

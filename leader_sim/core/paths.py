@@ -278,7 +278,7 @@ class TwistTeleop:
     """Integrates live commanded twists into a leader tool pose (a path driven by input).
 
     The commanded twist (world or tool frame; a tool-frame command turns with the tool) is
-    clamped to `max_linear_m_s` / `max_angular_rad_s` (norms); the tool velocity follows it
+    clamped to `max_linear_mps` / `max_angular_radps` (norms); the tool velocity follows it
     with acceleration limits (so the reported acceleration is finite and consistent with the
     integration); a command older than `timeout_s` (MoveIt Servo's
     incoming_command_timeout) is replaced by a zero twist, so the tool decelerates to rest;
@@ -307,8 +307,8 @@ class TwistTeleop:
         self._state[1:4] = T[:3, :3]
         self._cmd = np.zeros(fp.CMD_SIZE)  # none in force yet
         self._limits = np.array([
-            cfg.timeout_s, cfg.max_linear_m_s, cfg.max_angular_rad_s, cfg.max_linear_accel_m_s2,
-            cfg.max_angular_accel_rad_s2, cfg.substep_s, *cfg.workspace_min_m,
+            cfg.timeout_s, cfg.max_linear_mps, cfg.max_angular_radps, cfg.max_linear_accel_mps2,
+            cfg.max_angular_accel_radps2, cfg.substep_s, *cfg.workspace_min_m,
             *cfg.workspace_max_m], dtype=float)
         self._clock = np.array([float(t0_s), 1.0, 0.0])  # t, timed out, timeouts
         self.commands = 0

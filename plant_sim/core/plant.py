@@ -191,7 +191,7 @@ class FollowerPlant:
         model, data = self.robot.model, self._gdata
         g = pin.computeGeneralizedGravity(model, data, q).copy()
         M = pin.crba(model, data, q)
-        return g - self.config.hold_damping_1_s * (M @ v)
+        return g - self.config.hold_damping_per_s * (M @ v)
 
     # -- stepping --------------------------------------------------------------------------
 
