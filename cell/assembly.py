@@ -81,8 +81,8 @@ def plant_config_for(scenario: Scenario, params: Path | None = None) -> PlantCon
 
 
 def camera_config_for(scenario: Scenario, params: Path | None = None) -> CameraConfig:
-    """CameraConfig: config/plant_sim.yaml (obstacle_camera) + the scenario's camera section."""
-    base = CameraConfig.from_params_file(params or config_dir() / 'plant_sim.yaml')
+    """CameraConfig: config/obstacle_camera.yaml + the scenario's camera section."""
+    base = CameraConfig.from_params_file(params or config_dir() / 'obstacle_camera.yaml')
     d = {k: getattr(base, k) for k in base.__dataclass_fields__}
     d.update(scenario.camera)
     return CameraConfig.from_dict(d, where=f'{scenario.path}: camera')

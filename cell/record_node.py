@@ -55,6 +55,7 @@ import time
 from typing import Any, Callable
 
 from cell.bag import BagError, BagWriter, QosProfile, qos_profiles_to_yaml
+from cell.params import watch_config
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import rclpy
 from rclpy.event_handler import SubscriptionEventCallbacks
@@ -219,6 +220,7 @@ class CellRecordNode(Node):
         """
         super().__init__(NODE_NAME, **kwargs)
         self.config = self._declare_config()
+        watch_config(self, RecordConfig, self.config)  # changes at run time: refused, named
         self.output = self.config.output or default_output()
         self._writer: BagWriter | None = BagWriter(
             self.output, compression=self.config.compression,

@@ -83,7 +83,7 @@ MODULES = {
 # The config/*.yaml each node reads (before the generated params file of the run).
 CONFIG_FILES = {
     'leader_teleop': 'leader_sim.yaml',
-    'obstacle_camera': 'plant_sim.yaml',
+    'obstacle_camera': 'obstacle_camera.yaml',
     'follower_controller': 'follower_controller.yaml',
     'plant_sim': 'plant_sim.yaml',
 }
@@ -300,7 +300,7 @@ class LockstepTicks:
                 return
             self.on_clock(t_ns)
 
-        return self._node.create_subscription(Clock, topics.CLOCK, on_bytes,
+        return self._node.create_subscription(Clock, topics.CLOCK_ABSOLUTE, on_bytes,
                                               qos_for(topics.CLOCK), raw=True)
 
     def on_clock(self, t_ns: int) -> None:

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-CLOCK = 'clock'
+CLOCK = 'clock'  # in bags and the contract '/clock'; nodes use CLOCK_ABSOLUTE (below)
+CLOCK_ABSOLUTE = '/clock'  # ROS's sim clock: absolute, so a namespace does not move it
 LEADER_JOINT_STATES = 'leader/joint_states'
 LEADER_EE_POSE = 'leader/ee_pose'
 LEADER_EE_TWIST = 'leader/ee_twist'

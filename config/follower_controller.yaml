@@ -1,8 +1,12 @@
 # follower_controller: synchronization with obstacle avoidance (thesis ch. 6, DESIGN.md 3).
 # Load with: ros2 run leader_follower_cell follower_controller --ros-args --params-file <this>
-# Every field of follower_controller.core.config.ControllerConfig; floats written as 200.0
-# (rclpy types parameters strictly). Units are in the names.
-follower_controller:
+# Keyed /**: it applies to the node it is given to, in any namespace and under any name.
+# The fields of follower_controller.core.config.ControllerConfig (defaults and validation
+# live there); floats written as 200.0 (rclpy types parameters strictly). Units are in the
+# names. A key here beats the scenario's `controller:` section (ROS parameters win), so the
+# keys the shipped scenarios set are left out (commented, with their defaults): uncomment
+# one only to force it in every scenario.
+/**:
   ros__parameters:
     # -- task-space gains (scalar: 6.17). ω_n = sqrt(k_p) = 20 rad/s, ζ = k_d / (2 ω_n) = 1:
     #    critically damped, 5 ms ≪ 1/ω_n = 50 ms, i.e. well below the 1 kHz loop (ω_n dt = 0.02).
@@ -33,9 +37,9 @@ follower_controller:
     # -- avoidance: full_body (5.33, thesis 7.4/7.5) | full_body_position (every capsule, the
     #    mapped force on the position only) | end_effector (thesis 7.2/7.3: the tool body's
     #    capsules only, W_p = Σ F) | off
-    avoidance: full_body
+    # avoidance: full_body   (set by the scenarios)
     distance_backend: steepest_descent   # steepest_descent (4.15/4.32) | coal
-    field_default: distance              # distance (5.1) | ttc (5.3-5.4), per obstacle id
+    # field_default: distance              # distance (5.1) | ttc (5.3-5.4), per obstacle id   (set by the scenarios)
     leader_field: distance
     # Distance field F = η (1/d - 1/ρ₀)/d²: ρ₀ = 0.18 m; η = 0.2 m⁴/s² stops a 1 m/s approach
     # ~0.13 m from the surface, 2 m/s at ~0.10 m; against a reference far behind a wall
@@ -55,13 +59,13 @@ follower_controller:
     self_collision: true
     self_rho0_m: 0.08
     self_eta_m4ps2: 0.02
-    leader_avoidance: true
+    # leader_avoidance: true   (set by the scenarios)
     joint_limit_avoidance: true
     joint_limit_rho0_rad: 0.15
     joint_limit_eta_rad3ps2: 0.01
     joint_limit_accel_max_radps2: 100.0
     # -- γ / β (6.47/6.54/6.93): off | velocity (no Ë term, as the thesis runs 7.3) | full
-    gamma_mode: velocity
+    # gamma_mode: velocity   (set by the scenarios)
     normal_filter_tau_s: 0.005
     gamma_max_mps2: 50.0
     contact_force_min_mps2: 0.001

@@ -1,22 +1,23 @@
-# Follower plant and simulated camera (plant_sim package). ROS 2 params file:
+# Follower plant (plant_sim node). ROS 2 params file, keyed /** (the node it is given to):
 #   ros2 run leader_follower_cell plant_sim --ros-args --params-file config/plant_sim.yaml
-# Defaults and validation live in plant_sim/core/config.py (PlantConfig, CameraConfig);
-# a scenario's `camera:` mapping overrides CameraConfig fields by name. Floats are written
-# with a decimal point (rclpy types parameters strictly). Units are the name suffixes.
-plant_sim:
+# Defaults and validation live in plant_sim/core/config.py (PlantConfig); a scenario's
+# `plant:` mapping sets fields by name, and a key here beats it (no shipped scenario sets
+# one of these). Floats are written with a decimal point (rclpy types parameters strictly).
+# Units are the name suffixes. The camera's file is config/obstacle_camera.yaml.
+/**:
   ros__parameters:
     dt_s: 0.001                  # 1 kHz plant step
     mode: lockstep               # lockstep | realtime
     command_timeout_s: 0.05      # older command = stale (realtime: hold; lockstep: fault)
     brake_after_s: 0.5           # gravity-compensation hold this long, then brake
     brake_latch: false           # true: stay braked until released
-    hold_damping_1_s: 20.0       # hold: tau = g(q) - k M(q) qd
+    hold_damping_per_s: 20.0       # hold: tau = g(q) - k M(q) qd
     payload_kg: 0.0              # extra flange mass (the 3 kg camera tool is in the URDF)
     integrator: rk4              # rk4 | semi_implicit_euler (cell/core/dynamics.py)
     viscous_nm_s_per_rad: [4.0, 4.0, 2.0, 0.2, 0.2, 0.02]
     coulomb_nm: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
-    coulomb_smoothing_rad_s: 0.5
-    limit_stop_omega_rad_s: 1000.0
+    coulomb_smoothing_radps: 0.5
+    limit_stop_omega_radps: 1000.0
     limit_stop_damping_ratio: 1.0
     effort_scale: 1.0            # saturation at this fraction of the URDF effort limits
     overspeed_stop: true         # a joint above tolerance x its URDF velocity limit: stop
@@ -27,14 +28,3 @@ plant_sim:
     monitor_self: true
     monitor_leader: true
     clearance_decimation: 1      # per-pair distances every n-th step (min: every step)
-obstacle_camera:
-  ros__parameters:
-    rate_hz: 30.0
-    latency_s: 0.02
-    latency_jitter_s: 0.0
-    position_noise_m: 0.0005
-    rotation_noise_rad: 0.002
-    dropout_prob: 0.02
-    frame_dropout_prob: 0.0
-    seed: 1
-    t0_s: 0.0

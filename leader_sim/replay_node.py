@@ -41,6 +41,7 @@ from typing import Any, Iterable, Iterator, Mapping
 
 from builtin_interfaces.msg import Time
 from cell.bag import BagError, BagReader
+from cell.params import watch_config
 from cell.record_node import import_message_type
 from cell.replay import CLOCK_TOPIC, ReplayConfig, ReplayError, ReplayEvent, schedule
 import rclpy
@@ -205,6 +206,7 @@ class LeaderReplayNode(Node):
         """
         super().__init__(NODE_NAME, **kwargs)
         self.config = self._declare_config(dict(overrides or {}))
+        watch_config(self, ReplayConfig, self.config)  # changes at run time: refused, named
         self.reader = BagReader(self.config.bag)
         try:
             self._setup()

@@ -2,7 +2,7 @@
 
 Usage::
 
-    python -m plant_sim.camera_node --ros-args --params-file config/plant_sim.yaml
+    python -m plant_sim.camera_node --ros-args --params-file config/obstacle_camera.yaml
         -p scenario:=spheres_full_body_elbow_up -p use_sim_time:=true
 
 A :class:`~plant_sim.core.camera.CameraModel` over the scenario's

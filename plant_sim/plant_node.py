@@ -190,7 +190,8 @@ class PlantNode(Node):
         gated = [self._state_pub, self._clear_pub]
         self._clock_pub = None
         if self.lockstep:
-            self._clock_pub = self.create_publisher(Clock, topics.CLOCK, qos_for(topics.CLOCK))
+            self._clock_pub = self.create_publisher(Clock, topics.CLOCK_ABSOLUTE,
+                                                    qos_for(topics.CLOCK))
             gated.append(self._clock_pub)
         self._gate = StartGate(self, gated, timeout_s=start_timeout)
         self._pubs = gated

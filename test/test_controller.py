@@ -715,11 +715,14 @@ def test_tracker_estimates_velocity_and_compensates_latency():
 # -- configuration ------------------------------------------------------------------------------
 
 
-def test_params_file_holds_every_field_with_ros_types():
+def test_params_file_holds_every_field_but_the_scenarios_with_ros_types():
     path = ROOT / 'config' / 'follower_controller.yaml'
     doc = yaml.safe_load(path.read_text())
-    params = doc['follower_controller']['ros__parameters']
-    assert set(params) == set(ControllerConfig.field_names())
+    params = doc['/**']['ros__parameters']
+    # the keys a scenario's controller: section sets are left to the scenario
+    # (test_params.py checks that no shipped scenario sets a key of a shipped file)
+    assert set(params) == set(ControllerConfig.field_names()) - {
+        'avoidance', 'field_default', 'gamma_mode', 'leader_avoidance'}
     defaults = ControllerConfig()
     for name, value in params.items():
         default = getattr(defaults, name)

@@ -212,9 +212,9 @@ def test_initial_q_from_config_and_errors(robot):
 
 
 def test_params_file_matches_the_defaults():
-    path = ROOT / 'config' / 'plant_sim.yaml'
-    assert PlantConfig.from_params_file(path) == PlantConfig()
-    assert CameraConfig.from_params_file(path) == CameraConfig()
+    assert PlantConfig.from_params_file(ROOT / 'config' / 'plant_sim.yaml') == PlantConfig()
+    assert CameraConfig.from_params_file(ROOT / 'config' / 'obstacle_camera.yaml') == \
+        CameraConfig()
 
 
 def test_params_file_shared_section(tmp_path):
@@ -237,7 +237,7 @@ def test_params_file_shared_section(tmp_path):
     ({'viscous_nm_s_per_rad': (1.0,) * 5}, 'viscous_nm_s_per_rad'),
     ({'coulomb_nm': (-1.0,) * 6}, 'coulomb_nm'), ({'integrator': 'euler'}, 'integrator'),
     ({'clearance_decimation': 0}, 'clearance_decimation'),
-    ({'limit_stop_omega_rad_s': -5.0}, 'limit_stop_omega_rad_s'),
+    ({'limit_stop_omega_radps': -5.0}, 'limit_stop_omega_radps'),
     ({'overspeed_stop': 'yes'}, 'overspeed_stop'),
     ({'overspeed_tolerance': 0.9}, 'overspeed_tolerance'),
     ({'overspeed_decel_radps2': (1.0,) * 5}, 'overspeed_decel_radps2'),

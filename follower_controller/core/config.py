@@ -298,13 +298,14 @@ class ControllerConfig:
         found = False
         for key in ('/**', '**'):
             values.update(_section(doc, key, path))
+            found = found or key in doc  # a per-node file keyed /** (config/*.yaml)
         for key, section in doc.items():
             if str(key).strip('/').split('/')[-1] == node_name:
                 values.update(_section(doc, key, path))
                 found = True
         if not found:
             raise ControllerConfigError('<file>', str(path),
-                                        f'has no "{node_name}: ros__parameters:" section')
+                                        f'has no "/**:" or "{node_name}:" ros__parameters section')
         return cls.from_dict(values, **overrides)
 
     def to_dict(self) -> dict[str, Any]:

@@ -1,4 +1,4 @@
-"""Settings of the follower plant and the simulated camera (config/plant_sim.yaml).
+"""Settings of the follower plant and camera (config/plant_sim.yaml, obstacle_camera.yaml).
 
 Frozen dataclasses validated in __post_init__; errors name the bad field. Every field has
 a default so the nodes can declare one ROS parameter per field (cell.params). Sections of
@@ -89,12 +89,12 @@ class PlantConfig:
         brake_after_s: after this long without a fresh command the brakes close [s].
         brake_latch: once braked, stay braked until `release_brake()` (else a fresh
             command releases the brakes, so a restarted controller rejoins).
-        hold_damping_1_s: damping of the stale-command hold, τ = g(q) − k M(q) q̇ [1/s].
+        hold_damping_per_s: damping of the stale-command hold, τ = g(q) − k M(q) q̇ [1/s].
         payload_kg: extra point mass on the flange (the camera tool is in the URDF) [kg].
         initial_q_rad: initial joint positions [rad] (empty: the caller computes them with
             cell.core.initial_pose from the scenario's follower.initial).
-        integrator, viscous_nm_s_per_rad, coulomb_nm, coulomb_smoothing_rad_s,
-            limit_stop_omega_rad_s, limit_stop_damping_ratio, effort_scale: the
+        integrator, viscous_nm_s_per_rad, coulomb_nm, coulomb_smoothing_radps,
+            limit_stop_omega_radps, limit_stop_damping_ratio, effort_scale: the
             cell.core.dynamics.DynamicsConfig of the follower.
         overspeed_stop: the robot's own speed monitoring: when a joint exceeds
             overspeed_tolerance times its URDF velocity limit, the plant latches an overspeed
@@ -116,14 +116,14 @@ class PlantConfig:
     command_timeout_s: float = 0.05
     brake_after_s: float = 0.5
     brake_latch: bool = False
-    hold_damping_1_s: float = 20.0
+    hold_damping_per_s: float = 20.0
     payload_kg: float = 0.0
     initial_q_rad: tuple[float, ...] = ()
     integrator: str = 'rk4'
     viscous_nm_s_per_rad: tuple[float, ...] = DynamicsConfig.viscous_nm_s_per_rad
     coulomb_nm: tuple[float, ...] = DynamicsConfig.coulomb_nm
-    coulomb_smoothing_rad_s: float = DynamicsConfig.coulomb_smoothing_rad_s
-    limit_stop_omega_rad_s: float = DynamicsConfig.limit_stop_omega_rad_s
+    coulomb_smoothing_radps: float = DynamicsConfig.coulomb_smoothing_radps
+    limit_stop_omega_radps: float = DynamicsConfig.limit_stop_omega_radps
     limit_stop_damping_ratio: float = DynamicsConfig.limit_stop_damping_ratio
     effort_scale: float = DynamicsConfig.effort_scale
     overspeed_stop: bool = True
@@ -140,7 +140,7 @@ class PlantConfig:
             raise PlantConfigError(f'mode must be one of {MODES}, got {self.mode!r}')
         _num(self, 'command_timeout_s', positive=True)
         _num(self, 'brake_after_s', nonneg=True)
-        _num(self, 'hold_damping_1_s', nonneg=True)
+        _num(self, 'hold_damping_per_s', nonneg=True)
         _num(self, 'payload_kg', nonneg=True)
         _tuple(self, 'initial_q_rad', 6, allow_empty=True)
         for name in ('brake_latch', 'overspeed_stop', 'monitor_self', 'monitor_leader'):
@@ -171,8 +171,8 @@ class PlantConfig:
         """The follower's DynamicsConfig."""
         return DynamicsConfig(
             integrator=self.integrator, viscous_nm_s_per_rad=self.viscous_nm_s_per_rad,
-            coulomb_nm=self.coulomb_nm, coulomb_smoothing_rad_s=self.coulomb_smoothing_rad_s,
-            limit_stop_omega_rad_s=self.limit_stop_omega_rad_s,
+            coulomb_nm=self.coulomb_nm, coulomb_smoothing_radps=self.coulomb_smoothing_radps,
+            limit_stop_omega_radps=self.limit_stop_omega_radps,
             limit_stop_damping_ratio=self.limit_stop_damping_ratio,
             effort_scale=self.effort_scale)
 
