@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # A real colcon build of this package, as a ROS user makes it, and a check of the install.
 #
-#   scripts/colcon_install_check.sh [--symlink-install] [WORKDIR]
+#   scripts/colcon_install_check.sh [--symlink-install] [--reuse] [WORKDIR]
 #
 # 1. colcon (colcon-core, colcon-ros, colcon-python-setup-py from PyPI, via pip's cache) goes
 #    into WORKDIR/colcon (pip --target), run by the project's .venv python so that setup.py
@@ -9,11 +9,13 @@
 # 2. the package's tracked files (with their working-tree contents) are copied into
 #    WORKDIR/ws/src/leader_follower_cell and `colcon build` builds it into WORKDIR/ws/install
 #    (a copying install unless --symlink-install): the three C++ extensions compile here;
-# 3. with install/setup.bash sourced, from a directory outside both trees, it checks that the
+#    (--reuse: keep an install already in WORKDIR, only check it);
+# 3. with install/setup.sh sourced (what setup.bash runs; colcon-bash is not installed here), from a directory outside both trees, it checks that the
 #    package is imported from the install, that config_dir() is the install's share/ (through
 #    ament_index_python), that the cell layout, every robot mesh, every scenario and the
 #    committed bags are found there, that launch/cell.launch.py is installed, and that a node
-#    entry point of install/lib/leader_follower_cell starts and exits (--help).
+#    entry point of install/lib/leader_follower_cell starts and exits (--help), that the three
+#    compiled extensions are the install's, and that `cell simulate` runs room_ee from it.
 #
 # Prints one line per check and 'colcon install check: N passed, 0 failed' (exit 0) or the
 # failures (exit 1). WORKDIR defaults to a new directory under /tmp and is left for a look.
@@ -21,7 +23,9 @@ set -euo pipefail
 
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 SYMLINK=()
+REUSE=0
 if [[ "${1:-}" == "--symlink-install" ]]; then SYMLINK=(--symlink-install); shift; fi
+if [[ "${1:-}" == "--reuse" ]]; then REUSE=1; shift; fi
 WORK="${1:-$(mktemp -d /tmp/lfc-colcon-XXXXXX)}"
 PY="$REPO/.venv/bin/python"
 [[ -x "$PY" ]] || { echo "colcon install check: no $PY (run scripts/bootstrap.sh)"; exit 1; }
@@ -39,21 +43,23 @@ export PYTHONPATH="$WORK/colcon${PYTHONPATH:+:$PYTHONPATH}"
 colcon() { "$PY" -m colcon "$@"; }
 
 SRC="$WORK/ws/src/leader_follower_cell"
-rm -rf "$WORK/ws"
-mkdir -p "$SRC"
-(cd "$REPO" && git ls-files -co --exclude-standard -z | xargs -0 cp --parents -t "$SRC")
-cd "$WORK/ws"
-t0=$(date +%s)
-colcon build --base-paths src --build-base build --install-base install \
-  --event-handlers console_direct- "${SYMLINK[@]}" > "$WORK/colcon_build.log" 2>&1 || {
-  tail -40 "$WORK/colcon_build.log"; echo "colcon install check: colcon build failed"; exit 1; }
-echo "colcon build: $(( $(date +%s) - t0 )) s (log $WORK/colcon_build.log)"
+if [[ $REUSE == 0 || ! -f "$WORK/ws/install/setup.sh" ]]; then
+  rm -rf "$WORK/ws"
+  mkdir -p "$SRC"
+  (cd "$REPO" && git ls-files -co --exclude-standard -z | xargs -0 cp --parents -t "$SRC")
+  cd "$WORK/ws"
+  t0=$(date +%s)
+  colcon build --base-paths src --build-base build --install-base install \
+    --event-handlers console_direct- "${SYMLINK[@]}" > "$WORK/colcon_build.log" 2>&1 || {
+    tail -40 "$WORK/colcon_build.log"; echo "colcon install check: colcon build failed"; exit 1; }
+  echo "colcon build: $(( $(date +%s) - t0 )) s (log $WORK/colcon_build.log)"
+fi
 
 mkdir -p "$WORK/elsewhere"
 cd "$WORK/elsewhere"
 set +u
 # shellcheck disable=SC1091
-source "$WORK/ws/install/setup.bash"
+source "$WORK/ws/install/setup.sh"
 set -u
 unset LFC_CONFIG_DIR
 INSTALL="$WORK/ws/install/leader_follower_cell"
@@ -117,6 +123,18 @@ r = subprocess.run([str(install / 'lib' / 'leader_follower_cell' / 'cell'), 'sce
                    capture_output=True, text=True, timeout=300)
 check('cell scenarios runs from the install', r.returncode == 0 and 'room_ee' in r.stdout,
       r.stderr[-300:])
+import importlib  # noqa: E402
+for ext in ('cell.core._pin_dynamics', 'follower_controller.core._coal_pairs',
+            'plant_sim.core._mesh_clearance'):
+    mod = importlib.import_module(ext)
+    check(f'compiled extension {ext} is installed', Path(mod.__file__).is_relative_to(install),
+          Path(mod.__file__).name)
+out = Path(os.environ['WORK']) / 'sim_bag'
+r = subprocess.run([str(install / 'lib' / 'leader_follower_cell' / 'cell'), 'simulate',
+                    '--scenario', 'room_ee', '--duration', '0.5', '--out', str(out)],
+                   capture_output=True, text=True, timeout=900)
+check('cell simulate runs room_ee from the install into a bag',
+      r.returncode == 0 and (out / 'metadata.yaml').is_file(), r.stderr[-500:])
 print(f'colcon install check: {passed} passed, {len(failed)} failed')
 sys.exit(1 if failed else 0)
 EOF
