@@ -1,0 +1,153 @@
+"""launch/cell.launch.py, tested without the launch package (PyPI has no launch wheel).
+
+What can be checked honestly here:
+
+- the file parses and uses only the standard launch / launch_ros API, builds one launch_ros
+  ``Node`` per entry of :func:`cell.launch_plan.plan` from that entry's fields, reads every
+  launch argument it declares, and calls ``plan`` with keywords ``plan`` takes;
+- the plan is ``cell run``'s graph: the same nodes (recorder first), each a setup.py console
+  entry point, with the shipped params file then the runner's own resolved parameters;
+- every parameter the launch passes is declared by its node: each node is built in-process
+  with the plan's parameters as launch_ros passes them (``--params-file`` files, a dict as a
+  ``/**`` file) in a namespace, and reports each key as declared.
+"""
+
+from __future__ import annotations
+
+import ast
+import inspect
+from pathlib import Path
+import runpy
+
+from cell.launch_plan import plan, START_TIMEOUT_S
+from cell.runner import CONFIG_FILES, node_parameters, NODES, RECORDER, RT_PRIORITY_ENV
+import pytest
+from ros_helpers import ros_env
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+LAUNCH = ROOT / 'launch' / 'cell.launch.py'
+STANDARD = {
+    'launch': {'LaunchDescription'},
+    'launch.actions': {'DeclareLaunchArgument', 'EmitEvent', 'OpaqueFunction',
+                       'RegisterEventHandler'},
+    'launch.event_handlers': {'OnProcessExit'},
+    'launch.events': {'Shutdown'},
+    'launch.substitutions': {'LaunchConfiguration'},
+    'launch_ros.actions': {'Node'},
+}
+
+
+def _tree() -> ast.Module:
+    return ast.parse(LAUNCH.read_text(), filename=str(LAUNCH))
+
+
+def _calls(tree: ast.AST, name: str) -> list[ast.Call]:
+    return [n for n in ast.walk(tree) if isinstance(n, ast.Call)
+            and isinstance(n.func, ast.Name) and n.func.id == name]
+
+
+def test_launch_file_builds_a_standard_node_per_plan_entry():
+    tree = _tree()
+    compile(tree, str(LAUNCH), 'exec')
+    imports = {n.module: {a.name for a in n.names} for n in tree.body
+               if isinstance(n, ast.ImportFrom) and n.module.startswith('launch')}
+    assert imports == STANDARD
+    assert any(isinstance(n, ast.FunctionDef) and n.name == 'generate_launch_description'
+               for n in tree.body)
+    (node,) = _calls(tree, 'Node')
+    kw = {k.arg: ast.unparse(k.value) for k in node.keywords}
+    assert kw['package'] == 'PACKAGE' and kw['executable'] == 'entry.executable'
+    assert kw['name'] == 'entry.executable'  # node name = executable name (STYLE.md)
+    assert kw['parameters'] == 'list(entry.parameters)' and kw['additional_env'] == 'entry.env'
+    assert kw['namespace'] == "arg('namespace')"
+    # the loop runs over plan()'s entries
+    loops = [n for n in ast.walk(tree) if isinstance(n, ast.For)
+             and ast.unparse(n.target) == 'entry']
+    assert len(loops) == 1 and ast.unparse(loops[0].iter) == 'nodes'
+    (call,) = _calls(tree, 'plan')
+    assert {k.arg for k in call.keywords} <= set(inspect.signature(plan).parameters)
+    # every declared argument is read, every read argument is declared
+    args = next(n.value for n in tree.body if isinstance(n, ast.Assign)
+                and ast.unparse(n.targets[0]) == 'ARGUMENTS')
+    declared = {a[0] for a in ast.literal_eval(args)}
+    read = {c.args[0].value for c in _calls(tree, 'arg')}
+    assert declared == read
+    # the shutdown follows the plant's exit
+    (handler,) = _calls(tree, 'OnProcessExit')
+    assert 'plant' in ast.unparse(handler)
+    # the PACKAGE it names is the package
+    from cell.launch_plan import PACKAGE
+    assert PACKAGE == 'leader_follower_cell'
+
+
+def test_plan_is_the_runners_graph(tmp_path):
+    console = {s.split('=')[0].strip()
+               for s in runpy.run_path(str(ROOT / 'setup.py'), run_name='x')['CONSOLE_SCRIPTS']}
+    from cell.core.cell_config import config_dir
+
+    entries = plan('room_ee', record=tmp_path / 'bag', duration_s=3.0)
+    assert [e.executable for e in entries] == [RECORDER, *NODES]
+    assert {e.executable for e in entries} <= console
+    want = node_parameters('room_ee', mode='lockstep', duration_s=3.0)
+    for e in entries:
+        if e.executable == RECORDER:
+            assert e.parameters[0] == str(config_dir() / 'cell_record.yaml')
+            assert e.parameters[1]['output'] == str((tmp_path / 'bag').resolve())
+            continue
+        path, params = e.parameters
+        assert path == str(config_dir() / CONFIG_FILES[e.executable])
+        extra = {'autostart': True, 'start_timeout_s': START_TIMEOUT_S} \
+            if e.executable == 'plant_sim' else {}
+        assert params == {**want[e.executable], **extra}
+    # a user's params file comes last, for every node; realtime priorities as cell run sets them
+    user = tmp_path / 'mine.yaml'
+    entries = plan('room_ee', mode='realtime', rate_hz=250.0, params_file=user, rt_priority=50)
+    assert all(e.parameters[-1] == str(user.resolve()) for e in entries)
+    prio = {e.executable for e in entries if e.env.get(RT_PRIORITY_ENV) == '50'}
+    assert prio == {'plant_sim', 'follower_controller'}
+    with pytest.raises(ValueError, match='rt_priority'):
+        plan('room_ee', rt_priority=100)
+
+
+def _node_classes():
+    from cell.record_node import CellRecordNode
+    from follower_controller.controller_node import FollowerControllerNode
+    from leader_sim.teleop_node import LeaderTeleopNode
+    from plant_sim.camera_node import ObstacleCameraNode
+    from plant_sim.plant_node import PlantNode
+
+    return {RECORDER: CellRecordNode, 'leader_teleop': LeaderTeleopNode,
+            'obstacle_camera': ObstacleCameraNode, 'follower_controller': FollowerControllerNode,
+            'plant_sim': PlantNode}
+
+
+def test_every_parameter_the_launch_passes_is_declared_by_its_node(tmp_path):
+    classes = _node_classes()
+    entries = plan('room_ee', record=tmp_path / 'bag', duration_s=2.0)
+    with ros_env() as ros:
+        for e in entries:
+            args = ['--ros-args', '-r', '__ns:=/cell1']
+            keys: set[str] = set()
+            for i, p in enumerate(e.parameters):
+                if isinstance(p, dict):  # launch_ros writes a dict as a /** params file
+                    f = tmp_path / f'{e.executable}_{i}.yaml'
+                    f.write_text(yaml.safe_dump({'/**': {'ros__parameters': p}}))
+                    p, section = str(f), p
+                else:
+                    section = yaml.safe_load(Path(p).read_text())['/**']['ros__parameters']
+                keys |= set(section)
+                args += ['--params-file', p]
+            node = ros.adopt(classes[e.executable](context=ros.context, cli_args=args))
+            try:
+                assert node.get_name() == e.executable
+                assert node.get_namespace() == '/cell1'
+                undeclared = sorted(k for k in keys if not node.has_parameter(k))
+                assert not undeclared, (e.executable, undeclared)
+                if e.executable == 'follower_controller':  # the scenario's, not the default
+                    assert node.config.avoidance == 'end_effector'
+                if e.executable == 'plant_sim':
+                    assert node.get_parameter('autostart').value is True
+            finally:
+                if e.executable == RECORDER:
+                    node.close_bag()
