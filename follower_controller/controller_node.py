@@ -181,8 +181,10 @@ class FollowerControllerNode(Node):
         self.lockstep = self.mode == 'lockstep'
         self._stamp_tol_ns = declare_stamp_tolerance(self)
         ControllerConfig.from_dict(scenario.controller)  # unknown keys / bad values: named
-        self.config = cfg = declare_config(self, ControllerConfig,
-                                           overrides=dict(scenario.controller))
+        # live: leader_timeout_s is read by this node per state (the core never sees it)
+        self.config = cfg = declare_config(
+            self, ControllerConfig, overrides=dict(scenario.controller),
+            live=(('leader_timeout_s',), lambda new: setattr(self, 'config', new)))
         p = self.declare_parameter
         self._forward = bool(p('publish_forward_command', False).value)
         self._marker_rate = float(p('markers_rate_hz', 30.0).value)

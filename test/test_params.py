@@ -176,6 +176,13 @@ def test_controller_in_a_namespace_reads_the_shipped_file_and_the_scenario_wins(
         # nothing changed, neither the parameter nor the running controller
         assert node.get_parameter('kp_per_s2').value == 400.0
         assert node.controller.config.kp_per_s2 == 400.0
+        # the one field the node applies at run time (it reads it per state, the core never)
+        live = _set(executor, client, [Parameter('leader_timeout_s', value=0.08)])
+        assert live[0].successful, live[0].reason
+        assert node.config.leader_timeout_s == 0.08 and node.config.kp_per_s2 == 400.0
+        assert not _set(executor, client, [Parameter('leader_timeout_s',
+                                                      value=-1.0)])[0].successful
+        assert node.config.leader_timeout_s == 0.08
         executor.shutdown()
 
 
