@@ -9,7 +9,9 @@ What can be checked honestly here:
   entry point, with the shipped params file then the runner's own resolved parameters;
 - every parameter the launch passes is declared by its node: each node is built in-process
   with the plan's parameters as launch_ros passes them (``--params-file`` files, a dict as a
-  ``/**`` file) in a namespace, and reports each key as declared.
+  ``/**`` file) in a namespace, and reports each key as declared;
+- the plan runs: its nodes started as processes the way launch_ros starts them, in a
+  namespace, answer every tick of a short run into a bag (the launch-specific autostart).
 """
 
 from __future__ import annotations
@@ -151,3 +153,53 @@ def test_every_parameter_the_launch_passes_is_declared_by_its_node(tmp_path):
             finally:
                 if e.executable == RECORDER:
                     node.close_bag()
+
+
+@pytest.mark.slow
+def test_the_plan_runs_as_ros2_launch_would_run_it_in_a_namespace(tmp_path):
+    """Each plan entry as its own process, started as launch_ros starts a Node.
+
+    ``--ros-args -r __ns:=/cell1 --params-file ...`` each: the plant starts itself once the
+    graph is up, every tick of the run is answered, and the bag holds the namespaced topics
+    beside the absolute ``/clock``.
+    """
+    from cell.runner import MODULES
+    from rosbags.rosbag2 import Reader
+    from ros_helpers import ManagedProcess, python_module
+
+    duration = 0.5
+    out = tmp_path / 'bag'
+    entries = plan('free_space', record=out, duration_s=duration)
+    with ros_env() as ros:
+        procs: dict[str, ManagedProcess] = {}
+        try:
+            for e in entries:   # (launch starts them at once; the recorder first, as cell run)
+                args = ['--ros-args', '-r', '__ns:=/cell1']
+                for i, p in enumerate(e.parameters):
+                    if isinstance(p, dict):
+                        f = tmp_path / f'{e.executable}_{i}.yaml'
+                        f.write_text(yaml.safe_dump({'/**': {'ros__parameters': p}}))
+                        p = str(f)
+                    args += ['--params-file', p]
+                procs[e.executable] = ManagedProcess(
+                    python_module(MODULES[e.executable], *args), env={**ros.env, **e.env},
+                    log_path=tmp_path / f'{e.executable}.log')
+            plant = procs['plant_sim']
+            code = plant.wait(600.0)
+            assert code == 0, plant.output()[-3000:]
+            for name in NODES:
+                if name != 'plant_sim':
+                    assert procs[name].stop(grace_s=10.0) in (0, -2), procs[name].output()[-2000:]
+            assert procs[RECORDER].stop(grace_s=20.0) in (0, -2), procs[RECORDER].output()[-2000:]
+        finally:
+            for p in procs.values():
+                if p.returncode is None:
+                    p.stop(grace_s=3.0)
+    with Reader(out) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+    ticks = int(round(duration / 0.001))
+    assert counts.get('/clock', 0) >= ticks, counts            # absolute, every tick
+    assert '/cell1/clock' not in counts
+    for topic in ('/cell1/follower/joint_states', '/cell1/follower/effort_command',
+                  '/cell1/leader/joint_states', '/cell1/camera/obstacles'):
+        assert counts.get(topic, 0) >= ticks, (topic, counts)
