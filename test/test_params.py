@@ -180,8 +180,8 @@ def test_controller_in_a_namespace_reads_the_shipped_file_and_the_scenario_wins(
         live = _set(executor, client, [Parameter('leader_timeout_s', value=0.08)])
         assert live[0].successful, live[0].reason
         assert node.config.leader_timeout_s == 0.08 and node.config.kp_per_s2 == 400.0
-        assert not _set(executor, client, [Parameter('leader_timeout_s',
-                                                      value=-1.0)])[0].successful
+        bad = _set(executor, client, [Parameter('leader_timeout_s', value=-1.0)])
+        assert not bad[0].successful and 'leader_timeout_s' in bad[0].reason
         assert node.config.leader_timeout_s == 0.08
         executor.shutdown()
 
