@@ -126,13 +126,18 @@ def test_an_installed_copy_finds_its_data_through_the_ament_index(tmp_path):
     n, *names = out['scenarios'].split()
     assert int(n) == len(list((ROOT / 'config' / 'scenarios').glob('*.yaml'))) == len(names)
     assert out['bag'].split() == ['leader_figure_eight_0.mcap', 'leader_through_floor_0.mcap']
-    # without the ament index entry (setup.bash not sourced): one line saying what to do
-    env['AMENT_PREFIX_PATH'] = str(tmp_path / 'nothing')
-    r = subprocess.run([sys.executable, '-c', 'from cell.core.cell_config import config_dir\n'
-                        'config_dir()'], cwd=elsewhere, env=env, capture_output=True, text=True,
-                       timeout=120)
-    assert r.returncode != 0
-    assert 'source the colcon install (install/setup.bash) or set LFC_CONFIG_DIR' in r.stderr
+    # without the ament index entry (setup.bash not sourced, or AMENT_PREFIX_PATH unset): the
+    # error says what to do
+    for prefix_path in (str(tmp_path / 'nothing'), None):
+        env.pop('AMENT_PREFIX_PATH', None)
+        if prefix_path:
+            env['AMENT_PREFIX_PATH'] = prefix_path
+        r = subprocess.run([sys.executable, '-c', 'from cell.core.cell_config import '
+                            'config_dir\nconfig_dir()'], cwd=elsewhere, env=env,
+                           capture_output=True, text=True, timeout=120)
+        assert r.returncode != 0
+        assert 'CellConfigError' in r.stderr, r.stderr
+        assert 'source the colcon install (install/setup.bash) or set LFC_CONFIG_DIR' in r.stderr
 
 
 def test_lfc_config_dir_wins(tmp_path, monkeypatch):

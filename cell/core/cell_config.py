@@ -51,7 +51,7 @@ def share_dir() -> Path:
     else:
         try:
             return Path(get_package_share_directory(PACKAGE))
-        except PackageNotFoundError:
+        except (PackageNotFoundError, EnvironmentError):  # (not found / AMENT_PREFIX_PATH unset)
             looked.append(f'the ament index (AMENT_PREFIX_PATH='
                           f'{os.environ.get("AMENT_PREFIX_PATH", "")!r})')
     pip = Path(sys.prefix) / 'share' / PACKAGE
