@@ -63,15 +63,23 @@ source "$WORK/ws/install/setup.sh"
 set -u
 unset LFC_CONFIG_DIR
 INSTALL="$WORK/ws/install/leader_follower_cell"
-export INSTALL WORK
+# a --symlink-install imports the package from the workspace's source tree (setup.py develop),
+# whose config/ then wins (cell_config.share_dir); a copying install uses the share/ copy
+DATA="$INSTALL/share/leader_follower_cell"
+CODE="$INSTALL"
+if [[ ${#SYMLINK[@]} -gt 0 ]]; then DATA="$SRC"; CODE="$SRC"; fi
+export INSTALL WORK DATA CODE
 "$PY" - <<'EOF'
 import os
 from pathlib import Path
+import shutil
 import subprocess
 import sys
 
 install = Path(os.environ['INSTALL'])
-share = install / 'share' / 'leader_follower_cell'
+share = install / 'share' / 'leader_follower_cell'  # what the ament index names
+data = Path(os.environ['DATA'])                     # where the package reads its data
+code = Path(os.environ['CODE'])                     # where it is imported from
 failed = []
 passed = 0
 
@@ -86,13 +94,12 @@ def check(what, ok, detail=''):
 
 
 import cell  # noqa: E402
-check('cell is imported from the install', Path(cell.__file__).resolve().is_relative_to(
-    install.resolve()) or Path(cell.__file__).is_relative_to(install), cell.__file__)
+check(f'cell is imported from {code}', Path(cell.__file__).is_relative_to(code), cell.__file__)
 from ament_index_python.packages import get_package_share_directory  # noqa: E402
 check('ament index finds the package', Path(get_package_share_directory(
     'leader_follower_cell')) == share)
 from cell.core.cell_config import config_dir, load_cell_config  # noqa: E402
-check('config_dir() is the install share', config_dir() == share / 'config', str(config_dir()))
+check(f'config_dir() is {data}/config', config_dir() == data / 'config', str(config_dir()))
 cellcfg = load_cell_config()
 check('cell.yaml and the URDF are found', cellcfg.follower.urdf.is_file(),
       str(cellcfg.follower.urdf))
@@ -110,7 +117,7 @@ for n in names:
     load_scenario(n)
 check('every scenario loads', True)
 for bag in ('leader_figure_eight', 'leader_through_floor'):
-    d = share / 'bags' / bag
+    d = data / 'bags' / bag
     check(f'bag {bag} is installed', (d / 'metadata.yaml').is_file()
           and any(d.glob('*.mcap')))
 check('launch/cell.launch.py is installed', (share / 'launch' / 'cell.launch.py').is_file())
@@ -127,9 +134,10 @@ import importlib  # noqa: E402
 for ext in ('cell.core._pin_dynamics', 'follower_controller.core._coal_pairs',
             'plant_sim.core._mesh_clearance'):
     mod = importlib.import_module(ext)
-    check(f'compiled extension {ext} is installed', Path(mod.__file__).is_relative_to(install),
+    check(f'compiled extension {ext} is built', Path(mod.__file__).is_relative_to(code),
           Path(mod.__file__).name)
 out = Path(os.environ['WORK']) / 'sim_bag'
+shutil.rmtree(out, ignore_errors=True)
 r = subprocess.run([str(install / 'lib' / 'leader_follower_cell' / 'cell'), 'simulate',
                     '--scenario', 'room_ee', '--duration', '0.5', '--out', str(out)],
                    capture_output=True, text=True, timeout=900)
