@@ -63,12 +63,14 @@ source "$WORK/ws/install/setup.sh"
 set -u
 unset LFC_CONFIG_DIR
 INSTALL="$WORK/ws/install/leader_follower_cell"
-# a --symlink-install imports the package from the workspace's source tree (setup.py develop),
-# whose config/ then wins (cell_config.share_dir); a copying install uses the share/ copy
+# a --symlink-install that colcon makes with `setup.py develop` imports the package from the
+# workspace's source tree, whose config/ then wins (cell_config.share_dir); with setuptools'
+# develop lacking --editable, colcon falls back to a copying install (seen here)
 DATA="$INSTALL/share/leader_follower_cell"
 CODE="$INSTALL"
-if [[ ${#SYMLINK[@]} -gt 0 ]]; then DATA="$SRC"; CODE="$SRC"; fi
-export INSTALL WORK DATA CODE
+ALT="$INSTALL"
+if [[ ${#SYMLINK[@]} -gt 0 ]]; then ALT="$SRC"; fi
+export INSTALL WORK DATA CODE ALT
 "$PY" - <<'EOF'
 import os
 from pathlib import Path
@@ -80,6 +82,9 @@ install = Path(os.environ['INSTALL'])
 share = install / 'share' / 'leader_follower_cell'  # what the ament index names
 data = Path(os.environ['DATA'])                     # where the package reads its data
 code = Path(os.environ['CODE'])                     # where it is imported from
+alt = Path(os.environ['ALT'])                       # (a develop install: the source tree)
+if Path(__import__('cell').__file__).is_relative_to(alt):
+    data = code = alt
 failed = []
 passed = 0
 
