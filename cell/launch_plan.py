@@ -14,8 +14,10 @@ plant's ``start`` parameter; a launch file has no such step, so the plant starts
 (``autostart``) and its first state waits up to ``start_timeout_s`` (:data:`START_TIMEOUT_S`)
 for a command, republished every ``resend_after_s`` until the slowest node (the controller
 compiling or loading its kernels) is up: every node handles a tick by its stamp, so the
-repeats change no result. When the plant exits (after ``duration_s``) the launch shuts down
-the rest; read the bag with ``cell report BAG``.
+repeats change no result. The recorder, though, may join a topic a few ticks late (a start
+gate waits only for the subscriptions already on the graph; the runner waits for the
+recorder's too). When the plant exits (after ``duration_s``) the launch shuts down the rest;
+read the bag with ``cell report BAG``.
 
 Kept free of ``launch`` imports so the tests check the plan here (node set, executables,
 declared parameters) on a machine without the launch package (PyPI has no launch wheel).
