@@ -185,6 +185,7 @@ CONSOLE_SCRIPTS: list[str] = [
     'obstacle_camera = plant_sim.camera_node:main',
     'plant_sim = plant_sim.plant_node:main',
     'follower_controller = follower_controller.controller_node:main',
+    'cell_launch_gate = cell.launch_gate:main',
 ]
 
 # pip, colcon and setuptools run this file as __main__; test/test_install.py imports it for

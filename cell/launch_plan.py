@@ -9,15 +9,11 @@ if one is given (it wins over both). No ``use_sim_time``: in lockstep the nodes 
 ``/clock`` themselves (:func:`cell.runner.node_time_ns`); other ROS nodes watching the graph
 (RViz, ``ros2 bag``) should set ``use_sim_time:=true``.
 
-The difference from ``cell run``: the runner waits until every node is matched, then sets the
-plant's ``start`` parameter; a launch file has no such step, so the plant starts itself
-(``autostart``) and its first state waits up to ``start_timeout_s`` (:data:`START_TIMEOUT_S`)
-for a command, republished every ``resend_after_s`` until the slowest node (the controller
-compiling or loading its kernels) is up: every node handles a tick by its stamp, so the
-repeats change no result. The recorder, though, may join a topic a few ticks late (a start
-gate waits only for the subscriptions already on the graph; the runner waits for the
-recorder's too). When the plant exits (after ``duration_s``) the launch shuts down the rest;
-read the bag with ``cell report BAG``.
+The runner's start step (wait until every node and the recorder have subscribed, then set the
+plant's ``start`` parameter) is a node here, ``cell_launch_gate`` (:mod:`cell.launch_gate`),
+started last; the plant's first state waits up to ``start_timeout_s``
+(:data:`START_TIMEOUT_S`) for its command. When the plant exits (after ``duration_s``) the
+launch shuts down the rest; read the bag with ``cell report BAG``.
 
 Kept free of ``launch`` imports so the tests check the plan here (node set, executables,
 declared parameters) on a machine without the launch package (PyPI has no launch wheel).
@@ -30,7 +26,8 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 PACKAGE = 'leader_follower_cell'
-START_TIMEOUT_S = 120.0  # the plant's first state waits this long for every node (wall time)
+START_TIMEOUT_S = 120.0  # the gate waits this long for the graph, the plant's first state too [s]
+GATE = 'cell_launch_gate'  # the runner's start step as a node (cell.launch_gate)
 
 
 class NodePlan(NamedTuple):
@@ -44,7 +41,7 @@ class NodePlan(NamedTuple):
 def plan(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = None,
          record: str | Path | None = None, rate_hz: float | None = None,
          params_file: str | Path | None = None, rt_priority: int = 0) -> list[NodePlan]:
-    """The nodes of a run (module docstring), the recorder first, as ``cell run`` orders them.
+    """The nodes of a run (module docstring): the recorder first, as ``cell run``, the gate last.
 
     Args:
         scenario: scenario name or file.
@@ -77,10 +74,11 @@ def plan(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = No
     for name in NODES:
         p = dict(params[name])
         if name == 'plant_sim':
-            p.update(autostart=True, start_timeout_s=START_TIMEOUT_S)
+            p.update(start_timeout_s=START_TIMEOUT_S)
         node_env = dict(env)
         if rt_priority and mode == 'realtime' and name in RT_NODES:
             node_env[RT_PRIORITY_ENV] = str(int(rt_priority))
         nodes.append(NodePlan(name, (str(config_dir() / CONFIG_FILES[name]), p, *user),
                               node_env))
+    nodes.append(NodePlan(GATE, ({'mode': mode, 'timeout_s': START_TIMEOUT_S},), env))
     return nodes

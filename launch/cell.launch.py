@@ -10,10 +10,10 @@ Starts ``cell_record`` and ``leader_teleop``, ``obstacle_camera``, ``follower_co
 ``plant_sim``: each with its shipped config/<node>.yaml, then the scenario resolved as
 ``cell simulate`` resolves it, then ``params_file`` if given (it wins). The node set and the
 parameters come from :func:`cell.launch_plan.plan`, the runner's own functions, so launch and
-``cell run`` cannot drift apart (test/test_launch.py). The plant starts itself and waits for
-the slowest node; when it exits after ``duration_s`` the launch shuts down, the recorder last
-closing the bag (``cell report BAG`` prints the metrics). In a ``namespace`` the topics move
-with it; ``/clock`` stays absolute.
+``cell run`` cannot drift apart (test/test_launch.py). ``cell_launch_gate`` does the runner's
+start step (the plant starts once every node and the recorder have subscribed); when the plant
+exits after ``duration_s``, or the gate fails, the launch shuts down (``cell report BAG``
+prints the metrics). In a ``namespace`` the topics move with it; ``/clock`` stays absolute.
 """
 
 from launch import LaunchDescription
@@ -37,7 +37,7 @@ ARGUMENTS = (
 
 def _nodes(context, *args, **kwargs):
     """The Node actions of the plan, and the shutdown once the plant exits."""
-    from cell.launch_plan import PACKAGE, plan
+    from cell.launch_plan import GATE, PACKAGE, plan
 
     def arg(name):
         return LaunchConfiguration(name).perform(context)
@@ -53,9 +53,14 @@ def _nodes(context, *args, **kwargs):
                             namespace=arg('namespace'), parameters=list(entry.parameters),
                             additional_env=entry.env, output='screen',
                             sigterm_timeout='15'))
-    plant = next(a for a, e in zip(actions, nodes) if e.executable == 'plant_sim')
+    by_name = {e.executable: a for a, e in zip(actions, nodes)}
     actions.append(RegisterEventHandler(OnProcessExit(
-        target_action=plant, on_exit=[EmitEvent(event=Shutdown(reason='plant_sim exited'))])))
+        target_action=by_name['plant_sim'],
+        on_exit=[EmitEvent(event=Shutdown(reason='plant_sim exited'))])))
+    actions.append(RegisterEventHandler(OnProcessExit(
+        target_action=by_name[GATE],
+        on_exit=lambda event, _context: [EmitEvent(event=Shutdown(
+            reason='the graph did not become ready'))] if event.returncode else [])))
     return actions
 
 

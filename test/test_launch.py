@@ -11,7 +11,7 @@ What can be checked honestly here:
   with the plan's parameters as launch_ros passes them (``--params-file`` files, a dict as a
   ``/**`` file) in a namespace, and reports each key as declared;
 - the plan runs: its nodes started as processes the way launch_ros starts them, in a
-  namespace, answer every tick of a short run into a bag (the launch-specific autostart).
+  namespace, answer every tick of a short run, all of it in the bag (cell_launch_gate).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import inspect
 from pathlib import Path
 import runpy
 
-from cell.launch_plan import plan, START_TIMEOUT_S
+from cell.launch_plan import GATE, plan, START_TIMEOUT_S
 from cell.runner import CONFIG_FILES, node_parameters, NODES, RECORDER, RT_PRIORITY_ENV
 import pytest
 from ros_helpers import ros_env
@@ -75,9 +75,11 @@ def test_launch_file_builds_a_standard_node_per_plan_entry():
     declared = {a[0] for a in ast.literal_eval(args)}
     read = {c.args[0].value for c in _calls(tree, 'arg')}
     assert declared == read
-    # the shutdown follows the plant's exit
-    (handler,) = _calls(tree, 'OnProcessExit')
-    assert 'plant' in ast.unparse(handler)
+    # the shutdown follows the plant's exit, or the gate's failure
+    handlers = [ast.unparse(h) for h in _calls(tree, 'OnProcessExit')]
+    assert len(handlers) == 2
+    assert "by_name['plant_sim']" in handlers[0] and 'by_name[GATE]' in handlers[1]
+    assert 'event.returncode' in handlers[1]
     # the PACKAGE it names is the package
     from cell.launch_plan import PACKAGE
     assert PACKAGE == 'leader_follower_cell'
@@ -89,7 +91,7 @@ def test_plan_is_the_runners_graph(tmp_path):
     from cell.core.cell_config import config_dir
 
     entries = plan('room_ee', record=tmp_path / 'bag', duration_s=3.0)
-    assert [e.executable for e in entries] == [RECORDER, *NODES]
+    assert [e.executable for e in entries] == [RECORDER, *NODES, GATE]
     assert {e.executable for e in entries} <= console
     want = node_parameters('room_ee', mode='lockstep', duration_s=3.0)
     for e in entries:
@@ -97,15 +99,17 @@ def test_plan_is_the_runners_graph(tmp_path):
             assert e.parameters[0] == str(config_dir() / 'cell_record.yaml')
             assert e.parameters[1]['output'] == str((tmp_path / 'bag').resolve())
             continue
+        if e.executable == GATE:   # the runner's start step, as a node
+            assert e.parameters == ({'mode': 'lockstep', 'timeout_s': START_TIMEOUT_S},)
+            continue
         path, params = e.parameters
         assert path == str(config_dir() / CONFIG_FILES[e.executable])
-        extra = {'autostart': True, 'start_timeout_s': START_TIMEOUT_S} \
-            if e.executable == 'plant_sim' else {}
+        extra = {'start_timeout_s': START_TIMEOUT_S} if e.executable == 'plant_sim' else {}
         assert params == {**want[e.executable], **extra}
     # a user's params file comes last, for every node; realtime priorities as cell run sets them
     user = tmp_path / 'mine.yaml'
     entries = plan('room_ee', mode='realtime', rate_hz=250.0, params_file=user, rt_priority=50)
-    assert all(e.parameters[-1] == str(user.resolve()) for e in entries)
+    assert all(e.parameters[-1] == str(user.resolve()) for e in entries if e.executable != GATE)
     prio = {e.executable for e in entries if e.env.get(RT_PRIORITY_ENV) == '50'}
     assert prio == {'plant_sim', 'follower_controller'}
     with pytest.raises(ValueError, match='rt_priority'):
@@ -113,6 +117,7 @@ def test_plan_is_the_runners_graph(tmp_path):
 
 
 def _node_classes():
+    from cell.launch_gate import LaunchGateNode
     from cell.record_node import CellRecordNode
     from follower_controller.controller_node import FollowerControllerNode
     from leader_sim.teleop_node import LeaderTeleopNode
@@ -121,7 +126,7 @@ def _node_classes():
 
     return {RECORDER: CellRecordNode, 'leader_teleop': LeaderTeleopNode,
             'obstacle_camera': ObstacleCameraNode, 'follower_controller': FollowerControllerNode,
-            'plant_sim': PlantNode}
+            'plant_sim': PlantNode, GATE: LaunchGateNode}
 
 
 def test_every_parameter_the_launch_passes_is_declared_by_its_node(tmp_path):
@@ -148,8 +153,9 @@ def test_every_parameter_the_launch_passes_is_declared_by_its_node(tmp_path):
                 assert not undeclared, (e.executable, undeclared)
                 if e.executable == 'follower_controller':  # the scenario's, not the default
                     assert node.config.avoidance == 'end_effector'
-                if e.executable == 'plant_sim':
-                    assert node.get_parameter('autostart').value is True
+                if e.executable == GATE:  # it sees the five nodes built above in /cell1
+                    assert node.mode == 'lockstep'
+                    assert not [m for m in node.missing() if m.startswith('node ')]
             finally:
                 if e.executable == RECORDER:
                     node.close_bag()
@@ -159,13 +165,15 @@ def test_every_parameter_the_launch_passes_is_declared_by_its_node(tmp_path):
 def test_the_plan_runs_as_ros2_launch_would_run_it_in_a_namespace(tmp_path):
     """Each plan entry as its own process, started as launch_ros starts a Node.
 
-    ``--ros-args -r __ns:=/cell1 --params-file ...`` each: the plant starts itself, every tick
-    of the run is answered, and the bag holds the namespaced topics beside the absolute
-    ``/clock``.
+    ``--ros-args -r __ns:=/cell1 --params-file ...`` each: the gate starts the plant once the
+    graph is ready, every tick of the run is answered, and the bag holds every tick of the
+    namespaced topics beside the absolute ``/clock``.
     """
     import json
 
     from cell.runner import MODULES
+
+    modules = {**MODULES, GATE: 'cell.launch_gate'}
     from rosbags.rosbag2 import Reader
     from ros_helpers import ManagedProcess, python_module
 
@@ -187,11 +195,12 @@ def test_the_plan_runs_as_ros2_launch_would_run_it_in_a_namespace(tmp_path):
                         p = str(f)
                     args += ['--params-file', p]
                 procs[e.executable] = ManagedProcess(
-                    python_module(MODULES[e.executable], *args), env={**ros.env, **e.env},
+                    python_module(modules[e.executable], *args), env={**ros.env, **e.env},
                     log_path=tmp_path / f'{e.executable}.log')
             plant = procs['plant_sim']
             code = plant.wait(600.0)
             assert code == 0, plant.output()[-3000:]
+            assert procs[GATE].wait(60.0) == 0, procs[GATE].output()[-2000:]
             for name in NODES:
                 if name != 'plant_sim':
                     assert procs[name].stop(grace_s=10.0) in (0, -2), procs[name].output()[-2000:]
@@ -208,9 +217,9 @@ def test_the_plan_runs_as_ros2_launch_would_run_it_in_a_namespace(tmp_path):
     assert s['ticks'] == ticks and s['commands'] >= ticks, s  # (+1: the last state's answer)
     assert s['timeouts'] == s['rejected_commands'] == s['hold_steps'] == 0, s
     assert s['leader_missing'] == 0, s
-    # The recorder may join a topic a few ticks late: without cell run's readiness wait, the
-    # start gates wait only for the subscriptions already on the graph.
-    assert counts.get('/clock', 0) > 0 and '/cell1/clock' not in counts, counts  # absolute
+    # and the bag holds every tick (the gate started the plant once the recorder had subscribed)
+    assert counts.get('/clock', 0) >= ticks and '/cell1/clock' not in counts, counts  # absolute
     for topic in ('/cell1/follower/joint_states', '/cell1/follower/effort_command',
-                  '/cell1/leader/joint_states', '/cell1/camera/obstacles'):
-        assert counts.get(topic, 0) > 0, (topic, counts)
+                  '/cell1/leader/joint_states', '/cell1/camera/obstacles',
+                  '/cell1/plant/clearance', '/cell1/follower/controller/state'):
+        assert counts.get(topic, 0) >= ticks, (topic, counts)
