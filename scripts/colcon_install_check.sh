@@ -68,7 +68,7 @@ INSTALL="$WORK/ws/install/leader_follower_cell"
 # develop lacking --editable, colcon falls back to a copying install (seen here)
 DATA="$INSTALL/share/leader_follower_cell"
 CODE="$INSTALL"
-ALT="$INSTALL"
+ALT=""
 if [[ ${#SYMLINK[@]} -gt 0 ]]; then ALT="$SRC"; fi
 export INSTALL WORK DATA CODE ALT
 "$PY" - <<'EOF'
@@ -82,9 +82,9 @@ install = Path(os.environ['INSTALL'])
 share = install / 'share' / 'leader_follower_cell'  # what the ament index names
 data = Path(os.environ['DATA'])                     # where the package reads its data
 code = Path(os.environ['CODE'])                     # where it is imported from
-alt = Path(os.environ['ALT'])                       # (a develop install: the source tree)
-if Path(__import__('cell').__file__).is_relative_to(alt):
-    data = code = alt
+alt = os.environ['ALT']                             # (a develop install: the source tree)
+if alt and Path(__import__('cell').__file__).is_relative_to(alt):
+    data = code = Path(alt)
 failed = []
 passed = 0
 
@@ -126,7 +126,7 @@ for bag in ('leader_figure_eight', 'leader_through_floor'):
     check(f'bag {bag} is installed', (d / 'metadata.yaml').is_file()
           and any(d.glob('*.mcap')))
 check('launch/cell.launch.py is installed', (share / 'launch' / 'cell.launch.py').is_file())
-for node in ('follower_controller', 'plant_sim', 'cell_record'):
+for node in ('follower_controller', 'plant_sim', 'cell_record', 'cell_launch_gate'):
     exe = install / 'lib' / 'leader_follower_cell' / node
     r = subprocess.run([str(exe), '--help'], capture_output=True, text=True, timeout=300)
     check(f'{node} --help starts and exits 0', r.returncode == 0 and node in r.stdout,
