@@ -114,7 +114,7 @@ def reject_kind(exc: Exception) -> str:
     text = str(exc)
     if 'non-finite' in text:
         return 'nonfinite'
-    if text.startswith('joint names'):
+    if 'joint names' in text:
         return 'names'
     if 'values, expected' in text:
         return 'size'

@@ -1,6 +1,6 @@
 # cell_state_publisher (cell/state_publisher_node.py): robot_state_publisher for both arms.
 # Defaults and validation: cell.core.robot_state.StatePublisherConfig.
-cell_state_publisher:
+/**:
   ros__parameters:
     cell_config: cell.yaml               # arms' URDFs and base poses (relative to config/)
     frame_prefixes: [leader/, follower/]  # tf prefix of each arm's links (leader, follower)

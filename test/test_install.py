@@ -160,6 +160,8 @@ IMPORT_KEYS = {
     'zstandard': 'python3-zstandard', 'mcap': 'python3-mcap', 'rosbags': 'python3-rosbags-pip',
     'pinocchio': 'pinocchio', 'coal': 'coal',
     'launch': 'launch', 'launch_ros': 'launch_ros',
+    # cell_state_publisher puts /tf on DDS where tf2_msgs imports (no PyPI wheel: not here)
+    'tf2_msgs': 'tf2_msgs',
 }
 # imported inside a try / only by an optional command: not run-time dependencies
 OPTIONAL = {'lz4': 'lz4 chunks of bags written elsewhere', 'distributed': 'cell stress --dask'}

@@ -119,6 +119,7 @@ def test_plan_is_the_runners_graph(tmp_path):
 def _node_classes():
     from cell.launch_gate import LaunchGateNode
     from cell.record_node import CellRecordNode
+    from cell.state_publisher_node import StatePublisherNode
     from follower_controller.controller_node import FollowerControllerNode
     from leader_sim.teleop_node import LeaderTeleopNode
     from plant_sim.camera_node import ObstacleCameraNode
@@ -126,7 +127,8 @@ def _node_classes():
 
     return {RECORDER: CellRecordNode, 'leader_teleop': LeaderTeleopNode,
             'obstacle_camera': ObstacleCameraNode, 'follower_controller': FollowerControllerNode,
-            'plant_sim': PlantNode, GATE: LaunchGateNode}
+            'plant_sim': PlantNode, 'cell_state_publisher': StatePublisherNode,
+            GATE: LaunchGateNode}
 
 
 def test_every_parameter_the_launch_passes_is_declared_by_its_node(tmp_path):
@@ -153,7 +155,7 @@ def test_every_parameter_the_launch_passes_is_declared_by_its_node(tmp_path):
                 assert not undeclared, (e.executable, undeclared)
                 if e.executable == 'follower_controller':  # the scenario's, not the default
                     assert node.config.avoidance == 'end_effector'
-                if e.executable == GATE:  # it sees the five nodes built above in /cell1
+                if e.executable == GATE:  # it sees the six nodes built above in /cell1
                     assert node.mode == 'lockstep'
                     assert not [m for m in node.missing() if m.startswith('node ')]
             finally:

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from cell.core.params_file import read_params_file, RENAMED
+from cell.core.robot_state import StatePublisherConfig
 from cell.params import declare_config
 from cell.record_node import CellRecordNode, RecordConfig
 from cell.replay import ReplayConfig
@@ -41,6 +42,7 @@ FILES: dict[str, type] = {
     'leader_sim.yaml': LeaderConfig,
     'cell_record.yaml': RecordConfig,
     'leader_replay.yaml': ReplayConfig,
+    'state_publisher.yaml': StatePublisherConfig,
 }
 # the scenario section that sets fields of the same config
 SECTIONS = {'follower_controller.yaml': ('controller',), 'plant_sim.yaml': ('plant',),
