@@ -22,12 +22,14 @@ Behaviour:
   them to the :class:`cell.bag.BagWriter`; nothing else.
 - Time: the log time is the receive time [ns] on the node's clock, as ``ros2 bag record
   --use-sim-time`` stamps it. With ``use_sim_time`` (``cell run`` in lockstep sets it) that is
-  the sim time of the newest ``/clock`` the node has received when the message arrives, so a
-  lockstep bag spans the simulated time (a 4 s run is a 4 s bag, whatever the wall clock
-  did) and lines up with the header stamps; what arrives before the first ``/clock`` (the
-  latched ``robot_description`` and ``tf_static``) is logged at 0. The receive time is chosen
-  over the header stamp because every type has one (MarkerArray and the Float64MultiArray
-  effort forward have no header) and a recorder must not parse what it records. Without
+  the sim time of the newest ``/clock`` the node has received when the message arrives (its
+  clock, or the newest ``/clock`` message it recorded when that is later; a ``/clock``
+  message is logged at its own time), so a lockstep bag spans the simulated time (a 4 s run
+  is a 4 s bag, whatever the wall clock did) and lines up with the header stamps; what
+  arrives before the first ``/clock`` (the latched ``robot_description`` and
+  ``tf_static``) is logged at 0. The receive time is chosen over the header stamp because
+  not every type has one (MarkerArray and the Float64MultiArray effort forward have none)
+  and a recorder must not parse what it records (``/clock`` alone is read: 8 bytes). Without
   ``use_sim_time`` (realtime) it is wall-clock time: with the ``single_threaded`` executor the
   DDS reception time (message info ``received_timestamp``) and the publish time the DDS
   source timestamp; with ``events`` (rclpy 7.1.6's EventsExecutor cannot deliver message
@@ -63,10 +65,12 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 import importlib
 import re
+import struct
 import sys
 import time
 from typing import Any, Callable
 
+from cell import topics
 from cell.bag import BagError, BagWriter, QosProfile, qos_profiles_to_yaml
 from cell.params import watch_config
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -248,6 +252,7 @@ class CellRecordNode(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
         # log times on the node's clock when it is sim time (module docstring)
         self.sim_time = bool(self.get_parameter('use_sim_time').value)
+        self._sim_latest = [0]  # the latest sim time logged [ns] (_make_callback)
         from cell.runner import steady_timer
         steady_timer(self, self.config.discovery_period_s, self._discover)
         steady_timer(self, min(0.25, self.config.flush_period_s / 2.0), self._flush)
@@ -339,11 +344,28 @@ class CellRecordNode(Node):
         topic = state.name
         if self.sim_time:
             now = self.get_clock().now
+            latest = self._sim_latest  # shared by every topic's callback
 
-            def clock() -> int:
-                return now().nanoseconds
+            if topic == topics.CLOCK_ABSOLUTE:
+                def clock(data: bytes) -> int:
+                    # a /clock message is logged at its own time, and later messages no
+                    # earlier: the node's clock (its TimeSource, another subscription)
+                    # runs behind or ahead of the /clock messages this callback takes, by
+                    # more than a tick on a loaded machine
+                    if len(data) < 12:
+                        return max(now().nanoseconds, latest[0])
+                    sec, nsec = struct.unpack_from('<iI' if data[1] else '>iI', data, 4)
+                    t = sec * 1_000_000_000 + nsec
+                    if t > latest[0]:
+                        latest[0] = t
+                    return t
+            else:
+                def clock(data: bytes) -> int:
+                    t = now().nanoseconds
+                    return t if t > latest[0] else latest[0]
         else:
-            clock = time.time_ns
+            def clock(data: bytes) -> int:
+                return time.time_ns()
 
         if self.config.executor == 'events':
             # rclpy 7.1.6's EventsExecutor fails (SystemError) on callbacks that take the
@@ -353,7 +375,7 @@ class CellRecordNode(Node):
 
                 def on_sim_bytes(data: bytes) -> None:
                     try:
-                        write(topic, data, clock(), wall())
+                        write(topic, data, clock(data), wall())
                     except BagError:
                         self._write_errors += 1
 
@@ -361,7 +383,7 @@ class CellRecordNode(Node):
 
             def on_bytes(data: bytes) -> None:
                 try:
-                    write(topic, data, clock())
+                    write(topic, data, clock(data))
                 except BagError:
                     self._write_errors += 1
 
@@ -372,8 +394,8 @@ class CellRecordNode(Node):
         def on_message(data: bytes, info: dict[str, Any]) -> None:
             seq = info['publication_sequence_number'] or 0
             try:
-                write(topic, data, sim() if sim is not None else
-                      info['received_timestamp'] or clock(), info['source_timestamp'], seq)
+                write(topic, data, sim(data) if sim is not None else
+                      info['received_timestamp'] or clock(data), info['source_timestamp'], seq)
             except BagError:
                 self._write_errors += 1
                 return

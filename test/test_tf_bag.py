@@ -204,9 +204,13 @@ def test_recorder_on_sim_time_logs_the_sim_clock(tmp_path: Path) -> None:
         ex = SingleThreadedExecutor(context=ros.context)
         ex.add_node(node)
         ex.add_node(recorder)
+        # (the latched description recorded: the recorder's own diagnostics also count)
         assert spin_until(ex, lambda: data.get_subscription_count() >= 1
                           and clock.get_subscription_count() >= 2
-                          and recorder._writer.message_count >= 1, 10.0)
+                          and recorder._writer.topics.get('/leader/robot_description')
+                          is not None
+                          and recorder._writer.topics['/leader/robot_description']
+                          .message_count >= 1, 10.0)
         for k in range(1, 6):
             msg = Clock()
             msg.clock.sec, msg.clock.nanosec = 1000 + k, 0
