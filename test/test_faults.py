@@ -384,12 +384,19 @@ def test_realtime_faults_hold_reject_rejoin_and_brake(tmp_path: Path) -> None:
             for msg_topic, msg in leader_set(now, q0, quat_scale=1.5).items():
                 g.publish(msg_topic, msg)
             assert g.spin(lambda: ctrl.rejected_leader['tool'] >= 1, 10.0)
-            for i in range(2500):
-                g.publish(topics.LEADER_JOINT_STATES, joint_state_msg(
-                    now - 10 * SEC + i * MS, JOINTS, q0, q0))
-                if i % 100 == 99:
-                    g.spin(lambda: False, 0.02)
-            assert g.spin(lambda: ctrl._leader.evicted >= 500, 20.0)
+            # a backlog beyond the buffer (2000): published until 500 were evicted, in bursts
+            # of 100 (DDS's keep-last history drops some when the graph falls behind on a
+            # loaded machine, so a fixed count of 2500 did not always reach 500 evictions)
+            from follower_controller.controller_node import PENDING_CAPACITY
+            sent = 0
+            while ctrl._leader.evicted < 500 and sent < 9000:
+                for _ in range(100):
+                    g.publish(topics.LEADER_JOINT_STATES, joint_state_msg(
+                        now - 10 * SEC + sent * MS, JOINTS, q0, q0))
+                    sent += 1
+                g.spin(lambda: False, 0.02)
+            assert g.spin(lambda: ctrl._leader.evicted >= 500, 20.0), (sent, ctrl._leader.evicted)
+            assert len(ctrl._leader) <= PENDING_CAPACITY
             assert g.spin(lambda: ctrl.stale_leader_ticks > 20 and ctrl.holding_ticks > 20,
                           20.0)
             g.add('leader_teleop')
