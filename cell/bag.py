@@ -44,24 +44,19 @@ import time
 from typing import Any, BinaryIO, Iterable, Iterator, Mapping, NamedTuple, Sequence
 import zlib
 
-from mcap.data_stream import ReadDataStream, RecordBuilder
+from mcap.data_stream import ReadDataStream
 from mcap.reader import SeekingReader
 from mcap.records import Channel as McapChannel
 from mcap.records import Chunk as McapChunk
-from mcap.records import ChunkIndex
 from mcap.records import Message as McapMessage
-from mcap.records import MessageIndex as McapMessageIndex
 from mcap.records import Schema as McapSchema
 from mcap.stream_reader import breakup_chunk
-from mcap.writer import CompressionType
-from mcap.writer import LIBRARY_IDENTIFIER as MCAP_LIBRARY
-from mcap.writer import Writer as McapWriter
 import yaml
 import zstandard
 
 try:
     import lz4.frame
-except ImportError:  # (mcap's Writer then refuses lz4 chunks)
+except ImportError:  # (the writer then refuses lz4 chunks)
     lz4 = None
 
 ROS_DISTRO = 'jazzy'
@@ -74,12 +69,8 @@ _SQLITE_MAGIC = b'SQLite format 3\x00'
 _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 1, 2, 3, 4, 5, 6
 _OP_MESSAGE_INDEX = 7
 _OP_DATA_END = 0x0F
-_COMPRESSION = {
-    'zstd': CompressionType.ZSTD,
-    'lz4': CompressionType.LZ4,
-    'none': CompressionType.NONE,
-}
-_LIBRARY = f'leader_follower_cell cell.bag; {MCAP_LIBRARY}'
+_COMPRESSION = {'zstd': 'zstd', 'lz4': 'lz4', 'none': ''}  # setting: MCAP chunk compression
+_LIBRARY = 'leader_follower_cell cell.bag'  # the MCAP header's library
 # libyaml's emitter and parser when present: the same text and data as PyYAML's safe ones
 # (test_bag.py), ~5x faster (metadata.yaml is rewritten at every flush, and every topic's QoS
 # YAML is parsed when it is added).
@@ -264,19 +255,58 @@ def message_definition(type_name: str) -> MessageDefinition:
 # Writer
 
 
-class _MessageIndex(McapMessageIndex):
-    """mcap's message index record, written with one ``struct`` call (the same bytes)."""
-
-    def write(self, stream: RecordBuilder) -> None:
-        """Append the record: channel id, byte length, then (log time, offset) pairs."""
-        n = len(self.records)
-        stream.start_record(_OP_MESSAGE_INDEX)
-        stream.write(struct.pack(f'<HI{2 * n}Q', self.channel_id, 16 * n,
-                                 *itertools.chain.from_iterable(self.records)))
-        stream.finish_record()
-
-
+# MCAP record opcodes the writer adds to those above (the MCAP specification, "Records")
+_OP_CHUNK_INDEX, _OP_ATTACHMENT_INDEX, _OP_STATISTICS = 0x08, 0x0A, 0x0B
+_OP_METADATA, _OP_METADATA_INDEX, _OP_SUMMARY_OFFSET = 0x0C, 0x0D, 0x0E
 _CHUNKS_IN_FLIGHT = 3  # closed chunks queued or being written; closing one more waits
+
+
+def _record(opcode: int, body: bytes) -> bytes:
+    """One MCAP record: opcode (uint8), body length (uint64), body."""
+    return struct.pack('<BQ', opcode, len(body)) + body
+
+
+def _string(value: str) -> bytes:
+    """An MCAP ``String``: byte length (uint32), then UTF-8."""
+    data = value.encode()
+    return struct.pack('<I', len(data)) + data
+
+
+def _string_map(items: Mapping[str, str]) -> bytes:
+    """An MCAP ``Map<String, String>``: byte length (uint32), then key, value, ..."""
+    body = b''.join(_string(k) + _string(v) for k, v in items.items())
+    return struct.pack('<I', len(body)) + body
+
+
+def _id_map(pairs: Sequence[int]) -> bytes:
+    """An MCAP ``Map<uint16, uint64>`` of flat (key, value, ...) pairs: byte length first."""
+    n = len(pairs) // 2
+    return struct.pack(f'<I{"HQ" * n}', 10 * n, *pairs)
+
+
+class _Statistics:
+    """The fields of the MCAP ``Statistics`` record, counted as records are added."""
+
+    def __init__(self) -> None:
+        """Start at zero (start and end time stay 0 until the first message)."""
+        self.message_count = 0
+        self.message_start_time = 0  # earliest log time [ns]
+        self.message_end_time = 0  # latest log time [ns]
+        # messages per channel id, in the order of each channel's first message
+        self.channel_message_counts: defaultdict[int, int] = defaultdict(int)
+        self.schema_count = 0
+        self.channel_count = 0
+        self.attachment_count = 0
+        self.metadata_count = 0
+        self.chunk_count = 0
+
+    def record(self) -> bytes:
+        """The ``Statistics`` record."""
+        return _record(_OP_STATISTICS, struct.pack(
+            '<QHIIIIQQ', self.message_count, self.schema_count, self.channel_count,
+            self.attachment_count, self.metadata_count, self.chunk_count,
+            self.message_start_time, self.message_end_time) + _id_map(
+                list(itertools.chain.from_iterable(self.channel_message_counts.items()))))
 
 
 class _ChunkJob(NamedTuple):
@@ -285,7 +315,7 @@ class _ChunkJob(NamedTuple):
     records: bytes  # its records, uncompressed
     start_ns: int  # earliest log time in it [ns]
     end_ns: int  # latest log time in it [ns]
-    indexes: dict[int, McapMessageIndex]  # per channel: (log time, offset in records)
+    indexes: dict[int, list[int]]  # per channel: log time, offset in records, log time, ...
 
 
 def _reason(err: BaseException) -> str:
@@ -293,100 +323,167 @@ def _reason(err: BaseException) -> str:
     return (err.strerror if isinstance(err, OSError) else None) or repr(err)
 
 
-class _McapWriter(McapWriter):
-    """mcap's ``Writer`` with a batched message path and a background chunk writer.
+class _McapWriter:
+    """A chunked, indexed MCAP writer with a batched message path and a background chunk writer.
 
-    Batching. ``add_message`` builds a record object and writes it field by field, and each
-    chunk's message index is written entry by entry: ~9 us per message, most of what a 1 kHz
-    simulation spent on its bag. :meth:`add_messages` packs each record with one ``struct``
-    call into the same chunk builder, with the same message indexes (:class:`_MessageIndex`),
-    statistics and chunk boundaries, so the file is byte-identical (test_bag.py).
+    It packs the records itself (the MCAP specification's binary format, as rosbags'
+    ``storage_mcap.McapWriter`` does) and needs nothing of the ``mcap`` package. The file
+    is the one ``mcap.writer.Writer(stream, chunk_size=..., compression=...)`` writes with
+    its defaults for the same calls, byte for byte (test_bag.py compares them): magic,
+    ``Header``; in the data section ``Schema`` and ``Channel`` records inside the chunk open
+    when they are registered, ``Chunk`` records (``zstd``, ``lz4`` or none, uncompressed CRC
+    set) each followed by one ``MessageIndex`` per channel in it, ``Metadata`` records
+    between chunks, ``DataEnd`` (data-section CRC 0: not computed); then the summary:
+    every ``Schema`` and ``Channel`` again, ``Statistics``, one ``ChunkIndex`` per chunk,
+    (no attachment indexes), one ``MetadataIndex`` per metadata record, and a
+    ``SummaryOffset`` for each of those six groups (the empty attachment group too); the
+    ``Footer`` with the summary CRC; magic. So mcap's ``SeekingReader`` and
+    ``NonSeekingReader``, rosbags and rosbag2's MCAP plugin read it as they read mcap's.
+
+    Batching. :meth:`add_messages` packs each ``Message`` record with one ``struct`` call
+    and collects the pieces of the open chunk in a list (joined once, when it closes); a
+    chunk closes as soon as its records exceed ``chunk_size`` bytes, after the message that
+    crossed it (mcap's rule). mcap's ``add_message`` builds a record object and writes it
+    field by field (~9 us a message, most of what a 1 kHz simulation spent on its bag).
 
     Chunk writer. Closing a full chunk (zstd of ~1 MiB, then the chunk record and its message
     indexes) cost ~3.5 ms on every ~240th tick of the simulator, whose ``write_batch`` costs
-    ~20 us otherwise: ~12 of the ~38 us it cost per tick on average (bench/bench_bag.py). Now
-    the caller's thread only takes the chunk's records out of the builder (10-30 us)
-    in :meth:`_Writer__finalize_chunk` (the method every path of mcap's writer closes chunks
-    with), and one daemon thread compresses and writes the chunks in the order they were
-    closed (:meth:`_write_chunk`: mcap's ``__finalize_chunk``, the same bytes). That helps
-    because zstandard, lz4 and ``zlib.crc32`` release the GIL while they run (measured:
-    a thread sleeping 0.2 ms wakes 0.06 ms late while another compresses, 5 ms late while
-    another holds the GIL; bench/bench_bag.py). ``none`` chunks go the same way (their CRC
-    and 1 MiB write: ~1 ms). What the worker does with the GIL held (mostly packing the
-    message index records, ~0.4 ms a chunk) can still delay the caller by that much. Who
-    owns what, so that the queue's lock is the only one:
+    ~20 us otherwise (bench/bench_bag.py). Here the caller's thread only joins the chunk's
+    records (10-30 us, :meth:`_close_chunk`) and one daemon thread compresses and writes the
+    chunks in the order they were closed (:meth:`_write_chunk`). That helps because
+    zstandard, lz4 and ``zlib.crc32`` release the GIL while they run (measured: a thread
+    sleeping 0.2 ms wakes 0.06 ms late while another compresses, 5 ms late while another
+    holds the GIL; bench/bench_bag.py). ``none`` chunks go the same way (their CRC and 1 MiB
+    write: ~1 ms). What the worker does with the GIL held (mostly packing the message index
+    records, ~0.4 ms a chunk) can still delay the caller by that much. Who owns what, so
+    that the queue's lock is the only one:
 
-    - the caller's thread: the open chunk, the statistics (message counts and times, chunk
-      count) and ``channel_bytes``, all current after each call, so reading them needs no
-      barrier (and the recorder's diagnostics never wait for a compression);
-    - the worker, while chunks are queued: the stream and the chunk indexes. Every other
-      stream write of mcap's writer (``flush``, ``add_metadata``, ``add_attachment``,
-      ``finish``) goes through its ``__flush``, which here first waits until the queue is
-      empty (:meth:`wait`).
+    - the caller's thread: the open chunk, :attr:`stats` (message counts and times, chunk
+      count) and :attr:`channel_bytes`, all current after each call, so reading them needs
+      no barrier (and the recorder's diagnostics never wait for a compression);
+    - the worker, while chunks are queued: the stream, the chunk indexes and
+      ``complete_bytes``. Every other write to the stream (:meth:`start` before the first
+      chunk; :meth:`add_metadata`, :meth:`flush`, :meth:`finish`) first waits until the
+      queue is empty (:meth:`wait`).
 
     At most ``_CHUNKS_IN_FLIGHT`` closed chunks are queued or being written; closing one
     more waits for the worker (bounded memory when the disk is slow). An exception on the
     worker is kept in ``error``, drops the queued chunks and ends the thread; from then on
     every call that closes a chunk or writes to the stream raises :class:`BagError`, and
     ``complete_bytes`` (end of the last record written whole) is where the file can be cut.
-    It uses the writer's private (name-mangled) state: mcap is pinned in requirements.txt,
-    and the constructor keeps mcap's defaults that :meth:`_write_chunk` mirrors (CRCs on,
-    every index, no data-section CRC).
 
     Args:
-        stream: binary stream to write to.
+        stream: binary stream to write to (offsets count from its position at :meth:`start`
+            plus what was before it, as ``tell()`` says then).
         chunk_size: uncompressed size that closes a chunk [bytes].
-        compression: chunk compression.
+        compression: chunk compression, ``zstd``, ``lz4`` or ``none``.
         background: write closed chunks on the worker thread; False writes each on the
-            caller's thread when it closes (the tests' oracle).
+            caller's thread when it closes (the tests' reference).
         name: what error messages name (the file's path).
+
+    Raises:
+        BagConfigError: unknown compression, or ``lz4`` without the lz4 package.
     """
 
     _RECORD = struct.Struct('<BQHIQQ')  # opcode, length, channel, sequence, log, publish time
 
-    def __init__(self, stream: BinaryIO, *, chunk_size: int, compression: CompressionType,
+    def __init__(self, stream: BinaryIO, *, chunk_size: int, compression: str = 'zstd',
                  background: bool = True, name: str | os.PathLike[str] = '<stream>') -> None:
-        """Open a chunked writer on ``stream`` (see ``mcap.writer.Writer``)."""
-        super().__init__(stream, chunk_size=chunk_size, compression=compression)
-        self._stats = self._Writer__statistics  # type: ignore[attr-defined]
-        self._chunk = self._Writer__chunk_builder  # type: ignore[attr-defined]
-        self._stream: BinaryIO = self._Writer__stream  # type: ignore[attr-defined]
-        self._chunk_indexes = self._Writer__chunk_indices  # type: ignore[attr-defined]
+        """Prepare a writer on ``stream``; :meth:`start` writes the header."""
+        if compression not in _COMPRESSION:
+            raise BagConfigError('compression', compression,
+                                 f'must be one of {sorted(_COMPRESSION)}')
+        if compression == 'lz4' and lz4 is None:
+            raise BagConfigError('compression', compression, 'needs the lz4 package')
+        self._stream = stream
         self._chunk_limit = chunk_size
         self._compression = compression
-        name_bytes = {CompressionType.ZSTD: b'zstd', CompressionType.LZ4: b'lz4'}.get(
-            compression, b'')
+        name_bytes = _COMPRESSION[compression].encode()
         self._compression_name = name_bytes
         # chunk record up to its records: opcode, length, start and end time, uncompressed
-        # size and CRC, compression name, records length (mcap's Chunk.write)
+        # size and CRC, compression name, records length
         self._chunk_head = struct.Struct(f'<BQQQQII{len(name_bytes)}sQ')
+        self.stats = _Statistics()
         self.channel_bytes: defaultdict[int, int] = defaultdict(int)  # payload bytes written
+        # the open chunk: its records (pieces), their size, message indexes, messages, times
+        self._pieces: list[bytes] = []
+        self._size = 0
+        self._indexes: dict[int, list[int]] = {}
+        self._chunk_messages = 0
+        self._chunk_start_ns = 0
+        self._chunk_end_ns = 0
+        # the summary's records
+        self._schemas: list[bytes] = []
+        self._channels: list[bytes] = []
+        self._chunk_indexes: list[bytes] = []  # (appended by the worker)
+        self._metadata_indexes: list[bytes] = []
         self._name = name
         self._background = background
         self._jobs: deque[_ChunkJob] = deque()  # closed chunks; the first is being written
         self._cv = threading.Condition()
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
-        # end of the last record written whole [bytes]: the stream's position whenever the
-        # worker starts a chunk (so it needs no tell(), a syscall that releases the GIL)
+        # end of the last record written whole [bytes]: the stream's position after every
+        # record written (counted, so the worker needs no tell(), a syscall that releases
+        # the GIL); every record's offset in the file
         self.complete_bytes = 0
 
-    def add_messages(self, records: Iterable[tuple[int, bytes, int, int, int]]) -> None:
-        """Add messages in order, each (channel id, data, log time, publish time, sequence).
+    # -- records --------------------------------------------------------------------------
 
-        Same effect as one ``add_message(channel_id, log_time, data, publish_time,
-        sequence)`` per record.
+    def start(self, profile: str = '', library: str = '') -> None:
+        """Write the magic and the ``Header`` record."""
+        self._stream.write(_MCAP_MAGIC + _record(_OP_HEADER, _string(profile) + _string(library)))
+        self.complete_bytes = self._stream.tell()
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        """Add a ``Schema`` record (to the open chunk and the summary); return its id (1, 2, ...).
 
         Raises:
             BagError: writing a chunk failed (this one or an earlier one).
         """
-        stats, chunk = self._stats, self._chunk
-        out, indexes = chunk.record_writer, chunk.message_indices
-        per_channel, sizes = stats.channel_message_counts, self.channel_bytes
+        schema_id = len(self._schemas) + 1
+        record = _record(_OP_SCHEMA, struct.pack('<H', schema_id) + _string(name)
+                         + _string(encoding) + struct.pack('<I', len(data)) + data)
+        self._schemas.append(record)
+        self.stats.schema_count += 1
+        self._add_record(record)
+        return schema_id
+
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int,
+                         metadata: Mapping[str, str] | None = None) -> int:
+        """Add a ``Channel`` record (to the open chunk and the summary); return its id (1, ...).
+
+        Raises:
+            BagError: writing a chunk failed (this one or an earlier one).
+        """
+        channel_id = len(self._channels) + 1
+        record = _record(_OP_CHANNEL, struct.pack('<HH', channel_id, schema_id)
+                         + _string(topic) + _string(message_encoding)
+                         + _string_map(metadata or {}))
+        self._channels.append(record)
+        self.stats.channel_count += 1
+        self._add_record(record)
+        return channel_id
+
+    def _add_record(self, record: bytes) -> None:
+        """Append a record to the open chunk; close it if it holds messages and is full."""
+        self._pieces.append(record)
+        self._size += len(record)
+        if self._chunk_messages and self._size > self._chunk_limit:
+            self._close_chunk()
+
+    def add_messages(self, records: Iterable[tuple[int, bytes, int, int, int]]) -> None:
+        """Add ``Message`` records in order, each (channel id, data, log time, publish time, sequence).
+
+        Raises:
+            BagError: writing a chunk failed (this one or an earlier one).
+        """
+        per_channel, sizes = self.stats.channel_message_counts, self.channel_bytes
+        pieces, indexes = self._pieces, self._indexes
         pack = self._RECORD.pack
-        pieces: list[bytes] = []  # records of the open chunk, written in one go
-        times: list[int] = []  # their log times (the statistics are updated per chunk)
-        offset = out.count
+        limit = self._chunk_limit
+        times: list[int] = []  # log times of the open chunk's new messages (counted per chunk)
+        offset = self._size
         for cid, data, log_time, publish_time, sequence in records:
             n = len(data)
             pieces += (pack(_OP_MESSAGE, 22 + n, cid, sequence, log_time, publish_time), data)
@@ -394,58 +491,111 @@ class _McapWriter(McapWriter):
             sizes[cid] += n
             index = indexes.get(cid)
             if index is None:
-                index = indexes[cid] = _MessageIndex(channel_id=cid, records=[])
-            index.records.append((log_time, offset))
+                index = indexes[cid] = []
+            index += (log_time, offset)
             times.append(log_time)
             offset += 31 + n
-            if offset > self._chunk_limit:
+            if offset > limit:
+                self._size = offset
                 self._count(times)
                 times.clear()
-                out.write(b''.join(pieces))
-                pieces.clear()
-                self._Writer__finalize_chunk()
-                indexes = chunk.message_indices
-                offset = out.count
+                self._close_chunk()
+                pieces, indexes, offset = self._pieces, self._indexes, self._size
+        self._size = offset
         if times:
             self._count(times)
-        out.write(b''.join(pieces))
 
     def _count(self, times: list[int]) -> None:
         """Add messages with these log times to the file's and the open chunk's statistics."""
         lo, hi, k = min(times), max(times), len(times)
-        stats, chunk = self._stats, self._chunk
+        stats = self.stats
         if stats.message_count == 0 or lo < stats.message_start_time:
             stats.message_start_time = lo
         if hi > stats.message_end_time:
             stats.message_end_time = hi
         stats.message_count += k
-        if chunk.num_messages == 0 or lo < chunk.message_start_time:
-            chunk.message_start_time = lo
-        if hi > chunk.message_end_time:
-            chunk.message_end_time = hi
-        chunk.num_messages += k
+        if self._chunk_messages == 0 or lo < self._chunk_start_ns:
+            self._chunk_start_ns = lo
+        if hi > self._chunk_end_ns:
+            self._chunk_end_ns = hi
+        self._chunk_messages += k
+
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        """Write a ``Metadata`` record after the chunks written so far (indexed in the summary).
+
+        Raises:
+            BagError: writing a chunk failed.
+            OSError: writing the record failed.
+        """
+        self.wait()
+        record = _record(_OP_METADATA, _string(name) + _string_map(data))
+        offset = self.complete_bytes
+        self._stream.write(record)
+        self.complete_bytes += len(record)
+        self.stats.metadata_count += 1
+        self._metadata_indexes.append(_record(
+            _OP_METADATA_INDEX, struct.pack('<QQ', offset, len(record)) + _string(name)))
+
+    def flush(self) -> None:
+        """Close the open chunk, wait until every chunk is written, flush the stream.
+
+        Raises:
+            BagError: writing a chunk failed.
+        """
+        self._close_chunk()
+        self.wait()
+        self._stream.flush()
+
+    def finish(self) -> None:
+        """Write the last chunk, ``DataEnd``, the summary and the footer; end the worker.
+
+        Does not close the stream.
+
+        Raises:
+            BagError: writing a chunk failed (then no summary is written).
+        """
+        try:
+            self._close_chunk()
+            self.wait()
+            data_end = _record(_OP_DATA_END, struct.pack('<I', 0))
+            summary_start = self.complete_bytes + len(data_end)
+            groups = ((_OP_SCHEMA, self._schemas), (_OP_CHANNEL, self._channels),
+                      (_OP_STATISTICS, [self.stats.record()]),
+                      (_OP_CHUNK_INDEX, self._chunk_indexes), (_OP_ATTACHMENT_INDEX, []),
+                      (_OP_METADATA_INDEX, self._metadata_indexes))
+            blocks, offsets, pos = [], [], summary_start
+            for opcode, group in groups:
+                block = b''.join(group)
+                offsets.append(_record(_OP_SUMMARY_OFFSET,
+                                       struct.pack('<BQQ', opcode, pos, len(block))))
+                blocks.append(block)
+                pos += len(block)
+            summary = b''.join(blocks + offsets)
+            # the footer's CRC covers the summary and the footer up to the CRC
+            footer = struct.pack('<BQQQ', _OP_FOOTER, 20, summary_start, pos)
+            footer += struct.pack('<I', zlib.crc32(footer, zlib.crc32(summary)))
+            self._stream.write(data_end + summary + footer + _MCAP_MAGIC)
+            self.complete_bytes = summary_start + len(summary) + len(footer) + len(_MCAP_MAGIC)
+        finally:
+            self.stop()
 
     # -- the chunk writer -----------------------------------------------------------------
 
-    def _Writer__finalize_chunk(self) -> None:  # noqa: N802 - overrides mcap's private method
+    def _close_chunk(self) -> None:
         """Close the open chunk (if it has messages) and hand it to the chunk writer.
-
-        mcap's writer calls this when a chunk is full, on ``flush`` and on ``finish``; the
-        statistics are updated here, on the caller's thread, as mcap does.
 
         Raises:
             BagError: writing a chunk failed (this one or an earlier one; then nothing more
                 is written).
         """
         self.check()
-        chunk = self._chunk
-        if chunk.num_messages == 0:
+        if self._chunk_messages == 0:
             return
-        self._stats.chunk_count += 1
-        job = _ChunkJob(chunk.end(), chunk.message_start_time, chunk.message_end_time,
-                        chunk.message_indices)
-        chunk.message_indices = {}  # (the job keeps the old one)
-        chunk.num_messages = chunk.message_start_time = chunk.message_end_time = 0
+        self.stats.chunk_count += 1
+        job = _ChunkJob(b''.join(self._pieces), self._chunk_start_ns, self._chunk_end_ns,
+                        self._indexes)
+        self._pieces, self._size, self._indexes = [], 0, {}
+        self._chunk_messages = self._chunk_start_ns = self._chunk_end_ns = 0
         if self._background:
             if self._thread is None:
                 self._thread = threading.Thread(target=self._work, name='cell.bag chunk writer',
@@ -466,29 +616,15 @@ class _McapWriter(McapWriter):
                     raise
         self.check()
 
-    def _Writer__flush(self) -> None:  # noqa: N802 - overrides mcap's private method
-        """Wait for the chunk writer, then write the pending records (mcap's ``__flush``).
-
-        Every write of mcap's writer to the stream that can precede a chunk ends here
-        (``start``, ``add_metadata``, ``add_attachment``, ``flush``), so this is where
-        ``complete_bytes`` catches up with them.
-        """
-        self.wait()
-        McapWriter._Writer__flush(self)  # type: ignore[attr-defined]
-        self.complete_bytes = self._stream.tell()
-
     def _write_chunk(self, job: _ChunkJob) -> None:
-        """Compress a closed chunk and write it with its message indexes.
+        """Compress a closed chunk, write it and its message indexes, keep its chunk index.
 
-        On the worker (or on the caller's thread when not ``background``). The bytes of
-        mcap's ``__finalize_chunk`` (test_bag.py), with the chunk header packed in one
-        ``struct`` call and the compressed records written as they are (no copy through a
-        record builder).
+        On the worker (or on the caller's thread when not ``background``).
         """
         data = job.records
-        if self._compression is CompressionType.ZSTD:
+        if self._compression == 'zstd':
             packed = zstandard.compress(data)
-        elif self._compression is CompressionType.LZ4:
+        elif self._compression == 'lz4':
             packed = lz4.frame.compress(data)
         else:
             packed = data
@@ -501,20 +637,21 @@ class _McapWriter(McapWriter):
         stream.write(head)
         stream.write(packed)
         index_start = chunk_start + len(head) + len(packed)
-        builder = RecordBuilder()
-        offsets = {}
-        for cid, index in job.indexes.items():
-            offsets[cid] = index_start + builder.count
-            index.write(builder)
-        indexes = builder.end()
+        # one MessageIndex per channel: channel id, byte length, (log time, offset) pairs
+        records, offsets, pos = [], [], index_start
+        for cid, pairs in job.indexes.items():
+            n = len(pairs)
+            record = struct.pack(f'<BQHI{n}Q', _OP_MESSAGE_INDEX, 6 + 8 * n, cid, 8 * n, *pairs)
+            offsets += (cid, pos)
+            pos += len(record)
+            records.append(record)
+        indexes = b''.join(records)
         stream.write(indexes)
-        self._chunk_indexes.append(ChunkIndex(
-            message_start_time=job.start_ns, message_end_time=job.end_ns,
-            chunk_start_offset=chunk_start, chunk_length=len(head) + len(packed),
-            message_index_offsets=offsets, message_index_length=len(indexes),
-            compression=name.decode(), compressed_size=len(packed),
-            uncompressed_size=len(data)))
-        self.complete_bytes = index_start + len(indexes)
+        self._chunk_indexes.append(_record(_OP_CHUNK_INDEX, struct.pack(
+            '<QQQQ', job.start_ns, job.end_ns, chunk_start, len(head) + len(packed))
+            + _id_map(offsets) + struct.pack('<Q', len(indexes)) + _string(name.decode())
+            + struct.pack('<QQ', len(packed), len(data))))
+        self.complete_bytes = pos
 
     def _work(self) -> None:
         """The worker: write queued chunks in order until :meth:`stop` or an error."""
@@ -567,17 +704,6 @@ class _McapWriter(McapWriter):
         if self._thread is not None:
             self._thread.join()
 
-    def finish(self) -> None:
-        """Write the last chunk, the summary and the footer, then end the worker.
-
-        Raises:
-            BagError: writing a chunk failed (then no summary is written).
-        """
-        try:
-            super().finish()
-        finally:
-            self.stop()
-
 
 @dataclass(frozen=True)
 class BagWriterConfig:
@@ -598,6 +724,8 @@ class BagWriterConfig:
         if self.compression not in _COMPRESSION:
             raise BagConfigError('compression', self.compression,
                                  f'must be one of {sorted(_COMPRESSION)}')
+        if self.compression == 'lz4' and lz4 is None:
+            raise BagConfigError('compression', self.compression, 'needs the lz4 package')
         if not isinstance(self.chunk_size, int) or not 1024 <= self.chunk_size <= 1 << 30:
             raise BagConfigError('chunk_size', self.chunk_size,
                                  'must be an int in [1024, 2**30] bytes')
@@ -659,7 +787,7 @@ class BagWriter:
             raise BagError(self.path, f'cannot create bag: {err.strerror or err}') from err
         self.custom_data = dict(custom_data or {})
         self._mcap: _McapWriter | None = _McapWriter(
-            self._file, chunk_size=chunk_size, compression=_COMPRESSION[compression],
+            self._file, chunk_size=chunk_size, compression=compression,
             background=_background, name=self.mcap_path)
         self._mcap.start(profile='ros2', library=_LIBRARY)
         self._file.flush()
@@ -668,7 +796,7 @@ class BagWriter:
         self._channel_ids: dict[str, int] = {}
         self._topics: list[tuple[str, str, list[QosProfile], str]] = [('', '', [], '')]
         # what was written, counted by the MCAP writer (its statistics, and bytes per channel)
-        self._stats = self._mcap._stats
+        self._stats = self._mcap.stats
         self._channel_bytes = self._mcap.channel_bytes
         self._period_ns = int(self.config.flush_period_s * 1e9)
         self._next_flush_ns = time.monotonic_ns() + self._period_ns

@@ -409,24 +409,33 @@ def _chunk_writers() -> list[threading.Thread]:
     return [t for t in threads if t.is_alive()]
 
 
-def _mcap_file(events: list[tuple[int, bytes, int]], batches: list[int], flushes: set[int], *,
-               compression: CompressionType, writer: str) -> bytes:
-    """An MCAP file of ``events``: mcap's own ``add_message`` or ``_McapWriter``'s batches.
+COMPRESSIONS = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
+                'none': CompressionType.NONE}  # our names: mcap's Writer's
 
-    ``writer``: ``mcap`` (the reference), ``caller`` (batches, chunks written on the calling
-    thread) or ``worker`` (batches, chunks written on the background thread). ``batches``:
-    batch sizes; ``flushes``: flush after these batches.
+
+def _mcap_file(events: list[tuple[int, bytes, int]], batches: list[int], flushes: set[int], *,
+               compression: str, writer: str, extras: bool = True) -> bytes:
+    """An MCAP file of ``events``: mcap's own ``Writer.add_message`` or ``_McapWriter``'s batches.
+
+    ``writer``: ``mcap`` (the reference: mcap's public ``Writer``, its defaults), ``caller``
+    (batches, chunks written on the calling thread) or ``worker`` (batches, chunks written on
+    the background thread). ``batches``: batch sizes; ``flushes``: flush after these batches.
+    With ``extras``, channels carry rosbag2's metadata, a second schema and a fourth channel
+    (no messages) are registered after the first batch, so they land in a later chunk, and a
+    ``rosbag2`` metadata record ends the data section, as ``BagWriter.close`` writes it.
     """
     stream = io.BytesIO()
     if writer == 'mcap':
-        out: McapWriter = McapWriter(stream, chunk_size=4096, compression=compression)
+        out: Any = McapWriter(stream, chunk_size=4096, compression=COMPRESSIONS[compression])
     else:
         out = _McapWriter(stream, chunk_size=4096, compression=compression,
                           background=writer == 'worker')
     out.start(profile='ros2', library='test')
     sid = out.register_schema('std_msgs/msg/Empty', 'ros2msg', b'')
     for i in range(3):
-        out.register_channel(f'/t{i}', 'cdr', sid)
+        out.register_channel(f'/t{i}', 'cdr', sid, {
+            'offered_qos_profiles': qos_profiles_to_yaml([STREAM]),
+            'topic_type_hash': f'RIHS01_{i:064x}'} if extras else {})
     k = 0
     for b, size in enumerate(batches):
         batch = [(i + 1, d, t, t + 5, k + j) for j, (i, d, t) in enumerate(events[k:k + size])]
@@ -436,16 +445,21 @@ def _mcap_file(events: list[tuple[int, bytes, int]], batches: list[int], flushes
         else:
             out.add_messages(batch)
         k += size
+        if b == 0 and extras:
+            late = out.register_schema('rosgraph_msgs/msg/Clock', 'ros2msg', b'time clock')
+            assert out.register_channel('/late', 'cdr', late) == 4
         if b in flushes:
             out.flush()
+    if extras:
+        out.add_metadata('rosbag2', {'serialized_metadata': 'version: 9\n', 'ünï': 'cödé'})
     out.finish()
     assert not _chunk_writers()
     return stream.getvalue()
 
 
-@pytest.mark.parametrize('compression', list(CompressionType), ids=lambda c: c.name.lower())
-def test_batched_mcap_path_writes_the_bytes_of_add_message(compression: CompressionType) -> None:
-    """_McapWriter.add_messages against mcap's own Writer.add_message: the same file.
+@pytest.mark.parametrize('compression', list(COMPRESSIONS))
+def test_batched_mcap_path_writes_the_bytes_of_add_message(compression: str) -> None:
+    """_McapWriter.add_messages against mcap's own (public) Writer.add_message: the same file.
 
     Chunks written on the calling thread or on the worker; batches of 1 to 200 messages (a
     chunk holds ~25, so chunks close inside batches, several per batch); flushes between.
@@ -460,17 +474,41 @@ def test_batched_mcap_path_writes_the_bytes_of_add_message(compression: Compress
              for w in ('mcap', 'caller', 'worker')}
     assert files['caller'] == files['mcap']
     assert files['worker'] == files['mcap']
-    summary = make_reader(io.BytesIO(files['worker']), validate_crcs=True).get_summary()
+    reader = make_reader(io.BytesIO(files['worker']), validate_crcs=True)
+    summary = reader.get_summary()
     assert summary is not None and len(summary.chunk_indexes) > 50
-    names = {CompressionType.NONE: '', CompressionType.LZ4: 'lz4', CompressionType.ZSTD: 'zstd'}
+    names = {'none': '', 'lz4': 'lz4', 'zstd': 'zstd'}
     assert {c.compression for c in summary.chunk_indexes} == {names[compression]}
+    assert summary.statistics.message_count == len(events)
+    assert [m.metadata for m in reader.iter_metadata()] == [
+        {'serialized_metadata': 'version: 9\n', 'ünï': 'cödé'}]
+    expected = sorted(((t, i + 1, d) for i, d, t in events), key=lambda e: e[0])
+    assert [(m.log_time, c.id, m.data) for _s, c, m in reader.iter_messages()] == expected
+    streamed = NonSeekingReader(io.BytesIO(files['worker']), validate_crcs=True)
+    assert [(m.log_time, c.id, m.data) for _s, c, m in streamed.iter_messages(
+        log_time_order=False)] == [(t, i + 1, d) for i, d, t in events]
+
+
+def test_cell_bag_does_not_use_the_mcap_writer() -> None:
+    """The writer packs MCAP itself: importing cell.bag and writing a bag loads no mcap.writer."""
+    script = textwrap.dedent('''
+        import sys, tempfile
+        from cell.bag import BagWriter
+        with tempfile.TemporaryDirectory() as tmp, BagWriter(tmp + '/b', chunk_size=4096) as bag:
+            bag.write_batch([(bag.add_topic('/x', 'rosgraph_msgs/msg/Clock'), bytes(8), 1)])
+        print(sorted(m for m in sys.modules if m.startswith('mcap.writer')))
+    ''')
+    proc = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout == '[]\n'
 
 
 @settings(max_examples=30, deadline=None)
 @given(sizes=st.lists(st.integers(1, 120), min_size=1, max_size=40),
-       flush_every=st.integers(1, 50), compression=st.sampled_from(list(CompressionType)))
+       flush_every=st.integers(1, 50), compression=st.sampled_from(list(COMPRESSIONS)))
 def test_worker_writes_the_bytes_of_add_message_for_any_batching(
-        sizes: list[int], flush_every: int, compression: CompressionType) -> None:
+        sizes: list[int], flush_every: int, compression: str) -> None:
     """Law: however the messages are batched and flushed, the worker writes mcap's file."""
     events = _random_messages(sum(sizes))
     flushes = set(range(flush_every - 1, len(sizes), flush_every))
@@ -669,7 +707,7 @@ def test_chunks_in_flight_are_bounded() -> None:
     """While the disk stalls, the caller waits once _CHUNKS_IN_FLIGHT chunks are queued."""
     events = _random_messages(3000)
     stream = _GatedStream()
-    writer = _McapWriter(stream, chunk_size=4096, compression=CompressionType.ZSTD)
+    writer = _McapWriter(stream, chunk_size=4096, compression='zstd')
     writer.start(profile='ros2', library='test')
     sid = writer.register_schema('std_msgs/msg/Empty', 'ros2msg', b'')
     for i in range(3):
@@ -692,14 +730,14 @@ def test_chunks_in_flight_are_bounded() -> None:
             time.sleep(0.2)
         assert producer.is_alive() and 0 < written[0] < len(events)
         # one chunk being written, two queued, the fourth waiting to be queued
-        assert writer._stats.chunk_count == _CHUNKS_IN_FLIGHT + 1
+        assert writer.stats.chunk_count == _CHUNKS_IN_FLIGHT + 1
     finally:
         stream.gate.set()
         producer.join()
     writer.finish()
     assert not _chunk_writers()
     assert stream.getvalue() == _mcap_file(events, [9] * (len(events) // 9 + 1), set(),
-                                           compression=CompressionType.ZSTD, writer='mcap')
+                                           compression='zstd', writer='mcap', extras=False)
 
 
 KILL_SCRIPT = textwrap.dedent('''
