@@ -5,7 +5,9 @@ holding ``metadata.yaml`` (``rosbag2_bagfile_information`` version 9) and one ``
 file (profile ``ros2``; one ``ros2msg`` schema per type with every nested definition and the
 RIHS01 type hash, both from rosbags' ``Stores.ROS2_JAZZY`` typestore; ``cdr`` channels carrying
 ``offered_qos_profiles`` and ``topic_type_hash`` metadata; zstd-compressed chunks; the
-``rosbag2`` metadata record with the serialized bag metadata).
+``rosbag2`` metadata record with the serialized bag metadata). The MCAP records are packed
+here (:class:`_McapWriter`, the bytes ``mcap.writer.Writer`` writes for the same calls); the
+``mcap`` package is used only to read.
 
 Crash safety. At least once per ``flush_period_s`` the writer closes the open chunk, waits
 until the background thread that compresses and writes chunks has written it and the ones
@@ -473,7 +475,7 @@ class _McapWriter:
             self._close_chunk()
 
     def add_messages(self, records: Iterable[tuple[int, bytes, int, int, int]]) -> None:
-        """Add ``Message`` records in order, each (channel id, data, log time, publish time, sequence).
+        """Add messages in order, each (channel id, data, log time, publish time, sequence).
 
         Raises:
             BagError: writing a chunk failed (this one or an earlier one).
