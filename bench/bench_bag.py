@@ -4,7 +4,9 @@ Run: ``.venv/bin/python bench/bench_bag.py`` (about two minutes; ``--help`` for 
 Every table puts the two ways of closing a chunk side by side, interleaved run by run:
 ``caller`` compresses and writes each full chunk on the thread that writes the messages
 (``BagWriter(..., _background=False)``, what the writer did before), ``worker`` hands it to
-the background thread.
+the background thread. ``--before FILE`` adds the same two rows for another version of
+``cell/bag.py`` (``git show REV:cell/bag.py > FILE``), interleaved with this one's run by
+run (rows ``before caller`` ... ``after worker``; about four minutes).
 
 1. The offline simulator, ``cell.simulate.simulate('spheres_full_body_elbow_up',
    duration_s=3)``: wall time of the run, and the recording stage's ``write_batch`` calls
@@ -68,7 +70,7 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 SCENARIO = 'spheres_full_body_elbow_up'
-VARIANTS = {'caller': False, 'worker': True}  # name: BagWriter's _background
+VARIANTS: dict[str, tuple[Any, bool]] = {}  # name: (cell.bag module, BagWriter's _background)
 COMPRESSIONS = ['zstd', 'lz4', 'none']
 
 
@@ -91,7 +93,7 @@ def _row(name: str, runs: list[Calls]) -> str:
     def q(p: float) -> float:
         return us[min(n - 1, int(p * n))]
 
-    return (f'{name:22s} {q(0.5):6.1f} {q(0.99):6.1f} {q(0.999):7.1f} {us[-1]:7.0f} '
+    return (f'{name:24s} {q(0.5):6.1f} {q(0.99):6.1f} {q(0.999):7.1f} {us[-1]:7.0f} '
             f'{statistics.fmean(us):6.1f} {statistics.fmean(every):6.1f} '
             f'{statistics.fmean(flushes) if flushes else 0.0:7.0f} '
             f'{statistics.median(r.main_cpu_s for r in runs):5.2f} '
@@ -99,7 +101,7 @@ def _row(name: str, runs: list[Calls]) -> str:
             f'{statistics.median(r.wall_s for r in runs):5.2f}')
 
 
-HEADER = (f'{"":22s} {"median":>6s} {"p99":>6s} {"p99.9":>7s} {"max":>7s} {"mean":>6s} '
+HEADER = (f'{"":24s} {"median":>6s} {"p99":>6s} {"p99.9":>7s} {"max":>7s} {"mean":>6s} '
           f'{"+flush":>6s} {"flush":>7s} {"main":>5s} {"worker":>6s} {"wall":>5s}')
 COLUMNS = ('Columns: write_batch [us] over the calls that did not flush (median, p99, p99.9, '
            'max, mean),\nthe mean over all calls (+flush), the mean of the flushing calls '
@@ -154,11 +156,27 @@ def bench_gil(chunk: bytes, wakeups: int = 300) -> list[tuple[str, float, float,
 # 1. the simulator
 
 
-def _timed_writer(background: bool, report: Path) -> type:
-    """A BagWriter that times its write_batch calls and writes them to ``report`` on close."""
-    from cell.bag import BagWriter
+def _variants(before: Path | None) -> dict[str, tuple[Any, bool]]:
+    """caller and worker of ``cell.bag``; with ``before``, of that file's version too."""
+    import importlib.util
 
-    class TimedBagWriter(BagWriter):
+    import cell.bag
+
+    if before is None:
+        return {'caller': (cell.bag, False), 'worker': (cell.bag, True)}
+    spec = importlib.util.spec_from_file_location('cell._bag_before', before)
+    assert spec is not None and spec.loader is not None
+    old = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = old  # (dataclasses look their module up)
+    spec.loader.exec_module(old)
+    return {f'{name} {kind}': (module, background)
+            for kind, background in (('caller', False), ('worker', True))
+            for name, module in (('before', old), ('after', cell.bag))}
+
+
+def _timed_writer(bag: Any, background: bool, report: Path) -> type:
+    """A BagWriter that times its write_batch calls and writes them to ``report`` on close."""
+    class TimedBagWriter(bag.BagWriter):  # type: ignore[name-defined]
         def __init__(self, path: Any, **kwargs: Any) -> None:
             super().__init__(path, _background=background, **kwargs)
             self.calls_ns: list[int] = []
@@ -195,13 +213,13 @@ def bench_simulate(workdir: Path, reps: int, duration_s: float,
     runs: dict[str, list[Calls]] = defaultdict(list)
     try:
         for rep in range(-1, reps):
-            for name, background in VARIANTS.items():
-                if rep < 0 and background:
+            for k, (name, (bag, background)) in enumerate(VARIANTS.items()):
+                if rep < 0 and k:
                     continue
-                out = workdir / f'sim_{name}_{rep}'
-                report = workdir / f'sim_{name}_{rep}.json'
+                out = workdir / f'sim_{name}_{rep}'.replace(' ', '_')
+                report = workdir / f'sim_{name}_{rep}.json'.replace(' ', '_')
                 # (the recording stage is forked from this process: it sees the patch)
-                cell.simulate.BagWriter = _timed_writer(background, report)
+                cell.simulate.BagWriter = _timed_writer(bag, background, report)
                 result = cell.simulate.simulate(SCENARIO, out=out, duration_s=duration_s,
                                                 quiet=True, report=False, jobs=jobs)
                 data = json.loads(report.read_text())
@@ -232,9 +250,9 @@ def recorded_ticks(bag: Path) -> tuple[list[tuple[str, str]], list[list[tuple[in
 
 
 def replay(out: Path, topics: list[tuple[str, str]], ticks: list[list[tuple[int, bytes]]], *,
-           background: bool, compression: str, paced: bool) -> Calls:
+           bag_module: Any, background: bool, compression: str, paced: bool) -> Calls:
     """Write the ticks into a new bag, one write_batch per tick; time each call."""
-    from cell.bag import BagWriter
+    BagWriter = bag_module.BagWriter  # noqa: N806 - a class
 
     calls, flushed = [], []
     t0_ns = 1_700_000_000_000_000_000
@@ -270,9 +288,9 @@ def bench_replay(workdir: Path, topics: list[tuple[str, str]],
     runs: dict[str, list[Calls]] = defaultdict(list)
     for rep in range(-1, reps):
         for compression in compressions:
-            for name, background in VARIANTS.items():
-                out = workdir / f'replay_{compression}_{name}_{int(paced)}_{rep}'
-                calls = replay(out, topics, ticks, background=background,
+            for name, (bag, background) in VARIANTS.items():
+                out = workdir / f'replay_{compression}_{name}_{int(paced)}_{rep}'.replace(' ', '_')
+                calls = replay(out, topics, ticks, bag_module=bag, background=background,
                                compression=compression, paced=paced)
                 if rep >= 0:
                     runs[f'{compression} {name}'].append(calls)
@@ -308,7 +326,12 @@ def main() -> None:
                         help="simulate()'s jobs (default: its own choice)")
     parser.add_argument('--ticks', type=int, default=0,
                         help='replayed ticks (default: all of the simulated bag)')
+    parser.add_argument('--before', type=Path, default=None,
+                        help='another cell/bag.py to compare with, run by run')
+    parser.add_argument('--skip-simulate', action='store_true',
+                        help='replay the ticks of one simulated run only (no timed runs)')
     args = parser.parse_args()
+    VARIANTS.update(_variants(args.before))
     with tempfile.TemporaryDirectory(prefix='bench_bag_') as tmp:
         work = Path(tmp)
         print(f'machine: {os.cpu_count()} CPUs, load average '
@@ -316,10 +339,12 @@ def main() -> None:
         print(COLUMNS + '\n')
         print('1. simulator, its recording stage')
         print(HEADER)
-        sims = bench_simulate(work, args.reps, args.duration, args.jobs)
+        sims = bench_simulate(work, 0 if args.skip_simulate else args.reps, args.duration,
+                              args.jobs)
         for name, runs in sims.items():
             print(_row(f'simulate {name}', runs), flush=True)
-        first = work / 'sim_caller_0'
+        first = work / f'sim_{next(iter(VARIANTS))}_{-1 if args.skip_simulate else 0}'.replace(
+            ' ', '_')
         chunk = _first_chunk_records(first)
         print(f"\n2. GIL: a sleeper's wake-up delay while a thread loops on the call "
               f'(chunk of {len(chunk)} bytes)')
