@@ -314,7 +314,7 @@ class _Statistics:
 class _ChunkJob(NamedTuple):
     """A closed chunk on its way to the file."""
 
-    records: bytes  # its records, uncompressed
+    records: bytearray  # its records, uncompressed (no longer touched by the caller)
     start_ns: int  # earliest log time in it [ns]
     end_ns: int  # latest log time in it [ns]
     indexes: dict[int, list[int]]  # per channel: log time, offset in records, log time, ...
@@ -343,16 +343,19 @@ class _McapWriter:
     ``NonSeekingReader``, rosbags and rosbag2's MCAP plugin read it as they read mcap's.
 
     Batching. :meth:`add_messages` packs each ``Message`` record with one ``struct`` call
-    and collects the pieces of the open chunk in a list (joined once, when it closes); a
-    chunk closes as soon as its records exceed ``chunk_size`` bytes, after the message that
-    crossed it (mcap's rule). mcap's ``add_message`` builds a record object and writes it
-    field by field (~9 us a message, most of what a 1 kHz simulation spent on its bag).
+    and appends a batch's records to the open chunk's ``bytearray`` in one go (handed to
+    the worker as it is when the chunk closes: no copy; collecting every piece and joining
+    them only then made the closing call ~6x slower); a chunk closes as soon as its records
+    exceed ``chunk_size`` bytes, after the message that crossed it (mcap's rule). mcap's
+    ``add_message`` builds a record object and writes it field by field (~9 us a message,
+    most of what a 1 kHz simulation spent on its bag).
 
     Chunk writer. Closing a full chunk (zstd of ~1 MiB, then the chunk record and its message
     indexes) cost ~3.5 ms on every ~240th tick of the simulator, whose ``write_batch`` costs
-    ~20 us otherwise (bench/bench_bag.py). Here the caller's thread only joins the chunk's
-    records (10-30 us, :meth:`_close_chunk`) and one daemon thread compresses and writes the
-    chunks in the order they were closed (:meth:`_write_chunk`). That helps because
+    ~20 us otherwise (bench/bench_bag.py). Here the caller's thread only hands the chunk's
+    records over (:meth:`_close_chunk`: a batch of 10 messages that closes a 1 MiB chunk
+    takes ~60 us, others ~8 us) and one daemon thread compresses and writes the chunks in
+    the order they were closed (:meth:`_write_chunk`). That helps because
     zstandard, lz4 and ``zlib.crc32`` release the GIL while they run (measured: a thread
     sleeping 0.2 ms wakes 0.06 ms late while another compresses, 5 ms late while another
     holds the GIL; bench/bench_bag.py). ``none`` chunks go the same way (their CRC and 1 MiB
@@ -407,9 +410,8 @@ class _McapWriter:
         self._chunk_head = struct.Struct(f'<BQQQQII{len(name_bytes)}sQ')
         self.stats = _Statistics()
         self.channel_bytes: defaultdict[int, int] = defaultdict(int)  # payload bytes written
-        # the open chunk: its records (pieces), their size, message indexes, messages, times
-        self._pieces: list[bytes] = []
-        self._size = 0
+        # the open chunk: its records, message indexes, message count, earliest and latest time
+        self._records = bytearray()
         self._indexes: dict[int, list[int]] = {}
         self._chunk_messages = 0
         self._chunk_start_ns = 0
@@ -469,9 +471,8 @@ class _McapWriter:
 
     def _add_record(self, record: bytes) -> None:
         """Append a record to the open chunk; close it if it holds messages and is full."""
-        self._pieces.append(record)
-        self._size += len(record)
-        if self._chunk_messages and self._size > self._chunk_limit:
+        self._records += record
+        if self._chunk_messages and len(self._records) > self._chunk_limit:
             self._close_chunk()
 
     def add_messages(self, records: Iterable[tuple[int, bytes, int, int, int]]) -> None:
@@ -481,11 +482,12 @@ class _McapWriter:
             BagError: writing a chunk failed (this one or an earlier one).
         """
         per_channel, sizes = self.stats.channel_message_counts, self.channel_bytes
-        pieces, indexes = self._pieces, self._indexes
+        chunk, indexes = self._records, self._indexes
         pack = self._RECORD.pack
         limit = self._chunk_limit
-        times: list[int] = []  # log times of the open chunk's new messages (counted per chunk)
-        offset = self._size
+        pieces: list[bytes] = []  # records for the open chunk, appended to it in one go
+        times: list[int] = []  # their log times (the statistics are updated per chunk)
+        offset = len(chunk)
         for cid, data, log_time, publish_time, sequence in records:
             n = len(data)
             pieces += (pack(_OP_MESSAGE, 22 + n, cid, sequence, log_time, publish_time), data)
@@ -498,12 +500,13 @@ class _McapWriter:
             times.append(log_time)
             offset += 31 + n
             if offset > limit:
-                self._size = offset
+                chunk += b''.join(pieces)
+                pieces.clear()
                 self._count(times)
                 times.clear()
                 self._close_chunk()
-                pieces, indexes, offset = self._pieces, self._indexes, self._size
-        self._size = offset
+                chunk, indexes, offset = self._records, self._indexes, 0
+        chunk += b''.join(pieces)
         if times:
             self._count(times)
 
@@ -594,9 +597,8 @@ class _McapWriter:
         if self._chunk_messages == 0:
             return
         self.stats.chunk_count += 1
-        job = _ChunkJob(b''.join(self._pieces), self._chunk_start_ns, self._chunk_end_ns,
-                        self._indexes)
-        self._pieces, self._size, self._indexes = [], 0, {}
+        job = _ChunkJob(self._records, self._chunk_start_ns, self._chunk_end_ns, self._indexes)
+        self._records, self._indexes = bytearray(), {}  # (the job keeps the old ones)
         self._chunk_messages = self._chunk_start_ns = self._chunk_end_ns = 0
         if self._background:
             if self._thread is None:
