@@ -47,6 +47,22 @@ caller never releases the GIL), the worker waits up to the 5 ms switch interval 
 it takes the GIL back, falls behind (one chunk every ~4 ms), and the bounded queue makes
 the caller wait: no gain there, and none is needed at the cell's data rate (a chunk every
 ~100 ms in the simulator, ~250 ms in the recorder).
+
+``--before`` (2026-12-25, the mcap ``Writer`` subclass of commit 4209894 vs the writer that
+packs MCAP itself; 5 runs per row, load average 2.8-5.4 on the 2 cores, another test run
+beside it; medians and p99 of the calls without a flush [us])::
+
+                              before: median  p99    after: median  p99
+    simulate caller / worker    14.8 1908 / 11.9  83     11.5  324 / 13.4  97
+    zstd replay caller / worker 13.5   82 / 15.0 107     12.8   71 / 13.3 117
+    zstd 1 kHz caller / worker  20.2  106 / 27.6  95     24.7  116 / 22.7  79
+    lz4 1 kHz caller / worker   26.1  170 / 23.7 107     21.9  128 / 23.4  88
+    none 1 kHz caller / worker  24.1  133 / 22.4  81     20.7  104 / 21.6  80
+
+The same within the machine's noise (the rows move by more between runs than between the
+versions); the 1 kHz worker's p99.9 (the calls that close a chunk) 164-192 us after, 177-190
+before. A first version that kept the chunk's record pieces in a list and joined them when
+the chunk closed paid 300-500 us in that call (p99.9 ~450 us): now one ``bytearray``.
 """
 
 from __future__ import annotations
