@@ -994,6 +994,11 @@ def run(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = Non
             if time.monotonic() - t0 > timeout_s:
                 raise RuntimeError(f'the run did not end within {timeout_s:.0f} s')
             watcher.spin(0.1)
+        dead = [p for p in started if p is not plant and not p.alive()]
+        if dead:  # died while the plant ended: in lockstep it braked the arm itself (a fault)
+            print(f'cell run: {", ".join(p.name for p in dead)} died; plant_sim stopped the '
+                  f'arm itself (exit {plant.popen.returncode})', file=sys.stderr, flush=True)
+            raise _Dead(dead)
         wall = time.monotonic() - t0
         summary['wall_s'] = wall
         summary['real_time_factor'] = duration / wall if wall > 0 else math.nan

@@ -649,14 +649,20 @@ def test_cell_run_brakes_when_the_controller_is_killed(tmp_path: Path) -> None:
         text = proc.output()
     assert code == 1, text
     assert re.search(r'domain \d+', text)
-    assert 'braking the arm to a stop' in text and 'plant_sim stopped the arm (exit 0)' in text
+    # the runner asks the plant to stop, or (when the runner's poll comes after the plant's
+    # lockstep timeout, on a loaded machine) the plant has braked the arm itself
+    asked = 'braking the arm to a stop' in text and 'plant_sim stopped the arm (exit 0)' in text
+    itself = 'plant_sim stopped the arm itself (exit' in text
+    assert asked or itself, text
     assert '--- follower_controller (exit -9)' in text and 'died' in text
     for name, pid in pids.items():
         assert not os.path.exists(f'/proc/{pid}') or \
             open(f'/proc/{pid}/stat').read().split()[2] == 'Z', name
     import json
     summary = json.loads((out / 'logs' / 'plant_summary.json').read_text())
-    assert summary['stop_reason'] == 'stop requested' and summary['at_rest'] is True
+    assert summary['at_rest'] is True
+    assert (summary['stop_reason'] == 'stop requested' if asked
+            else summary['stop_reason'].startswith('FAULT persists')), summary['stop_reason']
     states = plant_states(read_back(out))
     assert np.all(np.asarray(states[-1].velocity) == 0.0)
     assert stamp_ns(states[-1]) == summary['ticks'] * MS
