@@ -138,13 +138,19 @@ def _cpp_flags(package: str, target: str, header: str) -> tuple[list[str], list[
             [f[2:] for f in flags if f.startswith('-D')])
 
 
+# the headers the extensions share (absolute: colcon may run setup.py from elsewhere)
+_SHARED_INCLUDE = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'cell', 'include')
+
+
 def _extension(name: str, source: str, flags: tuple[list[str], list[str], list[str]],
                libraries: list[str], extra: tuple[str, ...] = ()) -> Extension:
     """A pybind11 extension built with the library flags of `_cpp_flags`."""
     import pybind11  # a build requirement (requirements.txt)
     inc, lib, defs = flags
     return Extension(
-        name, sources=[source], include_dirs=[pybind11.get_include(), *inc],
+        # cell/include: the headers the extensions share (lfc/numpy_in.hpp)
+        name, sources=[source], depends=[os.path.join(_SHARED_INCLUDE, 'lfc', 'numpy_in.hpp')],
+        include_dirs=[pybind11.get_include(), _SHARED_INCLUDE, *inc],
         library_dirs=lib, runtime_library_dirs=lib, libraries=libraries,
         define_macros=[tuple(d.split('=', 1)) if '=' in d else (d, None) for d in defs],
         # no -march=native: Eigen's alignment must match the prebuilt libraries; NDEBUG: no

@@ -12,6 +12,7 @@ STAMP=$VENV/.bootstrap-stamp
 EXT=(follower_controller/core/_coal_pairs.cpp cell/core/_pin_dynamics.cpp
      plant_sim/core/_mesh_clearance.cpp)
 want=$(cat requirements.txt constraints.txt setup.py setup.cfg package.xml "${EXT[@]}" \
+  cell/include/lfc/*.hpp \
   | sha256sum | cut -d' ' -f1)
 # each is built in place (next to its source) by the editable install
 built=yes

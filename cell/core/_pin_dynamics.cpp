@@ -54,6 +54,8 @@
 #include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
 
+#include "lfc/numpy_in.hpp"
+
 #include <pinocchio/algorithm/aba.hpp>
 #include <pinocchio/algorithm/compute-all-terms.hpp>
 #include <pinocchio/algorithm/crba.hpp>
@@ -90,34 +92,9 @@ struct MatrixIn {
   double operator()(py::ssize_t i, py::ssize_t j) const { return p[i * n1 + j]; }
 };
 
-// The data of `a` if it is a float64 C-contiguous array of shape (n0,) (n1 < 0) or (n0, n1),
-// else null (the per-tick case: read in place, ~20 ns).
-const double* plain_data(const py::handle& a, py::ssize_t n0, py::ssize_t n1) {
-  using api = py::detail::npy_api;
-  if (!api::get().PyArray_Check_(a.ptr())) return nullptr;
-  auto* ap = py::detail::array_proxy(a.ptr());
-  auto* d = py::detail::array_descriptor_proxy(ap->descr);
-  const int nd = n1 < 0 ? 1 : 2;
-  if (ap->nd != nd || d->type_num != api::NPY_DOUBLE_ ||
-      !(ap->flags & api::NPY_ARRAY_C_CONTIGUOUS_) || ap->dimensions[0] != n0 ||
-      (nd == 2 && ap->dimensions[1] != n1))
-    return nullptr;
-  return reinterpret_cast<const double*>(ap->data);
-}
-
-// The data of `a` as plain_data, else of numpy's float64 C-contiguous conversion of it (kept
-// alive in `keep`); null when numpy cannot convert it to that shape.
-const double* converted_data(const py::handle& a, py::ssize_t n0, py::ssize_t n1,
-                             py::object& keep) {
-  if (const double* p = plain_data(a, n0, n1)) return p;
-  // (ensure returns a null array and clears the Python error when numpy cannot convert)
-  auto arr = py::array_t<double, py::array::c_style | py::array::forcecast>::ensure(a);
-  const int nd = n1 < 0 ? 1 : 2;
-  if (!arr || arr.ndim() != nd || arr.shape(0) != n0 || (nd == 2 && arr.shape(1) != n1))
-    return nullptr;
-  keep = arr;
-  return arr.data();
-}
+using lfc::converted_data;
+using lfc::plain_data;
+using lfc::vector_in;
 
 // A float64 C-contiguous 2-D array of shape (n0, n1), else ValueError naming it (the
 // parameter matrix: built once by the caller, so it is not converted).
@@ -126,13 +103,6 @@ MatrixIn matrix_in(const py::handle& a, const char* what, py::ssize_t n0, py::ss
   throw std::invalid_argument(std::string(what) + " must be a C-contiguous float64 array of "
                               "shape (" + std::to_string(n0) + ", " + std::to_string(n1) +
                               "), got " + py::repr(a).cast<std::string>());
-}
-
-// An input vector of n float64 (converted by numpy when it is not one), else ValueError.
-const double* vector_in(const py::handle& a, py::ssize_t n, const char* what, py::object& keep) {
-  if (const double* p = converted_data(a, n, -1, keep)) return p;
-  throw std::invalid_argument(std::string(what) + " must be " + std::to_string(n) +
-                              " numbers, got " + py::repr(a).cast<std::string>());
 }
 
 // An input 3x3 matrix (converted by numpy when it is not a float64 C-contiguous one), else

@@ -34,6 +34,8 @@
 #include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
 
+#include "lfc/numpy_in.hpp"
+
 #include <pinocchio/algorithm/kinematics.hpp>
 #include <pinocchio/serialization.hpp>
 
@@ -64,34 +66,7 @@ using Vec3 = coal::Vec3s;
 using IntArray = py::array_t<int64_t, py::array::c_style | py::array::forcecast>;
 using DoubleArray = py::array_t<double, py::array::c_style | py::array::forcecast>;
 
-// The data of `a` if it is a float64 C-contiguous array of n0 x n1 numbers (n1 < 0: 1-D),
-// else null (the per-tick case: read in place, ~20 ns).
-const double* plain_data(const py::handle& a, py::ssize_t n0, py::ssize_t n1) {
-  using api = py::detail::npy_api;
-  if (!api::get().PyArray_Check_(a.ptr())) return nullptr;
-  auto* ap = py::detail::array_proxy(a.ptr());
-  auto* d = py::detail::array_descriptor_proxy(ap->descr);
-  const int nd = n1 < 0 ? 1 : 2;
-  if (ap->nd != nd || d->type_num != api::NPY_DOUBLE_ ||
-      !(ap->flags & api::NPY_ARRAY_C_CONTIGUOUS_) || ap->dimensions[0] != n0 ||
-      (nd == 2 && ap->dimensions[1] != n1))
-    return nullptr;
-  return reinterpret_cast<const double*>(ap->data);
-}
-
-// An input vector of n numbers: in place, or numpy's float64 conversion of it (kept alive
-// in `keep`); else ValueError naming it.
-const double* vector_in(const py::handle& a, py::ssize_t n, const char* what, py::object& keep) {
-  if (const double* p = plain_data(a, n, -1)) return p;
-  auto arr = DoubleArray::ensure(a);
-  if (!arr || arr.size() != n) {
-    PyErr_Clear();
-    throw std::invalid_argument(std::string(what) + " must be " + std::to_string(n) +
-                                " numbers, got " + py::repr(a).cast<std::string>());
-  }
-  keep = arr;
-  return arr.data();
-}
+using lfc::vector_in;
 
 // Closest distance of segments p0-p1 and q0-q1 (Ericson, Real-Time Collision Detection 5.1.9;
 // degenerate segments included).
