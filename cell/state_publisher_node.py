@@ -50,39 +50,21 @@ from typing import Any, Callable
 
 from cell import cdr, topics
 from cell.conversions import ConversionError, diagnostic_msg
-from cell.core.robot_state import (ArmTransforms, cell_arms, RobotStateError,
+from cell.core.robot_state import (ARMS, ArmTransforms, cell_arms, JOINTS, RobotStateError,
                                    StatePublisherConfig, TfThrottle)
 from cell.params import declare_config
-from cell.qos import qos_for
+from cell.qos import qos_for, viewer_qos
 from cell.runner import endpoint_counts, run_node, steady_timer, Throttle
 from cell.tf_messages import encode_string, encode_tf_message
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 NODE_NAME = 'cell_state_publisher'
-JOINTS = ('joint_a1', 'joint_a2', 'joint_a3', 'joint_a4', 'joint_a5', 'joint_a6')
-ARMS = ('leader', 'follower')
-# tf2's profiles (tf2_ros TransformBroadcaster / StaticTransformBroadcaster) and
-# robot_state_publisher's robot_description
-PROFILES: dict[str, QoSProfile] = {
-    'tf': QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST,
-                     reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.VOLATILE),
-    'latched': QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
-                          reliability=ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.TRANSIENT_LOCAL),
-}
 STATE_TOPICS = {'leader': topics.LEADER_JOINT_STATES, 'follower': topics.FOLLOWER_JOINT_STATES}
 DESCRIPTION_TOPICS = {'leader': topics.LEADER_ROBOT_DESCRIPTION,
                       'follower': topics.FOLLOWER_ROBOT_DESCRIPTION}
-
-
-def viewer_qos(topic: str) -> QoSProfile:
-    """The QoS profile of a viewer topic (``cell.topics.VIEWER``)."""
-    return PROFILES[{t.name: t for t in topics.VIEWER}[topic].qos]
 
 
 def tf_message_type() -> Any:

@@ -25,20 +25,13 @@ import tempfile
 import numpy as np
 
 from cell import topics
-from cell.bag import BagReader, BagWriter, QosProfile, qos_profiles_to_yaml
+from cell.bag import BagReader, BagWriter, qos_profiles_to_yaml
 from cell.cdr import JointStateCodec
 from cell.conversions import ConversionError
-from cell.core.robot_state import cell_arms, StatePublisherConfig, TfThrottle
+from cell.qos import offered_qos_yaml
+from cell.core.robot_state import ARMS, cell_arms, JOINTS, StatePublisherConfig, TfThrottle
 from cell.tf_messages import encode_string, encode_tf_message
 
-JOINTS = ('joint_a1', 'joint_a2', 'joint_a3', 'joint_a4', 'joint_a5', 'joint_a6')
-ARMS = ('leader', 'follower')
-_QOS = {  # the offered profiles of cell.state_publisher_node.PROFILES, rosbag2 form
-    'tf': QosProfile(history='keep_last', depth=100, reliability='reliable',
-                     durability='volatile'),
-    'latched': QosProfile(history='keep_last', depth=1, reliability='reliable',
-                          durability='transient_local'),
-}
 _STATE_TOPICS = {'leader': topics.LEADER_JOINT_STATES, 'follower': topics.FOLLOWER_JOINT_STATES}
 _DESCRIPTIONS = {'leader': topics.LEADER_ROBOT_DESCRIPTION,
                  'follower': topics.FOLLOWER_ROBOT_DESCRIPTION}
@@ -58,7 +51,7 @@ class ViewerTopics:
         self.throttles = {name: TfThrottle(self.config.publish_frequency_hz) for name in ARMS}
         spec = {t.name: t for t in topics.VIEWER}
         self.channels = {name: bag.add_topic('/' + name, spec[name].type_name,
-                                             qos_yaml=qos_profiles_to_yaml([_QOS[spec[name].qos]]))
+                                             qos_yaml=offered_qos_yaml(spec[name].qos))
                          for name in spec}
         self.tf_written = 0
 

@@ -30,7 +30,12 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pinocchio as pin
 
+from cell.core.robot import RobotModel
 from cell.core.transforms import matrix_to_quat
+
+# the two arms of the cell (frame prefixes leader/, follower/) and their joints
+ARMS = ('leader', 'follower')
+JOINTS = RobotModel.JOINT_NAMES
 
 MOVABLE = ('revolute', 'continuous', 'prismatic')
 
