@@ -173,7 +173,7 @@ def bench_gil(chunk: bytes, wakeups: int = 300) -> list[tuple[str, float, float,
 
 
 def _variants(before: Path | None) -> dict[str, tuple[Any, bool]]:
-    """caller and worker of ``cell.bag``; with ``before``, of that file's version too."""
+    """The caller-thread and worker-thread writers of ``cell.bag`` (and of ``before``'s)."""
     import importlib.util
 
     import cell.bag
