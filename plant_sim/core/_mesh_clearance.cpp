@@ -66,7 +66,7 @@ using Vec3 = coal::Vec3s;
 using IntArray = py::array_t<int64_t, py::array::c_style | py::array::forcecast>;
 using DoubleArray = py::array_t<double, py::array::c_style | py::array::forcecast>;
 
-using lfc::vector_in;
+using lfc::flat_vector_in;
 
 // Closest distance of segments p0-p1 and q0-q1 (Ericson, Real-Time Collision Detection 5.1.9;
 // degenerate segments included).
@@ -264,9 +264,9 @@ class MeshClearance {
   py::tuple check(const py::handle& q_follower, const py::handle& q_leader,
                   const py::handle& rows, bool per_pair) {
     py::object keep_f, keep_l;
-    const double* qf = vector_in(q_follower, nq_[0], "q_follower", keep_f);
+    const double* qf = flat_vector_in(q_follower, nq_[0], "q_follower", keep_f);
     const double* ql = nullptr;
-    if (models_.size() > 1) ql = vector_in(q_leader, nq_[1], "q_leader", keep_l);
+    if (models_.size() > 1) ql = flat_vector_in(q_leader, nq_[1], "q_leader", keep_l);
     const double* R = nullptr;
     py::ssize_t row_len = 0;
     if (n_rows_ > 0) {

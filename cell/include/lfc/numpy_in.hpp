@@ -51,4 +51,20 @@ inline const double* vector_in(const py::handle& a, py::ssize_t n, const char* w
                               " numbers, got " + py::repr(a).cast<std::string>());
 }
 
+// An input of n numbers in any shape (a (6, 1) column too: the monitor takes what its
+// callers hold), read in place when it is a flat float64 one, else numpy's float64
+// conversion of it (kept alive in `keep`); else ValueError naming it.
+inline const double* flat_vector_in(const py::handle& a, py::ssize_t n, const char* what,
+                                    py::object& keep) {
+  if (const double* p = plain_data(a, n, -1)) return p;
+  auto arr = py::array_t<double, py::array::c_style | py::array::forcecast>::ensure(a);
+  if (!arr || arr.size() != n) {
+    PyErr_Clear();
+    throw std::invalid_argument(std::string(what) + " must be " + std::to_string(n) +
+                                " numbers, got " + py::repr(a).cast<std::string>());
+  }
+  keep = arr;
+  return arr.data();
+}
+
 }  // namespace lfc
