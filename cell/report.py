@@ -440,34 +440,30 @@ def _scenario_of(path: Path, scenario: str | None) -> str | None:
         return str(scenario)
     base = path.parent if path.is_file() else path  # a bare .mcap: its directory
     named = re.fullmatch(r'\d{8}-\d{6}-(?:run|sim)-(.+)', base.name)
-    pfile = base / 'logs' / 'params' / 'follower_controller.yaml'
-    if pfile.exists():
-        import yaml
-        try:
-            doc = yaml.safe_load(pfile.read_text()) or {}
-            for section in doc.values():
-                name = ((section or {}).get('ros__parameters') or {}).get('scenario')
-                if name:  # a name, or a scenario file (whose stem is its name)
-                    return str(name)
-        except (yaml.YAMLError, AttributeError, OSError):
-            pass
+    name = _run_controller_parameter(base, 'scenario')
+    if name:  # a name, or a scenario file (whose stem is its name)
+        return str(name)
     return named.group(1) if named else None
+
+
+def _run_controller_parameter(base: Path, key: str) -> Any:
+    """A parameter of the controller in the params file ``cell run`` wrote, else None."""
+    from cell.core.params_file import read_params_file
+
+    pfile = base / 'logs' / 'params' / 'follower_controller.yaml'
+    if not pfile.exists():
+        return None
+    try:
+        return read_params_file(pfile, 'follower_controller').get(key)
+    except ValueError:  # unreadable: as if there were none
+        return None
 
 
 def influence_distance_m(path: Path, scenario: str | None) -> float | None:
     """ρ₀ of the run: its params file's rho0_m (cell run), else the scenario's resolved one."""
-    base = path if path.is_dir() else path.parent
-    pfile = base / 'logs' / 'params' / 'follower_controller.yaml'
-    if pfile.exists():
-        import yaml
-        try:
-            doc = yaml.safe_load(pfile.read_text()) or {}
-            for section in doc.values():
-                value = ((section or {}).get('ros__parameters') or {}).get('rho0_m')
-                if value is not None:
-                    return float(value)
-        except (yaml.YAMLError, AttributeError, OSError, TypeError, ValueError):
-            pass
+    value = _run_controller_parameter(path if path.is_dir() else path.parent, 'rho0_m')
+    if isinstance(value, (int, float)):
+        return float(value)
     if scenario:
         try:
             from cell.assembly import controller_config_for
