@@ -117,7 +117,10 @@ def test_lockstep_run_records_every_contract_topic_readable_by_rosbags(runs: dic
         assert len(msgs[topic]) >= N_TICKS, (topic, len(msgs[topic]))
     cmds = [m for _, m in msgs['follower/effort_command']]
     assert all(len(m.position) == len(m.velocity) == len(m.effort) == 6 for m in cmds)
-    assert len(msgs['leader/reference_pose']) == (N_TICKS + 9) // 10
+    # every 10th tick's reference, once per tick (a resent leader tick, after the plant's
+    # documented resend of an unanswered state on a loaded machine, may send it again)
+    ref_ticks = {_stamp(m) for _, m in msgs['leader/reference_pose']}
+    assert ref_ticks == {k * 1_000_000 for k in range(0, N_TICKS, 10)}, sorted(ref_ticks)
     assert len(msgs['follower/controller/markers']) >= 40      # 30 Hz over 1.5 s
     camera = [m for _, m in msgs['camera/obstacles']]
     assert sum(len(m.markers) > 1 for m in camera) >= 40               # 30 Hz frames
