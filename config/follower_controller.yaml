@@ -23,7 +23,9 @@
     # -- dyssynchrony (2.1): saturated feedback, bounded task accelerations, ramp-in.
     position_error_max_m: 0.25
     velocity_error_max_mps: 2.0
-    orientation_error_max_rad: 0.6
+    # k_po Φ_max <= k_do ω_max (240 > 160 at 0.6): the saturated PD closes an orientation
+    # error at ω_max = 4 rad/s at most, instead of as fast as the wrist can turn.
+    orientation_error_max_rad: 0.4
     angular_velocity_error_max_radps: 4.0
     linear_accel_max_mps2: 100.0
     angular_accel_max_radps2: 200.0
@@ -88,3 +90,13 @@
     joint_limit_margin_rad: 0.02     # stop this far before the URDF position limits
     joint_brake_fraction: 0.5        # deceleration kept in reserve to stop before a limit
     joint_brake_time_s: 0.1
+    # -- the clearance guard (joint_limits.clearance_guard, with joint_safety): every pair
+    #    within range closes no faster than it can still stop this far off (on the capsules,
+    #    which cover the meshes by >= 10 mm) at this deceleration along its normal; where the
+    #    law would, q̈ moves by the least change that keeps every pair so (the velocity damper
+    #    of Faverjon & Tournassoud 1987 at the acceleration level). The guard outranks the
+    #    synchronization: pinned at its joint limits, the arm still moves out of the way.
+    clearance_guard: true
+    clearance_guard_margin_m: 0.01
+    clearance_guard_decel_mps2: 5.0
+    clearance_guard_horizon_s: 0.005

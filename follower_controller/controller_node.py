@@ -75,7 +75,7 @@ from cell.simulate import controller_state_values
 from diagnostic_msgs.msg import DiagnosticArray
 from follower_controller.core.controller import ControllerInput
 from follower_controller.core.errors import ControllerError
-from follower_controller.core.joint_limits import describe_limit
+from follower_controller.core.joint_limits import CLEARANCE_CODE, describe_limit
 from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped
 import numpy as np
 from rclpy.node import Node
@@ -266,6 +266,8 @@ class FollowerControllerNode(Node):
         # part, the binding limit seen most recently and the smallest sync scale
         self.sync_scaled_ticks = 0
         self.avoid_scaled_ticks = 0
+        self.guarded_ticks = 0   # ticks the clearance guard moved q̈ (joint_limits)
+        self._guarded_at_last_diag = 0
         self.last_limit = ''
         self.min_sync_scale = 1.0
         self._held_at_last_diag = 0
@@ -561,8 +563,10 @@ class FollowerControllerNode(Node):
             self._publish_markers(s, t, fs.position, st)
 
     def _note_limit(self, st: Any) -> None:
-        """A tick on which the robot's limits scaled the commanded acceleration."""
-        if st.avoid_scale < 1.0:
+        """A tick on which the robot's limits (or the clearance guard) bound q̈."""
+        if st.limit_code == CLEARANCE_CODE:
+            self.guarded_ticks += 1
+        elif st.avoid_scale < 1.0:
             self.avoid_scaled_ticks += 1
         else:
             self.sync_scaled_ticks += 1
@@ -602,6 +606,7 @@ class FollowerControllerNode(Node):
             'queued_states': len(self._states), 'queued_camera': len(self._camera),
             'sync_scaled_ticks': self.sync_scaled_ticks,
             'avoid_scaled_ticks': self.avoid_scaled_ticks,
+            'guarded_ticks': self.guarded_ticks,
             'min_sync_scale': f'{self.min_sync_scale:.3f}', 'last_limit': self.last_limit,
             **endpoint_counts(self._pubs, self._subs)}
         bad = (self.rejected_states + sum(self.rejected_leader.values()) + self.rejected_camera
@@ -609,16 +614,20 @@ class FollowerControllerNode(Node):
                + self._camera.evicted + self.dropped_states
                + self.controller_errors + self.pairing_errors)
         # the message says when the robot's limits bind (the follower slowed: sync scaled;
-        # or held: avoidance scaled toward a brake); WARN while it held since the last report
-        limited = self.sync_scaled_ticks + self.avoid_scaled_ticks
-        held_now = self.avoid_scaled_ticks > self._held_at_last_diag
+        # or held: avoidance scaled toward a brake) and when the clearance guard overrode the
+        # law; WARN while it held or was guarded since the last report
+        limited = self.sync_scaled_ticks + self.avoid_scaled_ticks + self.guarded_ticks
+        held_now = (self.avoid_scaled_ticks > self._held_at_last_diag
+                    or self.guarded_ticks > self._guarded_at_last_diag)
         self._held_at_last_diag = self.avoid_scaled_ticks
+        self._guarded_at_last_diag = self.guarded_ticks
         level = (2 if self.controller_errors or self.pairing_errors
                  else 1 if bad or held_now else 0)
         message = f'{self.commands} commands'
         if limited:
             message += (f'; limits bound on {limited} ticks (slowed {self.sync_scaled_ticks}, '
-                        f'held {self.avoid_scaled_ticks}; last: {self.last_limit})')
+                        f'held {self.avoid_scaled_ticks}, guarded {self.guarded_ticks}; last: '
+                        f'{self.last_limit})')
         self._diag_pub.publish(diagnostic_msg(
             node_time_ns(self, self._last_done_ns if self.lockstep else None),
             f'{NODE_NAME}: controller', self.get_name(), level, message, values))

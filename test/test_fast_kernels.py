@@ -24,6 +24,7 @@ from follower_controller.core.repulsion import joint_limit_repulsion
 from follower_controller.core.sync_law import sat3
 
 RTOL = 1e-12
+NO_ROWS = np.zeros((0, 7))   # no clearance guard rows
 
 
 def _close(a, b, tol=RTOL):
@@ -198,7 +199,8 @@ def test_torque_matches_sync_law():
         n = rng.normal(size=3)
         P = np.eye(3) - np.outer(n, n) / (n @ n)
         out = np.empty(fk.OUT_SIZE)
-        fk.torque(J, A_inv, s, des, sync, T, M, nle, q, v, extra, P, lim, prm, True, sp, out)
+        fk.torque(J, A_inv, s, des, sync, T, M, nle, q, v, extra, P, lim, prm, True, sp, NO_ROWS,
+                  out)
         tau, e_sync, e_n, ep_n, ang, sat = _torque_reference(cfg, J, A_inv, s, des, sync, T,
                                                              M, nle, q, v, extra, P, lim)
         _close(out[:6], tau, 1e-11)
@@ -211,7 +213,8 @@ def test_torque_matches_sync_law():
         assert f[5:].tolist() == [1.0, 1.0, -1.0]  # (layer off: no scaling)
     nle[0] = math.nan
     M[0, 0] = math.inf
-    fk.torque(J, A_inv, s, des, sync, T, M, nle, q, v, extra, P, lim, prm, False, sp, out)
+    fk.torque(J, A_inv, s, des, sync, T, M, nle, q, v, extra, P, lim, prm, False, sp, NO_ROWS,
+              out)
     assert out[fk.OUT_FLAGS + 4] == 1.0 and out[0] == 0.0
     _close(out[1:6], np.clip(nle[1:], -lim[3, 1:], lim[3, 1:]))
 
@@ -863,12 +866,15 @@ def test_step_forces_is_the_kernels_in_sequence(avoidance):
                 kpos[0] = 0
         else:
             kpos[0] = kori[0] = 0
+        grows = [np.zeros((max(m, 1), 7)) for _ in range(2)]
+        ng = fk.guard_rows(near, index, seen, hits, pairs, ltw, Jw, support, v, sp, grows[0])
         fk.torque(J, A_inv, s, des, sync, T, M, nle, q, v, extra, P, lim, prm, bool(active),
-                  sp, out)
+                  sp, grows[0][:ng], out)
         co2, normals2, out2 = outs[1]
         got = fk.step_forces(near, index, ttc, gid, tw, seen, hits, pairs, ltw, fp, *bufs[1], Jw,
                              support, A_inv, J, T, s, cp, *filt[1][:4], t, co2, normals2,
-                             des, sync, M, nle, q, v, lim, prm, sp, out2)
+                             des, sync, M, nle, q, v, lim, prm, sp, grows[1], out2)
+        assert grows[1][:ng].tolist() == grows[0][:ng].tolist()
         assert got == active and out2.tolist() == out.tolist()
         assert [x[:n].tolist() for x in bufs[1]] == [x[:n].tolist() for x in bufs[0]]
         assert [x.tolist() for x in filt[1]] == [x.tolist() for x in filt[0]]

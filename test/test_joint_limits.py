@@ -5,7 +5,10 @@
   docstring), and the scale is the largest one that does (a bisection on those definitions);
 - as a closed loop on a double integrator per joint, at the controller's period: a joint
   pushed at full acceleration toward its limit stops before it, a joint pushed to speed
-  stays under its speed bound — the viability the braking bound promises.
+  stays under its speed bound — the viability the braking bound promises;
+- the clearance guard: its bound from the velocity damper's definition, its q̈ optimal by
+  the KKT conditions of its objective (convex: they are sufficient), and as a closed loop a
+  point the synchronization pulls into an approaching obstacle stops at the margin.
 """
 
 from __future__ import annotations
@@ -48,31 +51,13 @@ def _bounds_py(q, v, lim, sp):
     return np.where(bad, mid, lo), np.where(bad, mid, hi)
 
 
-def _shape(qdd_a, qdd_s, q, v, M, c, lim, sp, J=None):
+NO_ROWS = np.zeros((0, 7))
+
+
+def _shape(qdd_a, qdd_s, q, v, M, c, lim, sp, rows=NO_ROWS):
     out = np.empty(6)
-    J = np.eye(6) if J is None else J
-    s_a, s_s, code = jl.shape_acceleration(qdd_a, qdd_s, q, v, M, c, lim, sp, J, out)
+    s_a, s_s, code = jl.shape_acceleration(qdd_a, qdd_s, q, v, M, c, lim, sp, rows, out)
     return out, s_a, s_s, code
-
-
-def _redistribute_py(target, J, lo, hi):
-    """The redistribution written with numpy (lstsq on the free columns, damped)."""
-    x, fixed = target.copy(), np.zeros(len(target), bool)
-    a = J @ target
-    for _ in range(len(target)):
-        viol = np.where(fixed, 0.0, np.maximum(x - hi, lo - x))
-        if viol.max() <= 0.0:
-            break
-        fixed[int(viol.argmax())] = True
-        x = np.where(fixed, np.clip(x, lo, hi), target)
-        Jf = J[:, ~fixed]
-        k = jl.REDISTRIBUTE_DAMPING
-        # min |Jf d - r|^2 + k |d|^2 by the stacked least squares
-        r = a - J @ x
-        stack = np.vstack((Jf, math.sqrt(k) * np.eye(Jf.shape[1])))
-        d = np.linalg.lstsq(stack, np.concatenate((r, np.zeros(Jf.shape[1]))), rcond=None)[0]
-        x[~fixed] += d
-    return x, fixed
 
 
 def _feasible(x, lo, hi, M, c, tmax, base, tol=1e-9):
@@ -118,15 +103,13 @@ def test_shaped_acceleration_is_feasible_and_the_scale_is_the_largest(tmax):
         c = rng.normal(size=6) * 5.0
         qa = rng.normal(size=6) * (3.0 if it % 2 else 30.0)
         qs = rng.normal(size=6) * 100.0
-        J = rng.normal(size=(6, 6))
-        out, s_a, s_s, code = _shape(qa, qs, q, v, M, c, lim, sp, J)
+        out, s_a, s_s, code = _shape(qa, qs, q, v, M, c, lim, sp)
         lo, hi = _bounds_py(q, v, lim, sp)
         brake = np.clip(-v / sp[jl.SP_BRAKE_TIME], lo, hi)
         if not _feasible(qa, lo, hi, M, c, lim[jl.LIM_EFFORT], brake, tol=0.0):
-            # avoidance alone does not fit: the whole law, redistributed, toward the brake
+            # avoidance alone does not fit: the whole law toward the brake
             assert s_s == s_a
-            x, _ = _redistribute_py(qa + qs, J, lo, hi)
-            base, d, s = brake, x - brake, s_a
+            base, d, s = brake, qa + qs - brake, s_a
             infeasible_avoidance += 1
         else:
             assert s_a == 1.0
@@ -156,29 +139,6 @@ def _closed_loop(q0, v0, qdd_wanted, steps, cfg=ControllerConfig(), period=1e-3)
         qs.append(q)
         vs.append(v)
     return np.array(qs), np.array(vs), lim
-
-
-def test_a_joint_at_its_bound_leaves_the_task_to_the_others():
-    """Redistribution: the joint the bounds cut is fixed there and the other joints give the
-    task acceleration it no longer gives (exactly, when they can: a 3-D task, 6 joints)."""
-    rng = np.random.default_rng(4)
-    for _ in range(50):
-        J = rng.normal(size=(3, 6))
-        target = rng.normal(size=6)
-        j = int(rng.integers(6))
-        lo, hi = np.full(6, -1e3), np.full(6, 1e3)
-        lo[j], hi[j] = -10.0, 10.0
-        target[j] = 25.0                       # only joint j is out, by 15
-        fixed = np.empty(6)
-        x = jl.redistribute(target, J, lo, hi, fixed)
-        assert fixed.tolist() == [1.0 if i == j else 0.0 for i in range(6)]
-        assert x[j] == 10.0
-        # the task acceleration is kept to the damping's bias (k / sigma^2 of the residual)
-        np.testing.assert_allclose(J @ x, J @ target, atol=1e-2 * np.abs(J @ target).max())
-        x_ref, fixed_ref = _redistribute_py(target, J, lo, hi)
-        np.testing.assert_allclose(x, x_ref, rtol=0, atol=1e-9)
-        # plain clipping would lose it
-        assert np.abs(J @ np.clip(target, lo, hi) - J @ target).max() > 1.0
 
 
 @pytest.mark.parametrize('period', [1e-3, 4e-3])
@@ -227,3 +187,106 @@ def test_codes_name_the_limit():
     assert jl.describe_limit(jl.limit_code(jl.KIND_POSITION, 4)) == 'A5 position'
     assert jl.describe_limit(jl.limit_code(jl.KIND_TORQUE, 0)) == 'A1 torque'
     assert math.isclose(jl.limit_code(jl.KIND_NONE, 3), -1)
+
+
+# -- the clearance guard ------------------------------------------------------------------------
+
+
+def test_guard_bound_is_the_velocity_damper():
+    cfg = ControllerConfig()
+    _, sp = _setup(cfg)
+    h, ds, ac, hc = (sp[jl.SP_PERIOD], cfg.clearance_guard_margin_m,
+                     cfg.clearance_guard_decel_mps2, cfg.clearance_guard_horizon_s)
+    for d, d_dot in [(0.15, 0.0), (0.05, -0.8), (0.012, -0.3), (0.005, -0.2), (-0.01, 0.1)]:
+        room = d + h * d_dot - ds
+        v_min = -math.sqrt(2 * ac * room) if room > 0 else 0.0
+        assert jl.guard_bound(d, d_dot, sp) == pytest.approx((v_min - d_dot) / hc, rel=1e-12)
+    # far and still: the row allows closing at the damper's speed; inside the margin and
+    # closing: it asks to open
+    assert jl.guard_bound(0.15, 0.0, sp) < 0.0 < jl.guard_bound(0.005, -0.2, sp)
+
+
+def _guard_objective_gradient(x, x0, rows, lim):
+    n = x.shape[0]
+    w = 1.0 / lim[jl.LIM_ACCEL] ** 2
+    r = rows[:, n] - rows[:, :n] @ x
+    return w * (x - x0) - jl.GUARD_WEIGHT * rows[:, :n].T @ np.maximum(r, 0.0)
+
+
+def test_guard_is_optimal_by_the_kkt_conditions():
+    lim, sp = _setup()
+    rng = np.random.default_rng(11)
+    moved = 0
+    for _ in range(300):
+        x0 = rng.normal(size=6) * 10.0
+        lo = -np.asarray(lim[jl.LIM_ACCEL]) * rng.uniform(0.0, 1.0, 6)
+        hi = np.asarray(lim[jl.LIM_ACCEL]) * rng.uniform(0.0, 1.0, 6)
+        x0 = np.clip(x0, lo, hi)
+        k = int(rng.integers(1, 5))
+        rows = np.empty((k, 7))
+        rows[:, :6] = rng.normal(size=(k, 6)) * 0.5 * (rng.random((k, 6)) < 0.7)
+        rows[:, 6] = rows[:, :6] @ x0 + rng.normal(size=k) * 5.0   # some kept, some not
+        x = x0.copy()
+        changed = jl.clearance_guard(x, rows, lo, hi, lim)
+        if (rows[:, 6] - rows[:, :6] @ x0).max() <= 0.0:
+            assert not changed and x.tolist() == x0.tolist()
+            continue
+        moved += 1
+        assert changed and (x >= lo).all() and (x <= hi).all()
+        g = _guard_objective_gradient(x, x0, rows, lim)
+        # stationarity to 1e-6 of the gradient the guard started from; a joint within
+        # 1e-7 a_max of a bound is at it
+        tol = 1e-6 * np.abs(_guard_objective_gradient(x0, x0, rows, lim)).max()
+        near = 1e-7 * np.asarray(lim[jl.LIM_ACCEL])
+        at_lo, at_hi = x <= lo + near, x >= hi - near
+        inside = ~(at_lo | at_hi)
+        assert np.abs(g[inside]).max(initial=0.0) <= tol
+        assert (g[at_lo & ~at_hi] >= -tol).all() and (g[at_hi & ~at_lo] <= tol).all()
+    assert moved > 100   # (the guard acted: the test can fail)
+
+
+def test_guard_stops_a_point_pulled_into_an_approaching_obstacle():
+    """One joint moving a point along the normal (lever 0.5 m/rad); the synchronization pulls
+    it at full acceleration toward an obstacle that approaches at 0.2 m/s; the guard holds
+    the clearance at its margin (to one period's discretisation) and moves the point back
+    with the obstacle."""
+    cfg = ControllerConfig()
+    lim, sp = _setup(cfg)
+    lever, dt = 0.5, 1e-3
+    q, v = np.zeros(6), np.zeros(6)
+    d0, v_obs = 0.15, 0.2
+    ds = []
+    for k in range(2000):
+        t = k * dt
+        d = d0 + lever * q[0] - v_obs * min(t, 0.6)     # the obstacle stops after 0.6 s
+        d_dot = lever * v[0] - (v_obs if t < 0.6 else 0.0)
+        rows = np.zeros((1, 7))
+        rows[0, 0] = lever
+        rows[0, 6] = jl.guard_bound(d, d_dot, sp)
+        qs = np.zeros(6)
+        qs[0] = -1e3                                      # pulled into it
+        out, *_ = _shape(np.zeros(6), qs, q, v, np.eye(6), np.zeros(6), lim, sp, rows)
+        q = q + dt * v + 0.5 * dt * dt * out
+        v = v + dt * out
+        ds.append(d)
+    ds = np.array(ds)
+    margin = cfg.clearance_guard_margin_m
+    # the row is a first-order approach over h_c: against an obstacle closing at v_obs the
+    # point lags the margin by v_obs h_c (plus the discrete step's ~ a h²)
+    lag = v_obs * cfg.clearance_guard_horizon_s + 2e-4
+    assert ds.min() >= margin - lag
+    assert ds[-1] == pytest.approx(margin, abs=lag)   # it rests at the margin, not beyond
+    assert ds[:300].min() < 0.05                       # (it was pulled in: the test can fail)
+
+
+def test_guard_off_leaves_the_shaped_acceleration():
+    cfg = ControllerConfig(clearance_guard=False)
+    lim, sp = _setup(cfg)
+    rows = np.array([[1.0, 0, 0, 0, 0, 0, 50.0]])
+    qa, qs = np.zeros(6), np.full(6, -5.0)
+    out, *_ = _shape(qa, qs, np.zeros(6), np.zeros(6), np.eye(6), np.zeros(6), lim, sp, rows)
+    assert out.tolist() == (qa + qs).tolist()
+
+
+def test_codes_name_the_guard():
+    assert jl.describe_limit(jl.CLEARANCE_CODE) == 'clearance guard'

@@ -47,6 +47,12 @@ class ControllerConfig:
         position_error_max_m: the PD feedback sees e saturated to this norm [m].
         velocity_error_max_mps: the PD feedback sees ė saturated to this norm [m/s].
         orientation_error_max_rad: the PD feedback sees Φ_e saturated to this norm [rad].
+            At most k_do ω_max / k_po (0.4 rad with the defaults): then the saturated damping
+            k_do ω_max still meets the saturated pull k_po Φ_max, so a large error closes at
+            ω_max = angular_velocity_error_max_radps at most. At 0.6 rad the pull (240) beat
+            the damping (160), nothing but the joint speed bounds held the wrist, and a
+            follower released from its joint limits turned its tool 0.62 rad in 0.1 s
+            toward the reference (stress seed 18).
         angular_velocity_error_max_radps: the PD feedback sees Φ̇_e saturated [rad/s].
         linear_accel_max_mps2: norm limit of the tracking part of U_p (without W_p) [m/s^2].
         angular_accel_max_radps2: norm limit of the tracking part of U_o [rad/s^2].
@@ -123,6 +129,13 @@ class ControllerConfig:
             reserve to brake before a position limit (the joint can always stop in time).
         joint_brake_time_s: time constant of the joint-space brake the scaling falls back
             to [s].
+        clearance_guard: keep every pair within range closing no faster than it can still
+            stop before clearance_guard_margin_m (`joint_limits.clearance_guard`, with
+            joint_safety): the velocity damper that outranks the synchronization.
+        clearance_guard_margin_m: the capsule clearance the guard stops at [m].
+        clearance_guard_decel_mps2: the deceleration along the normal the guard keeps in
+            reserve for that stop [m/s^2].
+        clearance_guard_horizon_s: time over which the guard's speed bound is approached [s].
     """
 
     kp_per_s2: float = 400.0
@@ -133,7 +146,7 @@ class ControllerConfig:
     rpy_singularity_damping: float = 0.03
     position_error_max_m: float = 0.25
     velocity_error_max_mps: float = 2.0
-    orientation_error_max_rad: float = 0.6
+    orientation_error_max_rad: float = 0.4
     angular_velocity_error_max_radps: float = 4.0
     linear_accel_max_mps2: float = 100.0
     angular_accel_max_radps2: float = 200.0
@@ -179,6 +192,10 @@ class ControllerConfig:
     joint_limit_margin_rad: float = 0.02
     joint_brake_fraction: float = 0.5
     joint_brake_time_s: float = 0.1
+    clearance_guard: bool = True
+    clearance_guard_margin_m: float = 0.01
+    clearance_guard_decel_mps2: float = 5.0
+    clearance_guard_horizon_s: float = 0.005
 
     def __post_init__(self) -> None:
         """Check every field; the error names the first bad one."""
@@ -207,12 +224,13 @@ class ControllerConfig:
                     'joint_limit_accel_max_radps2', 'normal_filter_tau_s', 'gamma_max_mps2',
                     'contact_force_min_mps2', 'tracker_velocity_tau_s', 'tracker_timeout_s',
                     'leader_timeout_s', 'tracker_max_speed_mps', 'joint_speed_fraction',
-                    'joint_velocity_horizon_s', 'joint_brake_fraction', 'joint_brake_time_s')
+                    'joint_velocity_horizon_s', 'joint_brake_fraction', 'joint_brake_time_s',
+                    'clearance_guard_decel_mps2', 'clearance_guard_horizon_s')
         for name in positive:
             if not getattr(self, name) > 0.0:
                 raise ControllerConfigError(name, getattr(self, name), 'must be > 0')
         for name in ('ramp_time_s', 'ttc_guard_rho0_m', 'tracker_max_extrapolation_s',
-                     'joint_limit_margin_rad'):
+                     'joint_limit_margin_rad', 'clearance_guard_margin_m'):
             if getattr(self, name) < 0.0:
                 raise ControllerConfigError(name, getattr(self, name), 'must be >= 0')
         try:

@@ -53,6 +53,7 @@ _NO_NEAR_ROWS = np.zeros((0, NEAR_COLS))  # no obstacle pair near (closest_lines
 _NO_EXTRA = np.zeros(12)   # W, γ, β of a tick without contact
 _EYE3 = np.eye(3)
 _NO_TWISTS = np.zeros((0, 6))
+_NO_GUARD_ROWS = np.zeros((0, 7))   # the clearance guard's rows of a tick without pairs
 _NO_INDEX = np.zeros((0, 2), dtype=np.int64)
 _NO_Q = np.zeros(0)   # leader_q of a tick without the leader (not read)
 # Contact group keys besides obstacle ids (ids are >= 0).
@@ -155,7 +156,8 @@ class _PairBuffer:
 
     The force kernels write a row per pair with a nonzero force: body (follower capsule),
     points (application point p, world [m]), forces (F at p [m/s^2]), group (contact
-    group: obstacle id, _LEADER or _SELF).
+    group: obstacle id, _LEADER or _SELF); `fast_kernels.guard_rows` a row per pair within
+    range into guard (the clearance guard's a, b).
     """
 
     def __init__(self) -> None:
@@ -163,6 +165,7 @@ class _PairBuffer:
         self.points = np.zeros((0, 3))
         self.forces = np.zeros((0, 3))
         self.group = np.zeros(0, dtype=np.int64)
+        self.guard = np.zeros((0, 7))
 
     def fit(self, n: int) -> None:
         """At least n rows (the first rows are kept)."""
@@ -170,7 +173,8 @@ class _PairBuffer:
             m = max(n, 2 * self.body.shape[0], 16)
             old = self.body.shape[0]
             for name, shape, dtype in (('body', (m,), np.int64), ('points', (m, 3), float),
-                                       ('forces', (m, 3), float), ('group', (m,), np.int64)):
+                                       ('forces', (m, 3), float), ('group', (m,), np.int64),
+                                       ('guard', (m, 7), float)):
                 arr = np.zeros(shape, dtype=dtype)
                 arr[:old] = getattr(self, name)
                 setattr(self, name, arr)
@@ -725,7 +729,8 @@ class FollowerController:
         obs = np.asarray(res.obs_index, dtype=np.int64)
         near = np.flatnonzero(d <= rng[obs])
         p_obs = np.asarray(res.point_obstacle, float)[near]
-        v_obs = getattr(res, 'point_obstacle_velocity', None) if wide else None
+        v_obs = getattr(res, 'point_obstacle_velocity', None) if wide else None  # (wide: with
+        # velocities)
         if v_obs is not None:
             v_obs = np.asarray(v_obs, float)[near]
         elif wide:
@@ -789,7 +794,7 @@ class FollowerController:
             A_inv = self._A_inv
             task_terms(J, Jdot, v, T_ee, des, self._lam2, cfg.rpy_singularity_damping, A_inv, s)
             torque(J, A_inv, s, des, sync, T_ee, M, nle, q, v, _NO_EXTRA, _EYE3, self._lim,
-                   self._prm, False, self._sp, out)
+                   self._prm, False, self._sp, _NO_GUARD_ROWS, out)
         e_norm, ep_norm, ori_err, sat_t, fallback, s_a, s_s, code = out[OUT_FLAGS:].tolist()
         # tuple.__new__: the NamedTuples' own __new__ is Python code (twice the cost)
         status = _new_tuple(ControllerStatus, (
@@ -864,19 +869,21 @@ class FollowerController:
             rng, _NO_Q if lq is None else lq, *arm_in)
         hit_buf, act = arm_in[-1], arm_in[-3]
         near, index, clear = _NO_NEAR_ROWS, _NO_INDEX, math.inf
+        # the obstacles' point velocities: for the TTC field, and for the clearance guard
+        moving = oc.wide or (cfg.clearance_guard and cfg.joint_safety)
         if kl is not None:
-            if oc.wide:
+            if moving:
                 kl.twist2[...] = st.twist
             near, index, clear = backend.tick_packed(kl, seg_a[:n_env], seg_b[:n_env],
-                                                     caps.radius[:n_env], oc.wide)
+                                                     caps.radius[:n_env], moving)
         elif n_obs:
             near, index, clear = _near_packed(self._near_objects(
-                backend, tracker.predict(t), seg_a, seg_b, rng, oc.wide))
+                backend, tracker.predict(t), seg_a, seg_b, rng, moving))
         self._last_near = near
         nh = int(nh)
         ltw = _NO_TWISTS
-        if nh and cfg.leader_field == 'ttc' and lq is not None:
-            ltw = self._leader_twists(inp, lq)
+        if nh and (cfg.leader_field == 'ttc' or cfg.clearance_guard) and lq is not None:
+            ltw = self._leader_twists(inp, lq)   # (the guard: how fast the leader closes)
         m = near.shape[0] + 2 * nh
         buf, pos, ori = self._pair_buf, self._pos_filter, self._ori_filter
         if m > self._pair_room:
@@ -891,7 +898,7 @@ class FollowerController:
             self._fprm,
             buf.body, buf.points, buf.forces, buf.group, Jw, caps.support, self._A_inv, J,
             T_ee, self._task, self._cprm, pos.x, pos.key, ori.x, ori.key, t, co, normals, des,
-            sync, M, nle, q, v, self._lim, self._prm, self._sp, out)
+            sync, M, nle, q, v, self._lim, self._prm, self._sp, buf.guard, out)
         normals = normals[:int(co[CO_NB])] if active else _NO_NORMALS
         return normals, min(clear, arm_clear), co[CO_SAT] != 0.0
 

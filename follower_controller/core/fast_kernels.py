@@ -26,7 +26,7 @@ from numba import boolean, float64, int64, void
 from numba.types import UniTuple
 import numpy as np
 
-from follower_controller.core.joint_limits import shape_acceleration
+from follower_controller.core.joint_limits import guard_bound, shape_acceleration, SP_GUARD_ON
 from follower_controller.core.repulsion import distance_field_scalar, ttc_field_scalar
 from follower_controller.core.sd_kernel import OUT_D, OUT_NORMAL, OUT_P_ROBOT, OUT_VELOCITY
 
@@ -293,9 +293,9 @@ def _orientation_command(R, omega, alpha_d, phi, dphi, pd):  # pragma: no cover 
             a[2] - (w[0] * c[1] - w[1] * c[0]) + rr[2])
 
 
-@numba.njit(void(_M, _M, _V, _M, _M, _M, _M, _V, _V, _V, _V, _M, _M, _V, boolean, _V, _V),
-            **_JIT)
-def torque(J, A_inv, s, des, sync, T, M, nle, q, v, extra, P, lim, prm, has_p, sp,
+@numba.njit(void(_M, _M, _V, _M, _M, _M, _M, _V, _V, _V, _V, _M, _M, _V, boolean, _V, _M,
+                 _V), **_JIT)
+def torque(J, A_inv, s, des, sync, T, M, nle, q, v, extra, P, lim, prm, has_p, sp, rows,
            out):  # pragma: no cover (compiled)
     """U (6.91) with saturated feedback, τ = M q̈ + h (6.80, 6.97) within limits, status.
 
@@ -304,7 +304,8 @@ def torque(J, A_inv, s, des, sync, T, M, nle, q, v, extra, P, lim, prm, has_p, s
     the sync part J⁺ U_sync; unchanged while both fit). extra (12,): W (5.33, saturated),
     γ, β (zeros when absent); P: the free projector (6.10) when has_p; lim (LIM_ROWS, nv):
     q_min, q_max, viscous friction, effort limit, acceleration limit, speed bound
-    (`joint_limits.LIM_*`); prm: `law_parameters`; sp: `joint_limits.safety_parameters`.
+    (`joint_limits.LIM_*`); prm: `law_parameters`; sp: `joint_limits.safety_parameters`;
+    rows: the clearance guard's rows (`guard_rows`; (0, nv + 1) for none).
     out (OUT_SIZE,): τ (clipped), e_sync = x - x_sync, |e_sync|, |P e_sync|, angle of
     R_syncᵀ R, saturated (0/1), fallback (0/1), s_avoid, s_sync, limit code.
     """
@@ -359,7 +360,7 @@ def torque(J, A_inv, s, des, sync, T, M, nle, q, v, extra, P, lim, prm, has_p, s
     for i in range(n):
         c[i] = nle[i] + lim[2, i] * v[i]
     qdd = np.empty(n)
-    s_a, s_s, code = shape_acceleration(qdd_a, qdd_s, q, v, M, c, lim, sp, J, qdd)
+    s_a, s_s, code = shape_acceleration(qdd_a, qdd_s, q, v, M, c, lim, sp, rows, qdd)
     ss = 0.0
     for i in range(n):
         a = 0.0
@@ -1065,6 +1066,86 @@ def arm_forces(hits, pairs, tw, ltw, fp, start, body, pts, frc, grp):  # pragma:
     return n
 
 
+@numba.njit(**_JIT)
+def _add_point_row(row, Jw, support, b, p, nrm, sign):  # pragma: no cover (compiled)
+    """row[:nv] += sign J_pᵀ n for the point p of capsule body b (J_pᵀ n = J_worldᵀ [n; p × n])."""
+    wr = (nrm[0], nrm[1], nrm[2], p[1] * nrm[2] - p[2] * nrm[1],
+          p[2] * nrm[0] - p[0] * nrm[2], p[0] * nrm[1] - p[1] * nrm[0])
+    for j in range(Jw.shape[1]):
+        if support[b, j] != 0.0:
+            a = 0.0
+            for i in range(6):
+                a += wr[i] * Jw[i, j]
+            row[j] += sign * a * support[b, j]
+
+
+# a joint that moves a pair's point along its normal by less than this per radian is no way
+# out of it: asked to help an unsatisfiable row a little, the wrist (whose lever on a forearm
+# point is a few cm) went to its acceleration limits and the tool flipped
+GUARD_MIN_LEVER_M = 0.05
+
+
+@numba.njit(**_JIT)
+def _drop_short_levers(row, nv):  # pragma: no cover (compiled)
+    """Zero the row's coefficients |a_j| < GUARD_MIN_LEVER_M (after ḋ was taken from all)."""
+    for j in range(nv):
+        if abs(row[j]) < GUARD_MIN_LEVER_M:
+            row[j] = 0.0
+
+
+@numba.njit(int64(_M, int64[:, :], _I, _M, int64[:, :], _M, _M, _M, _V, _V, _M), **_JIT)
+def guard_rows(near, index, seen, hits, pairs, ltw, Jw, support, v, sp,
+               rows):  # pragma: no cover (compiled)
+    """The rows a·q̈ >= b of the clearance guard (`joint_limits.clearance_guard`).
+
+    One per pair within range: the obstacle pairs of the near rows (of the capsules that see
+    obstacles, as `obstacle_forces`), then the leader and self hit rows (as `arm_forces`).
+    a = J_pᵀ n (a self pair: J_piᵀ n - J_pjᵀ n), so ḋ = a·q̇ - n·v_other (the obstacle's
+    surface point, the leader's capsule point from ltw, zero when ltw is empty) and
+    b = `joint_limits.guard_bound`(d, ḋ). Writes rows[:m] (m, nv + 1); returns m (0 with the
+    guard off).
+    """
+    if sp[SP_GUARD_ON] == 0.0:
+        return 0
+    nv = Jw.shape[1]
+    m = 0
+    for k in range(near.shape[0]):
+        row = near[k]
+        s = index[k, 0]
+        if seen[s] == 0:
+            continue
+        out = rows[m]
+        out[:] = 0.0
+        nk = row[NEAR_N:NEAR_N + 3]
+        _add_point_row(out, Jw, support, s, row[NEAR_P:NEAR_P + 3], nk, 1.0)
+        d_dot = -(nk[0] * row[NEAR_V] + nk[1] * row[NEAR_V + 1] + nk[2] * row[NEAR_V + 2])
+        for j in range(nv):
+            d_dot += out[j] * v[j]
+        out[nv] = guard_bound(row[NEAR_D], d_dot, sp)
+        _drop_short_levers(out, nv)
+        m += 1
+    for h in range(hits.shape[0]):
+        row = hits[h]
+        k = int(row[0])
+        i, j = pairs[k, 1], pairs[k, 2]
+        nrm = row[8:11]
+        out = rows[m]
+        out[:] = 0.0
+        _add_point_row(out, Jw, support, i, row[2:5], nrm, 1.0)
+        d_dot = 0.0
+        if pairs[k, 0] == PAIR_SELF:
+            _add_point_row(out, Jw, support, j, row[5:8], nrm, -1.0)
+        elif ltw.shape[0]:
+            vo = _point_velocity(ltw[j], row[5:8])
+            d_dot = -(nrm[0] * vo[0] + nrm[1] * vo[1] + nrm[2] * vo[2])
+        for c in range(nv):
+            d_dot += out[c] * v[c]
+        out[nv] = guard_bound(row[1], d_dot, sp)
+        _drop_short_levers(out, nv)
+        m += 1
+    return m
+
+
 # -- one control tick in two kernels ------------------------------------------------------
 
 _T3 = float64[:, :, :]
@@ -1104,20 +1185,21 @@ def step_geometry(J, Jdot, v, T, des, lam2, damping, A_inv, s,
 _FORCES_SIG = float64(
     _M, int64[:, :], _I, _I, _M, _I, _M, int64[:, :], _M, _V, _I, _M, _M, _I,   # forces
     _M, _M, _M, _M, _M, _V, _V, _V, _I, _V, _I, float64, _V, _M,         # contacts
-    _M, _M, _M, _V, _V, _V, _M, _V, _V, _V)                                # torque
+    _M, _M, _M, _V, _V, _V, _M, _V, _V, _M, _V)                            # torque
 
 
 @numba.njit(_FORCES_SIG, **_JIT)
 def step_forces(near, index, ttc, gid, tw, seen, hits, pairs, ltw, fp, body, pts, frc, grp,
                 Jw, support, A_inv, J, T, s, cp, fpos, kpos, fori, kori, t, cout, normals,
-                des, sync, M, nle, q, v, lim, prm, sp, out):  # pragma: no cover (compiled)
+                des, sync, M, nle, q, v, lim, prm, sp, grows, out):  # pragma: no cover
     """The avoidance tick from the pairs within range to the torques, in one call.
 
     `obstacle_forces` of the near rows, then `arm_forces` of the hit rows (into body,
     pts, frc, grp); with any pair, `contacts` (cout, normals; a position filter without
     an active contact is reset), without, both filters are reset, cout gets W = γ = β = 0,
-    no saturation and no normal; then `torque` (the free projector of cout when a
-    position contact is active). Returns 1.0 with an active position contact, else 0.0.
+    no saturation and no normal; the clearance guard's rows of the pairs (`guard_rows`, into
+    grows); then `torque` (the free projector of cout when a position contact is active).
+    Returns 1.0 with an active position contact, else 0.0.
     """
     n = obstacle_forces(near, index, ttc, gid, tw, fp, seen, body, pts, frc, grp)
     n = arm_forces(hits, pairs, tw, ltw, fp, n, body, pts, frc, grp)
@@ -1135,6 +1217,7 @@ def step_forces(near, index, ttc, gid, tw, seen, hits, pairs, ltw, fp, body, pts
     for i in range(3):
         for j in range(3):
             P[i, j] = cout[CO_P + 3 * i + j]
+    ng = guard_rows(near, index, seen, hits, pairs, ltw, Jw, support, v, sp, grows)
     torque(J, A_inv, s, des, sync, T, M, nle, q, v, cout[:CO_SAT], P, lim, prm, active != 0.0,
-           sp, out)
+           sp, grows[:ng], out)
     return active

@@ -27,13 +27,20 @@ motion is kept and the follower slows down along its path instead of swerving:
    acceleration at zero) and q̈_s = J⁺ U_sync (the synchronization PD, feed-forward, γ, β):
    if q̈_a is in the set, s_s = the largest s in [0, 1] with q̈_a + s q̈_s in the set and
    q̈ = q̈_a + s_s q̈_s (the avoidance as asked, the synchronization slowed); else the whole
-   law, with the joints its bounds cut fixed at them and the others taking over their
-   share of the task acceleration J q̈* (`redistribute`: saturation in the null space,
-   Flacco et al. 2015), toward the brake point: s = the largest s in [0, 1] with
-   q̈_b + s (q̈_r - q̈_b) in the set, q̈ = q̈_b + s (q̈_r - q̈_b), reported as
-   s_a = s_s = s (the two parts often cancel in part, a repulsion against the PD pulling
-   toward a reference behind the obstacle, so q̈* may fit where q̈_a alone does not; and
-   an arm with A1 at its limit still moves its tool away with A2-A6).
+   law toward the brake point: s = the largest s in [0, 1] with q̈_b + s (q̈* - q̈_b) in
+   the set, q̈ = q̈_b + s (q̈* - q̈_b), reported as s_a = s_s = s (the two parts often
+   cancel in part, a repulsion against the PD pulling toward a reference behind the
+   obstacle, so q̈* may fit where q̈_a alone does not);
+4. the clearance guard (`clearance_guard`, section below): every pair within range closes
+   no faster than it can still stop before a margin; where the shaped q̈ would, it moves
+   by the least change that keeps those rows, within the bounds of 1.
+
+An earlier version handed a joint's share of the task, once its bounds cut it, to the
+other joints (saturation in the null space, Flacco et al. 2015). With A1 and A2 pinned at
+their position bounds (an elbow-down arm under a reference it could not follow) that gave
+the translation to the wrist, whose short lever turned the tool by more than 0.5 rad in
+0.1 s and flew the camera into a box (stress seeds 22, 33, 44); the follower now slows
+along its path there, and the guard, not the task, moves the arm out of the way.
 
 Within the set nothing changes (s_s = 1: q̈ = q̈*, the thesis law exactly), so the
 thesis's proofs hold wherever the robot can follow them; when the set binds the task
@@ -63,11 +70,14 @@ _JIT = dict(cache=True, error_model='numpy', nogil=True)
 LIM_QMIN, LIM_QMAX, LIM_FRICTION, LIM_EFFORT, LIM_ACCEL, LIM_SPEED = 0, 1, 2, 3, 4, 5
 LIM_ROWS = 6
 # what bounds a joint (the binding constraint's kind): codes kind * 8 + joint
-KIND_NONE, KIND_ACCEL, KIND_SPEED, KIND_POSITION, KIND_TORQUE = 0, 1, 2, 3, 4
-KIND_NAMES = ('none', 'acceleration', 'speed', 'position', 'torque')
+KIND_NONE, KIND_ACCEL, KIND_SPEED, KIND_POSITION, KIND_TORQUE, KIND_CLEARANCE = range(6)
+KIND_NAMES = ('none', 'acceleration', 'speed', 'position', 'torque', 'clearance')
+# the code of the clearance guard (`clearance_guard`): it binds the whole arm, no one joint
+CLEARANCE_CODE = KIND_CLEARANCE * 8
 # safety parameters (SP_* offsets of `safety_parameters`)
 SP_ON, SP_MARGIN, SP_HORIZON, SP_BRAKE_FRACTION, SP_BRAKE_TIME, SP_PERIOD = range(6)
-SP_SIZE = 6
+SP_GUARD_ON, SP_GUARD_MARGIN, SP_GUARD_DECEL, SP_GUARD_HORIZON = range(6, 10)
+SP_SIZE = 10
 
 
 def safety_parameters(cfg, period_s: float = 1e-3) -> np.ndarray:
@@ -77,7 +87,10 @@ def safety_parameters(cfg, period_s: float = 1e-3) -> np.ndarray:
     """
     return np.array([1.0 if cfg.joint_safety else 0.0, cfg.joint_limit_margin_rad,
                      cfg.joint_velocity_horizon_s, cfg.joint_brake_fraction,
-                     cfg.joint_brake_time_s, period_s], dtype=float)
+                     cfg.joint_brake_time_s, period_s,
+                     1.0 if cfg.clearance_guard else 0.0, cfg.clearance_guard_margin_m,
+                     cfg.clearance_guard_decel_mps2, cfg.clearance_guard_horizon_s],
+                    dtype=float)
 
 
 def limit_code(kind: int, joint: int) -> int:
@@ -90,6 +103,8 @@ def describe_limit(code: float) -> str:
     c = int(code)
     if c < 0:
         return ''
+    if c // 8 == KIND_CLEARANCE:
+        return 'clearance guard'
     return f'A{c % 8 + 1} {KIND_NAMES[c // 8]}'
 
 
@@ -170,10 +185,6 @@ def scale_into(p, d, lo, hi, klo, khi, M, c, tmax):  # pragma: no cover (compile
     return max(s, 0.0), kind, joint
 
 
-# damping of the redistribution's least squares (k of J_F J_Fᵀ + k I, as dls_damping)
-REDISTRIBUTE_DAMPING = 1e-3
-
-
 @numba.njit(**_JIT)
 def _solve_spd(A, r, y):  # pragma: no cover (compiled)
     """Solve A y = r for a symmetric positive definite A (Cholesky) into y."""
@@ -200,72 +211,176 @@ def _solve_spd(A, r, y):  # pragma: no cover (compiled)
         y[i] = acc / L[i, i]
 
 
-@numba.njit(**_JIT)
-def redistribute(target, J, lo, hi, fixed):  # pragma: no cover (compiled)
-    """Joints cut by their bounds are fixed there; the others take over their share of the task.
+# -- the clearance guard ----------------------------------------------------------------------
+# The repulsions (5.1, 5.33) are forces that the synchronization PD and the joint bounds can
+# outweigh: an arm pinned at A1/A2 by its position bounds was hit by an obstacle it did not
+# move away from, and a wrist whipping toward its reference flew into a box at 1.4 m/s. The
+# guard is a hard(er) rule beside them, the velocity damper of Faverjon and Tournassoud
+# (1987) at the acceleration level, as QP controllers (TSID, mink's collision limit) state
+# it: every pair within range may close only as fast as it can still stop before the margin,
+#     ḋ + h_c d̈ >= -sqrt(2 a_c (d + h ḋ - d_s))   (0 once inside the margin d_s),
+# with d̈ = a·q̈ (a = J_pᵀ n of the pair, the drift J̇_p q̇ and the normal's turn left out).
+# When the shaped q̈ keeps every such row, nothing changes (the thesis law as it was);
+# else q̈ moves by the least change, in units of the joints' acceleration limits, that keeps
+# the rows, within the joint bounds, with the rows as penalties (GUARD_WEIGHT) so that an
+# unsatisfiable row (an obstacle faster than the arm, or one coming from where the joint
+# bounds hold the arm) still gets the best the arm can do. The torque limits are not rows
+# of it: a guarded q̈ that needs more torque is clipped at the output (reported saturated).
+# A joint whose lever on the pair's point is short is left out of the row
+# (`fast_kernels.GUARD_MIN_LEVER_M`).
 
-    Saturation in the null space at the acceleration level (Flacco, De Luca and Khatib,
-    "Control of redundant robots under hard joint constraints", 2015), for one task: the
-    task acceleration asked, a = J q̈*, is kept as far as the free joints can give it. The
-    most violated joint is fixed at its bound, the free joints restart from q̈* and move by
-    the damped least squares of the task residual, Δ = J_Fᵀ (J_F J_Fᵀ + k I)⁻¹ (a - J q̈),
-    until no free joint is outside its bounds (at most n rounds). Returns the new q̈;
-    fixed (n,) marks the fixed joints (1.0).
-    """
-    n = target.shape[0]
-    m = J.shape[0]
-    x = target.copy()
-    a = np.zeros(m)
-    for i in range(m):
-        for j in range(n):
-            a[i] += J[i, j] * target[j]
+GUARD_WEIGHT = 1.0e4   # per (m/s^2)^2 of a row's shortfall (1 per a_max^2 of a joint's change)
+GUARD_ITERATIONS = 25
+
+
+@numba.njit(**_JIT)
+def guard_bound(d, d_dot, sp):  # pragma: no cover (compiled)
+    """The least d̈ a pair at clearance d closing at ḋ may have (the velocity damper)."""
+    d_next = d + sp[SP_PERIOD] * d_dot
+    room = d_next - sp[SP_GUARD_MARGIN]
+    v_min = -math.sqrt(2.0 * sp[SP_GUARD_DECEL] * room) if room > 0.0 else 0.0
+    return (v_min - d_dot) / max(sp[SP_GUARD_HORIZON], sp[SP_PERIOD])
+
+
+@numba.njit(**_JIT)
+def _guard_cost(x, x0, w, rows):  # pragma: no cover (compiled)
+    """The guard's objective at x (module section above)."""
+    n = x.shape[0]
+    f = 0.0
     for j in range(n):
-        fixed[j] = 0.0
-    A = np.empty((m, m))
-    r = np.empty(m)
-    y = np.empty(m)
-    for _ in range(n):
-        jw, worst = -1, 0.0
+        f += 0.5 * w[j] * (x[j] - x0[j]) ** 2
+    for k in range(rows.shape[0]):
+        r = rows[k, n]
         for j in range(n):
-            if fixed[j] == 0.0:
-                viol = max(x[j] - hi[j], lo[j] - x[j])
-                if viol > worst:
-                    jw, worst = j, viol
-        if jw < 0:
-            break
-        fixed[jw] = 1.0
-        for j in range(n):
-            x[j] = min(max(x[j], lo[j]), hi[j]) if fixed[j] != 0.0 else target[j]
-        for i in range(m):
-            acc = a[i]
-            for j in range(n):
-                acc -= J[i, j] * x[j]
-            r[i] = acc
-            for k in range(m):
-                acc = 0.0
-                for j in range(n):
-                    if fixed[j] == 0.0:
-                        acc += J[i, j] * J[k, j]
-                A[i, k] = acc + (REDISTRIBUTE_DAMPING if i == k else 0.0)
-        _solve_spd(A, r, y)
-        for j in range(n):
-            if fixed[j] == 0.0:
-                acc = 0.0
-                for i in range(m):
-                    acc += J[i, j] * y[i]
-                x[j] += acc
-    return x
+            r -= rows[k, j] * x[j]
+        if r > 0.0:
+            f += 0.5 * GUARD_WEIGHT * r * r
+    return f
 
 
 @numba.njit(**_JIT)
-def shape_acceleration(qdd_a, qdd_s, q, v, M, c, lim, sp, J, out):  # pragma: no cover
+def guard_shortfall(x, rows):  # pragma: no cover (compiled)
+    """The largest shortfall max_k (b_k - a_k·x) of the rows at x (<= 0: all kept)."""
+    n = x.shape[0]
+    worst = -math.inf
+    for k in range(rows.shape[0]):
+        r = rows[k, n]
+        for j in range(n):
+            r -= rows[k, j] * x[j]
+        worst = max(worst, r)
+    return worst
+
+
+@numba.njit(**_JIT)
+def clearance_guard(x, rows, lo, hi, lim):  # pragma: no cover (compiled)
+    """Move q̈ (x, in place) to keep the guard rows (a·q̈ >= b), if it does not already.
+
+    rows (K, n + 1): a, b per pair. Minimises ½ Σ (Δq̈_j / a_j)² + ½ w Σ max(0, b - a·q̈)²
+    over lo <= q̈ <= hi (a_j the acceleration limits, w = GUARD_WEIGHT) by projected Newton
+    steps (Bertsekas 1982) with an Armijo line search: a convex, piecewise quadratic
+    function on a box. Returns True when x changed.
+    """
+    n = x.shape[0]
+    if rows.shape[0] == 0 or guard_shortfall(x, rows) <= 0.0:
+        return False
+    x0 = x.copy()
+    w = np.empty(n)
+    for j in range(n):
+        w[j] = 1.0 / (lim[LIM_ACCEL, j] * lim[LIM_ACCEL, j])
+    g = np.empty(n)
+    H = np.empty((n, n))
+    free = np.empty(n, dtype=np.int64)
+    step = np.empty(n)
+    trial = np.empty(n)
+    f = _guard_cost(x, x0, w, rows)
+    for _ in range(GUARD_ITERATIONS):
+        # gradient and (generalised) Hessian of the pieces active at x
+        for j in range(n):
+            g[j] = w[j] * (x[j] - x0[j])
+            for k in range(n):
+                H[j, k] = w[j] if j == k else 0.0
+        for k in range(rows.shape[0]):
+            r = rows[k, n]
+            for j in range(n):
+                r -= rows[k, j] * x[j]
+            if r > 0.0:
+                for j in range(n):
+                    g[j] -= GUARD_WEIGHT * r * rows[k, j]
+                    for i in range(n):
+                        H[j, i] += GUARD_WEIGHT * rows[k, j] * rows[k, i]
+        # the bounds held: at (within eps of) a bound with the descent pointing out of the
+        # box, eps = min(eps0, |x - clip(x - D g)|) with D = diag(H)⁻¹ (Bertsekas's ε-active
+        # set: a joint a hair inside its bound would otherwise stall the step)
+        eps = 0.0
+        for j in range(n):
+            eps = max(eps, abs(x[j] - min(max(x[j] - g[j] / H[j, j], lo[j]), hi[j])))
+        m = 0
+        for j in range(n):
+            e = min(eps, 1e-3 * lim[LIM_ACCEL, j])
+            held = (x[j] <= lo[j] + e and g[j] > 0.0) or (x[j] >= hi[j] - e and g[j] < 0.0)
+            if not held:
+                free[m] = j
+                m += 1
+        A = np.empty((m, m))
+        r = np.empty(m)
+        y = np.empty(m)
+        for a in range(m):
+            r[a] = -g[free[a]]
+            for b in range(m):
+                A[a, b] = H[free[a], free[b]]
+        _solve_spd(A, r, y)
+        for j in range(n):   # the held ones: a diagonally scaled gradient step (to the bound)
+            step[j] = -g[j] / H[j, j]
+        for a in range(m):
+            step[free[a]] = y[a]
+        alpha = 1.0
+        moved = False
+        for _ls in range(30):
+            slope = 0.0
+            for j in range(n):
+                trial[j] = min(max(x[j] + alpha * step[j], lo[j]), hi[j])
+                slope += g[j] * (trial[j] - x[j])
+            ft = _guard_cost(trial, x0, w, rows)
+            if ft <= f + 1e-4 * slope:
+                moved = True
+                break
+            alpha *= 0.5
+        if not moved:
+            break
+        change = 0.0
+        for j in range(n):
+            change = max(change, abs(trial[j] - x[j]) / lim[LIM_ACCEL, j])
+            x[j] = trial[j]
+        f = ft
+        if change < 1e-9:
+            break
+    return True
+
+
+@numba.njit(**_JIT)
+def shape_acceleration(qdd_a, qdd_s, q, v, M, c, lim, sp, rows, out):  # pragma: no cover
     """q̈ within the robot's limits from its avoidance and sync parts (module docstring).
 
     qdd_a: J⁺(W - J̇q̇) + u_c; qdd_s: J⁺ U_sync; c = h + b_f q̇ (the torque at q̈ = 0);
-    J: the task Jacobian (for `redistribute`).
-    Writes q̈ into out; returns (s_avoid, s_sync, limit code). With the layer off
-    (sp[SP_ON] == 0): q̈ = qdd_a + qdd_s, (1, 1, -1).
+    rows: the clearance guard's rows (K, n + 1), kept last (`clearance_guard`, with
+    sp[SP_GUARD_ON]).
+    Writes q̈ into out; returns (s_avoid, s_sync, limit code: CLEARANCE_CODE when the guard
+    moved q̈). With the layer off (sp[SP_ON] == 0): q̈ = qdd_a + qdd_s, (1, 1, -1).
     """
+    s_a, s_s, code = _shape(qdd_a, qdd_s, q, v, M, c, lim, sp, out)
+    if sp[SP_ON] != 0.0 and sp[SP_GUARD_ON] != 0.0 and rows.shape[0]:
+        n = q.shape[0]
+        lo, hi = np.empty(n), np.empty(n)
+        klo, khi = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+        joint_bounds(q, v, lim, sp, lo, hi, klo, khi)
+        if clearance_guard(out, rows, lo, hi, lim):
+            code = float(CLEARANCE_CODE)
+    return s_a, s_s, code
+
+
+@numba.njit(**_JIT)
+def _shape(qdd_a, qdd_s, q, v, M, c, lim, sp, out):  # pragma: no cover (compiled)
+    """`shape_acceleration` without the guard."""
     n = q.shape[0]
     if sp[SP_ON] == 0.0:
         for j in range(n):
@@ -287,22 +402,11 @@ def shape_acceleration(qdd_a, qdd_s, q, v, M, c, lim, sp, J, out):  # pragma: no
         # avoidance alone does not fit: the whole law toward the brake point (its parts may
         # cancel, then it fits as is; dropping the sync part here switched the motion on
         # and off every few ticks)
-        # (the joints its bounds cut are fixed there, the others keep the task: redistribute)
         for j in range(n):
-            d[j] = qdd_a[j] + qdd_s[j]
-        fixed = np.empty(n)
-        x = redistribute(d, J, lo, hi, fixed)
-        for j in range(n):
-            d[j] = x[j] - brake[j]
+            d[j] = qdd_a[j] + qdd_s[j] - brake[j]
         s_t, kind, joint = scale_into(brake, d, lo, hi, klo, khi, M, c, tmax)
         for j in range(n):
             out[j] = brake[j] + s_t * d[j]
-        if kind == KIND_NONE:   # it fits once redistributed: name the first joint fixed
-            for j in range(n):
-                if fixed[j] != 0.0:
-                    kind = klo[j] if x[j] <= lo[j] else khi[j]
-                    joint = j
-                    break
         return s_t, s_t, float(kind * 8 + joint) if kind != KIND_NONE else -1.0
     s_s, kind, joint = scale_into(qdd_a, qdd_s, lo, hi, klo, khi, M, c, tmax)
     for j in range(n):
