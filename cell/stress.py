@@ -36,7 +36,14 @@ avoidable when each of its obstacles and the leader arm is:
 - not reached into by the leader: the leader's meshes, at the inverse kinematics of its
   path (the leader tracks its path to millimetres), stay at least `leader_margin_m` (50 mm)
   from it (the room's half-spaces are exempt: the leader may reach across the follower's
-  front limit by design).
+  front limit by design);
+
+and the follower's reference (the leader's path with the cell's offset) is within its reach
+(`_reference_check`): its IK on the follower's elbow branch is a continuous joint path at up
+to `reference_speed_fraction` (0.9) of the joint speed limits, `reference_limit_margin_rad`
+(0.05 rad) inside the joint limits. A follower whose reference leaves its reach is held at
+its joint limits, where it has lost the joints an escape needs (stress seeds 33 and 44: the
+elbow-down IK of the path jumps A1 by ~3 rad within a sample).
 
 Unavoidable seeds still run and are reported: for them the goal is no divergence. The rule
 looks at each obstacle alone: an arm squeezed between an obstacle and a wall, or an obstacle
@@ -144,6 +151,9 @@ class AvoidabilityRules:
         column_margin_m: least distance ever from the follower's fixed column [m].
         leader_margin_m: least distance ever from the leader's meshes [m].
         sample_dt_s: time step of the checks over the run [s].
+        reference_speed_fraction: the follower's reference must be followable in joint
+            space at this fraction of its joint speed limits (between samples) [-].
+        reference_limit_margin_rad: ... and stay this far inside its joint limits [rad].
     """
 
     speed_fraction: float = 0.5
@@ -151,11 +161,13 @@ class AvoidabilityRules:
     column_margin_m: float = 0.05
     leader_margin_m: float = 0.05
     sample_dt_s: float = 0.05
+    reference_speed_fraction: float = 0.9
+    reference_limit_margin_rad: float = 0.05
 
     def __post_init__(self) -> None:
         """Validate: finite numbers, a positive fraction and time step."""
         for name in ('speed_fraction', 'start_margin_m', 'column_margin_m', 'leader_margin_m',
-                     'sample_dt_s'):
+                     'sample_dt_s', 'reference_speed_fraction', 'reference_limit_margin_rad'):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise StressError(f'AvoidabilityRules.{name} must be a finite number, got {v!r}')
@@ -173,8 +185,11 @@ class AvoidabilityRules:
                 f'limits at q0; at t = 0 >= {1e3 * self.start_margin_m:.0f} mm from the '
                 f"follower's meshes; always >= {1e3 * self.column_margin_m:.0f} mm from its "
                 f'fixed column (base_link + link_1 about A1); always >= '
-                f"{1e3 * self.leader_margin_m:.0f} mm from the leader's meshes (walls exempt). "
-                f'Avoidable seeds must have 0 mesh collision episodes.')
+                f"{1e3 * self.leader_margin_m:.0f} mm from the leader's meshes (walls exempt); "
+                f"and the follower's reference is within its reach: a continuous joint path "
+                f'on its elbow branch at <= {self.reference_speed_fraction:g} x its joint '
+                f'speed limits, >= {self.reference_limit_margin_rad:g} rad inside its joint '
+                f'limits. Avoidable seeds must have 0 mesh collision episodes.')
 
 
 @dataclass(frozen=True)
@@ -839,7 +854,58 @@ def classify(scenario: Any, rules: AvoidabilityRules = AvoidabilityRules()) -> A
     column = min(_distance(b.geometry, T, geo.column, geo.column_pose)
                  for lp in leader_poses for b, T in zip(geo.leader.bodies, lp))
     checks.append(_check(-1, 'leader_arm', leader_speed, start, column, math.inf, limit, rules))
+    checks.append(_reference_check(geo, path, times, q_f0, rules))
     return Avoidability(all(not c.reasons for c in checks), v_f, limit, tuple(checks))
+
+
+def _reference_check(geo: _Geometry, path: Any, times: np.ndarray, q_f0: np.ndarray,
+                     rules: AvoidabilityRules) -> ObstacleCheck:
+    """Whether the follower can follow its reference at all (the 'reference' check, id -2).
+
+    The reference is the leader's path composed with the cell's offset; its thesis IK on
+    the follower's initial elbow branch, each sample nearest the one before, must exist at
+    every sample, move no joint faster than `reference_speed_fraction` of its speed limit
+    between samples (a path that leaves the branch's reach shows as a jump of a joint by
+    ~π: the arm has to cross its limits) and stay `reference_limit_margin_rad` inside the
+    joint limits. A follower whose reference leaves its reach is held at its limits, where
+    it has lost the joints an escape from an obstacle needs: such a seed is judged on
+    divergence only.
+    """
+    from cell.core.initial_pose import initial_configuration, InitialPoseError
+    from cell.core.sync_reference import compose_offset
+    from cell.core.transforms import pose
+
+    robot = geo.follower.robot
+    elbow = 'up' if robot.elbow_up(q_f0) else 'down'
+    lo, hi = robot.limits.lower, robot.limits.upper
+    vmax = np.asarray(robot.limits.velocity, dtype=float) * rules.reference_speed_fraction
+    reasons: list[str] = []
+    q_prev, t_prev = np.asarray(q_f0, dtype=float), 0.0
+    for t in times:
+        des = compose_offset(path.state(float(t)), geo.cell.sync_offset)
+        try:
+            q = initial_configuration(robot, pose(des.position, des.rotation), elbow=elbow,
+                                      preferred_q=q_prev).q
+        except InitialPoseError:
+            reasons.append(f"the follower's reference leaves its reach at t = {t:.2f} s")
+            break
+        dt = float(t) - t_prev
+        if dt > 0.0:
+            rate = np.abs(q - q_prev) / dt
+            j = int(np.argmax(rate / vmax))
+            if rate[j] > vmax[j]:
+                reasons.append(f"the follower's reference needs A{j + 1} at {rate[j]:.1f} "
+                               f'rad/s at t = {t:.2f} s (> {vmax[j]:.1f}: off its elbow-'
+                               f'{elbow} branch)')
+                break
+        room = np.minimum(q - lo, hi - q)
+        j = int(np.argmin(room))
+        if room[j] < rules.reference_limit_margin_rad:
+            reasons.append(f"the follower's reference takes A{j + 1} to "
+                           f'{math.degrees(room[j]):.1f} deg from its limit at t = {t:.2f} s')
+            break
+        q_prev, t_prev = q, float(t)
+    return ObstacleCheck(-2, 'reference', 0.0, math.inf, math.inf, math.inf, tuple(reasons))
 
 
 class _Part(NamedTuple):

@@ -177,6 +177,41 @@ def test_classify_hand_made_cases() -> None:
     assert not v.avoidable and any('leader reaches' in r for r in check.reasons)
 
 
+
+def test_classify_checks_the_reference_is_within_reach() -> None:
+    """A seed whose follower reference leaves its elbow branch is not avoidable; the check's
+    claim re-derived: the branch's IK a sample apart moves the named joint faster than the
+    rule allows. A held pose is within reach."""
+    from cell.assembly import initial_configurations, leader_config_for
+    from cell.core.initial_pose import initial_configuration
+    from cell.core.sync_reference import compose_offset
+    from cell.core.transforms import pose
+    from leader_sim.core.paths import paths_from_config
+
+    far = _sphere(10, 'far', 0.08, {'type': 'static', 'position_m': [3.1, 0.6, 2.1]})
+    v = stress.classify(stress.load_spec(_base_spec([far])))
+    assert not next(c for c in v.checks if c.name == 'reference').reasons
+
+    sc = stress.load_spec(stress.generate_scenario(33))   # corner path, follower elbow-down
+    v = stress.classify(sc)
+    ref = next(c for c in v.checks if c.name == 'reference')
+    assert not v.avoidable and len(ref.reasons) == 1 and 'needs A' in ref.reasons[0]
+    joint = int(ref.reasons[0].split('needs A')[1][0]) - 1
+    t = float(ref.reasons[0].split('t = ')[1].split(' s')[0])
+    rules = stress.AvoidabilityRules()
+    geo = stress._geometry()
+    path = paths_from_config(sc.leader['path'])
+    _, q = initial_configurations(sc, geo.cell, leader_config_for(sc))
+    robot = geo.follower.robot
+    qs = []
+    for tk in np.arange(0.0, t + 1e-9, rules.sample_dt_s):
+        des = compose_offset(path.state(float(tk)), geo.cell.sync_offset)
+        q = initial_configuration(robot, pose(des.position, des.rotation), elbow='down',
+                                  preferred_q=q).q
+        qs.append(q)
+    rate = abs(qs[-1][joint] - qs[-2][joint]) / rules.sample_dt_s
+    assert rate > rules.reference_speed_fraction * robot.limits.velocity[joint]
+
 def _metrics(**extra) -> dict:
     base = {f: 0.0 for f in Metrics._fields}
     base.update(collision_steps=0, collision_episodes=0, missed_cycles=0, nan_count=0,
