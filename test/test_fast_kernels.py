@@ -15,13 +15,14 @@ import pytest
 from cell.core.sync_reference import compose_offset, compose_offset_rows, ToolState
 from cell.core.transforms import cross3
 from follower_controller.core import fast_kernels as fk
-from follower_controller.core import sync_law as sl
+from follower_controller.core import ramp_in
+import oracle_sync_law as sl
 from follower_controller.core.config import ControllerConfig
 from follower_controller.core.joint_limits import safety_parameters
 from follower_controller.core.projection import (
     constrained_basis_rows, free_projector_rows, gamma_rows, ProjectorFilter)
-from follower_controller.core.repulsion import joint_limit_repulsion
-from follower_controller.core.sync_law import sat3
+from oracle_repulsion import joint_limit_repulsion
+from oracle_sync_law import sat3
 
 RTOL = 1e-12
 NO_ROWS = np.zeros((0, 7))   # no clearance guard rows
@@ -86,7 +87,7 @@ def _hermite_basis(u: float) -> tuple[float, ...]:
     return tuple(out)
 
 
-def _ramp_reference(ref: ToolState, ramp: sl.RampOffset, t_s: float) -> ToolState:
+def _ramp_reference(ref: ToolState, ramp: ramp_in.RampOffset, t_s: float) -> ToolState:
     """The numpy implementation `fast_kernels.ramp_rows` replaced."""
     T = ramp.duration_s
     u = max((t_s - ramp.t0_s) / T, 0.0)
@@ -106,15 +107,15 @@ def test_ramp_matches_the_formulas():
     rng = np.random.default_rng(3)
     for _ in range(30):
         ref = _tool(rng)
-        ramp = sl.make_ramp(0.0, rng.normal(size=3), rng.normal(size=3), _rot(rng), ref,
-                            min_duration_s=0.3, accel_max_mps2=5.0,
-                            angular_accel_max_radps2=5.0)
+        ramp = ramp_in.make_ramp(0.0, rng.normal(size=3), rng.normal(size=3), _rot(rng), ref,
+                                 min_duration_s=0.3, accel_max_mps2=5.0,
+                                 angular_accel_max_radps2=5.0)
         for t in (-0.1, 0.0, 0.01, 0.5 * ramp.duration_s, 0.999 * ramp.duration_s):
-            got, running = sl.apply_ramp(ref, ramp, t)
+            got, running = ramp_in.apply_ramp(ref, ramp, t)
             assert running
             for g, w in zip(got, _ramp_reference(ref, ramp, t)):
                 _close(g, w)
-        assert sl.apply_ramp(ref, ramp, ramp.duration_s) == (ref, False)
+        assert ramp_in.apply_ramp(ref, ramp, ramp.duration_s) == (ref, False)
 
 
 def _task_state(rng):

@@ -177,7 +177,6 @@ def test_classify_hand_made_cases() -> None:
     assert not v.avoidable and any('leader reaches' in r for r in check.reasons)
 
 
-
 def test_classify_checks_the_reference_is_within_reach() -> None:
     """A seed whose follower reference leaves its elbow branch is not avoidable; the check's
     claim re-derived: the branch's IK a sample apart moves the named joint faster than the
@@ -211,6 +210,7 @@ def test_classify_checks_the_reference_is_within_reach() -> None:
         qs.append(q)
     rate = abs(qs[-1][joint] - qs[-2][joint]) / rules.sample_dt_s
     assert rate > rules.reference_speed_fraction * robot.limits.velocity[joint]
+
 
 def _metrics(**extra) -> dict:
     base = {f: 0.0 for f in Metrics._fields}

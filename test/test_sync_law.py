@@ -10,7 +10,8 @@ import pinocchio as pin
 import pytest
 
 from cell.core.sync_reference import ToolState
-from follower_controller.core import sync_law as sl
+from follower_controller.core import ramp_in
+import oracle_sync_law as sl
 
 angles = st.floats(-math.pi + 1e-3, math.pi - 1e-3)
 pitches = st.floats(-math.pi / 2 + 1e-2, math.pi / 2 - 1e-2)
@@ -217,20 +218,20 @@ def test_ramp_starts_at_the_start_pose_ends_at_the_reference_and_is_consistent()
     start_p = np.array([1.5, -0.4, 1.3])
     start_v = np.array([0.2, 0.0, -0.1])
     start_R = pin.exp3(np.array([1.0, -0.5, 0.2]))
-    ramp = sl.make_ramp(t0, start_p, start_v, start_R, _ref_at(t0), min_duration_s=0.5,
-                        accel_max_mps2=2.0, angular_accel_max_radps2=4.0)
-    s0, active = sl.apply_ramp(_ref_at(t0), ramp, t0)
+    ramp = ramp_in.make_ramp(t0, start_p, start_v, start_R, _ref_at(t0), min_duration_s=0.5,
+                             accel_max_mps2=2.0, angular_accel_max_radps2=4.0)
+    s0, active = ramp_in.apply_ramp(_ref_at(t0), ramp, t0)
     assert active
     np.testing.assert_allclose(s0.position, start_p, atol=1e-12)
     np.testing.assert_allclose(s0.linear_velocity, start_v, atol=1e-12)
     np.testing.assert_allclose(s0.rotation, start_R, atol=1e-12)
-    end, active = sl.apply_ramp(_ref_at(t0 + ramp.duration_s), ramp, t0 + ramp.duration_s)
+    end, active = ramp_in.apply_ramp(_ref_at(t0 + ramp.duration_s), ramp, t0 + ramp.duration_s)
     assert not active
     np.testing.assert_allclose(end.position, _ref_at(t0 + ramp.duration_s).position)
     h = 1e-5
     peak = 0.0
     for t in np.linspace(t0 + 0.01, t0 + ramp.duration_s - 0.01, 25):
-        sp, sm, s = (sl.apply_ramp(_ref_at(tt), ramp, tt)[0] for tt in (t + h, t - h, t))
+        sp, sm, s = (ramp_in.apply_ramp(_ref_at(tt), ramp, tt)[0] for tt in (t + h, t - h, t))
         np.testing.assert_allclose((sp.position - sm.position) / (2 * h), s.linear_velocity,
                                    atol=1e-6)
         np.testing.assert_allclose((sp.linear_velocity - sm.linear_velocity) / (2 * h),
@@ -245,6 +246,6 @@ def test_ramp_starts_at_the_start_pose_ends_at_the_reference_and_is_consistent()
 
 
 def test_ramp_disabled():
-    assert sl.make_ramp(0.0, np.zeros(3), np.zeros(3), np.eye(3), _ref_at(0.0),
-                        min_duration_s=0.0, accel_max_mps2=1.0,
-                        angular_accel_max_radps2=1.0) is None
+    assert ramp_in.make_ramp(0.0, np.zeros(3), np.zeros(3), np.eye(3), _ref_at(0.0),
+                             min_duration_s=0.0, accel_max_mps2=1.0,
+                             angular_accel_max_radps2=1.0) is None

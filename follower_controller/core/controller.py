@@ -44,7 +44,7 @@ from follower_controller.core.fast_kernels import (
     leader_capsule_pairs, OUT_FLAGS, OUT_SIZE, PAIR_LEADER, PAIR_OUT_SIZE, PAIR_SELF,
     range_parameters, step_forces, step_geometry, task_terms, torque, TASK_SIZE, TS_DET,
     ttc_ranges)
-from follower_controller.core.sync_law import apply_ramp_rows, make_ramp, RampOffset
+from follower_controller.core.ramp_in import apply_ramp_rows, make_ramp, RampOffset
 from follower_controller.core.tracker import ObstacleTracker, TrackStack, TrackerConfig
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED

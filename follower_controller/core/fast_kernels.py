@@ -2,9 +2,10 @@
 
 Each kernel fuses what used to be a dozen numpy calls or a few hundred Python float
 operations (a numpy call costs 1-5 µs here, a kernel call ~1 µs). They compute exactly the
-formulas of `sync_law`, `projection` and `repulsion` (same operations, same order, so the
-results agree to round-off; `test/test_fast_kernels.py` checks them against those Python
-implementations on random inputs) and write into caller-owned buffers.
+formulas of the thesis once (docs/equations.md maps each equation here); the numpy
+transcriptions the tests compare them with, to round-off on random inputs, are test-only
+(`test/oracle_sync_law.py`, `test/oracle_repulsion.py`, `projection`). They write into
+caller-owned buffers.
 
 Every kernel has an explicit signature ('A' layout arrays: any strides), so it is compiled
 once, on import or from numba's on-disk cache, never in the control loop.
@@ -92,7 +93,7 @@ def exp3(v0: float, v1: float, v2: float) -> np.ndarray:  # pragma: no cover (co
 
 @numba.njit(**_JIT)
 def _sat3(x0: float, x1: float, x2: float, limit: float):  # pragma: no cover (compiled)
-    """`sync_law.sat3` on three floats: (x0, x1, x2, saturated)."""
+    """The 3-vector saturated to the norm limit, as floats: (x0, x1, x2, saturated)."""
     n2 = x0 * x0 + x1 * x1 + x2 * x2
     if n2 > limit * limit:
         s = limit / math.sqrt(n2)
@@ -118,7 +119,7 @@ def _point_velocity(w, p):  # pragma: no cover (compiled)
 
 @numba.njit(void(_M, _V, _V, _V, float64, float64, _M), **_JIT)
 def ramp_rows(ref, dp0, dv0, xi0, T, u, out):  # pragma: no cover (compiled)
-    """`sync_law.apply_ramp` at u in [0, 1) on tool rows: ref (8, 3) -> out (8, 3)."""
+    """`ramp_in.apply_ramp` at u in [0, 1) on tool rows: ref (8, 3) -> out (8, 3)."""
     u2 = u * u
     u3 = u2 * u
     h0 = 1.0 - u3 * (10.0 - 15.0 * u + 6.0 * u2)
@@ -214,7 +215,7 @@ def task_terms(J, Jdot, v, T, des, lam2, damping, A_inv, s):  # pragma: no cover
     """Model terms and errors of one tick (6.80, 5.11, 5.13-5.14, 6.28).
 
     Writes A_inv = (J Jᵀ + λ² I)⁻¹ and, into s (TS_* offsets): J q̇, J̇ q̇, e = x - x_d,
-    ė, Φ_e = f(Rᵀ R_d) (`sync_law.orientation_terms`), Φ̇_e = B⁻¹ Rᵀ (ω_d - ω), det J.
+    ė, Φ_e = f(Rᵀ R_d) (5.13, 6.22-6.24), Φ̇_e = B⁻¹ Rᵀ (ω_d - ω), det J.
     T is the tool pose (4, 4), des the desired tool rows (8, 3), damping λ_B of B⁻¹.
     """
     n = J.shape[1]
@@ -267,7 +268,7 @@ def task_terms(J, Jdot, v, T, des, lam2, damping, A_inv, s):  # pragma: no cover
 
 @numba.njit(**_JIT)
 def _orientation_command(R, omega, alpha_d, phi, dphi, pd):  # pragma: no cover (compiled)
-    """`sync_law.orientation_command`: ω̇_d - ([ω]x R B + R Ḃ) Φ̇_e + R B pd (6.26, 6.91)."""
+    """The orientation command: ω̇_d - ([ω]x R B + R Ḃ) Φ̇_e + R B pd (6.26, 6.91)."""
     sf, cf = math.sin(phi[0]), math.cos(phi[0])
     st, ct = math.sin(phi[1]), math.cos(phi[1])
     df, dt = dphi[0], dphi[1]
@@ -389,7 +390,7 @@ def torque(J, A_inv, s, des, sync, T, M, nle, q, v, extra, P, lim, prm, has_p, s
         ep_norm = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
     else:
         ep_norm = e_norm
-    m = np.empty((3, 3))  # R_syncᵀ R (`sync_law.rotation_angle`)
+    m = np.empty((3, 3))  # R_syncᵀ R (its angle: `cell.core.transforms.rotation_angle`)
     for i in range(3):
         for j in range(3):
             m[i, j] = sync[1, i] * T[0, j] + sync[2, i] * T[1, j] + sync[3, i] * T[2, j]
