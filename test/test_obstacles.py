@@ -13,12 +13,13 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from cell.conversions import markers_to_obstacles, obstacle_to_marker, obstacles_to_marker_array
 from cell.core import coal_geometry as cg
+from cell.core.transforms import matrix_to_quat, quat_to_matrix
 from cell.core.obstacles import (
     MARKER_CUBE, MARKER_CYLINDER, MARKER_SPHERE, Box, CableSwing, Circular, Composite, Cylinder,
     Ellipsoid, Falling, HalfSpace, Linear, Obstacle, ObstacleSpecError, Sphere, Static,
     Superellipsoid, contains, convex_parts, decode_marker_fields, encode_marker_fields,
-    obstacles_from_config, pose_matrix, quaternion_to_rotation, rotation_to_quaternion,
-    rpy_to_rotation, shape_from_config, shape_to_config, transform_points)
+    obstacles_from_config, pose_matrix, rpy_to_rotation, shape_from_config, shape_to_config,
+    transform_points)
 
 MOTIONS = {
     'static': Static((0.1, 0.2, 0.3), (0.1, -0.2, 0.3)),
@@ -277,9 +278,9 @@ def test_quaternion_round_trip():
     rng = np.random.default_rng(0)
     for _ in range(200):
         r = rpy_to_rotation(rng.uniform(-math.pi, math.pi, 3))
-        q = rotation_to_quaternion(r)
+        q = matrix_to_quat(r)
         assert np.linalg.norm(q) == pytest.approx(1.0) and q[3] >= 0.0
-        np.testing.assert_allclose(quaternion_to_rotation(q), r, atol=1e-12)
+        np.testing.assert_allclose(quat_to_matrix(q), r, atol=1e-12)
 
 
 def test_shape_config_round_trip():

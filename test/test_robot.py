@@ -338,3 +338,27 @@ def test_capsule_file_self_only_is_parsed_and_validated(tmp_path):
     caps, _ = load_capsules(config_dir() / 'robots' / 'kr16_capsules.yaml')
     assert [c.self_only for c in caps] == [c.link_a == 'base_link' for c in caps]
     assert any(c.self_only for c in caps)
+
+
+def test_rotations_are_pinocchios():
+    """The one home of rotations (cell.core.transforms) against Pinocchio's rpy and the
+    closed-form Rodrigues formula."""
+    import pinocchio as pin
+
+    from cell.core.transforms import axis_angle, matrix_to_quat, quat_to_matrix, rpy_to_matrix
+
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        rpy = rng.uniform(-math.pi, math.pi, 3)
+        R = rpy_to_matrix(rpy)
+        np.testing.assert_allclose(R, pin.rpy.rpyToMatrix(*rpy), rtol=0, atol=1e-15)
+        q = matrix_to_quat(R)
+        assert q[3] >= 0.0 and abs(np.linalg.norm(q) - 1.0) < 1e-15
+        np.testing.assert_allclose(quat_to_matrix(q), R, rtol=0, atol=1e-15)
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        angle = rng.uniform(-math.pi, math.pi)
+        K = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]],
+                      [-axis[1], axis[0], 0.0]])
+        rodrigues = np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * K @ K
+        np.testing.assert_allclose(axis_angle(axis, angle), rodrigues, rtol=0, atol=1e-15)

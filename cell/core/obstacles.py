@@ -26,6 +26,8 @@ from typing import Any, Mapping, NamedTuple, Sequence, Union
 
 import numpy as np
 
+from cell.core.transforms import matrix_to_quat, quat_to_matrix, rpy_to_matrix
+
 # Default magnitude of gravity for :class:`Falling` and :class:`CableSwing` [m/s^2].
 GRAVITY_MPS2 = 9.81
 
@@ -137,58 +139,8 @@ def _unit(value: object, field: str) -> tuple[float, float, float]:
 # --------------------------------------------------------------------------------------------
 # rotations and poses
 
-
-def rpy_to_rotation(rpy_rad: Sequence[float]) -> np.ndarray:
-    """Rotation matrix of fixed-axis roll, pitch, yaw (URDF convention) [rad] -> (3, 3)."""
-    r, p, y = (float(v) for v in rpy_rad)
-    cr, sr = math.cos(r), math.sin(r)
-    cp, sp = math.cos(p), math.sin(p)
-    cy, sy = math.cos(y), math.sin(y)
-    return np.array([
-        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-        [-sp, cp * sr, cp * cr],
-    ])
-
-
-def axis_angle_rotation(axis: Sequence[float], angle_rad: float) -> np.ndarray:
-    """Rodrigues rotation about a unit ``axis`` by ``angle_rad`` [rad] -> (3, 3)."""
-    k = np.asarray(axis, dtype=float)
-    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + math.sin(angle_rad) * kx + (1.0 - math.cos(angle_rad)) * (kx @ kx)
-
-
-def quaternion_to_rotation(xyzw: Sequence[float]) -> np.ndarray:
-    """Rotation matrix of a unit quaternion given as (x, y, z, w) -> (3, 3)."""
-    x, y, z, w = (float(v) for v in xyzw)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
-
-
-def rotation_to_quaternion(rotation: np.ndarray) -> tuple[float, float, float, float]:
-    """Unit quaternion (x, y, z, w), w >= 0, of a rotation matrix (Shepperd's method)."""
-    m = np.asarray(rotation, dtype=float)
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
-    if tr > 0.0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        q = (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, s / 4
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = s / 4, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = (m[0, 1] + m[1, 0]) / s, s / 4, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s
-    else:
-        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, s / 4, (m[1, 0] - m[0, 1]) / s
-    n = math.sqrt(sum(v * v for v in q))
-    q = tuple(v / n for v in q)
-    if q[3] < 0.0:
-        q = tuple(-v for v in q)
-    return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+# (the rotations are `cell.core.transforms`'s; this name is the one the shape code reads)
+rpy_to_rotation = rpy_to_matrix
 
 
 def pose_matrix(position: Sequence[float], rotation: np.ndarray | None = None) -> np.ndarray:
@@ -601,7 +553,7 @@ class Static:
     def state(self, t_s: float) -> ObstacleState:
         """State at time ``t_s`` [s] (constant)."""
         _check_time(t_s)
-        return _state(self.position_m, rpy_to_rotation(self.rpy_rad))
+        return _state(self.position_m, rpy_to_matrix(self.rpy_rad))
 
 
 @dataclass(frozen=True)
@@ -641,7 +593,7 @@ class Linear:
             else:
                 tau, sign = self.period_s - tau, -1.0
         p0 = self.start_m
-        return _state([p0[i] + v[i] * tau for i in range(3)], rpy_to_rotation(self.rpy_rad),
+        return _state([p0[i] + v[i] * tau for i in range(3)], rpy_to_matrix(self.rpy_rad),
                       [sign * v[i] for i in range(3)])
 
 
@@ -663,7 +615,7 @@ def _plane_basis_f(normal: Sequence[float]) -> tuple[tuple[float, float, float],
 
 
 def _axis_angle_f(k: Sequence[float], angle_rad: float) -> list[list[float]]:
-    """Rodrigues rotation about a unit axis on floats (rows); see `axis_angle_rotation`."""
+    """Rodrigues rotation about a unit axis on floats (rows); `transforms.axis_angle` on arrays."""
     x, y, z = k
     s, c = math.sin(angle_rad), math.cos(angle_rad)
     t = 1.0 - c
@@ -720,7 +672,7 @@ class Circular:
         p = [cm[i] + rho * u[i] for i in range(3)]
         v = [rho * w * (c * e2[i] - s * e1[i]) for i in range(3)]
         a = [-rho * w * w * u[i] for i in range(3)]
-        r0 = rpy_to_rotation(self.rpy_rad)
+        r0 = rpy_to_matrix(self.rpy_rad)
         if not self.co_rotate:
             return _state(p, r0, v, _Z3, a)
         n = self.normal
@@ -793,7 +745,7 @@ class CableSwing:
         phi = spin * t
         cz, sz = math.cos(phi), math.sin(phi)
         rot = _matmul_f(_matmul_f(r_swing, [[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]]),
-                        rpy_to_rotation(self.rpy_rad).tolist())
+                        rpy_to_matrix(self.rpy_rad).tolist())
         axis = (r_swing[0][2], r_swing[1][2], r_swing[2][2])  # R_swing e_z
         L = self.cable_length_m
         r_vec = (-L * axis[0], -L * axis[1], -L * axis[2])
@@ -842,7 +794,7 @@ class Falling:
         g = (0.0, 0.0, -self.gravity_mps2)
         v0, p0 = self.velocity_mps, self.start_m
         p = [p0[i] + v0[i] * tau + 0.5 * g[i] * tau * tau for i in range(3)]
-        return _state(p, rpy_to_rotation(self.rpy_rad), [v0[i] + g[i] * tau for i in range(3)],
+        return _state(p, rpy_to_matrix(self.rpy_rad), [v0[i] + g[i] * tau for i in range(3)],
                       _Z3, g)
 
 
@@ -865,7 +817,7 @@ def motion_row(motion: Motion) -> list[float] | None:
     """
     if isinstance(motion, Static):
         return None
-    row = [0.0] + rpy_to_rotation(motion.rpy_rad).ravel().tolist()
+    row = [0.0] + rpy_to_matrix(motion.rpy_rad).ravel().tolist()
     if isinstance(motion, Linear):
         row += [1.0 * x for x in motion.start_m + motion.velocity_mps]
         row += [motion.period_s or 0.0]
@@ -1002,9 +954,9 @@ def shape_from_config(d: object, path: str = 'shape') -> Shape:
                 raise ObstacleSpecError(f'{cpath}', 'must give rpy_rad or quat_xyzw, not both')
             if 'quat_xyzw' in child:
                 q = _vec(child['quat_xyzw'], f'{cpath}.quat_xyzw', 4)
-                rot = quaternion_to_rotation(_normalised_quaternion(q, f'{cpath}.quat_xyzw'))
+                rot = quat_to_matrix(_normalised_quaternion(q, f'{cpath}.quat_xyzw'))
             else:
-                rot = rpy_to_rotation(_vec(child.get('rpy_rad', _Z3), f'{cpath}.rpy_rad'))
+                rot = rpy_to_matrix(_vec(child.get('rpy_rad', _Z3), f'{cpath}.rpy_rad'))
             children.append((shape, pose_matrix(xyz, rot)))
         try:
             return Composite(d['op'], tuple(children))
@@ -1037,7 +989,7 @@ def shape_to_config(shape: Shape) -> dict[str, Any]:
     for child, pose in shape.children:
         p = np.array(pose)
         children.append({'shape': shape_to_config(child), 'xyz_m': [float(v) for v in p[:3, 3]],
-                         'quat_xyzw': list(rotation_to_quaternion(p[:3, :3]))})
+                         'quat_xyzw': list(_quat_tuple(p[:3, :3]))})
     return {'type': kind, 'op': shape.op, 'children': children}
 
 
@@ -1145,7 +1097,7 @@ def encode_marker_fields(obstacle: Obstacle, state: ObstacleState) -> dict[str, 
         [m] and ``text`` ('' or JSON parameters).
     """
     shape = obstacle.shape
-    q = rotation_to_quaternion(state.rotation)
+    q = _quat_tuple(state.rotation)
     text = ''
     if isinstance(shape, HalfSpace):
         mtype = MARKER_CUBE
@@ -1224,7 +1176,7 @@ def decode_marker_fields(fields: Mapping[str, Any],
     quat = _normalised_quaternion(_vec(fields.get('orientation'), f'{path}.pose.orientation',
                                        4), f'{path}.pose.orientation')
     scale = _vec(fields.get('scale'), f'{path}.scale', positive=True)
-    pose = pose_matrix(position, quaternion_to_rotation(quat))
+    pose = pose_matrix(position, quat_to_matrix(quat))
     text = fields.get('text', '')
     try:
         shape = _decode_shape(ns, mtype, scale, text, path)
@@ -1272,3 +1224,8 @@ def _decode_shape(ns: str, mtype: object, scale: tuple[float, ...], text: object
     raise ObstacleSpecError(f'{path}.type', 'must be SPHERE (2), CUBE (1) or CYLINDER (3) '
                             "unless ns starts with 'plane', 'superellipsoid' or 'composite'",
                             mtype)
+
+
+def _quat_tuple(rotation: np.ndarray) -> tuple[float, float, float, float]:
+    """`cell.core.transforms.matrix_to_quat` as a tuple of floats (x, y, z, w), w >= 0."""
+    return tuple(float(v) for v in matrix_to_quat(rotation))

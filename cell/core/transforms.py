@@ -1,5 +1,11 @@
 """Rigid transforms: rotations, quaternions, roll-pitch-yaw (thesis 3.44-3.46), poses.
 
+The package's one home for them (the compiled kernels, which cannot call Pinocchio, carry
+their own Rodrigues/Exp: `fast_kernels.exp3`, `fast_blas.rodrigues`). Quaternions and Exp
+are Pinocchio's (`pin.Quaternion`, `pin.exp3`) with the package's input checks around them;
+roll-pitch-yaw is the closed form of R_z R_y R_x (Pinocchio's `rpy.rpyToMatrix` to
+round-off: test_robot.py).
+
 Conventions: quaternions are (x, y, z, w) as in geometry_msgs; homogeneous transforms are
 4x4 numpy arrays; rpy follows URDF (fixed axes x, y, z = R_z(yaw) R_y(pitch) R_x(roll)).
 """
@@ -7,8 +13,10 @@ Conventions: quaternions are (x, y, z, w) as in geometry_msgs; homogeneous trans
 from __future__ import annotations
 
 import math
+from typing import Sequence
 
 import numpy as np
+import pinocchio as pin
 
 
 class TransformError(ValueError):
@@ -50,9 +58,22 @@ def rot_z(a: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def rpy_to_matrix(rpy: np.ndarray) -> np.ndarray:
-    """URDF rpy [rad] (roll about x, pitch about y, yaw about z, fixed axes) to R."""
-    return rot_z(rpy[2]) @ rot_y(rpy[1]) @ rot_x(rpy[0])
+def rpy_to_matrix(rpy: Sequence[float]) -> np.ndarray:
+    """Rotation of fixed-axis roll, pitch, yaw (URDF) [rad]: R_z(yaw) R_y(pitch) R_x(roll)."""
+    r, p, y = (float(v) for v in rpy)
+    cr, sr = math.cos(r), math.sin(r)
+    cp, sp = math.cos(p), math.sin(p)
+    cy, sy = math.cos(y), math.sin(y)
+    return np.array([
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ])
+
+
+def axis_angle(axis: Sequence[float], angle_rad: float) -> np.ndarray:
+    """Rotation about a unit ``axis`` by ``angle_rad`` [rad] (Exp of axis * angle) -> (3, 3)."""
+    return pin.exp3(np.asarray(axis, dtype=float) * float(angle_rad))
 
 
 def pose(xyz: np.ndarray, rotation: np.ndarray | None = None) -> np.ndarray:
@@ -97,35 +118,13 @@ def quat_to_matrix(q_xyzw: np.ndarray, *, tol: float = 1e-3) -> np.ndarray:
         raise TransformError(f'quaternion must be 4 finite numbers, got {q_xyzw!r}')
     if abs(n - 1.0) > tol:
         raise TransformError(f'quaternion is not normalised: |q| = {n:.6f}')
-    x, y, z, w = x / n, y / n, z / n, w / n
-    return np.array((
-        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
-        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
-        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
-    )).reshape(3, 3)
+    return pin.Quaternion(w / n, x / n, y / n, z / n).toRotationMatrix()
 
 
 def matrix_to_quat(R: np.ndarray) -> np.ndarray:
-    """Rotation matrix to a unit quaternion (x, y, z, w) with w >= 0 (Shepperd's method)."""
-    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = (
-        R.tolist() if type(R) is np.ndarray else np.asarray(R, dtype=float).tolist())
-    tr = m00 + m11 + m22  # (float math on a list: 9 numpy element reads cost more)
-    if tr > 0.0:
-        s = math.sqrt(tr + 1.0) * 2.0
-        x, y, z, w = (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s
-    elif m00 > m11 and m00 > m22:
-        s = math.sqrt(1.0 + m00 - m11 - m22) * 2.0
-        x, y, z, w = 0.25 * s, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s
-    elif m11 > m22:
-        s = math.sqrt(1.0 + m11 - m00 - m22) * 2.0
-        x, y, z, w = (m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s
-    else:
-        s = math.sqrt(1.0 + m22 - m00 - m11) * 2.0
-        x, y, z, w = (m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s
-    n = math.sqrt(x * x + y * y + z * z + w * w)
-    if w < 0.0:
-        n = -n
-    return np.array((x / n, y / n, z / n, w / n))
+    """Rotation matrix to a unit quaternion (x, y, z, w) with w >= 0."""
+    c = pin.Quaternion(np.asarray(R, dtype=float)).normalized().coeffs()
+    return -c if c[3] < 0.0 else c.copy()
 
 
 def matrix_to_rpy_thesis(R: np.ndarray) -> np.ndarray:
