@@ -27,6 +27,17 @@ def _setup():
     return robot, _Capsules(robot), robot.model.createData()
 
 
+def _states(seed, n=40):
+    """(robot, capsules, data with the joint Jacobians at q, q, q̇, rng) at random states."""
+    robot, caps, data = _setup()
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        q = rng.uniform(robot.limits.lower, robot.limits.upper)
+        v = rng.uniform(-1.0, 1.0, 6)
+        pin.computeJointJacobians(robot.model, data, q)
+        yield caps, data, q, v, rng
+
+
 def _point(caps, q, s, u):
     a, b = caps.axes_at(q)
     return a[s] + u * (b[s] - a[s])
@@ -55,16 +66,9 @@ def _expected(a_full, v, d, d_other, sp):
 
 
 def test_obstacle_rows_are_the_points_normal_kinematics():
-    robot, caps, data = _setup()
-    model = robot.model
     sp = jl.safety_parameters(ControllerConfig())
-    rng = np.random.default_rng(7)
-    lo, hi = robot.limits.lower, robot.limits.upper
     kept = 0
-    for _ in range(40):
-        q = rng.uniform(lo, hi)
-        v = rng.uniform(-1.0, 1.0, 6)
-        pin.computeJointJacobians(model, data, q)
+    for caps, data, q, v, rng in _states(7):
         s = int(rng.integers(0, caps.n_env))
         u = float(rng.uniform(0.0, 1.0))
         n, v_obs = _unit(rng), rng.normal(size=3) * 0.3
@@ -87,17 +91,12 @@ def test_obstacle_rows_are_the_points_normal_kinematics():
 
 
 def test_self_rows_move_both_points():
-    robot, caps, data = _setup()
-    model = robot.model
     sp = jl.safety_parameters(ControllerConfig())
-    rng = np.random.default_rng(8)
-    lo, hi = robot.limits.lower, robot.limits.upper
-    pairs = np.array([[fk.PAIR_SELF, i, j] for i in range(caps.count)
-                      for j in range(caps.count) if i != j], dtype=np.int64)
-    for _ in range(40):
-        q = rng.uniform(lo, hi)
-        v = rng.uniform(-1.0, 1.0, 6)
-        pin.computeJointJacobians(model, data, q)
+    pairs = None
+    for caps, data, q, v, rng in _states(8):
+        if pairs is None:
+            pairs = np.array([[fk.PAIR_SELF, i, j] for i in range(caps.count)
+                              for j in range(caps.count) if i != j], dtype=np.int64)
         k = int(rng.integers(0, len(pairs)))
         _, i, j = pairs[k]
         ui, uj = rng.uniform(0.0, 1.0, 2)
