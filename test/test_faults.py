@@ -622,6 +622,33 @@ def test_unreachable_reference_stops_at_the_boundary(tmp_path: Path) -> None:
     assert 'limits bound' in g.message('follower_controller')
 
 
+def test_clearance_guard_says_so_in_diagnostics(tmp_path: Path) -> None:
+    """Issue 11 item 4: a ball that appears inside the forearm (test/scenarios/
+    ball_inside_arm.yaml) makes the clearance guard override the law from the first ticks;
+    the controller's diagnostics count the guarded ticks and its message says so (WARN),
+    and the recorded controller state names the guard as the binding limit."""
+    from cell.core.records import CONTROLLER_STATE_FIELDS
+    from follower_controller.core.joint_limits import CLEARANCE_CODE
+
+    scenario = REPO / 'test' / 'scenarios' / 'ball_inside_arm.yaml'
+    with ros_env() as ros:
+        g = Graph(ros, tmp_path, mode='lockstep', duration_s=0.5, scenario=scenario)
+        try:
+            g.start()
+            assert g.run_to_end() == 0
+            assert g.wait_diag('follower_controller', 'commands', lambda v: v == '501')
+            bag = g.close_bag()
+        finally:
+            g.close()
+    assert int(g.diag('follower_controller')['guarded_ticks']) > 0
+    assert 'guarded' in g.message('follower_controller')
+    assert g.level('follower_controller') == 1
+    names = CONTROLLER_STATE_FIELDS
+    codes = [m.position[names.index('limit_code')]
+             for _, m in read_back(bag)[topics.CONTROLLER_STATE]]
+    assert float(CLEARANCE_CODE) in codes
+
+
 # -- the runner and the command line -------------------------------------------------------
 
 def test_cell_run_brakes_when_the_controller_is_killed(tmp_path: Path) -> None:
