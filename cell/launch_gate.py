@@ -79,7 +79,7 @@ def main(args: list[str] | None = None) -> int:
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
 
-    from cell.runner import help_requested, print_node_help
+    from cell.node_runtime import help_requested, print_node_help
 
     if help_requested(args):
         print_node_help(NODE_NAME, __doc__)

@@ -45,6 +45,18 @@ def viewer_qos(topic: str) -> QoSProfile:
     return PROFILES[_VIEWER[topic].qos]
 
 
+def latest_only_qos(topic: str) -> QoSProfile:
+    """The contract QoS of ``topic`` with keep-last depth 1 (a realtime reader of a stream).
+
+    A realtime consumer that falls behind must answer the newest sample, not work through a
+    backlog (depth 100 would queue up to 100 ms of stale states at 1 kHz). Reliable and
+    volatile as the contract, so it matches the same writers.
+    """
+    base = qos_for(topic)
+    return QoSProfile(depth=1, history=base.history, reliability=base.reliability,
+                      durability=base.durability)
+
+
 def offered_qos_yaml(key: str) -> str:
     """The rosbag2 `offered_qos_profiles` YAML of a profile key (for bags we write)."""
     from cell.bag import QosProfile, qos_profiles_to_yaml

@@ -253,7 +253,7 @@ class CellRecordNode(Node):
         # log times on the node's clock when it is sim time (module docstring)
         self.sim_time = bool(self.get_parameter('use_sim_time').value)
         self._sim_latest = [0]  # the latest sim time logged [ns] (_make_callback)
-        from cell.runner import steady_timer
+        from cell.node_runtime import steady_timer
         steady_timer(self, self.config.discovery_period_s, self._discover)
         steady_timer(self, min(0.25, self.config.flush_period_s / 2.0), self._flush)
         steady_timer(self, self.config.diagnostics_period_s, self._publish_diagnostics)
@@ -502,7 +502,7 @@ def main(args: list[str] | None = None) -> None:
 
     ``-h`` / ``--help`` prints the usage and records nothing.
     """
-    from cell.runner import help_requested, print_node_help, StopFlag
+    from cell.node_runtime import help_requested, print_node_help, StopFlag
 
     if help_requested(args):
         print_node_help(NODE_NAME, __doc__)

@@ -53,7 +53,7 @@ from cell import cdr, topics
 from cell.assembly import assemble, CellParts
 from cell.bag import BagWriter
 from cell.core.metrics import Metrics
-from cell.core.records import CLEARANCE_PREFIX, CONTROLLER_STATE_FIELDS
+from cell.core.records import CLEARANCE_PREFIX, CONTROLLER_STATE_FIELDS, controller_state_values
 from cell.core.sync_reference import ToolState
 from cell.core.transforms import matrix_to_quat, quat_to_matrix
 from cell.qos import offered_qos_yaml
@@ -112,17 +112,6 @@ def _progress(k: int, n: int, t0: float, stream: Any) -> None:
     bar = '#' * int(30 * frac)
     stream.write(f'\r  [{bar:30s}] {100 * frac:5.1f} %  {el:6.1f} s elapsed, eta {eta:5.1f} s')
     stream.flush()
-
-
-def controller_state_values(t_s: float, st: Any) -> np.ndarray:
-    """The follower/controller/state array of one controller status."""
-    e = st.position_error
-    d = st.desired_position
-    return np.array([t_s, st.position_error_norm_m, e[0], e[1], e[2], st.orientation_error_rad,
-                     st.projected_error_norm_m, st.min_clearance_m, float(st.active_contacts),
-                     st.solve_time_s, st.det_j, float(st.saturated), float(st.holding),
-                     0.0 if st.ramping else 1.0, d[0], d[1], d[2], st.avoid_scale,
-                     st.sync_scale, float(st.limit_code)])
 
 
 def _cpus() -> int:

@@ -52,9 +52,10 @@ from cell import cdr, topics
 from cell.conversions import ConversionError, diagnostic_msg
 from cell.core.robot_state import (ARMS, ArmTransforms, cell_arms, JOINTS, RobotStateError,
                                    StatePublisherConfig, TfThrottle)
+from cell.lockstep import endpoint_counts
+from cell.node_runtime import run_node, steady_timer, Throttle
 from cell.params import declare_config
 from cell.qos import qos_for, viewer_qos
-from cell.runner import endpoint_counts, run_node, steady_timer, Throttle
 from cell.tf_messages import encode_string, encode_tf_message
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node

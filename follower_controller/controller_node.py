@@ -11,7 +11,7 @@ A :class:`~follower_controller.core.controller.FollowerController` (one paramete
 with a torque on ``follower/effort_command`` (``sensor_msgs/JointState``: names, position and
 velocity echo the state, effort = τ; stamp = the state it answers). Also published:
 ``follower/controller/state`` (sensor_msgs/JointState as named values: ``name`` = the
-``cell.core.records`` fields, ``position`` = ``cell.simulate.controller_state_values``;
+``cell.core.records`` fields, ``position`` = ``cell.core.records.controller_state_values``;
 docs/records.md), optionally ``follower/effort_controller/commands``
 (``publish_forward_command``; Float64MultiArray of τ for a ros2_control forward command
 controller), ``follower/controller/markers`` (link capsules, closest-point lines of the
@@ -63,15 +63,13 @@ from typing import Any, NamedTuple, Sequence
 from cell import cdr, topics
 from cell.conversions import (ConversionError, diagnostic_msg, MarkerFields,
                               obstacles_from_records)
-from cell.core.records import CONTROLLER_STATE_FIELDS
+from cell.core.records import CONTROLLER_STATE_FIELDS, controller_state_values
+from cell.lockstep import endpoint_counts, node_time_ns, StampBuffer, StartGate
+from cell.node_params import (declare_diagnostics_period, declare_joint_names, declare_mode,
+                              declare_scenario, declare_stamp_tolerance, NodeStartError)
+from cell.node_runtime import percentiles_ms, run_node, steady_timer, Throttle
 from cell.params import declare_config
-from cell.qos import qos_for
-from cell.runner import (declare_diagnostics_period, declare_joint_names, declare_mode,
-                         declare_scenario, declare_stamp_tolerance, endpoint_counts,
-                         latest_only_qos,
-                         node_time_ns, NodeStartError, percentiles_ms, run_node, StampBuffer,
-                         StartGate, steady_timer, Throttle)
-from cell.simulate import controller_state_values
+from cell.qos import latest_only_qos, qos_for
 from diagnostic_msgs.msg import DiagnosticArray
 from follower_controller.core.controller import ControllerInput
 from follower_controller.core.errors import ControllerError

@@ -49,13 +49,12 @@ from typing import Any
 from cell import cdr, topics
 from cell.conversions import diagnostic_msg, stamp_ns
 from cell.core.transforms import matrix_to_quat
+from cell.lockstep import endpoint_counts, LockstepTicks, node_time_ns, StartGate
+from cell.node_params import (declare_diagnostics_period, declare_joint_names, declare_mode,
+                              declare_scenario, lookahead_until_ns, NodeStartError)
+from cell.node_runtime import run_node, steady_timer, Throttle
 from cell.params import declare_config
 from cell.qos import qos_for
-from cell.runner import (declare_diagnostics_period, declare_joint_names, declare_mode,
-                         declare_scenario,
-                         endpoint_counts, LockstepTicks, lookahead_until_ns,
-                         node_time_ns, NodeStartError, run_node, StartGate, steady_timer,
-                         Throttle)
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped
 import numpy as np

@@ -3,13 +3,14 @@
 Usage::
 
     python -m plant_sim.plant_node --ros-args --params-file config/plant_sim.yaml
-        -p scenario:=free_space -p autostart:=true
+        -p scenario:=free_space -p autostart:=true -p 'initial_q_rad:=[Q1, Q2, Q3, Q4, Q5, Q6]'
 
 Owns a :class:`~plant_sim.core.plant.FollowerPlant` and a ground-truth
 :class:`~plant_sim.core.monitor.ClearanceMonitor` over the scenario's
 :class:`~plant_sim.core.world.World`. Parameters: one per ``PlantConfig`` field (scenario
-``plant:`` overrides as defaults; ``initial_q_rad`` defaults to the thesis-IK start of the
-scenario, as ``cell.assembly.initial_configurations`` computes it), plus
+``plant:`` overrides as defaults; ``initial_q_rad`` is required unless the scenario's
+``plant:`` sets it: ``cell run`` and the launch file pass the thesis-IK start of the scenario,
+as ``leader_follower_cell.assembly.initial_configurations`` computes it), plus
 
 - ``scenario`` (name or file), ``duration_s`` (sim time; 0 = run until stopped; default the
   scenario's), ``start`` (the runner sets it through the parameter service) / ``autostart``;
@@ -84,12 +85,12 @@ from typing import Any
 
 from cell import cdr, topics
 from cell.conversions import ConversionError, diagnostic_msg
+from cell.lockstep import endpoint_counts, StampBuffer, StartGate
+from cell.node_params import (declare_diagnostics_period, declare_joint_names, declare_scenario,
+                              declare_stamp_tolerance, NodeStartError)
+from cell.node_runtime import EXIT_FAULT, percentiles_ms, run_node, steady_timer, Throttle
 from cell.params import declare_config
-from cell.qos import qos_for
-from cell.runner import (declare_diagnostics_period, declare_joint_names, declare_scenario,
-                         declare_stamp_tolerance, endpoint_counts, EXIT_FAULT, latest_only_qos,
-                         NodeStartError, percentiles_ms, run_node, StampBuffer, StartGate,
-                         steady_timer, Throttle)
+from cell.qos import latest_only_qos, qos_for
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 from rclpy.node import Node
@@ -115,7 +116,6 @@ class PlantNode(Node):
             NodeStartError, ParameterError, PlantSimError: a bad parameter (named).
         """
         super().__init__(NODE_NAME, **kwargs)
-        from cell.assembly import initial_configurations, leader_config_for
         from cell.core.cell_config import load_cell_config
         from cell.core.records import CLEARANCE_PREFIX
         from cell.core.robot import load_robot
@@ -128,11 +128,14 @@ class PlantNode(Node):
         self.spin_timeout_s = 0.01
         scenario = declare_scenario(self)
         cell = load_cell_config()
-        overrides = dict(scenario.plant)
-        if 'initial_q_rad' not in overrides:
-            _, q_f0 = initial_configurations(scenario, cell, leader_config_for(scenario))
-            overrides['initial_q_rad'] = tuple(float(x) for x in q_f0)
-        self.config = cfg = declare_config(self, PlantConfig, overrides=overrides)
+        self.config = cfg = declare_config(self, PlantConfig, overrides=dict(scenario.plant))
+        if not cfg.initial_q_rad:
+            # where the follower starts follows from the leader's start (its path, its IK):
+            # the composition resolves it (leader_follower_cell.assembly), not this node
+            raise NodeStartError(f'{NODE_NAME}: bad parameter initial_q_rad: required (6 '
+                                 'joint positions [rad]; cell run and launch/cell.launch.py '
+                                 'pass the scenario start, leader_follower_cell.runner.'
+                                 'node_parameters)')
         self.scenario = scenario
         self.lockstep = cfg.mode == 'lockstep'
         p = self.declare_parameter

@@ -192,9 +192,12 @@ def test_plant_and_leader_in_a_namespace_use_the_absolute_clock():
     from leader_sim.teleop_node import LeaderTeleopNode
     from plant_sim.plant_node import PlantNode
 
+    from cell.runner import node_parameters
+
+    q0 = node_parameters('free_space', mode='lockstep')['plant_sim']['initial_q_rad']
     with ros_env() as ros:
         plant = ros.adopt(PlantNode(context=ros.context, cli_args=_ns_args(
-            CONFIG / 'plant_sim.yaml', scenario='free_space')))
+            CONFIG / 'plant_sim.yaml', scenario='free_space', initial_q_rad=q0)))
         leader = ros.adopt(LeaderTeleopNode(context=ros.context, cli_args=_ns_args(
             CONFIG / 'leader_sim.yaml', scenario='free_space')))
         assert plant.config == PlantConfig(initial_q_rad=plant.config.initial_q_rad)

@@ -12,7 +12,7 @@ definition of those layouts. Bags written before held std_msgs/Float64MultiArray
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -36,6 +36,24 @@ CONTROLLER_STATE_FIELDS: tuple[str, ...] = (
     'sync_scale',           # scale of the synchronization part (< 1: slowed) [-]
     'limit_code',           # binding limit: kind * 8 + joint (describe_limit), -1 none
 )
+
+
+def controller_state_values(t_s: float, st: Any) -> np.ndarray:
+    """One controller status as follower/controller/state values (CONTROLLER_STATE_FIELDS order).
+
+    Args:
+        t_s: the stamp of the follower state the step answered [s].
+        st: the controller's status (``follower_controller.core.controller.ControllerStatus``,
+            read by attribute: the layout's one definition is here, beside the field names).
+    """
+    e = st.position_error
+    d = st.desired_position
+    return np.array([t_s, st.position_error_norm_m, e[0], e[1], e[2], st.orientation_error_rad,
+                     st.projected_error_norm_m, st.min_clearance_m, float(st.active_contacts),
+                     st.solve_time_s, st.det_j, float(st.saturated), float(st.holding),
+                     0.0 if st.ramping else 1.0, d[0], d[1], d[2], st.avoid_scale,
+                     st.sync_scale, float(st.limit_code)])
+
 
 # plant/clearance: prefix fields, then one distance per monitored pair (names in the label).
 # The ground truth is of the robot's real shape (plant_sim/core/monitor.py: the URDF's
