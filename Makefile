@@ -12,7 +12,7 @@ venv:
 	@scripts/bootstrap.sh
 
 run: venv
-	@$(PY) -m cell.cli main $(if $(SCENARIO),--scenario $(SCENARIO)) $(if $(DURATION),--duration $(DURATION))
+	@$(PY) -m leader_follower_cell.cli main $(if $(SCENARIO),--scenario $(SCENARIO)) $(if $(DURATION),--duration $(DURATION))
 
 test: venv
 	@scripts/run_tests.sh $(PYTEST_ARGS)

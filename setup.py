@@ -183,7 +183,7 @@ def _extensions() -> list[Extension]:
 
 
 CONSOLE_SCRIPTS: list[str] = [
-    'cell = cell.cli:main',
+    'cell = leader_follower_cell.cli:main',
     'cell_record = cell.record_node:main',
     'cell_state_publisher = cell.state_publisher_node:main',
     'leader_replay = leader_sim.replay_node:main',
@@ -192,7 +192,7 @@ CONSOLE_SCRIPTS: list[str] = [
     'obstacle_camera = plant_sim.camera_node:main',
     'plant_sim = plant_sim.plant_node:main',
     'follower_controller = follower_controller.controller_node:main',
-    'cell_launch_gate = cell.launch_gate:main',
+    'cell_launch_gate = leader_follower_cell.launch_gate:main',
 ]
 
 # pip, colcon and setuptools run this file as __main__; test/test_install.py imports it for
@@ -202,7 +202,7 @@ if __name__ == '__main__':
         name=PACKAGE,
         version='0.1.0',
         packages=find_packages(include=['cell*', 'follower_controller*', 'leader_sim*',
-                                        'plant_sim*']),
+                                        'plant_sim*', 'leader_follower_cell*']),
         data_files=data_files(),
         ext_modules=_extensions(),
         install_requires=['setuptools'],

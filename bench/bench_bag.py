@@ -8,7 +8,7 @@ the background thread. ``--before FILE`` adds the same two rows for another vers
 ``cell/bag.py`` (``git show REV:cell/bag.py > FILE``), interleaved with this one's run by
 run (rows ``before caller`` ... ``after worker``; about four minutes).
 
-1. The offline simulator, ``cell.simulate.simulate('spheres_full_body_elbow_up',
+1. The offline simulator, ``leader_follower_cell.simulate.simulate('spheres_full_body_elbow_up',
    duration_s=3)``: wall time of the run, and the recording stage's ``write_batch`` calls
    (one per 1 ms tick, ~10 messages) with the CPU time of its two threads (main, and worker
    = process minus main).
@@ -223,9 +223,9 @@ def bench_simulate(workdir: Path, reps: int, duration_s: float,
 
     The first run (a warm-up: imports, caches) is not counted.
     """
-    import cell.simulate
+    import leader_follower_cell.simulate
 
-    original = cell.simulate.BagWriter
+    original = leader_follower_cell.simulate.BagWriter
     runs: dict[str, list[Calls]] = defaultdict(list)
     try:
         for rep in range(-1, reps):
@@ -235,16 +235,16 @@ def bench_simulate(workdir: Path, reps: int, duration_s: float,
                 out = workdir / f'sim_{name}_{rep}'.replace(' ', '_')
                 report = workdir / f'sim_{name}_{rep}.json'.replace(' ', '_')
                 # (the recording stage is forked from this process: it sees the patch)
-                cell.simulate.BagWriter = _timed_writer(bag, background, report)
-                result = cell.simulate.simulate(SCENARIO, out=out, duration_s=duration_s,
-                                                quiet=True, report=False, jobs=jobs)
+                leader_follower_cell.simulate.BagWriter = _timed_writer(bag, background, report)
+                result = leader_follower_cell.simulate.simulate(
+                    SCENARIO, out=out, duration_s=duration_s, quiet=True, report=False, jobs=jobs)
                 data = json.loads(report.read_text())
                 if rep >= 0:
                     runs[name].append(Calls([ns * 1e-3 for ns in data['calls_ns']],
                                             data['flushed'], data['main_cpu_s'],
                                             data['worker_cpu_s'], result.wall_s))
     finally:
-        cell.simulate.BagWriter = original
+        leader_follower_cell.simulate.BagWriter = original
     return runs
 
 

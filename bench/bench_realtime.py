@@ -3,10 +3,10 @@
 Run: ``.venv/bin/python bench/bench_realtime.py [--duration 30] [--rates 250 500 1000]
 [--scenario NAME] [--lockstep-duration 5] [--rt-priorities 0 50]`` (printed, not asserted).
 
-Each row is one ``cell run`` (:func:`cell.runner.run`: the five processes, recorder included,
-on a fresh DDS domain). Realtime rows: the plant ticks on a steady timer at the rate (the plant
-integrates at 1 kHz, ``substeps`` per tick; the leader publishes every ``1000 / rate``-th of its
-1 kHz steps); reported from the plant's end-of-run summary:
+Each row is one ``cell run`` (:func:`leader_follower_cell.runner.run`: the five processes, recorder
+included, on a fresh DDS domain). Realtime rows: the plant ticks on a steady timer at the rate (the
+plant integrates at 1 kHz, ``substeps`` per tick; the leader publishes every ``1000 / rate``-th of
+its 1 kHz steps); reported from the plant's end-of-run summary:
 
 - ``late``: commands for state k not received before step k+1 is due (the plant then holds the
   previous command), and their share of the ticks;
@@ -67,7 +67,7 @@ def _table(rows: list[dict[str, Any]]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark and print the table."""
-    from cell.runner import run
+    from leader_follower_cell.runner import run
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--duration', type=float, default=30.0, help='realtime run length [s]')

@@ -3,8 +3,8 @@
 Run: .venv/bin/python bench/bench_scenarios.py [--only NAME ...] [--out DIR] [--duration S]
          [--jobs 1 2]
 Also runs swinging_box with gamma_mode off (for the gamma ratio) and reports the
-real-time factor of each run, once per ``--jobs`` value (`cell.simulate`: 1 = one process,
-2 = the recording stage in a second one; default both, one after the other per scenario,
+real-time factor of each run, once per ``--jobs`` value (`leader_follower_cell.simulate`: 1 = one
+process, 2 = the recording stage in a second one; default both, one after the other per scenario,
 so machine load hits both alike); the metrics are the last run's. Bags and plots go to
 DIR/<scenario> (default out/scenarios).
 """
@@ -17,7 +17,7 @@ from pathlib import Path
 import shutil
 
 from cell.core.scenario import list_scenarios
-from cell.simulate import simulate
+from leader_follower_cell.simulate import simulate
 
 COLUMNS = (
     ('min_clearance_m', 'min clr mm', 1e3), ('collision_steps', 'coll', 1),

@@ -8,8 +8,8 @@ Run: ``.venv/bin/python bench/compare_fields.py [--scenario room_ee_ttc] [--dura
 The scenario is simulated twice with ``cell simulate``'s cores: as shipped (every obstacle
 on the TTC field) and with every obstacle switched to the distance field (same path, same
 gains otherwise). From the ground-truth clearance and the commanded torques of each bag
-(read back with rosbags through ``cell.report.extract``) it prints, while the tool is in the
-influence zone (clearance < ``--zone`` m):
+(read back with rosbags through ``leader_follower_cell.report.extract``) it prints, while the tool
+is in the influence zone (clearance < ``--zone`` m):
 
 - reversals: local extrema of the clearance with a swing of at least 0.5 mm (bounces),
 - clearance total variation per second in the zone [mm/s] (how much it moves back and forth),
@@ -33,8 +33,8 @@ import yaml
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'))
 
 from cell.core.scenario import scenario_path  # noqa: E402
-from cell.report import extract  # noqa: E402
-from cell.simulate import simulate  # noqa: E402
+from leader_follower_cell.report import extract  # noqa: E402
+from leader_follower_cell.simulate import simulate  # noqa: E402
 
 
 def _distance_variant(src: Path, dst: Path) -> Path:

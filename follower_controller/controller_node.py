@@ -87,7 +87,7 @@ TICK_NS = 'camera_tick'  # the camera's tick tag (plant_sim.camera_node.tick_mar
 _BAD = object()
 _PARTS = ('js', 'pose', 'twist', 'accel')
 # Pending stamps kept at most (2 s at 1 kHz, twice a keep-last-1000 subscription's backlog);
-# beyond, the oldest other stamp is evicted and counted (cell.runner.StampBuffer)
+# beyond, the oldest other stamp is evicted and counted (cell.lockstep.StampBuffer)
 PENDING_CAPACITY = 2000
 
 

@@ -9,10 +9,10 @@ Usage::
 Starts ``cell_record`` and ``leader_teleop``, ``obstacle_camera``, ``follower_controller``,
 ``plant_sim``: each with its shipped config/<node>.yaml, then the scenario resolved as
 ``cell simulate`` resolves it, then ``params_file`` if given (it wins). The node set and the
-parameters come from :func:`cell.launch_plan.plan`, the runner's own functions, so launch and
-``cell run`` cannot drift apart (test/test_launch.py). ``cell_launch_gate`` does the runner's
-start step (the plant starts once every node and the recorder have subscribed); when the plant
-exits after ``duration_s``, or the gate fails, the launch shuts down (``cell report BAG``
+parameters come from :func:`leader_follower_cell.launch_plan.plan`, the runner's own functions, so
+launch and ``cell run`` cannot drift apart (test/test_launch.py). ``cell_launch_gate`` does the
+runner's start step (the plant starts once every node and the recorder have subscribed); when the
+plant exits after ``duration_s``, or the gate fails, the launch shuts down (``cell report BAG``
 prints the metrics). In a ``namespace`` the topics move with it; ``/clock`` stays absolute.
 """
 
@@ -37,7 +37,7 @@ ARGUMENTS = (
 
 def _nodes(context, *args, **kwargs):
     """The Node actions of the plan, and the shutdown once the plant exits."""
-    from cell.launch_plan import GATE, PACKAGE, plan
+    from leader_follower_cell.launch_plan import GATE, PACKAGE, plan
 
     def arg(name):
         return LaunchConfiguration(name).perform(context)

@@ -7,8 +7,8 @@ Usage::
     python -m leader_sim.teleop_node --ros-args -p teleop:=true -p mode:=realtime
 
 A :class:`~leader_sim.core.leader.LeaderArm` (one parameter per ``LeaderConfig`` field, the
-scenario's ``leader.pd`` / ``leader.config`` as defaults, like ``cell.assembly``) follows the
-scenario's ``leader.path``, or -- with ``teleop:=true`` or a ``teleop`` path -- a
+scenario's ``leader.pd`` / ``leader.config`` as defaults, like ``leader_follower_cell.assembly``)
+follows the scenario's ``leader.path``, or -- with ``teleop:=true`` or a ``teleop`` path -- a
 :class:`~leader_sim.core.paths.TwistTeleop` fed by ``leader/cmd_twist``
 (``geometry_msgs/TwistStamped``; ``header.frame_id`` 'tool' / 'tool0' (or the same with
 ``leader_joint_prefix``) = tool frame, 'world' or empty = world; any other frame is rejected,

@@ -69,7 +69,7 @@ reception of its command) and reported as p50/p99/max in diagnostics and the sum
 command and leader subscriptions keep only the newest sample (zero-order hold needs no more).
 
 The node publishes nothing until started (``start`` or ``autostart``) and its publishers
-are matched with every subscription the graph shows (:class:`cell.runner.StartGate`). After
+are matched with every subscription the graph shows (:class:`cell.lockstep.StartGate`). After
 ``duration_s`` it stops itself and exits 0.
 """
 
@@ -100,7 +100,7 @@ from sensor_msgs.msg import JointState
 NODE_NAME = 'plant_sim'
 JOINTS = ('joint_a1', 'joint_a2', 'joint_a3', 'joint_a4', 'joint_a5', 'joint_a6')
 LATENCY_WINDOW = 200_000
-LEADER_CAPACITY = 2000  # lockstep: leader states kept by stamp (cell.runner.StampBuffer)
+LEADER_CAPACITY = 2000  # lockstep: leader states kept by stamp (cell.lockstep.StampBuffer)
 
 
 class PlantNode(Node):

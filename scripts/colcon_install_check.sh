@@ -100,6 +100,9 @@ def check(what, ok, detail=''):
 
 import cell  # noqa: E402
 check(f'cell is imported from {code}', Path(cell.__file__).is_relative_to(code), cell.__file__)
+import leader_follower_cell  # noqa: E402
+check(f'leader_follower_cell is imported from {code}',
+      Path(leader_follower_cell.__file__).is_relative_to(code), leader_follower_cell.__file__)
 from ament_index_python.packages import get_package_share_directory  # noqa: E402
 check('ament index finds the package', Path(get_package_share_directory(
     'leader_follower_cell')) == share)

@@ -16,11 +16,11 @@ from pathlib import Path
 import re
 import sys
 
-from cell.cli import build_parser, format_scenario_line, main as cli_main
 from cell.core.scenario import list_scenarios, load_scenario
-from cell.report import _scenario_of
-from cell.runner import choose_domain, format_outputs, format_progress
 import domain_coordinator
+from leader_follower_cell.cli import build_parser, format_scenario_line, main as cli_main
+from leader_follower_cell.report import _scenario_of
+from leader_follower_cell.runner import choose_domain, format_outputs, format_progress
 import pytest
 from ros_helpers import ManagedProcess
 
@@ -88,8 +88,8 @@ def test_cell_main_on_ros_domain_id_prints_progress_and_outputs(tmp_path: Path):
     with domain_coordinator.domain_id() as did:
         env = dict(os.environ, ROS_DOMAIN_ID=str(did), PYTHONUNBUFFERED='1',
                    ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-        args = [sys.executable, '-m', 'cell.cli', 'main', '--scenario', 'free_space',
-                '--duration', '0.5', '--record', str(out)]
+        args = [sys.executable, '-m', 'leader_follower_cell.cli', 'main', '--scenario',
+                'free_space', '--duration', '0.5', '--record', str(out)]
         with ManagedProcess(args, env=env, log_path=tmp_path / 'run.log', cwd=REPO) as proc:
             code = proc.wait(600.0)
             text = proc.output()

@@ -6,9 +6,9 @@ LOCAL_WORLD_ALIGNED frame Jacobian and its time variation; they run in one call 
 (`FollowerController(..., _reference=True)`, `_reference_task_model`). Both run the same
 Pinocchio code (the instantiations of libpinocchio_default), so the arrays and then the
 torques and statuses of whole runs are compared bit for bit: closed loop through the
-scenarios (the parts of `cell.assembly.assemble`, stepped as `cell.simulate` does) and
-open loop along the scripted trajectory and room of bench/bench_controller.py (stale
-references, leader dropouts, TTC fields, both distance backends).
+scenarios (the parts of `leader_follower_cell.assembly.assemble`, stepped as
+`leader_follower_cell.simulate` does) and open loop along the scripted trajectory and room of
+bench/bench_controller.py (stale references, leader dropouts, TTC fields, both distance backends).
 """
 
 from __future__ import annotations
@@ -20,12 +20,12 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from cell.assembly import assemble
 from cell.conversions import obstacles_from_records, observation_record
 from cell.core.cell_config import load_cell_config
 from cell.core.robot import load_robot, RobotModel
 from follower_controller.core.config import ControllerConfig
 from follower_controller.core.controller import ControllerInput, FollowerController
+from leader_follower_cell.assembly import assemble
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'bench'))
 import bench_controller  # noqa: E402 (the benchmark's scripted run, from bench/)
@@ -146,7 +146,7 @@ def test_closed_loop_scenarios_equal_the_reference(name, ticks, overrides):
     """The scenario's controller and a reference twin, fed the same inputs tick by tick.
 
     The plant follows the native controller's torques; the camera frames go through the
-    records the node decodes (as in `cell.simulate`).
+    records the node decodes (as in `leader_follower_cell.simulate`).
     """
     parts = assemble(name, overrides=overrides)
     cell = parts.cell

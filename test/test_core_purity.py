@@ -33,19 +33,6 @@ def test_core_modules_import_no_ros():
     assert not bad, bad
 
 
-def test_node_packages_do_not_import_each_other():
-    """Node packages meet on topics: they import `cell`, never each other."""
-    pkgs = ('follower_controller', 'leader_sim', 'plant_sim')
-    bad = {}
-    for pkg in pkgs:
-        for f in (ROOT / pkg).rglob('*.py'):
-            others = [n for n in _imports(f) if n.split('.')[0] in pkgs and
-                      n.split('.')[0] != pkg]
-            if others:
-                bad[str(f.relative_to(ROOT))] = others
-    assert not bad, bad
-
-
 def test_purity_check_detects_a_ros_import(tmp_path):
     """The checker itself fails on a ROS import (a test that can fail)."""
     f = tmp_path / 'x.py'

@@ -48,18 +48,20 @@ import signal
 import sys
 from typing import Any, Callable, Iterable
 
-from cell import cli, topics
+from cell import topics
 from cell.bag import BagReader
 from cell.conversions import accel_msg, joint_state_msg, pose_msg, twist_msg
 from cell.core.cell_config import CellConfigError, load_cell_config
 from cell.core.scenario import load_scenario, ScenarioError
+from cell.node_runtime import EXIT_FAULT
 from cell.qos import qos_for
 from cell.record_node import CellRecordNode
-from cell.report import extract, report
-from cell.runner import EXIT_FAULT, node_parameters
 from diagnostic_msgs.msg import DiagnosticArray
 from follower_controller.controller_node import FollowerControllerNode
 from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped
+from leader_follower_cell import cli
+from leader_follower_cell.report import extract, report
+from leader_follower_cell.runner import node_parameters
 from leader_sim.teleop_node import LeaderTeleopNode
 import numpy as np
 from plant_sim.camera_node import ObstacleCameraNode
@@ -290,7 +292,7 @@ def test_lockstep_rejects_bad_input_and_odd_stamps_and_runs_on(tmp_path: Path) -
     misnamed commands and states, two bad markers. Each is rejected and counted, in the
     diagnostics too; the run goes on unchanged (equal to ``cell simulate``, no hold, no
     collision), and ``cell report`` reads the bag, skipping what the nodes rejected."""
-    from cell.simulate import simulate
+    from leader_follower_cell.simulate import simulate
 
     with ros_env() as ros:
         g = Graph(ros, tmp_path, mode='lockstep', duration_s=0.8)
@@ -637,8 +639,8 @@ def test_cell_run_brakes_when_the_controller_is_killed(tmp_path: Path) -> None:
     out = tmp_path / 'bag dir' / 'run one'
     env = {k: v for k, v in os.environ.items() if k != 'ROS_DOMAIN_ID'}
     env.update(PYTHONUNBUFFERED='1', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-    args = [sys.executable, '-m', 'cell.cli', 'run', '--scenario', str(scenario), '--mode',
-            'lockstep', '--duration', '60', '--record', str(out), '--no-plots']
+    args = [sys.executable, '-m', 'leader_follower_cell.cli', 'run', '--scenario', str(scenario),
+            '--mode', 'lockstep', '--duration', '60', '--record', str(out), '--no-plots']
     with ManagedProcess(args, env=env, log_path=tmp_path / 'run.log') as proc:
         assert proc.wait_for_output('starting the plant', 180.0), proc.output()
         pids = dict((n, int(p)) for n, p in re.findall(r'(\w+) \(pid (\d+)\)', proc.output()))
@@ -689,9 +691,9 @@ def test_cell_run_refuses_a_used_domain_and_an_unwritable_out(tmp_path: Path, ca
         other = ros.node('plant_sim')  # another graph's plant on this domain
         assert other is not None
         out = tmp_path / 'second run'
-        args = [sys.executable, '-m', 'cell.cli', 'run', '--scenario', 'free_space',
-                '--duration', '0.1', '--record', str(out), '--domain-id', str(ros.domain_id),
-                '--no-plots']
+        args = [sys.executable, '-m', 'leader_follower_cell.cli', 'run', '--scenario',
+                'free_space', '--duration', '0.1', '--record', str(out), '--domain-id',
+                str(ros.domain_id), '--no-plots']
         with ManagedProcess(args, env=ros.env, log_path=tmp_path / 'run.log') as proc:
             code = proc.wait(120.0)  # (discovery needs no spinning of the other node)
             text = proc.output()

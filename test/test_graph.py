@@ -32,8 +32,8 @@ pytestmark = pytest.mark.slow
 
 
 def _run_command(out: Path, domain_id: int) -> list[str]:
-    """``cell run`` (through cell.cli once it has the subcommand, else cell.runner)."""
-    from cell import cli
+    """``cell run`` (through the cli once it has the subcommand, else the runner module)."""
+    from leader_follower_cell import cli
 
     args = ['--scenario', SCENARIO, '--mode', 'lockstep', '--duration', str(DURATION_S),
             '--record', str(out), '--domain-id', str(domain_id), '--no-plots',
@@ -41,8 +41,8 @@ def _run_command(out: Path, domain_id: int) -> list[str]:
     parser = cli.build_parser()
     subs = [a for a in parser._actions if a.__class__.__name__ == '_SubParsersAction']
     if subs and 'run' in subs[0].choices:
-        return [sys.executable, '-m', 'cell.cli', 'run', *args]
-    return [sys.executable, '-m', 'cell.runner', *args]
+        return [sys.executable, '-m', 'leader_follower_cell.cli', 'run', *args]
+    return [sys.executable, '-m', 'leader_follower_cell.runner', *args]
 
 
 def _cell_run(tmp: Path, name: str) -> tuple[int, Path, str]:
@@ -137,7 +137,7 @@ def test_lockstep_run_records_every_contract_topic_readable_by_rosbags(runs: dic
 
 
 def test_lockstep_is_deterministic_and_equals_cell_simulate(runs: dict, tmp_path: Path) -> None:
-    from cell.simulate import simulate
+    from leader_follower_cell.simulate import simulate
 
     (code_a, bag_a, text_a), (code_b, bag_b, text_b) = runs['a'], runs['b']
     assert code_a == 0, text_a

@@ -31,7 +31,7 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = 'leader_follower_cell'
 SHARE = f'share/{PACKAGE}'
-PY_PACKAGES = ('cell', 'follower_controller', 'leader_sim', 'plant_sim')
+PY_PACKAGES = ('cell', 'follower_controller', 'leader_sim', 'plant_sim', 'leader_follower_cell')
 
 
 @pytest.fixture(scope='module')
@@ -85,7 +85,7 @@ def test_every_console_entry_point_names_a_function(setup_py):
         module, func = target.split(':')
         assert callable(getattr(importlib.import_module(module), func)), spec
         names.add(name)
-    from cell.runner import NODES, RECORDER
+    from leader_follower_cell.runner import NODES, RECORDER
     assert set(NODES) | {RECORDER, 'leader_replay', 'cell'} <= names
 
 

@@ -9,13 +9,14 @@ The fast CDR path and the general one agree (checked against rclpy's own seriali
 
 from __future__ import annotations
 
-from pathlib import Path
 from cell import cdr
 from cell.conversions import ConversionError, joint_state_arrays, joint_state_msg
-from cell.runner import JOINT_NAMES, node_parameters
+from cell.node_params import JOINT_NAMES
 from geometry_msgs.msg import TwistStamped
+from leader_follower_cell.runner import node_parameters
 from leader_sim.teleop_node import LeaderTeleopNode, twist_frame
 import numpy as np
+from pathlib import Path
 from plant_sim.plant_node import PlantNode
 import pytest
 from rclpy.experimental import EventsExecutor

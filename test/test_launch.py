@@ -3,8 +3,8 @@
 What can be checked honestly here:
 
 - the file parses and uses only the standard launch / launch_ros API, builds one launch_ros
-  ``Node`` per entry of :func:`cell.launch_plan.plan` from that entry's fields, reads every
-  launch argument it declares, and calls ``plan`` with keywords ``plan`` takes;
+  ``Node`` per entry of :func:`leader_follower_cell.launch_plan.plan` from that entry's fields,
+  reads every launch argument it declares, and calls ``plan`` with keywords ``plan`` takes;
 - the plan is ``cell run``'s graph: the same nodes (recorder first), each a setup.py console
   entry point, with the shipped params file then the runner's own resolved parameters;
 - every parameter the launch passes is declared by its node: each node is built in-process
@@ -21,8 +21,9 @@ import inspect
 from pathlib import Path
 import runpy
 
-from cell.launch_plan import GATE, plan, START_TIMEOUT_S
-from cell.runner import CONFIG_FILES, node_parameters, NODES, RECORDER, RT_PRIORITY_ENV
+from cell.node_runtime import RT_PRIORITY_ENV
+from leader_follower_cell.launch_plan import GATE, plan, START_TIMEOUT_S
+from leader_follower_cell.runner import CONFIG_FILES, node_parameters, NODES, RECORDER
 import pytest
 from ros_helpers import ros_env
 import yaml
@@ -81,7 +82,7 @@ def test_launch_file_builds_a_standard_node_per_plan_entry():
     assert "by_name['plant_sim']" in handlers[0] and 'by_name[GATE]' in handlers[1]
     assert 'event.returncode' in handlers[1]
     # the PACKAGE it names is the package
-    from cell.launch_plan import PACKAGE
+    from leader_follower_cell.launch_plan import PACKAGE
     assert PACKAGE == 'leader_follower_cell'
 
 
@@ -117,10 +118,10 @@ def test_plan_is_the_runners_graph(tmp_path):
 
 
 def _node_classes():
-    from cell.launch_gate import LaunchGateNode
     from cell.record_node import CellRecordNode
     from cell.state_publisher_node import StatePublisherNode
     from follower_controller.controller_node import FollowerControllerNode
+    from leader_follower_cell.launch_gate import LaunchGateNode
     from leader_sim.teleop_node import LeaderTeleopNode
     from plant_sim.camera_node import ObstacleCameraNode
     from plant_sim.plant_node import PlantNode
@@ -173,11 +174,11 @@ def test_the_plan_runs_as_ros2_launch_would_run_it_in_a_namespace(tmp_path):
     """
     import json
 
-    from cell.runner import MODULES
+    from leader_follower_cell.runner import MODULES
 
-    modules = {**MODULES, GATE: 'cell.launch_gate'}
-    from rosbags.rosbag2 import Reader
+    modules = {**MODULES, GATE: 'leader_follower_cell.launch_gate'}
     from ros_helpers import ManagedProcess, python_module
+    from rosbags.rosbag2 import Reader
 
     duration = 0.5
     out = tmp_path / 'bag'

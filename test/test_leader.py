@@ -19,12 +19,12 @@ import pinocchio as pin
 import pytest
 
 from blas_order import gemm3_matches, gemv6_matches
-from cell.assembly import leader_config_for
 from cell.core.cell_config import load_cell_config
 from cell.core.dynamics import DynamicsError
 from cell.core.robot import load_robot
 from cell.core.scenario import list_scenarios, load_scenario
 from cell.core.transforms import pose, rot_y
+from leader_follower_cell.assembly import leader_config_for
 from leader_sim.core.config import LeaderConfig, TeleopConfig
 from leader_sim.core.errors import LeaderConfigError, LeaderSimError, PathError
 from leader_sim.core.leader import LeaderArm
@@ -361,7 +361,7 @@ def test_fused_step_equals_the_separate_calls(cell, path_name, config_name):
 
 @pytest.mark.parametrize('name', list_scenarios())
 def test_fused_step_equals_the_separate_calls_on_the_scenarios(cell, name):
-    """The scenarios' leader paths and leader configs (cell.assembly), 1000 ticks."""
+    """The scenarios' leader paths and configs (leader_follower_cell.assembly), 1000 ticks."""
     scenario = load_scenario(name)
     fused, separate = fused_and_separate(cell, scenario.leader['path'],
                                          leader_config_for(scenario))

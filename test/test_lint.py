@@ -7,8 +7,8 @@ import subprocess
 import sys
 
 ROOT = Path(__file__).resolve().parents[1]
-TARGETS = ['cell', 'follower_controller', 'leader_sim', 'plant_sim', 'test', 'bench',
-           'launch', 'setup.py']
+TARGETS = ['cell', 'follower_controller', 'leader_sim', 'plant_sim', 'leader_follower_cell',
+           'test', 'bench', 'launch', 'setup.py']
 # ament_pep257's default ignore list (missing docstrings are not an error for it).
 PEP257_IGNORE = 'D100,D101,D102,D103,D104,D105,D106,D107,D203,D212,D404'
 

@@ -15,10 +15,11 @@ from cell.core.cell_config import load_cell_config
 from cell.core.robot import load_robot
 from cell.core.sync_reference import compose_offset, ToolState
 from cell.core.transforms import quat_to_matrix, rotation_angle
-from cell.runner import EXIT_BAD_PARAMETER, EXIT_FAULT, node_parameters
+from cell.node_runtime import EXIT_BAD_PARAMETER, EXIT_FAULT
 from diagnostic_msgs.msg import DiagnosticArray
 from follower_controller.controller_node import FollowerControllerNode
 from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped
+from leader_follower_cell.runner import node_parameters
 from leader_sim.teleop_node import LeaderTeleopNode
 import numpy as np
 import pinocchio as pin

@@ -64,7 +64,7 @@ def _section(doc: dict, path: str) -> dict:
 
 
 def test_every_node_has_a_parameter_file():
-    from cell.runner import CONFIG_FILES, NODES, RECORDER
+    from leader_follower_cell.runner import CONFIG_FILES, NODES, RECORDER
 
     assert set(CONFIG_FILES) == set(NODES)
     assert {CONFIG_FILES[n] for n in NODES} | {f'{RECORDER}.yaml', 'leader_replay.yaml'} == \
@@ -192,7 +192,7 @@ def test_plant_and_leader_in_a_namespace_use_the_absolute_clock():
     from leader_sim.teleop_node import LeaderTeleopNode
     from plant_sim.plant_node import PlantNode
 
-    from cell.runner import node_parameters
+    from leader_follower_cell.runner import node_parameters
 
     q0 = node_parameters('free_space', mode='lockstep')['plant_sim']['initial_q_rad']
     with ros_env() as ros:
@@ -206,6 +206,22 @@ def test_plant_and_leader_in_a_namespace_use_the_absolute_clock():
             'leader_teleop', '/cell1')}
         assert '/clock' in pubs and '/cell1/follower/joint_states' in pubs
         assert '/clock' in subs and '/cell1/clock' not in subs | pubs
+
+
+def test_plant_without_initial_q_rad_names_it():
+    """Where the follower starts comes from the composition (cell run, the launch plan): a plant
+    started without it stops in one line naming the parameter, a bad PlantConfig field first."""
+    from cell.node_params import NodeStartError
+    from cell.params import ParameterError
+    from plant_sim.plant_node import PlantNode
+
+    with ros_env() as ros:
+        with pytest.raises(NodeStartError, match='bad parameter initial_q_rad: required'):
+            PlantNode(context=ros.context, cli_args=_ns_args(
+                CONFIG / 'plant_sim.yaml', scenario='free_space'))
+        with pytest.raises(ParameterError, match='dt_s'):
+            PlantNode(context=ros.context, cli_args=_ns_args(
+                CONFIG / 'plant_sim.yaml', scenario='free_space', dt_s=-0.001))
 
 
 def test_recorder_in_a_namespace_reads_its_file_and_refuses_changes(tmp_path):

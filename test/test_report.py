@@ -1,5 +1,5 @@
-"""`cell report` (cell/report.py) on a short simulated bag: the clearance of the real shape
-and the controller's capsule view, the joint series, the metrics and the plot.
+"""`cell report` (leader_follower_cell/report.py) on a short simulated bag: the clearance of the
+real shape and the controller's capsule view, the joint series, the metrics and the plot.
 
 The recorded clearances are checked against a fresh monitor run on the recorded joint
 states (follower and leader, read from the bag separately); the joint-space metrics against
@@ -19,8 +19,8 @@ from cell.core.metrics import compute_metrics
 from cell.core.records import CLEARANCE_PREFIX, clearance_pair_fields
 from cell.core.robot import load_robot
 from cell.core.scenario import load_scenario
-from cell.report import extract, read_bag, report
-from cell.simulate import simulate
+from leader_follower_cell.report import extract, read_bag, report
+from leader_follower_cell.simulate import simulate
 from plant_sim.core.monitor import ClearanceMonitor
 from plant_sim.core.world import World
 

@@ -21,10 +21,10 @@ from rosbags.highlevel import AnyReader
 
 from cell.core.records import CLEARANCE_PREFIX, CONTROLLER_STATE_FIELDS
 from cell.core.scenario import load_scenario
-from cell.report import (arm_joint_names, closest_pairs, contact_intervals, extract,
-                         influence_distance_m, pair_group, principal_planes, read_obstacles,
-                         report)
-from cell.simulate import simulate
+from leader_follower_cell.report import (arm_joint_names, closest_pairs, contact_intervals,
+                                         extract, influence_distance_m, pair_group,
+                                         principal_planes, read_obstacles, report)
+from leader_follower_cell.simulate import simulate
 
 SCENARIO = 'spheres_full_body_elbow_up'
 REPO = Path(__file__).resolve().parents[1]
@@ -151,7 +151,7 @@ def test_obstacles_drawn_are_the_scenarios(bag):
 
 
 def test_rho0_band_is_the_scenarios(bag):
-    from cell.assembly import controller_config_for
+    from leader_follower_cell.assembly import controller_config_for
 
     rho0 = controller_config_for(load_scenario(SCENARIO)).rho0_m
     assert influence_distance_m(bag, SCENARIO) == rho0
@@ -173,7 +173,7 @@ def test_leader_only_bag_reports_the_leader_part(tmp_path):
     src = REPO / 'bags' / 'leader_figure_eight'
     dst = tmp_path / 'leader_figure_eight'
     shutil.copytree(src, dst)
-    proc = subprocess.run([sys.executable, '-m', 'cell.cli', 'report', str(dst)],
+    proc = subprocess.run([sys.executable, '-m', 'leader_follower_cell.cli', 'report', str(dst)],
                           capture_output=True, text=True, cwd=REPO, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert 'Traceback' not in proc.stderr
@@ -186,7 +186,7 @@ def test_leader_only_bag_reports_the_leader_part(tmp_path):
     assert (dst / 'paths.png').exists()
     assert 'the bag holds: clock, leader/ee_accel, leader/ee_pose' in proc.stdout
     # its figure-eight lies in y-z (bags/README.md): the plots' first plane
-    from cell.report import read_bag
+    from leader_follower_cell.report import read_bag
     poses = read_bag(dst, {'leader/ee_pose'})['leader/ee_pose']
     p = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z] for _, m in poses])
     assert principal_planes(p) == ((1, 2), (0, 1))
@@ -199,7 +199,7 @@ def test_partial_bags_report_what_they_hold(bag, tmp_path):
     subprocess.run([sys.executable, 'scripts/extract_topics.py', str(bag), str(cut),
                     '^/plant/clearance$'], check=True, cwd=REPO, capture_output=True,
                    timeout=300)
-    proc = subprocess.run([sys.executable, '-m', 'cell.cli', 'report', str(cut)],
+    proc = subprocess.run([sys.executable, '-m', 'leader_follower_cell.cli', 'report', str(cut)],
                           capture_output=True, text=True, cwd=REPO, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert 'a partial bag: no follower/joint_states, leader/ee_pose' in proc.stdout
@@ -211,7 +211,7 @@ def test_partial_bags_report_what_they_hold(bag, tmp_path):
     clock = tmp_path / 'clock_only'
     subprocess.run([sys.executable, 'scripts/extract_topics.py', str(bag), str(clock),
                     '^/clock$'], check=True, cwd=REPO, capture_output=True, timeout=300)
-    proc = subprocess.run([sys.executable, '-m', 'cell.cli', 'report', str(clock)],
+    proc = subprocess.run([sys.executable, '-m', 'leader_follower_cell.cli', 'report', str(clock)],
                           capture_output=True, text=True, cwd=REPO, timeout=300)
     assert proc.returncode == 1 and 'Traceback' not in proc.stderr
     assert proc.stderr.strip().count('\n') == 0
@@ -219,7 +219,7 @@ def test_partial_bags_report_what_they_hold(bag, tmp_path):
 
 
 def test_title_from_the_default_bag_name(tmp_path):
-    from cell.report import _scenario_of
+    from leader_follower_cell.report import _scenario_of
 
     assert _scenario_of(tmp_path / '20261225-021500-sim-room_ee', None) == 'room_ee'
     assert _scenario_of(tmp_path / '20261225-021500-run-corner', None) == 'corner'

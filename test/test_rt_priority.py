@@ -1,7 +1,7 @@
 """Realtime scheduling of the control loop (`cell run --rt-priority`).
 
 The priority is set by the node process itself before rclpy starts its DDS threads
-(`cell.runner._realtime_priority`); a subprocess shows what it got, so that the test
+(`cell.node_runtime._realtime_priority`); a subprocess shows what it got, so that the test
 process keeps its own policy. Where the machine refuses SCHED_FIFO the node must say so
 and go on at normal priority.
 """
@@ -14,9 +14,11 @@ import sys
 
 import pytest
 
-from cell.runner import _node_env, RT_NODES, RT_PRIORITY_ENV, run
+from cell.node_runtime import RT_PRIORITY_ENV
+from leader_follower_cell.runner import _node_env, RT_NODES, run
 
-PROBE = ('import os; from cell.runner import _realtime_priority; _realtime_priority("probe"); '
+PROBE = ('import os; from cell.node_runtime import _realtime_priority; '
+         '_realtime_priority("probe"); '
          'print(os.sched_getscheduler(0) == os.SCHED_FIFO, os.sched_getparam(0).sched_priority)')
 
 

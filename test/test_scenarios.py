@@ -17,8 +17,8 @@ import pytest
 
 from cell.core.metrics import compute_metrics, episodes
 from cell.core.scenario import list_scenarios
-from cell.report import extract
-from cell.simulate import simulate
+from leader_follower_cell.report import extract
+from leader_follower_cell.simulate import simulate
 
 
 @pytest.fixture(scope='module')

@@ -14,10 +14,10 @@ import struct
 
 import pytest
 
-from cell import simulate as sim
 from cell.bag import BagError, BagReader
 from cell.core.records import CONTROLLER_STATE_FIELDS
 from follower_controller.core.controller import FollowerController
+from leader_follower_cell import simulate as sim
 from leader_sim.core.errors import LeaderSimError
 from leader_sim.core.leader import LeaderArm
 
@@ -168,7 +168,7 @@ def test_ctrl_c_stops_cell_simulate_with_a_closed_bag(tmp_path: Path) -> None:
 
     out = tmp_path / 'bag'
     proc = subprocess.Popen(
-        [sys.executable, '-m', 'cell.cli', 'simulate', '--scenario', 'free_space',
+        [sys.executable, '-m', 'leader_follower_cell.cli', 'simulate', '--scenario', 'free_space',
          '--duration', '120', '--out', str(out), '--no-plots', '--jobs', '2'],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))

@@ -16,10 +16,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cell import cli, stress
 from cell.core.metrics import Metrics
 from cell.core.obstacles import bounding_sphere, HalfSpace
 from cell.core.scenario import load_scenario
+from leader_follower_cell import cli, stress
 
 SEEDS = range(24)
 
@@ -59,9 +59,9 @@ def test_generator_is_deterministic_per_seed() -> None:
 
 
 def test_generated_scenarios_load_and_cover_the_ranges(specs, tmp_path) -> None:
-    from cell.assembly import initial_configurations, leader_config_for
     from cell.core.cell_config import load_cell_config
     from cell.core.robot import load_robot
+    from leader_follower_cell.assembly import initial_configurations, leader_config_for
 
     cell = load_cell_config()
     follower = load_robot(cell.follower)
@@ -116,7 +116,7 @@ def _sphere(oid: int, name: str, r: float, motion: dict) -> dict:
 
 def _forearm_centre() -> np.ndarray:
     """World centroid of the follower's link_3 mesh at the hand-made scenario's start."""
-    from cell.assembly import initial_configurations, leader_config_for
+    from leader_follower_cell.assembly import initial_configurations, leader_config_for
 
     geo = stress._geometry()
     sc = stress.load_spec(_base_spec([]))
@@ -177,15 +177,14 @@ def test_classify_hand_made_cases() -> None:
     assert not v.avoidable and any('leader reaches' in r for r in check.reasons)
 
 
-
 def test_classify_checks_the_reference_is_within_reach() -> None:
     """A seed whose follower reference leaves its elbow branch is not avoidable; the check's
     claim re-derived: the branch's IK a sample apart moves the named joint faster than the
     rule allows. A held pose is within reach."""
-    from cell.assembly import initial_configurations, leader_config_for
     from cell.core.initial_pose import initial_configuration
     from cell.core.sync_reference import compose_offset
     from cell.core.transforms import pose
+    from leader_follower_cell.assembly import initial_configurations, leader_config_for
     from leader_sim.core.paths import paths_from_config
 
     far = _sphere(10, 'far', 0.08, {'type': 'static', 'position_m': [3.1, 0.6, 2.1]})
@@ -211,6 +210,7 @@ def test_classify_checks_the_reference_is_within_reach() -> None:
         qs.append(q)
     rate = abs(qs[-1][joint] - qs[-2][joint]) / rules.sample_dt_s
     assert rate > rules.reference_speed_fraction * robot.limits.velocity[joint]
+
 
 def _metrics(**extra) -> dict:
     base = {f: 0.0 for f in Metrics._fields}

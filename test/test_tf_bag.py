@@ -57,7 +57,7 @@ def _ns(stamp: Any) -> int:
 
 @pytest.fixture(scope='module')
 def sim_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from cell.simulate import simulate
+    from leader_follower_cell.simulate import simulate
 
     out = tmp_path_factory.mktemp('tfsim') / 'sim'
     simulate(SCENARIO, out=out, duration_s=DURATION_S, report=False, quiet=True, jobs=1)
@@ -69,8 +69,8 @@ def run_bag(tmp_path_factory: pytest.TempPathFactory) -> tuple[int, Path, str]:
     tmp = tmp_path_factory.mktemp('tfrun')
     out = tmp / 'run'
     with ros_env() as ros:
-        args = [sys.executable, '-m', 'cell.runner', '--scenario', SCENARIO, '--mode',
-                'lockstep', '--duration', str(DURATION_S), '--record', str(out),
+        args = [sys.executable, '-m', 'leader_follower_cell.runner', '--scenario', SCENARIO,
+                '--mode', 'lockstep', '--duration', str(DURATION_S), '--record', str(out),
                 '--domain-id', str(ros.domain_id), '--no-plots', '--timeout', '400']
         with ManagedProcess(args, env=ros.env, log_path=tmp / 'run.log') as proc:
             code = proc.wait(420.0)

@@ -1,7 +1,7 @@
 """Run metrics (DESIGN.md section 5), computed from time series a bag holds.
 
-Pure: the report (`cell/report.py`) extracts the series from a bag with rosbags and calls
-`compute_metrics`. The sync error here is ground truth: the follower tool pose from its
+Pure: the report (`leader_follower_cell/report.py`) extracts the series from a bag with rosbags and
+calls `compute_metrics`. The sync error here is ground truth: the follower tool pose from its
 recorded joint states through forward kinematics, against the leader's recorded tool pose
 composed with the synchronization offset — not what the controller believed.
 """

@@ -75,8 +75,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     A bad argument, scenario, override or output directory: one line naming it, exit 2.
     Ctrl-C stops the run with its bag closed, holding every tick computed (exit 130).
     """
-    from cell.runner import check_output_dir
-    from cell.simulate import simulate, SimulateConfigError
+    from leader_follower_cell.runner import check_output_dir
+    from leader_follower_cell.simulate import simulate, SimulateConfigError
 
     out = Path(args.out) if args.out else _default_out(args.scenario, 'sim')
     try:
@@ -99,7 +99,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 def _cmd_report(args: argparse.Namespace) -> int:
     """Metrics table and plots of a recorded bag (one line and exit 1 if it cannot)."""
-    from cell.report import report, ReportError
+    from leader_follower_cell.report import report, ReportError
 
     try:
         report(Path(args.bag), plots=not args.no_plots)
@@ -132,16 +132,16 @@ def format_scenario_line(name: str, duration_s: float, description: str,
 
 
 def _cmd_warmup(_args: argparse.Namespace) -> int:
-    """Compile or load every numba kernel (cell.warmup)."""
-    from cell.warmup import warm
+    """Compile or load every numba kernel (leader_follower_cell.warmup)."""
+    from leader_follower_cell.warmup import warm
 
     print(f'cell warmup: kernels ready in {warm():.1f} s')
     return 0
 
 
 def _cmd_stress(args: argparse.Namespace) -> int:
-    """The seeded stress suite (cell.stress): exit code 1 if any seed fails."""
-    from cell.stress import stress_cmd
+    """The seeded stress suite (leader_follower_cell.stress): exit code 1 if any seed fails."""
+    from leader_follower_cell.stress import stress_cmd
 
     return stress_cmd(args)
 
@@ -161,7 +161,7 @@ def _yaml_value(text: str) -> object:
 
 def _cmd_main(args: argparse.Namespace) -> int:
     """The README's main job: the scenario through the full ROS graph, recorded."""
-    from cell.runner import run_cmd
+    from leader_follower_cell.runner import run_cmd
 
     run_args = build_parser().parse_args(
         ['run', '--scenario', args.scenario, '--mode', args.mode]
@@ -174,7 +174,7 @@ def _cmd_main(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of `cell`."""
-    from cell.runner import seconds
+    from leader_follower_cell.runner import seconds
 
     ap = argparse.ArgumentParser(prog='cell', description=__doc__)
     sub = ap.add_subparsers(dest='cmd', required=True)
@@ -220,7 +220,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_stress)
     p = sub.add_parser('warmup', help='compile (or load) the numba kernels once')
     p.set_defaults(func=_cmd_warmup)
-    from cell.runner import add_run_parser
+    from leader_follower_cell.runner import add_run_parser
     add_run_parser(sub)
     p = sub.add_parser('main', help="the README's main job: `cell run` of a scenario "
                                     '(lockstep, recorded, reported)')

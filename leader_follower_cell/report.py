@@ -466,8 +466,8 @@ def influence_distance_m(path: Path, scenario: str | None) -> float | None:
         return float(value)
     if scenario:
         try:
-            from cell.assembly import controller_config_for
             from cell.core.scenario import load_scenario
+            from leader_follower_cell.assembly import controller_config_for
             return float(controller_config_for(load_scenario(scenario)).rho0_m)
         except Exception:  # noqa: B902 - a bag of an unknown scenario: no band
             return None

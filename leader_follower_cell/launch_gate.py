@@ -1,14 +1,14 @@
 """``cell_launch_gate``: the runner's start step as a node, for launch/cell.launch.py.
 
-``cell run`` starts the plant only once the graph is ready (:mod:`cell.runner`, step 4); a
-launch file has no such step, so this node does it, in the namespace it runs in: it waits
-until every node of the graph (:data:`cell.runner.NODES` and the recorder) is on the graph,
-each has subscribed its inputs (:func:`cell.runner.expected_subscriptions`), and the recorder
-has subscribed every contract topic one of them publishes (:func:`cell.runner.
-recorded_topics`), then sets the plant's ``start`` parameter and exits 0 (1 after
-``timeout_s``, naming what is missing). The nodes' own start gates then match each publisher
-with those subscriptions before the first message, so the bag holds every tick, as with
-``cell run``.
+``cell run`` starts the plant only once the graph is ready (:mod:`leader_follower_cell.runner`,
+step 4); a launch file has no such step, so this node does it, in the namespace it runs in: it
+waits until every node of the graph (:data:`leader_follower_cell.runner.NODES` and the recorder) is
+on the graph, each has subscribed its inputs
+(:func:`leader_follower_cell.runner.expected_subscriptions`), and the recorder has subscribed every
+contract topic one of them publishes (:func:`leader_follower_cell.runner.recorded_topics`), then
+sets the plant's ``start`` parameter and exits 0 (1 after ``timeout_s``, naming what is missing).
+The nodes' own start gates then match each publisher with those subscriptions before the first
+message, so the bag holds every tick, as with ``cell run``.
 
 Parameters: ``mode`` (lockstep | realtime: which topic the leader and camera tick on),
 ``timeout_s`` (120).
@@ -32,7 +32,8 @@ def _resolve(topic: str, namespace: str) -> str:
 def missing(node: Any, mode: str) -> list[str]:
     """What the graph in ``node``'s namespace still lacks before the plant may start."""
     from cell import topics as tp
-    from cell.runner import expected_subscriptions, NODES, recorded_topics, RECORDER
+    from leader_follower_cell.runner import (expected_subscriptions, NODES, recorded_topics,
+                                             RECORDER)
 
     ns = node.get_namespace()
     present = {n for n, s in node.get_node_names_and_namespaces() if s == ns}

@@ -50,13 +50,13 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from cell import cdr, topics
-from cell.assembly import assemble, CellParts
 from cell.bag import BagWriter
 from cell.core.metrics import Metrics
 from cell.core.records import CLEARANCE_PREFIX, CONTROLLER_STATE_FIELDS, controller_state_values
 from cell.core.sync_reference import ToolState
 from cell.core.transforms import matrix_to_quat, quat_to_matrix
 from cell.qos import offered_qos_yaml
+from leader_follower_cell.assembly import assemble, CellParts
 
 JOINTS = ('joint_a1', 'joint_a2', 'joint_a3', 'joint_a4', 'joint_a5', 'joint_a6')
 BLOCK_TICKS = 50  # ticks per block exchanged by the two stages
@@ -541,7 +541,7 @@ def simulate(scenario: str | Path, *, out: Path, duration_s: float | None = None
         sys.stderr.write('\n')
     metrics = None
     if report:
-        from cell.report import report as do_report
+        from leader_follower_cell.report import report as do_report
         metrics = do_report(out, plots=plots, quiet=quiet, scenario=str(sc.path))
     if not quiet:
         print(f'simulated {duration:.2f} s in {wall:.2f} s wall '

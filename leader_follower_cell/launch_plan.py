@@ -1,19 +1,20 @@
 """What launch/cell.launch.py starts: the nodes of ``cell run``, as plain data (no launch import).
 
-``cell run`` (:mod:`cell.runner`) and ``ros2 launch leader_follower_cell cell.launch.py`` start
-the same graph: the recorder ``cell_record`` and the nodes of :data:`cell.runner.NODES`, each
-with its shipped params file (config/<file>.yaml, :data:`cell.runner.CONFIG_FILES`), then every
-setting of the scenario resolved as ``cell simulate`` resolves it
-(:func:`cell.runner.node_parameters`, the runner's own function), then the user's params file
-if one is given (it wins over both). No ``use_sim_time``: in lockstep the nodes read
-``/clock`` themselves (:func:`cell.runner.node_time_ns`); other ROS nodes watching the graph
-(RViz, ``ros2 bag``) should set ``use_sim_time:=true``.
+``cell run`` (:mod:`leader_follower_cell.runner`) and ``ros2 launch leader_follower_cell
+cell.launch.py`` start the same graph: the recorder ``cell_record`` and the nodes of
+:data:`leader_follower_cell.runner.NODES`, each with its shipped params file (config/<file>.yaml,
+:data:`leader_follower_cell.runner.CONFIG_FILES`), then every setting of the scenario resolved as
+``cell simulate`` resolves it (:func:`leader_follower_cell.runner.node_parameters`, the runner's
+own function), then the user's params file if one is given (it wins over both). No
+``use_sim_time``: in lockstep the nodes read ``/clock`` themselves
+(:func:`cell.lockstep.node_time_ns`); other ROS nodes watching the graph (RViz, ``ros2 bag``)
+should set ``use_sim_time:=true``.
 
 The runner's start step (wait until every node and the recorder have subscribed, then set the
-plant's ``start`` parameter) is a node here, ``cell_launch_gate`` (:mod:`cell.launch_gate`),
-started last; the plant's first state waits up to ``start_timeout_s``
-(:data:`START_TIMEOUT_S`) for its command. When the plant exits (after ``duration_s``) the
-launch shuts down the rest; read the bag with ``cell report BAG``.
+plant's ``start`` parameter) is a node here, ``cell_launch_gate``
+(:mod:`leader_follower_cell.launch_gate`), started last; the plant's first state waits up to
+``start_timeout_s`` (:data:`START_TIMEOUT_S`) for its command. When the plant exits (after
+``duration_s``) the launch shuts down the rest; read the bag with ``cell report BAG``.
 
 Kept free of ``launch`` imports so the tests check the plan here (node set, executables,
 declared parameters) on a machine without the launch package (PyPI has no launch wheel).
@@ -27,7 +28,7 @@ from typing import Any, NamedTuple
 
 PACKAGE = 'leader_follower_cell'
 START_TIMEOUT_S = 120.0  # the gate waits this long for the graph, the plant's first state too [s]
-GATE = 'cell_launch_gate'  # the runner's start step as a node (cell.launch_gate)
+GATE = 'cell_launch_gate'  # the runner's start step as a node (leader_follower_cell.launch_gate)
 
 
 class NodePlan(NamedTuple):
@@ -57,8 +58,9 @@ def plan(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = No
     """
     from cell import procs
     from cell.core.cell_config import config_dir
-    from cell.runner import (CONFIG_FILES, default_record_dir, node_parameters, NODES,
-                             RECORDER, RT_NODES, RT_PRIORITY_ENV)
+    from cell.node_runtime import RT_PRIORITY_ENV
+    from leader_follower_cell.runner import (CONFIG_FILES, default_record_dir, node_parameters,
+                                             NODES, RECORDER, RT_NODES)
 
     if not 0 <= int(rt_priority) <= 99:
         raise ValueError(f'rt_priority must be 0 (off) or 1-99, got {rt_priority}')

@@ -2,12 +2,13 @@
 
 Runner (``cell run --scenario NAME|FILE [--mode lockstep|realtime] [--duration S]
 [--record DIR] [--domain-id N] [--rate-hz HZ] [--rt-priority P] [--timeout S] [--no-plots]
-[--summary-json FILE]``; also ``python -m cell.runner ...`` with the same flags):
+[--summary-json FILE]``; also ``python -m leader_follower_cell.runner ...`` with the same flags):
 
-1. resolves the scenario exactly as ``cell simulate`` does (:mod:`cell.assembly`: configs from
-   ``config/*.yaml`` + scenario overrides, initial configurations of both arms) and writes one
-   ROS params file per node with every resolved setting (``<bag>/logs/params/<node>.yaml``,
-   passed after ``config/<x>.yaml``, so it wins: rcl lets a params file beat ``-p``);
+1. resolves the scenario exactly as ``cell simulate`` does (:mod:`leader_follower_cell.assembly`:
+   configs from ``config/*.yaml`` + scenario overrides, initial configurations of both arms) and
+   writes one ROS params file per node with every resolved setting
+   (``<bag>/logs/params/<node>.yaml``, passed after ``config/<x>.yaml``, so it wins: rcl lets a
+   params file beat ``-p``);
 2. takes the DDS domain from ``--domain-id``, else from ``ROS_DOMAIN_ID`` when set, else
    reserves a free one (``domain_coordinator``), and says which in its first line
    (:func:`choose_domain`; a given one must hold no cell node: two graphs on one domain
@@ -34,8 +35,8 @@ Runner (``cell run --scenario NAME|FILE [--mode lockstep|realtime] [--duration S
 6. stops the leader, camera and controller, waits until the recorder's message count stops
    growing (its diagnostics), stops the recorder last, prints the run summary (wall time,
    real-time factor, the plant's late commands and latency, the recorder's losses), then the
-   metrics table, writes the plots into the bag directory (``cell.report.report``) and
-   prints where the bag, the report (``metrics.json``), the plots and the logs are.
+   metrics table, writes the plots into the bag directory (``leader_follower_cell.report.report``)
+   and prints where the bag, the report (``metrics.json``), the plots and the logs are.
 
 The node side of its protocol lives in the foundation, so the node packages need not import
 this module: the common parameters in :mod:`cell.node_params`, the ticks by stamp and the start
@@ -154,10 +155,11 @@ def node_parameters(scenario_name: str, *, mode: str, duration_s: float | None =
     """
     import numpy as np
 
-    from cell.assembly import (camera_config_for, controller_config_for,
-                               initial_configurations, leader_config_for, plant_config_for)
     from cell.core.cell_config import load_cell_config
     from cell.core.scenario import load_scenario
+    from leader_follower_cell.assembly import (camera_config_for, controller_config_for,
+                                               initial_configurations, leader_config_for,
+                                               plant_config_for)
 
     if mode not in MODES:
         raise ValueError(f'mode must be one of {MODES}, got {mode!r}')
@@ -239,9 +241,9 @@ class _Watcher:
     """The runner's own rclpy node: graph checks, the start call, recorder diagnostics."""
 
     def __init__(self, domain_id: int) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
         import rclpy
         from rclpy.context import Context
-        from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.experimental import EventsExecutor
         from rclpy.node import Node
 
@@ -559,7 +561,7 @@ def run(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = Non
     if 'plant_exit' in summary:  # the run happened (maybe with a fault): summary and metrics
         say(format_summary(summary))
         if report:
-            from cell.report import report as do_report, ReportError
+            from leader_follower_cell.report import report as do_report, ReportError
             try:
                 m = do_report(out, plots=plots, quiet=quiet, scenario=str(sc.path))
                 summary['metrics'] = m if isinstance(m, dict) else m._asdict()
@@ -744,7 +746,7 @@ def run_cmd(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m cell.runner ...`` (the same flags as ``cell run``)."""
+    """``python -m leader_follower_cell.runner ...`` (the same flags as ``cell run``)."""
     ap = argparse.ArgumentParser(prog='cell')
     add_run_parser(ap.add_subparsers(dest='cmd', required=True))
     args = ap.parse_args(['run', *(sys.argv[1:] if argv is None else argv)])

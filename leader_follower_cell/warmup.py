@@ -5,8 +5,8 @@ kernels cached under ``.numba_cache/<digest of their sources>/`` (`cell.core.num
 A cold cache costs tens of seconds of compilation in the first process that calls them; five
 nodes starting at once on a cold cache would each pay it. ``cell warmup`` (run by
 ``scripts/bootstrap.sh`` after an install) steps every shipped scenario for a few ticks
-through :func:`cell.simulate.simulate` (the same cores, configs and call paths as the
-nodes), so later processes only load: about a second per process.
+through :func:`leader_follower_cell.simulate.simulate` (the same cores, configs and call paths as
+the nodes), so later processes only load: about a second per process.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from typing import Sequence
 def warm(scenarios: Sequence[str] | None = None, *, ticks: int = 5) -> float:
     """Step each scenario (default: all shipped) for ``ticks`` ticks; wall time [s]."""
     from cell.core.scenario import list_scenarios
-    from cell.simulate import simulate
+    from leader_follower_cell.simulate import simulate
 
     t0 = time.monotonic()
     names = list(scenarios) if scenarios is not None else list_scenarios()
