@@ -1,13 +1,14 @@
-"""`cell run`: the launch-free runner of the graph, and the node side of its protocol.
+"""`cell run`: the launch-free runner of the graph.
 
 Runner (``cell run --scenario NAME|FILE [--mode lockstep|realtime] [--duration S]
 [--record DIR] [--domain-id N] [--rate-hz HZ] [--rt-priority P] [--timeout S] [--no-plots]
-[--summary-json FILE]``; also ``python -m cell.runner ...`` with the same flags):
+[--summary-json FILE]``; also ``python -m leader_follower_cell.runner ...`` with the same flags):
 
-1. resolves the scenario exactly as ``cell simulate`` does (:mod:`cell.assembly`: configs from
-   ``config/*.yaml`` + scenario overrides, initial configurations of both arms) and writes one
-   ROS params file per node with every resolved setting (``<bag>/logs/params/<node>.yaml``,
-   passed after ``config/<x>.yaml``, so it wins: rcl lets a params file beat ``-p``);
+1. resolves the scenario exactly as ``cell simulate`` does (:mod:`leader_follower_cell.assembly`:
+   configs from ``config/*.yaml`` + scenario overrides, initial configurations of both arms) and
+   writes one ROS params file per node with every resolved setting
+   (``<bag>/logs/params/<node>.yaml``, passed after ``config/<x>.yaml``, so it wins: rcl lets a
+   params file beat ``-p``);
 2. takes the DDS domain from ``--domain-id``, else from ``ROS_DOMAIN_ID`` when set, else
    reserves a free one (``domain_coordinator``), and says which in its first line
    (:func:`choose_domain`; a given one must hold no cell node: two graphs on one domain
@@ -20,10 +21,10 @@ Runner (``cell run --scenario NAME|FILE [--mode lockstep|realtime] [--duration S
    in ``<bag>/logs/<node>.log``;
 4. waits (an rclpy node of its own, always with timeouts) until every node is on the graph,
    every node has its input subscriptions, and the recorder has subscribed to every contract
-   topic that has a publisher, and every node reports (diagnostics, :func:`endpoint_counts`)
-   each of its publishers and subscriptions matched with every peer the runner's graph view
-   shows; then sets the plant's ``start`` parameter through the parameter service
-   (``AsyncParameterClient``);
+   topic that has a publisher, and every node reports (diagnostics,
+   :func:`cell.lockstep.endpoint_counts`) each of its publishers and subscriptions matched with
+   every peer the runner's graph view shows; then sets the plant's ``start`` parameter through
+   the parameter service (``AsyncParameterClient``);
 5. waits for the plant to exit (it stops itself after ``duration_s``), printing a progress line
    every second (sim time, ticks, the smallest ground-truth clearance so far: the plant's
    diagnostics), while watching the others:
@@ -34,31 +35,17 @@ Runner (``cell run --scenario NAME|FILE [--mode lockstep|realtime] [--duration S
 6. stops the leader, camera and controller, waits until the recorder's message count stops
    growing (its diagnostics), stops the recorder last, prints the run summary (wall time,
    real-time factor, the plant's late commands and latency, the recorder's losses), then the
-   metrics table, writes the plots into the bag directory (``cell.report.report``) and
-   prints where the bag, the report (``metrics.json``), the plots and the logs are.
+   metrics table, writes the plots into the bag directory (``leader_follower_cell.report.report``)
+   and prints where the bag, the report (``metrics.json``), the plots and the logs are.
 
-Node side (used by every node of the graph):
-
-- :class:`StopFlag`: SIGINT/SIGTERM set a flag (a second signal interrupts for real), so the
-  spin loop ends where it is safe and the node closes cleanly;
-- :func:`run_node`: ``rclpy.init`` without rclpy's signal handlers, build the node (a bad
-  parameter prints a message naming it and returns exit code 2), spin an
-  ``rclpy.experimental.EventsExecutor`` with ``spin_once(timeout_sec=...)`` calling the node's
-  ``poll()`` between events, and return the node's exit code;
-- :class:`StartGate`: a node's first message waits (event-driven) until each of its publishers
-  is matched with every subscription the graph shows on its topic, so nothing of tick 0 is lost
-  to a subscriber that is still being matched (DDS volatile readers miss what was written
-  before the match);
-- :func:`declare_scenario`, :func:`declare_mode`: the common parameters.
-
-Exit codes of the nodes: 0 done or interrupted, 1 unexpected error, 2 bad parameter (cannot
-start), 3 persistent fault (the plant: no command for ``max_consecutive_timeouts`` states).
+The node side of its protocol lives in the foundation, so the node packages need not import
+this module: the common parameters in :mod:`cell.node_params`, the ticks by stamp and the start
+gate in :mod:`cell.lockstep`, the main loop, signals and exit codes in :mod:`cell.node_runtime`.
 """
 
 from __future__ import annotations
 
 import argparse
-import gc
 import json
 import math
 import os
@@ -69,13 +56,11 @@ import signal
 import sys
 import tempfile
 import time
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any
 
-EXIT_OK = 0
-EXIT_ERROR = 1
-EXIT_BAD_PARAMETER = 2
-EXIT_FAULT = 3
-MODES = ('lockstep', 'realtime')
+from cell.node_params import MODES
+from cell.node_runtime import EXIT_BAD_PARAMETER, EXIT_ERROR, EXIT_OK, RT_PRIORITY_ENV
+
 NODES = ('leader_teleop', 'obstacle_camera', 'follower_controller', 'plant_sim',
          'cell_state_publisher')
 RECORDER = 'cell_record'
@@ -96,410 +81,6 @@ CONFIG_FILES = {
     'cell_state_publisher': 'state_publisher.yaml',
 }
 
-
-# -- node side ----------------------------------------------------------------------------------
-
-class NodeStartError(ValueError):
-    """A node cannot start: a bad parameter or scenario (the message names it)."""
-
-
-class StopFlag:
-    """SIGINT/SIGTERM handler that only sets a flag (a second signal interrupts for real)."""
-
-    def __init__(self) -> None:
-        """Install the handlers for SIGINT and SIGTERM."""
-        self.signal: int | None = None
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, self._handle)
-
-    def _handle(self, signum: int, _frame: Any) -> None:
-        if self.signal is not None:
-            raise KeyboardInterrupt
-        self.signal = signum
-
-
-def declare_mode(node: Any) -> str:
-    """Declare ``mode`` ('lockstep' | 'realtime') and return it.
-
-    Raises:
-        NodeStartError: another value.
-    """
-    mode = node.declare_parameter('mode', 'lockstep').value
-    if mode not in MODES:
-        raise NodeStartError(f'{node.get_name()}: bad parameter mode: must be one of '
-                             f'{", ".join(MODES)}, got {mode!r}')
-    return str(mode)
-
-
-def declare_scenario(node: Any, default: str = 'free_space') -> Any:
-    """Declare ``scenario`` (a name in config/scenarios or a YAML file) and load it.
-
-    Raises:
-        NodeStartError: no such scenario, or a malformed one (the message names it).
-    """
-    from cell.core.scenario import load_scenario
-
-    name = node.declare_parameter('scenario', default).value
-    try:
-        return load_scenario(name)
-    except ValueError as exc:
-        raise NodeStartError(f'{node.get_name()}: bad parameter scenario: {exc}') from exc
-
-
-def declare_diagnostics_period(node: Any) -> float:
-    """Declare ``diagnostics_period_s`` (default 1.0; the runner uses 0.25) and return it.
-
-    Raises:
-        NodeStartError: not in (0, 60] s.
-    """
-    period = float(node.declare_parameter('diagnostics_period_s', 1.0).value)
-    if not (math.isfinite(period) and 0.0 < period <= 60.0):
-        raise NodeStartError(f'{node.get_name()}: bad parameter diagnostics_period_s: must be '
-                             f'in (0, 60] s, got {period}')
-    return period
-
-
-STAMP_TOLERANCE_S = 0.1
-
-
-def declare_stamp_tolerance(node: Any) -> int:
-    """Declare ``stamp_tolerance_s`` (default 0.1 s) and return it in [ns].
-
-    A message stamped more than this ahead of the node's clock (sim time: the newest tick the
-    node knows; realtime: the node's ROS clock) is rejected, named and counted: it answers no
-    tick the graph has reached (a stamp +1000 s once froze the plant and crashed the
-    controller). 0.1 s is 100 ticks at 1 kHz: far beyond the one tick the leader and the
-    camera publish ahead in lockstep and the clock offsets of one machine.
-
-    Raises:
-        NodeStartError: not in [0, 10] s.
-    """
-    tol = float(node.declare_parameter('stamp_tolerance_s', STAMP_TOLERANCE_S).value)
-    if not (math.isfinite(tol) and 0.0 <= tol <= 10.0):
-        raise NodeStartError(f'{node.get_name()}: bad parameter stamp_tolerance_s: must be '
-                             f'in [0, 10] s, got {tol}')
-    return int(round(tol * 1e9))
-
-
-# The KR16's joints, as the URDF names them (a prefix per arm is a parameter)
-JOINT_NAMES = ('joint_a1', 'joint_a2', 'joint_a3', 'joint_a4', 'joint_a5', 'joint_a6')
-ARMS = ('leader', 'follower')
-
-
-def declare_joint_names(node: Any, arm: str) -> tuple[str, ...]:
-    """Declare ``<arm>_joint_prefix`` (default '') and return the arm's joint names.
-
-    A JointState of that arm is matched by name: its joints are ``<prefix>joint_a1`` ...
-    ``<prefix>joint_a6`` in any order, among any other joints (one
-    ``joint_state_broadcaster`` for both arms publishes ``leader_joint_a1`` ...
-    ``follower_joint_a6`` in one message: the extra joints are ignored); a message lacking
-    one of the six is rejected. What the node publishes for that arm carries the same names.
-
-    Raises:
-        NodeStartError: ``arm`` unknown, or the prefix holds whitespace.
-    """
-    if arm not in ARMS:
-        raise NodeStartError(f'{node.get_name()}: unknown arm {arm!r} (one of {ARMS})')
-    name = f'{arm}_joint_prefix'
-    prefix = str(node.declare_parameter(name, '').value)
-    if any(c.isspace() for c in prefix):
-        raise NodeStartError(f'{node.get_name()}: bad parameter {name}: must hold no '
-                             f'whitespace, got {prefix!r}')
-    return tuple(prefix + j for j in JOINT_NAMES)
-
-
-class StampBuffer:
-    """Pending items keyed by stamp [ns], at most ``capacity`` of them.
-
-    Bounded without pruning itself: creating an item beyond the capacity evicts the oldest
-    *other* stamp (counted in ``evicted``), never the one just created. The owner drops what
-    it consumed with :meth:`drop_through`.
-    """
-
-    def __init__(self, capacity: int) -> None:
-        """Keep at most ``capacity`` (>= 1) stamps."""
-        self.capacity = max(1, int(capacity))
-        self.items: dict[int, Any] = {}
-        self.evicted = 0
-
-    def __len__(self) -> int:
-        """Number of pending stamps."""
-        return len(self.items)
-
-    def __contains__(self, stamp_ns: int) -> bool:
-        """Whether ``stamp_ns`` is pending."""
-        return stamp_ns in self.items
-
-    def get(self, stamp_ns: int) -> Any:
-        """The item of ``stamp_ns`` (None if not pending)."""
-        return self.items.get(stamp_ns)
-
-    def pop(self, stamp_ns: int, default: Any = None) -> Any:
-        """Remove and return the item of ``stamp_ns``."""
-        return self.items.pop(stamp_ns, default)
-
-    def setdefault(self, stamp_ns: int, factory: Callable[[], Any]) -> Any:
-        """The item of ``stamp_ns``, created by ``factory()`` if new (evicting the oldest)."""
-        item = self.items.get(stamp_ns)
-        if item is None:
-            if len(self.items) >= self.capacity:
-                del self.items[min(self.items)]
-                self.evicted += 1
-            item = self.items[stamp_ns] = factory()
-        return item
-
-    def put(self, stamp_ns: int, item: Any) -> None:
-        """Set the item of ``stamp_ns`` (evicting the oldest other stamp when full)."""
-        if stamp_ns not in self.items and len(self.items) >= self.capacity:
-            del self.items[min(self.items)]
-            self.evicted += 1
-        self.items[stamp_ns] = item
-
-    def drop_through(self, stamp_ns: int) -> None:
-        """Remove every stamp <= ``stamp_ns``."""
-        if self.items and min(self.items) <= stamp_ns:
-            for key in [key for key in self.items if key <= stamp_ns]:
-                del self.items[key]
-
-    def drop_before(self, stamp_ns: int) -> None:
-        """Remove every stamp < ``stamp_ns``."""
-        self.drop_through(stamp_ns - 1)
-
-
-def lookahead_until_ns(node: Any, value: Any) -> float:
-    """``lookahead_until_s`` [s] as ns (inf allowed): no tick is published ahead past it.
-
-    Raises:
-        NodeStartError: not a positive number.
-    """
-    try:
-        until = float(value)
-    except (TypeError, ValueError):
-        until = math.nan
-    if not until > 0.0:
-        raise NodeStartError(f'{node.get_name()}: bad parameter lookahead_until_s: must be a '
-                             f'positive time [s] (or .inf), got {value!r}')
-    return until * 1e9 + 0.5  # (a tick stamped exactly at the end is still published)
-
-
-class LockstepTicks:
-    """The clock-driven ticks of a lockstep node that does not depend on the follower.
-
-    On clock t it runs ``tick(t)`` (unless that tick went out ahead on the last clock) and,
-    with ``lookahead``, ``tick(t + dt)`` at once, never past ``until_ns`` (the run's end):
-    the controller's lockstep barrier then never waits for the node, and the ticks run in
-    the order clock-driven ticks would (same data). ``tick`` returns what it published; a
-    repeated clock (the plant resends a tick nobody answered) hands those to ``republish``.
-    Clocks that arrive before the start gate opens wait in order (:meth:`drain`). A clock
-    that is not the expected one (``dt_ns`` is not the plant step, or a clock was lost)
-    disables the look-ahead, logged and counted in ``gaps``.
-    """
-
-    def __init__(self, node: Any, gate: StartGate, tick: Callable[[int], Any],
-                 republish: Callable[[Any], None], dt_ns: int, *, lookahead: bool,
-                 until_ns: float) -> None:
-        self._node, self._gate, self._tick, self._republish = node, gate, tick, republish
-        self._dt_ns, self._lookahead, self._until_ns = int(dt_ns), lookahead, until_ns
-        self._pending: list[int] = []
-        self._last_clock_ns: int | None = None
-        self._ahead_ns: int | None = None
-        self._sent: list[Any] = []  # what the ticks of the last clock published
-        self.gaps = 0
-        self.out_of_order = 0
-        self.republished = 0
-        self.bad_clocks = 0
-
-    @property
-    def last_clock_ns(self) -> int | None:
-        """Stamp of the newest clock received [ns] (the node's sim time), None before one."""
-        return self._last_clock_ns
-
-    def subscribe(self) -> Any:
-        """Create the node's ``clock`` subscription that feeds :meth:`on_clock`.
-
-        CDR bytes, decoded by :func:`cell.cdr.decode_clock` (no message object per tick); a
-        malformed message is logged and counted in ``bad_clocks``.
-        """
-        from rosgraph_msgs.msg import Clock
-
-        from cell import cdr, topics
-        from cell.conversions import ConversionError
-        from cell.qos import qos_for
-
-        def on_bytes(raw: bytes) -> None:
-            try:
-                t_ns = cdr.decode_clock(raw)
-            except ConversionError as exc:
-                self.bad_clocks += 1
-                self._node.get_logger().error(f'rejected clock message: {exc}')
-                return
-            self.on_clock(t_ns)
-
-        return self._node.create_subscription(Clock, topics.CLOCK_ABSOLUTE, on_bytes,
-                                              qos_for(topics.CLOCK), raw=True)
-
-    def on_clock(self, t_ns: int) -> None:
-        """A ``clock`` message at t_ns [ns]."""
-        if self._last_clock_ns is not None and t_ns <= self._last_clock_ns:
-            if t_ns == self._last_clock_ns and self._sent:
-                for item in self._sent:  # the plant resent the tick: so do we
-                    self._republish(item)
-                self.republished += 1
-            else:
-                self.out_of_order += 1
-            return
-        self._last_clock_ns = t_ns
-        self._pending.append(t_ns)
-        self.drain()
-
-    def drain(self) -> None:
-        """Run the clocks that waited for the start gate (call it from the node's poll)."""
-        if not self._pending or not self._gate.ready():
-            return
-        pending, self._pending = self._pending, []
-        for t_ns in pending:
-            self._run(t_ns)
-
-    def _run(self, t_ns: int) -> None:
-        if self._ahead_ns is not None and self._ahead_ns != t_ns:
-            self.gaps += 1
-            self._lookahead = False
-            self._node.get_logger().error(
-                f'clock {t_ns} ns is not the expected {self._ahead_ns} ns (dt_s must be the '
-                'plant step and no clock may be lost): look-ahead disabled')
-        if self._ahead_ns == t_ns:
-            self._sent = self._sent[-1:]
-        else:
-            self._sent = [self._tick(t_ns)]
-        self._ahead_ns = None
-        t_next = t_ns + self._dt_ns
-        if self._lookahead and t_next <= self._until_ns:
-            self._sent.append(self._tick(t_next))
-            self._ahead_ns = t_next
-
-
-def node_time_ns(node: Any, sim_ns: int | None) -> int:
-    """Stamp a node's own messages (diagnostics) [ns]: with ``sim_ns`` if given, else now.
-
-    ``sim_ns``: the node's newest sim tick (lockstep); otherwise the node's clock is read.
-
-    The lockstep nodes read ``clock`` themselves, so ``cell run`` does not set
-    ``use_sim_time``: rclpy's TimeSource would be one more ``clock`` reader per node, one
-    more Python callback per tick.
-    """
-    return int(sim_ns) if sim_ns is not None else node.get_clock().now().nanoseconds
-
-
-def latest_only_qos(topic: str) -> Any:
-    """The contract QoS of ``topic`` with keep-last depth 1 (a realtime reader of a stream).
-
-    A realtime consumer that falls behind must answer the newest sample, not work through a
-    backlog (depth 100 would queue up to 100 ms of stale states at 1 kHz). Reliable and
-    volatile as the contract, so it matches the same writers.
-    """
-    from rclpy.qos import QoSProfile
-
-    from cell.qos import qos_for
-
-    base = qos_for(topic)
-    return QoSProfile(depth=1, history=base.history, reliability=base.reliability,
-                      durability=base.durability)
-
-
-def steady_timer(node: Any, period_s: float, callback: Callable[[], None]) -> Any:
-    """A timer on the steady (wall) clock, also in a node that uses sim time."""
-    from rclpy.clock import Clock, ClockType
-
-    return node.create_timer(period_s, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
-
-
-def publishers_matched(node: Any, publishers: Iterable[Any]) -> bool:
-    """True when every publisher is matched with every subscription the graph shows."""
-    return all(p.get_subscription_count() >= node.count_subscribers(p.topic_name)
-               for p in publishers)
-
-
-class StartGate:
-    """Hold a node's first message until its publishers are matched (module docstring).
-
-    Args:
-        node: the node.
-        publishers: the publishers whose subscribers must be matched.
-        timeout_s: open anyway after this long (with a warning naming the topics) [s].
-    """
-
-    def __init__(self, node: Any, publishers: Sequence[Any], timeout_s: float = 10.0) -> None:
-        self._node = node
-        self._publishers = list(publishers)
-        self._timeout_s = timeout_s
-        self._since: float | None = None
-        self.open = False
-
-    def ready(self) -> bool:
-        """Check (cheap once open); True when the node may publish."""
-        if self.open:
-            return True
-        now = time.monotonic()
-        if self._since is None:
-            self._since = now
-        if publishers_matched(self._node, self._publishers):
-            self.open = True
-            self._node.get_logger().info(
-                f'start gate open after {now - self._since:.3f} s: '
-                + ', '.join(f'{p.topic_name} {p.get_subscription_count()}'
-                            for p in self._publishers))
-        elif now - self._since > self._timeout_s:
-            short = [f'{p.topic_name} ({p.get_subscription_count()}/'
-                     f'{self._node.count_subscribers(p.topic_name)})' for p in self._publishers
-                     if p.get_subscription_count() < self._node.count_subscribers(p.topic_name)]
-            self._node.get_logger().warning(
-                f'start gate: publishing although {short} are not matched after '
-                f'{self._timeout_s} s')
-            self.open = True
-        return self.open
-
-
-def endpoint_counts(publishers: Iterable[Any], subscriptions: Iterable[Any]) -> dict[str, int]:
-    """Matched counts for diagnostics: ``'pub /t'``: subscribers, ``'sub /t'``: publishers.
-
-    The runner compares them with its own (complete) view of the graph before it starts the
-    plant: both ends of every contract connection are then matched, so no message of tick 0
-    is lost to DDS discovery (a volatile reader drops what arrives before it matched).
-    """
-    out = {f'pub {p.topic_name}': p.get_subscription_count() for p in publishers}
-    out.update({f'sub {s.topic_name}': s.get_publisher_count() for s in subscriptions})
-    return out
-
-
-class Throttle:
-    """At most one log line per key and period."""
-
-    def __init__(self, period_s: float = 1.0) -> None:
-        """Remember the period [s]."""
-        self.period_s = period_s
-        self._last: dict[str, float] = {}
-
-    def __call__(self, key: str) -> bool:
-        """True if a line for ``key`` may be logged now."""
-        now = time.monotonic()
-        if now - self._last.get(key, -math.inf) >= self.period_s:
-            self._last[key] = now
-            return True
-        return False
-
-
-def percentiles_ms(samples_s: Sequence[float]) -> dict[str, float]:
-    """{'p50': .., 'p99': .., 'max': ..} of samples [s] in [ms] (NaN when empty)."""
-    import numpy as np
-
-    if len(samples_s) == 0:
-        return {'p50': math.nan, 'p99': math.nan, 'max': math.nan}
-    a = np.asarray(samples_s, dtype=float) * 1e3
-    return {'p50': float(np.percentile(a, 50)), 'p99': float(np.percentile(a, 99)),
-            'max': float(a.max())}
-
-
-RT_PRIORITY_ENV = 'CELL_RT_PRIORITY'
 # the nodes that run SCHED_FIFO with --rt-priority: the control loop. The recorder stays at
 # normal priority: at FIFO below the loop it lost more messages at 1 kHz (1025 vs 65 of
 # ~64 k in 8 s, bench_realtime)
@@ -511,94 +92,6 @@ def _node_env(env: dict[str, str], name: str, mode: str, rt_priority: int) -> di
     if not rt_priority or mode != 'realtime' or name not in RT_NODES:
         return env
     return {**env, RT_PRIORITY_ENV: str(int(rt_priority))}
-
-
-def _realtime_priority(name: str) -> None:
-    """SCHED_FIFO at priority ``$CELL_RT_PRIORITY`` (1-99) for this process, if set.
-
-    Set before rclpy starts its DDS threads, which inherit it (as ros2_control's controller
-    manager does for its loop). Without the privilege (CAP_SYS_NICE / an rtprio limit) the
-    node says so once and runs at normal priority.
-    """
-    value = os.environ.get(RT_PRIORITY_ENV, '')
-    if not value:
-        return
-    try:
-        prio = int(value)
-        if not 1 <= prio <= 99:
-            raise ValueError(value)
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
-    except ValueError:
-        print(f'{name}: ignoring {RT_PRIORITY_ENV}={value!r} (want 1-99)', file=sys.stderr,
-              flush=True)
-    except OSError as exc:
-        print(f'{name}: no realtime priority ({exc.strerror}); running at normal priority',
-              file=sys.stderr, flush=True)
-
-
-def help_requested(args: Sequence[str] | None) -> bool:
-    """True when ``-h`` / ``--help`` comes before ``--ros-args`` (default: ``sys.argv``)."""
-    argv = list(sys.argv[1:] if args is None else args)
-    if '--ros-args' in argv:
-        argv = argv[:argv.index('--ros-args')]
-    return '-h' in argv or '--help' in argv
-
-
-def print_node_help(name: str, doc: str | None) -> None:
-    """Print a node's usage (its module docstring): help never starts a node."""
-    print(f'{name}: ROS 2 node; every setting is a ROS parameter (--ros-args -p NAME:=VALUE, '
-          f'--params-file FILE).\n\n{(doc or "").strip()}')
-
-
-def run_node(factory: Callable[[], Any], name: str, args: list[str] | None = None) -> int:
-    """Init rclpy, build the node, spin an EventsExecutor until stopped; the exit code.
-
-    The node provides ``poll()`` (called after every ``spin_once``), ``spin_timeout_s``,
-    ``exit_code`` (None while running) and ``close()`` (called before ``destroy_node``).
-    ``-h`` / ``--help`` prints the node module's docstring and returns 0 without starting.
-    """
-    if help_requested(args):
-        print_node_help(name, sys.modules[factory.__module__].__doc__)
-        return EXIT_OK
-    import rclpy
-    from rclpy.exceptions import ParameterException
-    from rclpy.executors import ExternalShutdownException
-    from rclpy.experimental import EventsExecutor
-    from rclpy.signals import SignalHandlerOptions
-
-    _realtime_priority(name)
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = StopFlag()
-    node = None
-    code = EXIT_OK
-    try:
-        try:
-            node = factory()
-        except (ValueError, ParameterException) as exc:
-            print(f'{name}: cannot start: {exc}', file=sys.stderr, flush=True)
-            return EXIT_BAD_PARAMETER
-        executor = EventsExecutor()
-        executor.add_node(node)
-        # Everything built so far (modules, models, kernels) lives as long as the process:
-        # move it out of the collector's reach, so that a full collection in the loop scans
-        # only what the loop allocates (ms-long pauses otherwise, late realtime commands).
-        gc.collect()
-        gc.freeze()
-        timeout = node.spin_timeout_s
-        while stop.signal is None and node.exit_code is None and rclpy.ok():
-            executor.spin_once(timeout_sec=timeout)
-            node.poll()
-        code = node.exit_code or EXIT_OK
-    except (KeyboardInterrupt, ExternalShutdownException):
-        code = node.exit_code or EXIT_OK if node is not None else EXIT_OK
-    finally:
-        if node is not None:
-            try:
-                node.close()
-            finally:
-                node.destroy_node()
-        rclpy.try_shutdown()
-    return int(code)
 
 
 # -- runner ------------------------------------------------------------------------------------
@@ -662,10 +155,11 @@ def node_parameters(scenario_name: str, *, mode: str, duration_s: float | None =
     """
     import numpy as np
 
-    from cell.assembly import (camera_config_for, controller_config_for,
-                               initial_configurations, leader_config_for, plant_config_for)
     from cell.core.cell_config import load_cell_config
     from cell.core.scenario import load_scenario
+    from leader_follower_cell.assembly import (camera_config_for, controller_config_for,
+                                               initial_configurations, leader_config_for,
+                                               plant_config_for)
 
     if mode not in MODES:
         raise ValueError(f'mode must be one of {MODES}, got {mode!r}')
@@ -747,9 +241,9 @@ class _Watcher:
     """The runner's own rclpy node: graph checks, the start call, recorder diagnostics."""
 
     def __init__(self, domain_id: int) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
         import rclpy
         from rclpy.context import Context
-        from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.experimental import EventsExecutor
         from rclpy.node import Node
 
@@ -1067,7 +561,7 @@ def run(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = Non
     if 'plant_exit' in summary:  # the run happened (maybe with a fault): summary and metrics
         say(format_summary(summary))
         if report:
-            from cell.report import report as do_report, ReportError
+            from leader_follower_cell.report import report as do_report, ReportError
             try:
                 m = do_report(out, plots=plots, quiet=quiet, scenario=str(sc.path))
                 summary['metrics'] = m if isinstance(m, dict) else m._asdict()
@@ -1252,7 +746,7 @@ def run_cmd(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m cell.runner ...`` (the same flags as ``cell run``)."""
+    """``python -m leader_follower_cell.runner ...`` (the same flags as ``cell run``)."""
     ap = argparse.ArgumentParser(prog='cell')
     add_run_parser(ap.add_subparsers(dest='cmd', required=True))
     args = ap.parse_args(['run', *(sys.argv[1:] if argv is None else argv)])
