@@ -25,6 +25,7 @@ from cell.core.obstacles import Box, HalfSpace, Sphere, pose_matrix, rpy_to_rota
 from follower_controller.core import _coal_pairs
 from follower_controller.core.distance import (
     CoalDistance, DistanceConfig, DistanceInputError, PosedObstacle)
+from coal_reference import PinCoalDistance
 from scenes import COMPOSITES, PRIMITIVES, make_scene, obstacles_at, segments, segments_at
 
 D_TOL = 1e-5
@@ -32,7 +33,7 @@ D_TOL = 1e-5
 
 def _pair():
     cfg = DistanceConfig(distance_backend='coal')
-    return CoalDistance(cfg), CoalDistance(cfg, _reference=True)
+    return CoalDistance(cfg), PinCoalDistance(cfg)
 
 
 def _check_consistent(res, a, b, r, obstacles, where):

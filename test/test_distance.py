@@ -11,8 +11,9 @@ from cell.core.obstacles import (
     Box, Composite, Cylinder, Ellipsoid, HalfSpace, Sphere, Superellipsoid, pose_matrix,
     rpy_to_rotation)
 from follower_controller.core.distance import (
-    CoalDistance, ConvexPairEstimator, DistanceConfig, DistanceConfigError, DistanceInputError,
+    CoalDistance, DistanceConfig, DistanceConfigError, DistanceInputError,
     PosedObstacle, SteepestDescentDistance, make_distance_backend)
+from sd_reference import NumpySteepestDescent
 from sweep import sweeping_arm
 
 R = np.array([0.05])
@@ -208,7 +209,7 @@ def test_penetration_depth_of_boxes_and_cylinders_is_euclidean(shape):
         if true < 0.005:   # only segments well inside somewhere
             continue
         obs = [PosedObstacle(0, body, np.eye(4))]
-        for est in (SteepestDescentDistance(), SteepestDescentDistance(_reference=True)):
+        for est in (SteepestDescentDistance(), NumpySteepestDescent()):
             d = _run(est, a[None, :], b[None, :], r, obs)
             assert d.penetrating[0], case
             # the deepest point is found to the golden section's resolution (0.618^12 of
@@ -333,38 +334,6 @@ def test_obstacle_point_velocity():
                                 obs)
     np.testing.assert_allclose(out.point_obstacle[0], [0.2, 0, 0], atol=1e-9)
     np.testing.assert_allclose(out.point_obstacle_velocity[0], [0.1, 0.4, 0.0], atol=1e-9)
-
-
-def test_convex_convex_estimator_matches_coal():
-    """(4.32-4.35): an ellipsoid covering a link against a box and a cylinder."""
-    import coal
-
-    from cell.core import coal_geometry as cg
-    rng = np.random.default_rng(8)
-    req = coal.DistanceRequest()
-    req.enable_signed_distance = True
-    res = coal.DistanceResult()
-    link = Ellipsoid((0.35, 0.08, 0.08))
-    errs = []
-    for other in (Box((0.3, 0.4, 0.2)), Cylinder(0.15, 0.5), Sphere(0.2)):
-        for _ in range(8):
-            p1 = pose_matrix(rng.normal(size=3) * 0.1, rpy_to_rotation(rng.uniform(-3, 3, 3)))
-            u = rng.normal(size=3)
-            u /= np.linalg.norm(u)
-            p2 = pose_matrix(p1[:3, 3] + u * rng.uniform(0.7, 1.0),
-                             rpy_to_rotation(rng.uniform(-3, 3, 3)))
-            est = ConvexPairEstimator(link, other)
-            for _ in range(300):
-                out = est.update(p1, p2)
-                if out.converged:
-                    break
-            res.clear()
-            d = coal.distance(cg.to_coal(link), cg.to_transform(p1), cg.to_coal(other),
-                              cg.to_transform(p2), req, res)
-            errs.append(abs(out.distance - d))
-            assert not out.overlapping
-    print(f'\nconvex-convex: max |sd - coal| {max(errs) * 1e3:.3f} mm')
-    assert max(errs) < 1e-3
 
 
 def test_config_validation_names_the_field():

@@ -18,11 +18,12 @@ import pytest
 
 from cell.core.obstacles import (
     Box, Cylinder, Ellipsoid, Sphere, Superellipsoid, pose_matrix, rpy_to_rotation)
-from follower_controller.core import distance
+from follower_controller.core import distance_types
 from follower_controller.core.distance import (
     DistanceConfig, DistanceInputError, PosedObstacle, SteepestDescentDistance)
 from scenes import (
     COMPOSITES, PRIMITIVES, make_scene, obstacles_at, segments, segments_at)
+from sd_reference import NumpySteepestDescent
 from sweep import sweeping_arm
 
 FIELDS = ('distance', 'point_robot', 'point_obstacle', 'normal', 'point_obstacle_velocity')
@@ -86,7 +87,7 @@ BITWISE_PRIMITIVES = bitwise(PRIMITIVES)
 
 def _pair(config=None):
     cfg = config or DistanceConfig()
-    return SteepestDescentDistance(cfg), SteepestDescentDistance(cfg, _reference=True)
+    return SteepestDescentDistance(cfg), NumpySteepestDescent(cfg)
 
 
 def _counters(est):
@@ -289,8 +290,8 @@ def test_near_arrays_and_rows_match_near():
     scene = make_scene(rng, BITWISE_PRIMITIVES[:7])
     n_obs = len(scene)
     rng_m = rng.uniform(0.05, 0.3, n_obs)
-    est = {name: SteepestDescentDistance(_reference=name == 'reference')
-           for name in ('objects', 'arrays', 'rows', 'reference')}
+    est = {name: SteepestDescentDistance() for name in ('objects', 'arrays', 'rows')}
+    est['reference'] = NumpySteepestDescent()
     key = None
     for tick in range(200):
         t = tick * 0.003
@@ -310,7 +311,7 @@ def test_near_arrays_and_rows_match_near():
         _compare(est['reference'].near_arrays(a, b, r, key, poses, tw, rng_m), want, 1e-9,
                  ('reference', tick))
         rows, index, min_d = est['rows'].near_rows(a, b, r, key, poses, tw, rng_m)
-        _compare(distance._near_pairs(rows, index, min_d), want, 0.0, ('rows', tick))
-        assert distance._near_packed(want)[0].tolist() == rows.tolist()
+        _compare(distance_types._near_pairs(rows, index, min_d), want, 0.0, ('rows', tick))
+        assert distance_types._near_packed(want)[0].tolist() == rows.tolist()
     with pytest.raises(DistanceInputError):
         est['rows'].near_rows(a, b, r, key, poses[:-1], None, rng_m)
