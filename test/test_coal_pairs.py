@@ -1,6 +1,6 @@
 """The compiled coal pair batch (``_coal_pairs``) against the Python coal backend.
 
-``CoalDistance(config, _reference=True)`` evaluates the same pairs through a
+``PinCoalDistance`` (``coal_reference.py``) evaluates the same pairs through a
 ``pin.GeometryModel`` and reads coal's results through its Python bindings, with the broad
 phase, the axis witness points, the min over parts and the point velocities in numpy: the
 oracle here. Both run side by side on random moving scenes (primitives, superellipsoid and

@@ -1,7 +1,7 @@
 """The compiled kernels (`fast_kernels`, `sync_reference`) against the Python formulas.
 
 Each kernel is compared, on random inputs, with the Python implementation it replaced
-(sync_law, projection, repulsion, numpy), to round-off.
+(sync_law, repulsion, numpy; projection: test/projection_reference.py), to round-off.
 """
 
 from __future__ import annotations
@@ -18,10 +18,10 @@ from follower_controller.core import fast_kernels as fk
 from follower_controller.core import sync_law as sl
 from follower_controller.core.config import ControllerConfig
 from follower_controller.core.joint_limits import safety_parameters
-from follower_controller.core.projection import (
-    constrained_basis_rows, free_projector_rows, gamma_rows, ProjectorFilter)
 from follower_controller.core.repulsion import joint_limit_repulsion
 from follower_controller.core.sync_law import sat3
+from projection_reference import (
+    constrained_basis_rows, free_projector_rows, gamma_rows, ProjectorFilter)
 
 RTOL = 1e-12
 NO_ROWS = np.zeros((0, 7))   # no clearance guard rows

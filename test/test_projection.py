@@ -7,7 +7,7 @@ import math
 from hypothesis import assume, given, settings, strategies as st
 import numpy as np
 
-from follower_controller.core import projection as pj
+import projection_reference as pj
 
 vec = st.lists(st.floats(-10.0, 10.0), min_size=3, max_size=3).map(np.array)
 KP, KD = 400.0, 30.0

@@ -1,4 +1,8 @@
-"""Projected synchronization error and the feed-forward γ/β (thesis 6.2-6.10).
+"""Projected synchronization error and the feed-forward γ/β (thesis 6.2-6.10), in numpy.
+
+The test oracle of the compiled contact terms (`follower_controller.core.fast_kernels`,
+compared in ``test_fast_kernels.py``; its laws are checked in ``test_projection.py``).
+Only the tests run it.
 
 One contact (6.11): e⊥ = S(n) e, S(n) = I - n nᵀ. The thesis writes the tangent dynamics
 in a minimal basis, the rows of R(n) (6.85) (E(n) = R(n)ᵀ, 6.38/6.88), and cancels the
