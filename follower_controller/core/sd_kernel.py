@@ -38,7 +38,6 @@ from cell.core import numba_cache  # noqa: F401 (first: drops stale kernel cache
 import numba
 import numpy as np
 
-from cell.core.fast_blas import fma as _fma
 
 KAPPA_MAX_PER_M = 1e4
 KINK_COS = 0.9
@@ -126,8 +125,8 @@ _jit = numba.njit(cache=True, nogil=True, error_model='numpy', _nrt=False)
 
 @_jit
 def _dot(a0, a1, a2, b0, b1, b2):
-    """Dot product summed as numpy's einsum sums a contiguous last axis: (0 + 2) + 1."""
-    return (a0 * b0 + a2 * b2) + a1 * b1
+    """Dot product a . b of two 3-vectors given by their components."""
+    return a0 * b0 + a1 * b1 + a2 * b2
 
 
 @_jit
@@ -209,7 +208,7 @@ def _primitive_eval(lf, li, c, x, y, z):
             a0, a1, a2 = lf[c, _C_CPAR], lf[c, _C_CPAR + 1], lf[c, _C_CPAR + 2]
             i0, i1, i2 = 1.0 / (a0 * a0), 1.0 / (a1 * a1), 1.0 / (a2 * a2)
             s = min(a0, min(a1, a2))
-        q = _fma(z * z, i2, _fma(x * x, i0, y * y * i1))
+        q = x * x * i0 + y * y * i1 + z * z * i2
         return 0.5 * s * (q - 1.0), s * x * i0, s * y * i1, s * z * i2
     if kind == CHILD_SUPER:
         a0, a1, a2 = lf[c, _C_CPAR], lf[c, _C_CPAR + 1], lf[c, _C_CPAR + 2]
@@ -240,40 +239,36 @@ def _primitive_eval(lf, li, c, x, y, z):
     rr = lf[c, _C_CPAR]
     hh = 0.5 * lf[c, _C_CPAR + 1]
     i0 = 1.0 / (rr * rr)
-    q = _fma(z * z, 0.0, _fma(x * x, i0, y * y * i0))
+    q = (x * x + y * y) * i0
     br = 0.5 * rr * (q - 1.0)
     bz = (z * z - hh * hh) / (2.0 * hh)
     zz, pr, pz = _fold_weights2(br, bz)
-    return zz, pr * (rr * x * i0), pr * (rr * y * i0), pr * (rr * z * 0.0) + pz * (z / hh)
+    return zz, pr * (rr * x * i0), pr * (rr * y * i0), pz * (z / hh)
 
 
 @_jit
-def _fma3(lf, c, j0, step, x, y, z):
-    """BLAS-style sum x lf[c, j0] + y lf[c, j0 + step] + z lf[c, j0 + 2 step] (FMA chain)."""
-    return _fma(z, lf[c, j0 + 2 * step], _fma(y, lf[c, j0 + step], x * lf[c, j0]))
+def _row_dot(lf, c, j0, step, x, y, z):
+    """x lf[c, j0] + y lf[c, j0 + step] + z lf[c, j0 + 2 step]: a row or column of R times v."""
+    return x * lf[c, j0] + y * lf[c, j0 + step] + z * lf[c, j0 + 2 * step]
 
 
 @_jit
 def _generic_eval(lf, li, k, x, y, z, scratch):
-    """Z and grad Z of an intersection composite part: the Z1 fold of its children (4.4).
-
-    The child transforms are the reference's BLAS products (FMA chains, as OpenBLAS
-    computes batches of two or more points).
-    """
+    """Z and grad Z of an intersection composite part: the Z1 fold of its children (4.4)."""
     c0 = li[k, _I_CHILD0]
     nc = li[k, _I_NCHILD]
     for i in range(nc):
         c = c0 + i
         ux, uy, uz = x - lf[c, _C_CP], y - lf[c, _C_CP + 1], z - lf[c, _C_CP + 2]
         # local = (x - p) @ R, gradient @ R^T
-        lx = _fma3(lf, c, _C_CR, 3, ux, uy, uz)
-        ly = _fma3(lf, c, _C_CR + 1, 3, ux, uy, uz)
-        lz = _fma3(lf, c, _C_CR + 2, 3, ux, uy, uz)
+        lx = _row_dot(lf, c, _C_CR, 3, ux, uy, uz)
+        ly = _row_dot(lf, c, _C_CR + 1, 3, ux, uy, uz)
+        lz = _row_dot(lf, c, _C_CR + 2, 3, ux, uy, uz)
         v, gx, gy, gz = _primitive_eval(lf, li, c, lx, ly, lz)
         scratch[i, 0] = v
-        scratch[i, 1] = _fma3(lf, c, _C_CR, 1, gx, gy, gz)
-        scratch[i, 2] = _fma3(lf, c, _C_CR + 3, 1, gx, gy, gz)
-        scratch[i, 3] = _fma3(lf, c, _C_CR + 6, 1, gx, gy, gz)
+        scratch[i, 1] = _row_dot(lf, c, _C_CR, 1, gx, gy, gz)
+        scratch[i, 2] = _row_dot(lf, c, _C_CR + 3, 1, gx, gy, gz)
+        scratch[i, 3] = _row_dot(lf, c, _C_CR + 6, 1, gx, gy, gz)
     # right fold: phi_i = 1 + sign(b_i - Z^{i+1}), stored in column 4
     acc = scratch[nc - 1, 0]
     for i in range(nc - 2, -1, -1):
@@ -854,7 +849,7 @@ def _rows_tick(a_w, b_w, r, poses, rho_obs, lf, li, st, cfg, geo, qs, scratch):
                 for j in range(4):
                     acc = poses[4 * o + i, 0] * lf[k, _C_LOCAL + j]
                     for m in range(1, 4):
-                        acc = _fma(poses[4 * o + i, m], lf[k, _C_LOCAL + 4 * m + j], acc)
+                        acc += poses[4 * o + i, m] * lf[k, _C_LOCAL + 4 * m + j]
                     if j < 3:
                         geo[k, 3 * i + j] = acc
                     else:
