@@ -22,7 +22,7 @@ from follower_controller.core.distance import (
     PosedObstacle)
 from follower_controller.core.distance_packing import check_segments, empty_pairs, Layout
 from follower_controller.core.distance_types import _range_message
-from follower_controller.core.sd_kernel import (
+from follower_controller.core.sd_layout import (
     ACCEL_COS, ACCEL_MAX, ACCEL_MIN_M, KAPPA_MAX_PER_M, KINK_COS, TRUST_MIN_RATIO,
     WRONG_SIDE_M)
 from follower_controller.core.shapes import (

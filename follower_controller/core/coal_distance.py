@@ -21,7 +21,7 @@ import pinocchio as pin
 
 from cell.core import coal_geometry
 from cell.core.obstacles import Shape
-from follower_controller.core import sd_kernel as _sdk
+from follower_controller.core import sd_layout as _sdl
 from follower_controller.core.distance_packing import (
     _coal_pairs, COAL_PAIRS_IMPORT_ERROR, Layout, PackedBackend, PackedInputs)
 from follower_controller.core.distance_types import (
@@ -132,7 +132,7 @@ class CoalDistance(PackedBackend):
                   rho_arr: np.ndarray, rho: object) -> PairDistances:
         """One `PairSet.update` over every pair."""
         res = kl.pairs.update_result(a, b, r, kl.obuf, kl.use_twist, rho_arr,
-                                     kl.rho_mode != _sdk.RHO_NONE, PairDistances,
+                                     kl.rho_mode != _sdl.RHO_NONE, PairDistances,
                                      kl.layout.out_seg, kl.layout.out_obs)
         if type(res) is int:
             self._raise(res, rho)
@@ -145,11 +145,11 @@ class CoalDistance(PackedBackend):
         """One `PairSet.near`: the (rows, index, min distance) of the pairs within range."""
         if buffers is None:
             n = kl.n_pairs
-            out, iout = np.empty((n, _sdk.OUT_COLS)), np.empty((n, 2), dtype=np.int64)
+            out, iout = np.empty((n, _sdl.OUT_COLS)), np.empty((n, 2), dtype=np.int64)
         else:
             out, iout = buffers
         err, k, min_d = kl.pairs.near(a, b, r, kl.obuf, kl.use_twist, rho_arr,
-                                      kl.rho_mode != _sdk.RHO_NONE, out, iout)
+                                      kl.rho_mode != _sdl.RHO_NONE, out, iout)
         if err:
             self._raise(err, range_m)
         return out[:k], iout[:k], min_d

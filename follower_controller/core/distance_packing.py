@@ -19,7 +19,7 @@ from typing import NamedTuple, Sequence
 import numpy as np
 
 from cell.core.obstacles import bounding_sphere, convex_parts, Shape
-from follower_controller.core import sd_kernel as _sdk
+from follower_controller.core import sd_layout as _sdl
 from follower_controller.core.distance_types import (
     _NO_ROWS, _near_empty, _near_pairs, _range_message, DistanceConfig, DistanceInputError,
     NearPairs, PairDistances, PosedObstacle)
@@ -35,9 +35,9 @@ _GET_ID_SHAPE = operator.attrgetter('id', 'shape')
 _GET_POSE = operator.attrgetter('pose')
 _GET_LIN = operator.attrgetter('linear_velocity')
 _GET_ANG = operator.attrgetter('angular_velocity')
-_KERNEL_ERRORS = {_sdk.ERR_SEGMENTS: 'segments and radii must be finite',
-                  _sdk.ERR_RADIUS: 'radius must be >= 0',
-                  _sdk.ERR_POSES: 'obstacle poses must be finite'}
+_KERNEL_ERRORS = {_sdl.ERR_SEGMENTS: 'segments and radii must be finite',
+                  _sdl.ERR_RADIUS: 'radius must be >= 0',
+                  _sdl.ERR_POSES: 'obstacle poses must be finite'}
 _Z3 = (0.0, 0.0, 0.0)
 _EYE4 = np.eye(4)  # the pose of a layout's stand-in obstacle (the layout reads no pose)
 
@@ -141,9 +141,9 @@ class PackedInputs:
         self.use_twist = False
         self.rho = np.zeros(self.n_obs)
         self.rho_value: float | None = None  # the scalar range in self.rho
-        self.rho_mode = _sdk.RHO_NONE
+        self.rho_mode = _sdl.RHO_NONE
         self.n_pairs = self.n_seg * self.n_obs
-        self.out = (np.empty((self.n_pairs, _sdk.OUT_COLS)),   # `near_rows` buffers
+        self.out = (np.empty((self.n_pairs, _sdl.OUT_COLS)),   # `near_rows` buffers
                     np.empty((self.n_pairs, 2), dtype=np.int64))
 
     def same_key(self, key: list[tuple[int, Shape]]) -> bool:
@@ -163,20 +163,20 @@ class PackedInputs:
         if (type(rho) is np.ndarray and rho.shape == (self.n_obs,) and rho.dtype == np.float64
                 and rho.flags.c_contiguous):   # the controller's per-obstacle ranges
             self.rho_value = None
-            self.rho_mode = _sdk.RHO_ARRAY
+            self.rho_mode = _sdl.RHO_ARRAY
             return rho
         if type(rho) is float or np.ndim(rho) == 0:
             v = float(rho)  # type: ignore[arg-type]
             if v != self.rho_value:
                 self.rho.fill(v)
                 self.rho_value = v if v == v else None
-                self.rho_mode = _sdk.RHO_NONE if math.isinf(v) else _sdk.RHO_SCALAR
+                self.rho_mode = _sdl.RHO_NONE if math.isinf(v) else _sdl.RHO_SCALAR
             return self.rho
         arr = np.ascontiguousarray(rho, dtype=float).reshape(-1)
         if arr.shape != (self.n_obs,):
             raise DistanceInputError(_range_message(self.n_obs, rho))
         self.rho_value = None
-        self.rho_mode = _sdk.RHO_ARRAY
+        self.rho_mode = _sdl.RHO_ARRAY
         return arr
 
 
@@ -355,7 +355,7 @@ class PackedBackend:
             use_twist: ``twist2`` holds the obstacle velocities (else zero velocities).
         """
         kl.use_twist = use_twist
-        kl.rho_mode = _sdk.RHO_ARRAY
+        kl.rho_mode = _sdl.RHO_ARRAY
         kl.rho_value = None
         return self._tick_near(kl, seg_a, seg_b, radius, kl.rho, kl.rho, kl.out)
 
@@ -403,7 +403,7 @@ class PackedBackend:
         return kl, a, b, r, kl.ranges(rho)
 
     def _raise(self, err: int, rho: object) -> None:
-        if err == _sdk.ERR_RHO:
+        if err == _sdl.ERR_RHO:
             raise DistanceInputError(_range_message(self._kl.n_obs, rho))  # type: ignore
         raise DistanceInputError(_KERNEL_ERRORS[err])
 

@@ -16,7 +16,7 @@ from typing import NamedTuple
 import numpy as np
 
 from cell.core.obstacles import Shape
-from follower_controller.core import sd_kernel as _sdk
+from follower_controller.core import sd_layout as _sdl
 
 BACKENDS = ('steepest_descent', 'coal')
 
@@ -187,8 +187,8 @@ def _near_empty(min_d: float) -> NearPairs:
 # `near_rows` columns (the kernel's output rows): distance, point_robot, point_obstacle,
 # normal, point_obstacle_velocity
 NEAR_D, NEAR_P_ROBOT, NEAR_P_OBSTACLE, NEAR_NORMAL, NEAR_VELOCITY = (
-    _sdk.OUT_D, _sdk.OUT_P_ROBOT, _sdk.OUT_P_OBSTACLE, _sdk.OUT_NORMAL, _sdk.OUT_VELOCITY)
-NEAR_COLS = _sdk.OUT_COLS
+    _sdl.OUT_D, _sdl.OUT_P_ROBOT, _sdl.OUT_P_OBSTACLE, _sdl.OUT_NORMAL, _sdl.OUT_VELOCITY)
+NEAR_COLS = _sdl.OUT_COLS
 _NO_ROWS = (np.zeros((0, NEAR_COLS)), np.zeros((0, 2), dtype=np.int64))
 
 

@@ -90,6 +90,7 @@ import numpy as np
 
 from cell.core.obstacles import HalfSpace
 from follower_controller.core import sd_kernel as _sdk
+from follower_controller.core import sd_layout as _sdl
 from follower_controller.core.distance_packing import (
     Layout, pair_distances, PackedBackend, PackedInputs)
 from follower_controller.core.distance_types import DistanceConfig, PairDistances
@@ -100,24 +101,24 @@ class _KernelLayout(PackedInputs):
 
     def __init__(self, layout: Layout, cfg: DistanceConfig) -> None:
         super().__init__(layout)
-        self.lf, self.li, self.cfg = _sdk.pack_layout(
+        self.lf, self.li, self.cfg = _sdl.pack_layout(
             layout.parts, layout.n_seg, layout.n_obs,
             {'h1': cfg.step_normal_m, 'h2': cfg.step_tangent_m,
              'cold_step': cfg.cold_start_step_m, 'cold_iter': cfg.cold_start_iterations,
              'iter': cfg.iterations_per_tick, 'tol': cfg.tolerance_m,
              'contact': cfg.contact_m})
         n_rows = layout.n_seg * layout.n_parts
-        self.state = np.zeros((n_rows, _sdk.STATE_COLS))
-        self.state[:, _sdk._S_ACCEL] = 1.0
-        self.state[:, _sdk._S_D_PREV] = math.inf
-        self.work = np.zeros((layout.n_parts + 1 + int(self.cfg[_sdk.CFG_MAX_CHILD])
-                              + self.n_pairs, _sdk.WORK_COLS))
+        self.state = np.zeros((n_rows, _sdl.STATE_COLS))
+        self.state[:, _sdl.S_ACCEL] = 1.0
+        self.state[:, _sdl.S_D_PREV] = math.inf
+        self.work = np.zeros((layout.n_parts + 1 + int(self.cfg[_sdl.CFG_MAX_CHILD])
+                              + self.n_pairs, _sdl.WORK_COLS))
 
     def adopt(self, old: _KernelLayout) -> None:
         """Keep the warm starts of the rows whose (segment, obstacle id, part) and shape stay."""
         old_layout, layout = old.layout, self.layout
         old_index = {old_layout.row_key(row): row for row in range(old.state.shape[0])}
-        n_keep = _sdk._S_INIT + 1
+        n_keep = _sdl.S_INIT + 1
         for row in range(self.state.shape[0]):
             hit = old_index.get(layout.row_key(row))
             if hit is None:
@@ -131,8 +132,8 @@ class _KernelLayout(PackedInputs):
     def sync_modes(self) -> None:
         """Copy the range mode and the twist flag into the kernel's cfg."""
         cfg = self.cfg
-        cfg[_sdk.CFG_RHO_MODE] = self.rho_mode
-        cfg[_sdk.CFG_TWIST] = 1.0 if self.use_twist else 0.0
+        cfg[_sdl.CFG_RHO_MODE] = self.rho_mode
+        cfg[_sdl.CFG_TWIST] = 1.0 if self.use_twist else 0.0
 
 
 def _counter(index: int, doc: str) -> property:
@@ -156,10 +157,10 @@ class SteepestDescentDistance(PackedBackend):
     def _count(self, i: int) -> int:
         return 0 if self._kl is None else int(self._kl.cfg[i])  # type: ignore[attr-defined]
 
-    last_penetration_checks = _counter(_sdk.CFG_PEN_CHECKS,
+    last_penetration_checks = _counter(_sdl.CFG_PEN_CHECKS,
                                        'Pairs checked for penetration in the last update.')
-    last_cold_starts = _counter(_sdk.CFG_COLD, 'Pairs cold-started in the last update.')
-    last_restarts = _counter(_sdk.CFG_RESTARTS, 'Far-side pairs restarted in the last update.')
+    last_cold_starts = _counter(_sdl.CFG_COLD, 'Pairs cold-started in the last update.')
+    last_restarts = _counter(_sdl.CFG_RESTARTS, 'Far-side pairs restarted in the last update.')
 
     def reset(self) -> None:
         """Forget all warm starts."""
@@ -176,7 +177,7 @@ class SteepestDescentDistance(PackedBackend):
         """One `sd_kernel.update_tick` over every pair."""
         kl.sync_modes()
         n = kl.n_pairs
-        out = np.empty((n, _sdk.OUT_COLS))
+        out = np.empty((n, _sdl.OUT_COLS))
         bout = np.empty((n, 3), dtype=bool)
         err = _sdk.update_tick(a, b, r, kl.obuf, rho_arr, kl.lf, kl.li, kl.state, kl.cfg,
                                kl.work, out, bout)
@@ -195,12 +196,12 @@ class SteepestDescentDistance(PackedBackend):
         kl.sync_modes()
         n = kl.n_pairs
         if buffers is None:
-            out, iout = np.empty((n, _sdk.OUT_COLS)), np.empty((n, 2), dtype=np.int64)
+            out, iout = np.empty((n, _sdl.OUT_COLS)), np.empty((n, 2), dtype=np.int64)
         else:
             out, iout = buffers
         min_d = _sdk.near_tick(a, b, r, kl.obuf, rho_arr, kl.lf, kl.li, kl.state, kl.cfg,
                                kl.work, out, iout)
         if min_d != min_d:
-            self._raise(int(kl.cfg[_sdk.CFG_ERROR]), range_m)
-        k = int(kl.cfg[_sdk.CFG_COUNT])
+            self._raise(int(kl.cfg[_sdl.CFG_ERROR]), range_m)
+        k = int(kl.cfg[_sdl.CFG_COUNT])
         return out[:k], iout[:k], min_d
