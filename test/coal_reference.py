@@ -21,7 +21,7 @@ from cell.core import coal_geometry
 from cell.core.obstacles import Composite, Shape, Superellipsoid
 from follower_controller.core.coal_distance import _rotation_z_to_rows
 from follower_controller.core.distance import (
-    _near_empty, _near_packed, DistanceConfig, DistanceInputError, NearPairs, PairDistances,
+    _near_empty, DistanceConfig, DistanceInputError, NearPairs, PairDistances,
     PosedObstacle)
 from follower_controller.core.distance_packing import check_segments, empty_pairs
 from follower_controller.core.distance_types import _range_message
@@ -229,7 +229,7 @@ class _CoalScene:
 
 
 class PinCoalDistance:
-    """The coal backend on one ``pin.GeometryModel``: update, near, near_rows, bind_robot."""
+    """The coal backend on one ``pin.GeometryModel``: update, near, bind_robot."""
 
     def __init__(self, config: DistanceConfig | None = None) -> None:
         self.config = config or DistanceConfig(distance_backend='coal')
@@ -257,18 +257,6 @@ class PinCoalDistance:
 
     def near(self, seg_a, seg_b, radius, obstacles, range_m, *, velocities=True) -> NearPairs:
         return self._ref_near(seg_a, seg_b, radius, obstacles, range_m, velocities=velocities)
-
-    def near_arrays(self, seg_a, seg_b, radius, key, poses, twist, range_m) -> NearPairs:
-        n = len(key)
-        obstacles = [PosedObstacle(i, shape, poses[k],
-                                   None if twist is None else twist[k],
-                                   None if twist is None else twist[n + k])
-                     for k, (i, shape) in enumerate(key)]
-        return self._ref_near(seg_a, seg_b, radius, obstacles, range_m,
-                              velocities=twist is not None)
-
-    def near_rows(self, seg_a, seg_b, radius, key, poses, twist, range_m):
-        return _near_packed(self.near_arrays(seg_a, seg_b, radius, key, poses, twist, range_m))
 
     def _prepare(self, a: np.ndarray, b: np.ndarray, r: np.ndarray,
                  obstacles: Sequence[PosedObstacle]) -> tuple[RefLayout, _CoalScene, np.ndarray]:

@@ -65,3 +65,18 @@ def obstacles_at(scene, t, ids=None):
         out.append(PosedObstacle(i if ids is None else ids[i], shape, p,
                                  None if v is None else v * math.cos(t), w))
     return out
+
+
+def tick_packed(est, a, b, r, key, poses, twist, range_m):
+    """One tick of a backend the way the controller calls it: `packed`, then `tick_packed`.
+
+    twist: (2N, 3) linear then angular velocities, or None (zero velocities).
+    """
+    kl = est.packed(a.shape[0], key)
+    kl.poses4[...] = poses
+    kl.rho[...] = range_m
+    if twist is not None:
+        kl.twist2[...] = twist
+    return est.tick_packed(kl, np.ascontiguousarray(a, dtype=float),
+                           np.ascontiguousarray(b, dtype=float),
+                           np.ascontiguousarray(r, dtype=float), twist is not None)

@@ -18,7 +18,7 @@ import numpy as np
 
 from cell.core.obstacles import HalfSpace, Shape, Superellipsoid
 from follower_controller.core.distance import (
-    _near_empty, _near_packed, DistanceConfig, DistanceInputError, NearPairs, PairDistances,
+    _near_empty, DistanceConfig, DistanceInputError, NearPairs, PairDistances,
     PosedObstacle)
 from follower_controller.core.distance_packing import check_segments, empty_pairs, Layout
 from follower_controller.core.distance_types import _range_message
@@ -527,8 +527,8 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 class NumpySteepestDescent:
-    """The estimator of ``SteepestDescentDistance`` in numpy: update, near, near_arrays,
-    near_rows, reset and the counters, with the same results and the same errors."""
+    """The estimator of ``SteepestDescentDistance`` in numpy: update, near, reset and the
+    counters, with the same errors."""
 
     def __init__(self, config: DistanceConfig | None = None) -> None:
         self.config = config or DistanceConfig()
@@ -550,18 +550,6 @@ class NumpySteepestDescent:
 
     def near(self, seg_a, seg_b, radius, obstacles, range_m, *, velocities=True) -> NearPairs:
         return self._ref_near(seg_a, seg_b, radius, obstacles, range_m, velocities=velocities)
-
-    def near_arrays(self, seg_a, seg_b, radius, key, poses, twist, range_m) -> NearPairs:
-        n = len(key)
-        obstacles = [PosedObstacle(i, shape, poses[k],
-                                   None if twist is None else twist[k],
-                                   None if twist is None else twist[n + k])
-                     for k, (i, shape) in enumerate(key)]
-        return self._ref_near(seg_a, seg_b, radius, obstacles, range_m,
-                              velocities=twist is not None)
-
-    def near_rows(self, seg_a, seg_b, radius, key, poses, twist, range_m):
-        return _near_packed(self.near_arrays(seg_a, seg_b, radius, key, poses, twist, range_m))
 
     def _relayout(self, n_seg: int, obstacles: Sequence[PosedObstacle]) -> RefLayout:
         old_layout, old_state = self._layout, self._state

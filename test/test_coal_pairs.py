@@ -26,7 +26,8 @@ from follower_controller.core import _coal_pairs
 from follower_controller.core.distance import (
     CoalDistance, DistanceConfig, DistanceInputError, PosedObstacle)
 from coal_reference import PinCoalDistance
-from scenes import COMPOSITES, PRIMITIVES, make_scene, obstacles_at, segments, segments_at
+from scenes import (
+    COMPOSITES, PRIMITIVES, make_scene, obstacles_at, segments, segments_at, tick_packed)
 
 D_TOL = 1e-5
 
@@ -134,8 +135,9 @@ def test_near_matches_update(velocities):
     assert n_rows > 50
 
 
-def test_near_rows_of_arrays_match_near():
-    """The controller's array entry point gives the rows of `near` on the same obstacles."""
+def test_packed_tick_matches_near():
+    """The controller's entry point (`packed` + `tick_packed`) gives the rows of `near` on the
+    same obstacles."""
     rng = np.random.default_rng(4)
     scene = make_scene(rng, PRIMITIVES[:6])
     seg = segments(rng, 5, 0.0)
@@ -150,7 +152,7 @@ def test_near_rows_of_arrays_match_near():
         twist = np.array([np.zeros(3) if o.linear_velocity is None else o.linear_velocity
                           for o in obs] + [np.zeros(3) if o.angular_velocity is None
                                            else o.angular_velocity for o in obs])
-        rows, index, min_d = by_rows.near_rows(a, b, r, key, poses, twist, 0.3)
+        rows, index, min_d = tick_packed(by_rows, a, b, r, key, poses, twist, 0.3)
         ref = by_objects.near(a, b, r, obs, 0.3)
         np.testing.assert_array_equal(index[:, 0], ref.seg_index)
         np.testing.assert_array_equal(index[:, 1], ref.obs_index)

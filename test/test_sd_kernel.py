@@ -35,7 +35,7 @@ from follower_controller.core import distance_types
 from follower_controller.core.distance import (
     DistanceConfig, DistanceInputError, PosedObstacle, SteepestDescentDistance)
 from scenes import (
-    COMPOSITES, PRIMITIVES, make_scene, obstacles_at, segments, segments_at)
+    COMPOSITES, PRIMITIVES, make_scene, obstacles_at, segments, segments_at, tick_packed)
 from sd_reference import NumpySteepestDescent
 from sweep import sweeping_arm
 
@@ -306,15 +306,15 @@ def test_far_side_restarts_match_reference():
     _median_ok(errs, MEDIAN_PRIMITIVES_M)
 
 
-def test_near_arrays_and_rows_match_near():
-    """The array entry points (`near_arrays`, `near_rows`) give what `near` gives on objects,
-    bit for bit (one kernel behind all three)."""
+def test_packed_tick_matches_near():
+    """The controller's entry point (`packed` + `tick_packed`) gives what `near` gives on
+    `PosedObstacle` lists, bit for bit (one kernel behind both)."""
     rng = np.random.default_rng(11)
     seg = segments(rng, 6, 0.0)
     scene = make_scene(rng, PRIMITIVES[:7])
     n_obs = len(scene)
     rng_m = rng.uniform(0.05, 0.3, n_obs)
-    est = {name: SteepestDescentDistance() for name in ('objects', 'arrays', 'rows')}
+    by_objects, by_packed = SteepestDescentDistance(), SteepestDescentDistance()
     key = None
     for tick in range(200):
         t = tick * 0.003
@@ -327,12 +327,8 @@ def test_near_arrays_and_rows_match_near():
                           for o in obs] + [np.zeros(3) if o.angular_velocity is None
                                            else o.angular_velocity for o in obs])
         vel = tick % 3 != 0
-        tw = twist if vel else None
-        want = est['objects'].near(a, b, r, obs, rng_m, velocities=vel)
-        _exact(est['arrays'].near_arrays(a, b, r, key, poses, tw, rng_m), want,
-               ('arrays', tick))
-        rows, index, min_d = est['rows'].near_rows(a, b, r, key, poses, tw, rng_m)
-        _exact(distance_types._near_pairs(rows, index, min_d), want, ('rows', tick))
+        want = by_objects.near(a, b, r, obs, rng_m, velocities=vel)
+        rows, index, min_d = tick_packed(by_packed, a, b, r, key, poses,
+                                         twist if vel else None, rng_m)
+        _exact(distance_types._near_pairs(rows, index, min_d), want, ('packed', tick))
         assert distance_types._near_packed(want)[0].tolist() == rows.tolist()
-    with pytest.raises(DistanceInputError):
-        est['rows'].near_rows(a, b, r, key, poses[:-1], None, rng_m)

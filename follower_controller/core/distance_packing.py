@@ -4,10 +4,10 @@ An obstacle list becomes a :class:`Layout`: its convex parts
 (:func:`cell.core.obstacles.convex_parts`, each with its bounding sphere) and the
 (segment, part) pair rows, row ``s * K + k``. :class:`PackedInputs` holds one layout's
 per-tick inputs (poses, twists, ranges) in the flat buffers that :mod:`.sd_kernel` and
-``_coal_pairs`` read, and the output buffers of ``near_rows``. :class:`PackedBackend` is the
-interface both backends share (``update``, ``near``, ``near_arrays``, ``near_rows``,
-``packed`` + ``tick_packed``); a backend provides the packed layout of an obstacle set and
-its two compiled ticks (every pair, the pairs within range).
+``_coal_pairs`` read, and the output buffers of ``tick_packed``. :class:`PackedBackend` is
+the interface both backends share (``update`` and ``near`` on `PosedObstacle` lists, and
+the controller's ``packed`` + ``tick_packed``); a backend provides the packed layout of an
+obstacle set and its two compiled ticks (every pair, the pairs within range).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import numpy as np
 from cell.core.obstacles import bounding_sphere, convex_parts, Shape
 from follower_controller.core import sd_layout as _sdl
 from follower_controller.core.distance_types import (
-    _NO_ROWS, _near_empty, _near_pairs, _range_message, DistanceConfig, DistanceInputError,
+    _near_empty, _near_pairs, _range_message, DistanceConfig, DistanceInputError,
     NearPairs, PairDistances, PosedObstacle)
 try:  # built by `pip install -e .` (setup.py); the backends say so when it is missing
     from follower_controller.core import _coal_pairs
@@ -143,7 +143,7 @@ class PackedInputs:
         self.rho_value: float | None = None  # the scalar range in self.rho
         self.rho_mode = _sdl.RHO_NONE
         self.n_pairs = self.n_seg * self.n_obs
-        self.out = (np.empty((self.n_pairs, _sdl.OUT_COLS)),   # `near_rows` buffers
+        self.out = (np.empty((self.n_pairs, _sdl.OUT_COLS)),   # `tick_packed` buffers
                     np.empty((self.n_pairs, 2), dtype=np.int64))
 
     def same_key(self, key: list[tuple[int, Shape]]) -> bool:
@@ -249,50 +249,6 @@ class PackedBackend:
             return _near_empty(math.inf)
         return _near_pairs(*self._tick_near(kl, a, b, r, rho_arr, range_m))
 
-    def near_arrays(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
-                    key: list[tuple[int, Shape]], poses: np.ndarray, twist: np.ndarray | None,
-                    range_m: float | np.ndarray) -> NearPairs:
-        """`near` on obstacles given as arrays (`tracker.TrackedArrays`), without objects.
-
-        Args:
-            seg_a: (S, 3) segment start points, world [m].
-            seg_b: (S, 3) segment end points, world [m].
-            radius: (S,) capsule radii [m].
-            key: (id, shape) per obstacle (passing the same list object again skips the
-                comparison with the last obstacle set).
-            poses: (N, 4, 4) world poses.
-            twist: (2N, 3) the linear velocities (rows 0..N-1), then the angular velocities
-                of the obstacles; None: no point velocities (zero).
-            range_m: influence distance, one value or one per obstacle [m].
-        """
-        return _near_pairs(*self.near_rows(seg_a, seg_b, radius, key, poses, twist, range_m,
-                                           _buffers=False))
-
-    def near_rows(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
-                  key: list[tuple[int, Shape]], poses: np.ndarray, twist: np.ndarray | None,
-                  range_m: float | np.ndarray, *, _buffers: bool = True
-                  ) -> tuple[np.ndarray, np.ndarray, float]:
-        """`near_arrays` packed in two arrays (no `NearPairs` views to build).
-
-        Returns:
-            (rows (K, NEAR_COLS): distance, point_robot (3), point_obstacle (3), normal (3),
-            point_obstacle_velocity (3) (the NEAR_* columns); index (K, 2): segment,
-            obstacle; min_distance_m). The arrays are views of buffers that the next call
-            overwrites.
-        """
-        kl, a, b, r = self._kernel_layout(seg_a, seg_b, radius, key)
-        if kl is None:
-            return _NO_ROWS[0], _NO_ROWS[1], math.inf
-        poses = np.asarray(poses, dtype=float)
-        if poses.shape != (kl.n_obs, 4, 4):
-            raise DistanceInputError(f'poses must be ({kl.n_obs}, 4, 4), got {poses.shape}')
-        kl.poses.reshape(poses.shape)[...] = poses
-        kl.use_twist = twist is not None
-        if twist is not None:
-            kl.twist[...] = np.asarray(twist, dtype=float).reshape(-1)
-        return self._tick_near(kl, a, b, r, kl.ranges(range_m), range_m,
-                               kl.out if _buffers else None)
-
     def _kernel_layout(self, seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,
                        key: list[tuple[int, Shape]],
                        obstacles: Sequence[PosedObstacle] | None = None) -> tuple:
@@ -345,7 +301,7 @@ class PackedBackend:
 
     def tick_packed(self, kl: PackedInputs, seg_a: np.ndarray, seg_b: np.ndarray,
                     radius: np.ndarray, use_twist: bool) -> tuple[np.ndarray, np.ndarray, float]:
-        """`near_rows` on the inputs written into :meth:`packed`'s buffers.
+        """The pairs within range of the inputs written into :meth:`packed`'s buffers.
 
         Args:
             kl: the object :meth:`packed` returned for this tick.
@@ -353,6 +309,12 @@ class PackedBackend:
             seg_b: (S, 3) C-contiguous float64 segment end points, world [m].
             radius: (S,) C-contiguous float64 capsule radii [m].
             use_twist: ``twist2`` holds the obstacle velocities (else zero velocities).
+
+        Returns:
+            (rows (K, NEAR_COLS): distance, point_robot (3), point_obstacle (3), normal (3),
+            point_obstacle_velocity (3) (the NEAR_* columns); index (K, 2): segment,
+            obstacle; min_distance_m). The arrays are views of buffers that the next call
+            overwrites.
         """
         kl.use_twist = use_twist
         kl.rho_mode = _sdl.RHO_ARRAY

@@ -4,7 +4,7 @@ Both backends (:mod:`.sd_distance`, :mod:`.coal_distance`) take the robot capsul
 segments ``seg_a``, ``seg_b`` (S, 3) with radii ``radius`` (S,) in the world frame, and a list
 of :class:`PosedObstacle`; ``update`` returns :class:`PairDistances` over every
 (segment, obstacle) pair, ``near`` only the pairs within range (:class:`NearPairs`), and
-``near_rows`` / ``tick_packed`` the same rows packed in one array (the ``NEAR_*`` columns).
+``tick_packed`` the same rows packed in one array (the ``NEAR_*`` columns).
 """
 
 from __future__ import annotations
@@ -184,16 +184,15 @@ def _near_empty(min_d: float) -> NearPairs:
     return NearPairs(np.zeros(0), z3, z3, z3, np.zeros(0, int), np.zeros(0, int), z3, min_d)
 
 
-# `near_rows` columns (the kernel's output rows): distance, point_robot, point_obstacle,
+# `tick_packed` columns (the kernels' output rows): distance, point_robot, point_obstacle,
 # normal, point_obstacle_velocity
 NEAR_D, NEAR_P_ROBOT, NEAR_P_OBSTACLE, NEAR_NORMAL, NEAR_VELOCITY = (
     _sdl.OUT_D, _sdl.OUT_P_ROBOT, _sdl.OUT_P_OBSTACLE, _sdl.OUT_NORMAL, _sdl.OUT_VELOCITY)
 NEAR_COLS = _sdl.OUT_COLS
-_NO_ROWS = (np.zeros((0, NEAR_COLS)), np.zeros((0, 2), dtype=np.int64))
 
 
 def _near_pairs(rows: np.ndarray, index: np.ndarray, min_d: float) -> NearPairs:
-    """`NearPairs` (views) of `near_rows` arrays."""
+    """`NearPairs` (views) of `tick_packed` arrays."""
     return NearPairs(rows[:, NEAR_D], rows[:, NEAR_P_ROBOT:NEAR_P_ROBOT + 3],
                      rows[:, NEAR_P_OBSTACLE:NEAR_P_OBSTACLE + 3],
                      rows[:, NEAR_NORMAL:NEAR_NORMAL + 3], index[:, 0], index[:, 1],
@@ -201,7 +200,7 @@ def _near_pairs(rows: np.ndarray, index: np.ndarray, min_d: float) -> NearPairs:
 
 
 def _near_packed(res: NearPairs) -> tuple[np.ndarray, np.ndarray, float]:
-    """`near_rows` arrays of `NearPairs` (of any backend)."""
+    """`tick_packed` arrays of `NearPairs` (of any backend)."""
     rows = np.empty((len(res.distance), NEAR_COLS))
     rows[:, NEAR_D] = res.distance
     rows[:, NEAR_P_ROBOT:NEAR_P_ROBOT + 3] = res.point_robot

@@ -191,7 +191,7 @@ class SteepestDescentDistance(PackedBackend):
                    ) -> tuple[np.ndarray, np.ndarray, float]:
         """One `sd_kernel.near_tick` on packed inputs: the (rows, index, min distance).
 
-        As `near_rows` returns them, in ``buffers``, else in new arrays.
+        As `tick_packed` returns them, in ``buffers``, else in new arrays.
         """
         kl.sync_modes()
         n = kl.n_pairs
