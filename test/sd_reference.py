@@ -527,8 +527,10 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 class NumpySteepestDescent:
-    """The estimator of ``SteepestDescentDistance`` in numpy: update, near, reset and the
-    counters, with the same errors."""
+    """The estimator of ``SteepestDescentDistance`` in numpy.
+
+    update, near, reset and the counters, with the same errors.
+    """
 
     def __init__(self, config: DistanceConfig | None = None) -> None:
         self.config = config or DistanceConfig()

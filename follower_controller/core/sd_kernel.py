@@ -392,8 +392,10 @@ def _halfspace_row(st, row, geo, k, a0, a1, a2, b0, b1, b2):
 
 @jit
 def _outside_range(st, row, lf, geo, k, a0, a1, a2, d0, d1, d2, inv_w, rs, rho):
-    """Broad phase: if the bounding-sphere lower bound of the row exceeds rho, write it as
-    the row's output (witnesses on the sphere) and return True."""
+    """Broad phase: whether the row's bounding-sphere lower bound exceeds rho.
+
+    If it does, the bound is the row's output (witnesses on the bounding sphere).
+    """
     wx, wy, wz = geo[k, 12] - a0, geo[k, 13] - a1, geo[k, 14] - a2
     t = dot3(wx, wy, wz, d0, d1, d2) * inv_w
     t = min(max(t, 0.0), 1.0)

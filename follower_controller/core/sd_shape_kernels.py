@@ -156,7 +156,7 @@ def primitive_eval(lf, li, c, x, y, z):
 
 @jit
 def row_dot(lf, c, j0, step, x, y, z):
-    """x lf[c, j0] + y lf[c, j0 + step] + z lf[c, j0 + 2 step]: a row or column of R times v."""
+    """Row or column of a child rotation times (x, y, z), from lf[c, j0] with stride step."""
     return x * lf[c, j0] + y * lf[c, j0 + step] + z * lf[c, j0 + 2 * step]
 
 
@@ -386,10 +386,10 @@ def nearest_boundary_quad(lf, k, x, y, z):
 
 @jit
 def deepest_point(lf, li, k, kind, ax, ay, az, dx, dy, dz, scratch):
-    """Deepest point of a segment (oracle: sd_reference._deepest_points): 9 samples + 12 golden
-    steps.
+    """Deepest point of a segment: 9 samples, then 12 golden-section steps.
 
-    One evaluation site (e < 9: the samples; 9, 10: the golden pair; then the steps).
+    The oracle is sd_reference._deepest_points. One evaluation site (e < 9: the samples;
+    9, 10: the golden pair; then the steps).
     """
     jbest = 0
     zbest = _INF
