@@ -1,6 +1,6 @@
 """The compiled coal pair batch (``_coal_pairs``) against the Python coal backend.
 
-``CoalDistance(config, _reference=True)`` evaluates the same pairs through a
+``PinCoalDistance`` (``coal_reference.py``) evaluates the same pairs through a
 ``pin.GeometryModel`` and reads coal's results through its Python bindings, with the broad
 phase, the axis witness points, the min over parts and the point velocities in numpy: the
 oracle here. Both run side by side on random moving scenes (primitives, superellipsoid and
@@ -25,14 +25,16 @@ from cell.core.obstacles import Box, HalfSpace, Sphere, pose_matrix, rpy_to_rota
 from follower_controller.core import _coal_pairs
 from follower_controller.core.distance import (
     CoalDistance, DistanceConfig, DistanceInputError, PosedObstacle)
-from scenes import COMPOSITES, PRIMITIVES, make_scene, obstacles_at, segments, segments_at
+from coal_reference import PinCoalDistance
+from scenes import (
+    COMPOSITES, PRIMITIVES, make_scene, obstacles_at, segments, segments_at, tick_packed)
 
 D_TOL = 1e-5
 
 
 def _pair():
     cfg = DistanceConfig(distance_backend='coal')
-    return CoalDistance(cfg), CoalDistance(cfg, _reference=True)
+    return CoalDistance(cfg), PinCoalDistance(cfg)
 
 
 def _check_consistent(res, a, b, r, obstacles, where):
@@ -133,8 +135,9 @@ def test_near_matches_update(velocities):
     assert n_rows > 50
 
 
-def test_near_rows_of_arrays_match_near():
-    """The controller's array entry point gives the rows of `near` on the same obstacles."""
+def test_packed_tick_matches_near():
+    """The controller's entry point (`packed` + `tick_packed`) gives the rows of `near` on the
+    same obstacles."""
     rng = np.random.default_rng(4)
     scene = make_scene(rng, PRIMITIVES[:6])
     seg = segments(rng, 5, 0.0)
@@ -149,7 +152,7 @@ def test_near_rows_of_arrays_match_near():
         twist = np.array([np.zeros(3) if o.linear_velocity is None else o.linear_velocity
                           for o in obs] + [np.zeros(3) if o.angular_velocity is None
                                            else o.angular_velocity for o in obs])
-        rows, index, min_d = by_rows.near_rows(a, b, r, key, poses, twist, 0.3)
+        rows, index, min_d = tick_packed(by_rows, a, b, r, key, poses, twist, 0.3)
         ref = by_objects.near(a, b, r, obs, 0.3)
         np.testing.assert_array_equal(index[:, 0], ref.seg_index)
         np.testing.assert_array_equal(index[:, 1], ref.obs_index)
