@@ -245,7 +245,7 @@ def test_free_space_error_follows_the_linear_ode(follower):
     r0 = ref(0.0)
     e0 = T0[:3, 3] - r0.position
     de0 = -r0.linear_velocity
-    from oracle_sync_law import orientation_error
+    from sync_law_reference import orientation_error
     err0 = orientation_error(T0[:3, :3], r0.rotation, np.zeros(3), w, damping=0.0)
     worst_p = worst_o = 0.0
     for k in range(600):
@@ -549,7 +549,7 @@ def _separation_acceleration(robot, q, tau, cap, p, n, cap_b=None, p_b=None):
 
 def test_leader_arm_is_an_obstacle(follower, leader):
     """The leader's capsules near the follower's forearm push it away (full body)."""
-    from oracle_repulsion import segment_pairs
+    from repulsion_reference import segment_pairs
     q_f = np.array([0.0, -1.0, 1.0, 0.0, 0.8, 0.0])
     seg_f = follower.segments(q_f)
     # Search a leader pose whose capsules come within 8 cm of the follower's arm.
@@ -584,7 +584,7 @@ def test_leader_arm_is_an_obstacle(follower, leader):
 
 def test_self_collision_pair_is_pushed_apart(follower):
     """Non-adjacent capsules (upper arm / tool) within ρ₀ get opposite forces (6.11)."""
-    from oracle_repulsion import segment_pairs
+    from repulsion_reference import segment_pairs
     pairs = follower.self_pairs
     rng = np.random.default_rng(6)
     found = None

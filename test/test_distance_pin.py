@@ -25,7 +25,7 @@ from follower_controller.core.config import ControllerConfig
 from follower_controller.core.distance import (
     CoalDistance, DistanceConfig, DistanceInputError, PosedObstacle, SteepestDescentDistance,
     capsule_placement)
-from oracle_repulsion import segment_pairs, ttc_field_scalar
+from repulsion_reference import segment_pairs, ttc_field_scalar
 
 
 def _obstacles(rng, n_extra_meshes=0):

@@ -16,11 +16,11 @@ from cell.core.sync_reference import compose_offset, compose_offset_rows, ToolSt
 from cell.core.transforms import cross3
 from follower_controller.core import fast_kernels as fk
 from follower_controller.core import ramp_in
-import oracle_sync_law as sl
+import sync_law_reference as sl
 from follower_controller.core.config import ControllerConfig
 from follower_controller.core.joint_limits import safety_parameters
-from oracle_repulsion import joint_limit_repulsion
-from oracle_sync_law import sat3
+from repulsion_reference import joint_limit_repulsion
+from sync_law_reference import sat3
 from projection_reference import (
     constrained_basis_rows, free_projector_rows, gamma_rows, ProjectorFilter)
 

@@ -12,7 +12,7 @@ import pytest
 
 from cell.core.cell_config import load_cell_config
 from cell.core.robot import load_robot
-import oracle_repulsion as rp
+import repulsion_reference as rp
 
 pos = st.floats(1e-4, 2.0)
 rho = st.floats(0.01, 1.0)

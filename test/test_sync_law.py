@@ -11,7 +11,7 @@ import pytest
 
 from cell.core.sync_reference import ToolState
 from follower_controller.core import ramp_in
-import oracle_sync_law as sl
+import sync_law_reference as sl
 
 angles = st.floats(-math.pi + 1e-3, math.pi - 1e-3)
 pitches = st.floats(-math.pi / 2 + 1e-2, math.pi / 2 - 1e-2)

@@ -14,7 +14,7 @@ One `FollowerController.step` per control tick (1 kHz):
    distance field (5.1) or time to collision (5.3-5.4);
    full body: W = J⁺ᵀ Σ J_pᵀ F_p (5.33, damped); end effector: W_p = Σ F (5.19);
 4. contacts: one normal per obstacle group (its part of W_p), projector on the free
-   directions (6.10), γ and β (6.47/6.54/6.93, `projection`);
+   directions (6.10), γ and β (6.47/6.54/6.93, `fast_kernels.contacts`);
 5. U (6.91) with saturated feedback, τ = M (J⁺ (U - J̇q̇) + u_c) + h (6.80, 6.97),
    clipped at the effort limits.
 """
@@ -904,7 +904,7 @@ class FollowerController:
 
 
 class _FilterState:
-    """A `projection.ProjectorFilter` as arrays for `fast_kernels.contacts`.
+    """The projector filter's state as arrays for `fast_kernels.contacts`.
 
     x: t, P, Ṗ, P̈ (row-major); key: valid, basis size, count, the active group keys.
     """

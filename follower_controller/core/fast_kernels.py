@@ -4,7 +4,8 @@ Each kernel fuses what used to be a dozen numpy calls or a few hundred Python fl
 operations (a numpy call costs 1-5 µs here, a kernel call ~1 µs). They compute exactly the
 formulas of the thesis once (docs/equations.md maps each equation here); the numpy
 transcriptions the tests compare them with, to round-off on random inputs, are test-only
-(`test/oracle_sync_law.py`, `test/oracle_repulsion.py`, `projection`). They write into
+(`test/sync_law_reference.py`, `test/repulsion_reference.py`,
+`test/projection_reference.py`). They write into
 caller-owned buffers.
 
 Every kernel has an explicit signature ('A' layout arrays: any strides), so it is compiled
@@ -452,7 +453,7 @@ def group_wrenches(body, points, forces, gidx, Jw, support, A_inv, J, full,
 # then saturated, number of normals, P (9, row-major)
 CO_SAT, CO_NB, CO_P = 12, 13, 14
 CONTACT_OUT_SIZE = 23
-FILTER_SIZE = 28       # t, P, Ṗ, P̈ (row-major) of a `projection.ProjectorFilter`
+FILTER_SIZE = 28       # t, P, Ṗ, P̈ (row-major) of the projector filter (`_filter`)
 _GAMMA_MODE = {'off': 0, 'velocity': 1, 'full': 2}
 
 
@@ -486,7 +487,7 @@ def _active(strength, fmin2):  # pragma: no cover (compiled)
 
 @numba.njit(**_JIT)
 def _basis(F, act, tol2, basis):  # pragma: no cover (compiled)
-    """`projection.constrained_basis_rows` of rows F[act] into basis (3, 3); its size."""
+    """The constrained directions (6.10) of rows F[act], merged, into basis (3, 3); its size."""
     nb = 0
     for k in act:
         n0, n1, n2 = F[k, 0], F[k, 1], F[k, 2]
@@ -510,7 +511,7 @@ def _basis(F, act, tol2, basis):  # pragma: no cover (compiled)
 
 @numba.njit(**_JIT)
 def _projector(basis, nb):  # pragma: no cover (compiled)
-    """`projection.free_projector_rows`: P = I - Σ n nᵀ."""
+    """The free projector (6.11, 6.94): P = I - Σ n nᵀ."""
     P = np.eye(3)
     for b in range(nb):
         for i in range(3):
@@ -521,7 +522,7 @@ def _projector(basis, nb):  # pragma: no cover (compiled)
 
 @numba.njit(**_JIT)
 def _filter(fs, fkey, t, P, act, gkeys, nb, tau):  # pragma: no cover (compiled)
-    """`projection.ProjectorFilter.update_rows` on array state: (Ṗ, P̈) views of fs.
+    """The projector filter on array state: (Ṗ, P̈) views of fs.
 
     fs: t, P, Ṗ, P̈; fkey: valid, nb, n, the n group keys of the last key (act order).
     """
@@ -564,7 +565,7 @@ def _mv9(M, x0, x1, x2):  # pragma: no cover (compiled)
 
 @numba.njit(**_JIT)
 def _gamma(P, dP, ddP, e, de, kd, mode):  # pragma: no cover (compiled)
-    """`projection.gamma_rows` (γ = -P (P̈ e + Ṗ Ṗ P e + 2 Ṗ ė + k_d Ṗ e), 'velocity': no P̈)."""
+    """γ (6.47, 6.54) = -P (P̈ e + Ṗ Ṗ P e + 2 Ṗ ė + k_d Ṗ e); 'velocity': no P̈."""
     Pf = P.ravel()
     w = _mv9(dP, 2.0 * de[0] + kd * e[0], 2.0 * de[1] + kd * e[1], 2.0 * de[2] + kd * e[2])
     if mode == 2:
@@ -981,7 +982,7 @@ def _pair_force(mag, n, k, b, p, body, pts, frc, grp, g, sign):  # pragma: no co
         frc[k, i] = mag * n[i] if sign > 0.0 else -(mag * n[i])
 
 
-# near rows (`distance.SteepestDescentDistance.near_rows`): distance, point on the axis (3),
+# near rows (the distance backends' `tick_packed`): distance, point on the axis (3),
 # point on the obstacle (3), normal (3), velocity of the obstacle's point (3)
 NEAR_D, NEAR_P, NEAR_N, NEAR_V = OUT_D, OUT_P_ROBOT, OUT_NORMAL, OUT_VELOCITY
 

@@ -12,7 +12,7 @@ functions with numba and applies F = |F| n at the pair's point (`obstacle_forces
 Every magnitude is saturated (max_mps2); d <= 0 (touching or inside) gives the saturated
 value, so nothing is ever inf or NaN. The laws as printed (unbounded as d -> 0) are these
 for max_mps2 = inf. The vectorized numpy transcription the tests compare with is
-test/oracle_repulsion.py.
+test/repulsion_reference.py.
 """
 
 from __future__ import annotations
