@@ -25,7 +25,8 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'))
 
 from cell.core.obstacles import (  # noqa: E402
-    Box, Cylinder, Ellipsoid, HalfSpace, Sphere, Superellipsoid, pose_matrix, rpy_to_rotation)
+    Box, Cylinder, Ellipsoid, HalfSpace, Sphere, Superellipsoid, pose_matrix)
+from cell.core.transforms import rpy_to_matrix  # noqa: E402
 from follower_controller.core.distance import (  # noqa: E402
     CoalDistance, DistanceConfig, PosedObstacle, make_distance_backend)
 
@@ -67,7 +68,7 @@ def scene(rng: np.random.Generator) -> tuple[list, list]:
             continue
         while True:
             pose = pose_matrix([rng.uniform(0.4, 1.6), rng.uniform(-0.7, 0.7),
-                                rng.uniform(0.3, 1.3)], rpy_to_rotation(rng.uniform(-3, 3, 3)))
+                                rng.uniform(0.3, 1.3)], rpy_to_matrix(rng.uniform(-3, 3, 3)))
             d = CoalDistance().update(a, b, r, [PosedObstacle(0, shape, pose)]).distance
             if d.min() > 0.15:
                 break
@@ -83,7 +84,7 @@ def obstacles_at(t_s: float, poses: list, vels: list) -> list[PosedObstacle]:
         p = pose.copy()
         if not isinstance(shape, HalfSpace):
             p[:3, 3] += vel * np.sin(t_s)
-            p[:3, :3] = rpy_to_rotation([0.0, 0.0, 0.5 * t_s]) @ p[:3, :3]
+            p[:3, :3] = rpy_to_matrix([0.0, 0.0, 0.5 * t_s]) @ p[:3, :3]
         out.append(PosedObstacle(i, shape, p, vel * np.cos(t_s), np.array([0, 0, 0.5])))
     return out
 

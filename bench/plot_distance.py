@@ -23,14 +23,15 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'))
 
-from cell.core.obstacles import Box, pose_matrix, rpy_to_rotation  # noqa: E402
+from cell.core.obstacles import Box, pose_matrix  # noqa: E402
+from cell.core.transforms import rpy_to_matrix  # noqa: E402
 from follower_controller.core.distance import (  # noqa: E402
     CoalDistance, DistanceConfig, PosedObstacle, SteepestDescentDistance)
 
 LINKS_M = (0.6, 0.5, 0.35)
 RADIUS_M = 0.04
 BOX = Box((0.32, 0.5, 0.26))
-BOX_POSE = pose_matrix([0.9, 0.0, 0.32], rpy_to_rotation([0.0, 0.45, 0.0]))
+BOX_POSE = pose_matrix([0.9, 0.0, 0.32], rpy_to_matrix([0.0, 0.45, 0.0]))
 COLORS = ('tab:blue', 'tab:orange', 'tab:green')
 
 

@@ -7,8 +7,8 @@ import math
 import numpy as np
 
 from cell.core.obstacles import (
-    Box, Composite, Cylinder, Ellipsoid, HalfSpace, Sphere, Superellipsoid, pose_matrix,
-    rpy_to_rotation)
+    Box, Composite, Cylinder, Ellipsoid, HalfSpace, Sphere, Superellipsoid, pose_matrix)
+from cell.core.transforms import rpy_to_matrix
 from follower_controller.core.distance import PosedObstacle
 
 PRIMITIVES = [Sphere(0.15), Box((0.3, 0.4, 0.5)), Ellipsoid((0.1, 0.2, 0.3)),
@@ -22,7 +22,7 @@ COMPOSITES = [
                                (Sphere(0.3), pose_matrix([-0.15, 0, 0])))),
     Composite('intersection', ((Box((0.4, 0.3, 0.3)), np.eye(4)),
                                (Cylinder(0.2, 0.5), pose_matrix([0.05, 0, 0],
-                                                                rpy_to_rotation([0.3, 0, 0]))),
+                                                                rpy_to_matrix([0.3, 0, 0]))),
                                (Ellipsoid((0.3, 0.25, 0.2)), np.eye(4)))),
     Composite('intersection', ((Superellipsoid((0.2, 0.25, 0.3), 0.6, 0.9), np.eye(4)),
                                (HalfSpace(), pose_matrix([0, 0, 0.1])))),
@@ -47,10 +47,10 @@ def segments_at(seg, t):
 def make_scene(rng, shapes, half=True):
     obs = []
     if half:
-        obs.append((HalfSpace(), pose_matrix([0, 0, -0.6], rpy_to_rotation([0.1, -0.05, 0])),
+        obs.append((HalfSpace(), pose_matrix([0, 0, -0.6], rpy_to_matrix([0.1, -0.05, 0])),
                     None, None))
     for shape in shapes:
-        pose = pose_matrix(rng.uniform(-0.6, 0.6, 3), rpy_to_rotation(rng.uniform(-3, 3, 3)))
+        pose = pose_matrix(rng.uniform(-0.6, 0.6, 3), rpy_to_matrix(rng.uniform(-3, 3, 3)))
         obs.append((shape, pose, rng.normal(size=3) * 0.5, rng.normal(size=3)))
     return obs
 
@@ -61,7 +61,7 @@ def obstacles_at(scene, t, ids=None):
         p = pose.copy()
         if v is not None:
             p[:3, 3] += v * math.sin(t)
-            p[:3, :3] = rpy_to_rotation(w * t) @ p[:3, :3]
+            p[:3, :3] = rpy_to_matrix(w * t) @ p[:3, :3]
         out.append(PosedObstacle(i if ids is None else ids[i], shape, p,
                                  None if v is None else v * math.cos(t), w))
     return out

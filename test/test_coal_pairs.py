@@ -21,7 +21,8 @@ import numpy as np
 import pytest
 
 from cell.core import coal_geometry
-from cell.core.obstacles import Box, HalfSpace, Sphere, pose_matrix, rpy_to_rotation
+from cell.core.obstacles import Box, HalfSpace, Sphere, pose_matrix
+from cell.core.transforms import rpy_to_matrix
 from follower_controller.core import _coal_pairs
 from follower_controller.core.distance import (
     CoalDistance, DistanceConfig, DistanceInputError, PosedObstacle)
@@ -238,7 +239,7 @@ def test_closed_forms_match_coal(shape):
     """
     rng = np.random.default_rng(9)
     fast, ref = _pair()
-    pose = pose_matrix([0.1, -0.2, 0.3], rpy_to_rotation([0.4, -0.3, 1.1]))
+    pose = pose_matrix([0.1, -0.2, 0.3], rpy_to_matrix([0.4, -0.3, 1.1]))
     n = 0
     for k in range(300):
         c = rng.uniform(-0.6, 0.6, 3)

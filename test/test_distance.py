@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from cell.core.obstacles import (
-    Box, Composite, Cylinder, Ellipsoid, HalfSpace, Sphere, Superellipsoid, pose_matrix,
-    rpy_to_rotation)
+    Box, Composite, Cylinder, Ellipsoid, HalfSpace, Sphere, Superellipsoid, pose_matrix)
+from cell.core.transforms import rpy_to_matrix
 from follower_controller.core.distance import (
     CoalDistance, DistanceConfig, DistanceConfigError, DistanceInputError,
     PosedObstacle, SteepestDescentDistance, make_distance_backend)
@@ -28,7 +28,7 @@ SHAPES = {
 
 
 def _random_case(rng):
-    pose = pose_matrix(rng.normal(size=3) * 0.2, rpy_to_rotation(rng.uniform(-np.pi, np.pi, 3)))
+    pose = pose_matrix(rng.normal(size=3) * 0.2, rpy_to_matrix(rng.uniform(-np.pi, np.pi, 3)))
     c = rng.normal(size=3)
     c = pose[:3, 3] + c / np.linalg.norm(c) * rng.uniform(0.5, 1.2)
     u = rng.normal(size=3)
@@ -90,7 +90,7 @@ def test_tracking_an_obstacle_moving_at_1_mps(name, rotate):
     for k in range(600):
         t = k * cfg.dt_s
         x = -0.3 + 1.0 * t  # 1 m/s along x
-        rot = rpy_to_rotation([0.3, 0.2, 1.0 * t]) if rotate else np.eye(3)
+        rot = rpy_to_matrix([0.3, 0.2, 1.0 * t]) if rotate else np.eye(3)
         pose = pose_matrix([x, 0.0, -0.6 - 0.1 * math.sin(5 * t)], rot)
         obs = [PosedObstacle(1, shape, pose)]
         out = est.update(a, b, R, obs)
@@ -118,7 +118,7 @@ def _run(est, a, b, r, obs, ticks=200):
 def test_degenerate_segments_never_nan(name):
     """Parallel to a face, touching, inside (through the centre), zero length: finite."""
     shape = SHAPES[name]
-    pose = pose_matrix([0.1, 0.2, 0.3], rpy_to_rotation([0.2, -0.1, 0.4]))
+    pose = pose_matrix([0.1, 0.2, 0.3], rpy_to_matrix([0.2, -0.1, 0.4]))
     rot, p = pose[:3, :3], pose[:3, 3]
 
     def world(*pts):
@@ -221,7 +221,7 @@ def test_penetration_depth_of_boxes_and_cylinders_is_euclidean(shape):
 
 def test_half_space_is_exact_and_signed():
     """Half-spaces use the closed form: min height of the end points minus the radius."""
-    plane = pose_matrix([0, 0, 0.1], rpy_to_rotation([0.1, 0.0, 0.0]))
+    plane = pose_matrix([0, 0, 0.1], rpy_to_matrix([0.1, 0.0, 0.0]))
     n = plane[:3, 2]
     a = np.array([[0.0, 0.0, 0.5], [0.0, 0.0, 0.05], [1.0, 0.0, 0.4]])
     b = np.array([[0.3, 0.2, 0.9], [0.0, 0.3, -0.2], [1.0, 0.0, 0.4]])
@@ -256,7 +256,7 @@ def _scene(rng, n_obs=10):
         else:
             obs.append(PosedObstacle(i, s, pose_matrix(
                 [rng.uniform(0.3, 1.8), rng.uniform(-0.8, 0.8), rng.uniform(0.2, 1.4)],
-                rpy_to_rotation(rng.uniform(-3, 3, 3)))))
+                rpy_to_matrix(rng.uniform(-3, 3, 3)))))
     pts = np.array([[0, 0, 0], [0, 0, 0.675], [0.26, 0, 0.675], [0.94, 0, 0.675],
                     [1.61, 0, 0.71], [1.77, 0, 0.71], [1.92, 0, 0.71]])
     return pts[:-1], pts[1:], np.array([0.2, 0.12, 0.12, 0.09, 0.07, 0.06]), obs
@@ -296,7 +296,7 @@ def test_composites_are_the_min_over_convex_parts():
                                       (Sphere(0.3), pose_matrix([-0.15, 0, 0]))))
     shape = Composite('union', ((Box((0.2, 0.2, 0.8)), np.eye(4)),
                                 (lens, pose_matrix([0.5, 0, 0]))))
-    pose = pose_matrix([0.2, 0.1, 0.0], rpy_to_rotation([0.0, 0.0, 0.3]))
+    pose = pose_matrix([0.2, 0.1, 0.0], rpy_to_matrix([0.0, 0.0, 0.3]))
     obs = [PosedObstacle(4, shape, pose)]
     a = np.array([[1.2, -0.5, 0.2], [-0.6, 0.0, -0.5]])
     b = np.array([[1.2, 0.5, 0.2], [-0.6, 0.0, 0.5]])
@@ -363,7 +363,7 @@ def test_link_through_a_box_and_out_again():
     face's local minimum while inside, and the far-side equilibrium after the exit.
     """
     box = Box((0.32, 0.5, 0.26))
-    pose = pose_matrix([0.78, 0.0, 0.32], rpy_to_rotation([0.0, 0.45, 0.0]))
+    pose = pose_matrix([0.78, 0.0, 0.32], rpy_to_matrix([0.0, 0.45, 0.0]))
     obs = [PosedObstacle(1, box, pose)]
     sd, ref = SteepestDescentDistance(), CoalDistance()
     r = np.array([0.04])

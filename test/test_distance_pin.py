@@ -17,8 +17,8 @@ import pytest
 
 from cell.core.cell_config import load_cell_config
 from cell.core.obstacles import (
-    Box, Composite, Cylinder, Ellipsoid, HalfSpace, Sphere, Superellipsoid, pose_matrix,
-    rpy_to_rotation)
+    Box, Composite, Cylinder, Ellipsoid, HalfSpace, Sphere, Superellipsoid, pose_matrix)
+from cell.core.transforms import rpy_to_matrix
 from cell.core.robot import load_robot
 from follower_controller.core import controller as ctl
 from follower_controller.core.config import ControllerConfig
@@ -36,12 +36,12 @@ def _obstacles(rng, n_extra_meshes=0):
               Superellipsoid((0.2, 0.2, 0.3), 0.5, 0.8), union]
     shapes += [Superellipsoid((0.15, 0.2, 0.25), 0.6, 0.7)] * n_extra_meshes
     obs = [PosedObstacle(0, shapes[0], pose_matrix([0, 0, -0.05])),
-           PosedObstacle(1, shapes[1], pose_matrix([1.9, 0, 0], rpy_to_rotation([0, -1.5, 0])),
+           PosedObstacle(1, shapes[1], pose_matrix([1.9, 0, 0], rpy_to_matrix([0, -1.5, 0])),
                          np.array([0.1, 0.0, 0.0]))]
     for i, s in enumerate(shapes[2:], start=2):
         obs.append(PosedObstacle(10 + i, s, pose_matrix(
             [rng.uniform(0.4, 1.6), rng.uniform(-0.6, 0.6), rng.uniform(0.3, 1.2)],
-            rpy_to_rotation(rng.uniform(-3, 3, 3))), rng.normal(size=3) * 0.2,
+            rpy_to_matrix(rng.uniform(-3, 3, 3))), rng.normal(size=3) * 0.2,
             rng.normal(size=3) * 0.5))
     return obs
 

@@ -13,13 +13,13 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from cell.conversions import markers_to_obstacles, obstacle_to_marker, obstacles_to_marker_array
 from cell.core import coal_geometry as cg
-from cell.core.transforms import matrix_to_quat, quat_to_matrix
 from cell.core.obstacles import (
-    MARKER_CUBE, MARKER_CYLINDER, MARKER_SPHERE, Box, CableSwing, Circular, Composite, Cylinder,
-    Ellipsoid, Falling, HalfSpace, Linear, Obstacle, ObstacleSpecError, Sphere, Static,
-    Superellipsoid, contains, convex_parts, decode_marker_fields, encode_marker_fields,
-    obstacles_from_config, pose_matrix, rpy_to_rotation, shape_from_config, shape_to_config,
-    transform_points)
+    MARKER_CUBE, MARKER_CYLINDER, MARKER_SPHERE, Box, CableSwing, Circular, Composite,
+    Cylinder, Ellipsoid, Falling, HalfSpace, Linear, Obstacle, ObstacleSpecError, Sphere,
+    Static, Superellipsoid, contains, convex_parts, decode_marker_fields,
+    encode_marker_fields, obstacles_from_config, pose_matrix, shape_from_config,
+    shape_to_config, transform_points)
+from cell.core.transforms import matrix_to_quat, quat_to_matrix, rpy_to_matrix
 
 MOTIONS = {
     'static': Static((0.1, 0.2, 0.3), (0.1, -0.2, 0.3)),
@@ -162,8 +162,8 @@ ALL_SHAPES = [
                         (Composite('intersection', (
                             (Sphere(0.2), pose_matrix([0.3, 0.0, 0.0])),
                             (HalfSpace(), pose_matrix([0.3, 0.0, 0.05],
-                                                      rpy_to_rotation([0.2, 0.1, 0.0]))))),
-                         pose_matrix([0.0, 0.1, 0.0], rpy_to_rotation([0.0, 0.0, 0.4]))))),
+                                                      rpy_to_matrix([0.2, 0.1, 0.0]))))),
+                         pose_matrix([0.0, 0.1, 0.0], rpy_to_matrix([0.0, 0.0, 0.4]))))),
 ]
 
 
@@ -277,7 +277,7 @@ def test_quaternion_round_trip():
     """rotation -> quaternion (w >= 0) -> rotation."""
     rng = np.random.default_rng(0)
     for _ in range(200):
-        r = rpy_to_rotation(rng.uniform(-math.pi, math.pi, 3))
+        r = rpy_to_matrix(rng.uniform(-math.pi, math.pi, 3))
         q = matrix_to_quat(r)
         assert np.linalg.norm(q) == pytest.approx(1.0) and q[3] >= 0.0
         np.testing.assert_allclose(quat_to_matrix(q), r, atol=1e-12)
@@ -295,7 +295,7 @@ def test_convex_parts_is_the_same_set():
     shape = Composite('intersection', (
         (Composite('union', ((Sphere(0.3), pose_matrix([0.2, 0, 0])),
                              (Box((0.3, 0.3, 0.3)), pose_matrix([-0.2, 0, 0])))), np.eye(4)),
-        (Cylinder(0.25, 0.4), pose_matrix([0, 0, 0.1], rpy_to_rotation([0.3, 0, 0])))))
+        (Cylinder(0.25, 0.4), pose_matrix([0, 0, 0.1], rpy_to_matrix([0.3, 0, 0])))))
     parts = convex_parts(shape)
     assert len(parts) == 2
     x = np.random.default_rng(1).uniform(-0.6, 0.6, size=(5000, 3))
@@ -316,7 +316,7 @@ def _coal_distance(geom, pose, point):
 
 def test_coal_geometry_of_primitives_is_exact():
     """to_coal of the primitives gives exact distances (frames and sizes as specified)."""
-    pose = pose_matrix([0.1, 0.2, 0.3], rpy_to_rotation([0.4, -0.2, 0.9]))
+    pose = pose_matrix([0.1, 0.2, 0.3], rpy_to_matrix([0.4, -0.2, 0.9]))
     ez = pose[:3, 2]
     cases = [(HalfSpace(), pose[:3, 3] + 0.7 * ez, 0.7),
              (Sphere(0.2), pose[:3, 3] + 0.5 * ez, 0.3),

@@ -29,8 +29,8 @@ import math
 import numpy as np
 import pytest
 
-from cell.core.obstacles import (
-    Box, Cylinder, Ellipsoid, Sphere, Superellipsoid, pose_matrix, rpy_to_rotation)
+from cell.core.obstacles import Box, Cylinder, Ellipsoid, Sphere, Superellipsoid, pose_matrix
+from cell.core.transforms import rpy_to_matrix
 from follower_controller.core import distance_types
 from follower_controller.core.distance import (
     DistanceConfig, DistanceInputError, PosedObstacle, SteepestDescentDistance)
@@ -201,7 +201,7 @@ def test_degenerate_inputs_match_reference():
     """Zero-length segments, segments through centres, touching, identical end points."""
     shapes = [Sphere(0.2), Box((0.3, 0.3, 0.3)), Cylinder(0.15, 0.4), Ellipsoid((0.1, 0.2, 0.3)),
               Superellipsoid((0.2, 0.2, 0.2), 0.5, 0.5)]
-    obs = [PosedObstacle(i, s, pose_matrix([0, 0, 0], rpy_to_rotation([0.2 * i, 0.1, 0])))
+    obs = [PosedObstacle(i, s, pose_matrix([0, 0, 0], rpy_to_matrix([0.2 * i, 0.1, 0])))
            for i, s in enumerate(shapes)]
     a = np.array([[0, 0, 0], [0, 0, -0.1], [0.2, 0, 0], [0.5, 0.5, 0.5], [-1, 0, 0.01],
                   [0, 0, 0.25]], dtype=float)
@@ -263,7 +263,7 @@ def test_link_through_obstacles_and_out_again_matches_reference():
     shapes = [Box((0.32, 0.5, 0.26)), Cylinder(0.15, 0.3),
               Superellipsoid((0.15, 0.25, 0.13), 0.5, 0.8)]
     obs = [PosedObstacle(i, s, pose_matrix([0.78, 0.05 * i, 0.32],
-                                           rpy_to_rotation([0.0, 0.45, 0.2 * i])))
+                                           rpy_to_matrix([0.0, 0.45, 0.2 * i])))
            for i, s in enumerate(shapes)]
     ker, ref = _pair()
     r = np.array([0.05, 0.04, 0.03])
@@ -284,7 +284,7 @@ def test_far_side_restarts_match_reference():
     """Segments jumping to the far side of the obstacles (the far-side equilibrium, 4.15)."""
     shapes = [Box((0.3, 0.4, 0.2)), Cylinder(0.15, 0.3), Sphere(0.2),
               Ellipsoid((0.3, 0.2, 0.1)), Superellipsoid((0.2, 0.25, 0.15), 0.5, 0.8)]
-    obs = [PosedObstacle(i, s, pose_matrix([2.0 * i, 0.0, 0.0], rpy_to_rotation([0.1, 0.2, 0])))
+    obs = [PosedObstacle(i, s, pose_matrix([2.0 * i, 0.0, 0.0], rpy_to_matrix([0.1, 0.2, 0])))
            for i, s in enumerate(shapes)]
     ker, ref = _pair()
     r = np.array([0.03, 0.05])

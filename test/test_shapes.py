@@ -8,7 +8,8 @@ import pytest
 
 from cell.core.obstacles import (
     Box, Composite, Cylinder, Ellipsoid, HalfSpace, Sphere, Superellipsoid, contains,
-    pose_matrix, rpy_to_rotation)
+    pose_matrix)
+from cell.core.transforms import rpy_to_matrix
 from follower_controller.core.shapes import (
     GenericBatch, ImplicitValue, QuadricBatch, SuperellipsoidBatch, beta, classify, compose,
     composition_weights, evaluate, evaluate_local, z1, z2)
@@ -23,12 +24,12 @@ PRIMITIVES = {
     'cylinder': Cylinder(0.2, 0.6),
 }
 NESTED = Composite('union', (
-    (Box((0.4, 0.2, 0.2)), pose_matrix([0.1, 0.0, 0.0], rpy_to_rotation([0.2, 0.0, 0.3]))),
+    (Box((0.4, 0.2, 0.2)), pose_matrix([0.1, 0.0, 0.0], rpy_to_matrix([0.2, 0.0, 0.3]))),
     (Composite('intersection', (
         (Sphere(0.3), pose_matrix([0.2, 0.1, 0.0])),
-        (Cylinder(0.2, 1.0), pose_matrix([0.0, 0.0, 0.1], rpy_to_rotation([0.5, 0.2, 0.1]))),
-        (HalfSpace(), pose_matrix([0.0, 0.0, 0.15], rpy_to_rotation([0.3, -0.2, 0.0]))),
-    )), pose_matrix([0.3, 0.1, 0.0], rpy_to_rotation([0.0, 0.5, 0.0]))),
+        (Cylinder(0.2, 1.0), pose_matrix([0.0, 0.0, 0.1], rpy_to_matrix([0.5, 0.2, 0.1]))),
+        (HalfSpace(), pose_matrix([0.0, 0.0, 0.15], rpy_to_matrix([0.3, -0.2, 0.0]))),
+    )), pose_matrix([0.3, 0.1, 0.0], rpy_to_matrix([0.0, 0.5, 0.0]))),
     (Superellipsoid((0.1, 0.2, 0.15), 0.5, 0.8), pose_matrix([-0.2, 0.0, 0.1])),
 ))
 SHAPES = dict(PRIMITIVES, nested=NESTED)
@@ -60,7 +61,7 @@ def _superellipsoid_plane_distance(shape, pose, x):
 def test_gradient_equals_finite_differences(name, origin, rpy, offset):
     """Analytic grad Z (world frame) equals central differences away from kinks."""
     shape = SHAPES[name]
-    pose = pose_matrix(np.array(origin) * 0.5, rpy_to_rotation(rpy))
+    pose = pose_matrix(np.array(origin) * 0.5, rpy_to_matrix(rpy))
     x = (pose[:3, 3] + np.array(offset) * 0.6)[None]
     v = evaluate(shape, pose, x)
     g1 = _fd_gradient(shape, pose, x, 1e-6)

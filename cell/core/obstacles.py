@@ -139,9 +139,6 @@ def _unit(value: object, field: str) -> tuple[float, float, float]:
 # --------------------------------------------------------------------------------------------
 # rotations and poses
 
-# (the rotations are `cell.core.transforms`'s; this name is the one the shape code reads)
-rpy_to_rotation = rpy_to_matrix
-
 
 def pose_matrix(position: Sequence[float], rotation: np.ndarray | None = None) -> np.ndarray:
     """Homogeneous 4x4 pose from a position [m] and a rotation matrix (identity if None)."""

@@ -39,7 +39,8 @@ from follower_controller.core.distance import (
 from follower_controller.core.errors import ControllerConfigError, ControllerInputError
 from follower_controller.core.joint_limits import safety_parameters, SP_PERIOD
 from follower_controller.core.fast_kernels import (
-    capsule_axes, capsule_pairs, CHAIN_SIZE, chain_rows, CO_NB, CO_SAT, contact_parameters,
+    any_leader_hit, capsule_axes, capsule_pairs, CHAIN_SIZE, chain_rows, CO_NB, CO_SAT,
+    contact_parameters,
     CONTACT_OUT_SIZE, field_parameters, FILTER_SIZE, GROUP_LEADER, GROUP_SELF, law_parameters,
     leader_capsule_pairs, OUT_FLAGS, OUT_SIZE, PAIR_LEADER, PAIR_OUT_SIZE, PAIR_SELF,
     range_parameters, step_forces, step_geometry, task_terms, torque, TASK_SIZE, TS_DET,
@@ -882,7 +883,8 @@ class FollowerController:
         self._last_near = near
         nh = int(nh)
         ltw = _NO_TWISTS
-        if nh and (cfg.leader_field == 'ttc' or cfg.clearance_guard) and lq is not None:
+        if nh and lq is not None and (cfg.leader_field == 'ttc' or (
+                cfg.clearance_guard and any_leader_hit(hit_buf, act, nh))):
             ltw = self._leader_twists(inp, lq)   # (the guard: how fast the leader closes)
         m = near.shape[0] + 2 * nh
         buf, pos, ori = self._pair_buf, self._pos_filter, self._ori_filter

@@ -1081,6 +1081,15 @@ def _add_point_row(row, Jw, support, b, p, nrm, sign):  # pragma: no cover (comp
             row[j] += sign * a * support[b, j]
 
 
+@numba.njit(boolean(_M, int64[:, :], int64), **_JIT)
+def any_leader_hit(hits, pairs, n):  # pragma: no cover (compiled)
+    """Whether one of the first n hit rows is a leader pair (its twists are then needed)."""
+    for h in range(n):
+        if pairs[int(hits[h, 0]), 0] == PAIR_LEADER:
+            return True
+    return False
+
+
 # a joint that moves a pair's point along its normal by less than this per radian is no way
 # out of it: asked to help an unsatisfiable row a little, the wrist (whose lever on a forearm
 # point is a few cm) went to its acceleration limits and the tool flipped

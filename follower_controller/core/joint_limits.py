@@ -367,20 +367,6 @@ def shape_acceleration(qdd_a, qdd_s, q, v, M, c, lim, sp, rows, out):  # pragma:
     Writes q̈ into out; returns (s_avoid, s_sync, limit code: CLEARANCE_CODE when the guard
     moved q̈). With the layer off (sp[SP_ON] == 0): q̈ = qdd_a + qdd_s, (1, 1, -1).
     """
-    s_a, s_s, code = _shape(qdd_a, qdd_s, q, v, M, c, lim, sp, out)
-    if sp[SP_ON] != 0.0 and sp[SP_GUARD_ON] != 0.0 and rows.shape[0]:
-        n = q.shape[0]
-        lo, hi = np.empty(n), np.empty(n)
-        klo, khi = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
-        joint_bounds(q, v, lim, sp, lo, hi, klo, khi)
-        if clearance_guard(out, rows, lo, hi, lim):
-            code = float(CLEARANCE_CODE)
-    return s_a, s_s, code
-
-
-@numba.njit(**_JIT)
-def _shape(qdd_a, qdd_s, q, v, M, c, lim, sp, out):  # pragma: no cover (compiled)
-    """`shape_acceleration` without the guard."""
     n = q.shape[0]
     if sp[SP_ON] == 0.0:
         for j in range(n):
@@ -389,6 +375,16 @@ def _shape(qdd_a, qdd_s, q, v, M, c, lim, sp, out):  # pragma: no cover (compile
     lo, hi = np.empty(n), np.empty(n)
     klo, khi = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
     joint_bounds(q, v, lim, sp, lo, hi, klo, khi)
+    s_a, s_s, code = _scale(qdd_a, qdd_s, v, M, c, lim, sp, lo, hi, klo, khi, out)
+    if sp[SP_GUARD_ON] != 0.0 and rows.shape[0] and clearance_guard(out, rows, lo, hi, lim):
+        code = float(CLEARANCE_CODE)
+    return s_a, s_s, code
+
+
+@numba.njit(**_JIT)
+def _scale(qdd_a, qdd_s, v, M, c, lim, sp, lo, hi, klo, khi, out):  # pragma: no cover
+    """The scalings of the module docstring (3.) within the bounds lo, hi (kinds klo, khi)."""
+    n = v.shape[0]
     tmax = lim[LIM_EFFORT]
     brake = np.empty(n)
     tb = sp[SP_BRAKE_TIME]
