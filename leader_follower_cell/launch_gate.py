@@ -2,13 +2,14 @@
 
 ``cell run`` starts the plant only once the graph is ready (:mod:`leader_follower_cell.runner`,
 step 4); a launch file has no such step, so this node does it, in the namespace it runs in: it
-waits until every node of the graph (:data:`leader_follower_cell.runner.NODES` and the recorder) is
-on the graph, each has subscribed its inputs
-(:func:`leader_follower_cell.runner.expected_subscriptions`), and the recorder has subscribed every
-contract topic one of them publishes (:func:`leader_follower_cell.runner.recorded_topics`), then
-sets the plant's ``start`` parameter and exits 0 (1 after ``timeout_s``, naming what is missing).
-The nodes' own start gates then match each publisher with those subscriptions before the first
-message, so the bag holds every tick, as with ``cell run``.
+waits until the graph is ready as ``cell run`` waits for it
+(:func:`leader_follower_cell.runner.graph_missing`: every node of the graph and the recorder on
+the graph, each with its inputs subscribed, the recorder subscribed to every contract topic one of
+them publishes, and every node's diagnostics reporting its publishers and subscriptions matched
+with every peer the gate sees), then sets the plant's ``start`` parameter and exits 0 (1 after
+``timeout_s``, naming what is missing). So the bag holds every tick, as with ``cell run``: a
+node's own start gate alone counts only the subscribers its own graph view has shown (a recorder
+it has not discovered yet would miss the first ticks).
 
 Parameters: ``mode`` (lockstep | realtime: which topic the leader and camera tick on),
 ``timeout_s`` (120).
@@ -25,40 +26,6 @@ from rclpy.node import Node
 NODE_NAME = 'cell_launch_gate'
 
 
-def _resolve(topic: str, namespace: str) -> str:
-    return topic if topic.startswith('/') else f'{namespace.rstrip("/")}/{topic}'
-
-
-def missing(node: Any, mode: str) -> list[str]:
-    """What the graph in ``node``'s namespace still lacks before the plant may start."""
-    from cell import topics as tp
-    from leader_follower_cell.runner import (expected_subscriptions, NODES, recorded_topics,
-                                             RECORDER)
-
-    ns = node.get_namespace()
-    present = {n for n, s in node.get_node_names_and_namespaces() if s == ns}
-    out = [f'node {n}' for n in (*NODES, RECORDER) if n not in present]
-    if out:
-        return out
-
-    def subscribed(who: str, topic: str) -> bool:
-        return any(i.node_name == who and i.node_namespace == ns
-                   for i in node.get_subscriptions_info_by_topic(topic))
-
-    for who, tops in expected_subscriptions(mode).items():
-        for t in tops:
-            topic = tp.CLOCK_ABSOLUTE if t == tp.CLOCK else _resolve(t, ns)
-            if not subscribed(who, topic):
-                out.append(f'{who} subscription {topic}')
-    published = {name for n in NODES
-                 for name, _ in node.get_publisher_names_and_types_by_node(n, ns)}
-    for t in recorded_topics():
-        topic = tp.CLOCK_ABSOLUTE if t == tp.CLOCK else _resolve(t, ns)
-        if topic in published and not subscribed(RECORDER, topic):
-            out.append(f'{RECORDER} subscription {topic}')
-    return out
-
-
 class LaunchGateNode(Node):
     """The gate: its parameters (``mode``, ``timeout_s``) and what the graph lacks."""
 
@@ -67,10 +34,25 @@ class LaunchGateNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         self.mode = str(self.declare_parameter('mode', 'lockstep').value)
         self.timeout_s = float(self.declare_parameter('timeout_s', 120.0).value)
+        self.diagnostics: dict[str, dict[str, str]] = {}
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        from cell import topics
+        from cell.qos import qos_for
+        from leader_follower_cell.runner import keep_diagnostics
+
+        self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS,
+                                 lambda msg: keep_diagnostics(msg, self.diagnostics),
+                                 qos_for(topics.DIAGNOSTICS))
 
     def missing(self) -> list[str]:
-        """What the graph still lacks (:func:`missing`); empty: ready."""
-        return missing(self, self.mode)
+        """What the graph in this node's namespace still lacks; empty: ready.
+
+        :func:`leader_follower_cell.runner.graph_missing` with the nodes' latest diagnostics.
+        """
+        from leader_follower_cell.runner import graph_missing
+
+        return graph_missing(self, self.mode, self.diagnostics, self.get_namespace())
 
 
 def main(args: list[str] | None = None) -> int:

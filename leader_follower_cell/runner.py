@@ -237,6 +237,82 @@ def recorded_topics() -> tuple[str, ...]:
             + tuple(t.name for t in tp.VIEWER))
 
 
+def keep_diagnostics(msg: Any, into: dict[str, dict[str, str]]) -> list[tuple[str, dict]]:
+    """Keep each status of a DiagnosticArray as ``into[node] = {key: value}``; return them.
+
+    The node is the status name before its first ``:`` (``'plant_sim: running'``).
+    """
+    out = []
+    for st in msg.status:
+        values = {kv.key: kv.value for kv in st.values}
+        node = st.name.split(':')[0].strip()
+        into[node] = values
+        out.append((node, values))
+    return out
+
+
+def graph_missing(node: Any, mode: str, diagnostics: dict[str, dict[str, str]],
+                  namespace: str) -> list[str]:
+    """What the cell graph in ``namespace`` still lacks before the plant may start.
+
+    ``node`` is the caller's own rclpy node (its graph view), ``diagnostics`` the latest
+    diagnostics values per cell node (:func:`keep_diagnostics`). Ready (empty list) when every
+    node and the recorder are on the graph, every node has its input subscriptions, the recorder
+    has subscribed every contract topic that has a publisher, and every node reports
+    (:func:`cell.lockstep.endpoint_counts`) each of its publishers and subscriptions matched with
+    every peer *this* node's graph view shows. The last check closes a race a node's own start
+    gate cannot see: a node whose graph view has not yet shown a subscriber (the recorder) counts
+    itself matched, and the first ticks it publishes are lost to that subscriber.
+    """
+    from cell import topics as tp
+
+    def resolve(topic: str) -> str:
+        if topic == tp.CLOCK:
+            return tp.CLOCK_ABSOLUTE
+        return topic if topic.startswith('/') else f'{namespace.rstrip("/")}/{topic}'
+
+    present = {n for n, s in node.get_node_names_and_namespaces() if s == namespace}
+    out = [f'node {n}' for n in (*NODES, RECORDER) if n not in present]
+    if out:
+        return out
+
+    def subscribed(who: str, topic: str) -> bool:
+        return any(i.node_name == who and i.node_namespace == namespace
+                   for i in node.get_subscriptions_info_by_topic(topic))
+
+    for name in NODES:
+        counts = diagnostics.get(name)
+        if counts is None:
+            out.append(f'diagnostics of {name}')
+            continue
+        for key, value in counts.items():
+            kind, _, topic = key.partition(' ')
+            if kind == 'pub':
+                need = len(node.get_subscriptions_info_by_topic(topic))
+            elif kind == 'sub':
+                need = len(node.get_publishers_info_by_topic(topic))
+            else:
+                continue
+            if int(value) < need:
+                out.append(f'{name} {key} matched {value} of {need}')
+    for who, tops in expected_subscriptions(mode).items():
+        for t in tops:
+            if not subscribed(who, resolve(t)):
+                out.append(f'{who} subscription {resolve(t)}')
+    # a topic the nodes say they publish counts even before this node has discovered the
+    # publisher (else a topic only the recorder reads, leader/reference_pose, could start
+    # unrecorded: its first messages lost to the recorder's late subscription)
+    published = {key.partition(' ')[2] for counts in diagnostics.values()
+                 for key in counts if key.startswith('pub ')}
+    for t in recorded_topics():
+        topic = resolve(t)
+        if topic not in published and not node.get_publishers_info_by_topic(topic):
+            continue
+        if not subscribed(RECORDER, topic):
+            out.append(f'{RECORDER} subscription {topic}')
+    return out
+
+
 class _Watcher:
     """The runner's own rclpy node: graph checks, the start call, recorder diagnostics."""
 
@@ -263,10 +339,7 @@ class _Watcher:
                                       qos_for(topics.DIAGNOSTICS))
 
     def _on_diag(self, msg: Any) -> None:
-        for st in msg.status:
-            values = {kv.key: kv.value for kv in st.values}
-            node = st.name.split(':')[0].strip()
-            self.diagnostics[node] = values
+        for node, values in keep_diagnostics(msg, self.diagnostics):
             if node == RECORDER and 'messages' in values:
                 self.recorder_counts.append(int(values['messages']))
 
@@ -280,48 +353,12 @@ class _Watcher:
 
     def missing(self, mode: str) -> list[str]:
         """What the graph still lacks before the plant may start (empty: ready)."""
-        node = self.node
         found = self.cell_nodes()
         twice = sorted({n for n in found if found.count(n) > 1})
         if twice:
             raise RuntimeError(f'two cell graphs on domain {self.domain_id} (two of '
                                f'{", ".join(twice)}): another run uses it')
-        names = set(found)
-        out = [f'node {n}' for n in (*NODES, RECORDER) if n not in names]
-        if out:
-            return out
-        for name in NODES:
-            counts = self.diagnostics.get(name)
-            if counts is None:
-                out.append(f'diagnostics of {name}')
-                continue
-            for key, value in counts.items():
-                kind, _, topic = key.partition(' ')
-                if kind == 'pub':
-                    need = len(node.get_subscriptions_info_by_topic(topic))
-                elif kind == 'sub':
-                    need = len(node.get_publishers_info_by_topic(topic))
-                else:
-                    continue
-                if int(value) < need:
-                    out.append(f'{name} {key} matched {value} of {need}')
-        for who, tops in expected_subscriptions(mode).items():
-            for t in tops:
-                subs = node.get_subscriptions_info_by_topic('/' + t)
-                if not any(s.node_name == who for s in subs):
-                    out.append(f'{who} subscription {t}')
-        # a topic the nodes say they publish counts even before this node has discovered the
-        # publisher (else a topic only the recorder reads, leader/reference_pose, could start
-        # unrecorded: its first messages lost to the recorder's late subscription)
-        published = {key.partition(' ')[2] for counts in self.diagnostics.values()
-                     for key in counts if key.startswith('pub ')}
-        for t in recorded_topics():
-            if '/' + t not in published and not node.get_publishers_info_by_topic('/' + t):
-                continue
-            subs = node.get_subscriptions_info_by_topic('/' + t)
-            if not any(s.node_name == RECORDER for s in subs):
-                out.append(f'{RECORDER} subscription {t}')
-        return out
+        return graph_missing(self.node, mode, self.diagnostics, '/')
 
     def cell_nodes(self) -> list[str]:
         """The cell's node names on this domain, one entry per node (duplicates kept)."""

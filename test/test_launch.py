@@ -214,6 +214,10 @@ def test_the_plan_runs_as_ros2_launch_would_run_it_in_a_namespace(tmp_path):
                     p.stop(grace_s=3.0)
     with Reader(out) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
+    # (for a failure below: where each start gate opened, what the recorder saw)
+    tails = [f'--- {n}\n' + (tmp_path / f'{n}.log').read_text()[-1500:]
+             for n in ('follower_controller', GATE, RECORDER)]
+    logs = '\n'.join(tails)
     # every tick was answered, none held or timed out, nothing rejected
     s = json.loads(summary.read_text())
     ticks = int(round(duration / 0.001))
@@ -225,4 +229,4 @@ def test_the_plan_runs_as_ros2_launch_would_run_it_in_a_namespace(tmp_path):
     for topic in ('/cell1/follower/joint_states', '/cell1/follower/effort_command',
                   '/cell1/leader/joint_states', '/cell1/camera/obstacles',
                   '/cell1/plant/clearance', '/cell1/follower/controller/state'):
-        assert counts.get(topic, 0) >= ticks, (topic, counts)
+        assert counts.get(topic, 0) >= ticks, (topic, counts, logs)
