@@ -19,6 +19,10 @@ CAMERA_OBSTACLES = 'camera/obstacles'
 FOLLOWER_JOINT_STATES = 'follower/joint_states'
 FOLLOWER_EFFORT_COMMAND = 'follower/effort_command'
 FOLLOWER_EFFORT_FORWARD = 'follower/effort_controller/commands'
+# position output (follower_controller/core/position_output.py): the stamped echo per tick,
+# the setpoints of a ros2_control forward position controller (or RSI) on the robot's cycle
+FOLLOWER_POSITION_COMMAND = 'follower/position_command'
+FOLLOWER_POSITION_FORWARD = 'follower/position_controller/commands'
 CONTROLLER_STATE = 'follower/controller/state'
 CONTROLLER_MARKERS = 'follower/controller/markers'
 PLANT_CLEARANCE = 'plant/clearance'
@@ -67,7 +71,15 @@ CONTRACT: tuple[TopicSpec, ...] = (
     TopicSpec(DIAGNOSTICS, 'diagnostic_msgs/msg/DiagnosticArray', 'latest'),
 )
 
-BY_NAME: dict[str, TopicSpec] = {t.name: t for t in CONTRACT}
+# What the controller publishes in place of the effort command in position mode (`output:
+# position`): the stamped echo each tick (position = the setpoint q_r, velocity = q̇_r, effort =
+# the law's torque), the setpoints on the robot's cycle.
+POSITION_OUTPUT: tuple[TopicSpec, ...] = (
+    TopicSpec(FOLLOWER_POSITION_COMMAND, 'sensor_msgs/msg/JointState', 'stream'),
+    TopicSpec(FOLLOWER_POSITION_FORWARD, 'std_msgs/msg/Float64MultiArray', 'stream'),
+)
+
+BY_NAME: dict[str, TopicSpec] = {t.name: t for t in CONTRACT + POSITION_OUTPUT}
 
 # The viewer topics (not in CONTRACT: no control node reads them). QoS keys, profiles in
 # cell.state_publisher_node (tf2's and robot_state_publisher's): 'tf' = reliable, keep-last

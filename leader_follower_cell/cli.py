@@ -87,7 +87,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         return 2
     try:
         simulate(args.scenario, out=out, duration_s=args.duration,
-                 overrides=overrides or None, plots=not args.no_plots, jobs=args.jobs)
+                 overrides=overrides or None, plots=not args.no_plots, jobs=args.jobs,
+                 output=args.output)
     except (SimulateConfigError, FileExistsError) as exc:
         print(f'cell simulate: {exc}', file=sys.stderr)
         return 2
@@ -187,6 +188,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--out', default=None, help='bag directory (default bags/runs/...)')
     p.add_argument('--set', action='append', metavar='FIELD=VALUE',
                    help='controller override, e.g. --set gamma_mode=off')
+    p.add_argument('--output', choices=('effort', 'position'), default='effort',
+                   help='what drives the follower: effort (torques, default) or position '
+                        "(setpoints every 4 ms to the robot's own position servo, as RSI or "
+                        'a ros2_control forward position controller)')
     p.add_argument('--jobs', type=int, choices=(1, 2), default=None,
                    help='processes: 2 runs the camera, leader, monitor and bag beside the '
                         'controller and plant (default: 2 on two or more CPUs, for runs of '
@@ -212,6 +217,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--dask', default=None, metavar='ADDRESS',
                    help='run on the Dask scheduler at ADDRESS (its concurrent.futures '
                         'executor) instead of local processes')
+    p.add_argument('--output', choices=('effort', 'position'), default='effort',
+                   help='what drives the follower (as cell simulate --output)')
     p.add_argument('--out', default=None, metavar='DIR',
                    help='write stress.csv and stress.json into DIR')
     p.add_argument('--write-scenario', default=None, metavar='PATH',

@@ -212,7 +212,8 @@ def extract(path: Path, cell: CellConfig | None = None,
     cell = cell or load_cell_config()
     follower = follower or load_robot(cell.follower)
     wanted = {topics.FOLLOWER_JOINT_STATES, topics.LEADER_EE_POSE,
-              topics.FOLLOWER_EFFORT_COMMAND, topics.CONTROLLER_STATE,
+              topics.FOLLOWER_EFFORT_COMMAND, topics.FOLLOWER_POSITION_COMMAND,
+              topics.CONTROLLER_STATE,
               topics.PLANT_CLEARANCE, topics.LEADER_REFERENCE}
     skipped: dict[str, int] = {}
     warnings: list[str] = []
@@ -276,7 +277,12 @@ def extract(path: Path, cell: CellConfig | None = None,
 
     # Log times are receive times: the per-step records are kept in the order of the stamp
     # they answer.
+    # the command echo: the effort command's, or in position mode the position output's (its
+    # effort field holds the law's torque, its stamp the state it answered, as the effort's)
     cmd = keep(topics.FOLLOWER_EFFORT_COMMAND, lambda m: _valid_joint_state(m, names, 'effort'))
+    if not cmd:
+        cmd = keep(topics.FOLLOWER_POSITION_COMMAND,
+                   lambda m: _valid_joint_state(m, names, 'effort'))
     cmd_stamp = np.array([_ns(m.header.stamp) for _, m in cmd], dtype=np.int64)
     cmd_log = np.array([t for t, _ in cmd], dtype=np.int64)
     tau = np.array([np.asarray(m.effort)[order] for _, m in cmd]) if cmd else np.zeros((0, 6))

@@ -83,8 +83,10 @@ class _Follower:
     """Offsets of a tick's follower row (float64), from the loop to the world side."""
 
     Q, V, EFFORT = 0, 6, 12  # follower state k
-    TAU = 18  # the command (6)
-    STATE = 24  # follower/controller/state values (controller_state_values)
+    TAU = 18  # the command (6): the law's torque
+    SETPOINT = 24  # position output: q_r, q̇_r after the tick (12), 1.0 if a cycle's setpoint
+    DUE = 36
+    STATE = 37  # follower/controller/state values (controller_state_values)
     SIZE = STATE + _N_STATE
 
 
@@ -154,17 +156,26 @@ class _WorldSide:
         out: the bag directory (created by the caller, empty).
         dt_ns: the tick [ns].
         n_steps: the last tick.
+        output: 'effort' (the effort command echo) or 'position' (the position output's echo
+            each tick and its setpoints on the cycle).
     """
 
-    def __init__(self, parts: CellParts, out: Path, dt_ns: int, n_steps: int) -> None:
+    def __init__(self, parts: CellParts, out: Path, dt_ns: int, n_steps: int,
+                 output: str = 'effort') -> None:
         self.parts = parts
         self.dt_ns, self.n_steps = dt_ns, n_steps
+        self.position = output == 'position'
         self._obstacles = {o.id: o for o in parts.scenario.obstacles}
         self._produced: dict[int, tuple[np.ndarray, dict[int, list]]] = {}  # k0: rows, marks
         self.bag = bag = BagWriter(out)
         channel: dict[str, int] = {}  # topic -> bag channel id
-        for spec in topics.CONTRACT:
-            if spec.name in (topics.LEADER_CMD_TWIST, topics.FOLLOWER_EFFORT_FORWARD):
+        skip = {topics.LEADER_CMD_TWIST, topics.FOLLOWER_EFFORT_FORWARD}
+        specs = topics.CONTRACT
+        if self.position:
+            skip.add(topics.FOLLOWER_EFFORT_COMMAND)
+            specs += topics.POSITION_OUTPUT
+        for spec in specs:
+            if spec.name in skip:
                 continue
             channel[spec.name] = bag.add_topic('/' + spec.name, spec.type_name,
                                                qos_yaml=offered_qos_yaml(spec.qos))
@@ -179,8 +190,10 @@ class _WorldSide:
         self._channels = tuple(channel[name] for name in (
             topics.CLOCK, topics.FOLLOWER_JOINT_STATES, topics.CAMERA_OBSTACLES,
             topics.LEADER_JOINT_STATES, topics.LEADER_EE_POSE, topics.LEADER_EE_TWIST,
-            topics.LEADER_EE_ACCEL, topics.LEADER_REFERENCE, topics.FOLLOWER_EFFORT_COMMAND,
+            topics.LEADER_EE_ACCEL, topics.LEADER_REFERENCE,
+            topics.FOLLOWER_POSITION_COMMAND if self.position else topics.FOLLOWER_EFFORT_COMMAND,
             topics.CONTROLLER_STATE, topics.PLANT_CLEARANCE))
+        self._forward = channel.get(topics.FOLLOWER_POSITION_FORWARD)
         # the per-tick topics through the nodes' CDR codecs (bytes out, as over DDS)
         clearance_fields = CLEARANCE_PREFIX + tuple(parts.monitor.pair_names)
         self._js = cdr.JointStateCodec(JOINTS)
@@ -270,8 +283,15 @@ class _WorldSide:
                     t_ns))
             state = row[F.STATE:F.STATE + _N_STATE]
             t_cmd = t_ns + int(state[_SOLVE_TIME] * 1e9)
-            tick += ((c_command, js(t_ns, q, v, row[F.TAU:F.TAU + 6]), t_cmd),
-                     (c_record, record(t_ns, state), t_cmd))
+            if self.position:   # the echo: setpoint, its velocity, the law's torque
+                S = F.SETPOINT
+                tick.append((c_command, js(t_ns, row[S:S + 6], row[S + 6:S + 12],
+                                           row[F.TAU:F.TAU + 6]), t_cmd))
+                if row[F.DUE]:
+                    tick.append((self._forward, cdr.encode_float64_array(row[S:S + 6]), t_cmd))
+            else:
+                tick.append((c_command, js(t_ns, q, v, row[F.TAU:F.TAU + 6]), t_cmd))
+            tick.append((c_record, record(t_ns, state), t_cmd))
             # ground truth at state k
             rep = check(t, q, lq)
             tick.append((c_clearance, clearance(t_ns, [
@@ -449,20 +469,37 @@ class _Pipeline:
 
 # -- the closed loop --------------------------------------------------------------------------
 
+OUTPUTS = ('effort', 'position')
+
+
+def _position_stage(parts: CellParts) -> tuple[Any, Any]:
+    """The position output stage and the robot's position servo of a position-mode run."""
+    from follower_controller.core.position_output import PositionOutput, PositionOutputConfig
+    from plant_sim.core.position_servo import PositionServo
+
+    cfg = PositionOutputConfig(accel_max_radps2=parts.controller_config.joint_accel_max_radps2)
+    return PositionOutput(parts.controller.follower, cfg), PositionServo(parts.plant)
+
+
 def simulate(scenario: str | Path, *, out: Path, duration_s: float | None = None,
              overrides: dict[str, Any] | None = None, progress: bool | None = None,
              report: bool = True, plots: bool = True, quiet: bool = False,
-             jobs: int | None = None) -> SimResult:
+             jobs: int | None = None, output: str = 'effort') -> SimResult:
     """Run a scenario offline and write its bag (and metrics/plots) into `out`.
 
     ``jobs``: 2 runs the world side in a second process (module docstring), 1 in this one;
     default 2 when this process may use two CPUs and the run has at least
-    MIN_PIPELINED_TICKS ticks.
+    MIN_PIPELINED_TICKS ticks. ``output``: 'effort' (the torque drives the plant) or
+    'position' (the law drives the position output stage, whose setpoints drive the robot's
+    own position servo: `follower_controller.core.position_output`,
+    `plant_sim.core.position_servo`).
     """
     from follower_controller.core.controller import ControllerInput
 
     if jobs is not None and jobs not in (1, 2):
         raise ValueError(f'jobs must be 1 or 2, got {jobs!r}')
+    if output not in OUTPUTS:
+        raise SimulateConfigError(f'output must be one of {", ".join(OUTPUTS)}, got {output!r}')
     if duration_s is not None and not (math.isfinite(float(duration_s))
                                        and float(duration_s) > 0.0):
         raise SimulateConfigError(f'duration must be a finite time > 0 s, got {duration_s}')
@@ -487,7 +524,8 @@ def simulate(scenario: str | Path, *, out: Path, duration_s: float | None = None
     out.mkdir(parents=True, exist_ok=True)
     fields = sc.obstacle_fields()
     plant, ctrl = parts.plant, parts.controller
-    side_args = (parts, out, dt_ns, n_steps)
+    stage_out, servo = _position_stage(parts) if output == 'position' else (None, None)
+    side_args = (parts, out, dt_ns, n_steps, output)
     stage: _InProcess | _Pipeline = (_Pipeline(side_args) if jobs == 2
                                      else _InProcess(_WorldSide(*side_args)))
     concatenate = np.concatenate
@@ -510,15 +548,29 @@ def simulate(scenario: str | Path, *, out: Path, duration_s: float | None = None
                     lrow[L.POSE:L.POSE + 3], lrow[L.ROTATION:L.REFERENCE].reshape(3, 3),
                     lrow[L.TWIST:L.TWIST + 3], lrow[L.TWIST + 3:L.TWIST + 6],
                     lrow[L.ACCEL:L.ACCEL + 3], lrow[L.ACCEL + 3:L.ACCEL + 6]))
+                q_in, v_in = (st.q, st.v) if stage_out is None else stage_out.law_state(st.q,
+                                                                                        st.v)
                 out_c = ctrl.step(ControllerInput(
-                    t, st.q, st.v, tool, lrow[L.Q:L.Q + 6], lrow[L.V:L.V + 6],
+                    t, q_in, v_in, tool, lrow[L.Q:L.Q + 6], lrow[L.V:L.V + 6],
                     observations.get(i), fields))
                 row = rows[i]
-                concatenate((st.q, st.v, st.effort_nm, out_c.tau), out=row[:F.STATE])
+                concatenate((st.q, st.v, st.effort_nm, out_c.tau), out=row[:F.SETPOINT])
                 row[F.STATE:] = controller_state_values(t, out_c.status)
                 filled = i + 1
-                if k < n_steps:  # integrate to k + 1
-                    plant.step(out_c.tau)  # (the command's effort, exactly)
+                if stage_out is None:
+                    if k < n_steps:  # integrate to k + 1
+                        plant.step(out_c.tau)  # (the command's effort, exactly)
+                    continue
+                # position output: the law's q̈ moves the reference model; on the cycle its
+                # q_r is the setpoint the robot's servo samples
+                row[F.SETPOINT:F.SETPOINT + 6] = stage_out.advance(out_c.tau, dt)
+                row[F.SETPOINT + 6:F.DUE] = stage_out.v
+                due = stage_out.due(k * dt_ns)
+                row[F.DUE] = 1.0 if due else 0.0
+                if due:
+                    servo.receive(row[F.SETPOINT:F.SETPOINT + 6])
+                if k < n_steps:
+                    servo.step()
                 if progress and k % 200 == 0:
                     _progress(k, n_steps, wall0, sys.stderr)
             stage.put(k0, rows[:filled])

@@ -279,6 +279,7 @@ class SeedTask(NamedTuple):
         avoidability: the rules of `classify`.
         divergence: the rules of `judge`.
         spec: a scenario dict to run instead of the generated one (None: generate).
+        output: what drives the follower, 'effort' or 'position' (`simulate`'s output).
     """
 
     seed: int
@@ -286,6 +287,7 @@ class SeedTask(NamedTuple):
     avoidability: AvoidabilityRules = AvoidabilityRules()
     divergence: DivergenceRules = DivergenceRules()
     spec: dict[str, Any] | None = None
+    output: str = 'effort'
 
 
 class SeedResult(NamedTuple):
@@ -302,6 +304,7 @@ class SeedResult(NamedTuple):
         error: the run's exception (its last traceback line), or ''.
         wall_s: wall time of the seed, generation to metrics [s].
         spec: the scenario dict that ran.
+        output: what drove the follower ('effort' or 'position').
     """
 
     seed: int
@@ -314,6 +317,7 @@ class SeedResult(NamedTuple):
     error: str
     wall_s: float
     spec: dict[str, Any]
+    output: str = 'effort'
 
 
 # -- the cell's geometry (cached per process) -----------------------------------------------------
@@ -1039,7 +1043,8 @@ def run_seed(task: SeedTask) -> SeedResult:
             avoidable, reasons = verdict.avoidable, verdict.reasons
             summary['follower_speed_mps'] = verdict.follower_speed_mps
             res = simulate(path, out=Path(tmp) / 'bag', duration_s=task.duration_s,
-                           progress=False, report=True, plots=False, quiet=True, jobs=1)
+                           progress=False, report=True, plots=False, quiet=True, jobs=1,
+                           output=task.output)
             if res.metrics is not None:
                 metrics = {k: _plain(v) for k, v in res.metrics._asdict().items()}
     except Exception as exc:  # noqa: B902 (a failing seed is a result, not a crash)
@@ -1050,7 +1055,7 @@ def run_seed(task: SeedTask) -> SeedResult:
     verdict = judge(metrics, avoidable=avoidable, rules=task.divergence,
                     error=error.splitlines()[0] if error else '')
     return SeedResult(task.seed, task.duration_s, summary, avoidable, reasons, metrics,
-                      verdict, error, time.monotonic() - t0, spec)
+                      verdict, error, time.monotonic() - t0, spec, task.output)
 
 
 # -- the sweep ------------------------------------------------------------------------------------
@@ -1116,12 +1121,13 @@ def exit_code(results: Sequence[SeedResult]) -> int:
     return 1 if any(r.verdict.failed for r in results) else 0
 
 
-def rerun_command(seed: int, duration_s: float, *, write_scenario: bool = False) -> str:
+def rerun_command(seed: int, duration_s: float, *, write_scenario: bool = False,
+                  output: str = 'effort') -> str:
     """The one command that reruns a seed (optionally writing its scenario for cell simulate)."""
     cmd = f'cell stress --seed {seed} --duration {duration_s:g}'
     if write_scenario:
-        cmd += f' --write-scenario stress_seed_{seed}.yaml'
-    return cmd
+        return cmd + f' --write-scenario stress_seed_{seed}.yaml'
+    return cmd + ('' if output == 'effort' else f' --output {output}')
 
 
 # -- output ---------------------------------------------------------------------------------------
@@ -1217,9 +1223,10 @@ def format_failures(results: Sequence[SeedResult]) -> str:
             continue
         lines.append(f'seed {r.seed} FAILED ({"avoidable" if r.avoidable else "unavoidable"}):'
                      f' {"; ".join(r.verdict.reasons)}')
-        lines.append(f'  rerun:  {rerun_command(r.seed, r.duration_s)}')
+        lines.append(f'  rerun:  {rerun_command(r.seed, r.duration_s, output=r.output)}')
+        out = '' if r.output == 'effort' else f' --output {r.output}'
         lines.append(f'  replay: {rerun_command(r.seed, r.duration_s, write_scenario=True)}'
-                     f' && cell simulate --scenario stress_seed_{r.seed}.yaml')
+                     f' && cell simulate --scenario stress_seed_{r.seed}.yaml{out}')
     return '\n'.join(lines)
 
 
@@ -1236,7 +1243,7 @@ def result_row(r: SeedResult) -> dict[str, Any]:
                diverged=r.verdict.diverged, reasons='; '.join(r.verdict.reasons),
                unavoidable_because='; '.join(r.avoidability),
                error=r.error.splitlines()[0] if r.error else '', wall_s=round(r.wall_s, 2),
-               rerun=rerun_command(r.seed, r.duration_s))
+               rerun=rerun_command(r.seed, r.duration_s, output=r.output))
     return row
 
 
@@ -1303,10 +1310,11 @@ def stress_cmd(args: Any) -> int:
             print(f'seed {s}: wrote {path}; replay: cell simulate --scenario {path}')
         return 0
     avoid, div = AvoidabilityRules(), DivergenceRules()
-    tasks = [SeedTask(s, duration, avoid, div) for s in seeds]
+    output = getattr(args, 'output', 'effort')
+    tasks = [SeedTask(s, duration, avoid, div, output=output) for s in seeds]
     where = f'Dask scheduler {args.dask}' if args.dask else \
         f'{args.jobs or _cpus()} process(es)'
-    print(f'cell stress: {len(seeds)} seed(s) x {duration:g} s on {where}')
+    print(f'cell stress: {len(seeds)} seed(s) x {duration:g} s on {where}, {output} output')
     print(avoid.describe())
     print(div.describe())
     done = [0]
