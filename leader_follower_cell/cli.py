@@ -188,8 +188,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--out', default=None, help='bag directory (default bags/runs/...)')
     p.add_argument('--set', action='append', metavar='FIELD=VALUE',
                    help='controller override, e.g. --set gamma_mode=off')
-    p.add_argument('--output', choices=('effort', 'position'), default='effort',
-                   help='what drives the follower: effort (torques, default) or position '
+    p.add_argument('--output', choices=('effort', 'position'), default=None,
+                   help='what drives the follower: effort (torques; the default unless the '
+                        'scenario sets controller.output) or position '
                         "(setpoints every 4 ms to the robot's own position servo, as RSI or "
                         'a ros2_control forward position controller)')
     p.add_argument('--jobs', type=int, choices=(1, 2), default=None,
@@ -217,8 +218,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--dask', default=None, metavar='ADDRESS',
                    help='run on the Dask scheduler at ADDRESS (its concurrent.futures '
                         'executor) instead of local processes')
-    p.add_argument('--output', choices=('effort', 'position'), default='effort',
-                   help='what drives the follower (as cell simulate --output)')
+    p.add_argument('--output', choices=('effort', 'position'), default=None,
+                   help='what drives the follower (as cell simulate --output; default effort)')
     p.add_argument('--out', default=None, metavar='DIR',
                    help='write stress.csv and stress.json into DIR')
     p.add_argument('--write-scenario', default=None, metavar='PATH',

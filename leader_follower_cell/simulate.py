@@ -474,17 +474,32 @@ OUTPUTS = ('effort', 'position')
 
 def _position_stage(parts: CellParts) -> tuple[Any, Any]:
     """The position output stage and the robot's position servo of a position-mode run."""
-    from follower_controller.core.position_output import PositionOutput, PositionOutputConfig
+    from follower_controller.core.position_output import PositionOutput, position_output_config
     from plant_sim.core.position_servo import PositionServo
 
-    cfg = PositionOutputConfig(accel_max_radps2=parts.controller_config.joint_accel_max_radps2)
-    return PositionOutput(parts.controller.follower, cfg), PositionServo(parts.plant)
+    stage = PositionOutput(parts.controller.follower,
+                           position_output_config(parts.controller_config))
+    return stage, PositionServo(parts.plant, parts.plant_config.servo_config())
+
+
+def _output_of(parts: CellParts, output: str | None) -> str:
+    """The run's output: the argument, else the configs' (which must then agree)."""
+    if output is not None:
+        if output not in OUTPUTS:
+            raise SimulateConfigError(f'output must be one of {", ".join(OUTPUTS)}, got '
+                                      f'{output!r}')
+        return output
+    ctrl, plant = parts.controller_config.output, parts.plant_config.command_interface
+    if ctrl != plant:
+        raise SimulateConfigError(f'the controller outputs {ctrl} (controller.output) but the '
+                                  f'plant takes {plant} (plant.command_interface)')
+    return ctrl
 
 
 def simulate(scenario: str | Path, *, out: Path, duration_s: float | None = None,
              overrides: dict[str, Any] | None = None, progress: bool | None = None,
              report: bool = True, plots: bool = True, quiet: bool = False,
-             jobs: int | None = None, output: str = 'effort') -> SimResult:
+             jobs: int | None = None, output: str | None = None) -> SimResult:
     """Run a scenario offline and write its bag (and metrics/plots) into `out`.
 
     ``jobs``: 2 runs the world side in a second process (module docstring), 1 in this one;
@@ -492,14 +507,13 @@ def simulate(scenario: str | Path, *, out: Path, duration_s: float | None = None
     MIN_PIPELINED_TICKS ticks. ``output``: 'effort' (the torque drives the plant) or
     'position' (the law drives the position output stage, whose setpoints drive the robot's
     own position servo: `follower_controller.core.position_output`,
-    `plant_sim.core.position_servo`).
+    `plant_sim.core.position_servo`); default: the scenario's (controller.output, which
+    plant.command_interface must match).
     """
     from follower_controller.core.controller import ControllerInput
 
     if jobs is not None and jobs not in (1, 2):
         raise ValueError(f'jobs must be 1 or 2, got {jobs!r}')
-    if output not in OUTPUTS:
-        raise SimulateConfigError(f'output must be one of {", ".join(OUTPUTS)}, got {output!r}')
     if duration_s is not None and not (math.isfinite(float(duration_s))
                                        and float(duration_s) > 0.0):
         raise SimulateConfigError(f'duration must be a finite time > 0 s, got {duration_s}')
@@ -524,6 +538,7 @@ def simulate(scenario: str | Path, *, out: Path, duration_s: float | None = None
     out.mkdir(parents=True, exist_ok=True)
     fields = sc.obstacle_fields()
     plant, ctrl = parts.plant, parts.controller
+    output = _output_of(parts, output)
     stage_out, servo = _position_stage(parts) if output == 'position' else (None, None)
     side_args = (parts, out, dt_ns, n_steps, output)
     stage: _InProcess | _Pipeline = (_Pipeline(side_args) if jobs == 2

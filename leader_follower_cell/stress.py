@@ -1310,7 +1310,7 @@ def stress_cmd(args: Any) -> int:
             print(f'seed {s}: wrote {path}; replay: cell simulate --scenario {path}')
         return 0
     avoid, div = AvoidabilityRules(), DivergenceRules()
-    output = getattr(args, 'output', 'effort')
+    output = getattr(args, 'output', None) or 'effort'
     tasks = [SeedTask(s, duration, avoid, div, output=output) for s in seeds]
     where = f'Dask scheduler {args.dask}' if args.dask else \
         f'{args.jobs or _cpus()} process(es)'

@@ -21,6 +21,7 @@ from follower_controller.core.errors import ControllerConfigError
 
 NODE_NAME = 'follower_controller'
 AVOIDANCE_MODES = ('full_body', 'full_body_position', 'end_effector', 'off')
+OUTPUTS = ('effort', 'position')  # what the node commands (output)
 DISTANCE_BACKENDS = ('steepest_descent', 'coal')
 FIELDS = ('distance', 'ttc')
 GAMMA_MODES = ('off', 'velocity', 'full')
@@ -136,6 +137,12 @@ class ControllerConfig:
         clearance_guard_decel_mps2: the deceleration along the normal the guard keeps in
             reserve for that stop [m/s^2].
         clearance_guard_horizon_s: time over which the guard's speed bound is approached [s].
+        output: what the node commands: 'effort' (τ on follower/effort_command) or 'position'
+            (`follower_controller.core.position_output`: the law on a reference model, its
+            setpoints on follower/position_controller/commands every position_cycle_s).
+        position_cycle_s: the robot's command cycle in position output [s] (RSI: 0.004).
+        position_resync_tolerance_rad: the reference model restarts from the measured joints
+            when they are further than this from it [rad].
     """
 
     kp_per_s2: float = 400.0
@@ -196,6 +203,9 @@ class ControllerConfig:
     clearance_guard_margin_m: float = 0.01
     clearance_guard_decel_mps2: float = 5.0
     clearance_guard_horizon_s: float = 0.005
+    output: str = 'effort'
+    position_cycle_s: float = 0.004
+    position_resync_tolerance_rad: float = 0.05
 
     def __post_init__(self) -> None:
         """Check every field; the error names the first bad one."""
@@ -225,7 +235,8 @@ class ControllerConfig:
                     'contact_force_min_mps2', 'tracker_velocity_tau_s', 'tracker_timeout_s',
                     'leader_timeout_s', 'tracker_max_speed_mps', 'joint_speed_fraction',
                     'joint_velocity_horizon_s', 'joint_brake_fraction', 'joint_brake_time_s',
-                    'clearance_guard_decel_mps2', 'clearance_guard_horizon_s')
+                    'clearance_guard_decel_mps2', 'clearance_guard_horizon_s',
+                    'position_cycle_s', 'position_resync_tolerance_rad')
         for name in positive:
             if not getattr(self, name) > 0.0:
                 raise ControllerConfigError(name, getattr(self, name), 'must be > 0')
@@ -250,6 +261,9 @@ class ControllerConfig:
             raise ControllerConfigError('joint_accel_max_radps2', self.joint_accel_max_radps2,
                                         'must be 6 finite numbers > 0')
         object.__setattr__(self, 'joint_accel_max_radps2', am)
+        if self.position_cycle_s > 0.1:
+            raise ControllerConfigError('position_cycle_s', self.position_cycle_s,
+                                        'must be in (0, 0.1] s')
         for name in ('joint_speed_fraction', 'joint_brake_fraction'):
             if getattr(self, name) > 1.0:
                 raise ControllerConfigError(name, getattr(self, name), 'must be in (0, 1]')
@@ -263,7 +277,8 @@ class ControllerConfig:
             raise ControllerConfigError('ttc_guard_rho0_m', self.ttc_guard_rho0_m,
                                         f'must be below rho0_m = {self.rho0_m}')
         choices = {'avoidance': AVOIDANCE_MODES, 'distance_backend': DISTANCE_BACKENDS,
-                   'field_default': FIELDS, 'leader_field': FIELDS, 'gamma_mode': GAMMA_MODES}
+                   'field_default': FIELDS, 'leader_field': FIELDS, 'gamma_mode': GAMMA_MODES,
+                   'output': OUTPUTS}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ControllerConfigError(name, getattr(self, name),

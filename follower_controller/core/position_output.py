@@ -26,6 +26,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -64,6 +65,13 @@ class PositionOutputConfig:
         if not (math.isfinite(self.resync_tolerance_rad) and self.resync_tolerance_rad > 0.0):
             raise PositionOutputError(f'resync_tolerance_rad must be > 0, got '
                                       f'{self.resync_tolerance_rad!r}')
+
+
+def position_output_config(cfg: Any) -> PositionOutputConfig:
+    """The stage's settings from a ControllerConfig (its position_* fields, its joint accels)."""
+    return PositionOutputConfig(cycle_s=cfg.position_cycle_s,
+                                accel_max_radps2=cfg.joint_accel_max_radps2,
+                                resync_tolerance_rad=cfg.position_resync_tolerance_rad)
 
 
 class PositionOutput:

@@ -15,9 +15,10 @@ from typing import Any
 
 from cell.core.dynamics import DynamicsConfig, DynamicsError, INTEGRATORS
 from cell.core.params_file import read_params_file as _read_params_file
-from plant_sim.core.errors import PlantConfigError
+from plant_sim.core.errors import PlantConfigError, PlantSimError
 
 MODES = ('lockstep', 'realtime')
+COMMAND_INTERFACES = ('effort', 'position')
 # KR 16-2 axis accelerations (../shared/kr16.md, Limits: 312, 312, 312, 660, 660, 1230
 # deg/s²) [rad/s²]: the overspeed stop's deceleration
 KR16_ACCEL_RADPS2: tuple[float, ...] = tuple(
@@ -109,6 +110,12 @@ class PlantConfig:
         monitor_leader: the clearance monitor checks the leader arm.
         clearance_decimation: per-pair distances every n-th step (the minimum and the
             collision flag are computed every step) [-].
+        command_interface: what drives the robot: 'effort' (torque commands on
+            follower/effort_command) or 'position' (setpoints of the position output,
+            follower/position_command, through the robot's own position servo:
+            `plant_sim.core.position_servo`, the servo_* fields below).
+        servo_cycle_s, servo_delay_cycles, servo_bandwidth_hz, servo_damping,
+            servo_jump_tolerance: the `PositionServoConfig` of the position servo.
     """
 
     dt_s: float = 0.001
@@ -132,6 +139,12 @@ class PlantConfig:
     monitor_self: bool = True
     monitor_leader: bool = True
     clearance_decimation: int = 1
+    command_interface: str = 'effort'
+    servo_cycle_s: float = 0.004
+    servo_delay_cycles: int = 1
+    servo_bandwidth_hz: float = 10.0
+    servo_damping: float = 1.0
+    servo_jump_tolerance: float = 0.1
 
     def __post_init__(self) -> None:
         """Validate every field, naming the bad one."""
@@ -166,6 +179,22 @@ class PlantConfig:
             self.dynamics_config()
         except DynamicsError as exc:
             raise PlantConfigError(str(exc)) from exc
+        if self.command_interface not in COMMAND_INTERFACES:
+            raise PlantConfigError(f'command_interface must be one of {COMMAND_INTERFACES}, '
+                                   f'got {self.command_interface!r}')
+        try:
+            self.servo_config()
+        except PlantSimError as exc:   # (names the field without its servo_ prefix)
+            raise PlantConfigError(str(exc).replace('position servo: ', 'servo_')) from exc
+
+    def servo_config(self) -> Any:
+        """The `plant_sim.core.position_servo.PositionServoConfig` of the servo_* fields."""
+        from plant_sim.core.position_servo import PositionServoConfig
+
+        return PositionServoConfig(
+            cycle_s=self.servo_cycle_s, delay_cycles=self.servo_delay_cycles,
+            bandwidth_hz=self.servo_bandwidth_hz, damping=self.servo_damping,
+            jump_tolerance=self.servo_jump_tolerance)
 
     def dynamics_config(self) -> DynamicsConfig:
         """The follower's DynamicsConfig."""
