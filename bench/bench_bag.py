@@ -1,4 +1,4 @@
-"""Benchmarks of the bag writer's background chunk writer (:class:`cell.bag._McapWriter`).
+"""Benchmarks of the bag writer's background chunk writer (:mod:`cell.bag.mcap_writer`).
 
 Run: ``.venv/bin/python bench/bench_bag.py`` (about two minutes; ``--help`` for options).
 Every table puts the two ways of closing a chunk side by side, interleaved run by run:

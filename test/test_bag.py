@@ -27,9 +27,10 @@ import time
 from typing import Any
 
 from builtin_interfaces.msg import Time
-from cell.bag import (_CHUNKS_IN_FLIGHT, _load_yaml, _McapWriter, BagConfigError, BagError,
-                      BagReader, BagWriter, jazzy_typestore, QosProfile, qos_profiles_to_yaml,
-                      recover_bag)
+from cell.bag import (BagConfigError, BagError, BagReader, BagWriter, jazzy_typestore,
+                      QosProfile, qos_profiles_to_yaml, recover_bag)
+from cell.bag.mcap_writer import CHUNKS_IN_FLIGHT, McapWriter as CellMcapWriter
+from cell.bag.rosbag2_yaml import load_yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from hypothesis import given, settings, strategies as st
@@ -415,7 +416,7 @@ COMPRESSIONS = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
 
 def _mcap_file(events: list[tuple[int, bytes, int]], batches: list[int], flushes: set[int], *,
                compression: str, writer: str, extras: bool = True) -> bytes:
-    """An MCAP file of ``events``: mcap's own ``Writer.add_message`` or ``_McapWriter``'s batches.
+    """An MCAP file of ``events``: mcap's own ``Writer.add_message`` or our writer's batches.
 
     ``writer``: ``mcap`` (the reference: mcap's public ``Writer``, its defaults), ``caller``
     (batches, chunks written on the calling thread) or ``worker`` (batches, chunks written on
@@ -428,8 +429,8 @@ def _mcap_file(events: list[tuple[int, bytes, int]], batches: list[int], flushes
     if writer == 'mcap':
         out: Any = McapWriter(stream, chunk_size=4096, compression=COMPRESSIONS[compression])
     else:
-        out = _McapWriter(stream, chunk_size=4096, compression=compression,
-                          background=writer == 'worker')
+        out = CellMcapWriter(stream, chunk_size=4096, compression=compression,
+                             background=writer == 'worker')
     out.start(profile='ros2', library='test')
     sid = out.register_schema('std_msgs/msg/Empty', 'ros2msg', b'')
     for i in range(3):
@@ -459,7 +460,7 @@ def _mcap_file(events: list[tuple[int, bytes, int]], batches: list[int], flushes
 
 @pytest.mark.parametrize('compression', list(COMPRESSIONS))
 def test_batched_mcap_path_writes_the_bytes_of_add_message(compression: str) -> None:
-    """_McapWriter.add_messages against mcap's own (public) Writer.add_message: the same file.
+    """CellMcapWriter.add_messages against mcap's own (public) Writer.add_message: the same file.
 
     Chunks written on the calling thread or on the worker; batches of 1 to 200 messages (a
     chunk holds ~25, so chunks close inside batches, several per batch); flushes between.
@@ -542,7 +543,7 @@ def test_write_batch_equals_write_and_rejects_unknown_channels(tmp_path: Path) -
     # metadata.yaml (libyaml's emitter and parser when present): PyYAML's own text and data
     text = (tmp_path / 'single' / 'run' / 'metadata.yaml').read_text()
     assert text == yaml.safe_dump(yaml.safe_load(text), sort_keys=False)
-    assert _load_yaml(text) == yaml.safe_load(text)
+    assert load_yaml(text) == yaml.safe_load(text)
 
 
 def _write_ticks(path: Path, events: list[tuple[int, bytes, int]], *, background: bool,
@@ -704,10 +705,10 @@ class _GatedStream(io.BytesIO):
 
 
 def test_chunks_in_flight_are_bounded() -> None:
-    """While the disk stalls, the caller waits once _CHUNKS_IN_FLIGHT chunks are queued."""
+    """While the disk stalls, the caller waits once CHUNKS_IN_FLIGHT chunks are queued."""
     events = _random_messages(3000)
     stream = _GatedStream()
-    writer = _McapWriter(stream, chunk_size=4096, compression='zstd')
+    writer = CellMcapWriter(stream, chunk_size=4096, compression='zstd')
     writer.start(profile='ros2', library='test')
     sid = writer.register_schema('std_msgs/msg/Empty', 'ros2msg', b'')
     for i in range(3):
@@ -730,7 +731,7 @@ def test_chunks_in_flight_are_bounded() -> None:
             time.sleep(0.2)
         assert producer.is_alive() and 0 < written[0] < len(events)
         # one chunk being written, two queued, the fourth waiting to be queued
-        assert writer.stats.chunk_count == _CHUNKS_IN_FLIGHT + 1
+        assert writer.stats.chunk_count == CHUNKS_IN_FLIGHT + 1
     finally:
         stream.gate.set()
         producer.join()
