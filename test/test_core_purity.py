@@ -1,4 +1,4 @@
-"""Every */core/*.py is pure: no rclpy, no message packages (STYLE.md)."""
+"""Every */core/**/*.py is pure: no rclpy, no message packages (STYLE.md)."""
 
 from __future__ import annotations
 
@@ -26,7 +26,7 @@ def _is_ros(name: str) -> bool:
 
 
 def test_core_modules_import_no_ros():
-    files = sorted(ROOT.glob('*/core/*.py'))
+    files = sorted(ROOT.glob('*/core/**/*.py'))  # (subpackages too: core/obstacles/)
     assert len(files) >= 5
     bad = {str(f.relative_to(ROOT)): [n for n in _imports(f) if _is_ros(n)] for f in files}
     bad = {k: v for k, v in bad.items() if v}
