@@ -118,7 +118,7 @@ def _forearm_centre() -> np.ndarray:
     """World centroid of the follower's link_3 mesh at the hand-made scenario's start."""
     from leader_follower_cell.assembly import initial_configurations, leader_config_for
 
-    geo = stress._geometry()
+    geo = stress.cell_geometry()
     sc = stress.load_spec(_base_spec([]))
     _, q_f0 = initial_configurations(sc, geo.cell, leader_config_for(sc))
     names = [s.name for s in geo.follower.shapes]
@@ -142,7 +142,7 @@ def test_classify_hand_made_cases() -> None:
 
     # a sphere 0.3 m out, its distance against the nearest mesh vertex (an upper bound of the
     # distance to a convex mesh, which is the hull of its vertices)
-    geo = stress._geometry()
+    geo = stress.cell_geometry()
     out = centre + np.array([0.0, 0.0, 0.45])
     near = _sphere(10, 'near', 0.05, {'type': 'static', 'position_m': out.tolist()})
     v = stress.classify(stress.load_spec(_base_spec([near])))
@@ -198,7 +198,7 @@ def test_classify_checks_the_reference_is_within_reach() -> None:
     joint = int(ref.reasons[0].split('needs A')[1][0]) - 1
     t = float(ref.reasons[0].split('t = ')[1].split(' s')[0])
     rules = stress.AvoidabilityRules()
-    geo = stress._geometry()
+    geo = stress.cell_geometry()
     path = paths_from_config(sc.leader['path'])
     _, q = initial_configurations(sc, geo.cell, leader_config_for(sc))
     robot = geo.follower.robot
