@@ -1,6 +1,6 @@
 """Obstacle specification shared by camera, controller and plant (DESIGN.md sections 1 and 3).
 
-Pure module (numpy and yaml-like dicts only). It defines
+Pure package (numpy and yaml-like dicts only). It defines
 
 * the shapes of thesis ch. 4.1 as frozen dataclasses, each in its own local frame:
   :class:`HalfSpace`, :class:`Sphere`, :class:`Ellipsoid`, :class:`Superellipsoid`,
