@@ -14,7 +14,13 @@ velocity echo the state, effort = τ; stamp = the state it answers). Also publis
 ``cell.core.records`` fields, ``position`` = ``cell.core.records.controller_state_values``;
 docs/records.md), optionally ``follower/effort_controller/commands``
 (``publish_forward_command``; Float64MultiArray of τ for a ros2_control forward command
-controller), ``follower/controller/markers`` (link capsules, closest-point lines of the
+controller). With ``output:=position`` (a position-controlled robot: KUKA RSI, ros2_control's
+forward position controller) the law answers the state of a reference model of the arm
+(:mod:`follower_controller.core.position_output`) and the node publishes, in place of the
+effort command, ``follower/position_command`` each state (JointState: position = the setpoint
+q_r, velocity = q̇_r, effort = the law's τ; stamp = the state it answers) and the setpoints on
+``follower/position_controller/commands`` (Float64MultiArray) every ``position_cycle_s``
+(4 ms). Also ``follower/controller/markers`` (link capsules, closest-point lines of the
 obstacle pairs within ρ₀, the desired tool pose; at most ``markers_rate_hz``, 0 = off) and
 ``diagnostics`` (1 Hz).
 
@@ -204,9 +210,20 @@ class FollowerControllerNode(Node):
         def pub(cls: Any, topic: str) -> Any:
             return self.create_publisher(cls, topic, qos_for(topic))
 
-        self._cmd_pub = pub(JointState, topics.FOLLOWER_EFFORT_COMMAND)
-        self._fwd_pub = pub(Float64MultiArray, topics.FOLLOWER_EFFORT_FORWARD) \
-            if self._forward else None
+        # position output: the law on a reference model, its setpoints on the robot's cycle
+        self._position = None
+        if cfg.output == 'position':
+            from follower_controller.core.position_output import (PositionOutput,
+                                                                  position_output_config)
+            self._position = PositionOutput(load_robot(cell.follower),
+                                            position_output_config(cfg))
+            self._cmd_pub = pub(JointState, topics.FOLLOWER_POSITION_COMMAND)
+            self._fwd_pub = pub(Float64MultiArray, topics.FOLLOWER_POSITION_FORWARD)
+        else:
+            self._cmd_pub = pub(JointState, topics.FOLLOWER_EFFORT_COMMAND)
+            self._fwd_pub = pub(Float64MultiArray, topics.FOLLOWER_EFFORT_FORWARD) \
+                if self._forward else None
+        self._prev_s: int | None = None   # the stamp computed before (position output's dt)
         self._state_pub = pub(JointState, topics.CONTROLLER_STATE)
         self._marker_pub = pub(MarkerArray, topics.CONTROLLER_MARKERS)
         self._diag_pub = pub(DiagnosticArray, topics.DIAGNOSTICS)
@@ -532,21 +549,35 @@ class FollowerControllerNode(Node):
     def _compute(self, s: int, fs: Any, leader: LeaderInput, obs: list | None,
                  recv: float) -> None:
         t = (s - self._epoch_ns) * 1e-9
+        position = self._position
+        q, v = fs.position, fs.velocity
+        if position is not None:   # the law answers the reference model's state
+            q, v = position.law_state(q, v)
         try:
             out = self.controller.step(ControllerInput(
-                t, fs.position, fs.velocity, leader.tool, leader.q, leader.v, obs,
-                self.fields))
+                t, q, v, leader.tool, leader.q, leader.v, obs, self.fields))
         except ControllerError as exc:
             self.controller_errors += 1
             if self._throttle('controller'):
                 self.get_logger().error(f'controller step at {t:.3f} s failed: {exc}')
             return
         tau = out.tau
-        cmd = self._js_codec.encode(s, fs.position, fs.velocity, tau)
-        self._cmd_pub.publish(cmd)
+        if position is None:
+            cmd = self._js_codec.encode(s, fs.position, fs.velocity, tau)
+            self._cmd_pub.publish(cmd)
+            if self._fwd_pub is not None:
+                self._fwd_pub.publish(cdr.encode_float64_array(tau))
+        else:
+            # over the time since the state before (1 ms at first), as the law's own period
+            since = 1e-3 if self._prev_s is None else (s - self._prev_s) * 1e-9
+            dt = min(max(since, 1e-4), 0.02)
+            setpoint = position.advance(tau, dt)
+            cmd = self._js_codec.encode(s, setpoint, position.v, tau)
+            self._cmd_pub.publish(cmd)
+            if position.due(s):
+                self._fwd_pub.publish(cdr.encode_float64_array(setpoint))
+        self._prev_s = s
         self._last_cmd = cmd
-        if self._fwd_pub is not None:
-            self._fwd_pub.publish(cdr.encode_float64_array(tau))
         st = out.status
         self._state_pub.publish(self._record_codec.encode(
             s, controller_state_values(s * 1e-9, st)))
@@ -594,7 +625,7 @@ class FollowerControllerNode(Node):
             'controller_errors': self.controller_errors,
             'stale_leader_ticks': self.stale_leader_ticks, 'holding_ticks': self.holding_ticks,
             'pairing_errors': self.pairing_errors, 'untagged_camera': self.untagged_camera,
-            'republished_commands': self.republished,
+            'republished_commands': self.republished, 'output': self.config.output,
             **{f'rejected_stamps_{k}': v for k, v in self.rejected_stamps.items()},
             'evicted_leader_stamps': self._leader.evicted,
             'evicted_camera_ticks': self._camera.evicted, 'dropped_states': self.dropped_states,
@@ -607,6 +638,8 @@ class FollowerControllerNode(Node):
             'guarded_ticks': self.guarded_ticks,
             'min_sync_scale': f'{self.min_sync_scale:.3f}', 'last_limit': self.last_limit,
             **endpoint_counts(self._pubs, self._subs)}
+        if self._position is not None:   # the reference model restarted from the robot
+            values['position_resyncs'] = self._position.resyncs
         bad = (self.rejected_states + sum(self.rejected_leader.values()) + self.rejected_camera
                + sum(self.rejected_stamps.values()) + self._leader.evicted
                + self._camera.evicted + self.dropped_states

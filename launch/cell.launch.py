@@ -32,6 +32,7 @@ ARGUMENTS = (
     ('params_file', '', 'a params file given to every node last (it wins)'),
     ('namespace', '', 'ROS namespace of every node'),
     ('rt_priority', '0', 'realtime mode: SCHED_FIFO priority of plant and controller (0: off)'),
+    ('output', '', 'effort | position (setpoints to the robot servo); empty: the scenario'),
 )
 
 
@@ -46,7 +47,8 @@ def _nodes(context, *args, **kwargs):
     nodes = plan(arg('scenario'), mode=arg('mode'),
                  duration_s=float(duration) if duration else None,
                  record=arg('record') or None, rate_hz=float(rate) if rate else None,
-                 params_file=arg('params_file') or None, rt_priority=int(arg('rt_priority')))
+                 params_file=arg('params_file') or None, rt_priority=int(arg('rt_priority')),
+                 output=arg('output') or None)
     actions = []
     for entry in nodes:
         actions.append(Node(package=PACKAGE, executable=entry.executable, name=entry.executable,

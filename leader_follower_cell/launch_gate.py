@@ -12,7 +12,7 @@ node's own start gate alone counts only the subscribers its own graph view has s
 it has not discovered yet would miss the first ticks).
 
 Parameters: ``mode`` (lockstep | realtime: which topic the leader and camera tick on),
-``timeout_s`` (120).
+``output`` (effort | position: which command topic the plant reads), ``timeout_s`` (120).
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ class LaunchGateNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         self.mode = str(self.declare_parameter('mode', 'lockstep').value)
         self.timeout_s = float(self.declare_parameter('timeout_s', 120.0).value)
+        self.output = str(self.declare_parameter('output', 'effort').value)
         self.diagnostics: dict[str, dict[str, str]] = {}
         from diagnostic_msgs.msg import DiagnosticArray
 
@@ -52,7 +53,8 @@ class LaunchGateNode(Node):
         """
         from leader_follower_cell.runner import graph_missing
 
-        return graph_missing(self, self.mode, self.diagnostics, self.get_namespace())
+        return graph_missing(self, self.mode, self.diagnostics, self.get_namespace(),
+                             self.output)
 
 
 def main(args: list[str] | None = None) -> int:

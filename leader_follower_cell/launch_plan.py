@@ -41,7 +41,8 @@ class NodePlan(NamedTuple):
 
 def plan(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = None,
          record: str | Path | None = None, rate_hz: float | None = None,
-         params_file: str | Path | None = None, rt_priority: int = 0) -> list[NodePlan]:
+         params_file: str | Path | None = None, rt_priority: int = 0,
+         output: str | None = None) -> list[NodePlan]:
     """The nodes of a run (module docstring): the recorder first, as ``cell run``, the gate last.
 
     Args:
@@ -52,6 +53,7 @@ def plan(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = No
         rate_hz: realtime tick rate [Hz] (as ``cell run --rate-hz``).
         params_file: a params file of the user's, given to every node after the others.
         rt_priority: SCHED_FIFO priority of plant and controller in realtime mode (0: off).
+        output: 'effort' or 'position' (as ``cell run --output``; default the scenario's).
 
     Raises:
         ValueError, CellConfigError, ScenarioError: a bad scenario or setting (named).
@@ -64,7 +66,8 @@ def plan(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = No
 
     if not 0 <= int(rt_priority) <= 99:
         raise ValueError(f'rt_priority must be 0 (off) or 1-99, got {rt_priority}')
-    params = node_parameters(scenario, mode=mode, duration_s=duration_s, rate_hz=rate_hz)
+    params = node_parameters(scenario, mode=mode, duration_s=duration_s, rate_hz=rate_hz,
+                             output=output)
     out = Path(record) if record else default_record_dir(scenario)
     user = (str(Path(params_file).resolve()),) if params_file else ()
     # the cell's Fast DDS defaults, unless the caller names its own profiles file (as cell run)
@@ -82,5 +85,6 @@ def plan(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = No
             node_env[RT_PRIORITY_ENV] = str(int(rt_priority))
         nodes.append(NodePlan(name, (str(config_dir() / CONFIG_FILES[name]), p, *user),
                               node_env))
-    nodes.append(NodePlan(GATE, ({'mode': mode, 'timeout_s': START_TIMEOUT_S},), env))
+    nodes.append(NodePlan(GATE, ({'mode': mode, 'timeout_s': START_TIMEOUT_S,
+                                  'output': params['follower_controller']['output']},), env))
     return nodes

@@ -60,6 +60,7 @@ from typing import Any
 
 from cell.node_params import MODES
 from cell.node_runtime import EXIT_BAD_PARAMETER, EXIT_ERROR, EXIT_OK, RT_PRIORITY_ENV
+from follower_controller.core.config import OUTPUTS
 
 NODES = ('leader_teleop', 'obstacle_camera', 'follower_controller', 'plant_sim',
          'cell_state_publisher')
@@ -138,8 +139,8 @@ def _fields(cfg: Any) -> dict[str, Any]:
 
 
 def node_parameters(scenario_name: str, *, mode: str, duration_s: float | None = None,
-                    rate_hz: float | None = None,
-                    summary_path: Path | None = None) -> dict[str, dict[str, Any]]:
+                    rate_hz: float | None = None, summary_path: Path | None = None,
+                    output: str | None = None) -> dict[str, dict[str, Any]]:
     """Every node's parameters of a run: the configs ``cell simulate`` uses, resolved.
 
     Args:
@@ -149,6 +150,8 @@ def node_parameters(scenario_name: str, *, mode: str, duration_s: float | None =
         rate_hz: realtime tick rate of plant, controller, leader and camera [Hz] (a divisor
             of the plant rate 1 / dt_s; default the plant rate).
         summary_path: where the plant writes its end-of-run summary (JSON).
+        output: 'effort' or 'position': the controller's output and the plant's command
+            interface (default the scenario's, which must agree).
 
     Returns:
         node name -> {parameter: value}.
@@ -198,6 +201,14 @@ def node_parameters(scenario_name: str, *, mode: str, duration_s: float | None =
               'initial_q_rad': [float(x) for x in np.asarray(q_l0)]}
     camera = {**_fields(camcfg), **common, **sim, **ahead, 'dt_s': float(dt * substeps)}
     controller = {**_fields(ccfg), **common, **sim, 'publish_forward_command': True}
+    if output is not None:
+        if output not in OUTPUTS:
+            raise ValueError(f'output must be one of {", ".join(OUTPUTS)}, got {output!r}')
+        controller['output'] = plant['command_interface'] = output
+    elif controller['output'] != plant['command_interface']:
+        raise ValueError(f'{sc.name}: the controller outputs {controller["output"]} '
+                         f'(controller.output) but the plant takes '
+                         f'{plant["command_interface"]} (plant.command_interface)')
     # the viewer's tf: sim-time stamps in lockstep (tf_static at 0, diagnostics)
     state_publisher = {'use_sim_time': lockstep, 'diagnostics_period_s': 0.25}
     return {'plant_sim': plant, 'leader_teleop': leader, 'obstacle_camera': camera,
@@ -213,16 +224,17 @@ def write_params_file(path: Path, node: str, params: dict[str, Any]) -> Path:
     return path
 
 
-def expected_subscriptions(mode: str) -> dict[str, tuple[str, ...]]:
+def expected_subscriptions(mode: str, output: str = 'effort') -> dict[str, tuple[str, ...]]:
     """The topics each node must have subscribed before the plant starts."""
     from cell import topics as tp
 
     ticks = tp.CLOCK if mode == 'lockstep' else tp.FOLLOWER_JOINT_STATES
+    command = tp.FOLLOWER_POSITION_COMMAND if output == 'position' else tp.FOLLOWER_EFFORT_COMMAND
     return {
         'follower_controller': (tp.FOLLOWER_JOINT_STATES, tp.LEADER_JOINT_STATES,
                                 tp.LEADER_EE_POSE, tp.LEADER_EE_TWIST, tp.LEADER_EE_ACCEL,
                                 tp.CAMERA_OBSTACLES),
-        'plant_sim': (tp.FOLLOWER_EFFORT_COMMAND, tp.LEADER_JOINT_STATES),
+        'plant_sim': (command, tp.LEADER_JOINT_STATES),
         'leader_teleop': (ticks,),
         'obstacle_camera': (ticks,),
         'cell_state_publisher': (tp.LEADER_JOINT_STATES, tp.FOLLOWER_JOINT_STATES),
@@ -233,7 +245,7 @@ def recorded_topics() -> tuple[str, ...]:
     """Topics the recorder must have subscribed (when they have a publisher)."""
     from cell import topics as tp
 
-    return (tuple(t.name for t in tp.CONTRACT) + (tp.LEADER_REFERENCE,)
+    return (tuple(t.name for t in tp.CONTRACT + tp.POSITION_OUTPUT) + (tp.LEADER_REFERENCE,)
             + tuple(t.name for t in tp.VIEWER))
 
 
@@ -252,7 +264,7 @@ def keep_diagnostics(msg: Any, into: dict[str, dict[str, str]]) -> list[tuple[st
 
 
 def graph_missing(node: Any, mode: str, diagnostics: dict[str, dict[str, str]],
-                  namespace: str) -> list[str]:
+                  namespace: str, output: str = 'effort') -> list[str]:
     """What the cell graph in ``namespace`` still lacks before the plant may start.
 
     ``node`` is the caller's own rclpy node (its graph view), ``diagnostics`` the latest
@@ -295,7 +307,7 @@ def graph_missing(node: Any, mode: str, diagnostics: dict[str, dict[str, str]],
                 continue
             if int(value) < need:
                 out.append(f'{name} {key} matched {value} of {need}')
-    for who, tops in expected_subscriptions(mode).items():
+    for who, tops in expected_subscriptions(mode, output).items():
         for t in tops:
             if not subscribed(who, resolve(t)):
                 out.append(f'{who} subscription {resolve(t)}')
@@ -351,14 +363,14 @@ class _Watcher:
                 return
             self.executor.spin_once(timeout_sec=min(0.05, left))
 
-    def missing(self, mode: str) -> list[str]:
+    def missing(self, mode: str, output: str = 'effort') -> list[str]:
         """What the graph still lacks before the plant may start (empty: ready)."""
         found = self.cell_nodes()
         twice = sorted({n for n in found if found.count(n) > 1})
         if twice:
             raise RuntimeError(f'two cell graphs on domain {self.domain_id} (two of '
                                f'{", ".join(twice)}): another run uses it')
-        return graph_missing(self.node, mode, self.diagnostics, '/')
+        return graph_missing(self.node, mode, self.diagnostics, '/', output)
 
     def cell_nodes(self) -> list[str]:
         """The cell's node names on this domain, one entry per node (duplicates kept)."""
@@ -431,7 +443,8 @@ def _recorder_lost(log_text: str) -> int | None:
 def run(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = None,
         record: Path | None = None, domain_id: int | None = None, rate_hz: float | None = None,
         plots: bool = True, report: bool = True, timeout_s: float | None = None,
-        quiet: bool = False, rt_priority: int = 0) -> tuple[int, dict[str, Any]]:
+        quiet: bool = False, rt_priority: int = 0,
+        output: str | None = None) -> tuple[int, dict[str, Any]]:
     """Run the graph for a scenario (module docstring); (exit code, run summary).
 
     ``rt_priority`` (1-99; 0: off; realtime mode only): the plant and the controller run
@@ -453,7 +466,8 @@ def run(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = Non
     scratch = Path(tempfile.mkdtemp(prefix='cell-run-'))
     summary_file = scratch / 'plant_summary.json'
     params = node_parameters(scenario, mode=mode, duration_s=duration, rate_hz=rate_hz,
-                             summary_path=summary_file)
+                             summary_path=summary_file, output=output)
+    output = params['follower_controller']['output']
     say = (lambda *a: None) if quiet else (lambda *a: print(*a, flush=True))
     if timeout_s is None:
         timeout_s = 120.0 + 20.0 * duration
@@ -502,7 +516,7 @@ def run(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = Non
             dead = [p for p in started if not p.alive()]
             if dead:
                 raise _Dead(dead)
-            missing = watcher.missing(mode)
+            missing = watcher.missing(mode, output)
             if not missing:
                 break
             if time.monotonic() - t_ready > 90.0:
@@ -758,6 +772,10 @@ def add_run_parser(subparsers: Any) -> argparse.ArgumentParser:
                    'so and run at normal priority); default 0: normal priority. 50 makes '
                    '250 Hz on time on two cores; at 1 kHz, where the loop alone fills them, '
                    'it starves the other nodes')
+    p.add_argument('--output', choices=OUTPUTS, default=None,
+                   help='what drives the follower: effort (torques) or position (setpoints '
+                        "every 4 ms to the robot's own position servo); default the "
+                        "scenario's (effort)")
     p.add_argument('--timeout', type=float, default=None, help='wall-clock limit [s]')
     p.add_argument('--no-plots', action='store_true')
     p.add_argument('--summary-json', default=None, metavar='FILE',
@@ -773,7 +791,7 @@ def run_cmd(args: argparse.Namespace) -> int:
                             record=Path(args.record) if args.record else None,
                             domain_id=args.domain_id, rate_hz=args.rate_hz,
                             plots=not args.no_plots, timeout_s=args.timeout,
-                            rt_priority=args.rt_priority)
+                            rt_priority=args.rt_priority, output=args.output)
     except (ValueError, FileExistsError) as exc:
         print(f'cell run: {exc}', file=sys.stderr)
         return EXIT_BAD_PARAMETER

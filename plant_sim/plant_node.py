@@ -168,6 +168,15 @@ class PlantNode(Node):
                                                  self_pairs=cfg.monitor_self)
         self.plant = FollowerPlant(load_robot(cell.follower), cfg,
                                    q0=np.array(cfg.initial_q_rad, dtype=float))
+        # position interface: the robot's own servo takes the setpoints (position_servo)
+        self.servo = None
+        if cfg.command_interface == 'position':
+            from plant_sim.core.position_servo import PositionServo
+            self.servo = PositionServo(self.plant, cfg.servo_config())
+        self._command_topic = (topics.FOLLOWER_POSITION_COMMAND if self.servo is not None
+                               else topics.FOLLOWER_EFFORT_COMMAND)
+        self._command_field = 'position' if self.servo is not None else 'effort'
+        self._servo_stamp = -1   # the stamp of the last setpoint the servo sampled
         self._clearance_fields = CLEARANCE_PREFIX + tuple(self.monitor.pair_names)
         self._nan_pairs = np.full(len(self.monitor.pair_names), np.nan)
         # the per-tick topics leave and arrive as CDR bytes (cell.cdr)
@@ -202,8 +211,8 @@ class PlantNode(Node):
         # realtime: only the newest command / leader state matters (zero-order hold)
         qos = qos_for if self.lockstep else latest_only_qos
         self._subs = [self.create_subscription(
-            JointState, topics.FOLLOWER_EFFORT_COMMAND, self._on_command,
-            qos(topics.FOLLOWER_EFFORT_COMMAND), raw=True)]
+            JointState, self._command_topic, self._on_command, qos(self._command_topic),
+            raw=True)]
         if cfg.monitor_leader:
             self._subs.append(self.create_subscription(
                 JointState, topics.LEADER_JOINT_STATES, self._on_leader,
@@ -253,13 +262,13 @@ class PlantNode(Node):
     # -- validation -----------------------------------------------------------------------
 
     def _parse_command(self, raw: bytes) -> tuple[int | None, np.ndarray | None]:
-        """(stamp, effort) of a command; effort None: rejected, counted, logged at 1 Hz.
+        """(stamp, effort or setpoint) of a command; None: rejected, counted, logged at 1 Hz.
 
         The stamp is None when not even the header could be read (malformed bytes).
         """
         try:
-            cmd = self._js_codec.decode(raw, require=('effort',))
-            return cmd.stamp_ns, cmd.effort
+            cmd = self._js_codec.decode(raw, require=(self._command_field,))
+            return cmd.stamp_ns, getattr(cmd, self._command_field)
         except ConversionError as exc:
             text = str(exc)
             kind = ('names' if 'names' in text else 'nonfinite' if 'non-finite' in text
@@ -271,7 +280,7 @@ class PlantNode(Node):
                 s = None
             if self._throttle('reject'):
                 self.get_logger().warning(
-                    f'rejected effort command stamped {s} ns: {text} '
+                    f'rejected {self._command_field} command stamped {s} ns: {text} '
                     f'(rejected so far: {self.rejected})')
             return s, None
 
@@ -438,9 +447,35 @@ class PlantNode(Node):
             self._finish()
             return
         for _ in range(self._substeps):
-            self.plant.step(tau)
+            self._plant_step(tau, stamp=self._t_ns)
         self.k += 1
         self._publish_state()
+
+    def _plant_step(self, command: np.ndarray | None, age_s: float = 0.0,
+                    stamp: int | None = None) -> None:
+        """One plant step under a command: the torque, or the setpoint through the servo.
+
+        Position interface: the servo samples the command only at its cycle boundaries (as
+        RSI samples the newest correction), and only one it has not sampled before (by
+        ``stamp``) and younger than ``command_timeout_s``; between them it runs on, and a
+        boundary without such a setpoint is a missed cycle (the robot stops,
+        `PositionServo`).
+        """
+        servo = self.servo
+        if servo is None:
+            self.plant.step(command, command_age_s=age_s)
+            return
+        if (command is not None and servo.at_boundary and stamp is not None
+                and stamp > self._servo_stamp and age_s <= self.config.command_timeout_s):
+            self._servo_stamp = stamp
+            if not servo.receive(command) and self._throttle('setpoint'):
+                self.get_logger().warning(
+                    f'position servo refused a setpoint: {servo.counters()}')
+        was_stopped = servo.stopped
+        servo.step()
+        if servo.stopped and not was_stopped:
+            self.get_logger().error(f'position servo: missed cycle at step {self.plant.steps}: '
+                                    'the robot stops (RSI), latched')
 
     def _rt_step(self) -> None:
         """Realtime: one step under the latest command (zero-order hold)."""
@@ -452,9 +487,9 @@ class PlantNode(Node):
         cmd = self._rt_cmd if self._stop_code is None else None
         for i in range(self._substeps):
             if cmd is None:
-                self.plant.step(None)
+                self._plant_step(None)
             else:
-                self.plant.step(cmd[0], command_age_s=now - cmd[2] + i * self.config.dt_s)
+                self._plant_step(cmd[0], now - cmd[2] + i * self.config.dt_s, cmd[1])
         self.k += 1
         self._publish_state()
         self._check_clearance()
@@ -595,6 +630,8 @@ class PlantNode(Node):
             # (None until the first check; -inf: a collision of unknown depth)
             'min_clearance_m': None if self.min_clearance_m == math.inf
             else self.min_clearance_m,
+            'command_interface': self.config.command_interface,
+            **(self.servo.counters() if self.servo is not None else {}),
         }
 
     def _finish(self, code: int | None = None) -> None:

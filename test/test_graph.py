@@ -31,13 +31,14 @@ TICK_TOPICS = ('clock', 'follower/joint_states', 'follower/effort_command',
 pytestmark = pytest.mark.slow
 
 
-def _run_command(out: Path, domain_id: int) -> list[str]:
+def _run_command(out: Path, domain_id: int, *extra: str,
+                 duration_s: float = DURATION_S) -> list[str]:
     """``cell run`` (through the cli once it has the subcommand, else the runner module)."""
     from leader_follower_cell import cli
 
-    args = ['--scenario', SCENARIO, '--mode', 'lockstep', '--duration', str(DURATION_S),
+    args = ['--scenario', SCENARIO, '--mode', 'lockstep', '--duration', str(duration_s),
             '--record', str(out), '--domain-id', str(domain_id), '--no-plots',
-            '--timeout', '400']
+            '--timeout', '400', *extra]
     parser = cli.build_parser()
     subs = [a for a in parser._actions if a.__class__.__name__ == '_SubParsersAction']
     if subs and 'run' in subs[0].choices:
@@ -45,10 +46,12 @@ def _run_command(out: Path, domain_id: int) -> list[str]:
     return [sys.executable, '-m', 'leader_follower_cell.runner', *args]
 
 
-def _cell_run(tmp: Path, name: str) -> tuple[int, Path, str]:
+def _cell_run(tmp: Path, name: str, *extra: str,
+              duration_s: float = DURATION_S) -> tuple[int, Path, str]:
     out = tmp / name
     with ros_env() as ros:
-        with ManagedProcess(_run_command(out, ros.domain_id), env=ros.env,
+        with ManagedProcess(_run_command(out, ros.domain_id, *extra, duration_s=duration_s),
+                            env=ros.env,
                             log_path=tmp / f'{name}.log') as proc:
             code = proc.wait(420.0)
             text = proc.output()
@@ -151,6 +154,35 @@ def test_lockstep_is_deterministic_and_equals_cell_simulate(runs: dict, tmp_path
     assert qs.shape == qa.shape
     assert np.abs(qa - qs).max() <= 1e-6
     assert np.abs(qa[-1] - qa[0]).max() > 0.05      # the arm did move
+
+
+def test_position_output_in_the_graph_equals_cell_simulate(tmp_path: Path) -> None:
+    """``cell run --output position``: the controller publishes the stamped echo every tick
+    and the setpoints every 4 ms, the plant's servo takes them, and the run equals ``cell
+    simulate --output position`` of the same scenario (to 1e-6 rad, as the effort mode)."""
+    from leader_follower_cell.simulate import simulate
+
+    duration, ticks = 0.6, 601
+    code, bag, text = _cell_run(tmp_path, 'pos', '--output', 'position', duration_s=duration)
+    assert code == 0, text
+    msgs = _read(bag)
+    assert 'follower/effort_command' not in msgs and 'follower/effort_controller/commands' \
+        not in msgs, sorted(msgs)
+    echo = {_stamp(m) for _, m in msgs['follower/position_command']}
+    assert echo == {k * 1_000_000 for k in range(ticks)}   # every state answered
+    setpoints = [np.asarray(m.data) for _, m in msgs['follower/position_controller/commands']]
+    assert len(setpoints) == len(range(0, ticks, 4)), len(setpoints)
+    plant = [st for _, m in msgs['diagnostics'] for st in m.status
+             if st.name.startswith('plant_sim')][-1]
+    values = {kv.key: kv.value for kv in plant.values}
+    assert values['missed_cycles'] == '0' and values['rsi_stopped'] == 'False', values
+    assert int(values['setpoints']) == len(setpoints) - 1   # (the last answers the end state)
+    sim = simulate(SCENARIO, out=tmp_path / 'sim', duration_s=duration, report=False,
+                   quiet=True, output='position')
+    qa, qs = _trajectory(bag), _trajectory(sim.bag)
+    assert qa.shape == qs.shape == (ticks, 6)
+    assert np.abs(qa - qs).max() <= 1e-6
+    assert np.abs(qa[-1] - qa[0]).max() > 0.01      # the arm did move
 
 
 def test_nodes_get_the_cells_fast_dds_defaults(monkeypatch) -> None:

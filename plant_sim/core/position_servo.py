@@ -140,6 +140,17 @@ class PositionServo:
         """The plant's current state."""
         return self.plant.state
 
+    @property
+    def at_boundary(self) -> bool:
+        """True when the next `step` starts a cycle (it samples the newest setpoint)."""
+        return self._ticks % self.cycle_ticks == 0
+
+    def counters(self) -> dict[str, int | bool]:
+        """The watchdog counters (for diagnostics and summaries)."""
+        return {'setpoints': self.setpoints, 'rejected_setpoints': self.rejected_setpoints,
+                'rejected_jumps': self.rejected_jumps, 'missed_cycles': self.missed_cycles,
+                'ignored_setpoints': self.ignored_setpoints, 'rsi_stopped': self.stopped}
+
     def receive(self, setpoint: object) -> bool:
         """Take a setpoint [rad] for the next cycle boundary; False if rejected or ignored."""
         try:
