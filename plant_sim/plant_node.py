@@ -669,6 +669,14 @@ class PlantNode(Node):
         if self.stop_reason:
             level = 2
             msg += f'; {self.stop_reason}: {"at rest" if s["at_rest"] else "braking"}'
+        if self.servo is not None:   # the position interface's watchdogs (RSI)
+            if self.servo.stopped:
+                level = 2
+                msg += (f'; position servo stopped (missed cycle: {s["missed_cycles"]}, '
+                        f'rejected setpoints {s["rejected_setpoints"]}, jumps '
+                        f'{s["rejected_jumps"]}); release needed')
+            elif s['rejected_setpoints'] or s['rejected_jumps']:
+                level = max(level, 1)
         values = {k: v for k, v in s.items() if k not in ('latency_ms', 'rejected')}
         values.update({f'rejected_{k}': v for k, v in self.rejected.items()})
         values.update(endpoint_counts(self._pubs, self._subs))

@@ -97,6 +97,7 @@ GRAPH = ('leader_teleop', 'obstacle_camera', 'follower_controller', 'plant_sim')
 FACTORIES = {'leader_teleop': LeaderTeleopNode, 'obstacle_camera': ObstacleCameraNode,
              'follower_controller': FollowerControllerNode, 'plant_sim': PlantNode}
 TYPES = {topics.FOLLOWER_JOINT_STATES: JointState, topics.FOLLOWER_EFFORT_COMMAND: JointState,
+         topics.FOLLOWER_POSITION_COMMAND: JointState,
          topics.LEADER_JOINT_STATES: JointState, topics.LEADER_EE_POSE: PoseStamped,
          topics.LEADER_EE_TWIST: TwistStamped, topics.LEADER_EE_ACCEL: AccelStamped,
          topics.CAMERA_OBSTACLES: MarkerArray}
@@ -652,6 +653,65 @@ def test_clearance_guard_says_so_in_diagnostics(tmp_path: Path) -> None:
 
 
 # -- the runner and the command line -------------------------------------------------------
+
+def test_position_interface_watchdogs_reject_and_stop_as_rsi(tmp_path: Path) -> None:
+    """Issue 14 item 4: the plant's position interface (lockstep) driven by a rogue that
+    answers every state with a setpoint, one NaN (tick 41, between boundaries: rejected,
+    counted, nothing happens) and one jump of 0.5 rad on A1 (tick 100, a boundary: beyond
+    speed limit × cycle, rejected, so that cycle is missed and the robot stops, latched, later
+    setpoints ignored). The diagnostics count each and say ERROR; the bag holds every
+    setpoint the rogue sent."""
+    q0 = None
+    sent: list[int] = []
+
+    with ros_env() as ros:
+        g = Graph(ros, tmp_path, mode='lockstep', duration_s=0.3, nodes=('plant_sim',),
+                  overrides={'plant_sim': {'summary_path': str(tmp_path / 'plant.json'),
+                                           'command_interface': 'position',
+                                           'monitor_leader': False}})
+        try:
+            def answer(msg: JointState) -> None:
+                nonlocal q0
+                s = stamp_ns(msg)
+                k = s // MS
+                if q0 is None:
+                    q0 = np.array(msg.position)
+                sp = q0 + np.r_[np.zeros(5), 1e-4 * k]          # A6 at 0.1 rad/s
+                if k == 41:
+                    sp[2] = np.nan
+                if k == 100:
+                    sp[0] += 0.5
+                g.publish(topics.FOLLOWER_POSITION_COMMAND,
+                          joint_state_msg(s, JOINTS, sp, np.zeros(6), np.zeros(6)))
+                sent.append(k)
+
+            g.rogue.create_subscription(JointState, topics.FOLLOWER_JOINT_STATES, answer,
+                                        qos_for(topics.FOLLOWER_JOINT_STATES))
+            g.start(recorded=(topics.FOLLOWER_JOINT_STATES, topics.FOLLOWER_POSITION_COMMAND))
+            assert g.run_to_end() == 0
+            assert g.wait_diag('plant_sim', 'rsi_stopped', lambda v: v == 'True')
+            bag = g.close_bag()
+        finally:
+            g.close()
+    plant = g.plant
+    servo = plant.servo
+    assert plant.rejected['nonfinite'] == 1 and servo.rejected_jumps == 1
+    assert servo.missed_cycles == 1 and servo.stopped
+    assert servo.setpoints == len(range(0, 100, 4))         # the boundaries before the jump
+    assert servo.ignored_setpoints == len(range(104, 300, 4))
+    d = g.diag('plant_sim')
+    assert d['rejected_jumps'] == '1' and d['missed_cycles'] == '1'
+    assert d['rejected_nonfinite'] == '1' and g.level('plant_sim') == 2
+    assert 'position servo stopped' in g.message('plant_sim')
+    states = plant_states(read_back(bag))
+    q = np.array([m.position for m in states])
+    # the ramp on A6 was followed until the stop; from the stop on the plant holds (gravity
+    # compensation and damping: A6 slows from 0.1 rad/s at 20/s) instead of ramping on
+    assert q[90, 5] - q[0, 5] > 0.005
+    assert plant.plant.hold_steps >= 199 and q[-1, 5] - q[100, 5] < 0.1 / 20.0 + 1e-4
+    echo = read_back(bag)[topics.FOLLOWER_POSITION_COMMAND]
+    assert sorted(stamp_ns(m) // MS for _, m in echo) == sorted(sent)   # every setpoint
+
 
 def test_cell_run_brakes_when_the_controller_is_killed(tmp_path: Path) -> None:
     """Issue 16 items 4 and 8 through the real entry point: ``cell run`` in lockstep with
