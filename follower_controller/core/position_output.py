@@ -88,10 +88,10 @@ class PositionOutput:
         self._model = robot.model
         self._data = robot.model.createData()
         lim = robot.limits
-        self._v_max = np.asarray(lim.velocity, dtype=float)
-        self._a_max = np.asarray(self.config.accel_max_radps2, dtype=float)
-        self._lo = np.asarray(lim.lower, dtype=float)
-        self._hi = np.asarray(lim.upper, dtype=float)
+        self._v_l = [float(x) for x in lim.velocity]
+        self._a_l = [float(x) for x in self.config.accel_max_radps2]
+        self._lo_l = [float(x) for x in lim.lower]
+        self._hi_l = [float(x) for x in lim.upper]
         self.q: np.ndarray | None = None   # q_r [rad]
         self.v: np.ndarray | None = None   # q̇_r [rad/s]
         self.qdd = np.zeros(robot.nq)      # the last resolved acceleration [rad/s^2]
@@ -101,12 +101,15 @@ class PositionOutput:
 
     def law_state(self, q_meas: np.ndarray, v_meas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The state the law answers: (q_r, q̇_r), seeded from the measured one when needed."""
-        q_meas = np.asarray(q_meas, dtype=float)
         if self.q is None:
-            self.q, self.v = q_meas.copy(), np.asarray(v_meas, dtype=float).copy()
-        elif float(np.max(np.abs(q_meas - self.q))) > self.config.resync_tolerance_rad:
-            self.q, self.v = q_meas.copy(), np.asarray(v_meas, dtype=float).copy()
-            self.resyncs += 1
+            self.q = np.array(q_meas, dtype=float)
+            self.v = np.array(v_meas, dtype=float)
+        else:
+            tol = self.config.resync_tolerance_rad
+            if any(abs(a - b) > tol for a, b in zip(q_meas.tolist(), self.q.tolist())):
+                self.q = np.array(q_meas, dtype=float)
+                self.v = np.array(v_meas, dtype=float)
+                self.resyncs += 1
         return self.q, self.v
 
     def advance(self, tau_nm: np.ndarray, dt_s: float) -> np.ndarray:
@@ -120,20 +123,25 @@ class PositionOutput:
         if not (math.isfinite(dt_s) and dt_s > 0.0):
             raise PositionOutputError(f'dt_s must be > 0, got {dt_s!r}')
         tau = np.asarray(tau_nm, dtype=float)
-        if tau.shape != self.q.shape or not np.isfinite(tau).all():
+        if tau.shape != self.q.shape or not math.isfinite(float(tau @ tau)):
             raise PositionOutputError(f'tau must be {self.q.shape[0]} finite numbers, '
                                       f'got {tau_nm!r}')
         q, v = self.q, self.v
-        qdd = np.clip(pin.aba(self._model, self._data, q, v, tau), -self._a_max, self._a_max)
-        v_new = np.clip(v + dt_s * qdd, -self._v_max, self._v_max)
-        q_new = q + 0.5 * dt_s * (v + v_new)
-        low, high = q_new < self._lo, q_new > self._hi
-        if low.any() or high.any():   # a joint that reaches a limit stops there
-            q_new = np.clip(q_new, self._lo, self._hi)
-            v_new = np.where(low | high, 0.0, v_new)
-        self.qdd = (v_new - v) / dt_s
-        self.q, self.v = q_new, v_new
-        return q_new
+        qdd = pin.aba(self._model, self._data, q, v, tau).tolist()
+        # per joint, in Python floats (six of them: cheaper than numpy's calls)
+        q_new, v_new, a_new = [], [], []
+        for qj, vj, aj, a_max, v_max, lo, hi in zip(q.tolist(), v.tolist(), qdd, self._a_l,
+                                                    self._v_l, self._lo_l, self._hi_l):
+            aj = min(max(aj, -a_max), a_max)
+            vn = min(max(vj + dt_s * aj, -v_max), v_max)
+            qn = qj + 0.5 * dt_s * (vj + vn)
+            if qn < lo or qn > hi:   # a joint that reaches a limit stops there
+                qn, vn = (lo if qn < lo else hi), 0.0
+            q_new.append(qn)
+            v_new.append(vn)
+            a_new.append((vn - vj) / dt_s)
+        self.q, self.v, self.qdd = np.array(q_new), np.array(v_new), np.array(a_new)
+        return self.q
 
     def due(self, t_ns: int) -> bool:
         """True when a setpoint is due at the stamp t_ns [ns] (the first call starts the cycle).
