@@ -100,3 +100,10 @@
     clearance_guard_margin_m: 0.01
     clearance_guard_decel_mps2: 5.0
     clearance_guard_horizon_s: 0.005
+    # -- output: effort (torques on follower/effort_command) or position (a position-controlled
+    #    robot, KUKA RSI or a ros2_control forward position controller: the law drives a
+    #    reference model whose setpoints go out every position_cycle_s; README, "Position-
+    #    controlled robots"). The plant's command_interface must match.
+    output: effort
+    position_cycle_s: 0.004
+    position_resync_tolerance_rad: 0.05

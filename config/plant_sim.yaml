@@ -28,3 +28,11 @@
     monitor_self: true
     monitor_leader: true
     clearance_decimation: 1      # per-pair distances every n-th step (min: every step)
+    # what drives the robot: effort (follower/effort_command) or position (the position
+    # output's setpoints through the robot's own servo, plant_sim/core/position_servo.py)
+    command_interface: effort
+    servo_cycle_s: 0.004         # RSI on a KR C4 (0.012 on a KR C2)
+    servo_delay_cycles: 1        # + one cycle of interpolation: reached 8 ms after sampling
+    servo_bandwidth_hz: 10.0     # critically damped per-axis loop (computed torque)
+    servo_damping: 1.0
+    servo_jump_tolerance: 0.1    # a setpoint may move speed limit x cycle x 1.1
