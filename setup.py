@@ -162,7 +162,8 @@ def _extension(name: str, source: str, flags: tuple[list[str], list[str], list[s
 
 
 def _extensions() -> list[Extension]:
-    """The compiled parts: the coal pair batch, the Pinocchio step/kinematics, the monitor."""
+    """The compiled parts: the coal pair batch, the Pinocchio step/kinematics, the obstacle
+    motions, the monitor."""
     return [
         _extension('follower_controller.core._coal_pairs',
                    'follower_controller/core/_coal_pairs.cpp',
@@ -173,6 +174,8 @@ def _extensions() -> list[Extension]:
                    _cpp_flags('pinocchio', 'pinocchio::pinocchio_default',
                               'pinocchio/algorithm/aba.hpp'),
                    ['pinocchio_default', 'boost_serialization'], ('-ffp-contract=off',)),
+        # the obstacle motions of a World at one time (no library: pybind11 and libm)
+        _extension('cell.core._motions', 'cell/core/_motions.cpp', ([], [], []), []),
         # the ground-truth monitor's tick: both arms' kinematics and the shapes' distances
         # (the Pinocchio flags: they carry coal's, Pinocchio is built with it)
         _extension('plant_sim.core._mesh_clearance', 'plant_sim/core/_mesh_clearance.cpp',

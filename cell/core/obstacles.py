@@ -797,20 +797,20 @@ class Falling:
 
 Motion = Union[Static, Linear, Circular, CableSwing, Falling]
 MOTION_TYPES = (Static, Linear, Circular, CableSwing, Falling)
-# The compiled motion table (cell.core.fast_dynamics.motion_states): the kinds of column 0
-# and the length of a `motion_row`.
+# The motion table of the C++ motions (cell/core/_motions.cpp, `motion_states`): the kinds
+# of column 0 and the length of a `motion_row` (the extension's LINEAR ... MOTION_COLS).
 MOTION_LINEAR, MOTION_CIRCULAR, MOTION_CABLE_SWING, MOTION_FALLING = 1.0, 2.0, 3.0, 4.0
 MOTION_COLS = 28
 
 
 def motion_row(motion: Motion) -> list[float] | None:
-    """The motion's parameters as one row of the compiled motion table, None for Static.
+    """The motion's parameters as one row of the C++ motion table, None for Static.
 
-    Layout (cell.core.fast_dynamics.motion_states): [kind, R0 (9, row major), params...],
+    Layout (cell.core._motions.motion_states): [kind, R0 (9, row major), params...],
     kind 1 Linear (start, velocity, period or 0), 2 Circular (centre, e1, e2, normal,
     radius, rate, phase, co_rotate), 3 CableSwing (pivot, length, amplitude, omega,
     direction x y, spin rate, phase), 4 Falling (start, velocity, gravity, period or 0).
-    The kernel repeats each motion's `state` arithmetic, so both give the same numbers.
+    The C++ repeats each motion's `state` arithmetic (test/test_world.py compares them).
     """
     if isinstance(motion, Static):
         return None

@@ -7,8 +7,8 @@ cached, so the camera and the monitor ticking at the same t compute each motion 
 
 Cost (the World is queried every 1 ms tick): static obstacles are evaluated once, at
 construction, and their states and poses are shared read-only; the moving ones are evaluated
-together by one compiled kernel (`cell.core.fast_dynamics.motion_states`, the same
-arithmetic as the motions' `state`), whose output rows the states and poses are views of.
+together by one C++ call (`cell.core._motions.motion_states`, the arithmetic of the motions'
+`state`, ~1 us for five), whose output rows the states and poses are views of.
 `motion_rows` hands out those rows themselves (the clearance monitor reads its placements
 from them), so a tick that needs no WorldObstacle builds none.
 """
@@ -20,13 +20,12 @@ from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 
-from cell.core import fast_dynamics as fd
+from cell.core._motions import motion_states as _motion_states
 from cell.core.obstacles import (
     MOTION_COLS, motion_row, Obstacle, ObstacleSpecError, ObstacleState)
 from cell.core.obstacles import obstacles_from_config, Static
 from plant_sim.core.errors import WorldError
 
-_motion_states = fd.motion_states
 _new = tuple.__new__  # NamedTuples without their Python __new__
 
 
@@ -72,7 +71,7 @@ class World:
         self._table = np.array([motion_row(self.obstacles[k].motion)
                                 for k in self.moving_indices],
                                dtype=float).reshape(-1, MOTION_COLS)
-        self._rows = _motion_states(self._table, 0.0)  # (compiles or loads the kernel now)
+        self._rows = _motion_states(self._table, 0.0)
         self._rows_t = 0.0
         # every obstacle's pose: the static ones, and placeholders that pose_block overwrites
         self._poses = np.array([w.pose if w is not None else np.eye(4) for w in self._fixed],
@@ -99,7 +98,7 @@ class World:
         """State rows of the moving obstacles at t_s [s] (cached per t; do not modify).
 
         One row per moving obstacle, in scenario order (`moving_indices`), the columns of
-        `cell.core.fast_dynamics.motion_states`: p (0-2), R (3-11, row major), v, ω, a, α
+        `cell.core._motions.motion_states`: p (0-2), R (3-11, row major), v, ω, a, α
         (12-23), the 4x4 pose (24-39, row major).
         """
         if self._rows_t != t_s:
