@@ -75,6 +75,35 @@ def test_viscous_friction_dissipates(robot):
     assert E[-1] < E[0] - 0.1
 
 
+def test_work_of_motor_and_friction_is_the_energy_change(robot):
+    """E(T) − E(0) = ∫ (τ_m + τ_f(q̇)) · q̇ dt, with the friction law written out here.
+
+    A held torque and viscous plus Coulomb friction, 0.3 s inside the limits (no stop
+    work); E from Pinocchio's energy functions, the power integrated by Simpson's rule over
+    the step's states. Measured |ΔE − W| = 3e-10 J at 1 ms (16x less at 0.5 ms: RK4's
+    order), of 7.2 J friction work; a missing or mis-signed term (Coulomb: ~1 J) is far off.
+    """
+    cfg = DynamicsConfig(coulomb_nm=(5.0, 5.0, 3.0, 1.0, 1.0, 0.2))
+    tau = np.array([30.0, 40.0, -20.0, 5.0, -3.0, 1.0])
+    dt, n = 1e-3, 300
+    dyn = RigidBodyDynamics(robot, cfg, q0=Q_SWING, v0=V_SWING)
+    qs, vs = [dyn.q], [dyn.v]
+    for _ in range(n):
+        res = dyn.step(tau, dt)
+        qs.append(res.q)
+        vs.append(res.v)
+    qs, vs = np.array(qs), np.array(vs)
+    assert np.all((qs >= robot.limits.lower) & (qs <= robot.limits.upper))
+    b, tc = np.array(cfg.viscous_nm_s_per_rad), np.array(cfg.coulomb_nm)
+    power = np.sum((tau - b * vs - tc * np.tanh(vs / cfg.coulomb_smoothing_radps)) * vs, axis=1)
+    work = dt / 3.0 * (power[0] + power[-1] + 4.0 * power[1:-1:2].sum()
+                       + 2.0 * power[2:-1:2].sum())
+    dE = energy(robot, qs[-1], vs[-1]) - energy(robot, Q_SWING, V_SWING)
+    friction_work = dt * np.sum(np.sum((-b * vs - tc * np.tanh(vs / 0.5)) * vs, axis=1))
+    assert friction_work < -5.0
+    assert abs(dE - work) < 1e-8
+
+
 def test_rk4_converges_with_fourth_order(robot):
     """Error vs a 0.125 ms reference shrinks ~16x when dt halves (2 ms -> 1 ms)."""
     v0 = V_SWING
@@ -125,6 +154,11 @@ def test_stop_torque_law(robot):
     assert np.all(dyn.stop_torque(q, np.full(6, -1e6)) == 0.0)
     q = lo - 0.02
     assert np.allclose(dyn.stop_torque(q, np.zeros(6)), k * 0.02)
+    # the step's own stop torque at its start (the C++ law), beyond either limit
+    for q, v, want in ((hi + 0.01, v_in, -(k * 0.01 + c * 0.5)), (lo - 0.02, np.zeros(6), k * 0.02),
+                       (hi + 0.01, np.full(6, -1e6), np.zeros(6))):
+        dyn.reset(q, v)
+        assert np.allclose(dyn.step(np.zeros(6), 1e-6).tau_stop, want, rtol=1e-12, atol=0.0)
     # frequency scaling: k = I_min w^2 and c = 2 zeta I_min w
     w = dyn.config.limit_stop_omega_radps
     assert np.allclose(k, dyn.inertia_min * w * w)
@@ -172,6 +206,10 @@ def test_saturation_clips_at_effort_limits(robot):
     free = RigidBodyDynamics(robot, DynamicsConfig(saturate=False), q0=Q_SWING)
     tau_free, sat_free = free.saturate(cmd)
     assert np.array_equal(tau_free, cmd) and not sat_free.any()
+    for bad in (np.array([0.0, math.nan, 0, 0, 0, 0]), np.full(6, math.inf), np.zeros(5)):
+        for d in (dyn, free):
+            with pytest.raises(DynamicsError, match='tau must be 6 finite numbers'):
+                d.saturate(bad)
     half = RigidBodyDynamics(robot, DynamicsConfig(effort_scale=0.5), q0=Q_SWING)
     assert np.allclose(half.effort_limit_nm, 0.5 * eff)
 

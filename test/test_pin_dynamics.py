@@ -1,13 +1,13 @@
 """The C++ step and kinematics (cell/core/_pin_dynamics.cpp) against their Python oracles.
 
 `RigidBodyDynamics.step` and `RobotModel.kinematics` run in C++ on a Model rebuilt from
-`model.saveToString()`; the Python paths they replace stay as `_reference_step` (numba
-kernels around `pin.aba`, `RigidBodyDynamics(..., _reference=True)`) and
-`_reference_kinematics` (the Pinocchio calls from Python). Both sides run the same
-Pinocchio code and the same operations in the same order, so the results are compared
-bit for bit; the one exception is the twist J q̇, a 6x6 product that numpy hands to BLAS
-(another order of operations: ~1e-16 apart, rounding only). `Arm.leader_step` (the whole
-LeaderArm.step) is checked against its separate calls in test_leader.py; here only its
+`model.saveToString()`. The step's oracle is the numpy transcription of its equations in
+test/dynamics_reference.py (RK4 or semi-implicit Euler around `pin.aba`, friction, stops,
+saturation), compared within rounding (`dynamics_reference.tolerances`, derived there),
+from the same state at every step; the kinematics' oracle is `_reference_kinematics` (the
+Pinocchio calls from Python, the same code: bit for bit, but for the twist J q̇, a 6x6
+product that numpy hands to BLAS: ~1e-16 apart). `Arm.leader_step` (the whole
+LeaderArm.step) is checked against its numpy oracle in test_leader.py; here only its
 argument checks.
 """
 
@@ -19,6 +19,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+import dynamics_reference as dr
 from cell.core import _pin_dynamics as pd
 from cell.core.cell_config import load_cell_config
 from cell.core.dynamics import DynamicsConfig, DynamicsError, RigidBodyDynamics
@@ -64,6 +65,18 @@ def assert_same(got, want, what):
     assert np.array_equal(got, want), f'{what}: max |diff| {np.abs(got - want).max():.3e}'
 
 
+def assert_close(got, want, tol, what):
+    """A DynamicsStep against the oracle's Step: each field within its tolerance (`tol`),
+    the clipped torque and the saturation mask exactly (a clip does not round)."""
+    for field, t in tol.items():
+        x, y = getattr(got, field), getattr(want, field)
+        assert x.dtype == y.dtype == np.float64, f'{what}: {field}'
+        err = np.abs(x - y).max()
+        assert err <= t, f'{what}: {field} off by {err:.3e} > {t:.3e}'
+    assert_same(got.tau_motor, want.tau_motor, f'{what}: tau_motor')
+    assert_same(got.saturated, want.saturated, f'{what}: saturated')
+
+
 # -- the model -------------------------------------------------------------------------------
 
 
@@ -93,11 +106,12 @@ def test_payload_added_after_the_twin_is_built_rebuilds_it():
     assert np.abs(after.M - before.M).max() > 0.1, 'the payload should change M'
     assert_same(after.M, ref.M, 'M after add_payload')
     assert_same(after.g, ref.g, 'g after add_payload')
-    # the integrator's twin too: its step equals the reference on the new model ...
+    # the integrator's twin too: its step equals the oracle's on the new model ...
     tau = r.gravity(q)
-    oracle = RigidBodyDynamics(r, q0=q, v0=v, _reference=True)
-    oracle._P = dyn._P  # the stop gains were scaled from the model before the payload
-    assert_same(dyn.step(tau, 1e-3).v, oracle.step(tau, 1e-3).v, 'v after add_payload')
+    got = dyn.step(tau, 1e-3)
+    want = dr.step(r.model, dr.params_of(dyn), q, v, tau, 1e-3)
+    assert_close(got, want, dr.tolerances(r.model, dr.params_of(dyn), q, v, 1e-3, want),
+                 'after add_payload')
     # ... and a twin of the model before the payload is told apart
     assert not np.array_equal(stale.aba(q, v, tau),
                               pin.aba(r.model, r.model.createData(), q, v, tau))
@@ -107,27 +121,55 @@ def test_payload_added_after_the_twin_is_built_rebuilds_it():
 
 
 @pytest.mark.parametrize('name', CONFIGS)
-def test_step_equals_the_reference_bit_for_bit(robot, name):
-    """Random states (stops acting), torques (saturating), 20-step trajectories."""
+def test_step_equals_the_numpy_oracle(robot, name):
+    """Random states (stops acting), torques (saturating), 20-step trajectories: every step
+    against the oracle's from the same state, within rounding (measured: ≤ 2 % of the
+    tolerances of dynamics_reference.tolerances), and the state is the step's result."""
     cfg = CONFIGS[name]
     rng = np.random.default_rng(list(CONFIGS).index(name))
     eff = robot.limits.effort
     n_sat = n_stop = 0
     for q, v in random_states(robot, rng, 40):
-        fast = RigidBodyDynamics(robot, cfg, q0=q, v0=v)
-        ref = RigidBodyDynamics(robot, cfg, q0=q, v0=v, _reference=True)
-        assert fast._twin is not None and ref._twin is None
+        dyn = RigidBodyDynamics(robot, cfg, q0=q, v0=v)
+        params = dr.params_of(dyn)
         for _ in range(20):
             tau = robot.gravity(q) + rng.normal(0.0, 0.6, robot.nq) * eff
-            a, b = fast.step(tau, 1e-3), ref.step(tau, 1e-3)
-            for field, x, y in zip(a._fields, a, b):
-                assert_same(x, y, f'{name}: {field}')
-            n_sat += int(a.saturated.any())
-            n_stop += int(np.any(a.tau_stop != 0.0))
-        assert_same(fast.q, ref.q, 'state q')
-        assert_same(fast.v, ref.v, 'state v')
+            q0, v0 = dyn.q, dyn.v
+            got = dyn.step(tau, 1e-3)
+            want = dr.step(robot.model, params, q0, v0, tau, 1e-3)
+            assert_close(got, want, dr.tolerances(robot.model, params, q0, v0, 1e-3, want),
+                         name)
+            assert_same(dyn.q, got.q, 'state q')
+            assert_same(dyn.v, got.v, 'state v')
+            n_sat += int(got.saturated.any())
+            n_stop += int(np.any(got.tau_stop != 0.0))
     assert n_stop > 20, 'the limit stops must be exercised'
     assert n_sat > 50 if cfg.saturate else n_sat == 0, 'saturation must be exercised'
+
+
+def test_oracle_comparison_can_fail(robot):
+    """The tolerances are tight enough to see a wrong term: a stop 1 % too stiff, Coulomb
+    friction left out, an RK4 weight moved between stages, each fails the comparison."""
+    rng = np.random.default_rng(9)
+    cfg = CONFIGS['rk4, Coulomb']
+    q, v = random_states(robot, rng, 2)[1]  # past a limit: the stop acts
+    dyn = RigidBodyDynamics(robot, cfg, q0=q, v0=v)
+    tau = robot.gravity(q)
+    got = dyn.step(tau, 1e-3)
+    p = dr.params_of(dyn)
+    assert np.any(got.tau_stop != 0.0)
+    wrong = [p._replace(k=1.01 * p.k), p._replace(tau_c=0.0 * p.tau_c)]
+    for bad in wrong:
+        want = dr.step(robot.model, bad, q, v, tau, 1e-3)
+        tol = dr.tolerances(robot.model, bad, q, v, 1e-3, want)
+        with pytest.raises(AssertionError):
+            assert_close(got, want, tol, 'a wrong oracle')
+    want = dr.step(robot.model, p, q, v, tau, 1e-3)
+    tol = dr.tolerances(robot.model, p, q, v, 1e-3, want)
+    a1, a2, a3, a4 = want.stage_qdd
+    moved = want._replace(v=v + 1e-3 / 6.0 * (a1 + 3.0 * a2 + a3 + a4))
+    with pytest.raises(AssertionError):
+        assert_close(got, moved, tol, 'RK4 weights moved')
 
 
 def test_step_results_are_fresh_arrays(robot):
@@ -144,18 +186,17 @@ def test_step_results_are_fresh_arrays(robot):
     assert np.all(dyn.q != 99.0)
 
 
-def test_diverging_step_raises_like_the_reference(robot):
-    """A non-finite result raises DynamicsError with the reference's message; no state change."""
+def test_diverging_step_raises_and_keeps_the_state(robot):
+    """A non-finite result raises DynamicsError naming the state, torque and stable step."""
     q, v = np.zeros(6), np.full(6, 1e160)  # q̇² overflows: q_new·q_new is inf
-    msgs = []
-    for reference in (False, True):
-        dyn = RigidBodyDynamics(robot, q0=q, v0=v, _reference=reference)
-        with pytest.raises(DynamicsError, match='integration diverged') as err:
-            dyn.step(np.zeros(6), 1e-3)
-        msgs.append(str(err.value))
-        assert_same(dyn.q, q, 'q after a diverged step')
-        assert_same(dyn.v, v, 'v after a diverged step')
-    assert msgs[0] == msgs[1]
+    dyn = RigidBodyDynamics(robot, q0=q, v0=v)
+    with pytest.raises(DynamicsError, match='integration diverged') as err:
+        dyn.step(np.zeros(6), 1e-3)
+    msg = str(err.value)
+    assert msg.startswith(f'integration diverged at q={q!r}, v={v!r}, tau=')
+    assert f'dt_s=0.001 (max stable dt {dyn.max_stable_dt_s():.2e} s)' in msg
+    assert_same(dyn.q, q, 'q after a diverged step')
+    assert_same(dyn.v, v, 'v after a diverged step')
 
 
 def test_bad_step_inputs_raise_dynamics_errors(robot):

@@ -32,15 +32,14 @@ Python 3.11):
 joint limits; the arm falls through, so the motion is chaotic and the Euler errors grow).
 On the 0.6 s swing inside the limits of test_dynamics.py: RK4 3e-9 J, Euler 9e-3 J.
 Semi-implicit Euler is *not* symplectic for q-dependent M(q) in (q, q̇) coordinates and
-drifts; RK4 is six to seven orders of magnitude more accurate at 1 ms. Cost per step
-(bench/bench_plant.py, 2 shared cores): ≈ 80 µs median with numpy glue around the 4 ABA
-calls; ≈ 30 µs with the stage states, torques and the combination as compiled kernels
-(`cell.core.fast_dynamics`, same operations in the same order, bitwise equal results);
-≈ 16-20 µs as one call into C++ (`cell/core/_pin_dynamics.cpp`: the same operations
-again, with the same Pinocchio ABA, bitwise equal to that numba path, which stays as the
-reference `_reference_step`; the 4 ABA evaluations, ≈ 3 µs each, are most of what is
-left). RK4 is the default; `integrator='semi_implicit_euler'` stays available for
-comparisons and benchmarks.
+drifts; RK4 is six to seven orders of magnitude more accurate at 1 ms. A step is one call
+into C++ (`cell/core/_pin_dynamics.cpp`, `Arm.step`, with Pinocchio's ABA): ≈ 8 µs median
+(bench/bench_plant.py, 2 shared cores), most of it the 4 ABA evaluations; numpy glue
+around 4 `pin.aba` calls took ≈ 80 µs. Its oracle is a numpy transcription of the equations
+above, test/dynamics_reference.py (test_pin_dynamics.py compares the two within rounding;
+test_dynamics.py checks the step against energy, the equation of motion and RK4's order).
+RK4 is the default; `integrator='semi_implicit_euler'` stays available for comparisons and
+benchmarks.
 
 Stiff terms and stability: the limit-stop spring and damper are set per joint from a
 natural frequency ω_s and damping ratio ζ_s scaled by the *smallest effective inertia*
@@ -64,7 +63,6 @@ import numpy as np
 import pinocchio as pin
 
 from cell.core import _pin_dynamics as _pd
-from cell.core import fast_dynamics as fd
 from cell.core.robot import NativeTwin, RobotModel
 
 INTEGRATORS = ('rk4', 'semi_implicit_euler')
@@ -212,8 +210,7 @@ class RigidBodyDynamics:
     """State (q, q̇) of one KR16 and its integration under held torques.
 
     A step is one call into Pinocchio's C++ (`cell.core._pin_dynamics.Arm.step`, its own
-    Model rebuilt from the robot's and its own Data); the Python path of numba kernels
-    around `pin.aba` stays as the reference it is tested against (`_reference_step`).
+    Model rebuilt from the robot's and its own Data).
 
     Args:
         robot: the robot model (payloads must be added *before* construction: the limit
@@ -222,12 +219,10 @@ class RigidBodyDynamics:
         config: friction, saturation, stops and integrator.
         q0: initial joint positions [rad].
         v0: initial joint velocities [rad/s] (default zero).
-        _reference: step with the Python reference path (tests and benchmarks).
     """
 
     def __init__(self, robot: RobotModel, config: DynamicsConfig | None = None, *,
-                 q0: np.ndarray, v0: np.ndarray | None = None,
-                 _reference: bool = False) -> None:
+                 q0: np.ndarray, v0: np.ndarray | None = None) -> None:
         self.robot = robot
         self.config = config if config is not None else DynamicsConfig()
         self._model = robot.model
@@ -248,20 +243,15 @@ class RigidBodyDynamics:
         self._upper_l = self._g.upper.tolist()
         self._k_l = self._g.k.tolist()
         self._c_l = self._g.c.tolist()
-        # Packed parameters and work array of the compiled RK4 kernels (fast_dynamics).
+        # The packed parameters of the C++ step (_pin_dynamics.cpp, Arm.step): rows −b, τ_c,
+        # q_min, q_max, k_stop, c_stop, effort limit, [1/v_s, coulomb on, saturate on, 0 ...].
         g = self._g
-        n = robot.nq
-        extra = np.zeros(n)
+        extra = np.zeros(robot.nq)
         extra[:3] = g.inv_vs, float(g.coulomb), float(cfg.saturate)
         self._P = np.ascontiguousarray(np.vstack((self._neg_b, g.tc, g.lower, g.upper, g.k,
                                                   g.c, g.effort, extra)))
-        self._work = np.zeros((4, 3, n))
-        self._total = self._work[0, 0]
-        self._stages = [(w, w[0], w[1], w[2]) for w in self._work[1:]]
-        # The C++ step (None: the reference path).
-        self._twin = None if _reference else NativeTwin(robot)
+        self._twin = NativeTwin(robot)
         self.reset(q0, v0)
-        self._warm_up()
 
     # -- state ------------------------------------------------------------------------------
 
@@ -319,14 +309,12 @@ class RigidBodyDynamics:
     def saturate(self, tau_nm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Clip a torque command at the effort limits: (tau_motor, saturated mask)."""
         tau = np.asarray(tau_nm, dtype=float)
-        if tau.shape != (self.robot.nq,):
-            raise DynamicsError(f'tau must be {self.robot.nq} finite numbers, got {tau_nm!r}')
-        tau_m, sat, finite = fd.saturate(tau, self._g.effort)
-        if not finite:
+        if tau.shape != (self.robot.nq,) or not np.all(np.isfinite(tau)):
             raise DynamicsError(f'tau must be {self.robot.nq} finite numbers, got {tau_nm!r}')
         if not self.config.saturate:
             return tau.copy(), np.zeros(self.robot.nq, dtype=bool)
-        return tau_m, sat
+        tau_m = np.clip(tau, -self._g.effort, self._g.effort)
+        return tau_m, tau_m != tau
 
     def friction_torque(self, v: np.ndarray) -> np.ndarray:
         """τ_f = -b q̇ - τ_c tanh(q̇ / v_s) [N m]."""
@@ -361,41 +349,33 @@ class RigidBodyDynamics:
     def step(self, tau_nm: np.ndarray, dt_s: float) -> DynamicsStep:
         """Advance the state by dt_s [s] under the torque command tau_nm [N m], held.
 
-        One call into C++ (`_pin_dynamics.Arm.step`): the arithmetic of `_reference_step`
-        in the same order, with the same `pin.aba` (bitwise equal results,
-        test_pin_dynamics.py). Each step returns fresh arrays (not the state's).
+        One call into C++ (`_pin_dynamics.Arm.step`: the module docstring's equations, its
+        oracle test/dynamics_reference.py). Each step returns fresh arrays (not the state's).
 
         Raises:
             DynamicsError: tau is not 6 finite numbers, dt_s is not > 0, or the state
                 became non-finite (a diverged integration is never returned silently).
         """
-        twin = self._twin
-        if twin is None:
-            return self._reference_step(tau_nm, dt_s)
         tau = self._step_torque(tau_nm, dt_s)
-        code, q_out, v_out, qdd, tau_m, tf, ts, sat, q_new, v_new = twin.arm().step(
+        code, q_out, v_out, qdd, tau_m, tf, ts, sat, q_new, v_new = self._twin.arm().step(
             tau, self._q, self._v, self._P, dt_s, self._rk4)
         self.end_native_step(code, tau_nm, tau_m, dt_s, q_new, v_new)
         return DynamicsStep(q_out, v_out, qdd, tau_m, tf, ts, sat)
 
     def native_inputs(self, dt_s: float) -> tuple[_pd.Arm, np.ndarray, np.ndarray, np.ndarray,
-                                                  bool] | None:
+                                                  bool]:
         """(C++ twin, q, v, P, rk4) of a step that a caller fuses into its own C++ call.
 
         For `_pin_dynamics.Arm.leader_step` (LeaderArm.step): the twin is current (rebuilt
         after an `add_payload`); q and v are the state's own arrays, to be read only (a
         step replaces them, never writes into them); P and rk4 are those of `step`. The
-        call's result goes to `end_native_step`. None when this integrator steps through
-        the reference path.
+        call's result goes to `end_native_step`.
 
         Raises:
             DynamicsError: dt_s is not > 0 (as `step`).
         """
         self._check_dt(dt_s)
-        twin = self._twin
-        if twin is None:
-            return None
-        return twin.arm(), self._q, self._v, self._P, self._rk4
+        return self._twin.arm(), self._q, self._v, self._P, self._rk4
 
     def end_native_step(self, code: int, tau_nm: object, tau_m: np.ndarray, dt_s: float,
                         q_new: np.ndarray, v_new: np.ndarray) -> None:
@@ -431,60 +411,6 @@ class RigidBodyDynamics:
         """The error of a step from (q, v) that left the finite numbers."""
         return DynamicsError(f'integration diverged at q={q!r}, v={v!r}, tau={tau_m!r}, '
                              f'dt_s={dt_s} (max stable dt {self.max_stable_dt_s():.2e} s)')
-
-    def _reference_step(self, tau_nm: np.ndarray, dt_s: float) -> DynamicsStep:
-        """`step` in Python: the numba kernels of fast_dynamics around `pin.aba` (the oracle).
-
-        Same contract, errors and results as `step`, on the same state.
-        """
-        tau = self._step_torque(tau_nm, dt_s)
-        n = self.robot.nq
-        q, v, P, total = self._q, self._v, self._P, self._total
-        buf = np.empty((7, n))
-        sat = np.empty(n, dtype=bool)
-        if not fd.begin_step(tau, q, v, P, buf, sat, total):
-            raise DynamicsError(f'tau must be {n} finite numbers, got {tau_nm!r}')
-        tau_m, tf, ts, q_new, v_new, q_out, v_out = buf
-        model, data, aba = self._model, self._data, pin.aba
-        a1 = aba(model, data, q, v, total)
-        if self._rk4:
-            # k1 = (q̇, q̈(x)), k2 = f(x + dt/2 k1), k3 = f(x + dt/2 k2), k4 = f(x + dt k3),
-            # x_new = x + dt/6 (k1 + k4 + 2 (k2 + k3)); stage states, torques and the
-            # combination are compiled kernels (fast_dynamics), the accelerations pin.aba.
-            (w2, q2, v2, t2), (w3, q3, v3, t3), (w4, q4, v4, t4) = self._stages
-            h = 0.5 * dt_s
-            fd.rk4_stage(q, v, v, a1, h, tau_m, P, w2)
-            a2 = aba(model, data, q2, v2, t2)
-            fd.rk4_stage(q, v, v2, a2, h, tau_m, P, w3)
-            a3 = aba(model, data, q3, v3, t3)
-            fd.rk4_stage(q, v, v3, a3, dt_s, tau_m, P, w4)
-            a4 = aba(model, data, q4, v4, t4)
-            finite = fd.rk4_combine(q, v, dt_s, a1, v2, a2, v3, a3, v4, a4, buf)
-        else:
-            v_new[:] = v + dt_s * a1
-            q_new[:] = q + dt_s * v_new
-            q_out[:], v_out[:] = q_new, v_new
-            finite = (math.isfinite(float(q_new @ q_new))
-                      and math.isfinite(float(v_new @ v_new)))
-        if not finite:
-            raise self._diverged(q, v, tau_m, dt_s)
-        self._q, self._v = q_new, v_new
-        return DynamicsStep(q_out, v_out, a1, tau_m, tf, ts, sat)
-
-    def _warm_up(self) -> None:
-        """Compile (or load from numba's cache) the kernels now, not in the first tick.
-
-        Only `saturate`'s unless the reference path steps (the C++ step needs none).
-        """
-        z = np.zeros(self.robot.nq)
-        buf = np.empty((7, self.robot.nq))
-        fd.saturate(z, self._g.effort)
-        if self._twin is not None:
-            return
-        fd.begin_step(z, self._q, self._v, self._P, buf, np.empty(self.robot.nq, dtype=bool),
-                      self._total)
-        fd.rk4_stage(self._q, self._v, z, z, 0.0, z, self._P, self._work[1])
-        fd.rk4_combine(z, z, 1e-3, z, z, z, z, z, z, z, buf)
 
     def energy_j(self, q: np.ndarray | None = None, v: np.ndarray | None = None) -> float:
         """Kinetic + potential energy [J] (potential zero at the world origin height)."""
