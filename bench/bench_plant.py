@@ -1,17 +1,15 @@
 """Benchmark: per-step cost of the plant side and the simulated leader, median and p99.
 
 Run: .venv/bin/python bench/bench_plant.py [--n 5000]
-Rows: the shared integrator (RK4, the default, vs semi-implicit Euler), the arm's model
-update (RobotModel.kinematics), one plant step (each of these three, and the leader step, in
-C++ and, interleaved call by call with it so that both see the same load, through the
-Python reference path: `[ref]` rows; the leader step also through the separate calls that
-its one C++ call replaced, `[separate calls]`), the
-ground-truth clearance monitor (10 obstacles, 5 of them moving, + the leader arm + the
-follower's self pairs: with per-pair readout, minimum only, with the obstacle states
-already cached for that time (so the cost of the motions of cell.core.obstacles is left
-out), and with all obstacles static), the obstacle motions alone, a camera tick at the
-1 kHz plant rate (most ticks capture nothing) and a tick that captures a frame, and one
-leader step.
+Rows: the shared integrator (RK4, the default, vs semi-implicit Euler; one C++ call each),
+the arm's model update (RobotModel.kinematics in C++ and, interleaved call by call with it
+so that both see the same load, the Python calls of `_reference_kinematics`: the `[ref]`
+row), one plant step, the ground-truth clearance monitor (10 obstacles, 5 of them moving, +
+the leader arm + the follower's self pairs: with per-pair readout, minimum only, with the
+obstacle states already cached for that time (so the cost of the motions of
+cell.core.obstacles is left out), and with all obstacles static), the obstacle motions alone
+(the C++ rows, and the World's states built on them), a camera tick at the 1 kHz plant rate
+(most ticks capture nothing) and a tick that captures a frame, and one leader step.
 """
 
 from __future__ import annotations
@@ -105,23 +103,6 @@ def timed_interleaved(fns: list[Callable[[int], object]], n: int) -> list[np.nda
     return list(out / 1e3)
 
 
-def reference_plant(cell, q0: np.ndarray) -> FollowerPlant:
-    """A FollowerPlant whose integrator steps through the Python reference path."""
-    plant = FollowerPlant(load_robot(cell.follower), q0=q0)
-    plant.dynamics = RigidBodyDynamics(plant.robot, plant.config.dynamics_config(), q0=q0,
-                                       _reference=True)
-    return plant
-
-
-def reference_leader(cell, path) -> LeaderArm:
-    """A LeaderArm whose integrator and kinematics run the Python reference paths."""
-    arm = LeaderArm(load_robot(cell.leader), path)
-    arm.dynamics = RigidBodyDynamics(arm.robot, arm.config.dynamics_config(),
-                                     q0=arm.dynamics.q, _reference=True)
-    arm.robot.kinematics = arm.robot._reference_kinematics
-    return arm
-
-
 def main() -> None:
     """Print the benchmark table."""
     ap = argparse.ArgumentParser(description=__doc__)
@@ -140,17 +121,14 @@ def main() -> None:
         rows.extend(((label, ta), (f'{label} [ref]', tb)))
 
     for integ in ('rk4', 'semi_implicit_euler'):
-        cfg = DynamicsConfig(integrator=integ)
-        dyn = RigidBodyDynamics(follower, cfg, q0=Q_F)
-        ref = RigidBodyDynamics(follower, cfg, q0=Q_F, _reference=True)
-        pair(f'dynamics.step ({integ})', lambda k, d=dyn: d.step(taus[k], 1e-3),
-             lambda k, d=ref: d.step(taus[k], 1e-3))
+        dyn = RigidBodyDynamics(follower, DynamicsConfig(integrator=integ), q0=Q_F)
+        rows.append((f'dynamics.step ({integ})', timed(lambda k, d=dyn: d.step(taus[k], 1e-3),
+                                                       n)))
     vs = rng.normal(0.0, 0.5, (n + n // 10 + 1, 6))
     pair('RobotModel.kinematics', lambda k: follower.kinematics(Q_F, vs[k]),
          lambda k: follower._reference_kinematics(Q_F, vs[k]))
-    plant, plant_ref = FollowerPlant(load_robot(cell.follower), q0=Q_F), reference_plant(cell, Q_F)
-    pair('FollowerPlant.step (RK4)', lambda k: plant.step(taus[k]),
-         lambda k: plant_ref.step(taus[k]))
+    plant = FollowerPlant(load_robot(cell.follower), q0=Q_F)
+    rows.append(('FollowerPlant.step (RK4)', timed(lambda k: plant.step(taus[k]), n)))
     world = World.from_config(obstacles(moving=True))
     mon = ClearanceMonitor(follower, world, leader)
     label = f'monitor.check, {mon.n_pairs} pairs'
@@ -164,6 +142,8 @@ def main() -> None:
     still = ClearanceMonitor(follower, World.from_config(obstacles(moving=False)), leader)
     rows.append((f'{label}, static obstacles', timed(
         lambda k: still.check(k * 1e-3, Q_F, Q_L), n)))
+    rows.append(('World.motion_rows (5 moving, C++)', timed(
+        lambda k: world.motion_rows(k * 1e-3 + 2e-4), n)))
     rows.append(('World.states (5 moving, 5 static)', timed(
         lambda k: world.states(k * 1e-3 + 1e-4), n)))
     cam = CameraModel(World.from_config(obstacles(moving=True)), CameraConfig())
@@ -173,13 +153,8 @@ def main() -> None:
     m = max(50, n // 30)
     rows.append(('CameraModel.tick capturing a frame (10 obst.)', timed(
         lambda k: cam2.tick(k / 30.0), m)))
-    path = paths_from_config({'type': 'figure_eight'})
-    arm, arm_ref = LeaderArm(load_robot(cell.leader), path), reference_leader(cell, path)
-    arm_sep = LeaderArm(load_robot(cell.leader), path, _reference=True)
-    label = 'LeaderArm.step (figure_eight, RK4)'
-    times = timed_interleaved([lambda k: arm.step(k * 1e-3), lambda k: arm_sep.step(k * 1e-3),
-                               lambda k: arm_ref.step(k * 1e-3)], n)
-    rows.extend(zip((label, f'{label} [separate calls]', f'{label} [ref]'), times))
+    arm = LeaderArm(load_robot(cell.leader), paths_from_config({'type': 'figure_eight'}))
+    rows.append(('LeaderArm.step (figure_eight, RK4)', timed(lambda k: arm.step(k * 1e-3), n)))
     print(f'{"what":52s} {"median us":>10s} {"p99 us":>10s}')
     for name, t in rows:
         print(f'{name:52s} {np.median(t):10.1f} {np.percentile(t, 99):10.1f}')

@@ -3,10 +3,10 @@
 Paths: the analytic twist and acceleration equal central finite differences of the pose
 (angular ones through log(R(t+h) R(t-h)ᵀ)). Leader: lags its path but tracks it with a
 bounded error, converges when the path holds, and its published tool ToolState is the
-finite difference of its own forward kinematics; its step in one C++ call equals the
-separate calls it replaced bit for bit (on every path, integrator, with and without
-friction compensation, saturating) and raises their errors. Teleop: integration, clamps,
-timeout.
+finite difference of its own forward kinematics; its step (one C++ call) equals the numpy
+oracle of test/leader_reference.py within rounding, tick by tick from the same state (on
+every path and scenario, both integrators, with and without friction compensation,
+saturating), and raises errors naming the input. Teleop: integration, clamps, timeout.
 """
 
 from __future__ import annotations
@@ -18,7 +18,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from blas_order import gemm3_matches, gemv6_matches
+import dynamics_reference as dr
+import leader_reference as lr
 from cell.core.cell_config import load_cell_config
 from cell.core.dynamics import DynamicsError
 from cell.core.robot import load_robot
@@ -231,7 +232,7 @@ def test_leader_effort_is_the_applied_torque(cell):
     assert arm.t_s == pytest.approx(0.2)
 
 
-# -- the step in one C++ call vs the separate calls ----------------------------------------
+# -- the C++ step against its numpy oracle (test/leader_reference.py) ----------------------
 
 # High gains, a fifth of the effort: the motors saturate and U is clipped (from a start off
 # the path); feed-forward and joint damping on, so every term of the law acts.
@@ -239,7 +240,7 @@ SATURATING = dict(kp_pos_per_s2=900.0, kd_pos_per_s=60.0, kp_rot_per_s2=900.0, k
                   max_accel_mps2=30.0, max_angular_accel_radps2=60.0, effort_scale=0.2,
                   accel_feedforward=0.5, joint_damping_per_s=0.5)
 COULOMB = (8.0, 8.0, 4.0, 1.0, 1.0, 0.2)
-FUSED_CONFIGS = {
+CONFIGS = {
     'rk4': {},
     'euler': {'integrator': 'semi_implicit_euler'},
     'rk4, uncompensated': {'friction_compensation': False},
@@ -247,178 +248,171 @@ FUSED_CONFIGS = {
     'euler, saturating, uncompensated': {**SATURATING, 'integrator': 'semi_implicit_euler',
                                          'friction_compensation': False},
     'rk4, Coulomb, uncompensated': {'coulomb_nm': COULOMB, 'friction_compensation': False},
+    'rk4, Coulomb, compensated, saturating': {**SATURATING, 'coulomb_nm': COULOMB},
 }
 START_OFFSET_RAD = np.array([0.3, -0.2, 0.25, 0.4, -0.3, 0.5])  # of the saturating runs
 TICKS = 1000
-# numpy's products round here as the C++ step's emulations of them (test/blas_order.py):
-# bitwise equality; on another CPU's OpenBLAS kernel, the closed loops within ROUNDING
-BITWISE = gemm3_matches() and gemv6_matches()
-ROUNDING = 1e-9
 
 
-def teleop_commands(k, paths):
+def teleop_commands(k, path):
     """A varying world/tool twist command every 10th tick until 0.7 s, then none (timeout)."""
     if k % 10 or k > 700:
         return
     t = k * 1e-3
     lin = [0.2 * math.sin(2.0 * t), 0.15 * math.cos(1.3 * t), 0.1 * math.sin(3.0 * t)]
     ang = [0.3 * math.cos(t), 0.2 * math.sin(2.5 * t), 0.4 * math.sin(0.7 * t)]
-    for path in paths:
-        path.command(t, lin, ang, frame='tool' if k % 20 else 'world')
+    path.command(t, lin, ang, frame='tool' if k % 20 else 'world')
 
 
-def fused_and_separate(cell, spec, config, *, offset=None, teleop_start=None):
-    """Two leaders on the same path from the same start: one C++ call a step, and the
-    separate calls (`_reference`); the fused one's robot.kinematics is never called."""
-    def path():
-        return TwistTeleop(teleop_start) if teleop_start is not None \
-            else paths_from_config(spec)
-
-    fused = LeaderArm(load_robot(cell.leader), path(), config)
-    q0 = fused.dynamics.q + (0.0 if offset is None else offset)
-    fused.dynamics.reset(q0)
-    separate = LeaderArm(load_robot(cell.leader), path(), config, q0=q0, _reference=True)
-
-    def forbidden(*_args):
-        raise AssertionError('the fused step calls robot.kinematics')
-
-    fused.robot.kinematics = forbidden
-    return fused, separate
+def make_leader(cell, spec, config, *, offset=None, teleop_start=None):
+    """A LeaderArm on the path (or a teleop from teleop_start), its start moved by offset."""
+    path = TwistTeleop(teleop_start) if teleop_start is not None else paths_from_config(spec)
+    arm = LeaderArm(load_robot(cell.leader), path, config)
+    if offset is not None:
+        arm.dynamics.reset(arm.dynamics.q + offset)
+    return arm
 
 
-def run_both(fused, separate, ticks=TICKS, *, teleop=False, every=None):
-    """Step both over `ticks` (calling every(k) before tick k); the LeaderSteps of each."""
-    out = ([], [])
+def _flat(xs):
+    return np.concatenate([np.ravel(x) for x in xs])
+
+
+def check_step(arm, s, what):
+    """One LeaderStep `s` (and the state it left) against the oracle from s.q, s.v.
+
+    The law's τ, saturated, against the applied torque; the integrator step under that
+    torque against the state now; the tool rows and the error norms: each within the
+    tolerances derived in leader_reference / dynamics_reference (rounding only).
+    """
+    p = dr.params_of(arm.dynamics)
+    dt = arm.config.dt_s
+    o = lr.leader_step(arm.robot, arm.config, p, s.reference, s.q, s.v, dt, s.effort_nm)
+    st = dr.tolerances(arm.robot.model, p, s.q, s.v, dt, o.step)
+    tol = lr.tolerances(o, st)
+    law = np.clip(o.control.tau, -p.effort, p.effort)
+
+    def near(got, want, t, name):
+        err = np.abs(np.asarray(got) - want).max()
+        assert err <= t, f'{what}, t={s.t_s}: {name} off by {err:.3e} > {t:.3e}'
+
+    near(s.effort_nm, law, tol['tau'], 'tau')
+    clear = np.abs(np.abs(o.control.tau) - p.effort) > tol['tau']  # not at the limit
+    assert np.array_equal(s.saturated[clear], (np.abs(o.control.tau) > p.effort)[clear]), what
+    near(arm.dynamics.q, o.step.q, st['q'], 'q after the step')
+    near(arm.dynamics.v, o.step.v, st['v'], 'v after the step')
+    near(s.tool.position, o.tool[0], tol['position'], 'tool position')
+    near(s.tool.rotation, o.tool[1], tol['rotation'], 'tool rotation')
+    near(_flat(s.tool[2:4]), _flat(o.tool[2:4]), tol['twist'], 'tool twist')
+    near(_flat(s.tool[4:6]), _flat(o.tool[4:6]), tol['acceleration'], 'tool acceleration')
+    near(s.position_error_m, np.linalg.norm(o.control.e_p), tol['position_error'], '|e_p|')
+    near(s.rotation_error_rad, np.linalg.norm(o.control.e_o), tol['rotation_error'], '|e_o|')
+
+
+def run_checked(arm, ticks=TICKS, *, every=None, teleop=False, what=''):
+    """Step over `ticks` (every(k) before tick k), each step against the oracle."""
+    steps = []
     for k in range(ticks):
         if every is not None:
             every(k)
         if teleop:
-            teleop_commands(k, (fused.path, separate.path))
-        out[0].append(fused.step(k * fused.config.dt_s))
-        out[1].append(separate.step(k * separate.config.dt_s))
-    return out
-
-
-def stacked(steps):
-    """Each LeaderStep field over the run as one array (the tool and reference as rows)."""
-    cols = {f: np.array([getattr(s, f) for s in steps])
-            for f in ('t_s', 'q', 'v', 'effort_nm', 'saturated', 'position_error_m',
-                      'rotation_error_rad')}
-    for name in ('tool', 'reference'):
-        cols[name] = np.array([np.concatenate([np.ravel(x) for x in getattr(s, name)])
-                               for s in steps])
-    return cols
-
-
-def assert_same_run(fused, separate, a, b, what, atol=None):
-    """The two runs are bitwise equal (atol: per-field tolerances instead), counters and
-    final states included."""
-    got, want = stacked(a), stacked(b)
-    if not BITWISE:
-        atol = {f: max(ROUNDING, (atol or {}).get(f, 0.0)) for f in got if f != 'saturated'}
-    for field in got:
-        x, y = got[field], want[field]
-        assert x.dtype == y.dtype, f'{what}: {field}'
-        if atol is None or field not in atol:
-            assert np.array_equal(x, y), \
-                f'{what}: {field} max |diff| {np.abs(x.astype(float) - y).max():.3e}'
-        else:
-            assert np.allclose(x, y, rtol=0.0, atol=atol[field]), \
-                f'{what}: {field} max |diff| {np.abs(x - y).max():.3e}'
-    assert (fused.steps, fused.t_s) == (separate.steps, separate.t_s), what
-    assert fused.saturated_steps == separate.saturated_steps or not BITWISE, what
-    if atol is None:
-        assert np.array_equal(fused.dynamics.q, separate.dynamics.q), what
-        assert np.array_equal(fused.dynamics.v, separate.dynamics.v), what
+            teleop_commands(k, arm.path)
+        s = arm.step(k * arm.config.dt_s)
+        check_step(arm, s, what)
+        steps.append(s)
+    return steps
 
 
 PATHS = {_ids(spec): spec for spec in SPECS}
 PATHS['teleop'] = None
 # every path with the default config, every config on the figure eight with wobble
 CASES = ([(path, 'rk4') for path in PATHS]
-         + [('figure_eight+wobble', config) for config in FUSED_CONFIGS if config != 'rk4'])
+         + [('figure_eight+wobble', config) for config in CONFIGS if config != 'rk4'])
 
 
 @pytest.mark.parametrize('path_name, config_name', CASES)
-def test_fused_step_equals_the_separate_calls(cell, path_name, config_name):
-    """Bit for bit over 1000 ticks: q, q̇, τ, saturation, errors, tool rows, counters."""
-    over = FUSED_CONFIGS[config_name]
+def test_step_equals_the_numpy_oracle(cell, path_name, config_name):
+    """Every tick of 1000 against leader_reference from the same state: τ, saturation, the
+    next state, tool rows, errors (measured: ≤ 2 % of the derived tolerances)."""
+    over = CONFIGS[config_name]
     saturating = over.get('effort_scale') == SATURATING['effort_scale']
     teleop_start = None
     if path_name == 'teleop':
         tool = pose(np.array([1.0, 0.0, 0.7]), rot_y(math.pi / 2))
         teleop_start = load_robot(cell.leader).base_pose @ tool
-    fused, separate = fused_and_separate(
-        cell, PATHS[path_name], LeaderConfig(**over),
-        offset=START_OFFSET_RAD if saturating else None, teleop_start=teleop_start)
-    a, b = run_both(fused, separate, teleop=teleop_start is not None)
-    assert_same_run(fused, separate, a, b, f'{path_name}, {config_name}')
+    arm = make_leader(cell, PATHS[path_name], LeaderConfig(**over),
+                      offset=START_OFFSET_RAD if saturating else None,
+                      teleop_start=teleop_start)
+    steps = run_checked(arm, teleop=teleop_start is not None, what=f'{path_name}, {config_name}')
+    assert arm.steps == TICKS and arm.t_s == pytest.approx(TICKS * arm.config.dt_s)
+    assert arm.saturated_steps == sum(bool(s.saturated.any()) for s in steps)
     if saturating:
-        assert fused.saturated_steps > 100
-    a[-1].q[:] = 99.0  # a caller scribbling on a result does not move the arm
-    assert np.all(fused.dynamics.q != 99.0)
+        assert arm.saturated_steps > 100
+    steps[-1].q[:] = 99.0  # a caller scribbling on a result does not move the arm
+    assert np.all(arm.dynamics.q != 99.0)
 
 
 @pytest.mark.parametrize('name', list_scenarios())
-def test_fused_step_equals_the_separate_calls_on_the_scenarios(cell, name):
+def test_step_equals_the_numpy_oracle_on_the_scenarios(cell, name):
     """The scenarios' leader paths and configs (leader_follower_cell.assembly), 1000 ticks."""
     scenario = load_scenario(name)
-    fused, separate = fused_and_separate(cell, scenario.leader['path'],
-                                         leader_config_for(scenario))
-    a, b = run_both(fused, separate)
-    assert_same_run(fused, separate, a, b, name)
+    run_checked(make_leader(cell, scenario.leader['path'], leader_config_for(scenario)),
+                what=name)
 
 
-def test_fused_step_follows_a_payload_added_on_the_way(cell):
-    """add_payload after 500 ticks: the fused step's C++ twin is rebuilt (still bitwise)."""
-    fused, separate = fused_and_separate(cell, {'type': 'figure_eight'}, LeaderConfig())
-    before = fused.dynamics.native_inputs(1e-3)[0]
+def test_closed_loop_equals_the_oracle_integrated_alone(cell):
+    """The oracle run as a leader of its own over 3 s stays within 1e-12 rad of the C++ one
+    (measured 3e-16): without saturation the soft PD damps rounding differences. (A
+    saturating semi-implicit Euler loop amplifies them, 0.4 rad after 3 s: there only the
+    per-step comparison above is meaningful.)"""
+    arm = make_leader(cell, {'type': 'figure_eight', 'wobble': WOBBLE}, LeaderConfig())
+    p = dr.params_of(arm.dynamics)
+    q, v = arm.dynamics.q, arm.dynamics.v
+    worst = 0.0
+    for k in range(3000):
+        s = arm.step(k * 1e-3)
+        kin = lr.kinematics(arm.robot.model, arm.robot.ee_frame, q, v)
+        step = dr.step(arm.robot.model, p, q, v, lr.control(arm.config, p, kin, s.reference,
+                                                            v).tau, 1e-3)
+        q, v = step.q, step.v
+        worst = max(worst, np.abs(arm.dynamics.q - q).max())
+    assert worst < 1e-12
+    assert np.abs(q - s.q).max() > 1e-4  # it moved
+
+
+def test_oracle_comparison_can_fail(cell):
+    """A law with the damping of the inverse or the joint damping changed by 1 %, or the
+    friction compensation left out, fails check_step (the tolerances can tell)."""
+    arm = make_leader(cell, {'type': 'figure_eight', 'wobble': WOBBLE},
+                      LeaderConfig(**SATURATING), offset=START_OFFSET_RAD)
+    for k in range(50):
+        s = arm.step(k * 1e-3)
+    check_step(arm, s, 'the true law')
+    good = arm.config
+    for wrong in (dict(dls_damping=1.01 * good.dls_damping),
+                  dict(joint_damping_per_s=1.01 * good.joint_damping_per_s),
+                  dict(friction_compensation=False)):
+        arm.config = LeaderConfig(**{**SATURATING, **wrong})
+        with pytest.raises(AssertionError):
+            check_step(arm, s, 'a wrong law')
+    arm.config = good
+
+
+def test_step_follows_a_payload_added_on_the_way(cell):
+    """add_payload after 500 ticks: the C++ twin is rebuilt (the oracle, on robot.model,
+    has the payload), and the payload changes the motion from then on."""
+    arm = make_leader(cell, {'type': 'figure_eight'}, LeaderConfig())
+    before = arm.dynamics.native_inputs(1e-3)[0]
 
     def payload(k):
         if k == 500:
-            for arm in (fused, separate):
-                arm.robot.add_payload(5.0, np.array([0.0, 0.0, 0.1]))
+            arm.robot.add_payload(5.0, np.array([0.0, 0.0, 0.1]))
 
-    a, b = run_both(fused, separate, every=payload)
-    assert_same_run(fused, separate, a, b, 'payload')
-    assert fused.dynamics.native_inputs(1e-3)[0] is not before
-    # the payload changed the motion (from tick 500 on), so the check could tell
-    _, c = run_both(*fused_and_separate(cell, {'type': 'figure_eight'}, LeaderConfig()))
-    assert np.array_equal(stacked(a[:500])['q'], stacked(c[:500])['q'])
-    assert not np.array_equal(stacked(a[501:])['q'], stacked(c[501:])['q'])
-
-
-def test_fused_step_with_coulomb_compensation_differs_by_rounding_only(cell):
-    """Coulomb friction compensated: the C++ step takes libm's tanh where
-    RigidBodyDynamics.friction_torque takes numpy's (leader.py module docstring).
-
-    They differ in the last bit of τ_c tanh(q̇/v_s) (τ_c ≤ 8 N m: ~1e-15 N m) for about a
-    quarter of the states. From the same state, a step's τ and tool rows then agree to
-    1e-12 (measured ≤ 6e-14 N m, ≤ 3e-14 in the tool rows, saturating, |τ| up to 370 N m);
-    over a closed-loop run (soft default gains) the two runs stay within 1e-11 of each
-    other (measured ≤ 4e-13 N m, ≤ 2e-15 rad). Both do differ, so neither check is vacuous.
-    """
-    saturating = LeaderConfig(coulomb_nm=COULOMB, **SATURATING)
-    fused, separate = fused_and_separate(cell, {'type': 'figure_eight', 'wobble': WOBBLE},
-                                         saturating, offset=START_OFFSET_RAD)
-
-    def same_state(_k):
-        separate.dynamics.reset(fused.dynamics.q, fused.dynamics.v)
-
-    a, b = run_both(fused, separate, every=same_state)
-    tol = 1e-12
-    assert_same_run(fused, separate, a, b, 'Coulomb compensated, per step', atol={
-        'effort_nm': tol, 'position_error_m': tol, 'rotation_error_rad': tol, 'tool': tol})
-    assert not np.array_equal(stacked(a)['effort_nm'], stacked(b)['effort_nm'])
-    assert fused.saturated_steps > 100
-    fused, separate = fused_and_separate(cell, {'type': 'figure_eight', 'wobble': WOBBLE},
-                                         LeaderConfig(coulomb_nm=COULOMB))
-    a, b = run_both(fused, separate)
-    tol = 1e-11
-    assert_same_run(fused, separate, a, b, 'Coulomb compensated, closed loop', atol={
-        'q': tol, 'v': tol, 'effort_nm': tol, 'position_error_m': tol,
-        'rotation_error_rad': tol, 'tool': tol})
-    assert not np.array_equal(stacked(a)['q'], stacked(b)['q'])
+    a = run_checked(arm, every=payload, what='payload')
+    assert arm.dynamics.native_inputs(1e-3)[0] is not before
+    b = run_checked(make_leader(cell, {'type': 'figure_eight'}, LeaderConfig()), what='none')
+    qa, qb = (np.array([s.q for s in x]) for x in (a, b))
+    assert np.array_equal(qa[:501], qb[:501])
+    assert np.abs(qa[-1] - qb[-1]).max() > 1e-6
 
 
 def _errors(arm, t, dt):
@@ -430,35 +424,30 @@ def _errors(arm, t, dt):
     return None
 
 
-def test_fused_step_raises_the_errors_of_the_separate_calls(cell):
-    """Non-finite t, dt ≤ 0 or not finite, a non-finite torque, a diverging state: the same
-    exception and message from both, and neither the state nor the counters move."""
-    fused, separate = fused_and_separate(cell, {'type': 'figure_eight'}, LeaderConfig())
-    run_both(fused, separate, 10)
-    cases = [(math.nan, 1e-3, LeaderSimError), (math.inf, 1e-3, LeaderSimError),
-             (0.01, 0.0, LeaderSimError), (0.01, -1e-3, LeaderSimError),
-             (0.01, math.nan, LeaderSimError), (0.01, math.inf, DynamicsError)]
-    for t, dt, kind in cases:
-        got = [_errors(arm, t, dt) for arm in (fused, separate)]
-        assert got[0] is not None and got[0][0] is kind, (t, dt, got)
-        assert got[0] == got[1], (t, dt)
-    # a non-finite torque: a NaN gain
-    for arm in (fused, separate):
-        arm._gains[0] = math.nan
-    got = [_errors(arm, 0.01, 1e-3) for arm in (fused, separate)]
-    assert got[0][0] is DynamicsError and 'tau must be 6 finite numbers' in got[0][1]
-    assert got[0] == got[1]
-    for arm in (fused, separate):
-        arm._gains[0] = arm.config.kp_pos_per_s2
+def test_step_errors_name_the_input_and_leave_the_state(cell):
+    """Non-finite t, dt ≤ 0 or not finite, a non-finite torque, a diverging state: each
+    raises its error, and neither the state nor the counters move."""
+    arm = make_leader(cell, {'type': 'figure_eight'}, LeaderConfig())
+    for k in range(10):
+        arm.step(k * 1e-3)
+    q, v = arm.dynamics.q, arm.dynamics.v
+    cases = [(math.nan, 1e-3, LeaderSimError, 'finite t_s'),
+             (math.inf, 1e-3, LeaderSimError, 'finite t_s'),
+             (0.01, 0.0, LeaderSimError, 'dt_s > 0'), (0.01, -1e-3, LeaderSimError, 'dt_s > 0'),
+             (0.01, math.nan, LeaderSimError, 'dt_s > 0'),
+             (0.01, math.inf, DynamicsError, 'dt_s must be > 0')]
+    for t, dt, kind, msg in cases:
+        got = _errors(arm, t, dt)
+        assert got is not None and got[0] is kind and msg in got[1], (t, dt, got)
+    arm._gains[0] = math.nan  # a non-finite torque: a NaN gain
+    got = _errors(arm, 0.01, 1e-3)
+    assert got[0] is DynamicsError and got[1].startswith('tau must be 6 finite numbers, got')
+    arm._gains[0] = arm.config.kp_pos_per_s2
     # a diverging state: a finite torque held over a step so long that the state overflows
-    q, v = fused.dynamics.q, fused.dynamics.v
-    got = [_errors(arm, 0.01, 1e200) for arm in (fused, separate)]
-    assert got[0][0] is DynamicsError and 'integration diverged' in got[0][1]
-    assert got[0] == got[1]
-    assert fused.steps == separate.steps == 10
-    assert np.array_equal(fused.dynamics.q, q) and np.array_equal(fused.dynamics.v, v)
-    assert np.array_equal(separate.dynamics.q, q)
-    assert fused.t_s == separate.t_s == pytest.approx(0.01)
+    got = _errors(arm, 0.01, 1e200)
+    assert got[0] is DynamicsError and 'integration diverged' in got[1]
+    assert arm.steps == 10 and arm.t_s == pytest.approx(0.01)
+    assert np.array_equal(arm.dynamics.q, q) and np.array_equal(arm.dynamics.v, v)
 
 
 # -- teleop --------------------------------------------------------------------------------

@@ -28,18 +28,12 @@ acceleration J q̈ + J̇q̇ with q̈ the ABA acceleration under that torque; the
 to t + dt. This is what the leader publishes on leader/joint_states and leader/ee_*.
 
 A step is one call into C++ (`cell.core._pin_dynamics.Arm.leader_step`): the model update,
-the errors, the control law, the integrator step and the tool state, the arithmetic of the
-separate calls it replaced in the same order, so the results are bitwise equal
-(test/test_leader.py) but for the Coulomb part of a friction compensation (the C++ step
-compensates the integrator's own τ_f, with libm's tanh, where
-`RigidBodyDynamics.friction_torque` uses numpy's: a last-bit difference). A step costs
-~36 µs median where the separate calls take ~65 µs (bench/bench_plant.py, interleaved
-with them and the reference path on 2 shared cores; ~27 µs vs ~60 µs alone): ~19 µs in
-C++, most of it the integrator's 4 ABA evaluations and computeAllTerms, ~4 µs the path's
-state, the rest Python glue. The separate calls (RobotModel.kinematics, the compiled
-kernels of fast_paths and fast_dynamics, pin.log3, RigidBodyDynamics.step) stay as the
-reference path: `control()`, a dynamics without a C++ twin, and
-`LeaderArm(..., _reference=True)`.
+the errors, the control law above (J⁺ by a Cholesky factorisation of J Jᵀ + λ I), the
+integrator step of `cell.core.dynamics` and the tool state; the only implementation of the
+law. Its oracle is a numpy transcription of these equations, test/leader_reference.py
+(test_leader.py compares them tick by tick within rounding). A step costs ~13 µs median
+(bench/bench_plant.py, 2 shared cores), most of it the integrator's 4 ABA evaluations and
+computeAllTerms, a few µs the path's state.
 """
 
 from __future__ import annotations
@@ -48,17 +42,14 @@ import math
 from typing import NamedTuple, Protocol
 
 import numpy as np
-import pinocchio as pin
 
-from cell.core import fast_dynamics as fd
 from cell.core.dynamics import RigidBodyDynamics
 from cell.core.initial_pose import initial_configuration
 from cell.core.robot import RobotModel
-from cell.core.sync_reference import tool_state_from_rows, ToolState
+from cell.core.sync_reference import ToolState
 from cell.core.transforms import pose as make_pose
 from leader_sim.core.config import LeaderConfig
 from leader_sim.core.errors import LeaderSimError
-from leader_sim.core.fast_paths import pose_error as _pose_error, tool_rows as _tool_rows
 
 _new = tuple.__new__  # NamedTuples without their Python __new__
 
@@ -107,13 +98,10 @@ class LeaderArm:
         config: gains, dynamics, initial elbow.
         t0_s: start time [s].
         q0: initial joint positions [rad] (default: thesis IK of the path pose at t0_s).
-        _reference: step through the separate calls instead of the one C++ call (module
-            docstring; tests and benchmarks).
     """
 
     def __init__(self, robot: RobotModel, path: PathLike, config: LeaderConfig | None = None,
-                 *, t0_s: float = 0.0, q0: np.ndarray | None = None,
-                 _reference: bool = False) -> None:
+                 *, t0_s: float = 0.0, q0: np.ndarray | None = None) -> None:
         self.config = config if config is not None else LeaderConfig()
         self.robot = robot
         self.path = path
@@ -128,46 +116,14 @@ class LeaderArm:
         self.t_s = float(t0_s)
         self.steps = 0
         self.saturated_steps = 0
-        self._reference = _reference
-        n = robot.nq
         kp = np.array([cfg.kp_pos_per_s2] * 3 + [cfg.kp_rot_per_s2] * 3)
         kd = np.array([cfg.kd_pos_per_s] * 3 + [cfg.kd_rot_per_s] * 3)
-        self._zeros = np.zeros(n)
-        # Gains of the compiled control law (cell.core.fast_dynamics.leader_control, and
-        # Arm.leader_step).
+        # The gains of Arm.leader_step (_pin_dynamics.cpp): k_p (6), k_d (6), f, max linear
+        # accel, max angular accel, λ, k_j, friction compensation on (> 0), 0.
         self._gains = np.concatenate((kp, kd, [
             cfg.accel_feedforward, cfg.max_accel_mps2, cfg.max_angular_accel_radps2,
             cfg.dls_damping, cfg.joint_damping_per_s, float(bool(cfg.friction_compensation)),
             0.0]))
-        z3, z6, eye = np.zeros(3), np.zeros(6), np.eye(6)  # compile (or load) the kernel now
-        fd.leader_control(self._gains, z3, z3, z3, z3, z3, z3, z6, eye, z6, eye, z6, z6, z6)
-
-    def control(self, t_s: float, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, ToolState,
-                                                                         tuple]:
-        """Torque of the soft PD at (t, q, v): (τ [N m], reference, (kin, e_p, e_o))."""
-        ref = self.path.state(t_s)
-        tau, kin, e_p, e_o, _, _ = self._control(ref, q, v)
-        return tau, ref, (kin, e_p, e_o)
-
-    def _control(self, ref: ToolState, q: np.ndarray, v: np.ndarray) -> tuple:
-        """(τ, kin, e_p, e_o, |e_p|, |e_o|) of the PD towards `ref` (module docstring).
-
-        e_p and R_d Rᵀ in one compiled call (fast_paths.pose_error), e_o = log(R_d Rᵀ) by
-        Pinocchio; U, its clipping, the DLS solve and τ = M q̈ + h in one compiled kernel
-        (fast_dynamics.leader_control).
-        """
-        kin = self.robot.kinematics(q, v)
-        err = np.empty((4, 3))  # e_p, then R_d Rᵀ
-        _pose_error(ref.position, ref.rotation, kin.position, kin.rotation, err)
-        e_p = err[0]
-        e_o = pin.log3(err[1:4])
-        tau_f = self.dynamics.friction_torque(v) if self.config.friction_compensation \
-            else self._zeros
-        tau, n_p, n_o = fd.leader_control(
-            self._gains, e_p, e_o, ref.linear_velocity, ref.angular_velocity,
-            ref.linear_acceleration, ref.angular_acceleration, kin.twist, kin.J, kin.dJdq,
-            kin.M, kin.h, v, tau_f)
-        return tau, kin, e_p, e_o, n_p, n_o
 
     def step(self, t_s: float, dt_s: float | None = None) -> LeaderStep:
         """Control at t_s, return the state at t_s, integrate to t_s + dt_s (module doc).
@@ -182,26 +138,13 @@ class LeaderArm:
             raise LeaderSimError(f'step needs a finite t_s and dt_s > 0, got {t_s!r}, {dt!r}')
         ref = self.path.state(t_s)
         dyn = self.dynamics
-        native = None if self._reference else dyn.native_inputs(dt)
-        if native is None:
-            q, v = dyn.q, dyn.v
-            tau, kin, _, _, n_p, n_o = self._control(ref, q, v)
-            res = dyn.step(tau, dt)
-            tau_m, sat = res.tau_motor, res.saturated
-            # the tool state: copies of the pose and J q̇, and J q̈ + J̇q̇, in one compiled call
-            rows = np.empty((8, 3))
-            _tool_rows(kin.position, kin.rotation, kin.twist, kin.J.dot(res.qdd), kin.dJdq,
-                       rows)
-            tool = tool_state_from_rows(rows)
-        else:
-            # all of the above in one C++ call (the tool state's fields: views of its rows,
-            # as tool_state_from_rows makes them); q and v are the state's arrays, which the
-            # step replaces (by q_new, v_new) and never writes into
-            arm, q, v, P, rk4 = native
-            code, tau_m, sat, q_new, v_new, fields, n_p, n_o = arm.leader_step(
-                ref, self._gains, q, v, P, dt, rk4)
-            dyn.end_native_step(code, tau_m, tau_m, dt, q_new, v_new)
-            tool = _new(ToolState, fields)
+        # q and v are the state's arrays, which the step replaces (by q_new, v_new) and never
+        # writes into; the tool state's fields are views of one block of rows
+        arm, q, v, P, rk4 = dyn.native_inputs(dt)
+        code, tau_m, sat, q_new, v_new, fields, n_p, n_o = arm.leader_step(
+            ref, self._gains, q, v, P, dt, rk4)
+        dyn.end_native_step(code, tau_m, tau_m, dt, q_new, v_new)
+        tool = _new(ToolState, fields)
         t = float(t_s)
         self.t_s = t + dt
         self.steps += 1
