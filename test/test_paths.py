@@ -1,12 +1,12 @@
 """The compiled leader paths (leader_sim/core/fast_paths.py) against numpy and Python floats.
 
 The kernels repeat the arithmetic of the numpy/Python path code they replaced: each test
-here runs that code (kept below as the reference: numpy's BLAS products, Python's `**`,
-cell.core.transforms.cross3, fast_dynamics.sinusoids) on the same inputs and asserts the
-very same bits, for the products alone, every profile, whole path states and the teleop
-integrator -- where numpy's 3x3 products and 3-vector dots round as the kernels emulate
-them (`BITWISE`); on a CPU whose OpenBLAS or numpy SIMD kernels sum in another order,
-within the rounding the integrator carries (`_same`).
+here runs that code (kept below and in test/paths_reference.py as the reference: numpy's
+BLAS products, Python's `**`, the sums of sinusoids, the rotation chain) on the same
+inputs and asserts the very same bits, for the products alone, every profile, whole path
+states and the teleop integrator -- where numpy's 3x3 products and 3-vector dots round as
+the kernels emulate them (`BITWISE`); on a CPU whose OpenBLAS or numpy SIMD kernels sum in
+another order, within the rounding the integrator carries (`_same`).
 """
 
 from __future__ import annotations
@@ -17,12 +17,12 @@ import numpy as np
 import pytest
 
 from blas_order import dot3_matches, gemm3_matches
-from cell.core import fast_dynamics as fd
 from cell.core.transforms import cross3, pose, rpy_to_matrix
 from leader_sim.core import fast_paths as fp
 from leader_sim.core.config import TeleopConfig
 from leader_sim.core.paths import _exp_so3, Arc, paths_from_config, RotationChain
 from leader_sim.core.paths import ScalarSines, Segment, Sinusoids, TwistTeleop
+import paths_reference as pr
 
 
 def _bits(*arrays):
@@ -93,7 +93,7 @@ def _warp(T, t):
 def _sinusoids(s, tau):
     if len(s.omegas) == 0:
         return s.centre.copy(), np.zeros(3), np.zeros(3)
-    return tuple(fd.sinusoids(s.centre, s.amplitudes, s.omegas, s.phases, float(tau)))
+    return pr.sinusoids(s.centre, s.amplitudes, s.omegas, s.phases, float(tau))
 
 
 def _min_jerk(x):
@@ -138,19 +138,7 @@ def _arc(c, tau):
 
 
 def _chain(factors, tau):
-    F, w, dw = None, np.zeros(3), np.zeros(3)
-    for f in factors:
-        if isinstance(f, np.ndarray):
-            F = f.copy() if F is None else F.dot(f)
-            continue
-        axis, theta = f
-        th, dth, ddth = theta(tau)
-        G = np.eye(3) if F is None else F
-        u = G.dot(axis)
-        dw = dw + cross3(w, u) * dth + u * ddth
-        w = w + u * dth
-        F = G.dot(_exp_so3(axis, th))
-    return (np.eye(3) if F is None else F), w, dw
+    return pr.chain(factors, tau)
 
 
 def _profile(prof, tau):
@@ -163,8 +151,7 @@ def _state(path, t):
     tau, d1, d2 = _warp(path.ramp_s, float(t))
     p, dp, ddp = _profile(path._position, tau)
     R, w, dw = _chain(path._orientation.factors, tau)
-    d11 = d1 * d1
-    return p, R, dp * d1, w * d1, ddp * d11 + dp * d2, dw * d11 + w * d2
+    return (p, R, *pr.warp_derivatives(dp, ddp, w, dw, d1, d2))
 
 
 # -- the kernels against it ------------------------------------------------------------------
@@ -231,6 +218,50 @@ def test_rotation_chains_equal_the_numpy_chain_bitwise():
         for tau in rng.uniform(-5.0, 40.0, 10):
             fp.chain(chain.packed, float(tau), out)
             _same((out,), _chain(factors, float(tau)))
+
+
+def test_sinusoids_equal_their_closed_form():
+    """Sinusoids (one compiled profile call) against the numpy sums A sin, A ω cos, −A ω² sin
+    (BLAS products: another order of summation, so within 1e-14 of |A| ~ 1 sums)."""
+    rng = np.random.default_rng(7)
+    for k in (1, 2, 5):
+        c, A = rng.normal(size=3), rng.normal(size=(k, 3))
+        w, ph = rng.normal(size=k), rng.normal(size=k)
+        sin = Sinusoids(c, A, w, ph)
+        for tau in rng.uniform(-5.0, 30.0, 20):
+            s, co = np.sin(w * tau + ph), np.cos(w * tau + ph)
+            for a, b in zip(sin(float(tau)), (c + s @ A, (co * w) @ A, -(s * w * w) @ A)):
+                assert np.allclose(a, b, rtol=0.0, atol=1e-14)
+    path = paths_from_config({'type': 'smooth_random'})
+    for t in rng.uniform(0.0, 10.0, 20):
+        s = path.state(float(t))
+        assert np.allclose(s.rotation @ s.rotation.T, np.eye(3), atol=1e-12)
+        assert all(np.all(np.isfinite(x)) for x in s)
+
+
+def test_rotation_chain_calls_equal_the_numpy_chain():
+    """RotationChain.__call__ (its leading constants multiplied out in numpy, the rest one
+    compiled call) on random chains and those of the path configs."""
+    rng = np.random.default_rng(8)
+    chains = []
+    for _ in range(200):
+        factors = []
+        for _ in range(int(rng.integers(0, 6))):
+            if rng.random() < 0.3:
+                factors.append(pr.exp_so3(_unit(rng), float(rng.uniform(-3.0, 3.0))))
+            else:
+                k = int(rng.integers(1, 4))
+                factors.append((_unit(rng), ScalarSines(
+                    rng.normal(0.0, 0.5, k), rng.normal(0.0, 2.0, k), rng.uniform(0.0, 6.3, k),
+                    float(rng.normal()))))
+        chains.append(tuple(factors))
+    chains.append(paths_from_config({'type': 'smooth_random'})._orientation.factors)
+    chains.append(paths_from_config({'type': 'sweep', 'wobble': [
+        {'axis': [0, 1, 0], 'amplitude_rad': 0.2, 'period_s': 3.0}]})._orientation.factors)
+    for factors in chains:
+        chain = RotationChain(factors)
+        for tau in rng.uniform(-5.0, 40.0, 5):
+            _same(chain(float(tau)), pr.chain(factors, float(tau)))
 
 
 # -- teleop ----------------------------------------------------------------------------------

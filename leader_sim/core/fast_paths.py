@@ -129,8 +129,8 @@ def _sines(P, o, tau):  # pragma: no cover (compiled)
 def _sinusoids(P, o, tau, p, dp, ddp):  # pragma: no cover (compiled)
     """p, p', p'' of the sinusoids block at P[o] (paths.Sinusoids), into three 3-vectors.
 
-    p = centre + Σ_j A_j sin(ω_j τ + φ_j), summed as fast_dynamics.sinusoids sums it; no
-    terms: the centre, at rest.
+    p = centre + Σ_j A_j sin(ω_j τ + φ_j), summed over j in order (as its numpy oracle
+    test/paths_reference.sinusoids sums it); no terms: the centre, at rest.
     """
     k = int(P[o + 3])
     for i in range(3):
@@ -240,7 +240,7 @@ def _chain(C, tau, R, w, dw):  # pragma: no cover (compiled)
     """R(τ), w(τ), w'(τ) of a packed chain (paths.RotationChain, module docstring there).
 
     Per turn k: u_k = F_{k-1} a_k, w' ← w' + (w × u_k) θ_k' + u_k θ_k'', w ← w + u_k θ_k',
-    F_k = F_{k-1} Exp(a_k θ_k) (the operation order of fast_dynamics.chain_rates).
+    F_k = F_{k-1} Exp(a_k θ_k) (the operation order of test/paths_reference.chain).
     """
     F = np.empty((3, 3))
     G = np.empty((3, 3))
