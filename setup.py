@@ -162,14 +162,13 @@ def _extension(name: str, source: str, flags: tuple[list[str], list[str], list[s
 
 
 def _extensions() -> list[Extension]:
-    """The compiled parts: the coal pair batch, the Pinocchio step/kinematics, the obstacle
-    motions, the monitor."""
+    """The compiled parts: coal pairs, Pinocchio step/kinematics, obstacle motions, monitor."""
     return [
         _extension('follower_controller.core._coal_pairs',
                    'follower_controller/core/_coal_pairs.cpp',
                    _cpp_flags('coal', 'coal::coal', 'coal/distance.h'), ['coal']),
-        # -ffp-contract=off: no fused multiply-adds (where the CPU has them), so the step
-        # repeats the numba kernels' arithmetic bit for bit (cell/core/_pin_dynamics.cpp)
+        # -ffp-contract=off: no fused multiply-adds (where the CPU has them) but the explicit
+        # std::fma of leader_step's emulation of numpy's BLAS order (_pin_dynamics.cpp)
         _extension('cell.core._pin_dynamics', 'cell/core/_pin_dynamics.cpp',
                    _cpp_flags('pinocchio', 'pinocchio::pinocchio_default',
                               'pinocchio/algorithm/aba.hpp'),

@@ -1,6 +1,6 @@
 """Compile, or load from numba's cache, every numba kernel the cell's nodes use.
 
-The hot loops (distance estimator, controller, dynamics, obstacle motions) are numba
+The numba hot loops (distance estimator, controller, leader paths, the ground truth's glue) are
 kernels cached under ``.numba_cache/<digest of their sources>/`` (`cell.core.numba_cache`).
 A cold cache costs tens of seconds of compilation in the first process that calls them; five
 nodes starting at once on a cold cache would each pay it. ``cell warmup`` (run by

@@ -1,11 +1,10 @@
 // The per-tick Pinocchio work of a KR16 in one call each from Python.
 //
-// From Python, every Pinocchio call and every numba kernel costs its dispatch and its
-// argument conversions, so the integrator step of cell.core.dynamics (4 pin.aba calls plus
-// 5 numba kernels, ~31 us on the 2 shared cores) and the model update of
-// cell.core.robot.RobotModel.kinematics (5 Pinocchio calls plus numpy glue, ~26 us) are done
-// here, each in one call (~18 us and ~10 us, bench/bench_plant.py; ABA itself is ~3 us of
-// each of the step's 4 evaluations), with Pinocchio's own algorithms from its headers (and,
+// From Python, every Pinocchio call costs its dispatch and its argument conversions, so the
+// integrator step of cell.core.dynamics (4 ABA evaluations, friction, stops, saturation) and
+// the model update of cell.core.robot.RobotModel.kinematics (5 Pinocchio calls) are done
+// here, each in one call (~8 us and ~4 us, bench/bench_plant.py; the step's 4 ABA
+// evaluations are most of its cost), with Pinocchio's own algorithms from its headers (and,
 // for the ones its library instantiates, such as aba and computeAllTerms on Eigen::Ref
 // arguments, the very code of libpinocchio_default that the Python bindings run).
 //
@@ -15,14 +14,13 @@
 // Python pin.Model at that moment (the Python side rebuilds this object after
 // RobotModel.add_payload).
 //
-// Arm.step repeats the arithmetic of the numba kernels of cell.core.fast_dynamics
-// (begin_step, rk4_stage, rk4_combine, _torque, _friction_i, _stop_i) and of the
-// semi-implicit Euler branch of RigidBodyDynamics._reference_step, operation by operation
-// and in the same order; compiled with -ffp-contract=off so that no multiply-add is fused
-// (bitwise equal results, test/test_pin_dynamics.py). Parameter
-// matrix P (8, n), as fast_dynamics: rows 0 -b, 1 tau_c, 2 q_min, 3 q_max, 4 k_stop,
-// 5 c_stop, 6 effort limit, 7 [1/v_s, coulomb on, saturate on, 0 ...]. The results are
-// fresh arrays: a DynamicsStep's fields and a copy of (q_new, v_new) for the state.
+// Arm.step is the integrator of cell.core.dynamics (the equations of its module docstring:
+// M q̈ + h = τ_m + τ_f + τ_s, RK4 or semi-implicit Euler with the torque held), the only
+// implementation of it; its oracle is the numpy transcription test/dynamics_reference.py
+// (compared within rounding, test/test_pin_dynamics.py). Parameter matrix P (8, n), packed
+// by RigidBodyDynamics: rows 0 -b, 1 tau_c, 2 q_min, 3 q_max, 4 k_stop, 5 c_stop, 6 effort
+// limit, 7 [1/v_s, coulomb on, saturate on, 0 ...]. The results are fresh arrays: a
+// DynamicsStep's fields and a copy of (q_new, v_new) for the state.
 //
 // Arm.kinematics runs the sequence of RobotModel.kinematics: computeAllTerms,
 // updateFramePlacement of the end-effector frame, its LOCAL_WORLD_ALIGNED frame Jacobian,
@@ -38,13 +36,12 @@
 // controller step ~7-9 us faster, bench/bench_controller.py).
 //
 // Arm.leader_step is LeaderArm.step (leader_sim/core/leader.py) in one call: the model
-// update of kinematics(), the pose errors, the leader's task-space PD
-// (cell.core.fast_dynamics.leader_control and its dls_torque, loop for loop), step() under
-// that torque and the tool rows, ~60 us of separate calls from Python in one. Its 3x3 and
-// 6x6 products are summed as numpy's OpenBLAS calls sum them on this machine
-// (rotation_error, gemv6) and pinocchio::log3 is what pin.log3 runs, so its results are
-// bitwise those of the separate calls (test/test_leader.py), but for the Coulomb term of
-// the friction compensation (see leader_step).
+// update of kinematics(), the pose errors, the leader's task-space PD (its module
+// docstring; the only implementation of the law), step() under that torque and the tool
+// rows. Its oracle is the numpy transcription test/leader_reference.py (compared within
+// rounding, tick by tick, test/test_leader.py). Its 3x3 and 6x6 products are summed as
+// numpy's OpenBLAS calls sum them on this machine (rotation_error, gemv6): the order of the
+// Python step this call replaced, kept so that the leader's trajectories keep their bits.
 //
 // Inputs are validated here (ValueError naming the argument): q, v, tau must be n numbers
 // (float64 C-contiguous arrays are read in place, anything else is converted by numpy
@@ -76,8 +73,8 @@ namespace {
 // Result codes of Arm.step.
 constexpr int kStepOk = 0, kStepBadTau = 1, kStepDiverged = 2;
 constexpr py::ssize_t kParamRows = 8;
-// Length of the gain vector of leader_step (fast_dynamics.leader_control): k_p (6), k_d (6),
-// f, max linear accel, max angular accel, λ, k_j, friction compensation on (> 0), 0.
+// Length of the gain vector of leader_step (LeaderArm._gains): k_p (6), k_d (6), f, max
+// linear accel, max angular accel, λ, k_j, friction compensation on (> 0), 0.
 constexpr py::ssize_t kGains = 19;
 
 // The arguments of the instantiations in libpinocchio_default (aba, crba, rnea,
@@ -154,8 +151,7 @@ T* data_of(const py::array& a) {
   return reinterpret_cast<T*>(py::detail::array_proxy(a.ptr())->data);
 }
 
-// tau_f of joint i (fast_dynamics._friction_i): viscous, minus the tanh-smoothed Coulomb
-// term when enabled.
+// tau_f of joint i: viscous, minus the tanh-smoothed Coulomb term when enabled.
 inline double friction_i(const MatrixIn& P, py::ssize_t i, double vi, bool coulomb,
                          double inv_vs) {
   double tf = P(0, i) * vi;
@@ -163,8 +159,7 @@ inline double friction_i(const MatrixIn& P, py::ssize_t i, double vi, bool coulo
   return tf;
 }
 
-// tau_s of joint i (fast_dynamics._stop_i): the spring-damper of a joint-limit stop
-// (pushing only), else 0.
+// tau_s of joint i: the spring-damper of a joint-limit stop (pushing only), else 0.
 inline double stop_i(const MatrixIn& P, py::ssize_t i, double x, double vi) {
   if (x > P(3, i)) {
     const double f = P(4, i) * (x - P(3, i)) + P(5, i) * vi;
@@ -269,23 +264,17 @@ class Arm {
   // LeaderArm.step (leader_sim/core/leader.py) in one call, from the state (q, v) and the
   // path's ToolState `ref` at t (position, rotation, v, ω, a, α):
   //  1. the model update of kinematics() at (q, v);
-  //  2. the errors of leader_sim.core.fast_paths.pose_error, e_p = p_d − p and R_d Rᵀ
-  //     (rotation_error), then e_o = pinocchio::log3 of it (the function pin.log3 runs);
-  //  3. the torque of cell.core.fast_dynamics.leader_control (leader_control below), gains G
-  //     (kGains) as there, compensating τ_f(q̇) of friction_i when G[17] > 0;
+  //  2. the errors e_p = p_d − p and R_d Rᵀ (rotation_error), then e_o = pinocchio::log3 of
+  //     it (the function pin.log3 runs);
+  //  3. the torque of the law (leader_control below), gains G (kGains, LeaderArm._gains),
+  //     compensating τ_f(q̇) of friction_i when G[17] > 0;
   //  4. step() under that torque;
-  //  5. the tool rows (8, 3) of fast_paths.tool_rows: p, R, J q̇, J q̈ + J̇q̇, with q̈ the
-  //     step's acceleration at the start and J q̈ summed as numpy's J.dot(q̈) (gemv6).
+  //  5. the tool rows (8, 3): p, R, J q̇, J q̈ + J̇q̇, with q̈ the step's acceleration at the
+  //     start and J q̈ summed as numpy's J.dot(q̈) (gemv6).
   // Returns (code, tau_m, saturated, q_new, v_new, tool, |e_p|, |e_o|), fresh arrays, code
   // as step()'s; tool is the fields of the ToolState, (p, R, v, ω, a, α), views of the
   // rows (as sync_reference.tool_state_from_rows makes them, ~1.5 us cheaper here). With
   // kStepBadTau, tau_m holds the (non-finite) command, for the caller's message.
-  // Everything is the arithmetic of the Python step in the same order (bitwise equal) but
-  // τ_f's tanh: the Python step compensates RigidBodyDynamics.friction_torque, whose
-  // np.tanh is numpy's own vector code, where this uses libm's (that of the integrator's
-  // friction, step()); they differ in the last bit for about a quarter of the arguments,
-  // so with Coulomb friction and its compensation both on, τ differs from the Python
-  // step's by that rounding.
   py::tuple leader_step(const py::handle& ref, const py::handle& gains_in,
                         const py::handle& q_in, const py::handle& v_in, const py::handle& P_in,
                         double dt, bool rk4) {
@@ -499,9 +488,9 @@ class Arm {
     }
   }
 
-  // fast_dynamics.leader_control, loop for loop: U = k_p e + k_d (ẋ_d − ẋ) (+ f ẍ_d), each
-  // half clipped to its norm limit, r = U − J̇q̇, τ = dls_torque(r), minus τ_f when G[17] > 0;
-  // n_p = |e_p|, n_o = |e_o|.
+  // The leader's law: U = k_p e + k_d (ẋ_d − ẋ) (+ f ẍ_d), each half clipped to its norm
+  // limit, r = U − J̇q̇, τ = dls_torque(r), minus τ_f when G[17] > 0; n_p = |e_p|,
+  // n_o = |e_o|.
   void leader_control(const double* G, const double* e_p, const double* e_o,
                       const double* ref_v, const double* ref_w, const double* ref_a,
                       const double* ref_al, const double* twist, const double* dJdq,
@@ -529,7 +518,7 @@ class Arm {
     n_o = std::sqrt(e_o[0] * e_o[0] + e_o[1] * e_o[1] + e_o[2] * e_o[2]);
   }
 
-  // fast_dynamics._clip_norm3: scale the 3-vector u down to norm `limit` if it is longer.
+  // Scale the 3-vector u down to norm `limit` if it is longer.
   static void clip_norm3(double* u, double limit) {
     const double n = std::sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2]);
     if (n > limit) {
@@ -538,7 +527,7 @@ class Arm {
     }
   }
 
-  // fast_dynamics.dls_torque, loop for loop, on the last update_kinematics():
+  // The damped least-squares torque, on the last update_kinematics():
   // τ = M (Jᵀ y − k_j q̇) + h with (J Jᵀ + λ I) y = r solved by Cholesky (J Jᵀ + λ I = L Lᵀ,
   // L y' = r forward, Lᵀ y = y' backward; M mirrored from its upper triangle).
   void dls_torque(double lam, const double* r, const double* v, double kj, double* tau) {
@@ -591,7 +580,7 @@ class Arm {
                 double dt, bool rk4, double* tau_m, double* tau_f, double* tau_s, bool* sat,
                 double* qdd, double* q_new, double* v_new) {
     const py::ssize_t n = n_;
-    // fast_dynamics.begin_step
+    // saturate the command; τ_m, τ_f, τ_s and their sum at the start
     double s = 0.0;
     for (py::ssize_t i = 0; i < n; ++i) s += tc[i] * tc[i];
     if (!std::isfinite(s)) return kStepBadTau;
@@ -621,7 +610,7 @@ class Arm {
       aba(q3_, v3_, t3_, a3_.data());
       stage(q, v, v3_.data(), a3_.data(), dt, tau_m, P, coulomb, inv_vs, q4_, v4_, t4_);
       aba(q4_, v4_, t4_, a4_.data());
-      // fast_dynamics.rk4_combine: x + dt/6 (k1 + k4 + 2 (k2 + k3))
+      // the RK4 combination x + dt/6 (k1 + k4 + 2 (k2 + k3))
       const double c = dt / 6.0;
       for (py::ssize_t i = 0; i < n; ++i) {
         const double x = q[i] + c * ((v[i] + v4_[i]) + 2.0 * (v2_[i] + v3_[i]));
@@ -632,7 +621,7 @@ class Arm {
         sv += y * y;
       }
     } else {
-      // RigidBodyDynamics._reference_step, semi-implicit Euler: v' = v + dt a1, q' = q + dt v'
+      // semi-implicit Euler: v' = v + dt a1, q' = q + dt v'
       for (py::ssize_t i = 0; i < n; ++i) {
         const double y = v[i] + dt * qdd[i];
         const double x = q[i] + dt * y;
@@ -652,8 +641,8 @@ class Arm {
     std::copy(a.data(), a.data() + n_, out);
   }
 
-  // fast_dynamics.rk4_stage: stage state qs = q + h kq, vs = v + h kv and its torque
-  // ts = (tau_m + tau_f(vs)) + tau_s(qs, vs) (fast_dynamics._torque).
+  // An RK4 stage: the stage state qs = q + h kq, vs = v + h kv and its torque
+  // ts = (tau_m + tau_f(vs)) + tau_s(qs, vs).
   void stage(const double* q, const double* v, const double* kq, const double* kv, double h,
              const double* tau_m, const MatrixIn& P, bool coulomb, double inv_vs,
              Eigen::VectorXd& qs, Eigen::VectorXd& vs, Eigen::VectorXd& ts) const {
