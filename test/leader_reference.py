@@ -73,8 +73,10 @@ def _clip_norm(u: np.ndarray, limit: float) -> np.ndarray:
 
 
 def control(cfg, params: dr.Params, kin: Kinematics, ref, v: np.ndarray) -> Control:
-    """The law's torque at the kinematics `kin` towards the path state `ref` (a ToolState);
-    `cfg` is the LeaderConfig, `params` the integrator's (for τ_f)."""
+    """The law's torque at the kinematics `kin` towards the path state `ref` (a ToolState).
+
+    `cfg` is the LeaderConfig, `params` the integrator's (for τ_f).
+    """
     e_p = ref.position - kin.p
     e_o = pin.log3(ref.rotation @ kin.R.T)
     f = cfg.accel_feedforward
@@ -96,8 +98,11 @@ def control(cfg, params: dr.Params, kin: Kinematics, ref, v: np.ndarray) -> Cont
 
 
 class LeaderOracle(NamedTuple):
-    """The oracle's step from (q, q̇) at t: the law, its kinematics, the integrator step
-    under the C++ step's applied torque, and the tool state (p, R, v, ω, a, α)."""
+    """The oracle's step from (q, q̇) at t.
+
+    The law, its kinematics, the integrator step under the C++ step's applied torque, the
+    tool state (p, R, v, ω, a, α) and q̇.
+    """
 
     control: Control
     kin: Kinematics

@@ -155,8 +155,9 @@ def test_stop_torque_law(robot):
     q = lo - 0.02
     assert np.allclose(dyn.stop_torque(q, np.zeros(6)), k * 0.02)
     # the step's own stop torque at its start (the C++ law), beyond either limit
-    for q, v, want in ((hi + 0.01, v_in, -(k * 0.01 + c * 0.5)), (lo - 0.02, np.zeros(6), k * 0.02),
-                       (hi + 0.01, np.full(6, -1e6), np.zeros(6))):
+    cases = ((hi + 0.01, v_in, -(k * 0.01 + c * 0.5)), (lo - 0.02, np.zeros(6), k * 0.02),
+             (hi + 0.01, np.full(6, -1e6), np.zeros(6)))
+    for q, v, want in cases:
         dyn.reset(q, v)
         assert np.allclose(dyn.step(np.zeros(6), 1e-6).tau_stop, want, rtol=1e-12, atol=0.0)
     # frequency scaling: k = I_min w^2 and c = 2 zeta I_min w
