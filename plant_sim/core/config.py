@@ -78,6 +78,41 @@ def _from_dict(cls: type, d: dict | None, where: str) -> Any:
 
 
 @dataclass(frozen=True)
+class PositionServoConfig:
+    """Settings of the position-controlled robot (`plant_sim.core.position_servo`).
+
+    Attributes:
+        cycle_s: the command cycle [s]; a whole number of plant steps.
+        delay_cycles: cycles between sampling a setpoint and interpolating towards it (>= 0).
+        bandwidth_hz: the servo's natural frequency ω / 2π [Hz].
+        damping: the servo's damping ratio ζ [-].
+        jump_tolerance: a setpoint may move a joint (1 + this) × speed limit × cycle [-].
+    """
+
+    cycle_s: float = 0.004
+    delay_cycles: int = 1
+    bandwidth_hz: float = 10.0
+    damping: float = 1.0
+    jump_tolerance: float = 0.1
+
+    def __post_init__(self) -> None:
+        """Check every field (PlantSimError names the bad one)."""
+        if not (math.isfinite(self.cycle_s) and 0.0 < self.cycle_s <= 0.1):
+            raise PlantSimError(f'position servo: cycle_s must be in (0, 0.1] s, got '
+                                f'{self.cycle_s!r}')
+        if int(self.delay_cycles) != self.delay_cycles or not 0 <= self.delay_cycles <= 10:
+            raise PlantSimError(f'position servo: delay_cycles must be an integer in [0, 10], '
+                                f'got {self.delay_cycles!r}')
+        for name in ('bandwidth_hz', 'damping'):
+            x = getattr(self, name)
+            if not (math.isfinite(x) and x > 0.0):
+                raise PlantSimError(f'position servo: {name} must be > 0, got {x!r}')
+        if not (math.isfinite(self.jump_tolerance) and self.jump_tolerance >= 0.0):
+            raise PlantSimError(f'position servo: jump_tolerance must be >= 0, got '
+                                f'{self.jump_tolerance!r}')
+
+
+@dataclass(frozen=True)
 class PlantConfig:
     """The follower plant: integration, faults, dynamics, monitor.
 
@@ -140,11 +175,11 @@ class PlantConfig:
     monitor_leader: bool = True
     clearance_decimation: int = 1
     command_interface: str = 'effort'
-    servo_cycle_s: float = 0.004
-    servo_delay_cycles: int = 1
-    servo_bandwidth_hz: float = 10.0
-    servo_damping: float = 1.0
-    servo_jump_tolerance: float = 0.1
+    servo_cycle_s: float = PositionServoConfig.cycle_s
+    servo_delay_cycles: int = PositionServoConfig.delay_cycles
+    servo_bandwidth_hz: float = PositionServoConfig.bandwidth_hz
+    servo_damping: float = PositionServoConfig.damping
+    servo_jump_tolerance: float = PositionServoConfig.jump_tolerance
 
     def __post_init__(self) -> None:
         """Validate every field, naming the bad one."""
@@ -187,10 +222,8 @@ class PlantConfig:
         except PlantSimError as exc:   # (names the field without its servo_ prefix)
             raise PlantConfigError(str(exc).replace('position servo: ', 'servo_')) from exc
 
-    def servo_config(self) -> Any:
-        """The `plant_sim.core.position_servo.PositionServoConfig` of the servo_* fields."""
-        from plant_sim.core.position_servo import PositionServoConfig
-
+    def servo_config(self) -> PositionServoConfig:
+        """The `PositionServoConfig` of the servo_* fields."""
         return PositionServoConfig(
             cycle_s=self.servo_cycle_s, delay_cycles=self.servo_delay_cycles,
             bandwidth_hz=self.servo_bandwidth_hz, damping=self.servo_damping,

@@ -40,49 +40,16 @@ The loop (every number a `PositionServoConfig` field):
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass
 import math
 
 import numpy as np
 import pinocchio as pin
 
+from plant_sim.core.config import PositionServoConfig
 from plant_sim.core.errors import PlantSimError
 from plant_sim.core.plant import FollowerPlant, PlantState
 
-
-@dataclass(frozen=True)
-class PositionServoConfig:
-    """Settings of the position-controlled robot (module docstring).
-
-    Attributes:
-        cycle_s: the command cycle [s]; a whole number of plant steps.
-        delay_cycles: cycles between sampling a setpoint and interpolating towards it (>= 0).
-        bandwidth_hz: the servo's natural frequency ω / 2π [Hz].
-        damping: the servo's damping ratio ζ [-].
-        jump_tolerance: a setpoint may move a joint (1 + this) × speed limit × cycle [-].
-    """
-
-    cycle_s: float = 0.004
-    delay_cycles: int = 1
-    bandwidth_hz: float = 10.0
-    damping: float = 1.0
-    jump_tolerance: float = 0.1
-
-    def __post_init__(self) -> None:
-        """Check every field (PlantSimError names the bad one)."""
-        if not (math.isfinite(self.cycle_s) and 0.0 < self.cycle_s <= 0.1):
-            raise PlantSimError(f'position servo: cycle_s must be in (0, 0.1] s, got '
-                                f'{self.cycle_s!r}')
-        if int(self.delay_cycles) != self.delay_cycles or not 0 <= self.delay_cycles <= 10:
-            raise PlantSimError(f'position servo: delay_cycles must be an integer in [0, 10], '
-                                f'got {self.delay_cycles!r}')
-        for name in ('bandwidth_hz', 'damping'):
-            x = getattr(self, name)
-            if not (math.isfinite(x) and x > 0.0):
-                raise PlantSimError(f'position servo: {name} must be > 0, got {x!r}')
-        if not (math.isfinite(self.jump_tolerance) and self.jump_tolerance >= 0.0):
-            raise PlantSimError(f'position servo: jump_tolerance must be >= 0, got '
-                                f'{self.jump_tolerance!r}')
+__all__ = ['PositionServo', 'PositionServoConfig']
 
 
 def _feasible_scale(m_a: np.ndarray, h: np.ndarray, effort: np.ndarray) -> float:
