@@ -113,7 +113,7 @@ class PositionServo:
         return self._ticks % self.cycle_ticks == 0
 
     def counters(self) -> dict[str, int | bool]:
-        """The watchdog counters (for diagnostics and summaries)."""
+        """What the watchdogs counted, by name: for diagnostics and summaries."""
         return {'setpoints': self.setpoints, 'rejected_setpoints': self.rejected_setpoints,
                 'rejected_jumps': self.rejected_jumps, 'missed_cycles': self.missed_cycles,
                 'ignored_setpoints': self.ignored_setpoints, 'rsi_stopped': self.stopped}
