@@ -148,8 +148,9 @@ def _extension(name: str, source: str, flags: tuple[list[str], list[str], list[s
     import pybind11  # a build requirement (requirements.txt)
     inc, lib, defs = flags
     return Extension(
-        # cell/include: the headers the extensions share (lfc/numpy_in.hpp)
-        name, sources=[source], depends=[os.path.join(_SHARED_INCLUDE, 'lfc', 'numpy_in.hpp')],
+        # cell/include: the headers the extensions share (lfc/*.hpp)
+        name, sources=[source],
+        depends=sorted(glob(os.path.join(_SHARED_INCLUDE, 'lfc', '*.hpp'))),
         include_dirs=[pybind11.get_include(), _SHARED_INCLUDE, *inc],
         library_dirs=lib, runtime_library_dirs=lib, libraries=libraries,
         define_macros=[tuple(d.split('=', 1)) if '=' in d else (d, None) for d in defs],
@@ -162,7 +163,7 @@ def _extension(name: str, source: str, flags: tuple[list[str], list[str], list[s
 
 
 def _extensions() -> list[Extension]:
-    """The compiled parts: coal pairs, Pinocchio step/kinematics, obstacle motions, monitor."""
+    """The compiled parts: coal pairs, Pinocchio, obstacle motions, leader paths, monitor."""
     return [
         _extension('follower_controller.core._coal_pairs',
                    'follower_controller/core/_coal_pairs.cpp',
@@ -175,6 +176,12 @@ def _extensions() -> list[Extension]:
                    ['pinocchio_default', 'boost_serialization'], ('-ffp-contract=off',)),
         # the obstacle motions of a World at one time (no library: pybind11 and libm)
         _extension('cell.core._motions', 'cell/core/_motions.cpp', ([], [], []), []),
+        # the leader's operator paths and twist teleop (Eigen's fixed-size types, no library;
+        # -ffp-contract=off: no fma but the explicit ones of numpy's BLAS order,
+        # lfc/blas_order.hpp)
+        _extension('leader_sim.core._paths', 'leader_sim/core/_paths.cpp',
+                   _cpp_flags('eigen3', 'Eigen3::Eigen', 'eigen3/Eigen/Core'), [],
+                   ('-ffp-contract=off',)),
         # the ground-truth monitor's tick: both arms' kinematics and the shapes' distances
         # (the Pinocchio flags: they carry coal's, Pinocchio is built with it)
         _extension('plant_sim.core._mesh_clearance', 'plant_sim/core/_mesh_clearance.cpp',

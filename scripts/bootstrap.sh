@@ -9,9 +9,9 @@ command -v "$PY" >/dev/null 2>&1 || PY=python3
 VENV=.venv
 STAMP=$VENV/.bootstrap-stamp
 # the C++ extensions (setup.py): the coal pair batch, the Pinocchio step and kinematics,
-# the obstacle motions, the monitor
+# the obstacle motions, the leader paths, the monitor
 EXT=(follower_controller/core/_coal_pairs.cpp cell/core/_pin_dynamics.cpp
-     cell/core/_motions.cpp plant_sim/core/_mesh_clearance.cpp)
+     cell/core/_motions.cpp leader_sim/core/_paths.cpp plant_sim/core/_mesh_clearance.cpp)
 want=$(cat requirements.txt constraints.txt setup.py setup.cfg package.xml "${EXT[@]}" \
   cell/include/lfc/*.hpp \
   | sha256sum | cut -d' ' -f1)
@@ -37,7 +37,8 @@ PYTHONWARNINGS='ignore:Editable installation' \
   --no-build-isolation -e .
 "$VENV/bin/python" -c 'import rclpy, pinocchio, coal, rosbags, mcap
 from follower_controller.core import _coal_pairs
-from cell.core import _motions, _pin_dynamics' >/dev/null
+from cell.core import _motions, _pin_dynamics
+from leader_sim.core import _paths' >/dev/null
 # compile the numba kernels once (~40 s) so that nodes starting together only load them
 "$VENV/bin/cell" warmup >&2
 echo "$want" > "$STAMP"

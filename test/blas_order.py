@@ -1,6 +1,7 @@
 """Whether numpy's small BLAS products round here as the compiled code's emulations of them.
 
-`cell.core.fast_blas.gemm3` (3x3 products, the leader paths and pose errors) and
+`cell.core.fast_blas.gemm3` and `gemm3` of cell/include/lfc/blas_order.hpp (3x3 products:
+the controller's pose errors, the leader paths, the camera noise) and
 `_pin_dynamics.Arm.leader_step`'s `gemv6` (numpy's 6x6 ``J.dot(x)``) sum in the order of the
 OpenBLAS kernels measured when they were written. On a CPU where OpenBLAS picks another
 kernel the last bits may differ; the tests that assert bitwise equality with numpy fall back
@@ -56,7 +57,7 @@ def gemv6_matches(cases: int = 200) -> bool:
 def dot3_matches(cases: int = 2000) -> bool:
     """True if numpy's 3-vector ``x @ y`` sums left to right, ((x0 y0 + x1 y1) + x2 y2).
 
-    That order is what `leader_sim.core.fast_paths._dot3` writes out; numpy's dot may take
+    That order is what `dot3` of cell/include/lfc/blas_order.hpp writes out; numpy's dot may take
     an FMA (SIMD) kernel that rounds once less on some CPUs.
     """
     rng = np.random.default_rng(0)

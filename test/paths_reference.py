@@ -1,9 +1,9 @@
-"""The leader paths' profiles and rotation chain in numpy: oracles of leader_sim/core/fast_paths.
+"""The leader paths' profiles and rotation chain in numpy: oracles of leader_sim/core/_paths.cpp.
 
-The paths evaluate in compiled calls (`fast_paths.profile`, `fast_paths.chain`); this module
+The paths evaluate in C++ (`_paths.profile`, `_paths.chain`, `_paths.Path`); this module
 writes their equations (leader_sim/core/paths.py module docstring) down again on numpy
-arrays and Python floats, in the order in which the kernels sum them, so that test_paths'
-comparisons are bitwise where numpy's 3x3 products round as the kernels emulate them, and
+arrays and Python floats, in the order in which the C++ sums them, so that test_paths'
+comparisons are bitwise where numpy's 3x3 products round as the C++ emulates them, and
 within rounding elsewhere (`test_paths._same`):
 
     p(τ) = c + Σ_j A_j sin(ω_j τ + φ_j),  p' = Σ_j ω_j cos(.) A_j,  p'' = −Σ_j ω_j² sin(.) A_j

@@ -1,12 +1,12 @@
-"""The compiled leader paths (leader_sim/core/fast_paths.py) against numpy and Python floats.
+"""The leader paths in C++ (leader_sim/core/_paths.cpp) against numpy and Python floats.
 
-The kernels repeat the arithmetic of the numpy/Python path code they replaced: each test
-here runs that code (kept below and in test/paths_reference.py as the reference: numpy's
-BLAS products, Python's `**`, the sums of sinusoids, the rotation chain) on the same
-inputs and asserts the very same bits, for the products alone, every profile, whole path
-states and the teleop integrator -- where numpy's 3x3 products and 3-vector dots round as
-the kernels emulate them (`BITWISE`); on a CPU whose OpenBLAS or numpy SIMD kernels sum in
-another order, within the rounding the integrator carries (`_same`).
+The C++ repeats the arithmetic of the numpy/Python path code it replaced: each test here
+runs that code (kept below and in test/paths_reference.py as the reference: numpy's BLAS
+products, Python's `**`, the sums of sinusoids, the rotation chain) on the same inputs and
+asserts the very same bits, for the products alone, every profile, whole path states and the
+teleop integrator -- where numpy's 3x3 products and 3-vector dots round as the C++ emulates
+them (`BITWISE`); on a CPU whose OpenBLAS or numpy SIMD kernels sum in another order, within
+the rounding the integrator carries (`_same`).
 """
 
 from __future__ import annotations
@@ -18,9 +18,9 @@ import pytest
 
 from blas_order import dot3_matches, gemm3_matches
 from cell.core.transforms import cross3, pose, rpy_to_matrix
-from leader_sim.core import fast_paths as fp
+from leader_sim.core import _paths
 from leader_sim.core.config import TeleopConfig
-from leader_sim.core.paths import _exp_so3, Arc, paths_from_config, RotationChain
+from leader_sim.core.paths import Arc, paths_from_config, RotationChain
 from leader_sim.core.paths import ScalarSines, Segment, Sinusoids, TwistTeleop
 import paths_reference as pr
 
@@ -29,7 +29,7 @@ def _bits(*arrays):
     return b''.join(np.ascontiguousarray(a, dtype=float).tobytes() for a in arrays)
 
 
-# (both numpy's 3x3 products and its 3-vector dots must round as the kernels' emulations)
+# (both numpy's 3x3 products and its 3-vector dots must round as the C++ emulates them)
 BITWISE = gemm3_matches() and dot3_matches()
 
 
@@ -64,18 +64,21 @@ def _sparse(rng, shape):
 @pytest.mark.skipif(not BITWISE, reason="this CPU's OpenBLAS kernel rounds 3x3 products "
                     'in another order (the path tests then compare within 1e-12)')
 def test_products_equal_numpy_bitwise():
+    """The C++ products (lfc/blas_order.hpp) through a chain: [A; the constant B] is
+    R = A B; [A; a turn about x with θ = 0, θ' = 1 at τ = 0] has w = 0 + (A x) 1 (the
+    sum from +0: -0 entries come out +0, so numpy's side adds 0.0 too)."""
     rng = np.random.default_rng(1)
-    out, v = np.empty((3, 3)), np.empty(3)
+    turn = [_paths.CHAIN_TURN, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 0.0]  # θ = sin τ
     for _ in range(3000):
-        A, B, x, y = _sparse(rng, (3, 3)), _sparse(rng, (3, 3)), _sparse(rng, 3), _sparse(rng, 3)
-        fp._gemm3(A, B, out)
-        assert _bits(out) == _bits(A.dot(B)) == _bits(A @ B)
-        fp._gemv3(A, x[0], x[1], x[2], v)
-        assert _bits(v) == _bits(A.dot(x)) == _bits(A @ x)
-        assert _bits(fp._dot3(*x, *y)) == _bits(x @ y)
+        A, B, x = _sparse(rng, (3, 3)), _sparse(rng, (3, 3)), _sparse(rng, 3)
+        out = _paths.chain(np.array([*A.ravel(), 1.0, _paths.CHAIN_CONSTANT, *B.ravel()]), 0.0)
+        assert _bits(out[0:3]) == _bits(A.dot(B)) == _bits(A @ B)
+        turn[1:4] = x.tolist()
+        out = _paths.chain(np.array([*A.ravel(), 1.0, *turn]), 0.0)
+        assert _bits(out[3]) == _bits(0.0 + A.dot(x)) == _bits(0.0 + A @ x)
 
 
-# -- the numpy/Python path code the kernels replaced -----------------------------------------
+# -- the numpy/Python path code the C++ replaced ---------------------------------------------
 
 
 def _warp(T, t):
@@ -124,9 +127,9 @@ def _segment(g, tau):
 
 
 def _arc(c, tau):
-    phi, dphi, ddphi = c.angle(tau)
-    rho, drho, ddrho = c.radial(tau)
-    R = _exp_so3(c.axis, phi)
+    phi, dphi, ddphi = pr.sines(*c.angle, tau)
+    rho, drho, ddrho = pr.sines(*c.radial, tau)
+    R = pr.exp_so3(c.axis, phi)
     r = R.dot(c.r0 + rho * c.u0)
     rq1 = R.dot(drho * c.u0)
     rq2 = R.dot(ddrho * c.u0)
@@ -154,7 +157,7 @@ def _state(path, t):
     return (p, R, *pr.warp_derivatives(dp, ddp, w, dw, d1, d2))
 
 
-# -- the kernels against it ------------------------------------------------------------------
+# -- the C++ against it ----------------------------------------------------------------------
 
 
 def _random_profiles(rng):
@@ -177,11 +180,9 @@ def test_profiles_equal_the_numpy_profiles_bitwise():
     for _ in range(20):
         for prof in _random_profiles(rng):
             packed = prof.packed()
-            out = np.empty((3, 3))
             # dense in [0, travel]: the min-jerk (1 - x) ** 2 differs from (1 - x)² in ~1e-3
             for tau in np.concatenate(([-1.0, 0.0], rng.uniform(-2.0, 8.0, 500))):
-                fp.profile(packed, float(tau), out)
-                _same((out,), _profile(prof, float(tau)))
+                _same((_paths.profile(packed, float(tau)),), _profile(prof, float(tau)))
 
 
 def test_path_states_equal_the_numpy_composition_bitwise():
@@ -203,7 +204,6 @@ def test_path_states_equal_the_numpy_composition_bitwise():
 
 def test_rotation_chains_equal_the_numpy_chain_bitwise():
     rng = np.random.default_rng(4)
-    out = np.empty((5, 3))
     for _ in range(100):
         factors = []
         for _ in range(int(rng.integers(0, 6))):
@@ -216,12 +216,11 @@ def test_rotation_chains_equal_the_numpy_chain_bitwise():
                     float(rng.normal()))))
         chain = RotationChain(tuple(factors))
         for tau in rng.uniform(-5.0, 40.0, 10):
-            fp.chain(chain.packed, float(tau), out)
-            _same((out,), _chain(factors, float(tau)))
+            _same((_paths.chain(chain.packed, float(tau)),), _chain(factors, float(tau)))
 
 
 def test_sinusoids_equal_their_closed_form():
-    """Sinusoids (one compiled profile call) against the numpy sums A sin, A ω cos, −A ω² sin
+    """Sinusoids (one profile call into C++) against the numpy sums A sin, A ω cos, −A ω² sin
     (BLAS products: another order of summation, so within 1e-14 of |A| ~ 1 sums)."""
     rng = np.random.default_rng(7)
     for k in (1, 2, 5):
@@ -241,7 +240,7 @@ def test_sinusoids_equal_their_closed_form():
 
 def test_rotation_chain_calls_equal_the_numpy_chain():
     """RotationChain.__call__ (its leading constants multiplied out in numpy, the rest one
-    compiled call) on random chains and those of the path configs."""
+    call into C++) on random chains and those of the path configs."""
     rng = np.random.default_rng(8)
     chains = []
     for _ in range(200):
@@ -309,7 +308,7 @@ class _NumpyTeleop:
             w_mid = 0.5 * (w + w_new)
             n = float(np.linalg.norm(w_mid))
             if n > 0.0:
-                R = _exp_so3(w_mid / n, n * dt) @ R
+                R = pr.exp_so3(w_mid / n, n * dt) @ R
             self.x = [p_new, R, v_new, w_new, (v_new - v) / dt, (w_new - w) / dt]
             self.t += dt
         return self.x
@@ -337,17 +336,36 @@ def test_teleop_equals_the_numpy_integrator_bitwise(kw):
     assert tel.timeouts > 0
 
 
-def test_leader_glue_equals_numpy_bitwise():
-    """pose_error and tool_rows (leader.py) vs the numpy expressions they replaced."""
-    rng = np.random.default_rng(6)
-    err, rows = np.empty((4, 3)), np.empty((8, 3))
-    for _ in range(500):
-        T = pose(rng.normal(size=3), rpy_to_matrix(rng.uniform(-3.0, 3.0, 3)))
-        p_d, R_d = rng.normal(size=3), rpy_to_matrix(rng.uniform(-3.0, 3.0, 3))
-        for p, R in ((T[:3, 3], T[:3, :3]), (T[:3, 3].copy(), T[:3, :3].copy())):
-            fp.pose_error(p_d, R_d, p, R, err)
-            _same((err,), (p_d - p, R_d @ R.T))
-            twist, Jqdd, dJdq = rng.normal(size=6), rng.normal(size=6), rng.normal(size=6)
-            fp.tool_rows(p, R, twist, Jqdd, dJdq, rows)
-            acc = Jqdd + dJdq
-            _same((rows,), (p, R, twist[:3], twist[3:], acc[:3], acc[3:]))
+# -- bad input -------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize('packed, match', [
+    ([7.0], r'profile\[0\] \(kind\) is not a known kind'),
+    ([_paths.PROFILE_ONCE, 0.0, 0.0, 0.0, 1.0], 'profile ends before its end'),
+    ([_paths.PROFILE_SINES, 0.0, 0.0, 0.0, 0.0, 5.0], 'profile has 1 numbers after'),
+    ([_paths.PROFILE_SINES, 0.0, math.nan, 0.0, 0.0], r'profile\[2\] \(sinusoids centre\) '
+     'must be finite'),
+    ([_paths.PROFILE_SINES, 0.0, 0.0, 0.0, -1.0], r'\(sinusoids count\) must be a count'),
+    ([[_paths.PROFILE_SINES]], 'profile must be a 1-D array')])
+def test_bad_packed_profiles_are_refused_naming_the_field(packed, match):
+    with pytest.raises(ValueError, match=match):
+        _paths.profile(np.array(packed), 0.0)
+
+
+def test_bad_chains_and_teleop_inputs_are_refused_naming_the_field():
+    with pytest.raises(ValueError, match=r'chain\[10\] \(factor kind\) is not a known'):
+        _paths.chain(np.array([*np.eye(3).ravel(), 1.0, 5.0]), 0.0)
+    with pytest.raises(ValueError, match='chain ends before its F_0'):
+        _paths.chain(np.eye(2).ravel(), 0.0)
+    with pytest.raises(ValueError, match='ramp_s must be finite'):
+        _paths.Path(Sinusoids(np.zeros(3), np.zeros((0, 3)), np.zeros(0), np.zeros(0)).packed(),
+                    RotationChain(()).packed, math.inf)
+    cfg = TeleopConfig()
+    kw = {f: getattr(cfg, f) for f in TeleopConfig.__dataclass_fields__}
+    with pytest.raises(ValueError, match='initial_pose must be a 4x4 pose'):
+        _paths.Teleop(np.eye(3), **kw, t0_s=0.0)
+    with pytest.raises(ValueError, match='workspace_min_m must be 3 numbers'):
+        _paths.Teleop(np.eye(4), **{**kw, 'workspace_min_m': (0.0, 1.0)}, t0_s=0.0)
+    tel = _paths.Teleop(np.eye(4), **kw, t0_s=0.0)
+    with pytest.raises(ValueError, match='linear must be 3 numbers'):
+        tel.command(0.0, [1.0, 2.0], [0.0, 0.0, 0.0], False)

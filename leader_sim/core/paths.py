@@ -34,9 +34,10 @@ Paths (`paths_from_config`, the scenario's `leader.path`, docs/scenario_format.m
 Every path can add an orientation `wobble`: sinusoidal rotations about tool-frame axes.
 
 Cost (the leader and its node query a path every 1 ms tick): a path is packed into flat
-arrays once and each state is one compiled call (`leader_sim.core.fast_paths`: warp,
-profile, chain and derivatives together, the arithmetic of the numpy code it replaced, bit
-for bit); `TwistTeleop` integrates in one compiled call per state too.
+arrays once, read once into the C++ types of `leader_sim.core._paths` (_paths.cpp: the
+equations above, the arithmetic of the numpy code it replaced, bit for bit; its oracles are
+test/paths_reference.py and test/test_paths.py), and each state is one call into it (warp,
+profile, chain and derivatives together); `TwistTeleop` integrates in one call per state too.
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ import numpy as np
 
 from cell.core.sync_reference import tool_state_from_rows, ToolState
 from cell.core.transforms import pose as make_pose, rpy_to_matrix
-from leader_sim.core import fast_paths as fp
+from leader_sim.core import _paths
 from leader_sim.core.config import TeleopConfig
 from leader_sim.core.errors import LeaderSimError, PathError
 
@@ -60,29 +61,14 @@ DEFAULT_RPY_RAD = (0.0, math.pi / 2, 0.0)
 DEFAULT_CENTRE_M = (1.1, 0.0, 1.1)
 
 _EYE3 = np.eye(3)
-_path_state = fp.path_state  # (module globals: one lookup less per call)
-_teleop_advance = fp.teleop_advance
 Triple = tuple[np.ndarray, np.ndarray, np.ndarray]
-
-
-def _exp_so3(axis: np.ndarray, angle: float) -> np.ndarray:
-    """Rodrigues: rotation by `angle` [rad] about the unit `axis` (scalar arithmetic).
-
-    The Python form of the kernels' `fast_paths._axis_angle` (tests compare the two).
-    """
-    x, y, z = axis.tolist()
-    s, c = math.sin(angle), math.cos(angle)
-    t = 1.0 - c
-    return np.array([[c + t * x * x, t * x * y - s * z, t * x * z + s * y],
-                     [t * x * y + s * z, c + t * y * y, t * y * z - s * x],
-                     [t * x * z - s * y, t * y * z + s * x, c + t * z * z]])
 
 
 # -- scalar and vector profiles -----------------------------------------------------------
 #
-# Each profile packs itself once (`packed`, the layouts of leader_sim.core.fast_paths) and is
-# evaluated by the compiled kernels; calling a profile packs it anew (for tests and plots:
-# a ToolPath packs its parts once and evaluates them in one kernel call per state).
+# Each profile packs itself once (`packed`, the layouts of leader_sim/core/_paths.cpp) and is
+# evaluated in C++; calling a profile packs it anew (for tests and plots: a ToolPath reads its
+# parts once and evaluates them in one call per state).
 
 
 class ScalarSines(NamedTuple):
@@ -94,26 +80,13 @@ class ScalarSines(NamedTuple):
     offset: float = 0.0
 
     def packed(self) -> list[float]:
-        """The sines block [offset, m, m x (A, ω, φ)]."""
+        """The sines block [offset, m, m x (A, ω, φ)] (evaluated in C++ only)."""
         terms = np.column_stack((self.amplitudes, self.omegas, self.phases)).reshape(-1)
         return [float(self.offset), float(len(self.amplitudes)), *terms.tolist()]
 
-    def __call__(self, tau: float) -> tuple[float, float, float]:
-        """(θ, θ', θ'') at τ (Python floats: the kernels' `_sines` computes the same)."""
-        th, dth, ddth = self.offset, 0.0, 0.0
-        for A, w, ph in zip(self.amplitudes.tolist(), self.omegas.tolist(),
-                            self.phases.tolist()):
-            x = w * tau + ph
-            s, c = math.sin(x), math.cos(x)
-            th += A * s
-            dth += A * w * c
-            ddth -= A * w * w * s
-        return th, dth, ddth
-
 
 def _profile_at(packed: np.ndarray, tau: float) -> Triple:
-    out = np.empty((3, 3))
-    fp.profile(packed, float(tau), out)
+    out = _paths.profile(packed, float(tau))
     return out[0], out[1], out[2]
 
 
@@ -133,8 +106,8 @@ class Sinusoids(NamedTuple):
     phases: np.ndarray
 
     def packed(self) -> np.ndarray:
-        """The packed profile (fast_paths.PROFILE_SINES)."""
-        return np.array([fp.PROFILE_SINES, *_sinusoids_block(self)])
+        """The packed profile (_paths.PROFILE_SINES)."""
+        return np.array([_paths.PROFILE_SINES, *_sinusoids_block(self)])
 
     def __call__(self, tau: float) -> Triple:
         """(p, p', p'') at τ."""
@@ -154,10 +127,10 @@ class Segment(NamedTuple):
     extra: Sinusoids | None = None
 
     def packed(self) -> np.ndarray:
-        """The packed profile (fast_paths.PROFILE_ONCE or PROFILE_BACK_AND_FORTH)."""
-        kind = fp.PROFILE_ONCE if self.mode == 'once' else fp.PROFILE_BACK_AND_FORTH
+        """The packed profile (_paths.PROFILE_ONCE or PROFILE_BACK_AND_FORTH)."""
+        kind = _paths.PROFILE_ONCE if self.mode == 'once' else _paths.PROFILE_BACK_AND_FORTH
         extra = [] if self.extra is None else _sinusoids_block(self.extra)
-        # 2.0: the exponent of the min-jerk (1 - x)², read at run time (fast_paths)
+        # 2.0: the exponent of the min-jerk (1 - x)², read at run time (_paths.cpp)
         return np.array([kind, *self.start.tolist(), *self.end.tolist(),
                          float(self.travel_s), 2.0, float(bool(extra)), *extra])
 
@@ -181,8 +154,8 @@ class Arc(NamedTuple):
     radial: ScalarSines
 
     def packed(self) -> np.ndarray:
-        """The packed profile (fast_paths.PROFILE_ARC)."""
-        return np.array([fp.PROFILE_ARC, *self.pivot.tolist(), *self.r0.tolist(),
+        """The packed profile (_paths.PROFILE_ARC)."""
+        return np.array([_paths.PROFILE_ARC, *self.pivot.tolist(), *self.r0.tolist(),
                          *self.u0.tolist(), *self.axis.tolist(), *self.angle.packed(),
                          *self.radial.packed()])
 
@@ -199,8 +172,8 @@ class RotationChain:
 
     Axes of the axis-angle factors are in the frame built so far (the first factor's axis
     is a world axis); see the module docstring for ω and α. The chain is packed once
-    (`packed`, the layout of fast_paths), its leading constants multiplied out here by
-    numpy: the kernel evaluates the rest.
+    (`packed`, the layout of _paths.cpp), its leading constants multiplied out here by
+    numpy: the C++ evaluates the rest.
 
     Args:
         factors: the factors, in product order.
@@ -218,18 +191,17 @@ class RotationChain:
         ops: list[float] = []
         for f in self.factors[k:]:
             if isinstance(f, np.ndarray):
-                ops += [fp.CHAIN_CONSTANT, *np.asarray(f, dtype=float).reshape(9).tolist()]
+                ops += [_paths.CHAIN_CONSTANT, *np.asarray(f, dtype=float).reshape(9).tolist()]
             else:
                 axis, theta = f
-                ops += [fp.CHAIN_TURN, *np.asarray(axis, dtype=float).reshape(3).tolist(),
+                ops += [_paths.CHAIN_TURN, *np.asarray(axis, dtype=float).reshape(3).tolist(),
                         *theta.packed()]
         self.packed = np.array([*np.asarray(F, dtype=float).reshape(9).tolist(),
                                 float(len(self.factors) - k), *ops])
 
     def __call__(self, tau: float) -> Triple:
         """(R, w, w'): rotation, world angular velocity and its derivative per unit τ."""
-        out = np.empty((5, 3))
-        fp.chain(self.packed, float(tau), out)
+        out = _paths.chain(self.packed, float(tau))
         return out[0:3], out[3], out[4]
 
 
@@ -239,7 +211,7 @@ class RotationChain:
 class ToolPath:
     """A leader tool path: position profile + orientation chain + start ramp.
 
-    One compiled call per state (fast_paths.path_state).
+    One call into C++ per state (`_paths.Path`, read once here).
 
     Args:
         kind: the path type (one of PATH_TYPES).
@@ -254,16 +226,13 @@ class ToolPath:
         self._position = position
         self._orientation = orientation
         self.ramp_s = float(ramp_s)
-        self._profile = position.packed()
-        self._chain = orientation.packed
+        self._native = _paths.Path(position.packed(), orientation.packed, self.ramp_s)
 
     def state(self, t_s: float) -> ToolState:
         """Pose, twist and acceleration of the ideal path at time t_s [s] (world frame)."""
         if not math.isfinite(t_s):
             raise LeaderSimError(f't_s must be finite, got {t_s!r}')
-        out = np.empty((8, 3))
-        _path_state(self._profile, self._chain, self.ramp_s, t_s, out)
-        return tool_state_from_rows(out)
+        return tool_state_from_rows(self._native.state_rows(t_s))
 
     def pose(self, t_s: float) -> np.ndarray:
         """4x4 world pose at t_s [s]."""
@@ -288,7 +257,7 @@ class TwistTeleop:
         v⁺ = v + clip(v_t − v, a_max dt),  p⁺ = p + (v + v⁺) dt / 2  (then the box clamp)
         w⁺ = w + clip(w_t − w, α_max dt),  R⁺ = Exp(w_m dt) R,  w_m = (w + w⁺) / 2
 
-    with a = (v⁺ − v) / dt, α = (w⁺ − w) / dt; compiled (fast_paths.teleop_advance).
+    with a = (v⁺ − v) / dt, α = (w⁺ − w) / dt; in C++ (`_paths.Teleop`).
 
     Args:
         initial_pose: 4x4 world pose of the tool at t0_s.
@@ -301,23 +270,21 @@ class TwistTeleop:
     def __init__(self, initial_pose: np.ndarray, config: TeleopConfig | None = None, *,
                  t0_s: float = 0.0) -> None:
         self.config = cfg = config if config is not None else TeleopConfig()
-        T = np.asarray(initial_pose, dtype=float)
-        self._state = np.zeros((8, 3))  # ToolState rows: p, R, v, ω, a, α
-        self._state[0] = T[:3, 3]
-        self._state[1:4] = T[:3, :3]
-        self._cmd = np.zeros(fp.CMD_SIZE)  # none in force yet
-        self._limits = np.array([
-            cfg.timeout_s, cfg.max_linear_mps, cfg.max_angular_radps, cfg.max_linear_accel_mps2,
-            cfg.max_angular_accel_radps2, cfg.substep_s, *cfg.workspace_min_m,
-            *cfg.workspace_max_m], dtype=float)
-        self._clock = np.array([float(t0_s), 1.0, 0.0])  # t, timed out, timeouts
+        self._native = _paths.Teleop(
+            np.asarray(initial_pose, dtype=float), timeout_s=cfg.timeout_s,
+            max_linear_mps=cfg.max_linear_mps, max_angular_radps=cfg.max_angular_radps,
+            max_linear_accel_mps2=cfg.max_linear_accel_mps2,
+            max_angular_accel_radps2=cfg.max_angular_accel_radps2, substep_s=cfg.substep_s,
+            workspace_min_m=cfg.workspace_min_m, workspace_max_m=cfg.workspace_max_m,
+            t0_s=float(t0_s))
+        self._stamp_s: float | None = None  # of the command in force (none yet)
         self.commands = 0
         self.rejected = 0
 
     @property
     def timeouts(self) -> int:
         """Number of times a command in force timed out."""
-        return int(self._clock[fp.CLOCK_TIMEOUTS])
+        return self._native.timeouts
 
     def command(self, stamp_s: float, linear_m_s: Sequence[float],
                 angular_rad_s: Sequence[float], frame: str = 'world') -> None:
@@ -338,13 +305,13 @@ class TwistTeleop:
             self.rejected += 1
             raise PathError('cmd_twist', 'must be finite 3-vectors with a finite stamp',
                             (stamp_s, linear_m_s, angular_rad_s))
-        self._cmd = np.array([1.0, float(stamp_s), float(frame == 'tool'), *values])
+        self._native.command(float(stamp_s), lin, ang, frame == 'tool')
+        self._stamp_s = float(stamp_s)
         self.commands += 1
 
     def timed_out(self, t_s: float) -> bool:
         """True if no command is in force at t_s (none yet, or older than timeout_s)."""
-        cmd = self._cmd
-        return cmd[fp.CMD_ON] == 0.0 or t_s - cmd[fp.CMD_STAMP] > self.config.timeout_s
+        return self._stamp_s is None or t_s - self._stamp_s > self.config.timeout_s
 
     def state(self, t_s: float) -> ToolState:
         """Integrate up to t_s [s] (sub-steps <= substep_s) and return the tool state.
@@ -353,8 +320,7 @@ class TwistTeleop:
         """
         if not math.isfinite(t_s):
             raise LeaderSimError(f't_s must be finite, got {t_s!r}')
-        _teleop_advance(self._state, self._cmd, self._limits, self._clock, t_s)
-        return tool_state_from_rows(self._state.copy())
+        return tool_state_from_rows(self._native.advance(t_s))
 
     def pose(self, t_s: float) -> np.ndarray:
         """4x4 world pose at t_s [s] (integrates up to t_s)."""
