@@ -174,8 +174,11 @@ def _extensions() -> list[Extension]:
                    _cpp_flags('pinocchio', 'pinocchio::pinocchio_default',
                               'pinocchio/algorithm/aba.hpp'),
                    ['pinocchio_default', 'boost_serialization'], ('-ffp-contract=off',)),
-        # the obstacle motions of a World at one time (no library: pybind11 and libm)
-        _extension('cell.core._motions', 'cell/core/_motions.cpp', ([], [], []), []),
+        # the obstacle motions of a World at one time and the camera's noise on their poses
+        # (no library: pybind11 and libm; -ffp-contract=off: the noise's explicit std::fma in
+        # numpy's BLAS order, lfc/blas_order.hpp, and no other)
+        _extension('cell.core._motions', 'cell/core/_motions.cpp', ([], [], []), [],
+                   ('-ffp-contract=off',)),
         # the leader's operator paths and twist teleop (Eigen's fixed-size types, no library;
         # -ffp-contract=off: no fma but the explicit ones of numpy's BLAS order,
         # lfc/blas_order.hpp)

@@ -216,8 +216,8 @@ def test_scenario_overrides():
 
 
 def test_noise_kernel_equals_the_python_noise_bitwise():
-    """noisy_poses vs p + σ_p n and Rodrigues(σ_r n) @ R in Python floats and numpy."""
-    from plant_sim.core.fast_world import noisy_poses
+    """noisy_poses (C++) vs p + σ_p n and Rodrigues(σ_r n) @ R in Python floats and numpy."""
+    from cell.core._motions import noisy_poses
 
     def rodrigues(w):
         w0, w1, w2 = (float(c) for c in w)
@@ -237,11 +237,22 @@ def test_noise_kernel_equals_the_python_noise_bitwise():
         T0 = world.pose_block(float(t))
         d = rng.standard_normal((len(T0), 6))
         for sp, sr in ((0.0005, 0.01), (0.0, 0.0), (0.01, 1e-13), (0.0, 2.0)):
-            out = np.empty_like(T0)
-            noisy_poses(T0, d, sp, sr, out)
+            out = noisy_poses(T0, d, sp, sr)
             for k in range(len(T0)):
                 T = T0[k].copy()
                 T[:3, 3] += d[k, :3] * sp
                 if sr > 0.0:
                     T[:3, :3] = rodrigues(d[k, 3:] * sr) @ T[:3, :3]
                 assert out[k].tobytes() == T.tobytes()
+
+
+def test_noise_refuses_bad_arrays_naming_them():
+    from cell.core._motions import noisy_poses
+    T0 = World.from_config(OBSTACLES).pose_block(0.0)
+    with pytest.raises(ValueError, match=r'poses must be a C-contiguous float64 array of shape '
+                       r'\(n, 4, 4\)'):
+        noisy_poses(T0[:, :3], np.zeros((len(T0), 6)), 0.0, 0.0)
+    with pytest.raises(ValueError, match=r'draws must have one row per pose'):
+        noisy_poses(T0, np.zeros((len(T0) + 1, 6)), 0.0, 0.0)
+    with pytest.raises(ValueError, match=r'draws must be a C-contiguous float64 array'):
+        noisy_poses(T0, np.zeros((len(T0), 6), dtype=np.float32), 0.0, 0.0)

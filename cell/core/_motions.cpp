@@ -21,13 +21,23 @@
 // are the oracle (test/test_world.py, with finite differences of the pose for the twist and
 // acceleration). Replaces a numba kernel (same arithmetic: the same numbers); ~1 us for the
 // five moving obstacles of bench/bench_plant.py.
+//
+// noisy_poses(T0, d, sigma_p, sigma_r) is the obstacle camera's noise on those poses
+// (plant_sim/core/camera.py): per pose k, p + σ_p n_p and Exp([σ_r n_r]×) R from the frame's
+// standard normal draws d[k] = (n_p, n_r). Exp is Rodrigues (the identity for |σ_r n_r| <
+// 1e-12); the product Exp R is numpy's 3x3 gemm in OpenBLAS's order (lfc/blas_order.hpp),
+// so the poses have the bits of the camera's former numpy code (test/test_camera.py).
 
 #include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
 
 #include <cmath>
+#include <initializer_list>
 #include <stdexcept>
 #include <string>
+
+#include "lfc/blas_order.hpp"
+#include "lfc/rodrigues.hpp"
 
 namespace py = pybind11;
 
@@ -49,19 +59,7 @@ double py_mod(double t, double T) {
   return r;
 }
 
-// Rodrigues' rotation by `angle` about the unit axis (x, y, z), row major into out[0:9].
-void rodrigues(double x, double y, double z, double angle, double* out) {
-  const double s = std::sin(angle), c = std::cos(angle), t = 1.0 - c;
-  out[0] = c + t * x * x;
-  out[1] = t * x * y - s * z;
-  out[2] = t * x * z + s * y;
-  out[3] = t * x * y + s * z;
-  out[4] = c + t * y * y;
-  out[5] = t * y * z - s * x;
-  out[6] = t * x * z - s * y;
-  out[7] = t * y * z + s * x;
-  out[8] = c + t * z * z;
-}
+using lfc::rodrigues;  // Rot(k, θ)
 
 // out[0:9] = a b of row-major 3x3 a, b.
 void rot_mul(const double* a, const double* b, double* out) {
@@ -209,11 +207,71 @@ py::array_t<double> motion_states(const py::handle& table_in, double t) {
   return out;
 }
 
+// The data of a C-contiguous float64 array of shape `shape` (-1: any length; its first
+// length into *n0), else ValueError naming it.
+const double* array_in(const py::handle& a, std::initializer_list<py::ssize_t> shape,
+                       const char* what, py::ssize_t* n0) {
+  using api = py::detail::npy_api;
+  auto* ap = api::get().PyArray_Check_(a.ptr()) ? py::detail::array_proxy(a.ptr()) : nullptr;
+  bool ok = ap && ap->nd == static_cast<int>(shape.size()) &&
+            py::detail::array_descriptor_proxy(ap->descr)->type_num == api::NPY_DOUBLE_ &&
+            (ap->flags & api::NPY_ARRAY_C_CONTIGUOUS_);
+  int k = 0;
+  for (py::ssize_t n : shape) {
+    if (ok && n >= 0 && ap->dimensions[k] != n) ok = false;
+    ++k;
+  }
+  if (!ok) {
+    std::string dims;
+    for (py::ssize_t n : shape)
+      dims += (dims.empty() ? "" : ", ") + (n < 0 ? std::string("n") : std::to_string(n));
+    throw std::invalid_argument(std::string(what) + " must be a C-contiguous float64 array of "
+                                "shape (" + dims + "), got " + py::repr(a).cast<std::string>());
+  }
+  *n0 = ap->dimensions[0];
+  return reinterpret_cast<const double*>(ap->data);
+}
+
+py::array_t<double> noisy_poses(const py::handle& poses_in, const py::handle& draws_in,
+                                double sigma_p, double sigma_r) {
+  py::ssize_t n = 0, nd = 0;
+  const double* T0 = array_in(poses_in, {-1, 4, 4}, "poses", &n);
+  const double* d = array_in(draws_in, {-1, 6}, "draws", &nd);
+  if (nd != n)
+    throw std::invalid_argument("draws must have one row per pose (" + std::to_string(n) +
+                                "), got " + std::to_string(nd));
+  py::array_t<double> out({n, py::ssize_t(4), py::ssize_t(4)});
+  double* res = out.mutable_data();
+  double E[9], R[9], ER[9];
+  for (py::ssize_t k = 0; k < n; ++k) {
+    const double* T = T0 + 16 * k;
+    const double* dk = d + 6 * k;
+    double* o = res + 16 * k;
+    for (int i = 0; i < 16; ++i) o[i] = T[i];
+    for (int i = 0; i < 3; ++i) o[4 * i + 3] = T[4 * i + 3] + dk[i] * sigma_p;
+    if (!(sigma_r > 0.0)) continue;
+    const double w0 = dk[3] * sigma_r, w1 = dk[4] * sigma_r, w2 = dk[5] * sigma_r;
+    const double th = std::sqrt(w0 * w0 + w1 * w1 + w2 * w2);
+    if (th < 1e-12) {
+      for (int i = 0; i < 9; ++i) E[i] = i % 4 == 0 ? 1.0 : 0.0;
+    } else {
+      rodrigues(w0 / th, w1 / th, w2 / th, th, E);
+    }
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j) R[3 * i + j] = T[4 * i + j];
+    lfc::gemm3(E, R, ER);
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j) o[4 * i + j] = ER[3 * i + j];
+  }
+  return out;
+}
+
 }  // namespace
 
 PYBIND11_MODULE(_motions, m) {
   m.doc() = "The analytic obstacle motions of cell.core.obstacles at one time, every moving "
-            "obstacle in one call (see cell/core/_motions.cpp).";
+            "obstacle in one call, and the camera's noise on their poses (see "
+            "cell/core/_motions.cpp).";
   m.attr("LINEAR") = kLinear;
   m.attr("CIRCULAR") = kCircular;
   m.attr("CABLE_SWING") = kCableSwing;
@@ -223,4 +281,8 @@ PYBIND11_MODULE(_motions, m) {
   m.def("motion_states", &motion_states, py::arg("table"), py::arg("t_s"),
         "States of the motions of `table` (rows of cell.core.obstacles.motion_row) at t_s [s]: "
         "a fresh (m, STATE_COLS) array, rows p, R (row major), v, ω, a, α, the 4x4 pose.");
+  m.def("noisy_poses", &noisy_poses, py::arg("poses"), py::arg("draws"), py::arg("sigma_p"),
+        py::arg("sigma_r"),
+        "The camera's noise on the (n, 4, 4) poses from the (n, 6) standard normal draws: a "
+        "fresh (n, 4, 4) array, p + σ_p n_p and Exp([σ_r n_r]×) R (see _motions.cpp).");
 }

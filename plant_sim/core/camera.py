@@ -12,8 +12,9 @@ rotation noise draws. The noise is Gaussian: p + N(0, σ_p² I) and Exp([N(0, σ
 (a random rotation vector in the world frame). Same seed, same stream of observations.
 
 Cost: the draws are the Generator's own calls (the stream above); the noise on every pose
-of a frame is one compiled call (`fast_world.noisy_poses`) on the World's pose block, and
-the frame's observations hold views of its one (n, 4, 4) array of noisy poses.
+of a frame is one call into C++ (`cell.core._motions.noisy_poses`, Rodrigues and numpy's
+product Exp R in its BLAS order: the bits of the numpy code it replaced) on the World's pose
+block, and the frame's observations hold views of its one (n, 4, 4) array of noisy poses.
 """
 
 from __future__ import annotations
@@ -24,10 +25,10 @@ from typing import NamedTuple
 
 import numpy as np
 
+from cell.core._motions import noisy_poses
 from cell.core.observation import ObstacleObservation
 from plant_sim.core.config import CameraConfig
 from plant_sim.core.errors import PlantSimError
-from plant_sim.core.fast_world import noisy_poses
 from plant_sim.core.world import World
 
 _new = tuple.__new__  # NamedTuples without their Python __new__
@@ -94,9 +95,8 @@ class CameraModel:
             if not rng.random() < p_drop:
                 kept.append(k)
             rng.standard_normal(out=row)  # (the same stream as two draws of 3)
-        poses = np.empty((len(draws), 4, 4))
-        noisy_poses(self.world.pose_block(t_c), draws, cfg.position_noise_m,
-                    cfg.rotation_noise_rad, poses)
+        poses = noisy_poses(self.world.pose_block(t_c), draws, cfg.position_noise_m,
+                            cfg.rotation_noise_rad)
         labels = self._labels
         obs = [_new(ObstacleObservation, (*labels[k], poses[k], t_c)) for k in kept]
         self.observations_dropped += len(draws) - len(kept)
