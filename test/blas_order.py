@@ -1,43 +1,48 @@
 """Whether numpy's small BLAS products round here as the compiled code's emulations of them.
 
-`cell.core.fast_blas.gemm3` and `gemm3` of cell/include/lfc/blas_order.hpp (3x3 products:
-the controller's pose errors, the leader paths, the camera noise) and
-`_pin_dynamics.Arm.leader_step`'s `gemv6` (numpy's 6x6 ``J.dot(x)``) sum in the order of the
-OpenBLAS kernels measured when they were written. On a CPU where OpenBLAS picks another
-kernel the last bits may differ; the tests that assert bitwise equality with numpy fall back
-to a tolerance there (`BITWISE`). The checks here are independent of the code under test:
-numpy against the documented summation order, written out with `fast_blas.fma`.
+`gemm3` of cell/include/lfc/blas_order.hpp (numpy's 3x3 products: the leader paths, the
+camera noise) and `_pin_dynamics.Arm.leader_step`'s `gemv6` (numpy's 6x6 ``J.dot(x)``) sum in
+the order of the OpenBLAS kernels measured when they were written. On a CPU where OpenBLAS
+picks another kernel the last bits may differ; the tests that assert bitwise equality with
+numpy fall back to a tolerance there (`BITWISE`). The checks here are independent of the code
+under test: numpy against the documented summation order, written out in Python floats with
+an exact fused multiply-add (`fma`: the exact rational a b + c, rounded once).
 """
 
 from __future__ import annotations
 
-import numba
+from fractions import Fraction
+
 import numpy as np
 
-from cell.core.fast_blas import fma, gemm3
+
+def fma(a: float, b: float, c: float) -> float:
+    """a b + c rounded once (to nearest), for finite a, b, c (Python 3.13's math.fma)."""
+    return float(Fraction(a) * Fraction(b) + Fraction(c))
 
 
-@numba.njit(cache=True)
-def _gemv6(J, x, y):  # pragma: no cover (compiled)
-    """J x into y, summed as _pin_dynamics.cpp's gemv6 documents OpenBLAS dgemv_t does."""
-    for i in range(6):
-        s = (J[i, 0] * x[0] + J[i, 2] * x[2]) + (J[i, 1] * x[1] + J[i, 3] * x[3])
-        y[i] = (0.0 + s) + fma(J[i, 4], x[4], J[i, 5] * x[5])
+def _gemm3(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """A B summed as lfc/blas_order.hpp's gemm3 documents OpenBLAS's kernel does."""
+    a, b = A.tolist(), B.tolist()
+    return np.array([[0.0 + fma(a[i][2], b[2][j], fma(a[i][1], b[1][j], a[i][0] * b[0][j]))
+                      for j in range(3)] for i in range(3)])
 
 
-@numba.njit(cache=True)
-def _gemm3(A, B, out):  # pragma: no cover (compiled)
-    gemm3(A, B, out)
+def _gemv6(J: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """J x summed as _pin_dynamics.cpp's gemv6 documents OpenBLAS dgemv_t does."""
+    y, v = [], x.tolist()
+    for r in J.tolist():
+        s = (r[0] * v[0] + r[2] * v[2]) + (r[1] * v[1] + r[3] * v[3])
+        y.append((0.0 + s) + fma(r[4], v[4], r[5] * v[5]))
+    return np.array(y)
 
 
 def gemm3_matches(cases: int = 200) -> bool:
-    """True if numpy's 3x3 ``A @ B`` rounds as `fast_blas.gemm3` on random cases."""
+    """True if numpy's 3x3 ``A @ B`` rounds as `gemm3`'s documented order on random cases."""
     rng = np.random.default_rng(0)
-    out = np.empty((3, 3))
     for _ in range(cases):
         A, B = rng.normal(size=(3, 3)), rng.normal(size=(3, 3))
-        _gemm3(A, B, out)
-        if out.tobytes() != (A @ B).tobytes():
+        if _gemm3(A, B).tobytes() != (A @ B).tobytes():
             return False
     return True
 
@@ -45,11 +50,9 @@ def gemm3_matches(cases: int = 200) -> bool:
 def gemv6_matches(cases: int = 200) -> bool:
     """True if numpy's 6x6 ``J.dot(x)`` rounds as gemv6's documented order on random cases."""
     rng = np.random.default_rng(1)
-    y = np.empty(6)
     for _ in range(cases):
         J, x = rng.normal(size=(6, 6)), rng.normal(size=6)
-        _gemv6(J, x, y)
-        if y.tobytes() != J.dot(x).tobytes():
+        if _gemv6(J, x).tobytes() != J.dot(x).tobytes():
             return False
     return True
 
@@ -57,8 +60,8 @@ def gemv6_matches(cases: int = 200) -> bool:
 def dot3_matches(cases: int = 2000) -> bool:
     """True if numpy's 3-vector ``x @ y`` sums left to right, ((x0 y0 + x1 y1) + x2 y2).
 
-    That order is what `dot3` of cell/include/lfc/blas_order.hpp writes out; numpy's dot may take
-    an FMA (SIMD) kernel that rounds once less on some CPUs.
+    That order is what `dot3` of cell/include/lfc/blas_order.hpp writes out; numpy's dot may
+    take an FMA (SIMD) kernel that rounds once less on some CPUs.
     """
     rng = np.random.default_rng(0)
     for _ in range(cases):

@@ -327,7 +327,7 @@ class Arm {
     if (code == kStepBadTau) {
       std::copy(tau_cmd_.data(), tau_cmd_.data() + n, data_of(tm));
     } else {
-      // J q̈ + J̇q̇ (fast_paths.tool_rows)
+      // J q̈ + J̇q̇
       double jq[6];
       gemv6(qdd_.data(), jq);
       for (int i = 0; i < 3; ++i) {
@@ -461,7 +461,7 @@ class Arm {
   }
 
   // out = R_d Rᵀ of row-major R_d, R as numpy's R_d @ R.T sums it through OpenBLAS dgemm
-  // (cell.core.fast_blas.gemm3, with its caveat): C_ij = 0 + fma(a_i2, b_2j, fma(a_i1, b_1j,
+  // (gemm3 of lfc/blas_order.hpp, with its caveat): C_ij = 0 + fma(a_i2, b_2j, fma(a_i1, b_1j,
   // a_i0 b_0j)), b_kj = R_jk.
   static void rotation_error(const double* Rd, const double* R, Eigen::Matrix3d& out) {
     for (int i = 0; i < 3; ++i)

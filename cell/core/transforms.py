@@ -1,10 +1,10 @@
 """Rigid transforms: rotations, quaternions, roll-pitch-yaw (thesis 3.44-3.46), poses.
 
 The package's one home for them (the compiled kernels, which cannot call Pinocchio, carry
-their own Rodrigues/Exp: `fast_kernels.exp3`, `fast_blas.rodrigues`). Quaternions and Exp
-are Pinocchio's (`pin.Quaternion`, `pin.exp3`) with the package's input checks around them;
-roll-pitch-yaw is the closed form of R_z R_y R_x (Pinocchio's `rpy.rpyToMatrix` to
-round-off: test_robot.py).
+their own Rodrigues/Exp: `fast_kernels.exp3`, cell/include/lfc/rodrigues.hpp). Quaternions
+and Exp are Pinocchio's (`pin.Quaternion`, `pin.exp3`) with the package's input checks
+around them; roll-pitch-yaw is the closed form of R_z R_y R_x (Pinocchio's
+`rpy.rpyToMatrix` to round-off: test_robot.py).
 
 Conventions: quaternions are (x, y, z, w) as in geometry_msgs; homogeneous transforms are
 4x4 numpy arrays; rpy follows URDF (fixed axes x, y, z = R_z(yaw) R_y(pitch) R_x(roll)).
