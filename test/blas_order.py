@@ -17,7 +17,7 @@ import numpy as np
 
 
 def fma(a: float, b: float, c: float) -> float:
-    """a b + c rounded once (to nearest), for finite a, b, c (Python 3.13's math.fma)."""
+    """The fused multiply-add a b + c, rounded once, for finite a, b, c (math.fma of 3.13)."""
     return float(Fraction(a) * Fraction(b) + Fraction(c))
 
 
