@@ -9,7 +9,7 @@ worker) saves its machine code later, under a file stamp that is still valid, an
 later process loads the old kernel (seen: a reverted edit of ``joint_limits.py`` kept
 running for the next runs).
 
-So the cache lives in a directory named by a hash of every package's ``core`` sources,
+So the cache lives in a directory named by a hash of the kernel packages' ``core`` sources,
 ``.numba_cache/<digest>/`` at the repository root: a process compiled from other sources
 writes into its own digest's directory, which no process with these sources reads. Other
 digests' directories untouched for a day are removed when the sources change. Set here, at
@@ -28,7 +28,9 @@ import shutil
 import time
 
 _ROOT = Path(__file__).resolve().parents[2]
-_PACKAGES = ('cell', 'follower_controller', 'plant_sim', 'leader_sim')
+# the packages whose core has numba kernels (leader_sim's and plant_sim's are C++ now: an
+# edit of their sources need not recompile the controller's kernels)
+_PACKAGES = ('cell', 'follower_controller')
 CACHE_ROOT = _ROOT / '.numba_cache'
 STALE_AFTER_S = 86400.0
 _done = False
@@ -39,7 +41,7 @@ def _sources(root: Path) -> list[Path]:
 
 
 def sources_digest(root: Path = _ROOT) -> str:
-    """A hash of the kernel sources (the ``core`` modules of every package under root)."""
+    """A hash of the kernel sources (the ``core`` modules of the kernel packages under root)."""
     h = hashlib.sha256()
     for p in _sources(root):
         h.update(p.name.encode())
