@@ -1,13 +1,13 @@
 """Compile, or load from numba's cache, every numba kernel the cell's nodes use.
 
-The numba hot loops (the controller's: distance estimator, task terms, forces, joint bounds and
-the offset composition of `cell.core.sync_reference`; the leader, the plant and the world are
-C++) are kernels cached under ``.numba_cache/<digest of their sources>/`` (`cell.core.numba_cache`).
-A cold cache costs tens of seconds of compilation in the first process that calls them; five
-nodes starting at once on a cold cache would each pay it. ``cell warmup`` (run by
-``scripts/bootstrap.sh`` after an install) steps every shipped scenario for a few ticks
-through :func:`leader_follower_cell.simulate.simulate` (the same cores, configs and call paths as
-the nodes), so later processes only load: about a second per process.
+The numba hot loops (the controller's: distance estimator, task terms, forces, joint bounds
+and the offset composition of `cell.core.sync_reference`; the leader, the plant and the world
+are C++) are kernels cached under ``.numba_cache/<digest of their sources>/``
+(`cell.core.numba_cache`). A cold cache costs tens of seconds of compilation in the first
+process that calls them; five nodes starting at once on a cold cache would each pay it.
+``cell warmup`` (run by ``scripts/bootstrap.sh`` after an install) steps every shipped scenario
+for a few ticks through :func:`leader_follower_cell.simulate.simulate` (the same cores, configs
+and call paths as the nodes), so later processes only load: about a second per process.
 """
 
 from __future__ import annotations
