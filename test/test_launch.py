@@ -101,7 +101,8 @@ def test_plan_is_the_runners_graph(tmp_path):
             assert e.parameters[1]['output'] == str((tmp_path / 'bag').resolve())
             continue
         if e.executable == GATE:   # the runner's start step, as a node
-            assert e.parameters == ({'mode': 'lockstep', 'timeout_s': START_TIMEOUT_S},)
+            assert e.parameters == ({'mode': 'lockstep', 'timeout_s': START_TIMEOUT_S,
+                                     'output': 'effort'},)
             continue
         path, params = e.parameters
         assert path == str(config_dir() / CONFIG_FILES[e.executable])
@@ -130,6 +131,18 @@ def _node_classes():
             'obstacle_camera': ObstacleCameraNode, 'follower_controller': FollowerControllerNode,
             'plant_sim': PlantNode, 'cell_state_publisher': StatePublisherNode,
             GATE: LaunchGateNode}
+
+
+def test_plan_in_position_output_sets_every_end(tmp_path):
+    """``output:=position``: the controller outputs position, the plant takes it, the gate waits
+    for the plant's position subscription (``cell run --output position`` alike)."""
+    entries = {e.executable: e for e in plan('room_ee', record=tmp_path / 'bag',
+                                             duration_s=1.0, output='position')}
+    assert entries['follower_controller'].parameters[1]['output'] == 'position'
+    assert entries['plant_sim'].parameters[1]['command_interface'] == 'position'
+    assert entries[GATE].parameters[0]['output'] == 'position'
+    with pytest.raises(ValueError, match='output'):
+        plan('room_ee', record=tmp_path / 'bag2', output='velocity')
 
 
 def test_every_parameter_the_launch_passes_is_declared_by_its_node(tmp_path):
