@@ -25,9 +25,9 @@ import sys
 import numpy as np
 
 from cell.core.scenario import list_scenarios
+from follower_controller.core.config import OUTPUTS
 from leader_follower_cell.simulate import simulate
 
-OUTPUTS = ('effort', 'position')
 COLUMNS = (
     ('rms_position_error_after_1s_m', 'rms e mm', 1e3),
     ('rms_projected_error_in_contact_m', 'proj mm', 1e3),

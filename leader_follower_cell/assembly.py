@@ -19,7 +19,7 @@ from cell.core.robot import load_robot
 from cell.core.scenario import load_scenario, Scenario
 from cell.core.sync_reference import compose_offset
 from cell.core.transforms import pose
-from follower_controller.core.config import ControllerConfig
+from follower_controller.core.config import ControllerConfig, OUTPUTS
 from follower_controller.core.controller import FollowerController
 from leader_sim.core.config import LeaderConfig
 from leader_sim.core.leader import LeaderArm
@@ -106,6 +106,23 @@ def initial_configurations(scenario: Scenario, cell: CellConfig,
                                    pose(desired.position, desired.rotation),
                                    name=f'{scenario.name}: follower initial pose')
     return q_l, np.asarray(init.q, dtype=float)
+
+
+def run_output(ccfg: ControllerConfig, pcfg: PlantConfig, output: str | None = None) -> str:
+    """What drives the follower in a run: ``output`` when given, else the configs' own.
+
+    Raises:
+        ValueError: an unknown output, or a controller (controller.output) and a plant
+            (plant.command_interface) that disagree when ``output`` is None.
+    """
+    if output is not None:
+        if output not in OUTPUTS:
+            raise ValueError(f'output must be one of {", ".join(OUTPUTS)}, got {output!r}')
+        return output
+    if ccfg.output != pcfg.command_interface:
+        raise ValueError(f'the controller outputs {ccfg.output} (controller.output) but the '
+                         f'plant takes {pcfg.command_interface} (plant.command_interface)')
+    return ccfg.output
 
 
 def assemble(scenario_name: str | Path, *, overrides: dict[str, Any] | None = None) -> CellParts:

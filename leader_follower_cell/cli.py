@@ -14,6 +14,8 @@ import time
 
 import numpy as np
 
+from follower_controller.core.config import OUTPUTS
+
 
 def _cmd_model(_args: argparse.Namespace) -> int:
     """Print the robot summary and one IK/FK round trip."""
@@ -188,7 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--out', default=None, help='bag directory (default bags/runs/...)')
     p.add_argument('--set', action='append', metavar='FIELD=VALUE',
                    help='controller override, e.g. --set gamma_mode=off')
-    p.add_argument('--output', choices=('effort', 'position'), default=None,
+    p.add_argument('--output', choices=OUTPUTS, default=None,
                    help='what drives the follower: effort (torques; the default unless the '
                         'scenario sets controller.output) or position '
                         "(setpoints every 4 ms to the robot's own position servo, as RSI or "
@@ -218,7 +220,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--dask', default=None, metavar='ADDRESS',
                    help='run on the Dask scheduler at ADDRESS (its concurrent.futures '
                         'executor) instead of local processes')
-    p.add_argument('--output', choices=('effort', 'position'), default=None,
+    p.add_argument('--output', choices=OUTPUTS, default=None,
                    help='what drives the follower (as cell simulate --output; default effort)')
     p.add_argument('--out', default=None, metavar='DIR',
                    help='write stress.csv and stress.json into DIR')

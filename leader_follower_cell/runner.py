@@ -162,7 +162,7 @@ def node_parameters(scenario_name: str, *, mode: str, duration_s: float | None =
     from cell.core.scenario import load_scenario
     from leader_follower_cell.assembly import (camera_config_for, controller_config_for,
                                                initial_configurations, leader_config_for,
-                                               plant_config_for)
+                                               plant_config_for, run_output)
 
     if mode not in MODES:
         raise ValueError(f'mode must be one of {MODES}, got {mode!r}')
@@ -201,14 +201,10 @@ def node_parameters(scenario_name: str, *, mode: str, duration_s: float | None =
               'initial_q_rad': [float(x) for x in np.asarray(q_l0)]}
     camera = {**_fields(camcfg), **common, **sim, **ahead, 'dt_s': float(dt * substeps)}
     controller = {**_fields(ccfg), **common, **sim, 'publish_forward_command': True}
-    if output is not None:
-        if output not in OUTPUTS:
-            raise ValueError(f'output must be one of {", ".join(OUTPUTS)}, got {output!r}')
-        controller['output'] = plant['command_interface'] = output
-    elif controller['output'] != plant['command_interface']:
-        raise ValueError(f'{sc.name}: the controller outputs {controller["output"]} '
-                         f'(controller.output) but the plant takes '
-                         f'{plant["command_interface"]} (plant.command_interface)')
+    try:
+        controller['output'] = plant['command_interface'] = run_output(ccfg, pcfg, output)
+    except ValueError as exc:
+        raise ValueError(f'{sc.name}: {exc}') from exc
     # the viewer's tf: sim-time stamps in lockstep (tf_static at 0, diagnostics)
     state_publisher = {'use_sim_time': lockstep, 'diagnostics_period_s': 0.25}
     return {'plant_sim': plant, 'leader_teleop': leader, 'obstacle_camera': camera,

@@ -56,7 +56,7 @@ from cell.core.records import CLEARANCE_PREFIX, CONTROLLER_STATE_FIELDS, control
 from cell.core.sync_reference import ToolState
 from cell.core.transforms import matrix_to_quat, quat_to_matrix
 from cell.qos import offered_qos_yaml
-from leader_follower_cell.assembly import assemble, CellParts
+from leader_follower_cell.assembly import assemble, CellParts, run_output
 
 JOINTS = ('joint_a1', 'joint_a2', 'joint_a3', 'joint_a4', 'joint_a5', 'joint_a6')
 BLOCK_TICKS = 50  # ticks per block exchanged by the two stages
@@ -469,9 +469,6 @@ class _Pipeline:
 
 # -- the closed loop --------------------------------------------------------------------------
 
-OUTPUTS = ('effort', 'position')
-
-
 def _position_stage(parts: CellParts) -> tuple[Any, Any]:
     """The position output stage and the robot's position servo of a position-mode run."""
     from follower_controller.core.position_output import PositionOutput, position_output_config
@@ -480,20 +477,6 @@ def _position_stage(parts: CellParts) -> tuple[Any, Any]:
     stage = PositionOutput(parts.controller.follower,
                            position_output_config(parts.controller_config))
     return stage, PositionServo(parts.plant, parts.plant_config.servo_config())
-
-
-def _output_of(parts: CellParts, output: str | None) -> str:
-    """The run's output: the argument, else the configs' (which must then agree)."""
-    if output is not None:
-        if output not in OUTPUTS:
-            raise SimulateConfigError(f'output must be one of {", ".join(OUTPUTS)}, got '
-                                      f'{output!r}')
-        return output
-    ctrl, plant = parts.controller_config.output, parts.plant_config.command_interface
-    if ctrl != plant:
-        raise SimulateConfigError(f'the controller outputs {ctrl} (controller.output) but the '
-                                  f'plant takes {plant} (plant.command_interface)')
-    return ctrl
 
 
 def simulate(scenario: str | Path, *, out: Path, duration_s: float | None = None,
@@ -538,7 +521,10 @@ def simulate(scenario: str | Path, *, out: Path, duration_s: float | None = None
     out.mkdir(parents=True, exist_ok=True)
     fields = sc.obstacle_fields()
     plant, ctrl = parts.plant, parts.controller
-    output = _output_of(parts, output)
+    try:
+        output = run_output(parts.controller_config, parts.plant_config, output)
+    except ValueError as exc:
+        raise SimulateConfigError(str(exc)) from exc
     stage_out, servo = _position_stage(parts) if output == 'position' else (None, None)
     side_args = (parts, out, dt_ns, n_steps, output)
     stage: _InProcess | _Pipeline = (_Pipeline(side_args) if jobs == 2
