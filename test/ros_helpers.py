@@ -157,8 +157,9 @@ class ManagedProcess:
         return self._popen.poll()
 
     def output(self) -> str:
-        """Everything the process printed so far."""
-        self._log.flush()
+        """Everything the process printed so far (also after `stop` closed the log)."""
+        if not self._log.closed:
+            self._log.flush()
         return self.log_path.read_text(errors='replace')
 
     def wait_for_output(self, text: str, timeout_s: float) -> bool:

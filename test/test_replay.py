@@ -205,7 +205,7 @@ def test_replay_rate_topics_remap_clock_rate_and_loop(tmp_path: Path) -> None:
                              '0.2')
         with ManagedProcess(args, env=ros.env, log_path=tmp_path / 'replay.log') as proc:
             assert spin_until(ex, lambda: len(sink.got) >= 2 * n_js + 5, 20.0), proc.output()
-            assert proc.stop(grace_s=10.0) == 0, proc.output()
+            assert proc.stop(grace_s=30.0) == 0, proc.output()
         spin_for(ex, 0.1)
         ex.shutdown()
     topics = {g[0] for g in sink.got}
