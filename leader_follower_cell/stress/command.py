@@ -27,6 +27,15 @@ def seeds_of(args: Any) -> list[int]:
     return list(range(args.first_seed, args.first_seed + args.seeds))
 
 
+def print_escapes(results: list[SeedResult]) -> None:
+    """`--escape`: for each seed that collided, whether any follower path avoids it."""
+    from leader_follower_cell.stress.escape import search_spec
+
+    for r in results:
+        if r.verdict.collided and r.spec:
+            print(f'seed {r.seed} escape search: {search_spec(r.spec).describe()}', flush=True)
+
+
 def stress_cmd(args: Any) -> int:
     """`cell stress` (leader_follower_cell/cli.py declares the options)."""
     seeds = seeds_of(args)
@@ -74,6 +83,8 @@ def stress_cmd(args: Any) -> int:
     failures = format_failures(results)
     if failures:
         print(failures)
+    if getattr(args, 'escape', False):
+        print_escapes(results)
     if args.out:
         csv_path, json_path = write_outputs(args.out, results, avoidability=avoid,
                                             divergence=div, wall_s=wall)
