@@ -228,8 +228,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help='write the generated scenario YAML (a file for one seed, else a '
                         'directory) for `cell simulate --scenario`, and run nothing')
     p.add_argument('--escape', action='store_true',
-                   help='for each seed that collided, search offline for a follower path that '
-                        'avoids it (leader_follower_cell/stress/escape.py): is it avoidable?')
+                   help='for each seed whose run cut a mesh, search offline for a follower path '
+                        'that avoids it (leader_follower_cell/stress/escape.py): is it avoidable?')
     p.set_defaults(func=_cmd_stress)
     p = sub.add_parser('warmup', help='compile (or load) the numba kernels once')
     p.set_defaults(func=_cmd_warmup)

@@ -28,12 +28,18 @@ def seeds_of(args: Any) -> list[int]:
 
 
 def print_escapes(results: list[SeedResult]) -> None:
-    """`--escape`: for each seed that collided, whether any follower path avoids it."""
+    """`--escape`: for each seed whose run cut a mesh, whether any follower path avoids it.
+
+    Unavoidable seeds are searched too: how often the screen's 'unavoidable' is one in fact.
+    """
     from leader_follower_cell.stress.escape import search_spec
 
     for r in results:
-        if r.verdict.collided and r.spec:
-            print(f'seed {r.seed} escape search: {search_spec(r.spec).describe()}', flush=True)
+        clear = r.metrics.get('min_clearance_m')
+        if r.spec and clear is not None and clear < 0.0:
+            kind = 'avoidable' if r.avoidable else 'unavoidable by the rule'
+            print(f'seed {r.seed} ({kind}, run {1e3 * clear:.1f} mm) escape search: '
+                  f'{search_spec(r.spec).describe()}', flush=True)
 
 
 def stress_cmd(args: Any) -> int:
