@@ -137,6 +137,10 @@ class ControllerConfig:
         clearance_guard_decel_mps2: the deceleration along the normal the guard keeps in
             reserve for that stop [m/s^2].
         clearance_guard_horizon_s: time over which the guard's speed bound is approached [s].
+        lookahead: plan detours over the obstacles' predicted motion and evade along one when
+            the reference's path is predicted to close within lookahead_enter_m
+            (`follower_controller.core.lookahead`).
+        lookahead_enter_m: predicted capsule clearance below which a detour is searched [m].
         output: what the node commands: 'effort' (τ on follower/effort_command) or 'position'
             (`follower_controller.core.position_output`: the law on a reference model, its
             setpoints on follower/position_controller/commands every position_cycle_s).
@@ -207,6 +211,8 @@ class ControllerConfig:
     clearance_guard_margin_m: float = 0.01
     clearance_guard_decel_mps2: float = 5.0
     clearance_guard_horizon_s: float = 0.005
+    lookahead: bool = False
+    lookahead_enter_m: float = 0.03
     output: str = 'effort'
     position_cycle_s: float = 0.004
     position_resync_tolerance_rad: float = 0.05

@@ -492,6 +492,13 @@ class FollowerController:
         self._contact_out = np.empty(CONTACT_OUT_SIZE)
         # buffers of a tick: capsule axes, body twists; per track: pose, age, range
         self._seg = (np.empty((self._caps.count, 3)), np.empty((self._caps.count, 3)))
+        self._lookahead = None
+        self._detour_rows: np.ndarray | None = None
+        if config.lookahead and config.avoidance != 'off' and self._caps.chain is not None:
+            from follower_controller.core.lookahead import Lookahead, LookaheadConfig
+            self._lookahead = Lookahead(LookaheadConfig(enter_m=config.lookahead_enter_m),
+                                        follower, self._caps,
+                                        np.asarray(config.joint_accel_max_radps2, float))
         self._twists = np.empty((self._caps.count, 6))
         self._poses = np.empty((0, 4, 4))
         self._age = np.empty(0)
@@ -778,8 +785,10 @@ class FollowerController:
         else:
             T_ee, J, Jdot, M, nle, Jw = native.arm().task_model(q, v)
 
-        # 2. reference (ramped in, or held)
+        # 2. reference (ramped in, or held); a detour of the look-ahead instead while evading
         des, sync, ramping = self._desired(inp, T_ee, J, v)
+        if self._lookahead is not None and not self._holding:
+            des, ramping = self._detour(t, q, v, des, sync, ramping)
 
         # 3.-5. J q̇, J̇ q̇, (J Jᵀ + λ² I)⁻¹, e, ė, Φ_e, Φ̇_e; repulsion and contacts; U (6.91)
         # with saturated feedback and τ (6.80, 6.97), clipped; status numbers
@@ -804,6 +813,28 @@ class FollowerController:
             time.perf_counter() - t_start, float(s[TS_DET]), self._holding, ramping,
             fallback != 0.0, s_a, s_s, int(code)))
         return _new_tuple(ControllerOutput, (out[:nv], status))
+
+    def _detour(self, t: float, q: np.ndarray, v: np.ndarray, des: np.ndarray,
+                ref: np.ndarray, ramping: bool) -> tuple[np.ndarray, bool]:
+        """The look-ahead's detour rows while it evades; back to ref through a ramp after."""
+        rows = self._lookahead.desired(t, q, v, des, self.tracker.stack(t),
+                                       self.follower.elbow_up(q))
+        if rows is not None:
+            self._detour_rows = rows
+            self._last_desired = rows
+            return rows, ramping
+        last = self._detour_rows
+        if last is None:
+            return des, ramping
+        self._detour_rows = None
+        cfg = self.config
+        self._ramp = make_ramp(t, last[0], last[4], last[1:4], tool_state_from_rows(ref),
+                               min_duration_s=cfg.ramp_time_s,
+                               accel_max_mps2=cfg.ramp_accel_max_mps2,
+                               angular_accel_max_radps2=cfg.ramp_angular_accel_max_radps2)
+        des, ramping = apply_ramp_rows(ref, self._ramp, t)
+        self._last_desired = des
+        return des, ramping
 
     def _reference_task_model(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, ...]:
         """The model update by the Pinocchio calls from Python, on the follower's `data`.
