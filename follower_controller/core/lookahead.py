@@ -55,6 +55,8 @@ LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 # points per capsule axis for the clearance of a path (the capsule is their spheres' union
 # to within (L / (2 (P - 1)))² / (2 r) of its surface)
 AXIS_POINTS = 5
+# the observed positions of a track the predictor fits [s]
+HISTORY_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -79,6 +81,7 @@ class LookaheadConfig:
     exit_m: float = 0.06
     improve_m: float = 0.01
     target_m: float = 0.1
+    offset_weight_m_per_rad: float = 0.005
     limit_margin_rad: float = 0.05
     speed_fraction: float = 0.8
 
@@ -106,15 +109,14 @@ class _Obstacles:
                 self.centre.append(np.asarray(c, float))
                 self.size.append(np.full(3, float(r)))
 
-    def point_distances(self, o: int, pts: np.ndarray, T: np.ndarray, v: np.ndarray,
-                        h: np.ndarray) -> np.ndarray:
+    def point_distances(self, o: int, pts: np.ndarray, T: np.ndarray, c: np.ndarray
+                        ) -> np.ndarray:
         """Distance of points (K, S, M, 3) to obstacle o, predicted per sample [m].
 
-        T (4, 4): its pose at its stamp, v (3,) its velocity, h (S,) each sample's time
-        after the stamp: the obstacle at constant velocity, its rotation held.
+        T (4, 4): its last observed pose (its rotation is held), c (S, 3): its predicted
+        origin at each sample.
         """
         R = T[:3, :3]
-        c = T[:3, 3][None, :] + v[None, :] * h[:, None]              # (S, 3)
         kind = self.kind[o]
         if kind == 2:   # {z <= 0} of its frame: the height along the local z axis
             return pts @ R[:, 2] - (c @ R[:, 2])[None, :, None]
@@ -154,6 +156,7 @@ class Lookahead:
         self.predicted_clearance_m = math.inf
         self.detour_clearance_m = math.inf
         self._next_t = -math.inf
+        self._history: dict[int, list[tuple[float, np.ndarray]]] = {}
         self._theta: np.ndarray | None = None
         self._plan: tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
@@ -201,7 +204,7 @@ class Lookahead:
         if T.shape[0]:
             # per obstacle: distance of the points, less the capsule radius of each point
             for o in range(T.shape[0]):
-                d = obs.point_distances(o, pts, T[o], vel[o], h[o]) - radius
+                d = obs.point_distances(o, pts, T[o], vel[o]) - radius
                 clear = np.minimum(clear, d.min(axis=-1))
         worst = clear.min(axis=1)
         cfg = self.config
@@ -218,7 +221,7 @@ class Lookahead:
         # less sure there): min over the samples of d(τ) + κ τ
         soon = (clear + cfg.discount_mps * self._tau[None, :]).min(axis=1)
         score = (np.minimum(soon, cfg.target_m) - pen
-                 - 0.005 * np.mean(np.abs(theta), axis=(1, 2)))
+                 - cfg.offset_weight_m_per_rad * np.mean(np.abs(theta), axis=(1, 2)))
         return score, worst
 
     # -- the tick ------------------------------------------------------------------------
@@ -231,6 +234,7 @@ class Lookahead:
         `TrackStack`; elbow_up: the branch the arm is on (for q_ref).
         """
         cfg = self.config
+        self._observe(tracks)
         if t >= self._next_t:
             self._next_t = t + cfg.period_s
             self._replan(t, q, v, des, tracks, elbow_up)
@@ -246,8 +250,9 @@ class Lookahead:
             return
         q_ref = self._reference_q(des, q, elbow_up)
         obs = _Obstacles(tracks.shapes)
-        T, vel = tracks.T, tracks.v
+        T = tracks.T
         h = (t + self._tau)[None, :] - tracks.stamp[:, None]            # (N, S)
+        vel = np.stack([self._predict(i, tracks, h[k]) for k, i in enumerate(tracks.ids)])
         tau = self._tau
         nominal = self._nominal(q, v, q_ref, tau)[None]
         zero = np.zeros((1, cfg.knots, q.shape[0]))
@@ -293,6 +298,46 @@ class Lookahead:
         self.detour_clearance_m = best_clear
         self._theta = best
         self._plan = (t, q.copy(), v.copy(), q_ref, best)
+
+    def _observe(self, tracks: Any) -> None:
+        """Keep the last HISTORY_S of each track's observed positions (new stamps only)."""
+        for k, i in enumerate(tracks.ids):
+            hist = self._history.setdefault(i, [])
+            stamp = float(tracks.stamp[k])
+            if hist and hist[-1][0] >= stamp:
+                continue
+            hist.append((stamp, tracks.T[k, :3, 3].copy()))
+            while hist and hist[0][0] < stamp - HISTORY_S:
+                hist.pop(0)
+
+    def _predict(self, i: int, tracks: Any, h: np.ndarray) -> np.ndarray:
+        """The predicted origins (S, 3) of track i at times h after its stamp.
+
+        A coordinated-turn model (constant speed and turn rate, Bar-Shalom et al. 2001): v
+        and a from a least-squares quadratic fit of the observed positions of the last
+        HISTORY_S (at least 8 spanning 0.3 s; else the tracker's v and a = 0), the turn rate
+        Ω = v × a / |v|² (capped at 3 rad/s), p(h) = p + sin(wh)/w v + (1 - cos(wh))/w Ω̂ × v.
+        """
+        k = tracks.ids.index(i)
+        p = tracks.T[k, :3, 3]
+        v, a = tracks.v[k].copy(), np.zeros(3)
+        hist = self._history.get(i, [])
+        if len(hist) >= 8 and hist[-1][0] - hist[0][0] >= 0.3:
+            ts = np.array([x[0] for x in hist]) - hist[-1][0]
+            P = np.array([x[1] for x in hist])
+            A = np.column_stack([np.ones_like(ts), ts, ts * ts])
+            coef, *_ = np.linalg.lstsq(A, P, rcond=None)
+            p, v, a = coef[0], coef[1], 2.0 * coef[2]
+        speed2 = float(v @ v)
+        if speed2 < 1e-4:
+            return np.repeat(p[None, :], h.shape[0], axis=0)
+        omega = np.cross(v, a) / speed2
+        w = min(float(np.linalg.norm(omega)), 3.0)
+        if w < 1e-3:
+            return p[None, :] + v[None, :] * h[:, None]
+        side = np.cross(omega / np.linalg.norm(omega), v)
+        return (p[None, :] + (np.sin(w * h) / w)[:, None] * v[None, :]
+                + ((1.0 - np.cos(w * h)) / w)[:, None] * side[None, :])
 
     def _stop(self) -> None:
         self.evading = False
