@@ -270,6 +270,15 @@ class Lookahead:
         stay = np.zeros(shape)
         stay[:, :nj] = (q - self._nominal(q, v, q_ref, self._knot_t[1:]))[:, :nj]
         prev = np.zeros(shape) if self._theta is None else self._theta
+        if not self.evading:
+            # a trap, not a crossing: evade only if staying put is predicted to close too (an
+            # obstacle coming into the arm where it is); a reference that crosses an obstacle
+            # the arm can wait behind is the reactive law's
+            Qs = nominal + self._offset(stay[None], tau)
+            _, stay_clear = self._score(Qs, stay[None], obs, T, vel, h)
+            if stay_clear[0] >= cfg.enter_m:
+                self._stop()
+                return
         mu = prev.copy()
         sig = np.zeros(shape)
         sig[:, :nj] = cfg.spread_rad
