@@ -163,11 +163,17 @@ def _extension(name: str, source: str, flags: tuple[list[str], list[str], list[s
 
 
 def _extensions() -> list[Extension]:
-    """The compiled parts: coal pairs, Pinocchio, obstacle motions, leader paths, monitor."""
+    """The compiled parts: coal pairs, the steepest-descent estimator, Pinocchio, obstacle
+    motions, leader paths, monitor."""
     return [
         _extension('follower_controller.core._coal_pairs',
                    'follower_controller/core/_coal_pairs.cpp',
                    _cpp_flags('coal', 'coal::coal', 'coal/distance.h'), ['coal']),
+        # the steepest-descent distance estimator (thesis 4.10-4.17; Eigen's fixed-size
+        # types, no library)
+        _extension('follower_controller.core._sd_estimator',
+                   'follower_controller/core/_sd_estimator.cpp',
+                   _cpp_flags('eigen3', 'Eigen3::Eigen', 'eigen3/Eigen/Core'), []),
         # -ffp-contract=off: no fused multiply-adds (where the CPU has them) but the explicit
         # std::fma of leader_step's emulation of numpy's BLAS order (_pin_dynamics.cpp)
         _extension('cell.core._pin_dynamics', 'cell/core/_pin_dynamics.cpp',

@@ -36,7 +36,7 @@ PYTHONWARNINGS='ignore:Editable installation' \
   "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --no-deps \
   --no-build-isolation -e .
 "$VENV/bin/python" -c 'import rclpy, pinocchio, coal, rosbags, mcap
-from follower_controller.core import _coal_pairs
+from follower_controller.core import _coal_pairs, _sd_estimator
 from cell.core import _motions, _pin_dynamics
 from leader_sim.core import _paths' >/dev/null
 # compile the numba kernels once (~40 s) so that nodes starting together only load them

@@ -76,50 +76,45 @@ for about 20 ticks in that case, bounded by the step length and the face's tilt.
 
 Implementation: every tick of :class:`SteepestDescentDistance` (broad phase, half-spaces,
 cold starts, penetration checks, the iterations, readout, min over parts, point
-velocities) is one call of a compiled numba kernel (:mod:`.sd_kernel`) on arrays packed once
-per obstacle set (:mod:`.distance_packing`); per tick Python only packs the poses and
-velocities and wraps the output. A plain numpy transcription of the same equations, which
-only the tests run, is the oracle of ``test/test_sd_kernel.py`` (``test/sd_reference.py``).
+velocities) is one call of the C++ estimator (``_sd_estimator.cpp``, named structs per
+part and pair, the thesis equations cited where they are computed); its parts are
+described once per obstacle set (:mod:`.sd_layout`, from the layout of
+:mod:`.distance_packing`); per tick Python only packs the poses and velocities and wraps
+the output. The tests check it against coal, closed forms and a numpy transcription of the
+same equations (``test/sd_reference.py``, which only the tests run).
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from cell.core.obstacles import HalfSpace
-from follower_controller.core import sd_kernel as _sdk
 from follower_controller.core import sd_layout as _sdl
 from follower_controller.core.distance_packing import (
     Layout, pair_distances, PackedBackend, PackedInputs)
 from follower_controller.core.distance_types import DistanceConfig, PairDistances
 
 
-class _KernelLayout(PackedInputs):
-    """A layout packed for :mod:`.sd_kernel`, with the warm-start state of every row."""
+class _EstimatorLayout(PackedInputs):
+    """A layout with its compiled estimator (which holds the warm-start state of every row)."""
 
     def __init__(self, layout: Layout, cfg: DistanceConfig) -> None:
         super().__init__(layout)
-        self.lf, self.li, self.cfg = _sdl.pack_layout(
+        self.est = _sdl.build_estimator(
             layout.parts, layout.n_seg, layout.n_obs,
             {'h1': cfg.step_normal_m, 'h2': cfg.step_tangent_m,
-             'cold_step': cfg.cold_start_step_m, 'cold_iter': cfg.cold_start_iterations,
-             'iter': cfg.iterations_per_tick, 'tol': cfg.tolerance_m,
+             'cold_step': cfg.cold_start_step_m, 'cold_iterations': cfg.cold_start_iterations,
+             'iterations': cfg.iterations_per_tick, 'tolerance': cfg.tolerance_m,
              'contact': cfg.contact_m})
-        n_rows = layout.n_seg * layout.n_parts
-        self.state = np.zeros((n_rows, _sdl.STATE_COLS))
-        self.state[:, _sdl.S_ACCEL] = 1.0
-        self.state[:, _sdl.S_D_PREV] = math.inf
-        self.work = np.zeros((layout.n_parts + 1 + int(self.cfg[_sdl.CFG_MAX_CHILD])
-                              + self.n_pairs, _sdl.WORK_COLS))
+        self.flags = np.empty((self.n_pairs, 3), dtype=bool)
 
-    def adopt(self, old: _KernelLayout) -> None:
+    def adopt(self, old: _EstimatorLayout) -> None:
         """Keep the warm starts of the rows whose (segment, obstacle id, part) and shape stay."""
         old_layout, layout = old.layout, self.layout
-        old_index = {old_layout.row_key(row): row for row in range(old.state.shape[0])}
-        n_keep = _sdl.S_INIT + 1
-        for row in range(self.state.shape[0]):
+        n_old = old_layout.n_seg * old_layout.n_parts
+        old_index = {old_layout.row_key(row): row for row in range(n_old)}
+        rows = np.full(layout.n_seg * layout.n_parts, -1, dtype=np.int64)
+        for row in range(rows.size):
             hit = old_index.get(layout.row_key(row))
             if hit is None:
                 continue
@@ -127,81 +122,67 @@ class _KernelLayout(PackedInputs):
             if isinstance(part.shape, HalfSpace) or (
                     old_layout.parts[int(old_layout.row_part[hit])].shape != part.shape):
                 continue
-            self.state[row, :n_keep] = old.state[hit, :n_keep]
-
-    def sync_modes(self) -> None:
-        """Copy the range mode and the twist flag into the kernel's cfg."""
-        cfg = self.cfg
-        cfg[_sdl.CFG_RHO_MODE] = self.rho_mode
-        cfg[_sdl.CFG_TWIST] = 1.0 if self.use_twist else 0.0
-
-
-def _counter(index: int, doc: str) -> property:
-    """A per-update counter of SteepestDescentDistance (kept in the kernel's cfg array)."""
-    def get(self: 'SteepestDescentDistance') -> int:
-        return self._count(index)
-
-    return property(get, doc=doc)
+            rows[row] = hit
+        self.est.adopt(old.est, rows.tolist())
 
 
 class SteepestDescentDistance(PackedBackend):
     """The thesis estimator (4.15), warm-started per (segment, obstacle id, part).
 
-    Each tick runs in one compiled kernel (:mod:`.sd_kernel`).
+    Each tick is one call of the C++ estimator (``_sd_estimator``).
     """
 
     def __init__(self, config: DistanceConfig | None = None) -> None:
         """Create an estimator with no pairs yet."""
         super().__init__(config or DistanceConfig())
 
-    def _count(self, i: int) -> int:
-        return 0 if self._kl is None else int(self._kl.cfg[i])  # type: ignore[attr-defined]
+    @property
+    def last_penetration_checks(self) -> int:
+        """Pairs checked for penetration in the last update."""
+        return 0 if self._kl is None else self._kl.est.last_penetration_checks  # type: ignore
 
-    last_penetration_checks = _counter(_sdl.CFG_PEN_CHECKS,
-                                       'Pairs checked for penetration in the last update.')
-    last_cold_starts = _counter(_sdl.CFG_COLD, 'Pairs cold-started in the last update.')
-    last_restarts = _counter(_sdl.CFG_RESTARTS, 'Far-side pairs restarted in the last update.')
+    @property
+    def last_cold_starts(self) -> int:
+        """Pairs cold-started in the last update."""
+        return 0 if self._kl is None else self._kl.est.last_cold_starts  # type: ignore
 
-    def reset(self) -> None:
-        """Forget all warm starts."""
-        super().reset()
+    @property
+    def last_restarts(self) -> int:
+        """Far-side pairs restarted in the last update."""
+        return 0 if self._kl is None else self._kl.est.last_restarts  # type: ignore
 
-    def _pack(self, layout: Layout, old: PackedInputs | None) -> _KernelLayout:
-        new = _KernelLayout(layout, self.config)
-        if isinstance(old, _KernelLayout):
+    def _pack(self, layout: Layout, old: PackedInputs | None) -> _EstimatorLayout:
+        new = _EstimatorLayout(layout, self.config)
+        if isinstance(old, _EstimatorLayout):
             new.adopt(old)
         return new
 
-    def _tick_all(self, kl: _KernelLayout, a: np.ndarray, b: np.ndarray, r: np.ndarray,
+    def _tick_all(self, kl: _EstimatorLayout, a: np.ndarray, b: np.ndarray, r: np.ndarray,
                   rho_arr: np.ndarray, rho: object) -> PairDistances:
-        """One `sd_kernel.update_tick` over every pair."""
-        kl.sync_modes()
-        n = kl.n_pairs
-        out = np.empty((n, _sdl.OUT_COLS))
-        bout = np.empty((n, 3), dtype=bool)
-        err = _sdk.update_tick(a, b, r, kl.obuf, rho_arr, kl.lf, kl.li, kl.state, kl.cfg,
-                               kl.work, out, bout)
+        """One `Estimator.update` over every pair."""
+        out = np.empty((kl.n_pairs, _sdl.OUT_COLS))
+        flags = np.empty((kl.n_pairs, 3), dtype=bool)
+        err = kl.est.update(a, b, r, kl.obuf, rho_arr, kl.rho_mode, kl.use_twist, out, flags)
         if err:
             self._raise(err, rho)
-        return pair_distances(kl, out, bout)
+        return pair_distances(kl, out, flags)
 
-    def _tick_near(self, kl: _KernelLayout, a: np.ndarray, b: np.ndarray, r: np.ndarray,
+    def _tick_near(self, kl: _EstimatorLayout, a: np.ndarray, b: np.ndarray, r: np.ndarray,
                    rho_arr: np.ndarray, range_m: object,
                    buffers: tuple[np.ndarray, np.ndarray] | None = None
                    ) -> tuple[np.ndarray, np.ndarray, float]:
-        """One `sd_kernel.near_tick` on packed inputs: the (rows, index, min distance).
+        """One `Estimator.near` on packed inputs: the (rows, index, min distance).
 
         As `tick_packed` returns them, in ``buffers``, else in new arrays.
         """
-        kl.sync_modes()
         n = kl.n_pairs
         if buffers is None:
             out, iout = np.empty((n, _sdl.OUT_COLS)), np.empty((n, 2), dtype=np.int64)
         else:
             out, iout = buffers
-        min_d = _sdk.near_tick(a, b, r, kl.obuf, rho_arr, kl.lf, kl.li, kl.state, kl.cfg,
-                               kl.work, out, iout)
+        est = kl.est
+        min_d = est.near(a, b, r, kl.obuf, rho_arr, kl.rho_mode, kl.use_twist, out, iout)
         if min_d != min_d:
-            self._raise(int(kl.cfg[_sdl.CFG_ERROR]), range_m)
-        k = int(kl.cfg[_sdl.CFG_COUNT])
+            self._raise(est.last_error, range_m)
+        k = est.last_count
         return out[:k], iout[:k], min_d
