@@ -1,12 +1,12 @@
 """A plain numpy transcription of the steepest-descent distance estimator (thesis 4.12-4.17).
 
-The test oracle of the compiled kernel (``follower_controller.core.sd_kernel``, compared in
-``test_sd_kernel.py``): the same equations, written with numpy arrays over the pair rows of
-each shape family, with the same warm-start state, cold starts, penetration checks,
-far-side restarts and broad phase (the estimator's description is the docstring of
-``follower_controller.core.sd_distance``). Only the tests run it. Also the shared numpy
-pieces of ``coal_reference.py`` (the part placements, the closed-form half-spaces, the
-bounding-sphere broad phase, the min over parts).
+A test oracle of the C++ estimator (``follower_controller/core/_sd_estimator.cpp``, compared
+with tolerances in ``test_sd_kernel.py``): the same equations, written with numpy arrays
+over the pair rows of each shape family, with the same warm-start state, cold starts,
+penetration checks, far-side restarts and broad phase (the estimator's description is the
+docstring of ``follower_controller.core.sd_distance``). Only the tests run it. Also the
+shared numpy pieces of ``coal_reference.py`` (the part placements, the closed-form half-
+spaces, the bounding-sphere broad phase, the min over parts).
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from follower_controller.core.sd_layout import (
 from follower_controller.core.shapes import (
     GenericBatch, ImplicitValue, QuadricBatch, SuperellipsoidBatch, is_quadric)
 
-try:  # the C einsum without the Python dispatcher, as the kernel's reference always was
+try:  # the C einsum without the Python dispatcher
     from numpy._core._multiarray_umath import c_einsum as _einsum
 except ImportError:  # pragma: no cover - other numpy versions
     _einsum = np.einsum

@@ -78,7 +78,9 @@ def test_tracking_an_obstacle_moving_at_1_mps(name, rotate):
     """1 kHz ticks, obstacle at 1 m/s (and turning at 1 rad/s): the tracking error is bounded.
 
     The obstacle passes a fixed segment at 0.05-0.25 m clearance; the error against coal is
-    recorded every tick after the first and its bound printed.
+    recorded every tick after the first. The bound is the one sd_distance's docstring states,
+    0.1 mm (1 iteration of 10 mm steps a tick against 1 mm of relative motion), plus for the
+    superellipsoid the support gap of coal's inscribed mesh of it (< 0.5 mm, test_obstacles).
     """
     shape = SHAPES[name]
     cfg = DistanceConfig()
@@ -100,7 +102,7 @@ def test_tracking_an_obstacle_moving_at_1_mps(name, rotate):
     print(f'\ntracking {name} (1 m/s{", 1 rad/s" if rotate else ""}, 1 kHz, '
           f'{cfg.iterations_per_tick} it/tick): max error {bound * 1e3:.3f} mm, '
           f'mean {np.mean(errs) * 1e3:.4f} mm')
-    assert bound < 1e-3
+    assert bound < 1e-4 + (5e-4 if isinstance(shape, Superellipsoid) else 0.0)
 
 
 def _both(a, b, r, obs):
@@ -189,8 +191,8 @@ def _deepest_depth(box_half: np.ndarray | None, cyl: tuple[float, float] | None,
 def test_penetration_depth_of_boxes_and_cylinders_is_euclidean(shape):
     """A segment through a box or a cylinder: the reported depth is the largest Euclidean
     depth of its points, max_t min_i(h_i - |p_i(t)|), not the minimiser of the unequally
-    scaled Z (a flat box read -26.6 mm where the truth was -42.5 mm), on both the kernel and
-    the numpy reference."""
+    scaled Z (a flat box read -26.6 mm where the truth was -42.5 mm), on both the C++
+    estimator and the numpy reference."""
     rng = np.random.default_rng(41)
     if shape == 'box':
         half = np.array([0.3, 0.05, 0.2])

@@ -1,25 +1,35 @@
-"""The compiled steepest-descent kernel (sd_kernel) against a numpy transcription of it.
+"""The C++ steepest-descent estimator (``_sd_estimator``) against independent oracles.
 
-``test/sd_reference.py`` (``NumpySteepestDescent``) writes the same equations (thesis
-4.12-4.17) with numpy over the rows of each shape family; it is the oracle here. Neither
-reproduces the other's floating-point evaluation order, so they agree to round-off on one
-evaluation, and the question is what the warm-started descent makes of a difference of an
-ulp. Two kinds of comparison, with bounds from the estimator itself:
+Three kinds of oracle, each with a tolerance from the estimator's own bounds:
 
-* at convergence (frozen scenes, every pair converged in both): the fixed point is the
-  distance of a convex problem, which both reach to within their stopping tolerance, so
-  they agree to ``2 tolerance_m`` (primitives and composites alike);
-* tick by tick on moving scenes (cold and warm starts, the broad phase, penetrations,
-  zero-length segments, far-side restarts, relayouts): a rounding difference now and then
-  flips a branch of the descent (a trust halving, an over-relaxation, a kink test), after
-  which the two estimates differ by up to the steps of a tick, ``h1 + h2``, until both have
-  re-converged. So every tick agrees to ``h1 + h2`` (20 mm at the defaults; measured up to
-  11 mm) and the median tick to ``10 tolerance_m`` (0.1 mm; measured up to 21 um) on
-  primitives. On intersection composites a pair that takes the other branch at a kink can
-  lag the other implementation by a few ticks of steps before both re-converge (measured:
-  33 mm, caught up in 3 ticks), so every tick agrees to ``4 (h1 + h2)`` and the median tick
-  to ``h2 / 4``. The structure (pair indices, the broad phase's evaluated pairs, cold
-  starts) is equal.
+* closed forms: a segment outside a sphere (its distance to the centre minus the radii) and
+  a point outside a box (the norm of the excess over the half sizes), at convergence, to the
+  stopping tolerance ``tolerance_m`` (twice it for the witness points);
+* determinism: the same inputs give the same bits (two estimators on one moving scene, and
+  an estimator replayed after ``reset``); the controller's packed entry point and ``near``
+  give what ``update`` gives;
+* a numpy transcription of the same equations (``test/sd_reference.py``,
+  ``NumpySteepestDescent``; thesis 4.12-4.17 over the rows of each shape family). Neither
+  reproduces the other's floating-point evaluation order (the C++ may fuse multiply-adds),
+  so they agree to round-off on one evaluation, and the question is what the warm-started
+  descent makes of a difference of an ulp:
+
+  - at convergence (frozen scenes, every pair converged in both): the fixed point is the
+    distance of a convex problem, which both reach to within their stopping tolerance, so
+    they agree to ``2 tolerance_m`` (primitives and composites alike);
+  - tick by tick on moving scenes (cold and warm starts, the broad phase, penetrations,
+    zero-length segments, far-side restarts, relayouts): a rounding difference now and then
+    flips a branch of the descent (a trust halving, an over-relaxation, a kink test), after
+    which the two estimates differ by up to the steps of a tick, ``h1 + h2``, until both
+    have re-converged. So every tick agrees to ``h1 + h2`` (20 mm at the defaults) and the
+    median tick to ``10 tolerance_m`` (0.1 mm) on primitives. On intersection composites a
+    pair that takes the other branch at a kink can lag the other implementation by a few
+    ticks of steps before both re-converge, so every tick agrees to ``4 (h1 + h2)`` and the
+    median tick to ``h2 / 4``. The structure (pair indices, the broad phase's evaluated
+    pairs, cold starts) is equal.
+
+Coal's distances (converged, tracking, penetration depths) are the oracle of
+``test_distance.py``.
 """
 
 from __future__ import annotations
@@ -31,7 +41,7 @@ import pytest
 
 from cell.core.obstacles import Box, Cylinder, Ellipsoid, Sphere, Superellipsoid, pose_matrix
 from cell.core.transforms import rpy_to_matrix
-from follower_controller.core import distance_types
+from follower_controller.core import distance_types, sd_layout
 from follower_controller.core.distance import (
     DistanceConfig, DistanceInputError, PosedObstacle, SteepestDescentDistance)
 from scenes import (
@@ -77,7 +87,7 @@ def _exact(k, ref, where):
 
 def _median_ok(errs, bound):
     med = float(np.median(errs))
-    print(f'\nmax |kernel - numpy| {max(errs):.2e} m, median tick {med:.2e} m')
+    print(f'\nmax |C++ - numpy| {max(errs):.2e} m, median tick {med:.2e} m')
     assert med <= bound, med
 
 
@@ -147,7 +157,7 @@ def test_update_matches_reference_on_moving_primitives(seed):
 def test_broad_phase_and_near_match_reference(rho):
     """Broad phase (one range, or one per obstacle with inf entries) and the sparse near().
 
-    The kernel's update against the oracle's; the kernel's near() against its own update
+    The estimator's update against the oracle's; its near() against its own update
     filtered to the pairs within range (the same computation: bit for bit).
     """
     rng = np.random.default_rng(5)
@@ -288,7 +298,7 @@ def test_far_side_restarts_match_reference():
            for i, s in enumerate(shapes)]
     ker, ref = _pair()
     r = np.array([0.03, 0.05])
-    restarts, errs = {'kernel': 0, 'numpy': 0}, []
+    restarts, errs = {'C++': 0, 'numpy': 0}, []
     for tick in range(200):
         side = 1.0 if (tick // 25) % 2 == 0 else -1.0
         x = 0.05 * math.sin(0.1 * tick)
@@ -300,15 +310,15 @@ def test_far_side_restarts_match_reference():
         rk, rr = ker.update(a, b, rr_, obs), ref.update(a, b, rr_, obs)
         errs.append(_compare(rk, rr, tick))
         assert _cold(ker) == _cold(ref), tick
-        restarts['kernel'] += ker.last_restarts
+        restarts['C++'] += ker.last_restarts
         restarts['numpy'] += ref.last_restarts
-    assert restarts['kernel'] > 0 and restarts['numpy'] > 0, restarts
+    assert restarts['C++'] > 0 and restarts['numpy'] > 0, restarts
     _median_ok(errs, MEDIAN_PRIMITIVES_M)
 
 
 def test_packed_tick_matches_near():
     """The controller's entry point (`packed` + `tick_packed`) gives what `near` gives on
-    `PosedObstacle` lists, bit for bit (one kernel behind both)."""
+    `PosedObstacle` lists, bit for bit (one estimator behind both)."""
     rng = np.random.default_rng(11)
     seg = segments(rng, 6, 0.0)
     scene = make_scene(rng, PRIMITIVES[:7])
@@ -332,3 +342,123 @@ def test_packed_tick_matches_near():
                                          twist if vel else None, rng_m)
         _exact(distance_types._near_pairs(rows, index, min_d), want, ('packed', tick))
         assert distance_types._near_packed(want)[0].tolist() == rows.tolist()
+
+
+def _segment_point_distance(a, b, p):
+    """Distance of point p to the segment a-b (closed form)."""
+    d = b - a
+    t = 0.0 if d @ d == 0.0 else min(max((p - a) @ d / (d @ d), 0.0), 1.0)
+    return float(np.linalg.norm(a + t * d - p))
+
+
+def _converged(est, a, b, r, obs, ticks=300):
+    for _ in range(ticks):
+        out = est.update(a, b, r, obs)
+        if out.converged.all():
+            return out
+    raise AssertionError(f'not converged in {ticks} ticks: {out.distance}')
+
+
+def test_segments_outside_spheres_equal_the_closed_form():
+    """d = |closest segment point - centre| - R - r, the witnesses on both surfaces, the
+    normal along the gap; 40 random segments (some of zero length) around rotated spheres."""
+    rng = np.random.default_rng(3)
+    tol = CFG.tolerance_m
+    for case in range(40):
+        radius = rng.uniform(0.05, 0.4)
+        centre = rng.uniform(-1.0, 1.0, 3)
+        pose = pose_matrix(centre, rpy_to_matrix(rng.uniform(-3, 3, 3)))
+        u = rng.normal(size=3)
+        mid = centre + u / np.linalg.norm(u) * (radius + rng.uniform(0.05, 0.6))
+        v = rng.normal(size=3)
+        half = 0.0 if case % 5 == 0 else rng.uniform(0.0, 0.4)
+        a, b = mid - half * v / np.linalg.norm(v), mid + half * v / np.linalg.norm(v)
+        r = np.array([rng.uniform(0.0, 0.04)])
+        axis = _segment_point_distance(a, b, centre)
+        if axis < radius + 0.01:
+            continue
+        out = _converged(SteepestDescentDistance(), a[None], b[None], r,
+                         [PosedObstacle(0, Sphere(radius), pose)])
+        assert out.distance[0] == pytest.approx(axis - radius - r[0], abs=tol), case
+        on_sphere = np.linalg.norm(out.point_obstacle[0] - centre)
+        assert on_sphere == pytest.approx(radius, abs=2 * tol), case
+        assert _segment_point_distance(a, b, out.point_robot[0]) < 1e-12, case
+        gap = out.point_robot[0] - out.point_obstacle[0]
+        np.testing.assert_allclose(out.normal[0], gap / np.linalg.norm(gap), atol=1e-6)
+        assert not out.penetrating[0]
+
+
+def test_points_outside_boxes_equal_the_closed_form():
+    """A point (zero-length segment) outside a rotated box: d = |max(|x| - h, 0)| - r in the
+    box frame, at a face, an edge or a corner (the exact edge and corner treatment)."""
+    rng = np.random.default_rng(4)
+    tol = CFG.tolerance_m
+    regions = set()
+    for case in range(60):
+        half = rng.uniform(0.05, 0.3, 3)
+        rot = rpy_to_matrix(rng.uniform(-3, 3, 3))
+        pose = pose_matrix(rng.uniform(-1.0, 1.0, 3), rot)
+        local = rng.uniform(-1.0, 1.0, 3) * (half + 0.3)
+        excess = np.maximum(np.abs(local) - half, 0.0)
+        if np.linalg.norm(excess) < 0.01:
+            continue
+        regions.add(int(np.count_nonzero(excess)))  # 1: face, 2: edge, 3: corner
+        p = pose[:3, :3] @ local + pose[:3, 3]
+        r = np.array([0.02])
+        out = _converged(SteepestDescentDistance(), p[None], p[None], r,
+                         [PosedObstacle(0, Box(tuple(2 * half)), pose)])
+        assert out.distance[0] == pytest.approx(np.linalg.norm(excess) - r[0], abs=tol), case
+        witness = rot.T @ (out.point_obstacle[0] - pose[:3, 3])
+        np.testing.assert_allclose(witness, np.clip(local, -half, half), atol=2 * tol)
+    assert regions == {1, 2, 3}
+
+
+def test_same_inputs_give_the_same_bits():
+    """Two estimators stepped on one moving scene (cold starts, penetrations, the broad
+    phase) agree bit for bit every tick, and so does one replayed after reset()."""
+    rng = np.random.default_rng(8)
+    seg = segments(rng, 6, 0.0)
+    scene = make_scene(rng, PRIMITIVES + COMPOSITES)
+    first, second = SteepestDescentDistance(), SteepestDescentDistance()
+    ticks = []
+    for tick in range(150):
+        a, b, r = segments_at(seg, tick * 0.002)
+        obs = obstacles_at(scene, tick * 0.002)
+        rho = 0.2 if tick % 2 else np.inf
+        got = first.update(a, b, r, obs, rho_max_m=rho)
+        _exact(got, second.update(a, b, r, obs, rho_max_m=rho), tick)
+        ticks.append((a, b, r, obs, rho, got))
+    assert sum(int(t[5].penetrating.sum()) for t in ticks) > 0
+    first.reset()
+    for tick, (a, b, r, obs, rho, want) in enumerate(ticks):
+        _exact(first.update(a, b, r, obs, rho_max_m=rho), want, ('replay', tick))
+
+
+def test_bad_calls_of_the_extension_name_the_argument():
+    """The extension's own checks: settings by field, buffers by argument, set-up order."""
+    ext = sd_layout._sd_estimator
+    good = {'h1': 0.01, 'h2': 0.01, 'cold_step': 0.05, 'cold_iterations': 40,
+            'iterations': 1, 'tolerance': 1e-5, 'contact': 0.005}
+    for field, bad in (('h1', 0.0), ('h2', math.nan), ('cold_step', -1.0)):
+        with pytest.raises(ValueError, match=f'Settings.{field} '):
+            ext.Settings(**{**good, field: bad})
+    with pytest.raises(ValueError, match='iterations'):
+        ext.Settings(**{**good, 'iterations': 0})
+    est = ext.Estimator(ext.Settings(**good), 1, 1)
+    with pytest.raises(ValueError, match='obstacle index'):
+        est.add_halfspace(1, None)
+    est.add_halfspace(0, None)
+    est.seal()
+    with pytest.raises(RuntimeError, match='after seal'):
+        est.add_halfspace(0, None)
+    a, r, obuf = np.zeros((1, 3)), np.zeros(1), np.zeros((6, 4))
+    obuf[:4] = np.eye(4)
+    out, flags = np.empty((1, 13)), np.empty((1, 3), dtype=bool)
+    assert est.update(a, a, r, obuf, np.zeros(1), 0, False, out, flags) == 0
+    assert out[0, 0] == 0.0 and flags[0].tolist() == [True, True, False]
+    with pytest.raises(ValueError, match='out must be'):
+        est.update(a, a, r, obuf, np.zeros(1), 0, False, np.empty((1, 12)), flags)
+    with pytest.raises(ValueError, match='obuf must be'):
+        est.update(a, a, r, obuf[:2], np.zeros(1), 0, False, out, flags)
+    with pytest.raises(ValueError, match='adopt'):
+        est.adopt(est, [0, 0])

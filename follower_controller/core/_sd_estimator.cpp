@@ -1051,10 +1051,18 @@ PYBIND11_MODULE(_sd_estimator, m) {
   py::class_<Settings>(m, "Settings")
       .def(py::init([](double h1, double h2, double cold_step, int cold_iterations,
                        int iterations, double tolerance, double contact) {
-             if (!(h1 > 0.0 && h2 > 0.0 && cold_step > 0.0) || cold_iterations < 1 ||
-                 iterations < 1 || !(tolerance >= 0.0) || !(contact >= 0.0))
-               throw std::invalid_argument("Settings: steps > 0, iterations >= 1, "
-                                           "tolerance and contact >= 0");
+             const auto positive = [](double x, const char* what) {
+               if (!(x > 0.0 && std::isfinite(x)))
+                 throw std::invalid_argument(std::string("Settings.") + what +
+                                             " must be finite and > 0, got " + std::to_string(x));
+             };
+             positive(h1, "h1");
+             positive(h2, "h2");
+             positive(cold_step, "cold_step");
+             if (cold_iterations < 1 || iterations < 1)
+               throw std::invalid_argument("Settings.cold_iterations and iterations must be >= 1");
+             if (!(tolerance >= 0.0) || !(contact >= 0.0))
+               throw std::invalid_argument("Settings.tolerance and contact must be >= 0");
              return Settings{h1, h2, cold_step, cold_iterations, iterations, tolerance, contact};
            }),
            py::kw_only(), py::arg("h1"), py::arg("h2"), py::arg("cold_step"),

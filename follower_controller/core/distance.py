@@ -27,7 +27,7 @@ Where each part lives:
 * :mod:`.distance_packing`: the convex parts and pair rows of an obstacle list, the packed
   per-tick inputs, and the interface both backends share;
 * :mod:`.sd_distance`: :class:`SteepestDescentDistance`, the thesis estimator (4.15), one
-  numba kernel call per tick (:mod:`.sd_kernel`);
+  C++ call per tick (``_sd_estimator``);
 * :mod:`.coal_distance`: :class:`CoalDistance`, exact (coal's GJK/EPA), one C++ call per
   tick (``_coal_pairs``).
 """

@@ -3,7 +3,7 @@
 An obstacle list becomes a :class:`Layout`: its convex parts
 (:func:`cell.core.obstacles.convex_parts`, each with its bounding sphere) and the
 (segment, part) pair rows, row ``s * K + k``. :class:`PackedInputs` holds one layout's
-per-tick inputs (poses, twists, ranges) in the flat buffers that :mod:`.sd_kernel` and
+per-tick inputs (poses, twists, ranges) in the flat buffers that ``_sd_estimator`` and
 ``_coal_pairs`` read, and the output buffers of ``tick_packed``. :class:`PackedBackend` is
 the interface both backends share (``update`` and ``near`` on `PosedObstacle` lists, and
 the controller's ``packed`` + ``tick_packed``); a backend provides the packed layout of an
@@ -124,7 +124,7 @@ class PackedInputs:
     """A layout's obstacle inputs packed for a compiled backend, and its output buffers.
 
     ``obuf`` holds the obstacle poses (4 rows each), then the linear and the angular
-    velocities (flat, ``twist``): the layout :mod:`.sd_kernel` and ``_coal_pairs`` read.
+    velocities (flat, ``twist``): the layout ``_sd_estimator`` and ``_coal_pairs`` read.
     """
 
     def __init__(self, layout: Layout) -> None:
