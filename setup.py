@@ -143,14 +143,18 @@ _SHARED_INCLUDE = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'cell
 
 
 def _extension(name: str, source: str, flags: tuple[list[str], list[str], list[str]],
-               libraries: list[str], extra: tuple[str, ...] = ()) -> Extension:
-    """A pybind11 extension built with the library flags of `_cpp_flags`."""
+               libraries: list[str], extra: tuple[str, ...] = (),
+               headers: tuple[str, ...] = ()) -> Extension:
+    """A pybind11 extension built with the library flags of `_cpp_flags`.
+
+    ``headers``: its own headers (beside the source), which a rebuild depends on.
+    """
     import pybind11  # a build requirement (requirements.txt)
     inc, lib, defs = flags
     return Extension(
         # cell/include: the headers the extensions share (lfc/*.hpp)
         name, sources=[source],
-        depends=sorted(glob(os.path.join(_SHARED_INCLUDE, 'lfc', '*.hpp'))),
+        depends=[*sorted(glob(os.path.join(_SHARED_INCLUDE, 'lfc', '*.hpp'))), *headers],
         include_dirs=[pybind11.get_include(), _SHARED_INCLUDE, *inc],
         library_dirs=lib, runtime_library_dirs=lib, libraries=libraries,
         define_macros=[tuple(d.split('=', 1)) if '=' in d else (d, None) for d in defs],
@@ -173,7 +177,8 @@ def _extensions() -> list[Extension]:
         # types, no library)
         _extension('follower_controller.core._sd_estimator',
                    'follower_controller/core/_sd_estimator.cpp',
-                   _cpp_flags('eigen3', 'Eigen3::Eigen', 'eigen3/Eigen/Core'), []),
+                   _cpp_flags('eigen3', 'Eigen3::Eigen', 'eigen3/Eigen/Core'), [],
+                   headers=('follower_controller/core/sd_shapes.hpp',)),
         # -ffp-contract=off: no fused multiply-adds (where the CPU has them) but the explicit
         # std::fma of leader_step's emulation of numpy's BLAS order (_pin_dynamics.cpp)
         _extension('cell.core._pin_dynamics', 'cell/core/_pin_dynamics.cpp',

@@ -76,8 +76,9 @@ for about 20 ticks in that case, bounded by the step length and the face's tilt.
 
 Implementation: every tick of :class:`SteepestDescentDistance` (broad phase, half-spaces,
 cold starts, penetration checks, the iterations, readout, min over parts, point
-velocities) is one call of the C++ estimator (``_sd_estimator.cpp``, named structs per
-part and pair, the thesis equations cited where they are computed); its parts are
+velocities) is one call of the C++ estimator (``_sd_estimator.cpp``, the shapes in
+``sd_shapes.hpp``; named structs per part and pair, the thesis equations cited where they
+are computed); its parts are
 described once per obstacle set (:mod:`.sd_layout`, from the layout of
 :mod:`.distance_packing`); per tick Python only packs the poses and velocities and wraps
 the output. The tests check it against coal, closed forms and a numpy transcription of the
@@ -106,7 +107,6 @@ class _EstimatorLayout(PackedInputs):
              'cold_step': cfg.cold_start_step_m, 'cold_iterations': cfg.cold_start_iterations,
              'iterations': cfg.iterations_per_tick, 'tolerance': cfg.tolerance_m,
              'contact': cfg.contact_m})
-        self.flags = np.empty((self.n_pairs, 3), dtype=bool)
 
     def adopt(self, old: _EstimatorLayout) -> None:
         """Keep the warm starts of the rows whose (segment, obstacle id, part) and shape stay."""
