@@ -167,8 +167,7 @@ def _extension(name: str, source: str, flags: tuple[list[str], list[str], list[s
 
 
 def _extensions() -> list[Extension]:
-    """The compiled parts: coal pairs, the steepest-descent estimator, Pinocchio, obstacle
-    motions, leader paths, monitor."""
+    """The compiled parts: coal pairs, estimator, Pinocchio, motions, leader paths, monitor."""
     return [
         _extension('follower_controller.core._coal_pairs',
                    'follower_controller/core/_coal_pairs.cpp',
