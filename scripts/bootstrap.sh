@@ -8,12 +8,13 @@ PY=${PYTHON:-python3.11}
 command -v "$PY" >/dev/null 2>&1 || PY=python3
 VENV=.venv
 STAMP=$VENV/.bootstrap-stamp
-# the C++ extensions (setup.py): the coal pair batch, the Pinocchio step and kinematics,
-# the obstacle motions, the leader paths, the monitor
-EXT=(follower_controller/core/_coal_pairs.cpp cell/core/_pin_dynamics.cpp
-     cell/core/_motions.cpp leader_sim/core/_paths.cpp plant_sim/core/_mesh_clearance.cpp)
+# the C++ extensions (setup.py): the coal pair batch, the steepest-descent estimator, the
+# Pinocchio step and kinematics, the obstacle motions, the leader paths, the monitor
+EXT=(follower_controller/core/_coal_pairs.cpp follower_controller/core/_sd_estimator.cpp
+     cell/core/_pin_dynamics.cpp cell/core/_motions.cpp leader_sim/core/_paths.cpp
+     plant_sim/core/_mesh_clearance.cpp)
 want=$(cat requirements.txt constraints.txt setup.py setup.cfg package.xml "${EXT[@]}" \
-  cell/include/lfc/*.hpp \
+  cell/include/lfc/*.hpp follower_controller/core/sd_shapes.hpp \
   | sha256sum | cut -d' ' -f1)
 # each is built in place (next to its source) by the editable install
 built=yes

@@ -140,7 +140,7 @@ check('cell scenarios runs from the install', r.returncode == 0 and 'room_ee' in
       r.stderr[-300:])
 import importlib  # noqa: E402
 for ext in ('cell.core._pin_dynamics', 'follower_controller.core._coal_pairs',
-            'plant_sim.core._mesh_clearance'):
+            'follower_controller.core._sd_estimator', 'plant_sim.core._mesh_clearance'):
     mod = importlib.import_module(ext)
     check(f'compiled extension {ext} is built', Path(mod.__file__).is_relative_to(code),
           Path(mod.__file__).name)
