@@ -98,3 +98,27 @@ def test_bad_arguments_are_named(tmp_path) -> None:
         search_escape(path, dt_s=0.0)
     with pytest.raises(ValueError, match='commit_knots'):
         search_escape(path, window_knots=2, commit_knots=3)
+
+
+def test_stress_escape_prints_a_line_per_seed_that_cut_a_mesh(tmp_path, capsys) -> None:
+    from leader_follower_cell.stress.command import print_escapes
+    from leader_follower_cell.stress.rules import Verdict
+    from leader_follower_cell.stress.sweep import SeedResult
+
+    geo = cell_geometry()
+    base = geo.follower.robot.base_pose[:3, 3]
+    spec = yaml.safe_load(_scenario(tmp_path, 'escape_cli', [
+        {'id': 12, 'name': 'cage', 'shape': {'type': 'box', 'size_m': [0.5, 0.5, 0.3]},
+         'motion': {'type': 'static',
+                    'position_m': [float(base[0]), float(base[1]), float(base[2]) + 0.3]}}
+    ]).read_text())
+    spec['duration_s'] = 0.5
+
+    def result(seed: int, clearance: float) -> SeedResult:
+        return SeedResult(seed, 0.5, {}, False, ('cage',), {'min_clearance_m': clearance},
+                          Verdict(False, False, False, ()), '', 0.0, spec)
+
+    print_escapes([result(7, -0.2), result(8, 0.05)])
+    out = capsys.readouterr().out
+    assert 'seed 7 (unavoidable by the rule, run -200.0 mm) escape search: no escape found' in out
+    assert 'seed 8' not in out   # a clear run is not searched
