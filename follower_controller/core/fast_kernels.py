@@ -30,7 +30,7 @@ import numpy as np
 
 from follower_controller.core.joint_limits import guard_bound, shape_acceleration, SP_GUARD_ON
 from follower_controller.core.repulsion import distance_field_scalar, ttc_field_scalar
-from follower_controller.core.sd_kernel import OUT_D, OUT_NORMAL, OUT_P_ROBOT, OUT_VELOCITY
+from follower_controller.core.sd_layout import OUT_D, OUT_NORMAL, OUT_P_ROBOT, OUT_VELOCITY
 
 _V = float64[:]
 _M = float64[:, :]
