@@ -87,6 +87,80 @@ def test_joint_state_general_path_reorders_and_validates():
     assert codec.decode(missing, require=('position',)).velocity.tolist() == [0.0] * 6
 
 
+def _trajectory_msg(t, names, p, v, a, e, points=1, tfs=(0, 0)):
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    msg = JointTrajectory()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = t // 10 ** 9, t % 10 ** 9
+    msg.joint_names = list(names)
+    for _ in range(points):
+        pt = JointTrajectoryPoint()
+        pt.positions, pt.velocities = [float(x) for x in p], [float(x) for x in v]
+        pt.accelerations, pt.effort = [float(x) for x in a], [float(x) for x in e]
+        pt.time_from_start.sec, pt.time_from_start.nanosec = tfs
+        msg.points.append(pt)
+    return msg
+
+
+@settings(max_examples=100, deadline=None)
+@given(t=stamps, p=vec6, v=vec6, a=vec6, e=vec6)
+def test_one_point_trajectory_bytes_equal_rclpy(t, p, v, a, e):
+    """MotionCodec (leader/state) writes rclpy's bytes and reads rclpy's and its own back."""
+    codec = cdr.MotionCodec(JOINTS)
+    raw = codec.encode(t, np.array(p), np.array(v), np.array(a), np.array(e))
+    msg = _trajectory_msg(t, JOINTS, p, v, a, e)
+    _same_bytes(raw, msg)
+    for buf in (raw, serialize_message(msg)):   # (rclpy's padding: the general path)
+        got = codec.decode(buf)
+        assert got.stamp_ns == t and got.acceleration_error == ''
+        for arr, want in zip(got[1:5], (p, v, a, e)):
+            assert arr.tolist() == want
+
+
+def test_one_point_trajectory_general_path_reorders_and_validates():
+    """Another joint order or frame: names matched; not one state or bad values: named."""
+    from trajectory_msgs.msg import JointTrajectory
+
+    codec = cdr.MotionCodec(JOINTS)
+    x = np.arange(6.0)
+    names = ['other', *JOINTS[::-1]]   # a superset in another order
+    msg = _trajectory_msg(9, names, [7.0, *x[::-1]], [7.0, *(2 * x)[::-1]],
+                          [7.0, *(3 * x)[::-1]], [7.0, *(4 * x)[::-1]])
+    msg.header.frame_id = 'base'
+    got = codec.decode(serialize_message(msg))
+    for arr, k in zip(got[1:5], (1, 2, 3, 4)):
+        np.testing.assert_array_equal(arr, k * x)
+
+    def fails(m, match):
+        with pytest.raises(ConversionError, match=match):
+            codec.decode(serialize_message(m))
+
+    z = np.zeros(6)
+    fails(_trajectory_msg(9, JOINTS, z, z, z, z, points=2), 'has 2 points, expected 1')
+    fails(JointTrajectory(), 'has 0 points|joint_names')
+    fails(_trajectory_msg(9, JOINTS, z, z, z, z, tfs=(0, 5)), 'time_from_start')
+    fails(_trajectory_msg(9, JOINTS[:5], z[:5], z[:5], z[:5], z[:5]), 'joint_names lack')
+    fails(_trajectory_msg(9, JOINTS, z[:5], z, z, z), 'positions has 5 values')
+    nan = z.copy()
+    nan[2] = np.nan
+    with pytest.raises(ConversionError, match='positions has non-finite'):
+        codec.decode(codec.encode(9, nan, z, z, z))
+    with pytest.raises(ConversionError, match='velocities has non-finite'):
+        codec.decode(codec.encode(9, z, nan, z, z))
+    with pytest.raises(ConversionError, match='accelerations has 5 values'):
+        codec.encode(9, z, z, z[:5], z)
+    # accelerations missing or not finite: the joint state stands, the tool does not
+    got = codec.decode(codec.encode(9, x, x, nan, x))
+    assert got.acceleration is None and 'accelerations has non-finite' in \
+        got.acceleration_error
+    np.testing.assert_array_equal(got.position, x)
+    got = codec.decode(serialize_message(_trajectory_msg(9, JOINTS, x, x, [], x)))
+    assert got.acceleration is None and 'accelerations has 0 values' in got.acceleration_error
+    for cut in (0, 11, 60, 200, 355):
+        with pytest.raises(ConversionError):
+            codec.decode(codec.encode(9, x, x, x, x)[:cut])
+
+
 @pytest.mark.parametrize('cut', [0, 3, 11, 40, 100, 283])
 def test_truncated_bytes_raise_named_error(cut):
     """Any truncation gives a ConversionError, never an IndexError or garbage."""

@@ -256,8 +256,9 @@ def test_arm_leader_step_validates_its_arguments():
         return arm.leader_step(ref, gains, q, v, P, dt, True)
 
     res = call()
-    assert res[0] == pd.STEP_OK and len(res) == 8
+    assert res[0] == pd.STEP_OK and len(res) == 9
     assert [x.dtype for x in res[1:5]] == [np.float64, np.bool_, np.float64, np.float64]
+    assert res[8].dtype == np.float64 and res[8].shape == (6,)   # the step's q̈
     # the tool state's fields: views of one (8, 3) block of rows
     tool = res[5]
     assert [x.shape for x in tool] == [(3,), (3, 3)] + [(3,)] * 4

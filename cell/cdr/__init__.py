@@ -14,8 +14,9 @@ endian) goes through a general parser with the same validation as
 
 The package, one module per message family: `layout` (the CDR primitives: header, alignment,
 strings, the bounded reader), `joint_state`, `stamped` (poses, twists, accelerations, the
-leader's tool state, any header's stamp), `clock`, `arrays` (Float64MultiArray) and `markers`
-(MarkerArray). Every public name is importable from `cell.cdr` itself, as before the split.
+leader's tool state, any header's stamp), `clock`, `arrays` (Float64MultiArray), `markers`
+(MarkerArray) and `trajectory` (the leader's one-point JointTrajectory: q, q̇, q̈, torque).
+Every public name is importable from `cell.cdr` itself, as before the split.
 """
 
 from __future__ import annotations
@@ -28,10 +29,12 @@ from cell.cdr.markers import (decode_marker_array, encode_marker_array, MARKER_A
 from cell.cdr.stamped import (ACCEL, encode_pose, encode_vectors, POSE, stamp_of, StampedCodec,
                               tool_state_bytes, tool_state_from_bytes, tool_state_received,
                               TWIST)
+from cell.cdr.trajectory import JointMotion, MotionCodec
 
 __all__ = [
     'ArrayCodec', 'encode_float64_array', 'decode_clock', 'encode_clock', 'JointStateCodec',
     'decode_marker_array', 'encode_marker_array', 'MARKER_ADD', 'MARKER_DELETE',
     'MARKER_DELETEALL', 'ACCEL', 'encode_pose', 'encode_vectors', 'POSE', 'stamp_of',
     'StampedCodec', 'tool_state_bytes', 'tool_state_from_bytes', 'tool_state_received', 'TWIST',
+    'JointMotion', 'MotionCodec',
 ]

@@ -42,6 +42,8 @@
 // rounding, tick by tick, test/test_leader.py). Its 3x3 and 6x6 products are summed as
 // numpy's OpenBLAS calls sum them on this machine (rotation_error, gemv6): the order of the
 // Python step this call replaced, kept so that the leader's trajectories keep their bits.
+// Arm.tool_state(q, v, qdd) is the tool part of leader_step alone, the same code: a reader
+// of the leader's joint state with its q̈ gets the leader's tool state bit for bit.
 //
 // Inputs are validated here (ValueError naming the argument): q, v, tau must be n numbers
 // (float64 C-contiguous arrays are read in place, anything else is converted by numpy
@@ -271,7 +273,7 @@ class Arm {
   //  4. step() under that torque;
   //  5. the tool rows (8, 3): p, R, J q̇, J q̈ + J̇q̇, with q̈ the step's acceleration at the
   //     start and J q̈ summed as numpy's J.dot(q̈) (gemv6).
-  // Returns (code, tau_m, saturated, q_new, v_new, tool, |e_p|, |e_o|), fresh arrays, code
+  // Returns (code, tau_m, saturated, q_new, v_new, tool, |e_p|, |e_o|, q̈), fresh arrays, code
   // as step()'s; tool is the fields of the ToolState, (p, R, v, ω, a, α), views of the
   // rows (as sync_reference.tool_state_from_rows makes them, ~1.5 us cheaper here). With
   // kStepBadTau, tau_m holds the (non-finite) command, for the caller's message.
@@ -324,21 +326,40 @@ class Arm {
     const int code = step_into(tau_cmd_.data(), q.data(), v.data(), P, dt, rk4, data_of(tm),
                                tf_step_.data(), ts_step_.data(), data_of<bool>(sat_a),
                                qdd_.data(), data_of(q_new), data_of(v_new));
+    py::array qdd_a = fresh({n});
     if (code == kStepBadTau) {
       std::copy(tau_cmd_.data(), tau_cmd_.data() + n, data_of(tm));
     } else {
-      // J q̈ + J̇q̇
-      double jq[6];
-      gemv6(qdd_.data(), jq);
-      for (int i = 0; i < 3; ++i) {
-        rw[18 + i] = jq[i] + av[i];
-        rw[21 + i] = jq[3 + i] + av[3 + i];
-      }
+      accel_rows(qdd_.data(), av.data(), rw);
     }
-    const py::tuple tool = py::make_tuple(view_of(rows, 0, {3}), view_of(rows, 3, {3, 3}),
-                                          view_of(rows, 12, {3}), view_of(rows, 15, {3}),
-                                          view_of(rows, 18, {3}), view_of(rows, 21, {3}));
-    return py::make_tuple(code, tm, sat_a, q_new, v_new, tool, n_p, n_o);
+    std::copy(qdd_.data(), qdd_.data() + n, data_of(qdd_a));
+    return py::make_tuple(code, tm, sat_a, q_new, v_new, tool_of(rows), n_p, n_o, qdd_a);
+  }
+
+  // The tool state at (q, v, qdd), as leader_step() makes it (the same model update, rows
+  // and sums: bitwise its tool for the step's q̈): the fields (p, R, J q̇, ω, J q̈ + J̇q̇
+  // linear, angular) as views of one (8, 3) block. For a reader of the leader's joint
+  // state, q̈ included (leader_sim.core.leader.LeaderKinematics).
+  py::tuple tool_state(const py::handle& q_in, const py::handle& v_in,
+                       const py::handle& qdd_in) {
+    const py::ssize_t n = n_;
+    if (n != 6)
+      throw std::invalid_argument("tool_state: needs 6 joints (gemv6), the model has " +
+                                  std::to_string(n));
+    py::object k1, k2, k3;
+    const CMap q(vector_in(q_in, n, "q", k1), n), v(vector_in(v_in, n, "v", k2), n);
+    const double* qdd = vector_in(qdd_in, n, "qdd", k3);
+    double tw[6];
+    const pinocchio::Motion acc = update_kinematics(q, v, tw);
+    py::array rows = fresh({8, 3});
+    double* rw = data_of(rows);
+    pose_out(rw, rw + 3);
+    for (int i = 0; i < 3; ++i) {
+      rw[12 + i] = tw[i];
+      rw[15 + i] = tw[3 + i];
+    }
+    accel_rows(qdd, acc.toVector().data(), rw);
+    return tool_of(rows);
   }
 
   // The model update of FollowerController.step at (q, v): computeAllTerms,
@@ -448,6 +469,24 @@ class Arm {
     pinocchio::forwardKinematics(model_, data_, qr, vr, zr);
     return pinocchio::getFrameClassicalAcceleration(model_, data_, ee_,
                                                     pinocchio::LOCAL_WORLD_ALIGNED);
+  }
+
+  // The tool's acceleration rows of (8, 3) tool rows rw: J q̈ + J̇q̇ (linear, angular) on the
+  // last update_kinematics() (J_), dJdq its classical acceleration.
+  void accel_rows(const double* qdd, const double* dJdq, double* rw) const {
+    double jq[6];
+    gemv6(qdd, jq);
+    for (int i = 0; i < 3; ++i) {
+      rw[18 + i] = jq[i] + dJdq[i];
+      rw[21 + i] = jq[3 + i] + dJdq[3 + i];
+    }
+  }
+
+  // The ToolState fields (p, R, v, ω, a, α) of (8, 3) tool rows: views of the rows.
+  static py::tuple tool_of(const py::array& rows) {
+    return py::make_tuple(view_of(rows, 0, {3}), view_of(rows, 3, {3, 3}),
+                          view_of(rows, 12, {3}), view_of(rows, 15, {3}),
+                          view_of(rows, 18, {3}), view_of(rows, 21, {3}));
   }
 
   // The end-effector pose of the last update_kinematics(): position (3) and rotation (9,
@@ -697,6 +736,7 @@ PYBIND11_MODULE(_pin_dynamics, m) {
       .def("task_model", &Arm::task_model, py::arg("q"), py::arg("v"))
       .def("leader_step", &Arm::leader_step, py::arg("ref"), py::arg("gains"), py::arg("q"),
            py::arg("v"), py::arg("P"), py::arg("dt_s"), py::arg("rk4"))
+      .def("tool_state", &Arm::tool_state, py::arg("q"), py::arg("v"), py::arg("qdd"))
       .def("last_state", &Arm::last_state)
       .def("aba", &Arm::aba_py, py::arg("q"), py::arg("v"), py::arg("tau"))
       .def("crba", &Arm::crba_py, py::arg("q"))

@@ -25,7 +25,9 @@ path's initial pose, so the initial error is zero.
 `step(t, dt)` returns the state *at t* — joint positions, velocities and the motor torque
 applied over [t, t + dt] — and the actual tool ToolState at t: pose, twist J q̇ and
 acceleration J q̈ + J̇q̇ with q̈ the ABA acceleration under that torque; then it integrates
-to t + dt. This is what the leader publishes on leader/joint_states and leader/ee_*.
+to t + dt. This is what the leader publishes on leader/joint_states, leader/state (q, q̇, q̈
+and the torque, from which `LeaderKinematics` derives that tool state bit for bit) and, at a
+display rate, leader/ee_*.
 
 A step is one call into C++ (`cell.core._pin_dynamics.Arm.leader_step`): the model update,
 the errors, the control law above (J⁺ by a Cholesky factorisation of J Jᵀ + λ I), the
@@ -75,6 +77,8 @@ class LeaderStep(NamedTuple):
         saturated: (6,) bool, joints at their effort limit.
         position_error_m: |p_d − p| [m].
         rotation_error_rad: |log(R_d Rᵀ)| [rad].
+        qdd: joint accelerations over [t, t + dt] (the step's q̈ at the start) [rad/s²]:
+            with q and v, what `LeaderKinematics.tool` derives ``tool`` from, bit for bit.
     """
 
     t_s: float
@@ -86,6 +90,35 @@ class LeaderStep(NamedTuple):
     saturated: np.ndarray
     position_error_m: float
     rotation_error_rad: float
+    qdd: np.ndarray
+
+
+class LeaderKinematics:
+    """The leader's tool state from its joint state and q̈: the one implementation.
+
+    ``tool(q, v, qdd)`` is the tool part of the leader's step
+    (`cell.core._pin_dynamics.Arm.tool_state`, the code `LeaderArm.step` runs): pose, J q̇,
+    J q̈ + J̇q̇ in the world frame, bitwise ``LeaderStep.tool`` for the step's (q, v, qdd).
+    The controller derives the leader's tool state from the one leader message per tick
+    (``leader/state``) with it; ``cell simulate`` does the same, so both see the same bits.
+    Its own Pinocchio Data (a `NativeTwin` of the robot): it never disturbs another user's.
+
+    Args:
+        robot: the leader's RobotModel (a payload changes no kinematics).
+    """
+
+    def __init__(self, robot: RobotModel) -> None:
+        from cell.core.robot import NativeTwin
+
+        self._twin = NativeTwin(robot)
+
+    def tool(self, q: np.ndarray, v: np.ndarray, qdd: np.ndarray) -> ToolState:
+        """Tool state at (q, q̇, q̈) [rad, rad/s, rad/s²] (class docstring).
+
+        Raises:
+            ValueError: q, v or qdd is not 6 numbers.
+        """
+        return _new(ToolState, self._twin.arm().tool_state(q, v, qdd))
 
 
 class LeaderArm:
@@ -141,7 +174,7 @@ class LeaderArm:
         # q and v are the state's arrays, which the step replaces (by q_new, v_new) and never
         # writes into; the tool state's fields are views of one block of rows
         arm, q, v, P, rk4 = dyn.native_inputs(dt)
-        code, tau_m, sat, q_new, v_new, fields, n_p, n_o = arm.leader_step(
+        code, tau_m, sat, q_new, v_new, fields, n_p, n_o, qdd = arm.leader_step(
             ref, self._gains, q, v, P, dt, rk4)
         dyn.end_native_step(code, tau_m, tau_m, dt, q_new, v_new)
         tool = _new(ToolState, fields)
@@ -150,11 +183,11 @@ class LeaderArm:
         self.steps += 1
         if True in sat.tolist():
             self.saturated_steps += 1
-        return _new(LeaderStep, (t, q, v, tau_m, tool, ref, sat, n_p, n_o))
+        return _new(LeaderStep, (t, q, v, tau_m, tool, ref, sat, n_p, n_o, qdd))
 
     def tool_state(self, q: np.ndarray, v: np.ndarray, qdd: np.ndarray) -> ToolState:
-        """Tool state of the arm at (q, q̇, q̈): pose, J q̇, J q̈ + J̇q̇ (world frame)."""
-        kin = self.robot.kinematics(q, v)
-        acc = kin.J @ qdd + kin.dJdq
-        return ToolState(kin.position.copy(), kin.rotation.copy(), kin.twist[:3].copy(),
-                         kin.twist[3:].copy(), acc[:3], acc[3:])
+        """Tool state of the arm at (q, q̇, q̈): pose, J q̇, J q̈ + J̇q̇ (`LeaderKinematics`)."""
+        kin = getattr(self, '_kinematics', None)
+        if kin is None:
+            kin = self._kinematics = LeaderKinematics(self.robot)
+        return kin.tool(np.asarray(q, float), np.asarray(v, float), np.asarray(qdd, float))
