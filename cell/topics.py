@@ -11,6 +11,9 @@ from typing import NamedTuple
 CLOCK = 'clock'  # in bags and the contract '/clock'; nodes use CLOCK_ABSOLUTE (below)
 CLOCK_ABSOLUTE = '/clock'  # ROS's sim clock: absolute, so a namespace does not move it
 LEADER_JOINT_STATES = 'leader/joint_states'
+# the leader's one message per tick for the controller: a one-point JointTrajectory (q, q̇, q̈,
+# torque at the stamp, cell.cdr.trajectory); the tool topics below at a display rate
+LEADER_STATE = 'leader/state'
 LEADER_EE_POSE = 'leader/ee_pose'
 LEADER_EE_TWIST = 'leader/ee_twist'
 LEADER_EE_ACCEL = 'leader/ee_accel'
@@ -55,6 +58,7 @@ class TopicSpec(NamedTuple):
 CONTRACT: tuple[TopicSpec, ...] = (
     TopicSpec(CLOCK, 'rosgraph_msgs/msg/Clock', 'clock'),
     TopicSpec(LEADER_JOINT_STATES, 'sensor_msgs/msg/JointState', 'stream'),
+    TopicSpec(LEADER_STATE, 'trajectory_msgs/msg/JointTrajectory', 'stream'),
     TopicSpec(LEADER_EE_POSE, 'geometry_msgs/msg/PoseStamped', 'stream'),
     TopicSpec(LEADER_EE_TWIST, 'geometry_msgs/msg/TwistStamped', 'stream'),
     TopicSpec(LEADER_EE_ACCEL, 'geometry_msgs/msg/AccelStamped', 'stream'),

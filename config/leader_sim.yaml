@@ -30,6 +30,7 @@
     limit_stop_damping_ratio: 1.0
     effort_scale: 1.0
     publish_decimation: 1        # publish every n-th step (1 kHz)
+    tool_rate_hz: 50.0           # leader/ee_pose, ee_twist, ee_accel (0 = off)
     teleop_timeout_s: 0.1        # MoveIt Servo incoming_command_timeout
     teleop_max_linear_mps: 0.5
     teleop_max_angular_radps: 1.0

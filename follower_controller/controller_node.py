@@ -24,8 +24,15 @@ q_r, velocity = q̇_r, effort = the law's τ; stamp = the state it answers) and 
 obstacle pairs within ρ₀, the desired tool pose; at most ``markers_rate_hz``, 0 = off) and
 ``diagnostics`` (1 Hz).
 
-- lockstep: state k is computed once the node holds the leader state stamped t_k (all of
-  ``leader/joint_states``, ``ee_pose``, ``ee_twist``, ``ee_accel``) and a camera MarkerArray
+The leader comes in one message per tick, ``leader/state`` (trajectory_msgs/JointTrajectory,
+one point: q, q̇, q̈ at the stamp, :mod:`cell.cdr.trajectory`); the node derives the leader's
+tool state (pose, J q̇, J q̈ + J̇q̇) from it with the leader's model
+(`leader_sim.core.leader.LeaderKinematics`: the code the leader's own step runs, so the bits
+are the leader's), when a tick uses it. The leader's ``ee_pose`` / ``ee_twist`` /
+``ee_accel`` are for users, at a display rate; this node does not read them.
+
+- lockstep: state k is computed once the node holds the leader state stamped t_k
+  (``leader/state``) and a camera MarkerArray
   tagged t_k or later (the camera publishes an array on the ticks that release a frame, each
   tagged with its tick stamp by a DELETE marker in namespace ``camera_tick``, and a tag-only
   one when it has released none for a while: an array tagged T says the ticks since the
@@ -49,12 +56,17 @@ scenario's ``controller:`` values, which win over the defaults. ``cell run`` pas
 value resolved the way ``cell simulate`` resolves it (scenario over config/*.yaml).
 
 Rejected with counters (and a log line at most once per second): follower states and leader
-joint states with wrong names or sizes or non-finite values, leader poses with NaN or
-unnormalised quaternions, non-finite twists/accelerations, camera markers that fail to decode,
-and any of these stamped more than ``stamp_tolerance_s`` (0.1 s) ahead of the node's clock
-(lockstep: the last tick computed; realtime: the ROS clock), which answer no tick the graph
-has reached (``rejected_stamps_*``). A rejected leader part makes that tick's leader tool (or
-joint state) None. Pending leader parts and camera ticks are kept by stamp in bounded buffers
+states with wrong names or sizes, non-finite positions or velocities, not one point
+(``rejected_leader_joint_states``: that tick's leader joint state and tool are None), leader
+states whose accelerations are missing or not finite (``rejected_leader_tool``: the tool is
+None, the joint state is used), camera markers that fail to decode, and any of these stamped
+more than ``stamp_tolerance_s`` (0.1 s) ahead of the node's clock (lockstep: the last tick
+computed; realtime: the ROS clock), which answer no tick the graph has reached
+(``rejected_stamps_*``). A lost camera array is counted (``camera_gaps``, WARN): each
+array's tick tag carries its sequence number (``plant_sim.camera_node.tick_record``), and
+one that skips numbers says how many arrays did not arrive (a repeat or an older number, a
+resend or a restarted camera, is no gap). Pending leader states and camera ticks are kept by
+stamp in bounded buffers
 (``PENDING_CAPACITY``; the oldest other stamp is evicted and counted), so a backlog -- a
 stopped and resumed process, a burst of odd stamps -- can neither grow them nor evict the
 stamp just received.
@@ -83,18 +95,17 @@ from diagnostic_msgs.msg import DiagnosticArray
 from follower_controller.core.controller import ControllerInput
 from follower_controller.core.errors import ControllerError
 from follower_controller.core.joint_limits import CLEARANCE_CODE, describe_limit
-from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped
 import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
 NODE_NAME = 'follower_controller'
 JOINTS = ('joint_a1', 'joint_a2', 'joint_a3', 'joint_a4', 'joint_a5', 'joint_a6')
 TICK_NS = 'camera_tick'  # the camera's tick tag (plant_sim.camera_node.tick_marker)
-_BAD = object()
-_PARTS = ('js', 'pose', 'twist', 'accel')
+_BAD = object()   # a rejected leader state (its stamp is known)
 # Pending stamps kept at most (2 s at 1 kHz, twice a keep-last-1000 subscription's backlog);
 # beyond, the oldest other stamp is evicted and counted (cell.lockstep.StampBuffer)
 PENDING_CAPACITY = 2000
@@ -106,17 +117,6 @@ class LeaderInput(NamedTuple):
     tool: Any
     q: np.ndarray | None
     v: np.ndarray | None
-
-
-class _LeaderParts:
-    __slots__ = _PARTS
-
-    def __init__(self) -> None:
-        self.js = self.pose = self.twist = self.accel = None
-
-    def complete(self) -> bool:
-        return (self.js is not None and self.pose is not None and self.twist is not None
-                and self.accel is not None)
 
 
 _ARROW_ON_Z = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
@@ -182,6 +182,7 @@ class FollowerControllerNode(Node):
         from cell.core.robot import load_robot
         from follower_controller.core.config import ControllerConfig
         from follower_controller.core.controller import FollowerController
+        from leader_sim.core.leader import LeaderKinematics
 
         self.exit_code: int | None = None
         self.spin_timeout_s = 0.05
@@ -208,6 +209,8 @@ class FollowerControllerNode(Node):
         self.controller = FollowerController(cfg, load_robot(cell.follower),
                                              load_robot(cell.leader), cell.sync_offset)
         self._viz_robot = load_robot(cell.follower)
+        # the leader's tool state from leader/state: the leader's own code, its own Data
+        self._leader_kin = LeaderKinematics(load_robot(cell.leader))
         self._warm_up(scenario)
 
         def pub(cls: Any, topic: str) -> Any:
@@ -245,17 +248,12 @@ class FollowerControllerNode(Node):
         # message objects). Realtime: answer the newest state, never a backlog.
         # joints matched by name (a superset accepted), each arm's names with its prefix
         self._js_codec = cdr.JointStateCodec(self._follower_joints)
-        self._leader_codec = cdr.JointStateCodec(self._leader_joints)
+        self._leader_codec = cdr.MotionCodec(self._leader_joints)
         # the record: named values (name = the fields, position = the values; records.py)
         self._record_codec = cdr.JointStateCodec(CONTROLLER_STATE_FIELDS)
         sub(JointState, topics.FOLLOWER_JOINT_STATES, self._on_state,
             None if self.lockstep else latest_only_qos(topics.FOLLOWER_JOINT_STATES), raw=True)
-        sub(JointState, topics.LEADER_JOINT_STATES, self._on_leader_js, raw=True)
-        sub(PoseStamped, topics.LEADER_EE_POSE, lambda m: self._on_leader(m, 'pose'), raw=True)
-        sub(TwistStamped, topics.LEADER_EE_TWIST, lambda m: self._on_leader(m, 'twist'),
-            raw=True)
-        sub(AccelStamped, topics.LEADER_EE_ACCEL, lambda m: self._on_leader(m, 'accel'),
-            raw=True)
+        sub(JointTrajectory, topics.LEADER_STATE, self._on_leader, raw=True)
         sub(MarkerArray, topics.CAMERA_OBSTACLES, self._on_camera, raw=True)
 
         # lockstep barrier
@@ -264,9 +262,9 @@ class FollowerControllerNode(Node):
         self._camera_through_ns = -1                            # the newest camera tag
         self._last_done_ns = -1                                 # last state computed
         self._last_cmd: bytes | None = None
-        self._leader = StampBuffer(PENDING_CAPACITY)            # stamp -> _LeaderParts
+        self._leader = StampBuffer(PENDING_CAPACITY)            # stamp -> JointMotion/_BAD
         # realtime
-        self._latest_leader: tuple[_LeaderParts, float] | None = None
+        self._latest_leader: tuple[Any, float] | None = None    # (JointMotion/_BAD, recv)
         self._rt_obs: list = []
         self._epoch_ns: int | None = 0 if self.lockstep else None
         self._last_marker_t = -math.inf
@@ -293,6 +291,8 @@ class FollowerControllerNode(Node):
         self.camera_frames = 0
         self.pairing_errors = 0
         self.untagged_camera = 0
+        self.camera_gaps = 0            # camera arrays lost (their tags' sequence numbers)
+        self._camera_seq: int | None = None
         self.republished = 0
         self._solve_s: deque[float] = deque(maxlen=2000)
         self._wait_s: deque[float] = deque(maxlen=2000)
@@ -364,9 +364,6 @@ class FollowerControllerNode(Node):
     def _count_rejected_state(self) -> None:
         self.rejected_states += 1
 
-    def _count_rejected_leader_js(self) -> None:
-        self.rejected_leader['js'] += 1
-
     def _on_state(self, raw: bytes) -> None:
         recv = time.monotonic()
         self.states += 1
@@ -404,8 +401,8 @@ class FollowerControllerNode(Node):
             return
         leader = LeaderInput(None, None, None)
         if self._latest_leader is not None:
-            parts, t_recv = self._latest_leader
-            leader = self._leader_input(parts)
+            motion, t_recv = self._latest_leader
+            leader = self._leader_input(motion)
             if recv - t_recv > self.config.leader_timeout_s:
                 # stale reference: hold the last desired pose; the arm's last known
                 # configuration stays an obstacle (at rest)
@@ -418,61 +415,47 @@ class FollowerControllerNode(Node):
         if self._gate.ready():
             self._compute(s, fs, leader, obs, recv)
 
-    def _parts(self, s: int, what: str) -> _LeaderParts | None:
-        """The pending leader parts of stamp s; None: stamp ahead of the clock or done."""
-        if not self._stamp_ok(s, what, 'leader'):
-            return None
-        if self.lockstep and s <= self._last_done_ns:
-            return None  # that tick is computed (a resent or late message)
-        return self._leader.setdefault(s, _LeaderParts)
-
-    def _on_leader_js(self, raw: bytes) -> None:
-        s, value = self._joint_state(raw, 'leader joint state', self._count_rejected_leader_js,
-                                     self._leader_codec)
-        if s is None:
-            return
-        parts = self._parts(s, 'leader joint state')
-        if parts is None:
-            return
-        parts.js = _BAD if value is None else value
-        self._leader_part_done(s, parts)
-
-    def _on_leader(self, raw: bytes, part: str) -> None:
+    def _on_leader(self, raw: bytes) -> None:
+        """A leader state (leader/state): kept by stamp, or rejected (counted)."""
+        what = 'leader state'
         try:
-            s = cdr.stamp_of(raw)
+            motion: Any = self._leader_codec.decode(raw)
+            s = motion.stamp_ns
         except ConversionError as exc:
+            self.rejected_leader['js'] += 1
+            try:
+                s = cdr.stamp_of(raw)
+            except ConversionError:
+                s = None
+            if self._throttle(what):
+                self.get_logger().warning(f'rejected {what} stamped {s} ns: {exc}')
+            if s is None:
+                return
+            motion = _BAD
+        if motion is not _BAD and motion.acceleration is None:
+            # the joint state is valid; only the tool state derived from it is not
             self.rejected_leader['tool'] += 1
             if self._throttle('leader_tool'):
-                self.get_logger().warning(f'rejected leader {part}: {exc}')
-            return
-        parts = self._parts(s, f'leader {part}')
-        if parts is None:
-            return
-        setattr(parts, part, raw)
-        self._leader_part_done(s, parts)
-
-    def _leader_part_done(self, s: int, parts: _LeaderParts) -> None:
-        if not parts.complete():
+                self.get_logger().warning(f'rejected leader tool state stamped {s} ns: '
+                                          f'{motion.acceleration_error}')
+        if not self._stamp_ok(s, what, 'leader'):
             return
         if self.lockstep:
+            if s <= self._last_done_ns:
+                return  # that tick is computed (a resent or late message)
+            self._leader.put(s, motion)
             self._drain()
             return
-        self._latest_leader = (parts, time.monotonic())  # converted when a state uses it
-        self._leader.drop_through(s)
+        self._latest_leader = (motion, time.monotonic())  # converted when a state uses it
 
-    def _leader_input(self, parts: _LeaderParts) -> LeaderInput:
+    def _leader_input(self, motion: Any) -> LeaderInput:
+        """The controller's leader input of a leader state: the tool derived from it."""
+        if motion is _BAD:
+            return LeaderInput(None, None, None)
         tool = None
-        if _BAD not in (parts.pose, parts.twist, parts.accel):
-            try:
-                tool = cdr.tool_state_from_bytes(parts.pose, parts.twist, parts.accel)
-            except ConversionError as exc:
-                self.rejected_leader['tool'] += 1
-                if self._throttle('leader_tool'):
-                    self.get_logger().warning(f'rejected leader tool state: {exc}')
-        js = parts.js
-        if js is _BAD:
-            return LeaderInput(tool, None, None)
-        return LeaderInput(tool, js.position, js.velocity)
+        if motion.acceleration is not None:
+            tool = self._leader_kin.tool(motion.position, motion.velocity, motion.acceleration)
+        return LeaderInput(tool, motion.position, motion.velocity)
 
     def _on_camera(self, raw: bytes) -> None:
         obs: list | None = None
@@ -489,6 +472,7 @@ class FollowerControllerNode(Node):
             return
         if markers and markers[0].ns == TICK_NS:
             tick = markers[0].sec * 1_000_000_000 + markers[0].nanosec
+            self._note_camera_seq(markers[0].id)
         if any(m.action == Marker.ADD for m in markers):
             self.camera_frames += 1
             try:
@@ -517,6 +501,22 @@ class FollowerControllerNode(Node):
             epoch = self._epoch_ns
             self._rt_obs.extend(o._replace(stamp_s=(stamps[o.id] - epoch) * 1e-9) for o in obs)
 
+    def _note_camera_seq(self, seq: int) -> None:
+        """Count the arrays lost before this one (its tag's sequence number, id)."""
+        last = self._camera_seq
+        if last is not None and seq <= last:
+            if seq < last:
+                self._camera_seq = seq  # a restarted camera: it numbers from 0 again
+            return  # (a repeat: the camera resent the array of a repeated clock)
+        lost = seq - (last + 1 if last is not None else 0)
+        self._camera_seq = seq
+        if lost > 0:
+            self.camera_gaps += lost
+            if self._throttle('camera_gap'):
+                self.get_logger().warning(
+                    f'camera array {seq} follows {last}: {lost} array(s) lost '
+                    f'({self.camera_gaps} so far)')
+
     # -- lockstep barrier -----------------------------------------------------------------
 
     def _drain(self) -> None:
@@ -527,8 +527,8 @@ class FollowerControllerNode(Node):
             s, fs, recv = self._states[0]
             if self._wait_camera and s > self._camera_through_ns:
                 return
-            parts = self._leader.get(s)
-            if parts is None or not parts.complete():
+            motion = self._leader.get(s)
+            if motion is None:
                 return
             del self._states[0]
             self._last_done_ns = s
@@ -549,7 +549,7 @@ class FollowerControllerNode(Node):
                             'step (a lost message?)')
             self._last_cmd = None
             self._wait_s.append(time.monotonic() - recv)
-            self._compute(s, fs, self._leader_input(parts), obs, recv)
+            self._compute(s, fs, self._leader_input(motion), obs, recv)
 
     # -- the tick -------------------------------------------------------------------------
 
@@ -632,6 +632,7 @@ class FollowerControllerNode(Node):
             'controller_errors': self.controller_errors,
             'stale_leader_ticks': self.stale_leader_ticks, 'holding_ticks': self.holding_ticks,
             'pairing_errors': self.pairing_errors, 'untagged_camera': self.untagged_camera,
+            'camera_gaps': self.camera_gaps,
             'republished_commands': self.republished, 'output': self.config.output,
             **{f'rejected_stamps_{k}': v for k, v in self.rejected_stamps.items()},
             'evicted_leader_stamps': self._leader.evicted,
@@ -651,7 +652,7 @@ class FollowerControllerNode(Node):
         bad = (self.rejected_states + sum(self.rejected_leader.values()) + self.rejected_camera
                + sum(self.rejected_stamps.values()) + self._leader.evicted
                + self._camera.evicted + self.dropped_states
-               + self.controller_errors + self.pairing_errors)
+               + self.controller_errors + self.pairing_errors + self.camera_gaps)
         # the message says when the robot's limits bind (the follower slowed: sync scaled;
         # or held: avoidance scaled toward a brake) and when the clearance guard overrode the
         # law; WARN while it held or was guarded since the last report

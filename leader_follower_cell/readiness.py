@@ -21,8 +21,7 @@ def expected_subscriptions(mode: str, output: str = 'effort') -> dict[str, tuple
     ticks = tp.CLOCK if mode == 'lockstep' else tp.FOLLOWER_JOINT_STATES
     command = tp.FOLLOWER_POSITION_COMMAND if output == 'position' else tp.FOLLOWER_EFFORT_COMMAND
     return {
-        'follower_controller': (tp.FOLLOWER_JOINT_STATES, tp.LEADER_JOINT_STATES,
-                                tp.LEADER_EE_POSE, tp.LEADER_EE_TWIST, tp.LEADER_EE_ACCEL,
+        'follower_controller': (tp.FOLLOWER_JOINT_STATES, tp.LEADER_STATE,
                                 tp.CAMERA_OBSTACLES),
         'plant_sim': (command, tp.LEADER_JOINT_STATES),
         'leader_teleop': (ticks,),

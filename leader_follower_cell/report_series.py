@@ -1,7 +1,9 @@
 """The run's series from a bag's messages: validated, one per stamp, into arrays.
 
 The sync error is recomputed from ground truth: follower joint states through FK against the
-leader's recorded tool pose composed with the synchronization offset. A bag of a run with
+leader's tool pose composed with the synchronization offset; the leader's pose is the FK of
+its recorded joint states (every tick), or where a bag has none its recorded ``ee_pose``
+(which the leader publishes at a display rate, 50 Hz, since issue 13). A bag of a run with
 faults also holds what the nodes rejected (the recorder records every message): wrong names
 or sizes, NaN/inf, unnormalised quaternions, malformed records. They are skipped, as the nodes
 did, and counted per topic (``Extracted.skipped``); one message is kept per stamp (a lockstep
@@ -165,7 +167,7 @@ def extract(path: Path, cell: CellConfig | None = None,
     """Pull the run series out of a bag."""
     cell = cell or load_cell_config()
     follower = follower or load_robot(cell.follower)
-    wanted = {topics.FOLLOWER_JOINT_STATES, topics.LEADER_EE_POSE,
+    wanted = {topics.FOLLOWER_JOINT_STATES, topics.LEADER_EE_POSE, topics.LEADER_JOINT_STATES,
               topics.FOLLOWER_EFFORT_COMMAND, topics.FOLLOWER_POSITION_COMMAND,
               topics.FOLLOWER_POSITION_FORWARD, topics.CONTROLLER_STATE,
               topics.PLANT_CLEARANCE, topics.LEADER_REFERENCE}
@@ -180,7 +182,12 @@ def extract(path: Path, cell: CellConfig | None = None,
     fj = bag.keep(topics.FOLLOWER_JOINT_STATES,
                   lambda m: _valid_joint_state(m, names, 'position'))
     lp = bag.keep(topics.LEADER_EE_POSE, _valid_pose)
-    if not fj or not lp:
+    leader_names = arm_joint_names(
+        next((list(m.name) for _, m in msgs.get(topics.LEADER_JOINT_STATES, [])), []),
+        follower.JOINT_NAMES, 'leader')
+    lj = bag.keep(topics.LEADER_JOINT_STATES,
+                  lambda m: _valid_joint_state(m, leader_names, 'position'))
+    if not fj or not (lp or lj):
         raise MissingTopicsError(
             f'{path}: needs valid {topics.FOLLOWER_JOINT_STATES} and {topics.LEADER_EE_POSE} '
             f'messages (got {sorted(msgs)}, skipped {skipped})',
@@ -195,7 +202,8 @@ def extract(path: Path, cell: CellConfig | None = None,
     q = np.array([np.asarray(m.position)[order] for _, m in fj])
     v = np.array([np.asarray(m.velocity)[order] if len(m.velocity) == len(m.name)
                   else np.full(len(order), np.nan) for _, m in fj])
-    x_f, x_d, e_rot, l_at = _sync(cell, follower, q, f_stamp, lp)
+    x_f, x_d, e_rot, l_at = _sync(cell, follower, q, f_stamp,
+                                  _leader_poses(cell, lj, leader_names, lp))
     t_s = (f_stamp - f_stamp[0]) * 1e-9
     tau, lat, missed = _commands(bag, names, order, f_stamp, f_log)
     sp_t, sp = _setpoints(msgs.get(topics.FOLLOWER_POSITION_FORWARD, []),
@@ -252,20 +260,45 @@ def _setpoints(forward: list[tuple[int, Any]], echo: list[tuple[int, Any]],
             np.array([r[1] for r in rows]).reshape(-1, len(order)))
 
 
-def _sync(cell: CellConfig, follower: RobotModel, q: np.ndarray, f_stamp: np.ndarray,
-          lp: list[tuple[int, Any]]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The sync error's parts from ground truth: follower FK against the leader's tool pose.
+def _leader_poses(cell: CellConfig, lj: list[tuple[int, Any]], names: list[str],
+                  lp: list[tuple[int, Any]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The leader's tool poses: (stamps (L,) [ns], positions (L, 3) [m], rotations (L, 3, 3)).
 
-    Returns (follower tool position (N, 3), desired position (N, 3), orientation error (N,)
-    [rad], the leader tool position at each follower state (N, 3)) [m]: the desired pose is
-    the latest leader pose at or before each follower state, composed with the offset.
+    The FK of its joint states when the bag has at least as many of them as tool poses
+    (every tick), else the recorded ``leader/ee_pose`` messages.
     """
+    if lj and len(lj) >= len(lp):
+        leader = load_robot(cell.leader)
+        order = [list(lj[0][1].name).index(j) for j in names]
+        stamps, pos, rot = [], [], []
+        for _, m in lj:
+            if list(m.name) != list(lj[0][1].name):
+                order = [list(m.name).index(j) for j in names]
+            T = leader.frame_pose(np.asarray(m.position, dtype=float)[order])
+            stamps.append(stamp_ns(m.header.stamp))
+            pos.append(T[:3, 3])
+            rot.append(T[:3, :3])
+        return np.array(stamps), np.array(pos), np.array(rot)
     l_stamp = np.array([stamp_ns(m.header.stamp) for _, m in lp])
     l_pos = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z]
                       for _, m in lp])
     l_rot = np.array([quat_to_matrix(np.array([m.pose.orientation.x, m.pose.orientation.y,
                                                m.pose.orientation.z, m.pose.orientation.w]))
                       for _, m in lp])
+    return l_stamp, l_pos, l_rot
+
+
+def _sync(cell: CellConfig, follower: RobotModel, q: np.ndarray, f_stamp: np.ndarray,
+          leader: tuple[np.ndarray, np.ndarray, np.ndarray]
+          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The sync error's parts from ground truth: follower FK against the leader's tool pose.
+
+    Returns (follower tool position (N, 3), desired position (N, 3), orientation error (N,)
+    [rad], the leader tool position at each follower state (N, 3)) [m]: the desired pose is
+    the latest leader pose at or before each follower state (`_leader_poses`), composed with
+    the offset.
+    """
+    l_stamp, l_pos, l_rot = leader
     li = _latest_index(f_stamp, l_stamp)
     off = cell.sync_offset
     x_f = np.empty((len(q), 3))

@@ -24,12 +24,12 @@ class LeaderRow:
     """Offsets of a tick's leader row (float64), from the world side to the loop."""
 
     Q, V, EFFORT = 0, 6, 12  # joint state at t_k
-    POSE = 18  # tool position, quaternion (x, y, z, w) (7), as sent on leader/ee_pose
-    TWIST = 25  # J q̇: linear, angular (6)
-    ACCEL = 31  # J q̈ + J̇q̇: linear, angular (6)
-    ROTATION = 37  # the tool rotation as decoded from that quaternion (9, row major)
-    REFERENCE = 46  # the path's reference position (3) and rotation (9, row major)
-    SIZE = 58
+    QDD = 18  # q̈ of the step (6): with q, q̇ what leader/state carries
+    POSE = 24  # tool position, quaternion (x, y, z, w) (7), as sent on leader/ee_pose
+    TWIST = 31  # J q̇: linear, angular (6)
+    ACCEL = 37  # J q̈ + J̇q̇: linear, angular (6)
+    REFERENCE = 43  # the path's reference position (3) and rotation (9, row major)
+    SIZE = 55
 
 
 class FollowerRow:

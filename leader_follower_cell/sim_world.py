@@ -15,7 +15,7 @@ import numpy as np
 from cell import cdr, topics
 from cell.bag import BagWriter
 from cell.core.records import CLEARANCE_PREFIX, CONTROLLER_STATE_FIELDS
-from cell.core.transforms import matrix_to_quat, quat_to_matrix
+from cell.core.transforms import matrix_to_quat
 from cell.qos import offered_qos_yaml
 from leader_follower_cell.assembly import CellParts
 from leader_follower_cell.sim_rows import (BLOCK_TICKS, FollowerRow, JOINTS, LeaderBlock,
@@ -66,14 +66,16 @@ class WorldSide:
         bag.write_batch(self._viewer.start(0))
         self._channels = tuple(channel[name] for name in (
             topics.CLOCK, topics.FOLLOWER_JOINT_STATES, topics.CAMERA_OBSTACLES,
-            topics.LEADER_JOINT_STATES, topics.LEADER_EE_POSE, topics.LEADER_EE_TWIST,
-            topics.LEADER_EE_ACCEL, topics.LEADER_REFERENCE,
+            topics.LEADER_JOINT_STATES, topics.LEADER_STATE, topics.LEADER_EE_POSE,
+            topics.LEADER_EE_TWIST, topics.LEADER_EE_ACCEL, topics.LEADER_REFERENCE,
             topics.FOLLOWER_POSITION_COMMAND if self.position else topics.FOLLOWER_EFFORT_COMMAND,
             topics.CONTROLLER_STATE, topics.PLANT_CLEARANCE))
         self._forward = channel.get(topics.FOLLOWER_POSITION_FORWARD)
         # the per-tick topics through the nodes' CDR codecs (bytes out, as over DDS)
         clearance_fields = CLEARANCE_PREFIX + tuple(parts.monitor.pair_names)
         self._js = cdr.JointStateCodec(JOINTS)
+        self._motion = cdr.MotionCodec(JOINTS)
+        self._tool_every = parts.leader.config.tool_every()  # the tool topics' display rate
         # the records as named values (JointState: name = fields, position = values)
         self._record = cdr.JointStateCodec(CONTROLLER_STATE_FIELDS)
         self._clearance = cdr.JointStateCodec(clearance_fields)
@@ -105,12 +107,10 @@ class WorldSide:
                 ls = leader.step(t, dt)
                 tool = ls.tool
                 row = rows[i]
-                quat = matrix_to_quat(tool.rotation)
-                concatenate((ls.q, ls.v, ls.effort_nm, tool.position, quat,
-                             tool.linear_velocity, tool.angular_velocity,
-                             tool.linear_acceleration, tool.angular_acceleration,
-                             quat_to_matrix(tuple(quat.tolist())).reshape(-1)),
-                            out=row[:LeaderRow.REFERENCE])
+                concatenate((ls.q, ls.v, ls.effort_nm, ls.qdd, tool.position,
+                             matrix_to_quat(tool.rotation), tool.linear_velocity,
+                             tool.angular_velocity, tool.linear_acceleration,
+                             tool.angular_acceleration), out=row[:LeaderRow.REFERENCE])
                 if k % topics.REFERENCE_EVERY == 0:
                     ref = ls.reference
                     row[LeaderRow.REFERENCE:LeaderRow.REFERENCE + 3] = ref.position
@@ -125,8 +125,9 @@ class WorldSide:
     def record(self, k0: int, follower: np.ndarray) -> None:
         """Check, encode and write ticks k0, k0 + 1, ... of the loop's rows (publish order)."""
         leader_rows, marks = self._produced.pop(k0)
-        (c_clock, c_follower, c_camera, c_leader, c_pose, c_twist, c_accel, c_reference,
-         c_command, c_record, c_clearance) = self._channels
+        (c_clock, c_follower, c_camera, c_leader, c_state, c_pose, c_twist, c_accel,
+         c_reference, c_command, c_record, c_clearance) = self._channels
+        motion, every = self._motion.encode, self._tool_every
         js, record, clearance = self._js.encode, self._record.encode, self._clearance.encode
         check, write_batch, dt_ns = self.parts.monitor.check, self.bag.write_batch, self.dt_ns
         tf = self._viewer.joint_state
@@ -142,14 +143,16 @@ class WorldSide:
             records = marks.get(i)
             if records is not None:
                 tick.append((c_camera, cdr.encode_marker_array(records), t_ns))
-            lq = lrow[L.Q:L.Q + 6]
-            tick += ((c_leader, js(t_ns, lq, lrow[L.V:L.V + 6], lrow[L.EFFORT:L.EFFORT + 6]),
-                      t_ns),
-                     (c_pose, cdr.POSE.encode(t_ns, lrow[L.POSE:L.POSE + 7].tolist()), t_ns),
-                     (c_twist, cdr.TWIST.encode(t_ns, lrow[L.TWIST:L.TWIST + 6].tolist()),
-                      t_ns),
-                     (c_accel, cdr.ACCEL.encode(t_ns, lrow[L.ACCEL:L.ACCEL + 6].tolist()),
-                      t_ns))
+            lq, lv, le = lrow[L.Q:L.Q + 6], lrow[L.V:L.V + 6], lrow[L.EFFORT:L.EFFORT + 6]
+            tick += ((c_leader, js(t_ns, lq, lv, le), t_ns),
+                     (c_state, motion(t_ns, lq, lv, lrow[L.QDD:L.QDD + 6], le), t_ns))
+            if every and k % every == 0:   # the tool topics at their display rate
+                tick += ((c_pose, cdr.POSE.encode(t_ns, lrow[L.POSE:L.POSE + 7].tolist()),
+                          t_ns),
+                         (c_twist, cdr.TWIST.encode(t_ns, lrow[L.TWIST:L.TWIST + 6].tolist()),
+                          t_ns),
+                         (c_accel, cdr.ACCEL.encode(t_ns, lrow[L.ACCEL:L.ACCEL + 6].tolist()),
+                          t_ns))
             for rec in (tf('leader', t_ns, lq, t_ns), tf('follower', t_ns, q, t_ns)):
                 if rec is not None:
                     tick.append(rec)

@@ -4,7 +4,8 @@ The loop at tick k (t_k = k dt), in the order the lockstep graph uses:
   1. the camera releases the frames whose capture time + latency has come (t_k);
   2. the leader publishes its state at t_k (then integrates to t_{k+1});
   3. the controller answers the follower state k with a torque stamped t_k, seeing the leader
-     and the camera only through their messages (pose quaternions, marker encodings);
+     and the camera only through their messages (the leader's q, q̇, q̈ of leader/state, from
+     which it derives the tool state as the controller node does; marker encodings);
   4. the ground-truth monitor checks state k; the plant integrates to t_{k+1}.
 The bag has the topics and types of the ROS graph (DESIGN.md section 1), so one report
 reads both; log times are sim times (a command is logged at t_k + its solve time). It also has
@@ -19,14 +20,15 @@ read what was computed. So the cell runs as two stages that exchange blocks of B
 ticks as rows of float64 (exact):
 
 - the world side (`WorldSide`): steps the camera and the leader a block ahead and hands the
-  loop each tick's leader row (`LeaderRow`: joint state, tool pose with the quaternion it is
-  sent with, twist, acceleration, path reference) and the camera's observations (as decoded
+  loop each tick's leader row (`LeaderRow`: joint state and q̈, tool pose with the quaternion
+  it is sent with, twist, acceleration, path reference) and the camera's observations (as decoded
   from their marker records); when the loop's rows of a block come back (`FollowerRow`: the
   follower state, the torque, the controller's state record) it checks, encodes and writes
   every tick of it in the graph's publish order;
 - the closed loop (`simulate`): controller and plant, the controller's leader input built
-  from the row as it decodes from the leader's messages (the rotation from the quaternion
-  sent, decoded on the world side).
+  from the row's q, q̇, q̈ as the controller node builds it from leader/state
+  (`leader_sim.core.leader.LeaderKinematics`: the tool state of the leader's own step, bit
+  for bit).
 
 With ``jobs=2`` the world side runs in a second process (forked after assembly: the same
 cores, configs and state; `Pipeline`), so on two cores the loop waits for neither the leader
@@ -52,7 +54,6 @@ import numpy as np
 
 from cell.core.metrics import Metrics
 from cell.core.records import controller_state_values
-from cell.core.sync_reference import ToolState
 from leader_follower_cell.assembly import assemble, CellParts, run_output
 # (names this module had before the split, re-exported: BLOCK_TICKS ... WorldSideError)
 from leader_follower_cell.sim_rows import (BLOCK_TICKS, FollowerRow, JOINTS,  # noqa: F401
@@ -61,7 +62,6 @@ from leader_follower_cell.sim_stages import InProcess, Pipeline, WorldSideError 
 from leader_follower_cell.sim_world import WorldSide
 
 MIN_PIPELINED_TICKS = 500  # shorter runs: a second process costs more than it saves
-_new = tuple.__new__  # NamedTuples without their Python __new__
 
 
 class SimResult(NamedTuple):
@@ -120,6 +120,8 @@ class _ClosedLoop:
                                       else (None, None))
         self.dt, self.dt_ns, self.n_steps = parts.plant_config.dt_s, dt_ns, n_steps
         self.progress = progress
+        from leader_sim.core.leader import LeaderKinematics
+        self.leader_kin = LeaderKinematics(parts.leader.robot)  # (its own Data)
         self.rows = np.empty((BLOCK_TICKS, FollowerRow.SIZE))  # (reused: each block is sent)
         self.filled = 0
 
@@ -137,21 +139,19 @@ class _ClosedLoop:
         L, F = LeaderRow, FollowerRow
         rows = self.rows
         observations = block.observations
+        leader_tool = self.leader_kin.tool
         for i, lrow in enumerate(block.rows):
             k = k0 + i
             t = k * dt_ns * 1e-9
             st = plant.state
             # the controller's inputs as decoded from their messages (CDR carries float64
-            # exactly: the joint states and vectors as they are, the leader's rotation
-            # through its quaternion: LeaderRow.ROTATION)
-            tool = _new(ToolState, (
-                lrow[L.POSE:L.POSE + 3], lrow[L.ROTATION:L.REFERENCE].reshape(3, 3),
-                lrow[L.TWIST:L.TWIST + 3], lrow[L.TWIST + 3:L.TWIST + 6],
-                lrow[L.ACCEL:L.ACCEL + 3], lrow[L.ACCEL + 3:L.ACCEL + 6]))
+            # exactly): the leader's tool state derived from leader/state as the node does
+            lq, lv = lrow[L.Q:L.Q + 6], lrow[L.V:L.V + 6]
+            tool = leader_tool(lq, lv, lrow[L.QDD:L.QDD + 6])
             q_in, v_in = (st.q, st.v) if stage_out is None else stage_out.law_state(st.q,
                                                                                     st.v)
             out_c = ctrl.step(ControllerInput(
-                t, q_in, v_in, tool, lrow[L.Q:L.Q + 6], lrow[L.V:L.V + 6],
+                t, q_in, v_in, tool, lq, lv,
                 observations.get(i), fields))
             row = rows[i]
             concatenate((st.q, st.v, st.effort_nm, out_c.tau), out=row[:F.SETPOINT])

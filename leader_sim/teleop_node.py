@@ -19,9 +19,13 @@ both arms names them). ``initial_q_rad``
 (default: the thesis IK of the path's start pose) sets the start configuration.
 
 Per tick k it publishes, stamped t_k: ``leader/joint_states`` (position, velocity, effort =
-motor torque), ``leader/ee_pose``, ``leader/ee_twist``, ``leader/ee_accel`` (the leader's own
-tool state in the world frame), and every 10th tick ``leader/reference_pose`` (the operator
-path), exactly as ``cell simulate`` does.
+motor torque) and ``leader/state`` (trajectory_msgs/JointTrajectory, one point: q, q̇, q̈ of
+the step, the torque; the controller's one leader message per tick, from which it derives
+the tool state with `leader_sim.core.leader.LeaderKinematics`, bitwise this arm's); every
+``tool_every()``-th tick (``tool_rate_hz``, 50 Hz) ``leader/ee_pose``, ``leader/ee_twist``,
+``leader/ee_accel`` (the leader's own tool state in the world frame, for users and plots);
+every 10th tick ``leader/reference_pose`` (the operator path); exactly as ``cell simulate``
+does.
 
 - lockstep: one step per ``clock`` message (use_sim_time). A scripted leader does not depend
   on the follower, so on clock k it also computes and publishes tick k+1 (look-ahead): the
@@ -61,6 +65,7 @@ import numpy as np
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
 
 NODE_NAME = 'leader_teleop'
 JOINTS = ('joint_a1', 'joint_a2', 'joint_a3', 'joint_a4', 'joint_a5', 'joint_a6')
@@ -146,6 +151,9 @@ class LeaderTeleopNode(Node):
         self._js_pub = pub(JointState, topics.LEADER_JOINT_STATES)
         joints = declare_joint_names(self, 'leader')  # published with the arm's prefix
         self._js_codec = cdr.JointStateCodec(joints)
+        self._state_pub = pub(JointTrajectory, topics.LEADER_STATE)
+        self._state_codec = cdr.MotionCodec(joints)
+        self._tool_every = cfg.tool_every()
         prefix = joints[0][:-len(JOINTS[0])]
         self._tool_frames = frozenset(TOOL_FRAMES) | {prefix + f for f in TOOL_FRAMES}
         self.rejected_twist_frames = 0
@@ -155,8 +163,8 @@ class LeaderTeleopNode(Node):
         self._ref_pub = self.create_publisher(PoseStamped, topics.LEADER_REFERENCE,
                                               qos_for(topics.LEADER_EE_POSE))
         self._diag_pub = pub(DiagnosticArray, topics.DIAGNOSTICS)
-        self._pubs = [self._js_pub, self._pose_pub, self._twist_pub, self._accel_pub,
-                      self._ref_pub]
+        self._pubs = [self._js_pub, self._state_pub, self._pose_pub, self._twist_pub,
+                      self._accel_pub, self._ref_pub]
         self._gate = StartGate(self, self._pubs)
         self._subs: list[Any] = []
         if self.teleop:
@@ -194,10 +202,14 @@ class LeaderTeleopNode(Node):
         tool = ls.tool
         # as CDR bytes (cell.cdr): ~10x cheaper than building and serializing messages
         self._js_pub.publish(self._js_codec.encode(t_ns, ls.q, ls.v, ls.effort_nm))
-        pose, twist, accel = cdr.tool_state_bytes(t_ns, tool)
-        self._pose_pub.publish(pose)
-        self._twist_pub.publish(twist)
-        self._accel_pub.publish(accel)
+        self._state_pub.publish(self._state_codec.encode(t_ns, ls.q, ls.v, ls.qdd,
+                                                         ls.effort_nm))
+        every = self._tool_every
+        if every and k % every == 0:   # the tool topics at their display rate
+            pose, twist, accel = cdr.tool_state_bytes(t_ns, tool)
+            self._pose_pub.publish(pose)
+            self._twist_pub.publish(twist)
+            self._accel_pub.publish(accel)
         if k % topics.REFERENCE_EVERY == 0:
             self._ref_pub.publish(cdr.encode_pose(t_ns, ls.reference.position,
                                                   matrix_to_quat(ls.reference.rotation)))

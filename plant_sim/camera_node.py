@@ -13,7 +13,9 @@ obstacle in the encoding of docs/obstacle_encoding.md (``cell.conversions``), ea
 with its capture time.
 
 Every MarkerArray starts with a *tick tag*: a ``DELETE`` marker in namespace ``camera_tick``
-(id 0) stamped with the tick time t_k (:func:`tick_record`). Viewers ignore the deletion of a
+stamped with the tick time t_k, its id the array's sequence number (0, 1, 2, ... in the order
+published; :func:`tick_record`), so a reader counts the arrays it lost (the controller's
+``camera_gaps``). Viewers ignore the deletion of a
 marker that does not exist, the obstacle decoder skips DELETE markers, and the controller pairs
 the message with its tick by that stamp -- exact, and immune to a repeated message, which
 pairing by count is not.
@@ -68,20 +70,22 @@ TICK_NS = 'camera_tick'
 QUIET_HORIZON_S = 0.05
 
 
-def tick_record(t_ns: int, frame_id: str = 'world') -> MarkerFields:
+def tick_record(t_ns: int, frame_id: str = 'world', seq: int = 0) -> MarkerFields:
     """The tick tag of a camera message: a DELETE marker (ns ``camera_tick``) stamped t_k.
 
     Deleting a marker that does not exist is a no-op for viewers, and the obstacle decoder
-    skips DELETE markers; the controller reads the stamp to pair the message with its tick.
+    skips DELETE markers; the controller reads the stamp to pair the message with its tick,
+    and the id, the array's sequence number ``seq``, to count lost arrays.
     """
     t_ns = int(t_ns)
-    return MarkerFields(t_ns // 1_000_000_000, t_ns % 1_000_000_000, frame_id, TICK_NS, 0,
+    return MarkerFields(t_ns // 1_000_000_000, t_ns % 1_000_000_000, frame_id, TICK_NS,
+                        int(seq) & 0x7FFFFFFF,
                         Marker.ARROW, Marker.DELETE, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0),
                         (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0), '')
 
 
 def frame_bytes(released: Sequence[Any] | None, obstacles_by_id: dict[int, Any],
-                tick_ns: int, epoch_ns: int = 0) -> bytes:
+                tick_ns: int, epoch_ns: int = 0, seq: int = 0) -> bytes:
     """The serialized MarkerArray of one tick: the tick tag, then the observations released.
 
     The markers are those of ``cell.conversions.observation_to_marker`` (what ``cell
@@ -93,11 +97,12 @@ def frame_bytes(released: Sequence[Any] | None, obstacles_by_id: dict[int, Any],
         obstacles_by_id: the scenario's obstacles by id.
         tick_ns: stamp of the tick [ns] (lockstep: the clock; realtime: epoch + t).
         epoch_ns: added to every capture stamp (realtime: the run's wall-clock epoch) [ns].
+        seq: the array's sequence number (the tag's id).
 
     Raises:
         KeyError: an observation of an unknown obstacle id; ValueError: it cannot be encoded.
     """
-    records = [tick_record(tick_ns)]
+    records = [tick_record(tick_ns, seq=seq)]
     for o in released or ():
         rec = observation_record(obstacles_by_id[o.id], o)
         if epoch_ns:
@@ -142,7 +147,7 @@ class ObstacleCameraNode(Node):
                                                qos_for(topics.DIAGNOSTICS))
         self._gate = StartGate(self, [self._pub])
         self.ticks = 0
-        self.published = 0
+        self.published = 0   # (also the sequence number of the next array: its tag's id)
         self.errors = 0
         self.superseded = 0  # observations of frames released together, not the newest
         # lockstep ticks, ahead to the next frame (at least one tick, at most
@@ -175,7 +180,7 @@ class ObstacleCameraNode(Node):
 
     def _lockstep_quiet(self, t_ns: int) -> bytes:
         """The tag-only array of t_ns, published: no frame since the previous array."""
-        arr = encode_marker_array([tick_record(t_ns)])
+        arr = encode_marker_array([tick_record(t_ns, seq=self.published)])
         self._pub.publish(arr)
         self.published += 1
         return arr
@@ -221,20 +226,21 @@ class ObstacleCameraNode(Node):
                 from plant_sim.core.camera import newest_per_obstacle  # (loaded in __init__)
                 released, superseded = newest_per_obstacle(released)
                 self.superseded += superseded
-            arr = frame_bytes(released, self._by_id, tick_ns, epoch_ns)
+            arr = frame_bytes(released, self._by_id, tick_ns, epoch_ns, self.published)
         except (ValueError, KeyError) as exc:
             self.errors += 1
             if self._throttle('error'):
                 self.get_logger().error(f'camera frame at t = {t_s:.3f} s not published '
                                         f'as obstacles: {exc}')
             failed, released = True, None
-            arr = encode_marker_array([tick_record(tick_ns)])
+            arr = encode_marker_array([tick_record(tick_ns, seq=self.published)])
         if split and failed:
             return None
         if split and released and len({o.stamp_s for o in released}) > 1:
             for stamp in sorted({o.stamp_s for o in released}):
                 frame = [o for o in released if o.stamp_s == stamp]
-                self._pub.publish(frame_bytes(frame, self._by_id, tick_ns, epoch_ns))
+                self._pub.publish(frame_bytes(frame, self._by_id, tick_ns, epoch_ns,
+                                              self.published))
                 self.published += 1
             return None
         self._pub.publish(arr)

@@ -50,7 +50,8 @@ from typing import Any, Callable, Iterable
 
 from cell import topics
 from cell.bag import BagReader
-from cell.conversions import accel_msg, joint_state_msg, pose_msg, twist_msg
+from cell import cdr
+from cell.conversions import joint_state_msg
 from cell.core.cell_config import CellConfigError, load_cell_config
 from cell.core.scenario import load_scenario, ScenarioError
 from cell.node_runtime import EXIT_FAULT
@@ -58,7 +59,6 @@ from cell.qos import qos_for
 from cell.record_node import CellRecordNode
 from diagnostic_msgs.msg import DiagnosticArray
 from follower_controller.controller_node import FollowerControllerNode
-from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped
 from leader_follower_cell import cli
 from leader_follower_cell.report import extract, report
 from leader_follower_cell.runner import node_parameters
@@ -73,6 +73,7 @@ from ros_helpers import (ManagedProcess, parameter_list, python_module, REPO, ro
                          spin_nodes_until)
 from rosbags.typesys import get_typestore, Stores
 from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
 JOINTS = ('joint_a1', 'joint_a2', 'joint_a3', 'joint_a4', 'joint_a5', 'joint_a6')
@@ -98,8 +99,7 @@ FACTORIES = {'leader_teleop': LeaderTeleopNode, 'obstacle_camera': ObstacleCamer
              'follower_controller': FollowerControllerNode, 'plant_sim': PlantNode}
 TYPES = {topics.FOLLOWER_JOINT_STATES: JointState, topics.FOLLOWER_EFFORT_COMMAND: JointState,
          topics.FOLLOWER_POSITION_COMMAND: JointState,
-         topics.LEADER_JOINT_STATES: JointState, topics.LEADER_EE_POSE: PoseStamped,
-         topics.LEADER_EE_TWIST: TwistStamped, topics.LEADER_EE_ACCEL: AccelStamped,
+         topics.LEADER_JOINT_STATES: JointState, topics.LEADER_STATE: JointTrajectory,
          topics.CAMERA_OBSTACLES: MarkerArray}
 STORE = get_typestore(Stores.ROS2_JAZZY)
 
@@ -183,7 +183,7 @@ class Graph:
         return spin_nodes_until(self.ex, list(self.nodes.values()), predicate, timeout_s)
 
     def start(self, recorded: Iterable[str] = (topics.FOLLOWER_JOINT_STATES,
-                                               topics.PLANT_CLEARANCE, topics.LEADER_EE_POSE,
+                                               topics.PLANT_CLEARANCE, topics.LEADER_STATE,
                                                topics.FOLLOWER_EFFORT_COMMAND,
                                                topics.CONTROLLER_STATE)) -> None:
         """Once the recorder reads the per-tick topics, start the plant (as the runner does)."""
@@ -260,15 +260,13 @@ def plant_states(msgs: dict[str, list[Any]]) -> list[Any]:
     return [out[s] for s in sorted(out)]
 
 
-def leader_set(t_ns: int, q: np.ndarray, *, position=(1.0, 0.0, 1.3), quat_scale: float = 1.0,
-               ) -> dict[str, Any]:
-    """A well-formed leader state at ``t_ns`` (the rogue's), optionally with a bad quaternion."""
-    z = np.zeros(3)
-    pose = pose_msg(t_ns, np.array(position), np.eye(3))
-    pose.pose.orientation.w *= quat_scale
-    return {topics.LEADER_JOINT_STATES: joint_state_msg(t_ns, JOINTS, q, np.zeros(6)),
-            topics.LEADER_EE_POSE: pose, topics.LEADER_EE_TWIST: twist_msg(t_ns, z, z),
-            topics.LEADER_EE_ACCEL: accel_msg(t_ns, z, z)}
+def leader_set(t_ns: int, q: np.ndarray, *, bad_accel: bool = False) -> dict[str, Any]:
+    """A well-formed leader state at ``t_ns`` (the rogue's): the plant's joint state and the
+    controller's ``leader/state``, optionally with non-finite accelerations (its tool)."""
+    z = np.zeros(6)
+    qdd = np.full(6, np.nan) if bad_accel else z
+    return {topics.LEADER_JOINT_STATES: joint_state_msg(t_ns, JOINTS, q, z),
+            topics.LEADER_STATE: cdr.MotionCodec(JOINTS).encode(t_ns, q, z, qdd, z)}
 
 
 def bad_markers() -> list[MarkerArray]:
@@ -302,10 +300,10 @@ def test_lockstep_rejects_bad_input_and_odd_stamps_and_runs_on(tmp_path: Path) -
             assert g.spin(lambda: g.plant.k >= 300, 120.0)
             q0 = np.zeros(6)
             for i in range(250):
-                g.publish(topics.LEADER_EE_POSE, leader_set(1000 * SEC + i * MS, q0)[
-                    topics.LEADER_EE_POSE])
-            g.publish(topics.LEADER_JOINT_STATES, joint_state_msg(1_000_000 * SEC, JOINTS, q0,
-                                                                  q0))
+                g.publish(topics.LEADER_STATE, leader_set(1000 * SEC + i * MS, q0)[
+                    topics.LEADER_STATE])
+            for msg_topic, msg in leader_set(1_000_000 * SEC, q0).items():  # plant, controller
+                g.publish(msg_topic, msg)
             past = 5 * MS  # a tick long done: counted, never applied
             tau = np.zeros(6)
             for cmd in (joint_state_msg(past, JOINTS, q0, q0, [np.nan, *tau[1:]]),
@@ -338,7 +336,7 @@ def test_lockstep_rejects_bad_input_and_odd_stamps_and_runs_on(tmp_path: Path) -
     assert dp['rejected_stamp'] == '1' and dp['rejected_names'] == '1'
     assert dp['rejected_leader_stamps'] == '1' and g.level('plant_sim') == 1
     msgs = read_back(bag)
-    assert len(msgs[topics.LEADER_EE_POSE]) >= n_ticks + 250       # nothing lost, rogue too
+    assert len(msgs[topics.LEADER_STATE]) >= n_ticks + 251         # nothing lost, rogue too
     ex = extract(bag)
     assert ex.skipped == {topics.FOLLOWER_EFFORT_COMMAND: 3, topics.FOLLOWER_JOINT_STATES: 2}
     m = report(bag, plots=False, quiet=True)
@@ -354,11 +352,12 @@ def test_lockstep_rejects_bad_input_and_odd_stamps_and_runs_on(tmp_path: Path) -
 def test_realtime_faults_hold_reject_rejoin_and_brake(tmp_path: Path) -> None:
     """A realtime graph at 250 Hz, one fault after the other: a valid command stamped +1000 s
     (it latched the plant: every later command ignored), a leader state stamped +1e6 s; the
-    leader killed (stale reference: the controller holds), a rogue leader state with an
-    unnormalised quaternion and a backlog of 2500 leader joint states (what a stopped and
-    resumed process receives) meanwhile; the leader restarted (it rejoins: the hold ends), the
-    camera restarted (frames again); then the controller killed: the plant holds, brakes, and
-    on ``stop`` ends at rest -- the bag's last states at zero speed."""
+    leader killed (stale reference: the controller holds), a rogue leader state with
+    non-finite accelerations (its tool rejected) and a backlog of 2500 leader states (what a
+    stopped and resumed process receives: only the newest is kept) meanwhile; the leader
+    restarted (it rejoins: the hold ends), the camera restarted (frames again); then the
+    controller killed: the plant holds, brakes, and on ``stop`` ends at rest -- the bag's
+    last states at zero speed."""
     with ros_env() as ros:
         g = Graph(ros, tmp_path, mode='realtime', duration_s=30.0, rate_hz=250.0)
         try:
@@ -372,8 +371,8 @@ def test_realtime_faults_hold_reject_rejoin_and_brake(tmp_path: Path) -> None:
             for i in range(20):
                 g.publish(topics.FOLLOWER_EFFORT_COMMAND, joint_state_msg(
                     now + 1000 * SEC + i, JOINTS, q0, q0, np.zeros(6)))
-                g.publish(topics.LEADER_JOINT_STATES, joint_state_msg(
-                    now + 1_000_000 * SEC + i, JOINTS, q0, q0))
+                for msg_topic, msg in leader_set(now + 1_000_000 * SEC + i, q0).items():
+                    g.publish(msg_topic, msg)
                 g.spin(lambda: False, 0.005)
             assert g.spin(lambda: plant.rejected['stamp'] >= 1
                           and plant.rejected_leader_stamps >= 1, 10.0)
@@ -384,22 +383,21 @@ def test_realtime_faults_hold_reject_rejoin_and_brake(tmp_path: Path) -> None:
             g.kill('leader_teleop')
             ctrl = g.controller
             now = plant.get_clock().now().nanoseconds
-            for msg_topic, msg in leader_set(now, q0, quat_scale=1.5).items():
+            q_last = ctrl._latest_leader[0].position.copy()   # where the leader stopped
+            for msg_topic, msg in leader_set(now, q0, bad_accel=True).items():
                 g.publish(msg_topic, msg)
             assert g.spin(lambda: ctrl.rejected_leader['tool'] >= 1, 10.0)
-            # a backlog beyond the buffer (2000): published until 500 were evicted, in bursts
-            # of 100 (DDS's keep-last history drops some when the graph falls behind on a
-            # loaded machine, so a fixed count of 2500 did not always reach 500 evictions)
-            from follower_controller.controller_node import PENDING_CAPACITY
-            sent = 0
-            while ctrl._leader.evicted < 500 and sent < 9000:
-                for _ in range(100):
-                    g.publish(topics.LEADER_JOINT_STATES, joint_state_msg(
-                        now - 10 * SEC + sent * MS, JOINTS, q0, q0))
-                    sent += 1
+            # a backlog beyond the lockstep buffer (2000) of the stopped leader's states, in
+            # bursts of 100: realtime keeps only the newest (each message is a whole leader
+            # state), nothing pending
+            for sent in range(0, 2500, 100):
+                for i in range(sent, sent + 100):
+                    g.publish(topics.LEADER_STATE, leader_set(
+                        now - 10 * SEC + i * MS, q_last)[topics.LEADER_STATE])
                 g.spin(lambda: False, 0.02)
-            assert g.spin(lambda: ctrl._leader.evicted >= 500, 20.0), (sent, ctrl._leader.evicted)
-            assert len(ctrl._leader) <= PENDING_CAPACITY
+            assert g.spin(lambda: getattr(ctrl._latest_leader[0], 'stamp_ns', 0)
+                          > now - 10 * SEC + 2000 * MS, 20.0)
+            assert len(ctrl._leader) == 0
             assert g.spin(lambda: ctrl.stale_leader_ticks > 20 and ctrl.holding_ticks > 20,
                           20.0)
             g.add('leader_teleop')
@@ -414,8 +412,8 @@ def test_realtime_faults_hold_reject_rejoin_and_brake(tmp_path: Path) -> None:
             g.kill('obstacle_camera')
             g.add('obstacle_camera')
             assert g.spin(lambda: ctrl.camera_frames > frames + 3, 30.0)  # rejoined
-            assert g.wait_diag('follower_controller', 'evicted_leader_stamps',
-                               lambda v: int(v) >= 500)
+            assert g.wait_diag('follower_controller', 'rejected_leader_tool',
+                               lambda v: int(v) >= 1)
             assert g.level('follower_controller') >= 1
             # the controller goes: hold, brake; the runner's stop: at rest, exit
             g.kill('follower_controller')

@@ -3,7 +3,7 @@
 Two lockstep runs of the same short scenario (the real entry point in a subprocess, each on
 its own reserved domain) are read back with ``rosbags`` (not our reader): every contract topic
 that has a publisher is in the bag, every message deserializes, nothing collides; the two
-runs agree to 1e-9 rad and both equal ``cell simulate`` of the same scenario to 1e-6 rad.
+runs agree to 1e-9 rad and both equal ``cell simulate`` of the same scenario bit for bit.
 """
 
 from __future__ import annotations
@@ -25,8 +25,10 @@ DURATION_S = 1.5
 N_TICKS = 1501
 TICK_TOPICS = ('clock', 'follower/joint_states', 'follower/effort_command',
                'follower/effort_controller/commands', 'follower/controller/state',
-               'plant/clearance', 'leader/joint_states', 'leader/ee_pose', 'leader/ee_twist',
-               'leader/ee_accel')
+               'plant/clearance', 'leader/joint_states', 'leader/state')
+# the leader's tool topics at their display rate (leader_sim.yaml tool_rate_hz: 50 Hz)
+TOOL_TOPICS = ('leader/ee_pose', 'leader/ee_twist', 'leader/ee_accel')
+TOOL_EVERY = 20
 
 pytestmark = pytest.mark.slow
 
@@ -124,6 +126,18 @@ def test_lockstep_run_records_every_contract_topic_readable_by_rosbags(runs: dic
     # documented resend of an unanswered state on a loaded machine, may send it again)
     ref_ticks = {_stamp(m) for _, m in msgs['leader/reference_pose']}
     assert ref_ticks == {k * 1_000_000 for k in range(0, N_TICKS, 10)}, sorted(ref_ticks)
+    for topic in TOOL_TOPICS:   # (the controller derives the tool state from leader/state)
+        tool_ticks = {_stamp(m) for _, m in msgs[topic]}
+        assert tool_ticks == {k * 1_000_000 for k in range(0, N_TICKS, TOOL_EVERY)}, topic
+    # leader/state: one point, q̈ included, its q and q̇ those of leader/joint_states
+    js = {_stamp(m): m for _, m in msgs['leader/joint_states']}
+    for _, m in msgs['leader/state'][::97]:
+        (pt,) = m.points
+        j = js[_stamp(m)]
+        assert list(m.joint_names) == list(j.name) and len(pt.accelerations) == 6
+        assert np.array_equal(pt.positions, j.position)
+        assert np.array_equal(pt.velocities, j.velocity)
+        assert np.array_equal(pt.effort, j.effort)
     assert len(msgs['follower/controller/markers']) >= 40      # 30 Hz over 1.5 s
     # the camera: an array on the ticks that release a frame (30 Hz), a tag-only one where
     # none came for 50 ms, each tagged with its tick; never one per tick
@@ -132,6 +146,12 @@ def test_lockstep_run_records_every_contract_topic_readable_by_rosbags(runs: dic
     assert len(frames) >= 40 and len(tags) <= len(frames) + N_TICKS // 50 + 2, len(tags)
     assert sorted(set(tags)) == sorted(tags) and set(tags) <= set(ticks), tags
     assert max(tags) == ticks[-1]                          # the run's end is covered
+    # each tag numbers its array (0, 1, 2, ...: none lost), and the controller saw no gap
+    seqs = [m.markers[0].id for _, m in msgs['camera/obstacles']]
+    assert seqs == list(range(len(seqs))), seqs
+    ctrl = [{kv.key: kv.value for kv in st.values} for _, m in msgs['diagnostics']
+            for st in m.status if st.name.startswith('follower_controller')]
+    assert ctrl and ctrl[-1]['camera_gaps'] == '0', ctrl[-1:]
     nodes = {st.name.split(':')[0] for _, m in msgs['diagnostics'] for st in m.status}
     assert {'plant_sim', 'leader_teleop', 'obstacle_camera', 'follower_controller',
             'cell_record'} <= nodes
@@ -157,7 +177,7 @@ def test_lockstep_is_deterministic_and_equals_cell_simulate(runs: dict, tmp_path
                    quiet=True)
     qs = _trajectory(sim.bag)
     assert qs.shape == qa.shape
-    assert np.abs(qa - qs).max() <= 1e-6
+    assert np.array_equal(qa, qs), np.abs(qa - qs).max()   # bit for bit
     assert np.abs(qa[-1] - qa[0]).max() > 0.05      # the arm did move
     # the camera's frames: on the ticks ``cell simulate`` records them, the same markers
     frames_a, frames_s = _camera_frames(bag_a), _camera_frames(sim.bag)

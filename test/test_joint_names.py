@@ -43,6 +43,20 @@ def _both_arms(t_ns: int, q_leader: np.ndarray, q_follower: np.ndarray,
     return joint_state_msg(t_ns, names, q, 2.0 * q, 3.0 * q)
 
 
+def _both_arms_trajectory(t_ns: int, q_leader: np.ndarray, q_follower: np.ndarray,
+                          drop: str | None = None) -> bytes:
+    """`_both_arms` as a one-point JointTrajectory (leader/state), q̈ = 4 q: rclpy's bytes."""
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    js = _both_arms(t_ns, q_leader, q_follower, drop)
+    msg = JointTrajectory(header=js.header, joint_names=list(js.name))
+    q = np.asarray(js.position)
+    msg.points = [JointTrajectoryPoint(positions=q.tolist(), velocities=(2.0 * q).tolist(),
+                                       accelerations=(4.0 * q).tolist(),
+                                       effort=(3.0 * q).tolist())]
+    return serialize_message(msg)
+
+
 def test_superset_in_any_order_gives_the_arms_joints():
     ql, qf = np.arange(6.0), 10.0 + np.arange(6.0)
     msg = _both_arms(5, ql, qf)
@@ -153,8 +167,9 @@ def test_leader_teleop_rejects_a_twist_in_an_unknown_frame(tmp_path: Path) -> No
 
 
 def test_controller_takes_each_arm_from_one_broadcaster_message() -> None:
-    """The same both-arms message on leader/joint_states and follower/joint_states: the
-    controller takes each arm's six joints; one lacking a joint is rejected and counted."""
+    """The same both-arms message on follower/joint_states (and as a one-point trajectory on
+    leader/state): the controller takes each arm's six joints; one lacking a joint is
+    rejected and counted."""
     from follower_controller.controller_node import FollowerControllerNode
 
     params = node_parameters('free_space', mode='lockstep', duration_s=0.05)
@@ -165,17 +180,22 @@ def test_controller_takes_each_arm_from_one_broadcaster_message() -> None:
                 params['follower_controller'], wait_for_camera=False,
                 leader_joint_prefix='leader_', follower_joint_prefix='follower_')))
         good = serialize_message(_both_arms(1_000_000, ql, qf))
-        ctrl._on_leader_js(good)
-        ctrl._on_state(good)
-        np.testing.assert_array_equal(ctrl._leader.get(1_000_000).js.position, ql)
-        assert [s for s, _, _ in ctrl._states] == [1_000_000]
-        np.testing.assert_array_equal(ctrl._states[0][1].position, qf)
-        ctrl._on_leader_js(serialize_message(
-            _both_arms(2_000_000, ql, qf, drop='leader_joint_a3')))
+        ctrl._on_leader(_both_arms_trajectory(1_000_000, ql, qf))
+        leader = ctrl._leader.get(1_000_000)
+        np.testing.assert_array_equal(leader.position, ql)
+        np.testing.assert_array_equal(leader.velocity, 2.0 * ql)
+        np.testing.assert_array_equal(leader.acceleration, 4.0 * ql)
+        ctrl._on_state(good)                        # the tick is complete: answered at once
+        assert ctrl.commands == 1 and not ctrl._states
+        echo = cdr.JointStateCodec(['follower_' + j for j in JOINT_NAMES]).decode(
+            ctrl._last_cmd)
+        assert echo.stamp_ns == 1_000_000
+        np.testing.assert_array_equal(echo.position, qf)
+        ctrl._on_leader(_both_arms_trajectory(2_000_000, ql, qf, drop='leader_joint_a3'))
         ctrl._on_state(serialize_message(
             _both_arms(2_000_000, ql, qf, drop='follower_joint_a6')))
         assert ctrl.rejected_leader['js'] == 1 and ctrl.rejected_states == 1
-        assert [s for s, _, _ in ctrl._states] == [1_000_000]       # the bad one not queued
+        assert not ctrl._states and ctrl.commands == 1               # the bad one not queued
         # plain names (no prefix) are another arm's: rejected too
         ctrl._on_state(serialize_message(joint_state_msg(
             3_000_000, JOINT_NAMES, qf, qf, qf)))

@@ -28,7 +28,7 @@ from cell.core.transforms import pose, rot_y
 from leader_follower_cell.assembly import leader_config_for
 from leader_sim.core.config import LeaderConfig, TeleopConfig
 from leader_sim.core.errors import LeaderConfigError, LeaderSimError, PathError
-from leader_sim.core.leader import LeaderArm
+from leader_sim.core.leader import LeaderArm, LeaderKinematics
 from leader_sim.core.paths import paths_from_config, TwistTeleop
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -222,6 +222,49 @@ def test_leader_tool_state_matches_finite_differences_of_its_fk(cell):
         if np.any(np.abs(acc - kin.dJdq - acc_fd) > tol_a):
             missing_dJdq_detected += 1
     assert missing_dJdq_detected >= 10
+
+
+def test_leader_kinematics_is_the_steps_tool_state_bit_for_bit(cell):
+    """LeaderKinematics.tool(q, q̇, q̈) of each step's (q, v, qdd) is the step's tool, bitwise.
+
+    The controller derives the leader's tool state from leader/state (q, q̇, q̈) this way, so
+    it must be the leader's own to the bit (the lockstep graph equals ``cell simulate``).
+    Independently: Pinocchio's Python FK, frame Jacobian and classical acceleration, J q̈ +
+    J̇q̇ (within rounding); and q̈ is the joint acceleration the step applied (a central
+    difference of q̇ within the zero-order hold's O(dt)).
+    """
+    spec = {'type': 'figure_eight', 'period_s': 5.0, 'wobble': WOBBLE}
+    robot, arm, steps = run_leader(cell, spec, 0.6)
+    kin = LeaderKinematics(load_robot(cell.leader))   # another model: its own Data
+    for s in steps:
+        got = kin.tool(s.q, s.v, s.qdd)
+        for a, b, name in zip(got, s.tool, s.tool._fields):
+            assert np.array_equal(a, b), (s.t_s, name)
+    ref = load_robot(cell.leader)
+    for k in range(50, len(steps) - 1, 41):
+        s = steps[k]
+        st = ref._reference_kinematics(s.q, s.v)
+        acc = st.J @ s.qdd + st.dJdq
+        got = kin.tool(s.q, s.v, s.qdd)
+        assert np.allclose(got.position, st.position, atol=1e-13, rtol=0)
+        assert np.allclose(got.rotation, st.rotation, atol=1e-13, rtol=0)
+        assert np.allclose(np.concatenate(got[2:4]), st.J @ s.v, atol=1e-12, rtol=0)
+        assert np.allclose(np.concatenate(got[4:6]), acc, atol=1e-10, rtol=0)
+        qdd_fd = (steps[k + 1].v - steps[k - 1].v) / (2 * arm.config.dt_s)
+        assert np.allclose(s.qdd, qdd_fd, atol=0.05 + 0.01 * np.abs(s.qdd).max()), k
+    with pytest.raises(ValueError, match='qdd'):
+        kin.tool(s.q, s.v, np.zeros(5))
+
+
+def test_leader_tool_rate_is_a_decimation_of_the_publications():
+    assert LeaderConfig().tool_every() == 20                      # 50 Hz at 1 kHz
+    assert LeaderConfig(tool_rate_hz=1000.0).tool_every() == 1
+    assert LeaderConfig(tool_rate_hz=0.0).tool_every() == 0       # off
+    assert LeaderConfig(tool_rate_hz=50.0, publish_decimation=4).tool_every() == 5
+    with pytest.raises(LeaderConfigError, match='tool_rate_hz'):
+        LeaderConfig(tool_rate_hz=2000.0)
+    with pytest.raises(LeaderConfigError, match='tool_rate_hz'):
+        LeaderConfig(tool_rate_hz=-1.0)
 
 
 def test_leader_effort_is_the_applied_torque(cell):

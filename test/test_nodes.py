@@ -16,9 +16,9 @@ from cell.core.robot import load_robot
 from cell.core.sync_reference import compose_offset, ToolState
 from cell.core.transforms import quat_to_matrix, rotation_angle
 from cell.node_runtime import EXIT_BAD_PARAMETER, EXIT_FAULT
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from follower_controller.controller_node import FollowerControllerNode
-from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped
+from geometry_msgs.msg import PoseStamped, TwistStamped
 from leader_follower_cell.runner import node_parameters
 from leader_sim.teleop_node import LeaderTeleopNode
 import numpy as np
@@ -258,9 +258,15 @@ def test_realtime_stale_command_hold_then_brake(tmp_path: Path) -> None:
 
 
 def test_controller_rejects_bad_states_and_leader_messages() -> None:
-    """NaN follower state: rejected, no command; unnormalised leader quaternion: rejected,
-    the controller holds its last desired pose (status 'holding'); good input: a command
-    stamped with the state it answers, echoing its q and q̇."""
+    """NaN follower state: rejected, no command; a leader state with NaN accelerations: its
+    tool rejected (the joint state used), the controller holds its last desired pose (status
+    'holding'); NaN leader positions: the whole leader state rejected, holding too; good
+    input: a command stamped with the state it answers, echoing its q and q̇. The leader comes
+    as one ``leader/state`` message per tick (q, q̇, q̈): the controller takes nothing else
+    of the leader (a tool pose on ``leader/ee_pose`` changes nothing)."""
+    from cell import cdr
+    from trajectory_msgs.msg import JointTrajectory
+
     params = node_parameters('free_space', mode='lockstep')
     q0 = np.array(params['plant_sim']['initial_q_rad'])
     cmds: list[JointState] = []
@@ -271,9 +277,7 @@ def test_controller_rejects_bad_states_and_leader_messages() -> None:
                        use_sim_time=False))))
         node = ros.node('fake_graph')
         pubs = {t: node.create_publisher(c, t, STREAM) for t, c in (
-            ('follower/joint_states', JointState), ('leader/joint_states', JointState),
-            ('leader/ee_pose', PoseStamped), ('leader/ee_twist', TwistStamped),
-            ('leader/ee_accel', AccelStamped))}
+            ('follower/joint_states', JointState), ('leader/state', JointTrajectory))}
         node.create_subscription(JointState, 'follower/effort_command', cmds.append, STREAM)
         node.create_subscription(JointState, 'follower/controller/state',
                                  lambda m: status.append(np.array(m.position)), STREAM)
@@ -287,24 +291,23 @@ def test_controller_rejects_bad_states_and_leader_messages() -> None:
         from leader_sim.core.leader import LeaderArm
         from leader_sim.core.paths import paths_from_config
         from cell.core.scenario import load_scenario
-        from cell.conversions import (accel_msg, joint_state_msg, pose_msg, twist_msg)
+        from cell.conversions import joint_state_msg
         arm = LeaderArm(leader_robot, paths_from_config(
             load_scenario('free_space').leader['path']),
             q0=np.array(params['leader_teleop']['initial_q_rad']))
+        codec = cdr.MotionCodec(JOINTS)
 
-        def tick(k: int, *, bad_state: bool = False, bad_quat: bool = False) -> None:
+        def tick(k: int, *, bad_state: bool = False, bad_accel: bool = False,
+                 bad_leader_q: bool = False) -> None:
             t_ns = k * 1_000_000
             ls = arm.step(t_ns * 1e-9, 0.001)
-            pose = pose_msg(t_ns, ls.tool.position, ls.tool.rotation)
-            if bad_quat:
-                pose.pose.orientation.w *= 1.5
+            lq, qdd = ls.q.copy(), ls.qdd.copy()
+            if bad_accel:
+                qdd[4] = float('nan')
+            if bad_leader_q:
+                lq[1] = float('nan')
+            pubs['leader/state'].publish(codec.encode(t_ns, lq, ls.v, qdd, ls.effort_nm))
             z = np.zeros(3)
-            js = joint_state_msg(t_ns, JOINTS, ls.q, ls.v, ls.effort_nm)
-            for topic, msg in (('leader/joint_states', js), ('leader/ee_pose', pose),
-                               ('leader/ee_twist', twist_msg(t_ns, ls.tool.linear_velocity,
-                                                             ls.tool.angular_velocity)),
-                               ('leader/ee_accel', accel_msg(t_ns, z, z))):
-                pubs[topic].publish(msg)
             q = q0.copy()
             if bad_state:
                 q[2] = float('nan')
@@ -314,17 +317,77 @@ def test_controller_rejects_bad_states_and_leader_messages() -> None:
         tick(0)
         assert spin_until(ex, lambda: len(cmds) == 1, 5.0)
         tick(1, bad_state=True)
-        tick(2, bad_quat=True)
+        tick(2, bad_accel=True)
         assert spin_until(ex, lambda: len(cmds) == 2, 5.0)
         tick(3)
         assert spin_until(ex, lambda: len(cmds) == 3 and len(status) == 3, 5.0)
+        tick(4, bad_leader_q=True)
+        tick(5)
+        assert spin_until(ex, lambda: len(cmds) == 5 and len(status) == 5, 5.0)
         ex.shutdown()
-    assert [_ns(c.header.stamp) for c in cmds] == [0, 2_000_000, 3_000_000]
+    assert [_ns(c.header.stamp) for c in cmds] == [0, 2_000_000, 3_000_000, 4_000_000,
+                                                   5_000_000]
     assert np.array_equal(np.array(cmds[0].position), q0)
     assert all(len(c.effort) == 6 and np.all(np.isfinite(c.effort)) for c in cmds)
-    assert ctrl.rejected_states == 1 and ctrl.rejected_leader['tool'] == 1
+    assert ctrl.rejected_states == 1
+    assert ctrl.rejected_leader == {'js': 1, 'tool': 1}
     holding = [s[12] for s in status]                 # records.py: 'holding'
-    assert holding == [0.0, 1.0, 0.0]
+    assert holding == [0.0, 1.0, 0.0, 1.0, 0.0]
+
+
+def test_controller_counts_a_lost_camera_array() -> None:
+    """The camera numbers its arrays (the tick tag's id); one that never arrives is counted.
+
+    Lockstep, waiting for the camera: arrays built by the camera's own encoder
+    (``frame_bytes``) tag ticks 0, 1, 3 with numbers 0, 1, 3 -- number 2 (tick 2) is dropped.
+    Every state is still answered (tag 3 covers tick 2), the gap is counted once
+    (``camera_gaps`` 1, WARN), and a repeated array (the camera's resend) is no gap."""
+    from cell import cdr
+    from cell.conversions import joint_state_msg
+    from plant_sim.camera_node import frame_bytes
+    from trajectory_msgs.msg import JointTrajectory
+    from visualization_msgs.msg import MarkerArray
+
+    params = node_parameters('free_space', mode='lockstep')
+    q0 = np.array(params['plant_sim']['initial_q_rad'])
+    lq0 = np.array(params['leader_teleop']['initial_q_rad'])
+    cmds: list[JointState] = []
+    diags: list[DiagnosticArray] = []
+    with ros_env() as ros:
+        ctrl = ros.adopt(FollowerControllerNode(context=ros.context, parameter_overrides=(
+            _overrides(params['follower_controller'], use_sim_time=False))))
+        node = ros.node('fake_graph')
+        pubs = {t: node.create_publisher(c, t, STREAM) for t, c in (
+            ('follower/joint_states', JointState), ('leader/state', JointTrajectory),
+            ('camera/obstacles', MarkerArray))}
+        node.create_subscription(JointState, 'follower/effort_command', cmds.append, STREAM)
+        node.create_subscription(DiagnosticArray, 'diagnostics', diags.append, 10)
+        ex = EventsExecutor(context=ros.context)
+        ex.add_node(ctrl)
+        ex.add_node(node)
+        assert spin_until(ex, lambda: all(p.get_subscription_count() for p in pubs.values())
+                          and ctrl._cmd_pub.get_subscription_count() > 0, 10.0)
+        codec, z = cdr.MotionCodec(JOINTS), np.zeros(6)
+        sent = {}
+        for k in range(5):
+            t_ns = k * 1_000_000
+            if k in (0, 1, 3, 4):   # (the array of tick 2, number 2, is lost)
+                sent[k] = frame_bytes(None, {}, t_ns, seq=k)
+                pubs['camera/obstacles'].publish(sent[k])
+            pubs['leader/state'].publish(codec.encode(t_ns, lq0, z, z, z))
+            pubs['follower/joint_states'].publish(joint_state_msg(t_ns, JOINTS, q0, z, z))
+            if k == 3:
+                pubs['camera/obstacles'].publish(sent[3])   # a resend: no gap
+        assert spin_until(ex, lambda: len(cmds) == 5, 10.0)
+        ctrl._publish_diagnostics()
+        assert spin_until(ex, lambda: any(st.name.startswith('follower_controller')
+                                          for m in diags for st in m.status), 5.0)
+        ex.shutdown()
+    assert [_ns(c.header.stamp) for c in cmds] == [k * 1_000_000 for k in range(5)]
+    assert ctrl.camera_gaps == 1
+    (st,) = [st for m in diags for st in m.status if st.name.startswith('follower_controller')]
+    values = {kv.key: kv.value for kv in st.values}
+    assert values['camera_gaps'] == '1' and st.level == DiagnosticStatus.WARN
 
 
 def test_bad_parameter_stops_start_up_with_exit_code_2(tmp_path: Path) -> None:

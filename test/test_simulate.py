@@ -134,7 +134,8 @@ def test_a_failing_leader_ends_the_run_after_the_ticks_before_it(tmp_path: Path,
 
     monkeypatch.setattr(LeaderArm, 'step', failing)
     counts = _failed_run(tmp_path, jobs, LeaderSimError, 'leader failed')
-    assert counts['/clock'] == counts['/leader/ee_pose'] == counts['/plant/clearance'] == 333
+    assert counts['/clock'] == counts['/leader/state'] == counts['/plant/clearance'] == 333
+    assert counts['/leader/ee_pose'] == 17                  # (50 Hz: ticks 0, 20, ... 320)
 
 
 @pytest.mark.parametrize('jobs', [1, 2])

@@ -107,6 +107,9 @@ class LeaderConfig:
             limit_stop_omega_radps, limit_stop_damping_ratio, effort_scale: the arm's
             `cell.core.dynamics.DynamicsConfig`.
         publish_decimation: publish every n-th step (topics 250-1000 Hz) [-].
+        tool_rate_hz: rate of the tool topics leader/ee_pose, ee_twist, ee_accel, for users
+            and plots [Hz] (0 = off): every `tool_every()`-th publication. The controller
+            derives the tool state from leader/state, which goes out every publication.
         teleop_*: see TeleopConfig (used when the path type is teleop and no override).
     """
 
@@ -131,6 +134,7 @@ class LeaderConfig:
     limit_stop_damping_ratio: float = 1.0
     effort_scale: float = 1.0
     publish_decimation: int = 1
+    tool_rate_hz: float = 50.0
     teleop_timeout_s: float = 0.1
     teleop_max_linear_mps: float = 0.5
     teleop_max_angular_radps: float = 1.0
@@ -155,6 +159,8 @@ class LeaderConfig:
         d = self.publish_decimation
         if isinstance(d, bool) or not isinstance(d, int) or d < 1:
             raise LeaderConfigError(f'publish_decimation must be an integer >= 1, got {d!r}')
+        _check_num(self, 'tool_rate_hz', nonneg=True,
+                   upper=1.0 / (self.dt_s * self.publish_decimation))
         for name in ('teleop_timeout_s', 'teleop_max_linear_mps', 'teleop_max_angular_radps'):
             _check_num(self, name, positive=True)
         try:
@@ -173,6 +179,12 @@ class LeaderConfig:
             limit_stop_omega_radps=self.limit_stop_omega_radps,
             limit_stop_damping_ratio=self.limit_stop_damping_ratio,
             effort_scale=self.effort_scale)
+
+    def tool_every(self) -> int:
+        """Publications per tool-topic message (tool_rate_hz; 0: the tool topics are off)."""
+        if self.tool_rate_hz == 0.0:
+            return 0
+        return max(1, round(1.0 / (self.tool_rate_hz * self.dt_s * self.publish_decimation)))
 
     def teleop_config(self) -> TeleopConfig:
         """The teleop limits, with this config's teleop_* overrides."""
