@@ -62,7 +62,7 @@ def plan(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = No
     from cell.core.cell_config import config_dir
     from cell.node_runtime import RT_PRIORITY_ENV
     from leader_follower_cell.run_plan import (CONFIG_FILES, node_parameters, NODES, RECORDER,
-                                               RT_NODES)
+                                               recorder_parameters, RT_NODES)
     from leader_follower_cell.runner import default_record_dir
 
     if not 0 <= int(rt_priority) <= 99:
@@ -74,9 +74,8 @@ def plan(scenario: str, *, mode: str = 'lockstep', duration_s: float | None = No
     # the cell's Fast DDS defaults, unless the caller names its own profiles file (as cell run)
     env = ({} if procs.FASTDDS_PROFILES_ENV in os.environ
            else {procs.FASTDDS_PROFILES_ENV: str(procs.fastdds_profiles())})
-    nodes = [NodePlan(RECORDER, (str(config_dir() / 'cell_record.yaml'), {
-        'output': str(out.resolve()), 'discovery_period_s': 0.1,
-        'diagnostics_period_s': 0.5}, *user), env)]
+    nodes = [NodePlan(RECORDER, (str(config_dir() / 'cell_record.yaml'),
+                                 recorder_parameters(out, mode), *user), env)]
     for name in NODES:
         p = dict(params[name])
         if name == 'plant_sim':

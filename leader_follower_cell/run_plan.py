@@ -4,7 +4,8 @@ The plan of the processes of a run, resolved before any starts: the nodes and th
 (:data:`NODES`, :data:`RECORDER`), the module each runs (:data:`MODULES`), the
 ``config/*.yaml`` each reads first (:data:`CONFIG_FILES`), every node's parameters resolved
 as ``cell simulate`` resolves the scenario (:func:`node_parameters`, written with
-:func:`write_params_file`), and the environment of the realtime nodes (:data:`RT_NODES`).
+:func:`write_params_file`), the recorder's (:func:`recorder_parameters`), and the
+environment of the realtime nodes (:data:`RT_NODES`).
 The launch plan (:mod:`leader_follower_cell.launch_plan`) is built on the same functions.
 """
 
@@ -40,6 +41,18 @@ CONFIG_FILES = {
 # normal priority: at FIFO below the loop it lost more messages at 1 kHz (1025 vs 65 of
 # ~64 k in 8 s, bench_realtime)
 RT_NODES = ('plant_sim', 'follower_controller')
+
+
+def recorder_parameters(out: Path, mode: str) -> dict[str, Any]:
+    """The recorder's parameters in a run into bag directory ``out`` (runner and launch).
+
+    Lockstep: ``sim_clock`` (log times on the sim time of the ``/clock`` it records, without
+    rclpy's TimeSource: `cell.record_node`); realtime: the node clock.
+    """
+    if mode not in MODES:
+        raise ValueError(f'mode must be one of {MODES}, got {mode!r}')
+    return {'output': str(Path(out).resolve()), 'discovery_period_s': 0.1,
+            'diagnostics_period_s': 0.5, 'sim_clock': mode == 'lockstep'}
 
 
 def _node_env(env: dict[str, str], name: str, mode: str, rt_priority: int) -> dict[str, str]:

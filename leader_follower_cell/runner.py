@@ -71,8 +71,8 @@ from follower_controller.core.config import OUTPUTS
 from leader_follower_cell.readiness import (expected_subscriptions, graph_missing,  # noqa: F401
                                             keep_diagnostics, recorded_topics)
 from leader_follower_cell.run_plan import (_node_env, CONFIG_FILES, MODULES,  # noqa: F401
-                                           node_parameters, NODES, RECORDER, RT_NODES,
-                                           write_params_file)
+                                           node_parameters, NODES, RECORDER,
+                                           recorder_parameters, RT_NODES, write_params_file)
 from leader_follower_cell.run_text import (format_outputs, format_progress, format_summary,
                                            log_tail, recorder_lost)
 from leader_follower_cell.run_watcher import RunWatcher
@@ -219,11 +219,11 @@ def _start_recorder(out: Path, scratch: Path, env: dict[str, str], mode: str, rt
     """Start ``cell_record`` into ``out`` (added to ``started``); wait until it created it."""
     from cell import procs
 
-    rec = procs.start(RECORDER, MODULES[RECORDER], [
-        '--ros-args', '-p', f'output:={out.resolve()}', '-p', 'discovery_period_s:=0.1',
-        '-p', 'diagnostics_period_s:=0.5',
-        '-p', f'sim_clock:={str(mode == "lockstep").lower()}'],  # log time = sim time
-        env=_node_env(env, RECORDER, mode, rt_priority), log_dir=scratch)
+    args = ['--ros-args']
+    for key, value in recorder_parameters(out, mode).items():  # (as the launch plan's)
+        args += ['-p', f'{key}:={str(value).lower() if isinstance(value, bool) else value}']
+    rec = procs.start(RECORDER, MODULES[RECORDER], args,
+                      env=_node_env(env, RECORDER, mode, rt_priority), log_dir=scratch)
     started.append(rec)
     deadline = time.monotonic() + 30.0
     while not out.exists():

@@ -23,6 +23,7 @@ import runpy
 
 from cell.node_runtime import RT_PRIORITY_ENV
 from leader_follower_cell.launch_plan import GATE, plan, START_TIMEOUT_S
+from leader_follower_cell.run_plan import recorder_parameters
 from leader_follower_cell.runner import CONFIG_FILES, node_parameters, NODES, RECORDER
 import pytest
 from ros_helpers import ros_env
@@ -99,6 +100,9 @@ def test_plan_is_the_runners_graph(tmp_path):
         if e.executable == RECORDER:
             assert e.parameters[0] == str(config_dir() / 'cell_record.yaml')
             assert e.parameters[1]['output'] == str((tmp_path / 'bag').resolve())
+            # as cell run starts it: log times on the recorded /clock in lockstep
+            assert e.parameters[1] == recorder_parameters(tmp_path / 'bag', 'lockstep')
+            assert e.parameters[1]['sim_clock'] is True
             continue
         if e.executable == GATE:   # the runner's start step, as a node
             assert e.parameters == ({'mode': 'lockstep', 'timeout_s': START_TIMEOUT_S,
@@ -112,6 +116,8 @@ def test_plan_is_the_runners_graph(tmp_path):
     user = tmp_path / 'mine.yaml'
     entries = plan('room_ee', mode='realtime', rate_hz=250.0, params_file=user, rt_priority=50)
     assert all(e.parameters[-1] == str(user.resolve()) for e in entries if e.executable != GATE)
+    (rec,) = [e for e in entries if e.executable == RECORDER]
+    assert rec.parameters[1]['sim_clock'] is False   # realtime: the node clock
     prio = {e.executable for e in entries if e.env.get(RT_PRIORITY_ENV) == '50'}
     assert prio == {'plant_sim', 'follower_controller'}
     with pytest.raises(ValueError, match='rt_priority'):
