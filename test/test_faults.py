@@ -517,8 +517,7 @@ def test_leader_replay_loop_drives_the_graph(tmp_path: Path) -> None:
     recorded stamps, in the past, repeating at every pass) drives a realtime controller and
     plant: every pass is accepted (no stamp rejected: past stamps are no fault), commands go
     out after many passes, no controller error; the recorder's bag reads back."""
-    leader_topics = [topics.LEADER_JOINT_STATES, topics.LEADER_EE_POSE, topics.LEADER_EE_TWIST,
-                     topics.LEADER_EE_ACCEL]
+    leader_topics = [topics.LEADER_JOINT_STATES, topics.LEADER_STATE]
     passes: list[int] = []
     with ros_env() as ros:
         g = Graph(ros, tmp_path, mode='realtime', duration_s=30.0, rate_hz=250.0,
@@ -543,8 +542,11 @@ def test_leader_replay_loop_drives_the_graph(tmp_path: Path) -> None:
                 ctrl = g.controller
                 assert g.spin(lambda: len(passes) >= 4 and ctrl.commands > 200, 60.0), \
                     proc.output()
-                n = ctrl.commands
+                n, stale = ctrl.commands, ctrl.stale_leader_ticks
                 assert g.spin(lambda: len(passes) >= 6 and ctrl.commands > n + 100, 60.0)
+                # while it replays, the replayed leader/state is the reference (from a bag
+                # without it every tick would be without a leader: stale)
+                during = (ctrl.stale_leader_ticks - stale, ctrl.commands - n)
                 assert proc.stop(grace_s=10.0) == 0, proc.output()
             g.plant.set_parameters([Parameter('stop', value=True)])
             assert g.run_to_end() == 0
@@ -555,6 +557,7 @@ def test_leader_replay_loop_drives_the_graph(tmp_path: Path) -> None:
             g.close()
     assert ctrl.rejected_stamps == {'state': 0, 'leader': 0, 'camera': 0}
     assert ctrl.rejected_leader == {'js': 0, 'tool': 0} and ctrl.controller_errors == 0
+    assert during[0] < during[1] / 2, during
     assert g.diag('follower_controller')['rejected_leader_tool'] == '0'
     read_back(bag)
 

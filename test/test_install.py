@@ -153,6 +153,7 @@ IMPORT_KEYS = {
     'rclpy': 'rclpy', 'rcl_interfaces': 'rcl_interfaces', 'builtin_interfaces':
     'builtin_interfaces', 'std_msgs': 'std_msgs', 'sensor_msgs': 'sensor_msgs',
     'geometry_msgs': 'geometry_msgs', 'visualization_msgs': 'visualization_msgs',
+    'trajectory_msgs': 'trajectory_msgs',
     'diagnostic_msgs': 'diagnostic_msgs', 'rosgraph_msgs': 'rosgraph_msgs',
     'ament_index_python': 'ament_index_python', 'domain_coordinator': 'domain_coordinator',
     'numpy': 'python3-numpy', 'numba': 'python3-numba', 'llvmlite': 'python3-numba',
