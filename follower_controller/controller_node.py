@@ -64,12 +64,11 @@ more than ``stamp_tolerance_s`` (0.1 s) ahead of the node's clock (lockstep: the
 computed; realtime: the ROS clock), which answer no tick the graph has reached
 (``rejected_stamps_*``). A lost camera array is counted (``camera_gaps``, WARN): each
 array's tick tag carries its sequence number (``plant_sim.camera_node.tick_record``), and
-one that skips numbers says how many arrays did not arrive (a repeat or an older number, a
-resend or a restarted camera, is no gap). Pending leader states and camera ticks are kept by
-stamp in bounded buffers
-(``PENDING_CAPACITY``; the oldest other stamp is evicted and counted), so a backlog -- a
-stopped and resumed process, a burst of odd stamps -- can neither grow them nor evict the
-stamp just received.
+one that skips numbers says how many arrays did not arrive since the first one received (a
+repeat or an older number, a resend or a restarted camera, is no gap). Pending leader
+states and camera ticks are kept by stamp in bounded buffers (``PENDING_CAPACITY``; the
+oldest other stamp is evicted and counted), so a backlog -- a stopped and resumed process, a
+burst of odd stamps -- can neither grow them nor evict the stamp just received.
 """
 
 from __future__ import annotations
@@ -502,13 +501,18 @@ class FollowerControllerNode(Node):
             self._rt_obs.extend(o._replace(stamp_s=(stamps[o.id] - epoch) * 1e-9) for o in obs)
 
     def _note_camera_seq(self, seq: int) -> None:
-        """Count the arrays lost before this one (its tag's sequence number, id)."""
+        """Count the arrays lost before this one (its tag's sequence number, id).
+
+        From the first array received on (a node that starts late lost nothing); a number
+        at or below the last is a repeat (the camera resent the array of a repeated clock)
+        or a restarted camera, numbering from 0 again: no gap.
+        """
         last = self._camera_seq
-        if last is not None and seq <= last:
-            if seq < last:
-                self._camera_seq = seq  # a restarted camera: it numbers from 0 again
-            return  # (a repeat: the camera resent the array of a repeated clock)
-        lost = seq - (last + 1 if last is not None else 0)
+        if last is None or seq <= last:
+            if last is None or seq < last:
+                self._camera_seq = seq
+            return
+        lost = seq - last - 1
         self._camera_seq = seq
         if lost > 0:
             self.camera_gaps += lost

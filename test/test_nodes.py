@@ -341,7 +341,8 @@ def test_controller_counts_a_lost_camera_array() -> None:
     Lockstep, waiting for the camera: arrays built by the camera's own encoder
     (``frame_bytes``) tag ticks 0, 1, 3 with numbers 0, 1, 3 -- number 2 (tick 2) is dropped.
     Every state is still answered (tag 3 covers tick 2), the gap is counted once
-    (``camera_gaps`` 1, WARN), and a repeated array (the camera's resend) is no gap."""
+    (``camera_gaps`` 1, WARN), and a repeated array (the camera's resend) is no gap, nor is
+    a restarted camera's number 0 after it."""
     from cell import cdr
     from cell.conversions import joint_state_msg
     from plant_sim.camera_node import frame_bytes
@@ -378,16 +379,22 @@ def test_controller_counts_a_lost_camera_array() -> None:
             pubs['follower/joint_states'].publish(joint_state_msg(t_ns, JOINTS, q0, z, z))
             if k == 3:
                 pubs['camera/obstacles'].publish(sent[3])   # a resend: no gap
-        assert spin_until(ex, lambda: len(cmds) == 5, 10.0)
+        # the camera restarted: it numbers from 0 again (no gap), then loses its number 1
+        for k, seq in ((5, 0), (6, 2)):
+            t_ns = k * 1_000_000
+            pubs['camera/obstacles'].publish(frame_bytes(None, {}, t_ns, seq=seq))
+            pubs['leader/state'].publish(codec.encode(t_ns, lq0, z, z, z))
+            pubs['follower/joint_states'].publish(joint_state_msg(t_ns, JOINTS, q0, z, z))
+        assert spin_until(ex, lambda: len(cmds) == 7, 10.0)
         ctrl._publish_diagnostics()
         assert spin_until(ex, lambda: any(st.name.startswith('follower_controller')
                                           for m in diags for st in m.status), 5.0)
         ex.shutdown()
-    assert [_ns(c.header.stamp) for c in cmds] == [k * 1_000_000 for k in range(5)]
-    assert ctrl.camera_gaps == 1
+    assert [_ns(c.header.stamp) for c in cmds] == [k * 1_000_000 for k in range(7)]
+    assert ctrl.camera_gaps == 2
     (st,) = [st for m in diags for st in m.status if st.name.startswith('follower_controller')]
     values = {kv.key: kv.value for kv in st.values}
-    assert values['camera_gaps'] == '1' and st.level == DiagnosticStatus.WARN
+    assert values['camera_gaps'] == '2' and st.level == DiagnosticStatus.WARN
 
 
 def test_bad_parameter_stops_start_up_with_exit_code_2(tmp_path: Path) -> None:
