@@ -13,7 +13,8 @@ One run prints, side by side:
   first, start-up, window left out) Δcpu / Δticks, printed as the median over the windows
   and as the mean over the whole run;
 - the messages per tick the recorder wrote (its own ``messages`` counter), the whole graph's
-  message load as one number;
+  message load as one number, and per topic (the bag's ``metadata.yaml`` counts over the
+  run's ticks: which topics go out every tick, which at a lower rate);
 - the lockstep rate (ticks per wall second over the same windows, and x real time at the
   plant's 1 kHz) next to the rate of ``bench/bench_lockstep_floor.py`` (two rclpy processes,
   no work), measured in the same run before and after the graph runs, and their ratio;
@@ -192,13 +193,29 @@ def measure_graph(scenario: str, mode: str, duration_s: float,
                               quiet=True)
             finally:
                 mon.close()
+        per_topic = _topic_counts(bag)
     finally:
         shutil.rmtree(bag.parent, ignore_errors=True)
     names = [n for n in MODULES if n in (mon.samples[-1][3] if mon.samples else {})]
     out = {'exit': code, 'summary': {k: s.get(k) for k in ('real_time_factor', 'wall_s',
                                                            'recorder_lost', 'plant')},
            'processes': names, **_windows(mon.samples, names)}
+    ticks = (s.get('plant') or {}).get('steps') if isinstance(s.get('plant'), dict) else None
+    ticks = int(ticks) + 1 if ticks else int(round(duration_s * (rate_hz or 1000.0))) + 1
+    out['topic_msgs_per_tick'] = {t: n / ticks for t, n in sorted(per_topic.items())}
     return out
+
+
+def _topic_counts(bag: Path) -> dict[str, int]:
+    """Messages per topic in a bag (its metadata.yaml); {} when it has none."""
+    import yaml
+
+    try:
+        info = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    except (OSError, KeyError, TypeError, yaml.YAMLError):
+        return {}
+    return {t['topic_metadata']['name']: int(t['message_count'])
+            for t in info.get('topics_with_message_count', [])}
 
 
 def child(args: argparse.Namespace) -> None:
@@ -282,6 +299,11 @@ def report(variants: list[tuple[str, list[dict]]], floors: list[float],
             lines.append(f'  {n:22s}' + ''.join(f'{c:>{w}s}' for c in cells))
         lines.append(f'  {"messages / tick":22s}' + ''.join(
             f'{_fmt(r[key].get("msgs_per_tick"), ".2f"):>{w}s}' for _, r in cols))
+        topics = sorted({t for _, r in cols for t in r[key].get('topic_msgs_per_tick', {})})
+        for t in topics:   # (from the bag: every topic's messages over the run's ticks)
+            lines.append(f'  {t.lstrip("/")[-22:]:22s}' + ''.join(
+                f'{_fmt(r[key].get("topic_msgs_per_tick", {}).get(t), ".3f"):>{w}s}'
+                for _, r in cols))
         lines.append(f'  {"windows (>= 1 s)":22s}' + ''.join(
             f'{r[key].get("windows", 0):>{w}d}' for _, r in cols))
         for _, r in cols:
