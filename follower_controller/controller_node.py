@@ -27,7 +27,7 @@ obstacle pairs within ρ₀, the desired tool pose; at most ``markers_rate_hz``,
 The leader comes in one message per tick, ``leader/state`` (trajectory_msgs/JointTrajectory,
 one point: q, q̇, q̈ at the stamp, :mod:`cell.cdr.trajectory`); the node derives the leader's
 tool state (pose, J q̇, J q̈ + J̇q̇) from it with the leader's model
-(`leader_sim.core.leader.LeaderKinematics`: the code the leader's own step runs, so the bits
+(`cell.core.tool_kinematics.ToolKinematics`: the code the leader's own step runs, so the bits
 are the leader's), when a tick uses it. The leader's ``ee_pose`` / ``ee_twist`` /
 ``ee_accel`` are for users, at a display rate; this node does not read them.
 
@@ -179,9 +179,9 @@ class FollowerControllerNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         from cell.core.cell_config import load_cell_config
         from cell.core.robot import load_robot
+        from cell.core.tool_kinematics import ToolKinematics
         from follower_controller.core.config import ControllerConfig
         from follower_controller.core.controller import FollowerController
-        from leader_sim.core.leader import LeaderKinematics
 
         self.exit_code: int | None = None
         self.spin_timeout_s = 0.05
@@ -209,7 +209,7 @@ class FollowerControllerNode(Node):
                                              load_robot(cell.leader), cell.sync_offset)
         self._viz_robot = load_robot(cell.follower)
         # the leader's tool state from leader/state: the leader's own code, its own Data
-        self._leader_kin = LeaderKinematics(load_robot(cell.leader))
+        self._leader_kin = ToolKinematics(load_robot(cell.leader))
         self._warm_up(scenario)
 
         def pub(cls: Any, topic: str) -> Any:

@@ -27,7 +27,7 @@ ticks as rows of float64 (exact):
   every tick of it in the graph's publish order;
 - the closed loop (`simulate`): controller and plant, the controller's leader input built
   from the row's q, q̇, q̈ as the controller node builds it from leader/state
-  (`leader_sim.core.leader.LeaderKinematics`: the tool state of the leader's own step, bit
+  (`cell.core.tool_kinematics.ToolKinematics`: the tool state of the leader's own step, bit
   for bit).
 
 With ``jobs=2`` the world side runs in a second process (forked after assembly: the same
@@ -120,8 +120,8 @@ class _ClosedLoop:
                                       else (None, None))
         self.dt, self.dt_ns, self.n_steps = parts.plant_config.dt_s, dt_ns, n_steps
         self.progress = progress
-        from leader_sim.core.leader import LeaderKinematics
-        self.leader_kin = LeaderKinematics(parts.leader.robot)  # (its own Data)
+        from cell.core.tool_kinematics import ToolKinematics
+        self.leader_kin = ToolKinematics(parts.leader.robot)  # (its own Data)
         self.rows = np.empty((BLOCK_TICKS, FollowerRow.SIZE))  # (reused: each block is sent)
         self.filled = 0
 

@@ -21,7 +21,7 @@ both arms names them). ``initial_q_rad``
 Per tick k it publishes, stamped t_k: ``leader/joint_states`` (position, velocity, effort =
 motor torque) and ``leader/state`` (trajectory_msgs/JointTrajectory, one point: q, q̇, q̈ of
 the step, the torque; the controller's one leader message per tick, from which it derives
-the tool state with `leader_sim.core.leader.LeaderKinematics`, bitwise this arm's); every
+the tool state with `cell.core.tool_kinematics.ToolKinematics`, bitwise this arm's); every
 ``tool_every()``-th tick (``tool_rate_hz``, 50 Hz) ``leader/ee_pose``, ``leader/ee_twist``,
 ``leader/ee_accel`` (the leader's own tool state in the world frame, for users and plots);
 every 10th tick ``leader/reference_pose`` (the operator path); exactly as ``cell simulate``

@@ -28,7 +28,8 @@ from cell.core.transforms import pose, rot_y
 from leader_follower_cell.assembly import leader_config_for
 from leader_sim.core.config import LeaderConfig, TeleopConfig
 from leader_sim.core.errors import LeaderConfigError, LeaderSimError, PathError
-from leader_sim.core.leader import LeaderArm, LeaderKinematics
+from cell.core.tool_kinematics import ToolKinematics
+from leader_sim.core.leader import LeaderArm
 from leader_sim.core.paths import paths_from_config, TwistTeleop
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -225,7 +226,7 @@ def test_leader_tool_state_matches_finite_differences_of_its_fk(cell):
 
 
 def test_leader_kinematics_is_the_steps_tool_state_bit_for_bit(cell):
-    """LeaderKinematics.tool(q, q̇, q̈) of each step's (q, v, qdd) is the step's tool, bitwise.
+    """ToolKinematics.tool(q, q̇, q̈) of each step's (q, v, qdd) is the step's tool, bitwise.
 
     The controller derives the leader's tool state from leader/state (q, q̇, q̈) this way, so
     it must be the leader's own to the bit (the lockstep graph equals ``cell simulate``).
@@ -235,7 +236,7 @@ def test_leader_kinematics_is_the_steps_tool_state_bit_for_bit(cell):
     """
     spec = {'type': 'figure_eight', 'period_s': 5.0, 'wobble': WOBBLE}
     robot, arm, steps = run_leader(cell, spec, 0.6)
-    kin = LeaderKinematics(load_robot(cell.leader))   # another model: its own Data
+    kin = ToolKinematics(load_robot(cell.leader))   # another model: its own Data
     for s in steps:
         got = kin.tool(s.q, s.v, s.qdd)
         for a, b, name in zip(got, s.tool, s.tool._fields):

@@ -339,7 +339,7 @@ class Arm {
   // The tool state at (q, v, qdd), as leader_step() makes it (the same model update, rows
   // and sums: bitwise its tool for the step's q̈): the fields (p, R, J q̇, ω, J q̈ + J̇q̇
   // linear, angular) as views of one (8, 3) block. For a reader of the leader's joint
-  // state, q̈ included (leader_sim.core.leader.LeaderKinematics).
+  // state, q̈ included (cell.core.tool_kinematics.ToolKinematics).
   py::tuple tool_state(const py::handle& q_in, const py::handle& v_in,
                        const py::handle& qdd_in) {
     const py::ssize_t n = n_;

@@ -26,7 +26,8 @@ path's initial pose, so the initial error is zero.
 applied over [t, t + dt] — and the actual tool ToolState at t: pose, twist J q̇ and
 acceleration J q̈ + J̇q̇ with q̈ the ABA acceleration under that torque; then it integrates
 to t + dt. This is what the leader publishes on leader/joint_states, leader/state (q, q̇, q̈
-and the torque, from which `LeaderKinematics` derives that tool state bit for bit) and, at a
+and the torque, from which `cell.core.tool_kinematics.ToolKinematics` derives that tool state
+bit for bit) and, at a
 display rate, leader/ee_*.
 
 A step is one call into C++ (`cell.core._pin_dynamics.Arm.leader_step`): the model update,
@@ -49,6 +50,7 @@ from cell.core.dynamics import RigidBodyDynamics
 from cell.core.initial_pose import initial_configuration
 from cell.core.robot import RobotModel
 from cell.core.sync_reference import ToolState
+from cell.core.tool_kinematics import ToolKinematics
 from cell.core.transforms import pose as make_pose
 from leader_sim.core.config import LeaderConfig
 from leader_sim.core.errors import LeaderSimError
@@ -78,7 +80,7 @@ class LeaderStep(NamedTuple):
         position_error_m: |p_d − p| [m].
         rotation_error_rad: |log(R_d Rᵀ)| [rad].
         qdd: joint accelerations over [t, t + dt] (the step's q̈ at the start) [rad/s²]:
-            with q and v, what `LeaderKinematics.tool` derives ``tool`` from, bit for bit.
+            with q and v, what `ToolKinematics.tool` derives ``tool`` from, bit for bit.
     """
 
     t_s: float
@@ -91,34 +93,6 @@ class LeaderStep(NamedTuple):
     position_error_m: float
     rotation_error_rad: float
     qdd: np.ndarray
-
-
-class LeaderKinematics:
-    """The leader's tool state from its joint state and q̈: the one implementation.
-
-    ``tool(q, v, qdd)`` is the tool part of the leader's step
-    (`cell.core._pin_dynamics.Arm.tool_state`, the code `LeaderArm.step` runs): pose, J q̇,
-    J q̈ + J̇q̇ in the world frame, bitwise ``LeaderStep.tool`` for the step's (q, v, qdd).
-    The controller derives the leader's tool state from the one leader message per tick
-    (``leader/state``) with it; ``cell simulate`` does the same, so both see the same bits.
-    Its own Pinocchio Data (a `NativeTwin` of the robot): it never disturbs another user's.
-
-    Args:
-        robot: the leader's RobotModel (a payload changes no kinematics).
-    """
-
-    def __init__(self, robot: RobotModel) -> None:
-        from cell.core.robot import NativeTwin
-
-        self._twin = NativeTwin(robot)
-
-    def tool(self, q: np.ndarray, v: np.ndarray, qdd: np.ndarray) -> ToolState:
-        """Tool state at (q, q̇, q̈) [rad, rad/s, rad/s²] (class docstring).
-
-        Raises:
-            ValueError: q, v or qdd is not 6 numbers.
-        """
-        return _new(ToolState, self._twin.arm().tool_state(q, v, qdd))
 
 
 class LeaderArm:
@@ -186,8 +160,8 @@ class LeaderArm:
         return _new(LeaderStep, (t, q, v, tau_m, tool, ref, sat, n_p, n_o, qdd))
 
     def tool_state(self, q: np.ndarray, v: np.ndarray, qdd: np.ndarray) -> ToolState:
-        """Tool state of the arm at (q, q̇, q̈): pose, J q̇, J q̈ + J̇q̇ (`LeaderKinematics`)."""
+        """Tool state of the arm at (q, q̇, q̈): pose, J q̇, J q̈ + J̇q̇ (`ToolKinematics`)."""
         kin = getattr(self, '_kinematics', None)
         if kin is None:
-            kin = self._kinematics = LeaderKinematics(self.robot)
+            kin = self._kinematics = ToolKinematics(self.robot)
         return kin.tool(np.asarray(q, float), np.asarray(v, float), np.asarray(qdd, float))
