@@ -100,6 +100,11 @@
     clearance_guard_margin_m: 0.01
     clearance_guard_decel_mps2: 5.0
     clearance_guard_horizon_s: 0.005
+    # -- the look-ahead (follower_controller/core/lookahead.py, README): detours planned over
+    #    the obstacles' predicted motion when the reference's path would close into a trap.
+    #    Off by default (it costs tracking and time); a scenario turns it on.
+    # lookahead: false   (set by a scenario: controller.lookahead)
+    lookahead_enter_m: 0.03
     # -- output: effort (torques on follower/effort_command) or position (a position-controlled
     #    robot, KUKA RSI or a ros2_control forward position controller: the law drives a
     #    reference model whose setpoints go out every position_cycle_s; README, "Position-

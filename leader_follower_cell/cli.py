@@ -227,6 +227,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--write-scenario', default=None, metavar='PATH',
                    help='write the generated scenario YAML (a file for one seed, else a '
                         'directory) for `cell simulate --scenario`, and run nothing')
+    p.add_argument('--lookahead', action='store_true',
+                   help='run the controller with its look-ahead over the predicted obstacle '
+                        'motion (controller.lookahead; follower_controller/core/lookahead.py)')
     p.add_argument('--escape', action='store_true',
                    help='for each seed whose run cut a mesh, search offline for a follower path '
                         'that avoids it (leader_follower_cell/stress/escape.py): is it avoidable?')

@@ -103,8 +103,10 @@ class _Obstacles:
                 self.centre.append(np.zeros(3))
                 self.size.append(0.5 * np.asarray(s.size_m, float))
             else:
-                c, r = bounding_sphere(s) if not isinstance(s, Sphere) else (np.zeros(3),
-                                                                              s.radius_m)
+                if isinstance(s, Sphere):
+                    c, r = np.zeros(3), s.radius_m
+                else:
+                    c, r = bounding_sphere(s)
                 self.kind.append(0)
                 self.centre.append(np.asarray(c, float))
                 self.size.append(np.full(3, float(r)))
@@ -249,6 +251,10 @@ class Lookahead:
             self._stop()
             return
         q_ref = self._reference_q(des, q, elbow_up)
+        # the wrist holds its angles along a detour (the law's ramp turns it back after): the
+        # IK's nearest wrist solution can switch by ~π near a wrist singularity, and a detour
+        # that followed it turned the tool 0.6-0.8 rad in 0.1 s
+        q_ref[cfg.joints:] = q[cfg.joints:]
         obs = _Obstacles(tracks.shapes)
         T = tracks.T
         h = (t + self._tau)[None, :] - tracks.stamp[:, None]            # (N, S)

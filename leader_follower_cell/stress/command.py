@@ -10,7 +10,7 @@ from typing import Any
 from leader_follower_cell.stress.generator import generate_scenario, write_scenario
 from leader_follower_cell.stress.rules import AvoidabilityRules, DivergenceRules, StressError
 from leader_follower_cell.stress.sweep import (exit_code, open_executor, run_stress, SeedResult,
-                                               SeedTask, usable_cpus)
+                                               SeedTask, usable_cpus, with_lookahead)
 from leader_follower_cell.stress.table import (format_distribution, format_failures, format_table,
                                                write_outputs)
 
@@ -50,6 +50,8 @@ def stress_cmd(args: Any) -> int:
         target = Path(args.write_scenario)
         for s in seeds:
             spec = generate_scenario(s, duration_s=duration)
+            if getattr(args, 'lookahead', False):
+                spec = with_lookahead(spec)
             path = target if len(seeds) == 1 and target.suffix in ('.yaml', '.yml') else \
                 target / f'stress_seed_{s}.yaml'
             write_scenario(spec, path)
@@ -57,10 +59,13 @@ def stress_cmd(args: Any) -> int:
         return 0
     avoid, div = AvoidabilityRules(), DivergenceRules()
     output = getattr(args, 'output', None) or 'effort'
-    tasks = [SeedTask(s, duration, avoid, div, output=output) for s in seeds]
+    lookahead = bool(getattr(args, 'lookahead', False))
+    tasks = [SeedTask(s, duration, avoid, div, output=output, lookahead=lookahead)
+             for s in seeds]
     where = f'Dask scheduler {args.dask}' if args.dask else \
         f'{args.jobs or usable_cpus()} process(es)'
-    print(f'cell stress: {len(seeds)} seed(s) x {duration:g} s on {where}, {output} output')
+    print(f'cell stress: {len(seeds)} seed(s) x {duration:g} s on {where}, {output} output'
+          + (', look-ahead on' if lookahead else ''))
     print(avoid.describe())
     print(div.describe())
     done = [0]

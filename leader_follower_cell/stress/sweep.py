@@ -31,6 +31,7 @@ class SeedTask(NamedTuple):
         divergence: the rules of `judge`.
         spec: a scenario dict to run instead of the generated one (None: generate).
         output: what drives the follower, 'effort' or 'position' (`simulate`'s output).
+        lookahead: run the controller with its look-ahead (controller.lookahead).
     """
 
     seed: int
@@ -39,6 +40,7 @@ class SeedTask(NamedTuple):
     divergence: DivergenceRules = DivergenceRules()
     spec: dict[str, Any] | None = None
     output: str = 'effort'
+    lookahead: bool = False
 
 
 class SeedResult(NamedTuple):
@@ -96,6 +98,8 @@ def run_seed(task: SeedTask) -> SeedResult:
     try:
         if task.spec is None:
             spec = generate_scenario(task.seed, duration_s=task.duration_s)
+        if task.lookahead:
+            spec = with_lookahead(spec)
         summary = scenario_summary(spec)
         with tempfile.TemporaryDirectory(prefix=f'cell-stress-{task.seed}-') as tmp:
             from cell.core.scenario import load_scenario
@@ -119,6 +123,11 @@ def run_seed(task: SeedTask) -> SeedResult:
                     error=error.splitlines()[0] if error else '')
     return SeedResult(task.seed, task.duration_s, summary, avoidable, reasons, metrics,
                       verdict, error, time.monotonic() - t0, spec, task.output)
+
+
+def with_lookahead(spec: dict[str, Any]) -> dict[str, Any]:
+    """The scenario dict with the controller's look-ahead on (`cell stress --lookahead`)."""
+    return {**spec, 'controller': {**spec.get('controller', {}), 'lookahead': True}}
 
 
 # -- the sweep ------------------------------------------------------------------------------------

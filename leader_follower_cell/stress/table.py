@@ -29,9 +29,11 @@ DISTRIBUTION = (
 
 
 def rerun_command(seed: int, duration_s: float, *, write_scenario: bool = False,
-                  output: str = 'effort') -> str:
+                  output: str = 'effort', lookahead: bool = False) -> str:
     """The one command that reruns a seed (optionally writing its scenario for cell simulate)."""
     cmd = f'cell stress --seed {seed} --duration {duration_s:g}'
+    if lookahead:
+        cmd += ' --lookahead'
     if write_scenario:
         return cmd + f' --write-scenario stress_seed_{seed}.yaml'
     return cmd + ('' if output == 'effort' else f' --output {output}')
@@ -120,6 +122,11 @@ def format_distribution(results: Sequence[SeedResult]) -> str:
     return '\n'.join(lines)
 
 
+def _looked_ahead(r: SeedResult) -> bool:
+    """Whether the seed ran with the controller's look-ahead (`cell stress --lookahead`)."""
+    return bool((r.spec or {}).get('controller', {}).get('lookahead', False))
+
+
 def format_failures(results: Sequence[SeedResult]) -> str:
     """The failing seeds, each with its reasons and its rerun command ('' if none)."""
     lines = []
@@ -128,9 +135,12 @@ def format_failures(results: Sequence[SeedResult]) -> str:
             continue
         lines.append(f'seed {r.seed} FAILED ({"avoidable" if r.avoidable else "unavoidable"}):'
                      f' {"; ".join(r.verdict.reasons)}')
-        lines.append(f'  rerun:  {rerun_command(r.seed, r.duration_s, output=r.output)}')
+        la = _looked_ahead(r)
+        rerun = rerun_command(r.seed, r.duration_s, output=r.output, lookahead=la)
+        replay = rerun_command(r.seed, r.duration_s, write_scenario=True, lookahead=la)
+        lines.append(f'  rerun:  {rerun}')
         out = '' if r.output == 'effort' else f' --output {r.output}'
-        lines.append(f'  replay: {rerun_command(r.seed, r.duration_s, write_scenario=True)}'
+        lines.append(f'  replay: {replay}'
                      f' && cell simulate --scenario stress_seed_{r.seed}.yaml{out}')
     return '\n'.join(lines)
 
@@ -148,7 +158,8 @@ def result_row(r: SeedResult) -> dict[str, Any]:
                diverged=r.verdict.diverged, reasons='; '.join(r.verdict.reasons),
                unavoidable_because='; '.join(r.avoidability),
                error=r.error.splitlines()[0] if r.error else '', wall_s=round(r.wall_s, 2),
-               rerun=rerun_command(r.seed, r.duration_s, output=r.output))
+               rerun=rerun_command(r.seed, r.duration_s, output=r.output,
+                                   lookahead=_looked_ahead(r)))
     return row
 
 
