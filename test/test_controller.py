@@ -722,7 +722,7 @@ def test_params_file_holds_every_field_but_the_scenarios_with_ros_types():
     # the keys a scenario's controller: section sets are left to the scenario
     # (test_params.py checks that no shipped scenario sets a key of a shipped file)
     assert set(params) == set(ControllerConfig.field_names()) - {
-        'avoidance', 'field_default', 'gamma_mode', 'leader_avoidance'}
+        'avoidance', 'field_default', 'gamma_mode', 'leader_avoidance', 'lookahead'}
     defaults = ControllerConfig()
     for name, value in params.items():
         default = getattr(defaults, name)
