@@ -300,7 +300,16 @@ class LeaderReplayNode(Node):
             if remaining <= 0:
                 return
             if remaining > SPIN_ABOVE_NS:
-                executor.spin_once(timeout_sec=min(remaining - 2_000_000, 50_000_000) / 1e9)
+                try:
+                    executor.spin_once(timeout_sec=min(remaining - 2_000_000,
+                                                       50_000_000) / 1e9)
+                except Exception:  # noqa: B902 (rclpy raises its RCLError, not public)
+                    # a SIGINT that shut the context down while the wait set was being
+                    # built ("failed to create timer: the given context is not valid",
+                    # seen under load): the stop, not an error
+                    if self.context.ok():
+                        raise
+                    return
                 if not self.context.ok():
                     return
             elif remaining > BUSY_BELOW_NS:

@@ -143,12 +143,16 @@ def test_lockstep_run_records_every_contract_topic_readable_by_rosbags(runs: dic
     # none came for 50 ms, each tagged with its tick; never one per tick
     tags = [_tick_of('camera/obstacles', m) for _, m in msgs['camera/obstacles']]
     frames = [m for _, m in msgs['camera/obstacles'] if len(m.markers) > 1]
-    assert len(frames) >= 40 and len(tags) <= len(frames) + N_TICKS // 50 + 2, len(tags)
-    assert sorted(set(tags)) == sorted(tags) and set(tags) <= set(ticks), tags
+    # (a tick the plant resends on a loaded machine, its documented resend of an unanswered
+    # state, may release that tick's array once more: a repeat, in order, never a new tick)
+    repeats = len(tags) - len(set(tags))
+    assert len(frames) >= 40 and len(tags) <= len(frames) + N_TICKS // 50 + 2 + 2 * repeats
+    assert tags == sorted(tags) and set(tags) <= set(ticks), tags
+    assert repeats <= 3, tags
     assert max(tags) == ticks[-1]                          # the run's end is covered
     # each tag numbers its array (0, 1, 2, ...: none lost), and the controller saw no gap
     seqs = [m.markers[0].id for _, m in msgs['camera/obstacles']]
-    assert seqs == list(range(len(seqs))), seqs
+    assert seqs == sorted(seqs) and sorted(set(seqs)) == list(range(len(set(seqs)))), seqs
     ctrl = [{kv.key: kv.value for kv in st.values} for _, m in msgs['diagnostics']
             for st in m.status if st.name.startswith('follower_controller')]
     assert ctrl and ctrl[-1]['camera_gaps'] == '0', ctrl[-1:]

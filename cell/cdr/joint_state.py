@@ -8,7 +8,7 @@ from typing import Sequence
 
 import numpy as np
 
-from cell.cdr.layout import _finite, _HEAD, _LE, _pad, _Reader, _string
+from cell.cdr.layout import _finite, _HEAD, _header_names, _LE, _pad, _Reader
 from cell.conversions import ConversionError, joint_state_arrays, JointArrays
 
 
@@ -26,16 +26,7 @@ class JointStateCodec:
         self._n = n
         # the constant part after the stamp: frame id, name count, names; ``_chunks`` are its
         # pieces without the alignment gaps (which other writers may leave uninitialised)
-        mid = b''
-        chunks = []
-        for piece in ([frame_id], None, self.names):
-            for item in ([None] if piece is None else piece):
-                off = _HEAD + 8 + len(mid)
-                gap = _pad(off, 4)
-                body = (struct.pack('<I', n) if item is None
-                        else _string(item, off + gap))
-                chunks.append((off + gap, off + gap + len(body), body))
-                mid += b'\x00' * gap + body
+        mid, chunks = _header_names(frame_id, self.names)
         self._chunks = chunks
         self._mid = mid  # frame id + names, constant
         self._mid_end = _HEAD + 8 + len(mid)

@@ -83,6 +83,24 @@ class _Reader:
         return self.doubles(self.u32())
 
 
+def _header_names(frame_id: str, names: Sequence[str]
+                  ) -> tuple[bytes, list[tuple[int, int, bytes]]]:
+    """The constant bytes after a Header's stamp: its frame id, then a string sequence.
+
+    (JointState's name, JointTrajectory's joint_names.) Returns the bytes (alignment gaps
+    zero) and their pieces without the gaps, (start, end, bytes) at message offsets.
+    """
+    mid = b''
+    chunks = []
+    for item in [frame_id, None, *names]:
+        off = _HEAD + 8 + len(mid)
+        gap = _pad(off, 4)
+        body = struct.pack('<I', len(names)) if item is None else _string(item, off + gap)
+        chunks.append((off + gap, off + gap + len(body), body))
+        mid += b'\x00' * gap + body
+    return mid, chunks
+
+
 def _finite(values: Sequence[float]) -> bool:
     if math.isfinite(sum(values)):
         return True

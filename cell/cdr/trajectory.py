@@ -24,7 +24,7 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
-from cell.cdr.layout import _finite, _HEAD, _LE, _pad, _Reader, _string
+from cell.cdr.layout import _finite, _HEAD, _header_names, _LE, _pad, _Reader
 from cell.conversions import ConversionError, joint_state_arrays
 
 _WHAT = 'JointTrajectory'
@@ -56,12 +56,7 @@ class MotionCodec:
     def __init__(self, names: Sequence[str], frame_id: str = '') -> None:
         self.names = list(names)
         n = self._n = len(self.names)
-        mid = b''
-        for item in [frame_id, None, *self.names]:
-            off = _HEAD + 8 + len(mid)
-            gap = _pad(off, 4)
-            mid += b'\x00' * gap + (struct.pack('<I', n) if item is None
-                                    else _string(item, off + gap))
+        mid, _ = _header_names(frame_id, self.names)
         self._mid = mid  # frame id, name count, names: constant
         fmt = ['<4siI', f'{len(mid)}s']
         off = _HEAD + 8 + len(mid)
