@@ -57,7 +57,7 @@ def test_the_predictor_follows_a_circle() -> None:
         st = _stack([11], [box], [T], [vel], [t])
         la._observe(st)
     h = np.array([0.5, 1.0])
-    pred = la._predict(11, st, h)
+    pred = la._predict(0, st, h)   # (the stack's first and only track, id 11)
     truth = np.array([at(t + x) for x in h])
     linear = st.T[0, :3, 3][None, :] + st.v[0][None, :] * h[:, None]
     err = np.linalg.norm(pred - truth, axis=1)
@@ -76,7 +76,7 @@ def test_a_static_track_stays_put() -> None:
     for k in range(20):
         st = _stack([3], [Sphere(0.1)], [T], [[0.0, 0.0, 0.0]], [k / 30.0])
         la._observe(st)
-    pred = la._predict(3, st, np.array([0.3, 1.5]))
+    pred = la._predict(0, st, np.array([0.3, 1.5]))
     assert np.allclose(pred, T[:3, 3], atol=1e-9)
 
 

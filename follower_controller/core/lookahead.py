@@ -50,6 +50,7 @@ import pinocchio as pin
 
 from cell.core.obstacles import bounding_sphere
 from cell.core.obstacles.shapes import Box, HalfSpace, Sphere
+from follower_controller.core.fast_kernels import capsule_axes
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 # points per capsule axis for the clearance of a path (the capsule is their spheres' union
@@ -145,7 +146,8 @@ class Lookahead:
         self._n = capsules.n_env
         t = np.linspace(0.0, 1.0, AXIS_POINTS)
         self._w = t
-        self._r = np.asarray(capsules.radius[:self._n], float)
+        # the capsule radius of each axis point (`_points` order: capsule-major)
+        self._r = np.repeat(np.asarray(capsules.radius[:self._n], float), AXIS_POINTS)
         lim = robot.limits
         self._lo = lim.lower + config.limit_margin_rad
         self._hi = lim.upper - config.limit_margin_rad
@@ -184,8 +186,6 @@ class Lookahead:
 
     def _points(self, Q: np.ndarray) -> np.ndarray:
         """Axis points of the obstacle-facing capsules at each configuration (.., P*C, 3)."""
-        from follower_controller.core.fast_kernels import capsule_axes
-
         caps, n = self._caps, self._n
         flat = Q.reshape(-1, Q.shape[-1])
         a = np.empty((caps.count, 3))
@@ -201,7 +201,7 @@ class Lookahead:
         """(score, predicted clearance) of the paths Q (K, S, nv) with knots theta."""
         pts = self._points(Q)                                   # (K, S, C*P, 3)
         K, S = Q.shape[:2]
-        radius = np.repeat(self._r, AXIS_POINTS)
+        radius = self._r
         clear = np.full((K, S), np.inf)
         if T.shape[0]:
             # per obstacle: distance of the points, less the capsule radius of each point
@@ -258,7 +258,7 @@ class Lookahead:
         obs = _Obstacles(tracks.shapes)
         T = tracks.T
         h = (t + self._tau)[None, :] - tracks.stamp[:, None]            # (N, S)
-        vel = np.stack([self._predict(i, tracks, h[k]) for k, i in enumerate(tracks.ids)])
+        vel = np.stack([self._predict(k, tracks, h[k]) for k in range(len(tracks.ids))])
         tau = self._tau
         nominal = self._nominal(q, v, q_ref, tau)[None]
         zero = np.zeros((1, cfg.knots, q.shape[0]))
@@ -325,15 +325,15 @@ class Lookahead:
             while hist and hist[0][0] < stamp - HISTORY_S:
                 hist.pop(0)
 
-    def _predict(self, i: int, tracks: Any, h: np.ndarray) -> np.ndarray:
-        """The predicted origins (S, 3) of track i at times h after its stamp.
+    def _predict(self, k: int, tracks: Any, h: np.ndarray) -> np.ndarray:
+        """The predicted origins (S, 3) of the k-th track at times h after its stamp.
 
         A coordinated-turn model (constant speed and turn rate, Bar-Shalom et al. 2001): v
         and a from a least-squares quadratic fit of the observed positions of the last
         HISTORY_S (at least 8 spanning 0.3 s; else the tracker's v and a = 0), the turn rate
         Ω = v × a / |v|² (capped at 3 rad/s), p(h) = p + sin(wh)/w v + (1 - cos(wh))/w Ω̂ × v.
         """
-        k = tracks.ids.index(i)
+        i = tracks.ids[k]
         p = tracks.T[k, :3, 3]
         v, a = tracks.v[k].copy(), np.zeros(3)
         hist = self._history.get(i, [])
